@@ -1,0 +1,234 @@
+"""The cooperative plant in minimal coordinates (MODEL.md §4; paper eqs. 20–36).
+
+Configuration ``(x_o, φ, θ_1..θ_N, β_1..β_N)`` plus wheel angles; velocity
+``ν = (ẋ_o, φ̇)``. The joints coincide by construction, so nothing drifts::
+
+    S_i = [I₂ | E R(φ) a_i],  A_i = J_x(θ_i)⁻¹ S_i,  η_i = A_i ν,  θ̇_i = ζ2_i
+    c_i = J_x⁻¹ (−φ̇² R(φ) a_i − J̇_x η_i)                 (η̇_i = A_i ν̇ + c_i)
+    (diag(m, m, I_o) + Σ A_iᵀ M_r A_i) ν̇ = Σ A_iᵀ (G u_i − f_r − M_r c_i) + F_ext
+    λ_i = J_x⁻ᵀ (G u_i − f_r − M_r η̇_i)
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pvfc.linalg import E2, rot, solve3
+from pvfc.models import robot as rb
+from pvfc.models.payload import Payload
+from pvfc.models.robot import RobotParams
+from pvfc.params import pytree_dataclass, require
+
+Array = jax.Array
+
+
+class PlantState(NamedTuple):
+    """State of the cooperative plant (a pytree).
+
+    ``xo`` (2,), ``phi`` (), ``theta`` (N,), ``beta`` (N,), ``wheels`` (N, 2) wheel
+    angles ``(ϕ_R, ϕ_L)``, ``nu`` (3,) ``= (ẋ_o, ẏ_o, φ̇)``.
+    """
+
+    xo: Array
+    phi: Array
+    theta: Array
+    beta: Array
+    wheels: Array
+    nu: Array
+
+
+@pytree_dataclass
+class PlantOptions:
+    """Optional effects, off by default.
+
+    Attributes
+    ----------
+    viscous : wheel viscous friction (N m s/rad), >= 0
+    coulomb : wheel Coulomb friction (N m), >= 0, smoothed as ``tanh(ϕ̇/ω_s)``
+    coulomb_smoothing : ``ω_s`` (rad/s), > 0
+    torque_limit : wheel torque saturation (N m), > 0 (``inf`` = none)
+    """
+
+    viscous: float = 0.0
+    coulomb: float = 0.0
+    coulomb_smoothing: float = 0.05
+    torque_limit: float = float("inf")
+
+    def __post_init__(self):
+        require(self, "viscous", 0.0, strict=False, owner="plant")
+        require(self, "coulomb", 0.0, strict=False, owner="plant")
+        require(self, "coulomb_smoothing", 0.0, owner="plant")
+        if isinstance(self.torque_limit, int | float) and not self.torque_limit > 0:
+            raise ValueError(f"plant.torque_limit must be > 0 N m, got {self.torque_limit!r}")
+
+
+def stack_robots(robots) -> RobotParams:
+    """Stack a sequence of :class:`RobotParams` into one with leaves of shape ``(N,)``."""
+    robots = list(robots)
+    return jax.tree.map(lambda *xs: jnp.asarray(np.array(xs, dtype=float)), *robots)
+
+
+class Plant:
+    """``N`` robots carrying one payload; pure JAX functions of the state.
+
+    Parameters
+    ----------
+    robots
+        One :class:`RobotParams` per attachment point (or one for all).
+    payload
+        The carried :class:`Payload`.
+    options
+        :class:`PlantOptions` (friction, saturation).
+    """
+
+    def __init__(self, robots, payload: Payload, options: PlantOptions | None = None):
+        if not isinstance(payload, Payload):
+            raise TypeError(f"payload must be a Payload, got {type(payload)!r}")
+        N = payload.n_robots
+        if isinstance(robots, RobotParams):
+            robots = [robots] * N
+        robots = list(robots)
+        if len(robots) != N:
+            raise ValueError(
+                f"robots: {len(robots)} given for {N} attachment points; give one per point"
+            )
+        if N < 2:
+            raise ValueError(f"robots: at least 2 are needed, got {N}")
+        self.robot_list = robots
+        self.robots = stack_robots(robots)
+        self.payload = payload
+        self.options = options or PlantOptions()
+        self.n = N
+        self.castor = any(r.castor_mass > 0 or r.castor_inertia > 0 for r in robots)
+        self.attachments = jnp.asarray(payload.attachments)
+
+    # -- kinematics --------------------------------------------------------------
+    def joint_points(self, state: PlantState) -> Array:
+        """``x_o + R(φ) a_i`` (N, 2), the joint points computed from the object."""
+        return state.xo + (rot(state.phi) @ self.attachments.T).T
+
+    def robot_poses(self, state: PlantState) -> Array:
+        """Axle midpoints and headings ``(x, y, θ)`` (N, 3): ``Q_i = x_o + R a_i + h f(θ_i)``."""
+        f = jax.vmap(rb.forward)(state.theta)
+        Q = self.joint_points(state) + self.robots.h[:, None] * f
+        return jnp.concatenate([Q, state.theta[:, None]], axis=1)
+
+    def _robot_terms(self, p: RobotParams, a_i, theta, beta, phi, nu):
+        Rphi = rot(phi)
+        S = jnp.concatenate([jnp.eye(2), (E2 @ Rphi @ a_i)[:, None]], axis=1)
+        Jinv = rb.joint_jacobian_inv(p, theta)
+        A = Jinv @ S
+        eta = A @ nu
+        c = Jinv @ (-(nu[2] ** 2) * (Rphi @ a_i) - rb.joint_jacobian_dot_eta(p, theta, eta))
+        Mr = rb.mass_matrix(p, theta, beta, self.castor)
+        fr = rb.bias(p, theta, beta, eta, self.castor)
+        return A, eta, c, Mr, fr, Jinv
+
+    def velocities(self, state: PlantState) -> Array:
+        """``η_i = A_i ν`` (N, 2)."""
+
+        def one(p, a_i, th):
+            S = jnp.concatenate([jnp.eye(2), (E2 @ rot(state.phi) @ a_i)[:, None]], axis=1)
+            return rb.joint_jacobian_inv(p, th) @ S @ state.nu
+
+        return jax.vmap(one)(self.robots, self.attachments, state.theta)
+
+    def effective_torques(self, u: Array, wheel_rates: Array) -> Array:
+        """Saturation and wheel friction applied to commanded torques (N, 2)."""
+        o = self.options
+        u = jnp.clip(u, -o.torque_limit, o.torque_limit)
+        return u - o.viscous * wheel_rates - o.coulomb * jnp.tanh(wheel_rates / o.coulomb_smoothing)
+
+    # -- dynamics -----------------------------------------------------------------
+    def dynamics(self, state: PlantState, u: Array, wrench: Array | None = None):
+        """State derivative and joint forces.
+
+        Parameters
+        ----------
+        state
+            :class:`PlantState`.
+        u
+            Wheel torques ``(τ_R, τ_L)`` per robot, shape ``(N, 2)``.
+        wrench
+            External ``(F_x, F_y, T)`` on the object at its centre, or ``None``.
+
+        Returns
+        -------
+        (PlantState, Array)
+            The derivative (same structure) and ``λ`` (N, 2), world frame, the force
+            robot ``i`` applies to the object.
+        """
+        A, eta, c, Mr, fr, Jinv = jax.vmap(self._robot_terms, in_axes=(0, 0, 0, 0, None, None))(
+            self.robots, self.attachments, state.theta, state.beta, state.phi, state.nu
+        )
+        rates = jax.vmap(rb.wheel_rates)(self.robots, eta)
+        G = jax.vmap(rb.input_matrix)(self.robots)
+        gen = jnp.einsum("nij,nj->ni", G, self.effective_torques(u, rates))  # G u_i
+        m, Io = self.payload.mass, self.payload.inertia
+        rhs_i = gen - fr - jnp.einsum("nij,nj->ni", Mr, c)
+        Mtot = jnp.diag(jnp.stack([m, m, Io])) + jnp.einsum("nki,nkl,nlj->ij", A, Mr, A)
+        rhs = jnp.einsum("nki,nk->i", A, rhs_i)
+        if wrench is not None:
+            rhs = rhs + wrench
+        nudot = solve3(Mtot, rhs)
+        etadot = jnp.einsum("nij,j->ni", A, nudot) + c
+        lam = jnp.einsum("nji,nj->ni", Jinv, gen - fr - jnp.einsum("nij,nj->ni", Mr, etadot))
+        betadot = jax.vmap(rb.castor_rate)(self.robots, state.beta, eta)
+        deriv = PlantState(
+            xo=state.nu[:2],
+            phi=state.nu[2],
+            theta=eta[:, 1],
+            beta=betadot,
+            wheels=rates,
+            nu=nudot,
+        )
+        return deriv, lam
+
+    def kinetic_energy(self, state: PlantState) -> Array:
+        """``½ νᵀ M(q) ν`` = object plus robots (J)."""
+        eta = self.velocities(state)
+        Mr = jax.vmap(lambda p, th, be: rb.mass_matrix(p, th, be, self.castor))(
+            self.robots, state.theta, state.beta
+        )
+        m, Io = self.payload.mass, self.payload.inertia
+        obj = 0.5 * m * state.nu[:2] @ state.nu[:2] + 0.5 * Io * state.nu[2] ** 2
+        return obj + 0.5 * jnp.einsum("ni,nij,nj->", eta, Mr, eta)
+
+    def wheel_power(self, state: PlantState, u: Array) -> Array:
+        """``Σ (τ_R ϕ̇_R + τ_L ϕ̇_L)`` of the effective torques (W)."""
+        rates = jax.vmap(rb.wheel_rates)(self.robots, self.velocities(state))
+        return jnp.sum(self.effective_torques(u, rates) * rates)
+
+    # -- construction ------------------------------------------------------------
+    def initial_state(
+        self,
+        xo=(0.0, 0.0),
+        phi: float = 0.0,
+        theta=None,
+        beta=None,
+        nu=(0.0, 0.0, 0.0),
+    ) -> PlantState:
+        """A state with the given object pose and twist, headings and castor angles.
+
+        Defaults: every robot at ``θ = φ`` (facing along the object's y axis), castor
+        ``β = 0``, wheel angles zero.
+        """
+        N = self.n
+        theta = jnp.full(N, phi) if theta is None else jnp.asarray(theta, dtype=float)
+        beta = jnp.zeros(N) if beta is None else jnp.asarray(beta, dtype=float)
+        if theta.shape != (N,) or beta.shape != (N,):
+            raise ValueError(
+                f"theta and beta must have {N} entries, got {theta.shape}, {beta.shape}"
+            )
+        return PlantState(
+            xo=jnp.asarray(xo, dtype=float),
+            phi=jnp.asarray(phi, dtype=float),
+            theta=theta,
+            beta=beta,
+            wheels=jnp.zeros((N, 2)),
+            nu=jnp.asarray(nu, dtype=float),
+        )

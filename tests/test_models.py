@@ -1,0 +1,272 @@
+"""The cooperative plant: conservation laws and two independent formulations (MODEL.md §3–4)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from pvfc.linalg import E2, rot
+from pvfc.models import (
+    DAEPlant,
+    Plant,
+    PlantOptions,
+    RobotParams,
+    nomad_scout,
+    regular_polygon,
+    rigid_body,
+    rod,
+)
+from pvfc.models import robot as rb
+from pvfc.sim.integrators import RK4
+
+PI = np.pi
+
+
+def paper_plant(**kw):
+    return Plant(nomad_scout(**kw), rod(0.4, 2.0))
+
+
+def state(P, xo=(1.3, 0.0), phi=0.1, theta=(PI, PI + 0.2), beta=(PI, 2.5), nu=(0.05, 0.2, 0.1)):
+    return P.initial_state(xo=xo, phi=phi, theta=jnp.array(theta), beta=jnp.array(beta), nu=nu)
+
+
+def integrate(dyn, s0, dt, steps, u_fn=None, wrench_fn=None):
+    """RK4 of ``dyn(state, u, wrench)``; also integrates ``work_fn``-free energy terms."""
+
+    def f(t, s):
+        u = u_fn(t) if u_fn is not None else None
+        w = wrench_fn(t) if wrench_fn is not None else None
+        return dyn(s, u, w)[0]
+
+    @jax.jit
+    def run(s0):
+        def step(s, k):
+            return RK4.step(f, k * dt, s, dt), s
+
+        sK, ss = jax.lax.scan(step, s0, jnp.arange(steps))
+        return jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), ss, sK)
+
+    return run(s0)
+
+
+def zero_u(N):
+    return lambda t: jnp.zeros((N, 2))
+
+
+@pytest.mark.parametrize("castor", [False, True])
+def test_energy_conserved_without_torque(castor):
+    kw = {"castor_mass": 0.5, "castor_inertia": 0.002} if castor else {}
+    P = paper_plant(**kw)
+    s0 = state(P)
+    traj = integrate(P.dynamics, s0, 5e-4, 20000, zero_u(2))
+    ke = jax.vmap(P.kinetic_energy)(traj)
+    drift = float(jnp.max(jnp.abs(ke / ke[0] - 1)))
+    assert drift < 1e-9, drift
+    assert float(jnp.linalg.norm(traj.nu[-1] - traj.nu[0])) > 1e-3  # it really moved
+
+
+def test_energy_balance_with_torques_and_wrench():
+    P = Plant(nomad_scout(), rod(0.4, 2.0), PlantOptions())
+    s0 = state(P)
+
+    def u_fn(t):
+        return jnp.array([[0.4 * jnp.sin(2 * t), -0.3], [0.2, 0.5 * jnp.cos(3 * t)]])
+
+    def w_fn(t):
+        return jnp.array([0.5 * jnp.cos(t), -0.3, 0.05])
+
+    def dyn(aug, u, w):
+        s, _ = aug
+        d, lam = P.dynamics(s, u, w)
+        power = P.wheel_power(s, u) + w @ s.nu
+        return (d, power), lam
+
+    traj = integrate(dyn, (s0, jnp.zeros(())), 5e-4, 10000, u_fn, w_fn)
+    ss, work = traj
+    ke = jax.vmap(P.kinetic_energy)(ss)
+    assert float(jnp.max(jnp.abs(work))) > 0.05
+    np.testing.assert_allclose(ke - ke[0], work, atol=1e-9)
+
+
+@given(
+    th=st.tuples(st.floats(-PI, PI), st.floats(-PI, PI)),
+    be=st.tuples(st.floats(-PI, PI), st.floats(-PI, PI)),
+    nu=st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1)),
+    phi=st.floats(-PI, PI),
+)
+def test_no_side_slip_and_joints_coincide(th, be, nu, phi):
+    P = paper_plant()
+    s = state(P, phi=phi, theta=th, beta=be, nu=nu)
+    d, _ = P.dynamics(s, jnp.zeros((2, 2)))
+    _, pose_dot = jax.jvp(P.robot_poses, (s,), (d,))
+    for i in range(2):
+        th_i = s.theta[i]
+        slip = pose_dot[i, 0] * jnp.cos(th_i) + pose_dot[i, 1] * jnp.sin(th_i)
+        assert abs(float(slip)) < 1e-12
+    poses = P.robot_poses(s)
+    from_robot = jax.vmap(rb.joint_point)(P.robots, poses)
+    np.testing.assert_allclose(from_robot, P.joint_points(s), atol=1e-14)
+
+
+@given(
+    th=st.tuples(st.floats(-PI, PI), st.floats(-PI, PI)),
+    be=st.tuples(st.floats(-PI, PI), st.floats(-PI, PI)),
+    nu=st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-2, 2)),
+    u=st.lists(st.floats(-2, 2), min_size=4, max_size=4),
+    castor=st.booleans(),
+)
+def test_plant_agrees_with_dae(th, be, nu, u, castor):
+    kw = {"castor_mass": 0.4, "castor_inertia": 0.001, "a": 0.03} if castor else {}
+    P = paper_plant(**kw)
+    D = DAEPlant(P)
+    s = state(P, theta=th, beta=be, nu=nu)
+    u = jnp.array(u).reshape(2, 2)
+    w = jnp.array([0.3, -0.2, 0.1])
+    d, lam = P.dynamics(s, u, w)
+    dd, lam2 = D.dynamics(D.from_plant_state(s), u, w)
+    np.testing.assert_allclose(lam, lam2, atol=1e-8)
+    np.testing.assert_allclose(d.nu, dd.nu, atol=1e-8)
+    np.testing.assert_allclose(d.beta, dd.beta, atol=1e-10)
+
+
+def test_newton_on_object():
+    P = paper_plant()
+    s = state(P)
+    u = jnp.array([[0.7, -0.1], [0.3, 0.9]])
+    w = jnp.array([0.2, 0.4, -0.05])
+    d, lam = P.dynamics(s, u, w)
+    m, Io = P.payload.mass, P.payload.inertia
+    np.testing.assert_allclose(m * d.nu[:2], lam.sum(0) + w[:2], atol=1e-12)
+    moment = sum((E2 @ rot(s.phi) @ P.attachments[i]) @ lam[i] for i in range(2))
+    np.testing.assert_allclose(Io * d.nu[2], moment + w[2], atol=1e-12)
+
+
+@pytest.mark.parametrize("N,payload", [(2, rod(0.4, 2.0)), (3, regular_polygon(3, 0.5, 3.0))])
+def test_trajectories_agree_with_dae(N, payload):
+    P = Plant(nomad_scout(), payload)
+    D = DAEPlant(P, baumgarte=20.0)
+    th = jnp.linspace(0.5, 2.5, N)
+    s0 = P.initial_state(
+        xo=(0.2, 0.1), phi=0.3, theta=th, beta=jnp.full(N, 0.3), nu=(0.1, 0.05, 0.2)
+    )
+
+    def u_fn(t):
+        return 0.3 * jnp.stack([jnp.sin(t + jnp.arange(N)), jnp.cos(2 * t - jnp.arange(N))], 1)
+
+    dt, steps = 5e-4, 10000
+    a = integrate(P.dynamics, s0, dt, steps, u_fn)
+    b = integrate(D.dynamics, D.from_plant_state(s0), dt, steps, u_fn)
+    np.testing.assert_allclose(a.xo, b.xo, atol=1e-6)
+    np.testing.assert_allclose(a.phi, b.phi, atol=1e-6)
+    np.testing.assert_allclose(a.theta, b.poses[:, :, 2], atol=1e-6)
+    np.testing.assert_allclose(jax.vmap(P.robot_poses)(a)[:, :, :2], b.poses[:, :, :2], atol=1e-6)
+    assert float(jnp.max(jnp.abs(jax.vmap(D.constraint)(b)))) < 1e-8
+    ke = jax.vmap(P.kinetic_energy)(a)
+    assert float(jnp.abs(ke[-1] - ke[0])) > 1e-3  # torques did work
+
+
+def test_castor_trails():
+    P = paper_plant()
+    s0 = state(P, theta=(PI / 2, PI / 2), phi=0.0, beta=(0.6, -0.8), nu=(0, 0, 0))
+    fwd = integrate(P.dynamics, s0, 1e-3, 8000, lambda t: jnp.full((2, 2), 0.3))
+    rev = integrate(P.dynamics, s0, 1e-3, 8000, lambda t: jnp.full((2, 2), -0.3))
+    eta_f = P.velocities(jax.tree.map(lambda x: x[-1], fwd))
+    eta_r = P.velocities(jax.tree.map(lambda x: x[-1], rev))
+    assert float(eta_f[0, 0]) > 0.1 and float(eta_r[0, 0]) < -0.1
+    wrap = lambda a: (a + PI) % (2 * PI) - PI  # noqa: E731
+    np.testing.assert_allclose(wrap(fwd.beta[-1]), 0.0, atol=1e-3)
+    np.testing.assert_allclose(np.abs(wrap(rev.beta[-1])), PI, atol=1e-3)
+
+
+def test_rotating_the_world_rotates_the_trajectory():
+    P = paper_plant()
+    psi = 0.9
+    s0 = state(P)
+    R = rot(psi)
+    s1 = s0._replace(
+        xo=R @ s0.xo,
+        phi=s0.phi + psi,
+        theta=s0.theta + psi,
+        nu=jnp.concatenate([R @ s0.nu[:2], s0.nu[2:]]),
+    )
+    u_fn = lambda t: jnp.array([[0.3, 0.1], [-0.2, 0.4 * jnp.sin(t)]])  # noqa: E731
+    a = integrate(P.dynamics, s0, 1e-3, 3000, u_fn)
+    b = integrate(P.dynamics, s1, 1e-3, 3000, u_fn)
+    np.testing.assert_allclose(b.xo, a.xo @ R.T, atol=1e-10)
+    np.testing.assert_allclose(b.phi, a.phi + psi, atol=1e-10)
+    np.testing.assert_allclose(b.beta, a.beta, atol=1e-10)
+
+
+def test_permuting_robots_permutes_outputs():
+    r1, r2 = nomad_scout(), nomad_scout(m_b=18.0, I_b=0.3, h=0.12)
+    att = np.array([[-0.4, 0.05], [0.4, -0.02]])
+    P = Plant([r1, r2], rigid_body(2.0, 0.12, att))
+    Q = Plant([r2, r1], rigid_body(2.0, 0.12, att[::-1]))
+    s = state(P)
+    sq = s._replace(theta=s.theta[::-1], beta=s.beta[::-1], wheels=s.wheels[::-1])
+    u = jnp.array([[0.3, -0.5], [0.8, 0.1]])
+    d, lam = P.dynamics(s, u)
+    dq, lamq = Q.dynamics(sq, u[::-1])
+    np.testing.assert_allclose(dq.nu, d.nu, atol=1e-12)
+    np.testing.assert_allclose(lamq, lam[::-1], atol=1e-12)
+    np.testing.assert_allclose(Q.robot_poses(sq), P.robot_poses(s)[::-1], atol=1e-12)
+
+
+def test_three_robots_triangle_energy():
+    P = Plant(nomad_scout(), regular_polygon(3, 0.5, 3.0))
+    s0 = P.initial_state(xo=(0, 0), phi=0.2, theta=jnp.array([0.1, 2.0, 4.0]), nu=(0.1, -0.1, 0.3))
+    traj = integrate(P.dynamics, s0, 5e-4, 10000, zero_u(3))
+    ke = jax.vmap(P.kinetic_energy)(traj)
+    assert float(jnp.max(jnp.abs(ke / ke[0] - 1))) < 1e-9
+
+
+def test_jit_and_vmap():
+    P = paper_plant()
+    s = state(P)
+    u = jnp.ones((5, 2, 2)) * jnp.arange(5.0)[:, None, None]
+    d, lam = jax.jit(jax.vmap(P.dynamics, in_axes=(None, 0)))(s, u)
+    assert d.nu.shape == (5, 3) and lam.shape == (5, 2, 2)
+    d2, lam2 = P.dynamics(s, u[3])
+    np.testing.assert_allclose(lam[3], lam2, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "make,match",
+    [
+        (lambda: RobotParams(h=0.0), r"robot\.h must be ≠ 0"),
+        (lambda: RobotParams(m_b=-1.0), r"robot\.m_b must be > 0"),
+        (lambda: RobotParams(I_b=0.0), r"robot\.I_b must be > 0"),
+        (lambda: RobotParams(I_w=-0.1), r"robot\.I_w must be >= 0"),
+        (lambda: rod(0.4, -2.0), r"payload\.mass must be > 0"),
+        (lambda: rigid_body(2.0, 0.0, [[0, 0], [1, 0]]), r"payload\.inertia must be > 0"),
+        (lambda: rigid_body(2.0, 0.1, [[0, 0]]), r"at least 2 robots"),
+        (lambda: rigid_body(2.0, 0.1, [[0, 0], [0, 0]]), r"coincide"),
+        (lambda: Plant([nomad_scout()] * 3, rod()), r"robots: 3 given for 2"),
+    ],
+)
+def test_bad_input(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+def test_robot_closed_forms():
+    p = nomad_scout(a=0.05)
+    th = 0.7
+    J = rb.joint_jacobian(p, th)
+    np.testing.assert_allclose(np.linalg.det(J), -p.h, atol=1e-14)
+    np.testing.assert_allclose(rb.joint_jacobian_inv(p, th) @ J, np.eye(2), atol=1e-14)
+    np.testing.assert_allclose(rb.input_matrix_inv(p) @ rb.input_matrix(p), np.eye(2), atol=1e-14)
+    eta = jnp.array([0.3, -0.7])
+    assert abs(float(eta @ rb.base_bias(p, eta))) < 1e-15
+    # J̇_x η against automatic differentiation of J_x along θ̇ = ζ2
+    Jdot = jax.jacfwd(lambda t: rb.joint_jacobian(p, t))(th) * eta[1]
+    np.testing.assert_allclose(rb.joint_jacobian_dot_eta(p, th, eta), Jdot @ eta, atol=1e-14)
+    np.testing.assert_allclose(rb.eta_from_wheel_rates(p, rb.wheel_rates(p, eta)), eta, atol=1e-14)
+    # castor rate from the no-side-slip condition of the castor wheel
+    q = jnp.array([0.1, 0.2, th, 0.4])
+    qdot = jnp.array([*(eta[0] * rb.forward(th)), eta[1], float(rb.castor_rate(p, 0.4, eta))])
+    _, cdot = jax.jvp(lambda qq: rb.castor_center(p, qq), (q,), (qdot,))
+    rod_dir = -jnp.cos(0.4) * rb.forward(th) + jnp.sin(0.4) * rb.axle(th)
+    assert abs(float((E2 @ rod_dir) @ cdot)) < 1e-14
