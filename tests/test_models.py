@@ -228,7 +228,7 @@ def test_jit_and_vmap():
     u = jnp.ones((5, 2, 2)) * jnp.arange(5.0)[:, None, None]
     d, lam = jax.jit(jax.vmap(P.dynamics, in_axes=(None, 0)))(s, u)
     assert d.nu.shape == (5, 3) and lam.shape == (5, 2, 2)
-    d2, lam2 = P.dynamics(s, u[3])
+    _, lam2 = P.dynamics(s, u[3])
     np.testing.assert_allclose(lam[3], lam2, atol=1e-12)
 
 
