@@ -11,6 +11,21 @@ from pvfc.fields.base import VelocityField, as_field
 Array = jax.Array
 
 
+def coupling_term(w: Array, P: Array, qbar_dot: Array, energy) -> Array:
+    """``(w Pᵀ − P wᵀ) q̄̇ / (2Ē)`` (first term of eq. 3)."""
+    return (w * (P @ qbar_dot) - P * (w @ qbar_dot)) / (2.0 * energy)
+
+
+def pvfc_law(w: Array, P: Array, p: Array, qbar_dot: Array, energy, gamma) -> Array:
+    """The PVFC law (eq. 3 in matrix form) from its ingredients.
+
+    ``τ̄ = (w Pᵀ − P wᵀ) q̄̇ / (2Ē) + γ (P pᵀ − p Pᵀ) q̄̇`` with ``w = M̄V̄̇ + C̄V̄``,
+    ``P = M̄V̄``, ``p = M̄q̄̇``. Pure function of arrays (the energy and gain may be
+    traced), shared by :class:`PVFC` and the cooperative controllers.
+    """
+    return coupling_term(w, P, qbar_dot, energy) + gamma * (P * (p @ qbar_dot) - p * (P @ qbar_dot))
+
+
 class PVFC:
     """PVFC for a mechanical system augmented with a virtual flywheel.
 
@@ -125,13 +140,11 @@ class PVFC:
     def augmented_torque(self, q: Array, qbar_dot: Array) -> Array:
         """``τ̄`` for the augmented velocity ``q̄̇ = (q̇, q̇_F)``."""
         w, P, p = self.augmented_terms(q, qbar_dot)
-        return self.coupling(w, P, qbar_dot) + self.gamma * (
-            P * (p @ qbar_dot) - p * (P @ qbar_dot)
-        )
+        return pvfc_law(w, P, p, qbar_dot, self.energy, self.gamma)
 
     def coupling(self, w: Array, P: Array, qbar_dot: Array) -> Array:
         """``(w Pᵀ − P wᵀ) q̄̇ / (2Ē)``: the part that transports ``q̄̇`` with ``V̄``."""
-        return (w * (P @ qbar_dot) - P * (w @ qbar_dot)) / (2.0 * self.energy)
+        return coupling_term(w, P, qbar_dot, self.energy)
 
     def augmented_terms(self, q: Array, qbar_dot: Array) -> tuple[Array, Array, Array]:
         """``(w, P, p)`` of eq. 3 at ``(q, q̄̇)``."""

@@ -1,0 +1,317 @@
+"""The ``pvfc`` command line: a thin Typer layer over the library.
+
+Exit codes: 0 ok, 1 the run diverged (results kept), 2 invalid input.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+app = typer.Typer(
+    name="pvfc",
+    help="Passive Velocity Field Control of cooperative mobile robots.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+err = Console(stderr=True)
+out = Console()
+
+
+def _fail(message: str, code: int = 2):
+    err.print(f"[bold red]error:[/] {message}", highlight=False, markup=True)
+    raise typer.Exit(code)
+
+
+def _load(
+    source: str, sets: list[str] | None, duration: float | None = None, seed: int | None = None
+):
+    from pvfc.io.netcdf import load_result
+    from pvfc.scenarios.load import ScenarioError, load_scenario
+
+    try:
+        base = load_result(source).scenario if str(source).endswith(".nc") else source
+        kw = {}
+        if duration is not None:
+            kw["duration"] = duration
+        if seed is not None:
+            kw["seed"] = seed
+        return load_scenario(base, *(sets or []), **kw)
+    except ScenarioError as e:
+        _fail(str(e))
+
+
+def _progress():
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    bar = Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+        console=err,
+        transient=False,
+    )
+    state = {}
+
+    def cb(stage, done, total):
+        if stage == "compile":
+            state["c"] = bar.add_task("compiling", total=None, info="")
+        else:
+            if "c" in state:
+                bar.update(state.pop("c"), total=1, completed=1, description="compiled")
+            if "r" not in state:
+                state["r"] = bar.add_task("simulating", total=total, info="")
+            bar.update(state["r"], completed=done, info=f"t = {done:7.2f} / {total:.2f} s")
+
+    return bar, cb
+
+
+Sets = Annotated[
+    list[str] | None,
+    typer.Option("--set", "-s", help="Override a key: key.path=value (repeatable)."),
+]
+
+
+@app.command()
+def run(
+    scenario: Annotated[
+        str, typer.Argument(help="Preset name, scenario file, or RESULT.nc to re-run.")
+    ],
+    out_dir: Annotated[Path | None, typer.Option("--out", "-o", help="Output folder.")] = None,
+    sets: Sets = None,
+    duration: Annotated[float | None, typer.Option(help="Simulated time (s).")] = None,
+    seed: Annotated[int | None, typer.Option(help="Random seed.")] = None,
+    figures: Annotated[bool, typer.Option(help="Write the figures.")] = True,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")] = False,
+):
+    """Run a scenario; write result.nc, summary.json and the figures."""
+    from pvfc.scenarios.load import ScenarioError
+    from pvfc.sim.run import simulate_scenario
+
+    s = _load(scenario, sets, duration, seed)
+    out_dir = out_dir or Path("runs") / s.name
+    bar, cb = _progress()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            if quiet:
+                res = simulate_scenario(s)
+            else:
+                with bar:
+                    res = simulate_scenario(s, progress=cb)
+        except ScenarioError as e:
+            _fail(str(e))
+    for w in caught:
+        err.print(f"[yellow]warning:[/] {w.message}", highlight=False)
+    res.save(out_dir / "result.nc")
+    res.write_summary(out_dir / "summary.json")
+    if figures and len(res.time) > 1:
+        res.plot(out_dir)
+    if str(scenario).endswith(".nc"):
+        from pvfc.io.netcdf import load_result
+
+        old = load_result(scenario)
+        same = all(
+            k in old.data
+            and old.data[k].shape == v.shape
+            and (old.data[k].tobytes() == v.tobytes())
+            for k, v in res.data.items()
+        )
+        out.print(f"re-run of {scenario}: arrays {'identical (bit for bit)' if same else 'DIFFER'}")
+    _print_summary(res, out_dir)
+    if res.status == "diverged":
+        err.print(
+            f"[bold red]diverged[/] at t = {res.diverged_at:.3f} s ({res.reason}); results kept in {out_dir}"
+        )
+        raise typer.Exit(1)
+
+
+def _print_summary(res, out_dir):
+    m = res.metrics
+    t = Table(title=f"{res.scenario.name}: {res.status}", show_header=True)
+    t.add_column("metric")
+    t.add_column("value", justify="right")
+    for k in (
+        "contour_error_rms",
+        "contour_error_max",
+        "orientation_error_rms",
+        "speed_ratio",
+        "internal_force_rms",
+        "max_torque",
+    ):
+        if k in m:
+            t.add_row(k, f"{m[k]:.4g}")
+    if "energy_drift" in m:
+        t.add_row("energy_drift", ", ".join(f"{v:+.3%}" for v in m["energy_drift"]))
+    t.add_row("wall_time_s", f"{res.wall_time_s:.3f} (+ compile {res.compile_time_s:.2f})")
+    t.add_row("realtime_factor", f"{res.realtime_factor:.0f}×")
+    out.print(t)
+    out.print(f"written: {out_dir}/result.nc, summary.json")
+
+
+@app.command("validate")
+def validate_cmd(
+    scenario: Annotated[str, typer.Argument(help="Scenario file or preset.")], sets: Sets = None
+):
+    """Validate a scenario file against the schema."""
+    s = _load(scenario, sets)
+    out.print(
+        f"[green]valid[/]: {s.name} ({s.payload.type}, {s.field.type} field, {s.controller.type})"
+    )
+
+
+@app.command()
+def check(
+    scenario: Annotated[str, typer.Argument(help="Scenario file or preset.")], sets: Sets = None
+):
+    """All pre-run checks and the stability margins (MODEL.md §7), without running."""
+    from pvfc.scenarios.build import build_setup
+    from pvfc.scenarios.checks import run_checks
+
+    s = _load(scenario, sets)
+    try:
+        findings, m = run_checks(build_setup(s))
+    except ValueError as e:
+        _fail(str(e))
+    t = Table(title=f"force-loop margins (μ = {m.mu:g}, {m.mode})")
+    for col in ("robot", "m_app fwd", "m_app side", "pole fwd", "pole side", "stable"):
+        t.add_column(col, justify="right")
+    for r in m.robots:
+        t.add_row(
+            str(r.robot), f"{r.apparent_mass_forward:.3g}", f"{r.apparent_mass_sideways:.3g}",
+            f"{r.pole_forward:+.3f}", f"{r.pole_sideways:+.3f}", "yes" if r.stable else "[red]NO[/]",
+        )  # fmt: skip
+    out.print(t)
+    out.print(f"φ̈ loop gain {m.phi_loop_gain:.3f} (< 1 is benign)")
+    errors = [f for f in findings if f.level == "error"]
+    for f in findings:
+        colour = "red" if f.level == "error" else "yellow"
+        err.print(f"[{colour}]{f.level}[/] {f.check}: {f.message}", highlight=False)
+    if errors:
+        raise typer.Exit(2)
+    out.print("[green]checks passed[/]" + (" with warnings" if findings else ""))
+
+
+@app.command()
+def presets():
+    """List the packaged presets."""
+    import yaml
+
+    from pvfc.scenarios.load import preset_names, preset_text
+
+    t = Table(title="presets")
+    t.add_column("name")
+    t.add_column("description")
+    for n in preset_names():
+        desc = (yaml.safe_load(preset_text(n)).get("description") or "").strip().split(". ")[0]
+        t.add_row(n, desc)
+    out.print(t)
+
+
+@app.command()
+def schema():
+    """Print the scenario JSON Schema."""
+    from pvfc.scenarios.schema import Scenario
+
+    typer.echo(json.dumps(Scenario.model_json_schema(), indent=2))
+
+
+def _load_result(path):
+    from pvfc.io.netcdf import load_result
+    from pvfc.scenarios.load import ScenarioError
+
+    try:
+        return load_result(path)
+    except ScenarioError as e:
+        _fail(str(e))
+
+
+@app.command()
+def plot(
+    result: Annotated[Path, typer.Argument(help="RESULT.nc")],
+    out_dir: Annotated[Path | None, typer.Option("--out", "-o")] = None,
+):
+    """Draw the figures of a result file."""
+    res = _load_result(result)
+    paths = res.plot(out_dir or result.parent)
+    for p in paths.values():
+        out.print(f"written: {p}")
+
+
+@app.command()
+def animate(
+    result: Annotated[Path, typer.Argument(help="RESULT.nc")],
+    out_file: Annotated[Path, typer.Option("--out", "-o", help="FILE.gif or FILE.mp4")],
+    fps: int = 20,
+    speedup: float = 4.0,
+    max_frames: Annotated[int | None, typer.Option(help="Cap the frame count.")] = None,
+):
+    """Animate a result (robots, castors, payload, joint forces, contour, clock)."""
+    res = _load_result(result)
+    if out_file.suffix.lower() not in (".gif", ".mp4"):
+        _fail(f"--out must end in .gif or .mp4, got {out_file.name!r}")
+    res.animate(out_file, fps=fps, speedup=speedup, max_frames=max_frames)
+    out.print(f"written: {out_file}")
+
+
+@app.command()
+def compare(
+    results: Annotated[list[Path], typer.Argument(help="RESULT.nc files")],
+    out_dir: Annotated[Path, typer.Option("--out", "-o")] = Path("compare"),
+):
+    """Metrics table and overlaid figures of several results."""
+    from pvfc.scenarios.build import build_setup
+    from pvfc.sim.metrics import compute_metrics
+    from pvfc.viz.figures import compare_figures
+
+    loaded = [_load_result(p) for p in results]
+    labels = []
+    t = Table(title="comparison")
+    cols = (
+        "contour_error_rms",
+        "orientation_error_rms",
+        "speed_ratio",
+        "internal_force_rms",
+        "max_torque",
+    )
+    t.add_column("result")
+    t.add_column("status")
+    for c in cols:
+        t.add_column(c, justify="right")
+    t.add_column("energy_drift", justify="right")
+    rows = []
+    for p, r in zip(results, loaded, strict=True):
+        setup = build_setup(r.scenario)
+        r.metrics = compute_metrics(
+            r,
+            setup.field,
+            setup.plant.payload.attachments,
+            r.scenario.metrics.window,
+            r.scenario.metrics.last,
+        )
+        label = f"{r.scenario.name} ({r.scenario.controller.type})"
+        if label in labels:
+            label = f"{label} [{p.parent.name or p.stem}]"
+        labels.append(label)
+        row = [label, r.status, *(f"{r.metrics.get(c, float('nan')):.4g}" for c in cols)]
+        row.append(", ".join(f"{v:+.2%}" for v in r.metrics.get("energy_drift", [])))
+        t.add_row(*row)
+        rows.append({"label": label, "status": r.status, **r.metrics})
+    out.print(t)
+    from pvfc.io.atomic import write_text
+
+    write_text(out_dir / "compare.json", json.dumps(rows, indent=2) + "\n")
+    for p in compare_figures(loaded, labels, out_dir).values():
+        out.print(f"written: {p}")
+
+
+def main():  # pragma: no cover
+    app()

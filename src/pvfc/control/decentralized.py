@@ -1,0 +1,239 @@
+"""The decentralized PVFC of robot i (paper §4, eqs. 39–80; MODEL.md §5 steps 1–6).
+
+Each robot runs :func:`robot_control` on its own parameters, its own measurement and
+its own state. Nothing else is an argument, so robot ``i`` cannot read robot ``j``'s
+data; the engine applies it to all robots with ``jax.vmap``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pvfc.control.objectlevel import (
+    desired_orientation,
+    grasp_pinv_and_squeeze,
+    point_mass_pvfc,
+)
+from pvfc.fields.base import VelocityField
+from pvfc.linalg import E2, rot, wrap
+from pvfc.models import robot as rb
+from pvfc.models.payload import Payload
+from pvfc.models.robot import RobotParams
+from pvfc.params import pytree_dataclass, require
+
+Array = jax.Array
+
+
+@pytree_dataclass
+class DecentralizedGains:
+    """Design parameters shared by all robots (MODEL.md §5).
+
+    Attributes
+    ----------
+    mu : virtual joint mass ``μ`` (kg), > 0 (the paper: 1; see §7 for its limit)
+    energy_ref : ``Ē_ref`` (J/kg); robot i uses ``Ē_i = c_i Ē_ref``, ``c_i = μ + ρ_i m``
+    flywheel_ref : ``M_F,ref``; ``M_F,i = c_i M_F,ref``
+    gamma_ref : ``γ_ref``; ``γ_i = γ_ref / c_i``
+    Kp, Kd : orientation PD gains (N m/rad, N m s/rad)
+    phi_off : ``φ_off`` (rad), the object's angle relative to the radial direction
+    feedforward : scale of the ``I_o φ̈_d`` feed-forward (0 = off, 1 = on)
+    """
+
+    mu: float = 1.0
+    energy_ref: float = 0.5
+    flywheel_ref: float = 1.0
+    gamma_ref: float = 10.0
+    Kp: float = 2.0
+    Kd: float = 1.0
+    phi_off: float = 0.0
+    feedforward: float = 0.0
+
+    def __post_init__(self):
+        for name in ("mu", "energy_ref", "flywheel_ref", "gamma_ref"):
+            require(self, name, 0.0, owner="controller")
+        for name in ("Kp", "Kd", "feedforward"):
+            require(self, name, 0.0, strict=False, owner="controller")
+
+
+@pytree_dataclass
+class RobotController:
+    """Everything robot ``i`` knows statically: its own parameters, its share and gains,
+    and the object's geometry and inertia (MODEL.md §5).
+
+    Build with :func:`build_controllers`; the leaves are stacked over robots.
+    """
+
+    robot: RobotParams
+    attachment: Array  # a_i, object frame
+    torque_row: Array  # robot i's rows of W_b⁺ [0, 0, 1]
+    squeeze: Array  # n_i, object frame
+    c: Array  # μ + ρ_i m
+    energy: Array  # Ē_i
+    flywheel: Array  # M_F,i
+    gamma: Array  # γ_i
+    mu: Array
+    Kp: Array
+    Kd: Array
+    phi_off: Array
+    feedforward: Array
+    inertia: Array  # I_o
+
+
+class Measurement(NamedTuple):
+    """What robot ``i``'s own sensors report (world frame).
+
+    ``pose`` (3,) axle ``(x, y, θ)`` estimate; ``eta`` (2,) from its wheel encoders;
+    ``force`` (2,) its joint force ``λ_i``; ``phi``, ``phi_dot``, ``phi_ddot`` from its
+    joint encoder and observer; ``v_I`` the internal-force command at this instant.
+    """
+
+    pose: Array
+    eta: Array
+    force: Array
+    phi: Array
+    phi_dot: Array
+    phi_ddot: Array
+    v_I: Array
+
+
+class ControlOutput(NamedTuple):
+    u: Array  # (2,) wheel torques (τ_R, τ_L)
+    tau_flywheel: Array  # τ_F of the virtual flywheel
+    energy: Array  # E_i = ½ c_i |ẋ_o|² + ½ M_F,i q̇_F²
+    phi_desired: Array
+    nu_prime: Array  # ν'_i (2,)
+    xo: Array  # robot i's estimate of x_o
+    xo_dot: Array
+
+
+def build_controllers(robots, payload: Payload, rho, gains: DecentralizedGains) -> RobotController:
+    """Per-robot static knowledge, stacked over robots (leaves of shape ``(N, …)``).
+
+    Raises
+    ------
+    ValueError
+        If ``ρ`` has the wrong length or does not sum to 1.
+    """
+    a = np.asarray(payload.attachments, dtype=float)
+    N = a.shape[0]
+    if isinstance(robots, RobotParams):
+        robots = [robots] * N
+    rho = np.asarray(rho, dtype=float)
+    if rho.shape != (N,):
+        raise ValueError(
+            f"controller.rho must have {N} entries (one per robot), got {rho.tolist()}"
+        )
+    if abs(rho.sum() - 1.0) > 1e-9:
+        raise ValueError(f"controller.rho must sum to 1, got sum {rho.sum():.12g} ({rho.tolist()})")
+    if np.any(rho < 0):
+        raise ValueError(f"controller.rho must be >= 0, got {rho.tolist()}")
+    torque_rows, squeeze = grasp_pinv_and_squeeze(a)
+    c = gains.mu + rho * payload.mass
+    from pvfc.models.plant import stack_robots
+
+    def full(v):
+        return jnp.full(N, float(v))
+
+    return RobotController(
+        robot=stack_robots(robots),
+        attachment=jnp.asarray(a),
+        torque_row=jnp.asarray(torque_rows),
+        squeeze=jnp.asarray(squeeze),
+        c=jnp.asarray(c),
+        energy=jnp.asarray(c * gains.energy_ref),
+        flywheel=jnp.asarray(c * gains.flywheel_ref),
+        gamma=jnp.asarray(gains.gamma_ref / c),
+        mu=full(gains.mu),
+        Kp=full(gains.Kp),
+        Kd=full(gains.Kd),
+        phi_off=full(gains.phi_off),
+        feedforward=full(gains.feedforward),
+        inertia=full(payload.inertia),
+    )
+
+
+def robot_control(
+    field: VelocityField,
+    center: Array,
+    k: RobotController,
+    meas: Measurement,
+    qF: Array,
+) -> ControlOutput:
+    """Robot ``i``'s wheel torques from its own signals (MODEL.md §5 steps 1–6).
+
+    Parameters
+    ----------
+    field
+        The velocity field ``V(x_o)`` (static knowledge shared by design).
+    center
+        Centre for ``φ_d = atan2(·) + φ_off`` (the field's centre).
+    k
+        Robot ``i``'s :class:`RobotController` (one row of the stacked pytree).
+    meas
+        Robot ``i``'s :class:`Measurement`.
+    qF
+        Its flywheel velocity ``q̇_F,i``.
+    """
+    p = k.robot
+    th = meas.pose[2]
+    phi, dphi, ddphi = meas.phi, meas.phi_dot, meas.phi_ddot
+    Rphi = rot(phi)
+    Ra = Rphi @ k.attachment
+    ERa = E2 @ Ra
+    # 1. the object's position and velocity from robot i's own pose and joint
+    Jx = rb.joint_jacobian(p, th)
+    p_i = meas.pose[:2] - p.h * rb.forward(th)
+    xo = p_i - Ra
+    pdot = Jx @ meas.eta
+    xo_dot = pdot - dphi * ERa
+    # 2. PVFC on the virtual system (μ + ρ_i m) I₂ (eqs. 69–71), field evaluated once
+    V, dV = field.value_and_jacobian(xo)
+    tau, tauF, _ = point_mass_pvfc(k.c, xo_dot, qF, V, dV, k.energy, k.flywheel, k.gamma)
+    # 3. orientation (eqs. 78–80 corrected)
+    phi_d, phi_d_dot = desired_orientation(xo, xo_dot, phi, center, k.phi_off)
+    # feed-forward φ̈_d along the converged motion ẍ ≈ β (∂V/∂x) ẋ, β = |ẋ|/|V|
+    beta = jnp.sqrt((xo_dot @ xo_dot) / jnp.maximum(V @ V, 1e-12))
+    xo_ddot = beta * (dV @ xo_dot)
+    r = xo - center
+    s = r @ r
+    cross = r[0] * xo_dot[1] - r[1] * xo_dot[0]
+    phi_d_ddot = (r[0] * xo_ddot[1] - r[1] * xo_ddot[0]) / s - 2.0 * cross * (r @ xo_dot) / s**2
+    T_phi = (
+        k.feedforward * k.inertia * phi_d_ddot
+        + k.Kp * wrap(phi_d - phi)
+        + k.Kd * (phi_d_dot - dphi)
+    )
+    # 4. object torque by W⁺ and internal force in ker W (eq. 74)
+    nu_I = Rphi @ (k.torque_row * T_phi + k.squeeze * meas.v_I)
+    nu_prime = tau + nu_I
+    # 5. eqs. 65–66
+    nu = nu_prime + k.mu * (ddphi * ERa - dphi**2 * Ra)
+    # 6. the joint behaves as the point mass μ: p̈_i = (ν_i − λ_i)/μ (eqs. 39, 56)
+    lam = meas.force
+    eta_dot_des = rb.joint_jacobian_inv(p, th) @ (
+        (nu - lam) / k.mu - rb.joint_jacobian_dot_eta(p, th, meas.eta)
+    )
+    Mr = rb.base_mass_matrix(p)
+    gen = Mr @ eta_dot_des + rb.base_bias(p, meas.eta) + Jx.T @ lam
+    u = rb.input_matrix_inv(p) @ gen
+    energy = 0.5 * k.c * (xo_dot @ xo_dot) + 0.5 * k.flywheel * qF**2
+    return ControlOutput(u, tauF, energy, phi_d, nu_prime, xo, xo_dot)
+
+
+def control_all(field: VelocityField, center, ks: RobotController, meas: Measurement, qF):
+    """All robots' controllers side by side (``vmap``: no robot sees another's row)."""
+    return jax.vmap(robot_control, in_axes=(None, None, 0, 0, 0))(field, center, ks, meas, qF)
+
+
+def initial_flywheel(ks: RobotController, xo_dot0) -> Array:
+    """``q̇_F,i(0) = sqrt(2(Ē_i − ½ c_i |ẋ_o|²)/M_F,i)``: each flywheel holds the rest."""
+    xo_dot0 = jnp.asarray(xo_dot0)
+    return jnp.sqrt(2.0 * (ks.energy - 0.5 * ks.c * (xo_dot0 @ xo_dot0)) / ks.flywheel)
+
+
+InternalForce = float | Callable[[Array], Array]

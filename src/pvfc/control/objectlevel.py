@@ -1,0 +1,79 @@
+"""Object-level quantities shared by the cooperative controllers (MODEL.md §5)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pvfc.core.pvfc import pvfc_law
+from pvfc.linalg import wrap
+
+Array = jax.Array
+
+
+def grasp_pinv_and_squeeze(attachments) -> tuple[np.ndarray, np.ndarray]:
+    """Object-frame ``W_b⁺ [0, 0, 1]`` rows and the squeeze basis of ``ker W_b``.
+
+    Parameters
+    ----------
+    attachments : (N, 2) ``a_i`` in the object frame.
+
+    Returns
+    -------
+    torque_rows : (N, 2)
+        Robot ``i``'s rows of ``W_b⁺ [0, 0, 1]ᵀ``: a unit object torque distributed by
+        the pseudo-inverse (for the rod: ``E a_i / Σ|a_j|²``, eq. 74).
+    squeeze : (N, 2)
+        ``n_i``: the projection onto ``ker W_b`` of ``ā − a_i`` (pointing inward),
+        divided by the rms of ``|a_i − ā|``; for the rod ``n_1 = e_φ``, ``n_2 = −e_φ``
+        (eq. 75), and ``v_I > 0`` compresses.
+
+    Notes
+    -----
+    In the world frame at angle ``φ`` both are rotated by ``R(φ)``, since
+    ``W(φ) = diag(R(φ), 1) W_b diag(R(φ)ᵀ, …)``.
+    """
+    a = np.asarray(attachments, dtype=float)
+    N = a.shape[0]
+    Ea = np.stack([-a[:, 1], a[:, 0]], axis=1)
+    W = np.concatenate([np.tile(np.eye(2), (1, N)), Ea.reshape(1, 2 * N)], axis=0)
+    Wp = np.linalg.pinv(W)
+    torque_rows = Wp[:, 2].reshape(N, 2)
+    center = a.mean(axis=0)
+    v = (center - a).reshape(-1)
+    v = v - Wp @ (W @ v)
+    scale = np.sqrt(np.mean(np.sum((a - center) ** 2, axis=1)))
+    squeeze = (v / scale).reshape(N, 2)
+    return torque_rows, squeeze
+
+
+def point_mass_pvfc(c, xdot, qF, V, dV, energy, MF, gamma):
+    """PVFC on the virtual point mass ``c I₂`` with its flywheel (MODEL.md §1, §5 step 2).
+
+    ``C = 0`` for a constant mass matrix, so ``w = (c V̇, M_F V̇_F)`` with
+    ``V̇ = (∂V/∂x) ẋ`` and ``∂V_F/∂x = −c (∂V/∂x)ᵀV / (M_F V_F)``.
+
+    Returns ``(τ (2,), τ_F, V_F)``.
+    """
+    VF = jnp.sqrt((2.0 / MF) * (energy - 0.5 * c * (V @ V)))
+    dVF = -c * (dV.T @ V) / (MF * VF)
+    qbar = jnp.concatenate([xdot, qF[None]])
+    w = jnp.concatenate([c * (dV @ xdot), (MF * (dVF @ xdot))[None]])
+    P = jnp.concatenate([c * V, (MF * VF)[None]])
+    p = jnp.concatenate([c * xdot, (MF * qF)[None]])
+    tau = pvfc_law(w, P, p, qbar, energy, gamma)
+    return tau[:2], tau[2], VF
+
+
+def desired_orientation(xo, xo_dot, phi, center, phi_off):
+    """``φ_d`` and ``φ̇_d`` (eqs. 78–79 as corrected in MODEL.md §8).
+
+    ``φ_d = atan2(y_c, x_c) + φ_off`` about the field's centre, made continuous by
+    taking it within π of the measured ``φ``; ``φ̇_d`` along the actual velocity.
+    """
+    r = xo - center
+    raw = jnp.arctan2(r[1], r[0]) + phi_off
+    phi_d = phi + wrap(raw - phi)
+    phi_d_dot = (r[0] * xo_dot[1] - r[1] * xo_dot[0]) / (r @ r)
+    return phi_d, phi_d_dot

@@ -1,0 +1,112 @@
+"""Pre-run checks of a scenario (issue: `pvfc check`), with precise messages."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pvfc.control.margins import Margins, compute_margins
+from pvfc.fields.check import check_field
+from pvfc.models import robot as rb
+from pvfc.sim.setup import Setup
+
+
+@dataclass(frozen=True)
+class Finding:
+    level: str  # "error" or "warning"
+    check: str
+    message: str
+
+
+def field_region(setup: Setup, pad: float = 0.5) -> list[tuple[float, float]]:
+    """A box holding the target contour and the start, padded: where the payload goes."""
+    f = setup.field
+    c = np.asarray(setup.center)
+    if hasattr(f, "radius"):
+        ext = np.array([f.radius, f.radius])
+    else:
+        ext = np.array([max(f.semi_axes)] * 2)
+    x0 = np.asarray(setup.initial.xo)
+    lo = np.minimum(c - ext, x0) - pad
+    hi = np.maximum(c + ext, x0) + pad
+    return [(float(lo[0]), float(hi[0])), (float(lo[1]), float(hi[1]))]
+
+
+def margins_of(setup: Setup) -> Margins:
+    return compute_margins(
+        setup.plant.robot_list,
+        setup.plant.payload,
+        float(setup.controller.mu[0]),
+        setup.sensors.force_bandwidth,
+        setup.timing.period,
+        setup.timing.mode,
+    )
+
+
+def run_checks(setup: Setup) -> tuple[list[Finding], Margins]:
+    """All pre-run checks; errors mean the run must not start."""
+    out: list[Finding] = []
+    region = field_region(setup)
+    try:
+        rep = check_field(setup.field, region, n=25)
+        vmax = rep.max_speed
+    except ValueError as e:
+        out.append(Finding("error", "field", str(e)))
+        vmax = None
+    k = setup.controller
+    if vmax is not None and hasattr(k, "energy"):
+        need = 0.5 * np.asarray(k.c) * vmax**2
+        have = np.asarray(k.energy)
+        for i, (h_, n_) in enumerate(zip(have, need, strict=True)):
+            if not h_ > n_:
+                out.append(
+                    Finding(
+                        "error",
+                        "energy",
+                        f"controller.energy_ref: robot {i} has Ē_i = {h_:.4g} J but the field needs "
+                        f"½ c_i sup|V|² = {n_:.4g} J over x ∈ {region[0]}, y ∈ {region[1]}; "
+                        f"raise energy_ref above {n_ / np.asarray(k.c)[i]:.4g} J/kg (with a margin)",
+                    )
+                )
+            elif h_ < 1.5 * n_:
+                out.append(
+                    Finding(
+                        "warning",
+                        "energy",
+                        f"controller.energy_ref: robot {i}'s Ē_i = {h_:.4g} J is within 50 % of "
+                        f"½ c_i sup|V|² = {n_:.4g} J: V_F → 0 makes ∂V_F/∂x large",
+                    )
+                )
+        v0 = np.asarray(setup.initial.nu[:2])
+        ke0 = 0.5 * np.asarray(k.c) * float(v0 @ v0)
+        if np.any(ke0 >= have):
+            out.append(
+                Finding(
+                    "error",
+                    "energy",
+                    "initial.velocity: the object's initial kinetic energy exceeds Ē_i",
+                )
+            )
+    m = margins_of(setup)
+    if not m.stable:
+        out.append(Finding("warning", "margins", m.message()))
+    # heading zero dynamics: stable only when the joint leads the axle (h ζ1 < 0)
+    s0 = setup.initial
+    v = np.asarray(setup.field(s0.xo))
+    if np.linalg.norm(np.asarray(s0.nu[:2])) > 1e-9:
+        v = np.asarray(s0.nu[:2])
+    vhat = v / max(np.linalg.norm(v), 1e-12)
+    for i, p in enumerate(setup.plant.robot_list):
+        fwd = float(np.asarray(rb.forward(s0.theta[i])) @ vhat)
+        if p.h * fwd > 0.1:
+            out.append(
+                Finding(
+                    "warning",
+                    "heading",
+                    f"initial.heading: robot {i} starts on the unstable heading branch "
+                    f"(h ζ1 > 0: its joint trails the axle, MODEL.md §3); it will turn around. "
+                    "Use heading: against_travel for h > 0",
+                )
+            )
+    return out, m

@@ -1,0 +1,306 @@
+"""The scenario schema: pydantic v2 models, SI units and radians (ARCHITECTURE.md)."""
+
+from __future__ import annotations
+
+from typing import Annotated, ClassVar, Literal
+
+from pydantic import Field, field_validator, model_validator
+
+from pvfc.scenarios.base import Model
+
+PositiveFloat = Annotated[float, Field(gt=0)]
+NonNegFloat = Annotated[float, Field(ge=0)]
+Vec2 = tuple[float, float]
+
+
+# -- robots ---------------------------------------------------------------------------
+class RobotOverrides(Model):
+    """Any subset of :class:`pvfc.models.RobotParams` fields (SI units)."""
+
+    m_b: PositiveFloat | None = None
+    I_b: PositiveFloat | None = None
+    a: float | None = None
+    r_w: PositiveFloat | None = None
+    b: PositiveFloat | None = None
+    I_w: NonNegFloat | None = None
+    d: PositiveFloat | None = None
+    L: PositiveFloat | None = None
+    h: float | None = None
+    castor_mass: NonNegFloat | None = None
+    castor_inertia: NonNegFloat | None = None
+
+    @field_validator("h")
+    @classmethod
+    def _h(cls, v):
+        if v is not None and v == 0:
+            raise ValueError("h must be ≠ 0 m (det J_x = −h); e.g. 0.1")
+        return v
+
+
+class RobotsSpec(Model):
+    """A preset plus overrides for all robots and, optionally, per robot."""
+
+    preset: Literal["nomad_scout"] = "nomad_scout"
+    overrides: RobotOverrides = RobotOverrides()
+    each: list[RobotOverrides] | None = None
+
+
+# -- payloads -------------------------------------------------------------------------
+class RodSpec(Model):
+    type: Literal["rod"] = "rod"
+    half_length: PositiveFloat = 0.4
+    mass: PositiveFloat = 2.0
+    inertia: PositiveFloat | None = None
+
+
+class RigidBodySpec(Model):
+    type: Literal["rigid_body"] = "rigid_body"
+    mass: PositiveFloat
+    inertia: PositiveFloat
+    attachments: list[Vec2] = Field(min_length=2)
+
+
+class PolygonSpec(Model):
+    type: Literal["polygon"] = "polygon"
+    n: int = Field(3, ge=2)
+    radius: PositiveFloat = 0.5
+    mass: PositiveFloat = 3.0
+    inertia: PositiveFloat | None = None
+
+
+PayloadSpec = Annotated[RodSpec | RigidBodySpec | PolygonSpec, Field(discriminator="type")]
+
+
+# -- fields ---------------------------------------------------------------------------
+class CircleSpec(Model):
+    type: Literal["circle"] = "circle"
+    center: Vec2 = (0.0, 0.0)
+    radius: PositiveFloat = 1.0
+    speed: PositiveFloat = 0.2
+    epsilon: NonNegFloat = 0.05
+    clockwise: bool = False
+
+
+class EllipseSpec(Model):
+    ANGLES: ClassVar[tuple[str, ...]] = ("angle",)
+    type: Literal["ellipse"] = "ellipse"
+    center: Vec2 = (0.0, 0.0)
+    semi_axes: tuple[PositiveFloat, PositiveFloat] = (1.5, 1.0)
+    angle: float = 0.0
+    speed: PositiveFloat = 0.2
+    gain: PositiveFloat = 2.0
+    clockwise: bool = False
+
+
+FieldSpec = Annotated[CircleSpec | EllipseSpec, Field(discriminator="type")]
+
+
+# -- controllers ----------------------------------------------------------------------
+class ConstantSignal(Model):
+    type: Literal["constant"] = "constant"
+    value: float = 0.0
+
+
+class StepSignal(Model):
+    type: Literal["step"] = "step"
+    before: float = 0.0
+    after: float = 1.0
+    time: NonNegFloat = 1.0
+
+
+class SineSignal(Model):
+    type: Literal["sine"] = "sine"
+    offset: float = 0.0
+    amplitude: float = 1.0
+    frequency: PositiveFloat = 0.5
+
+
+Signal = Annotated[ConstantSignal | StepSignal | SineSignal, Field(discriminator="type")]
+
+
+class DecentralizedSpec(Model):
+    """MODEL.md §5: each robot's own PVFC with consistent scaling ``c_i = μ + ρ_i m``."""
+
+    ANGLES: ClassVar[tuple[str, ...]] = ("phi_off",)
+    type: Literal["decentralized"] = "decentralized"
+    mu: PositiveFloat = 1.0
+    rho: list[NonNegFloat] | None = None
+    energy_ref: PositiveFloat = 0.5
+    flywheel_ref: PositiveFloat = 1.0
+    gamma_ref: PositiveFloat = 10.0
+    Kp: NonNegFloat = 2.0
+    Kd: NonNegFloat = 1.0
+    phi_off: float = 0.0
+    feedforward: bool = False
+    v_I: float | Signal = 0.0
+
+
+ControllerSpec = Annotated[DecentralizedSpec, Field(discriminator="type")]
+
+
+# -- sensors --------------------------------------------------------------------------
+class ForceSensorSpec(Model):
+    filter: Literal["first_order", "ideal"] = "first_order"
+    bandwidth: PositiveFloat = 10.0
+    noise_std: NonNegFloat = 0.0
+    bias: Vec2 = (0.0, 0.0)
+
+
+class ObserverSpec(Model):
+    type: Literal["minimal_order", "exact"] = "minimal_order"
+    poles: tuple[float, float] = (-50.0, -50.0)
+
+    @field_validator("poles")
+    @classmethod
+    def _poles(cls, v):
+        if not all(p < 0 for p in v):
+            raise ValueError(f"observer poles must be < 0 (1/s), got {list(v)}")
+        return v
+
+
+class EncoderSpec(Model):
+    counts_per_rev: NonNegFloat = 0.0
+    velocity: Literal["rate", "difference"] = "rate"
+    noise_std: NonNegFloat = 0.0
+
+
+class JointEncoderSpec(Model):
+    noise_std: NonNegFloat = 0.0
+
+
+class SensorsSpec(Model):
+    force: ForceSensorSpec = ForceSensorSpec()
+    observer: ObserverSpec = ObserverSpec()
+    encoders: EncoderSpec = EncoderSpec()
+    joint_encoder: JointEncoderSpec = JointEncoderSpec()
+    dead_reckoning: bool = True
+
+
+# -- timing, plant, initial state -------------------------------------------------------
+class TimingSpec(Model):
+    mode: Literal["sampled", "continuous"] = "sampled"
+    period: PositiveFloat = 0.002
+    physics_step: PositiveFloat | None = None
+    substeps: int | None = Field(None, ge=1)
+    log_every: int = Field(1, ge=1)
+
+    @model_validator(mode="after")
+    def _steps(self):
+        if self.physics_step is not None:
+            ratio = self.period / self.physics_step
+            if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+                raise ValueError(
+                    f"period = {self.period:g} s must be an integer multiple of "
+                    f"physics_step = {self.physics_step:g} s (ratio {ratio:.6g})"
+                )
+            if self.substeps is not None and self.substeps != round(ratio):
+                raise ValueError(
+                    f"substeps = {self.substeps} disagrees with period/physics_step = {round(ratio)}"
+                )
+        return self
+
+    @property
+    def n_substeps(self) -> int:
+        if self.substeps is not None:
+            return self.substeps
+        if self.physics_step is not None:
+            return round(self.period / self.physics_step)
+        return 2
+
+
+class PlantSpec(Model):
+    viscous: NonNegFloat = 0.0
+    coulomb: NonNegFloat = 0.0
+    coulomb_smoothing: PositiveFloat = 0.05
+    torque_limit: PositiveFloat | None = None
+
+
+class ObjectPose(Model):
+    ANGLES: ClassVar[tuple[str, ...]] = ("phi",)
+    x: float = 1.3
+    y: float = 0.0
+    phi: float | Literal["desired"] = "desired"
+
+
+class InitialSpec(Model):
+    """Initial state. ``heading``: ``against_travel`` (the stable, towed heading for
+    ``h > 0``, MODEL.md §3), ``along_travel``, or one angle ``θ_i`` (rad) per robot.
+    ``castor``: ``trailing`` (behind the steering axis for the initial direction of
+    travel) or one angle per robot. ``velocity``: ``(ẋ_o, ẏ_o, φ̇)``."""
+
+    ANGLES: ClassVar[tuple[str, ...]] = ("heading", "castor")
+    object: ObjectPose = ObjectPose()
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    heading: Literal["against_travel", "along_travel"] | list[float] = "against_travel"
+    castor: Literal["trailing"] | list[float] = "trailing"
+
+
+class MetricsSpec(Model):
+    window: tuple[NonNegFloat, NonNegFloat] | None = None
+    last: PositiveFloat | None = None
+
+    @model_validator(mode="after")
+    def _one(self):
+        if self.window is not None and self.last is not None:
+            raise ValueError("give metrics.window or metrics.last, not both")
+        if self.window is not None and not self.window[1] > self.window[0]:
+            raise ValueError(
+                f"metrics.window must be (start, end) with end > start, got {self.window}"
+            )
+        return self
+
+
+class Scenario(Model):
+    """A complete, validated scenario (every run's input, stored in its result)."""
+
+    name: str = "scenario"
+    description: str = ""
+    robots: RobotsSpec = RobotsSpec()
+    payload: PayloadSpec = RodSpec()
+    field: FieldSpec = CircleSpec()
+    controller: ControllerSpec = DecentralizedSpec()
+    sensors: SensorsSpec = SensorsSpec()
+    timing: TimingSpec = TimingSpec()
+    plant: PlantSpec = PlantSpec()
+    initial: InitialSpec = InitialSpec()
+    metrics: MetricsSpec = MetricsSpec()
+    duration: PositiveFloat = 60.0
+    seed: int = Field(0, ge=0)
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        n = n_robots(self)
+        c = self.controller
+        if getattr(c, "rho", None) is not None:
+            if len(c.rho) != n:
+                raise ValueError(f"controller.rho has {len(c.rho)} entries for {n} robots")
+            if abs(sum(c.rho) - 1.0) > 1e-9:
+                raise ValueError(f"controller.rho must sum to 1, got {sum(c.rho):.12g} ({c.rho})")
+        if self.robots.each is not None and len(self.robots.each) != n:
+            raise ValueError(f"robots.each has {len(self.robots.each)} entries for {n} robots")
+        for key in ("heading", "castor"):
+            v = getattr(self.initial, key)
+            if isinstance(v, list) and len(v) != n:
+                raise ValueError(f"initial.{key} has {len(v)} entries for {n} robots")
+        if self.timing.mode == "continuous":
+            s = self.sensors
+            if s.force.filter != "ideal" or s.observer.type != "exact" or s.dead_reckoning:
+                raise ValueError(
+                    "timing.mode = continuous needs ideal sensing: sensors.force.filter = ideal, "
+                    "sensors.observer.type = exact, sensors.dead_reckoning = false"
+                )
+        if self.duration < self.timing.period * self.timing.log_every:
+            raise ValueError(
+                f"duration = {self.duration:g} s is shorter than one logged period "
+                f"({self.timing.period * self.timing.log_every:g} s)"
+            )
+        return self
+
+
+def n_robots(s: Scenario) -> int:
+    p = s.payload
+    if isinstance(p, RodSpec):
+        return 2
+    if isinstance(p, PolygonSpec):
+        return p.n
+    return len(p.attachments)

@@ -1,0 +1,82 @@
+"""Minimal-order observer of ``φ̇`` and ``φ̈`` (paper §5.1; MODEL.md §6).
+
+Triple-integrator model ``φ⃛ = 0`` with ``φ`` measured. With ``w = (φ̇, φ̈)``::
+
+    ŵ = z + L φ,   ż = (A22 − L A12) ŵ,   A22 = [[0, 1], [0, 0]],  A12 = [1, 0]
+
+The error obeys ``ė = (A22 − L A12) e``, characteristic polynomial ``s² + l1 s + l2``;
+both poles at ``−50`` give ``L = (100, 2500)``.
+
+The digital controller runs it at the control period. Holding the sampled ``φ``
+(zero-order hold) would bias the estimate: ``ŵ = z + Lφ`` adds the newest sample to a
+``z`` driven by older ones, an error ``≈ L φ̇ T_c/2`` (for the default gains
+``2.5 φ̇`` in ``φ̈``). Instead ``z`` is propagated exactly for a measurement that is
+linear between samples (first-order hold), ``z_k = Φ z_{k−1} + Γ0 φ_{k−1} +
+Γ1 (φ_k − φ_{k−1})`` with ``ż = F z + F L φ``, ``F = A22 − L A12``, so the estimate is
+exact for ramps and the loop sees the continuous observer's ``l2/(s + 50)²``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+
+@dataclass(frozen=True)
+class PhiObserver:
+    """Gains and discretisation of the minimal-order observer.
+
+    Parameters
+    ----------
+    poles
+        Two real observer poles, both < 0 (1/s); default ``(−50, −50)``.
+    period
+        Control period ``T_c`` (s).
+    """
+
+    poles: Sequence[float] = (-50.0, -50.0)
+    period: float = 0.002
+
+    def __post_init__(self):
+        poles = tuple(float(p) for p in self.poles)
+        if len(poles) != 2 or not all(p < 0 for p in poles):
+            raise ValueError(f"sensors.observer.poles must be two negative numbers, got {poles}")
+        if not self.period > 0:
+            raise ValueError(f"observer period must be > 0 s, got {self.period!r}")
+        object.__setattr__(self, "poles", poles)
+
+    @property
+    def gains(self) -> np.ndarray:
+        """``L = (l1, l2)`` with ``s² + l1 s + l2 = (s − p1)(s − p2)``."""
+        p1, p2 = self.poles
+        return np.array([-(p1 + p2), p1 * p2])
+
+    @property
+    def F(self) -> np.ndarray:
+        l1, l2 = self.gains
+        return np.array([[-l1, 1.0], [-l2, 0.0]])
+
+    @property
+    def Phi(self) -> np.ndarray:
+        return scipy.linalg.expm(self.F * self.period)
+
+    @property
+    def discretisation(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(Φ, Γ0, Γ1)`` of the first-order-hold discretisation, by one matrix
+        exponential of the system augmented with the input and its slope."""
+        T = self.period
+        M = np.zeros((4, 4))
+        M[:2, :2] = self.F
+        M[:2, 2] = self.F @ self.gains
+        M[2, 3] = 1.0 / T
+        X = scipy.linalg.expm(M * T)
+        return X[:2, :2], X[:2, 2], X[:2, 3]
+
+    def initial_state(
+        self, phi0: float, phi_dot0: float = 0.0, phi_ddot0: float = 0.0
+    ) -> np.ndarray:
+        """``z(0) = w(0) − L φ(0)`` so that the estimate starts exact."""
+        return np.array([phi_dot0, phi_ddot0]) - self.gains * phi0

@@ -1,0 +1,58 @@
+"""Metrics of a run (ARCHITECTURE.md: summary.json)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pvfc.control.objectlevel import grasp_pinv_and_squeeze
+
+
+def window_mask(time: np.ndarray, duration: float, window=None, last=None) -> np.ndarray:
+    """Samples of the metrics window: ``window = (t0, t1)``, the ``last`` seconds, or
+    by default the last third of the run."""
+    if window is not None:
+        return (time >= window[0]) & (time <= window[1])
+    if last is None:
+        last = duration / 3.0
+    return time >= time[-1] - last + 1e-12 if len(time) else np.zeros(0, bool)
+
+
+def compute_metrics(result, field, attachments, window=None, last=None) -> dict:
+    """Contour, orientation, speed, energy, internal-force and torque metrics."""
+    d = result.data
+    t = result.time
+    if len(t) == 0:
+        return {}
+    m = window_mask(t, float(t[-1] + (t[1] - t[0] if len(t) > 1 else 0)), window, last)
+    xo = np.stack([d["object_x"], d["object_y"]], axis=1)
+    dist = np.asarray(jax.vmap(field.contour_distance)(jnp.asarray(xo)))
+    e_phi = np.angle(np.exp(1j * (d["phi_desired"] - d["object_phi"])))
+    speed = np.hypot(d["object_vx"], d["object_vy"])
+    vfield = np.hypot(d["field_vx"], d["field_vy"])
+    E = d["energy"]
+    # internal force: projection of the object-frame joint forces on the squeeze basis
+    _, squeeze = grasp_pinv_and_squeeze(attachments)
+    c, s = np.cos(d["object_phi"]), np.sin(d["object_phi"])
+    fx, fy = d["force_x"], d["force_y"]
+    fbx = c[:, None] * fx + s[:, None] * fy
+    fby = -s[:, None] * fx + c[:, None] * fy
+    lam_I = (fbx * squeeze[:, 0] + fby * squeeze[:, 1]).sum(1) / np.sum(squeeze**2)
+    torque = np.maximum(np.abs(d["torque_right"]), np.abs(d["torque_left"]))
+
+    def rms(x):
+        return float(np.sqrt(np.mean(x[m] ** 2))) if m.any() else float("nan")
+
+    return {
+        "contour_error_rms": rms(dist),
+        "contour_error_max": float(np.max(np.abs(dist[m]))) if m.any() else float("nan"),
+        "orientation_error_rms": rms(e_phi),
+        "speed_ratio": float(np.mean(speed[m] / np.maximum(vfield[m], 1e-12)))
+        if m.any()
+        else float("nan"),
+        "energy_drift": [float(v) for v in (E[-1] - E[0]) / E[0]],
+        "internal_force_rms": rms(lam_I),
+        "max_torque": float(np.max(torque)),
+        "window": [float(t[m][0]), float(t[m][-1])] if m.any() else None,
+    }

@@ -1,0 +1,118 @@
+"""The paper's figures, drawn from a :class:`Result` (Figs. 5–7)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from pvfc.viz.style import new_figure, save
+
+
+def contour_xy(scenario, n: int = 400) -> np.ndarray:
+    """Points of the field's target contour (circle or ellipse) for plotting."""
+    f = scenario.field
+    s = np.linspace(0, 2 * np.pi, n)
+    c = np.asarray(f.center)
+    if f.type == "circle":
+        return c + f.radius * np.stack([np.cos(s), np.sin(s)], axis=1)
+    a, b = f.semi_axes
+    u, v = a * np.cos(s), b * np.sin(s)
+    ca, sa = np.cos(f.angle), np.sin(f.angle)
+    return c + np.stack([ca * u - sa * v, sa * u + ca * v], axis=1)
+
+
+def fig_trajectories(result, ax=None, label: str | None = None, desired: bool = True):
+    """Fig. 5: the desired contour, the object centre and every robot's path."""
+    fig = None
+    if ax is None:
+        fig, ax = new_figure(figsize=(6.4, 6.0))
+    d = result.data
+    if desired:
+        cxy = contour_xy(result.scenario)
+        ax.plot(cxy[:, 0], cxy[:, 1], "k--", lw=1, label="desired contour")
+    ax.plot(d["object_x"], d["object_y"], lw=1.8, label=label or "object centre")
+    if label is None:
+        for i in range(result.n_robots):
+            ax.plot(
+                d["robot_x"][:, i], d["robot_y"][:, i], lw=0.9, alpha=0.8, label=f"robot {i + 1}"
+            )
+        ax.plot(d["object_x"][0], d["object_y"][0], "ko", ms=4, label="start")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title(f"{result.scenario.name}: trajectories")
+    return fig or ax.figure
+
+
+def fig_orientation(result, ax=None, label: str | None = None):
+    """The φ figure: ``φ`` and ``φ_d`` against time."""
+    fig = None
+    if ax is None:
+        fig, ax = new_figure()
+    d, t = result.data, result.time
+    ax.plot(t, d["phi_desired"], "k--", lw=1, label="φ_d" if label is None else f"φ_d ({label})")
+    ax.plot(t, d["object_phi"], lw=1.4, label="φ" if label is None else f"φ ({label})")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("rad")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(f"{result.scenario.name}: object orientation")
+    return fig or ax.figure
+
+
+def fig_energy(result, ax=None, label: str | None = None):
+    """Each robot's virtual energy ``E_i`` against time."""
+    fig = None
+    if ax is None:
+        fig, ax = new_figure()
+    d, t = result.data, result.time
+    for i in range(result.n_robots):
+        name = f"robot {i + 1}" if label is None else f"{label}, robot {i + 1}"
+        ax.plot(t, d["energy"][:, i], lw=1.2, label=name)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("E_i (J)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(f"{result.scenario.name}: virtual energy")
+    return fig or ax.figure
+
+
+def paper_figures(result, out_dir=None) -> dict:
+    """The three figures; saved as PNG under ``out_dir`` when given."""
+    figs = {
+        "fig_trajectories.png": fig_trajectories(result),
+        "fig_orientation.png": fig_orientation(result),
+        "fig_energy.png": fig_energy(result),
+    }
+    if out_dir is not None:
+        out = Path(out_dir)
+        paths = {}
+        for name, fig in figs.items():
+            save(fig, out / name)
+            paths[name] = out / name
+        return paths
+    return figs
+
+
+def compare_figures(results, labels, out_dir) -> dict:
+    """Overlaid trajectories, orientations and energies of several results."""
+    out = Path(out_dir)
+    fig, ax = new_figure(figsize=(6.4, 6.0))
+    for k, (r, lab) in enumerate(zip(results, labels, strict=True)):
+        fig_trajectories(r, ax=ax, label=lab, desired=k == 0)
+    paths = {"compare_trajectories.png": out / "compare_trajectories.png"}
+    save(fig, paths["compare_trajectories.png"])
+    fig, ax = new_figure()
+    for r, lab in zip(results, labels, strict=True):
+        fig_orientation(r, ax=ax, label=lab)
+    paths["compare_orientation.png"] = out / "compare_orientation.png"
+    save(fig, paths["compare_orientation.png"])
+    fig, ax = new_figure()
+    for r, lab in zip(results, labels, strict=True):
+        fig_energy(r, ax=ax, label=lab)
+    paths["compare_energy.png"] = out / "compare_energy.png"
+    save(fig, paths["compare_energy.png"])
+    return paths
