@@ -6,7 +6,16 @@ the rigid object the measured force feeds back with loop gain ``k = m_app/μ −
 ``M_r[1,1]/h²``. A first-order filter of bandwidth ``ω_f`` sampled at ``T_c`` gives
 the discrete pole ``1 − α(1 + k)``, ``α = 1 − exp(−ω_f T_c)``; an unfiltered sampled
 force (one period old) gives the pole ``−k``. Stable iff every pole is inside the unit
-circle. The ``φ̈`` loop through the observer has gain ``μΣ|a|²/(I_o + μΣ|a|²) < 1``.
+circle. The ``φ̈`` loop through the observer has gain ``g = μΣ|a|²/(I_o + μΣ|a|²) < 1``.
+
+That gain below 1 is not enough when the loop is closed with the orientation PD: the
+observer's ``φ̈`` estimate is ``φ̈`` through ``H(s) = p1 p2/((s + p1)(s + p2))``, so
+``I_o φ̈ = T_φ + μΣ|a|² (H − 1) φ̈`` and the orientation loop has the characteristic
+polynomial ``[(I_o + μΣ|a|²)(s + p1)(s + p2) − μΣ|a|² p1 p2] s² + (K_d s + K_p)(s + p1)(s + p2)``.
+For ``g → 1`` (large ``μ``) its low-frequency part is ``μΣ|a|²(2/p) s³ + I_o s² + K_d s + K_p``,
+which needs ``I_o K_d > μΣ|a|² (2/p) K_p``: with ``μ = 60``, ``K_p = 2``, ``K_d = 1`` and
+poles at ``−50`` the object spins. A one-period-old ``φ̈`` (no observer) is modelled as
+``H = (1 + sT_c/2)⁻²``. This extends MODEL.md §7; it is checked here and reported.
 """
 
 from __future__ import annotations
@@ -42,6 +51,7 @@ class Margins:
     alpha: float | None
     robots: tuple[RobotMargin, ...]
     phi_loop_gain: float
+    phi_loop_max_real_pole: float | None
     stable: bool
     mu_suggested: float
 
@@ -53,8 +63,14 @@ class Margins:
     def message(self) -> str:
         """One line per unstable robot, naming the loop, the pole and a remedy."""
         if self.stable:
-            return "force loops stable"
+            return "force and orientation loops stable"
         lines = []
+        if self.phi_loop_max_real_pole is not None and self.phi_loop_max_real_pole >= 0:
+            lines.append(
+                "orientation loop predicted unstable: the φ̈ estimate's lag with the PD gives a pole "
+                f"at Re s = {self.phi_loop_max_real_pole:+.3g} 1/s; raise Kd, lower Kp, or use faster "
+                "observer poles"
+            )
         for r in self.robots:
             if r.stable:
                 continue
@@ -76,6 +92,9 @@ def compute_margins(
     force_bandwidth: float | None,
     period: float,
     mode: str = "sampled",
+    Kp: float | None = None,
+    Kd: float | None = None,
+    observer_poles: tuple[float, float] | None = None,
 ) -> Margins:
     """Poles of each robot's force loop and the ``φ̈`` loop gain (MODEL.md §7).
 
@@ -93,6 +112,9 @@ def compute_margins(
         Control period ``T_c`` (s).
     mode
         ``"continuous"`` timing has exact force feedback: always stable.
+    Kp, Kd, observer_poles
+        Orientation PD gains and the φ observer's poles (``None``: a one-period-old
+        ``φ̈``); with ``Kp`` given, the orientation loop's poles are computed too.
     """
     N = payload.n_robots
     if isinstance(robots, RobotParams):
@@ -117,12 +139,37 @@ def compute_margins(
     lo = min(min(r.apparent_mass_forward, r.apparent_mass_sideways) for r in out)
     hi = max(max(r.apparent_mass_forward, r.apparent_mass_sideways) for r in out)
     suggested = float(np.sqrt(lo * hi))
+    phi_pole = None
+    if Kp is not None and mode != "continuous":
+        phi_pole = orientation_loop_max_real_pole(
+            payload.inertia, mu * s2, Kp, Kd or 0.0, observer_poles, period
+        )
     return Margins(
         mode=mode,
         mu=float(mu),
         alpha=alpha,
         robots=tuple(out),
         phi_loop_gain=float(phi_gain),
-        stable=all(r.stable for r in out),
+        phi_loop_max_real_pole=phi_pole,
+        stable=all(r.stable for r in out) and (phi_pole is None or phi_pole < 0),
         mu_suggested=suggested,
     )
+
+
+def orientation_loop_max_real_pole(
+    inertia: float,
+    mu_s2: float,
+    Kp: float,
+    Kd: float,
+    observer_poles: tuple[float, float] | None,
+    period: float,
+) -> float:
+    """Largest real part of the orientation loop's poles (see the module notes)."""
+    if observer_poles is None:
+        p1 = p2 = 2.0 / period
+    else:
+        p1, p2 = (-float(p) for p in observer_poles)
+    obs = np.polymul([1.0, p1], [1.0, p2])
+    a = np.polysub((inertia + mu_s2) * obs, [mu_s2 * p1 * p2])
+    poly = np.polyadd(np.polymul(a, [1.0, 0.0, 0.0]), np.polymul([Kd, Kp], obs))
+    return float(np.max(np.roots(poly).real))

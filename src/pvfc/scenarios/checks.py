@@ -34,13 +34,18 @@ def field_region(setup: Setup, pad: float = 0.5) -> list[tuple[float, float]]:
 
 
 def margins_of(setup: Setup) -> Margins:
+    k = setup.controller
+    obs = setup.sensors.observer
     return compute_margins(
         setup.plant.robot_list,
         setup.plant.payload,
-        float(setup.controller.mu[0]),
+        float(k.mu[0]),
         setup.sensors.force_bandwidth,
         setup.timing.period,
         setup.timing.mode,
+        Kp=float(k.Kp[0]),
+        Kd=float(k.Kd[0]),
+        observer_poles=None if obs is None else obs.poles,
     )
 
 

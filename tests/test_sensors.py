@@ -1,0 +1,92 @@
+"""Sensors: observer, force filter, encoders and dead reckoning (MODEL.md §6)."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.signal
+
+from pvfc.models import nomad_scout
+from pvfc.models import robot as rb
+from pvfc.sensors import PhiObserver, dead_reckoning, quantize, to_robot_frame, to_world_frame
+
+
+def run_observer(obs, phi_fn, T, n):
+    L = obs.gains
+    Phi, G0, G1 = obs.discretisation
+    z = obs.initial_state(phi_fn(0.0), 0.0, 0.0)
+    prev = phi_fn(0.0)
+    w = None
+    for k in range(1, n):
+        phi = phi_fn(k * T)
+        z = Phi @ z + G0 * prev + G1 * (phi - prev)
+        prev = phi
+        w = z + L * phi
+    return w
+
+
+def test_observer_gains_and_poles():
+    o = PhiObserver()
+    np.testing.assert_allclose(o.gains, [100.0, 2500.0])
+    np.testing.assert_allclose(np.sort(np.linalg.eigvals(o.F).real), [-50, -50], atol=1e-4)
+    o2 = PhiObserver(poles=(-20.0, -80.0))
+    np.testing.assert_allclose(np.sort(np.linalg.eigvals(o2.F).real), [-80, -20], atol=1e-9)
+    with pytest.raises(ValueError, match="observer.poles"):
+        PhiObserver(poles=(-50.0, 5.0))
+
+
+def test_observer_exact_on_ramps():
+    o = PhiObserver(period=0.002)
+    w = run_observer(o, lambda t: 0.3 + 0.7 * t, 0.002, 2000)  # z(0) assumed φ̇ = 0
+    np.testing.assert_allclose(w, [0.7, 0.0], atol=1e-10)
+
+
+def test_observer_quadratic_and_frequency_response():
+    o = PhiObserver(period=0.002)
+    w = run_observer(o, lambda t: 0.5 * 0.4 * t**2, 0.002, 3000)
+    t = 2999 * 0.002
+    np.testing.assert_allclose(w[0], 0.4 * t, atol=3e-5)  # bias l1 φ̈ T²/12 = 1.3e-5
+    # first-order hold of a parabola: φ̈ is biased by the mean hold error φ̈T²/12 times l2
+    np.testing.assert_allclose(0.4 - w[1], 0.4 * 2500 * 0.002**2 / 12, rtol=0.02)
+    # the φ̈ estimate is φ̈ through l2/(s + 50)²: phase lag 2 atan(ω/50) at ω = 1 rad/s
+    w = run_observer(o, np.sin, 0.002, 5000)
+    t = 4999 * 0.002
+    lag = 2 * np.arctan(1 / 50)
+    gain = 2500 / (2500 + 1)
+    np.testing.assert_allclose(w[1], -gain * np.sin(t - lag), atol=2e-3)
+
+
+def test_force_frames_and_filter():
+    th, f = 0.7, jnp.array([1.0, -2.0])
+    np.testing.assert_allclose(to_world_frame(th, to_robot_frame(th, f)), f, atol=1e-15)
+    # ω_f/(s+ω_f): the engine's filter state integrates ẏ = ω_f (λ − y)
+    w = 10.0
+    sys = scipy.signal.lti([w], [1, w])
+    t = np.linspace(0, 1, 101)
+    _, y, _ = scipy.signal.lsim(sys, np.ones_like(t), t)
+    np.testing.assert_allclose(y, 1 - np.exp(-w * t), atol=1e-6)
+
+
+def test_dead_reckoning_exact_on_arcs():
+    p = nomad_scout()
+    pose = jnp.array([0.2, -0.1, 0.4])
+    eta = jnp.array([0.3, 0.8])  # constant: a circular arc
+    T, n = 0.002, 1000
+    dphi = rb.wheel_rates(p, eta) * T
+    for _ in range(n):
+        pose = dead_reckoning(p, pose, dphi)
+    # closed form of the arc: θ(t) = θ0 + ζ2 t; Q(t) = Q0 + (ζ1/ζ2)(cos θ − cos θ0, sin θ − sin θ0)
+    t = n * T
+    th = 0.4 + 0.8 * t
+    Q = np.array([0.2, -0.1]) + (0.3 / 0.8) * np.array(
+        [np.cos(th) - np.cos(0.4), np.sin(th) - np.sin(0.4)]
+    )
+    np.testing.assert_allclose(pose, [*Q, th], atol=1e-12)
+
+
+def test_quantize():
+    a = jnp.array([0.0, 0.01, -0.01, 1.0])
+    np.testing.assert_array_equal(quantize(a, 0), a)
+    q = quantize(a, 360)
+    step = 2 * np.pi / 360
+    assert np.all(np.abs(q - a) < step) and np.all(q <= a)
+    np.testing.assert_allclose(q / step, np.round(q / step), atol=1e-9)
