@@ -66,8 +66,8 @@ def test_closed_loop_identities(dx, dy, phi, th, nu, qF):
 
 
 def test_energy_constant_and_force_limit():
-    eng, s = continuous_engine(duration=25.0)
-    times, logs, _, status, _ = eng.run()
+    eng, _s = continuous_engine(duration=25.0)
+    _times, logs, _, status, _ = eng.run()
     assert status["status"] == "ok"
     E = logs["energy"]
     drift = np.max(np.abs(E / E[0] - 1))

@@ -30,7 +30,7 @@ def test_observer_gains_and_poles():
     np.testing.assert_allclose(np.sort(np.linalg.eigvals(o.F).real), [-50, -50], atol=1e-4)
     o2 = PhiObserver(poles=(-20.0, -80.0))
     np.testing.assert_allclose(np.sort(np.linalg.eigvals(o2.F).real), [-80, -20], atol=1e-9)
-    with pytest.raises(ValueError, match="observer.poles"):
+    with pytest.raises(ValueError, match=r"observer\.poles"):
         PhiObserver(poles=(-50.0, 5.0))
 
 
