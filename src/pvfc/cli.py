@@ -21,8 +21,8 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-err = Console(stderr=True)
-out = Console()
+err = Console(stderr=True, soft_wrap=True)
+out = Console(soft_wrap=True)
 
 
 def _fail(message: str, code: int = 2):
@@ -274,19 +274,8 @@ def compare(
 
     loaded = [_load_result(p) for p in results]
     labels = []
-    t = Table(title="comparison")
-    cols = (
-        "contour_error_rms",
-        "orientation_error_rms",
-        "speed_ratio",
-        "internal_force_rms",
-        "max_torque",
-    )
-    t.add_column("result")
-    t.add_column("status")
-    for c in cols:
-        t.add_column(c, justify="right")
-    t.add_column("energy_drift", justify="right")
+    cols = ("contour_error_rms", "contour_error_max", "orientation_error_rms", "speed_ratio",
+            "internal_force_rms", "max_torque")  # fmt: skip
     rows = []
     for p, r in zip(results, loaded, strict=True):
         setup = build_setup(r.scenario)
@@ -299,13 +288,23 @@ def compare(
         )
         label = f"{r.scenario.name} ({r.scenario.controller.type})"
         if label in labels:
-            label = f"{label} [{p.parent.name or p.stem}]"
+            label = f"{label} [{len(labels) + 1}]"
         labels.append(label)
-        row = [label, r.status, *(f"{r.metrics.get(c, float('nan')):.4g}" for c in cols)]
-        row.append(", ".join(f"{v:+.2%}" for v in r.metrics.get("energy_drift", [])))
-        t.add_row(*row)
-        rows.append({"label": label, "status": r.status, **r.metrics})
+        rows.append({"label": label, "file": str(p), "status": r.status, **r.metrics})
+    # one row per metric, one column per result: readable in a narrow terminal
+    t = Table(title="comparison")
+    t.add_column("metric")
+    for i in range(len(rows)):
+        t.add_column(f"[{i + 1}]", justify="right")
+    t.add_row("status", *(r["status"] for r in rows))
+    for c in cols:
+        t.add_row(c, *(f"{r.get(c, float('nan')):.4g}" for r in rows))
+    t.add_row(
+        "energy_drift", *(", ".join(f"{v:+.2%}" for v in r.get("energy_drift", [])) for r in rows)
+    )
     out.print(t)
+    for i, r in enumerate(rows):
+        out.print(f"[{i + 1}] {r['label']}: {r['file']}")
     from pvfc.io.atomic import write_text
 
     write_text(out_dir / "compare.json", json.dumps(rows, indent=2) + "\n")

@@ -267,6 +267,21 @@ class Scenario(Model):
     duration: PositiveFloat = 60.0
     seed: int = Field(0, ge=0)
 
+    @model_validator(mode="before")
+    @classmethod
+    def _default_types(cls, data):
+        """A section given without ``type`` takes the default one (rod, circle, …)."""
+        if isinstance(data, dict):
+            data = dict(data)
+            for key, default in (
+                ("payload", "rod"),
+                ("field", "circle"),
+                ("controller", "decentralized"),
+            ):
+                if isinstance(data.get(key), dict) and "type" not in data[key]:
+                    data[key] = {"type": default, **data[key]}
+        return data
+
     @model_validator(mode="after")
     def _consistent(self):
         n = n_robots(self)

@@ -1,0 +1,201 @@
+"""The command line through Typer's runner, result files, scenario validation."""
+
+import json
+
+import numpy as np
+import pytest
+import xarray as xr
+from typer.testing import CliRunner
+
+import pvfc
+from pvfc.cli import app
+from pvfc.io.atomic import atomic_path
+from pvfc.scenarios.load import ScenarioError
+
+runner = CliRunner()
+SHORT = ["--duration", "1.0", "--quiet"]
+
+
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("paper")
+    res = runner.invoke(app, ["run", "paper", "--out", str(out), *SHORT])
+    assert res.exit_code == 0, res.output
+    return out
+
+
+def test_run_writes_everything(paper_run):
+    for name in (
+        "result.nc",
+        "summary.json",
+        "fig_trajectories.png",
+        "fig_orientation.png",
+        "fig_energy.png",
+    ):
+        assert (paper_run / name).stat().st_size > 1000, name
+    summary = json.loads((paper_run / "summary.json").read_text())
+    assert summary["status"] == "ok" and summary["diverged_at"] is None
+    for key in ("metrics", "margins", "wall_time_s", "realtime_factor"):
+        assert key in summary
+    assert len(summary["metrics"]["energy_drift"]) == 2
+
+
+def test_netcdf_self_describing(paper_run):
+    ds = xr.open_dataset(paper_run / "result.nc", engine="h5netcdf")
+    assert ds["object_x"].attrs["units"] == "m"
+    assert ds["torque_right"].dims == ("time", "robot")
+    assert ds["time"].attrs["units"] == "s"
+    assert "paper" in ds.attrs["scenario"] and ds.attrs["pvfc_version"] == pvfc.__version__
+    assert ds.sizes["time"] == 500 and ds.sizes["robot"] == 2
+    ds.close()
+    r = pvfc.load_result(paper_run / "result.nc")
+    assert r.scenario.name == "paper" and r.scenario.duration == 1.0
+
+
+def test_rerun_from_result_is_bit_identical(paper_run, tmp_path):
+    res = runner.invoke(
+        app,
+        ["run", str(paper_run / "result.nc"), "--out", str(tmp_path), "--quiet", "--no-figures"],
+    )
+    assert res.exit_code == 0, res.output
+    assert "identical (bit for bit)" in res.output
+    a = pvfc.load_result(paper_run / "result.nc")
+    b = pvfc.load_result(tmp_path / "result.nc")
+    for k in a.data:
+        assert a.data[k].tobytes() == b.data[k].tobytes(), k
+
+
+def test_same_seed_same_result_with_noise():
+    noisy = ["sensors.force.noise_std=0.2", "sensors.joint_encoder.noise_std=0.001"]
+    a = pvfc.simulate(pvfc.load_scenario("paper", *noisy, duration=0.5, seed=7))
+    b = pvfc.simulate(pvfc.load_scenario("paper", *noisy, duration=0.5, seed=7))
+    c = pvfc.simulate(pvfc.load_scenario("paper", *noisy, duration=0.5, seed=8))
+    for k in a.data:
+        assert a.data[k].tobytes() == b.data[k].tobytes(), k
+    assert not np.array_equal(a["force_meas_x"], c["force_meas_x"])
+
+
+def test_plot_animate_compare(paper_run, tmp_path):
+    nc = str(paper_run / "result.nc")
+    r = runner.invoke(app, ["plot", nc, "--out", str(tmp_path / "figs")])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "figs" / "fig_energy.png").exists()
+    for ext in ("gif", "mp4"):
+        f = tmp_path / f"anim.{ext}"
+        r = runner.invoke(app, ["animate", nc, "--out", str(f), "--max-frames", "3"])
+        assert r.exit_code == 0, r.output
+        assert f.stat().st_size > 1000
+    import imageio.v2 as imageio
+
+    assert len(imageio.mimread(tmp_path / "anim.gif")) == 3
+    r = runner.invoke(app, ["compare", nc, nc, "--out", str(tmp_path / "cmp")])
+    assert r.exit_code == 0, r.output
+    assert "contour_error_rms" in r.output
+    rows = json.loads((tmp_path / "cmp" / "compare.json").read_text())
+    assert len(rows) == 2 and rows[0]["contour_error_rms"] == rows[1]["contour_error_rms"]
+    assert (tmp_path / "cmp" / "compare_trajectories.png").exists()
+    r = runner.invoke(app, ["animate", nc, "--out", str(tmp_path / "x.avi")])
+    assert r.exit_code == 2
+
+
+def test_info_commands():
+    r = runner.invoke(app, ["presets"])
+    assert r.exit_code == 0 and "paper" in r.output
+    r = runner.invoke(app, ["schema"])
+    assert r.exit_code == 0
+    schema = json.loads(r.output)
+    assert "controller" in schema["properties"]
+    r = runner.invoke(app, ["validate", "paper"])
+    assert r.exit_code == 0 and "valid" in r.output
+    r = runner.invoke(app, ["check", "paper"])
+    assert r.exit_code == 0 and "checks passed" in r.output
+    r = runner.invoke(app, ["check", "paper", "--set", "robots.overrides.I_b=1.0"])
+    assert r.exit_code == 0 and "predicted unstable" in r.output
+
+
+def test_diverging_run_exit_1_keeps_results(tmp_path):
+    r = runner.invoke(
+        app,
+        [
+            "run",
+            "paper",
+            "--set",
+            "robots.overrides.I_b=1.0",
+            "--out",
+            str(tmp_path),
+            "--duration",
+            "5",
+            "-q",
+        ],
+    )
+    assert r.exit_code == 1, r.output
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["status"] == "diverged" and 0 < s["diverged_at"] < 5
+    ds = xr.open_dataset(tmp_path / "result.nc", engine="h5netcdf")
+    assert ds.attrs["status"] == "diverged"
+    assert np.all(np.isfinite(ds["object_x"].values))
+    ds.close()
+
+
+BAD = [
+    ("field:\n  radus: 1.0\n", "field.radus", "did you mean 'radius'"),
+    ("duration: fast\n", "duration", "valid number"),
+    ("payload:\n  type: rod\n  mass: -2\n", "payload.mass", "greater than 0"),
+    ("robots:\n  overrides:\n    h: 0\n", "robots.overrides.h", "≠ 0"),
+    ("controller:\n  rho: [0.5, 0.6]\n", "rho must sum to 1", "1.1"),
+    ("timing:\n  period: 0.002\n  physics_step: 0.0015\n", "integer multiple", "physics_step"),
+    ("", "empty", "mapping"),
+    ("initial:\n  heading: sideways\n", "initial.heading", "against_travel"),
+    ("contrller: {}\n", "contrller", "did you mean 'controller'"),
+]
+
+
+@pytest.mark.parametrize("text,key,hint", BAD)
+def test_invalid_files_exit_2(tmp_path, text, key, hint):
+    f = tmp_path / "bad.yaml"
+    f.write_text(text)
+    for cmd in (["validate", str(f)], ["run", str(f), "--out", str(tmp_path / "o"), "-q"]):
+        r = runner.invoke(app, cmd)
+        assert r.exit_code == 2, (cmd, r.output)
+        assert key in r.output and hint in r.output, r.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_missing_file_and_unknown_preset():
+    r = runner.invoke(app, ["run", "nope.yaml", "-q"])
+    assert r.exit_code == 2 and "not found" in r.output
+    r = runner.invoke(app, ["run", "nopreset", "-q"])
+    assert r.exit_code == 2 and "unknown preset" in r.output
+    r = runner.invoke(app, ["plot", "missing.nc"])
+    assert r.exit_code == 2 and "not found" in r.output
+    r = runner.invoke(app, ["run", "paper", "--set", "controller.mu", "-q"])
+    assert r.exit_code == 2 and "key.path=value" in r.output
+
+
+def test_toml_and_degrees(tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text(
+        'name = "t"\nduration = 0.1\n[controller]\nphi_off_deg = 90\n'
+        '[field]\ntype = "ellipse"\nangle_deg = 30\n'
+    )
+    s = pvfc.load_scenario(f)
+    assert s.controller.phi_off == pytest.approx(np.pi / 2)
+    assert s.field.angle == pytest.approx(np.pi / 6)
+    with pytest.raises(ScenarioError, match="not both"):
+        pvfc.load_scenario("paper", controller={"phi_off": 0.1, "phi_off_deg": 3})
+
+
+def test_python_api_overrides():
+    s = pvfc.load_scenario("paper", controller__mu=2.0, duration=3.0)
+    assert s.controller.mu == 2.0 and s.duration == 3.0 and s.controller.rho == [0.5, 0.5]
+    with pytest.raises(ScenarioError, match=r"controller\.mu"):
+        pvfc.load_scenario("paper", controller__mu=-1)
+
+
+def test_atomic_write_leaves_nothing_on_failure(tmp_path):
+    target = tmp_path / "out.txt"
+    with pytest.raises(RuntimeError), atomic_path(target) as tmp:
+        with open(tmp, "w") as f:
+            f.write("partial")
+        raise RuntimeError("interrupted")
+    assert not target.exists() and list(tmp_path.iterdir()) == []
