@@ -41,7 +41,7 @@ def animate(
     speedup: float = 4.0,
     max_frames: int | None = None,
     dpi: int = 80,
-    force_scale: float = 0.02,
+    force_scale: float | None = None,
 ) -> Path:
     """Render ``result`` to ``path`` (``.gif`` or ``.mp4``), written atomically.
 
@@ -54,7 +54,8 @@ def animate(
     max_frames
         Cap on the number of frames (e.g. for a quick preview).
     force_scale
-        Arrow length per newton of joint force (m/N).
+        Arrow length per newton of joint force (m/N); by default the largest force of
+        the run is drawn 0.3 m long.
     """
     import imageio.v2 as imageio
 
@@ -70,6 +71,9 @@ def animate(
     idx = np.arange(0, len(t), stride)
     if max_frames is not None:
         idx = idx[:max_frames]
+    if force_scale is None:
+        fmax = np.nanmax(np.hypot(d["force_x"], d["force_y"]))
+        force_scale = 0.3 / fmax if np.isfinite(fmax) and fmax > 0 else 0.0
     robots = _robot_params(result)
     outline = _payload_outline(result)
     cxy = contour_xy(result.scenario)
