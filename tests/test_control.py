@@ -46,7 +46,7 @@ def test_closed_loop_identities(dx, dy, phi, th, nu, qF):
         xo=(1.3 + dx, dy), phi=phi, theta=jnp.array(th), beta=jnp.zeros(2), nu=nu
     )
     qF = jnp.full(2, qF)
-    out, d, lam = eng._continuous_control(0.0, state, qF)
+    out, d, lam, _ = eng._continuous_control(0.0, state, qF, jnp.zeros(4))
     k = eng.setup.controller
     mu, m, Io, N = 1.0, 2.0, P.payload.inertia, 2
     xdd = d.nu[:2]

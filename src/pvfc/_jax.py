@@ -1,5 +1,43 @@
-"""JAX configuration shared by the package: float64 everywhere (ARCHITECTURE.md)."""
+"""JAX configuration shared by the package.
+
+* float64 everywhere (ARCHITECTURE.md).
+* A persistent compilation cache in the user's cache folder, so a second run of the
+  same scenario structure does not compile again: ``$PVFC_CACHE_DIR``, else
+  ``$XDG_CACHE_HOME/pvfc/jax``, else ``~/.cache/pvfc/jax``; ``PVFC_NO_CACHE=1`` turns
+  it off. A size limit switches on JAX's LRU cache with its file lock (``filelock``),
+  which makes reads and writes safe when several processes share the folder.
+"""
+
+import os
+from pathlib import Path
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
+
+
+def cache_dir() -> Path | None:
+    """The persistent compilation cache folder, or ``None`` when disabled."""
+    if os.environ.get("PVFC_NO_CACHE", "").strip() not in ("", "0"):
+        return None
+    if os.environ.get("PVFC_CACHE_DIR"):
+        return Path(os.environ["PVFC_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "pvfc" / "jax"
+
+
+def _enable_cache() -> None:
+    d = cache_dir()
+    if d is None:
+        return
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return  # read-only home: run without the cache
+    jax.config.update("jax_compilation_cache_dir", str(d))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    jax.config.update("jax_compilation_cache_max_size", 2 * 1024**3)
+
+
+_enable_cache()

@@ -150,7 +150,13 @@ def _print_summary(res, out_dir):
         if k in m:
             t.add_row(k, f"{m[k]:.4g}")
     if "energy_drift" in m:
-        t.add_row("energy_drift", ", ".join(f"{v:+.3%}" for v in m["energy_drift"]))
+        t.add_row(
+            "energy_drift",
+            ", ".join("n/a" if v is None else f"{v:+.3%}" for v in m["energy_drift"]),
+        )
+    for k in ("peak_contact_force", "environment_energy", "controller_energy", "recovery_time"):
+        if m.get(k) is not None and (k != "peak_contact_force" or m[k] > 0):
+            t.add_row(k, f"{m[k]:.4g}")
     t.add_row("wall_time_s", f"{res.wall_time_s:.3f} (+ compile {res.compile_time_s:.2f})")
     t.add_row("realtime_factor", f"{res.realtime_factor:.0f}×")
     out.print(t)
@@ -264,14 +270,42 @@ def animate(
 
 @app.command()
 def compare(
-    results: Annotated[list[Path], typer.Argument(help="RESULT.nc files")],
+    results: Annotated[list[Path] | None, typer.Argument(help="RESULT.nc files")] = None,
     out_dir: Annotated[Path, typer.Option("--out", "-o")] = Path("compare"),
+    run_preset: Annotated[
+        str | None, typer.Option("--run", help="Run this scenario with each controller first.")
+    ] = None,
+    controllers: Annotated[
+        str, typer.Option(help="Comma-separated controller types for --run.")
+    ] = "decentralized,centralized,tracking",
+    sets: Sets = None,
 ):
-    """Metrics table and overlaid figures of several results."""
+    """Metrics table and overlaid figures of several results (or of one scenario run
+    with each controller: ``pvfc compare --run hold``)."""
     from pvfc.scenarios.build import build_setup
+    from pvfc.scenarios.load import ScenarioError
     from pvfc.sim.metrics import compute_metrics
+    from pvfc.sim.run import simulate_scenario
     from pvfc.viz.figures import compare_figures
 
+    results = list(results or [])
+    if run_preset is not None:
+        for ctype in [c.strip() for c in controllers.split(",") if c.strip()]:
+            s = _load(run_preset, [*(sets or []), f"controller.type={ctype}"])
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                try:
+                    res = simulate_scenario(s)
+                except ScenarioError as e:
+                    _fail(str(e))
+            for w in caught:
+                err.print(f"[yellow]warning ({ctype}):[/] {w.message}", highlight=False)
+            path = out_dir / ctype / "result.nc"
+            res.save(path)
+            res.write_summary(out_dir / ctype / "summary.json")
+            results.append(path)
+    if not results:
+        _fail("give RESULT.nc files or --run SCENARIO")
     loaded = [_load_result(p) for p in results]
     labels = []
     cols = ("contour_error_rms", "contour_error_max", "orientation_error_rms", "speed_ratio",
@@ -300,8 +334,14 @@ def compare(
     for c in cols:
         t.add_row(c, *(f"{r.get(c, float('nan')):.4g}" for r in rows))
     t.add_row(
-        "energy_drift", *(", ".join(f"{v:+.2%}" for v in r.get("energy_drift", [])) for r in rows)
+        "energy_drift",
+        *(
+            ", ".join("n/a" if v is None else f"{v:+.2%}" for v in r.get("energy_drift", []))
+            for r in rows
+        ),
     )
+    for c in ("peak_contact_force", "environment_energy", "controller_energy", "recovery_time"):
+        t.add_row(c, *("—" if r.get(c) is None else f"{r[c]:.4g}" for r in rows))
     out.print(t)
     for i, r in enumerate(rows):
         out.print(f"[{i + 1}] {r['label']}: {r['file']}")

@@ -186,11 +186,7 @@ def robot_control(
     Ra = Rphi @ k.attachment
     ERa = E2 @ Ra
     # 1. the object's position and velocity from robot i's own pose and joint
-    Jx = rb.joint_jacobian(p, th)
-    p_i = meas.pose[:2] - p.h * rb.forward(th)
-    xo = p_i - Ra
-    pdot = Jx @ meas.eta
-    xo_dot = pdot - dphi * ERa
+    xo, xo_dot = object_from_robot(p, k.attachment, meas)
     # 2. PVFC on the virtual system (μ + ρ_i m) I₂ (eqs. 69–71), field evaluated once
     V, dV = field.value_and_jacobian(xo)
     tau, tauF, _ = point_mass_pvfc(k.c, xo_dot, qF, V, dV, k.energy, k.flywheel, k.gamma)
@@ -214,15 +210,36 @@ def robot_control(
     # 5. eqs. 65–66
     nu = nu_prime + k.mu * (ddphi * ERa - dphi**2 * Ra)
     # 6. the joint behaves as the point mass μ: p̈_i = (ν_i − λ_i)/μ (eqs. 39, 56)
-    lam = meas.force
-    eta_dot_des = rb.joint_jacobian_inv(p, th) @ (
-        (nu - lam) / k.mu - rb.joint_jacobian_dot_eta(p, th, meas.eta)
-    )
-    Mr = rb.base_mass_matrix(p)
-    gen = Mr @ eta_dot_des + rb.base_bias(p, meas.eta) + Jx.T @ lam
-    u = rb.input_matrix_inv(p) @ gen
+    u = minor_loop(p, k.mu, th, meas.eta, meas.force, nu)
     energy = 0.5 * k.c * (xo_dot @ xo_dot) + 0.5 * k.flywheel * qF**2
     return ControlOutput(u, tauF, energy, phi_d, nu_prime, xo, xo_dot)
+
+
+def object_from_robot(p: RobotParams, attachment, meas: Measurement) -> tuple[Array, Array]:
+    """Robot i's own estimate of ``x_o`` and ``ẋ_o`` (MODEL.md §5 step 1)::
+
+    p_i = Q_i − h f(θ_i),  x_o = p_i − R(φ) a_i,  ẋ_o = J_x η_i − φ̇ E R(φ) a_i
+    """
+    th = meas.pose[2]
+    Ra = rot(meas.phi) @ attachment
+    xo = meas.pose[:2] - p.h * rb.forward(th) - Ra
+    xo_dot = rb.joint_jacobian(p, th) @ meas.eta - meas.phi_dot * (E2 @ Ra)
+    return xo, xo_dot
+
+
+def minor_loop(p: RobotParams, mu, theta, eta, force, nu) -> Array:
+    """Wheel torques that make robot i's joint the point mass ``μ``: ``p̈_i = (ν_i − λ_i)/μ``.
+
+    MODEL.md §5 step 6 (eqs. 39 and 56 in one line)::
+
+        η̇_des = J_x⁻¹ ((ν_i − λ_i)/μ − J̇_x η_i),   u_i = G⁻¹ (M_r η̇_des + f_r + J_xᵀ λ_i)
+    """
+    Jx = rb.joint_jacobian(p, theta)
+    eta_dot_des = rb.joint_jacobian_inv(p, theta) @ (
+        (nu - force) / mu - rb.joint_jacobian_dot_eta(p, theta, eta)
+    )
+    gen = rb.base_mass_matrix(p) @ eta_dot_des + rb.base_bias(p, eta) + Jx.T @ force
+    return rb.input_matrix_inv(p) @ gen
 
 
 def control_all(field: VelocityField, center, ks: RobotController, meas: Measurement, qF):

@@ -48,6 +48,16 @@ def grasp_pinv_and_squeeze(attachments) -> tuple[np.ndarray, np.ndarray]:
     return torque_rows, squeeze
 
 
+def grasp_pinv(attachments) -> np.ndarray:
+    """Object-frame ``W_b⁺`` split per robot: ``(N, 2, 3)``, robot ``i``'s force for a
+    unit wrench ``(F_x, F_y, T)`` in the object frame (MODEL.md §5: distribute with W⁺)."""
+    a = np.asarray(attachments, dtype=float)
+    N = a.shape[0]
+    Ea = np.stack([-a[:, 1], a[:, 0]], axis=1)
+    W = np.concatenate([np.tile(np.eye(2), (1, N)), Ea.reshape(1, 2 * N)], axis=0)
+    return np.linalg.pinv(W).reshape(N, 2, 3)
+
+
 def point_mass_pvfc(c, xdot, qF, V, dV, energy, MF, gamma):
     """PVFC on the virtual point mass ``c I₂`` with its flywheel (MODEL.md §1, §5 step 2).
 

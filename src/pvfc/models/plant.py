@@ -106,6 +106,20 @@ class Plant:
         self.castor = any(r.castor_mass > 0 or r.castor_inertia > 0 for r in robots)
         self.attachments = jnp.asarray(payload.attachments)
 
+    def with_params(self, robots: RobotParams, payload: Payload) -> Plant:
+        """The same plant structure with other (possibly traced) parameter values.
+
+        Used to pass parameters into a compiled run as arguments (batches with ``vmap``,
+        one compilation for every run of the same structure); no validation here: the
+        values were validated when their concrete plant was built.
+        """
+        other = object.__new__(Plant)
+        other.__dict__.update(self.__dict__)
+        other.robots = robots
+        other.payload = payload
+        other.attachments = jnp.asarray(payload.attachments)
+        return other
+
     # -- kinematics --------------------------------------------------------------
     def joint_points(self, state: PlantState) -> Array:
         """``x_o + R(φ) a_i`` (N, 2), the joint points computed from the object."""

@@ -5,12 +5,14 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
+from pvfc.control.centralized import build_central
 from pvfc.control.decentralized import DecentralizedGains, build_controllers
 from pvfc.fields import CircleField, ellipse_field
-from pvfc.models import Plant, PlantOptions, nomad_scout, regular_polygon, rigid_body, rod
+from pvfc.models import Payload, Plant, PlantOptions, nomad_scout, regular_polygon, rigid_body, rod
 from pvfc.models import robot as rb
 from pvfc.scenarios import schema as sc
 from pvfc.sensors.observer import PhiObserver
+from pvfc.sim.disturbances import build_wrench
 from pvfc.sim.setup import SensorSetup, Setup, Timing
 
 PRESETS = {"nomad_scout": nomad_scout}
@@ -134,7 +136,31 @@ def build_setup(s: sc.Scenario, duration: float | None = None) -> Setup:
         phi_off=c.phi_off,
         feedforward=1.0 if c.feedforward else 0.0,
     )
-    controller = build_controllers(robots, payload, rho, gains)
+    ap = c.assumed_payload
+    assumed = Payload(
+        mass=payload.mass if ap.mass is None else ap.mass,
+        inertia=payload.inertia if ap.inertia is None else ap.inertia,
+        attachments=payload.attachments,
+    )
+    initial = build_initial(s, plant, field, center)
+    if c.type == "decentralized":
+        controller = build_controllers(robots, assumed, rho, gains)
+    else:
+        f = s.field
+        radius = getattr(f, "radius", 1.0)
+        rate = (-1.0 if getattr(f, "clockwise", False) else 1.0) * f.speed / radius
+        r0 = np.asarray(initial.xo) - center
+        controller = build_central(
+            robots,
+            assumed,
+            gains,
+            k_phi=c.k_phi,
+            omega_n=c.bandwidth,
+            radius=radius,
+            rate=rate,
+            theta0=float(np.arctan2(r0[1], r0[0])),
+        )
+    wrench, env_update = build_wrench(s.disturbances)
     timing = Timing(
         mode=s.timing.mode,
         period=s.timing.period,
@@ -149,9 +175,10 @@ def build_setup(s: sc.Scenario, duration: float | None = None) -> Setup:
         controller=controller,
         sensors=build_sensors(s),
         timing=timing,
-        initial=build_initial(s, plant, field, center),
+        initial=initial,
         v_I=build_signal(c.v_I),
-        wrench=None,
+        wrench=wrench,
+        env_update=env_update,
         controller_type=c.type,
         seed=s.seed,
     )

@@ -43,22 +43,27 @@ def margins_of(setup: Setup) -> Margins:
         setup.sensors.force_bandwidth,
         setup.timing.period,
         setup.timing.mode,
-        Kp=float(k.Kp[0]),
+        # the φ̈ loop exists only in the decentralized law (the others need no φ̈)
+        Kp=float(k.Kp[0]) if setup.controller_type == "decentralized" else None,
         Kd=float(k.Kd[0]),
         observer_poles=None if obs is None else obs.poles,
     )
 
 
-def run_checks(setup: Setup) -> tuple[list[Finding], Margins]:
-    """All pre-run checks; errors mean the run must not start."""
+def run_checks(setup: Setup, field_speed: float | None = None) -> tuple[list[Finding], Margins]:
+    """All pre-run checks; errors mean the run must not start.
+
+    ``field_speed``: the field's maximum speed over the region when already known (a
+    batch checks its shared field once).
+    """
     out: list[Finding] = []
     region = field_region(setup)
-    try:
-        rep = check_field(setup.field, region, n=25)
-        vmax = rep.max_speed
-    except ValueError as e:
-        out.append(Finding("error", "field", str(e)))
-        vmax = None
+    vmax = field_speed
+    if vmax is None:
+        try:
+            vmax = check_field(setup.field, region, n=25).max_speed
+        except ValueError as e:
+            out.append(Finding("error", "field", str(e)))
     k = setup.controller
     if vmax is not None and hasattr(k, "energy"):
         need = 0.5 * np.asarray(k.c) * vmax**2

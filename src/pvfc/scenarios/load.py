@@ -98,6 +98,9 @@ def format_errors(err: ValidationError) -> str:
         msg = e["msg"]
         if msg.startswith("Value error, "):
             msg = msg[len("Value error, ") :]
+        if "Unable to extract tag" in msg:
+            tags = e.get("ctx", {}).get("expected_tags") or ""
+            msg = f"missing key 'type' (one of {tags})" if tags else "missing key 'type'"
         if msg.startswith("unknown key "):
             key = msg.split("'")[1]
             loc = [*loc, key]
@@ -134,7 +137,8 @@ def load_scenario(source: str | Path | Scenario, *assignments: str, **overrides)
         ``"key.path=value"`` strings, as with ``pvfc run --set``.
     overrides
         Keyword overrides; nested keys with ``__`` (``controller__mu=60``) or a
-        mapping for a section (``controller={"mu": 60}``, merged).
+        mapping for a section (``controller={"mu": 60}``, merged into the section;
+        a mapping with another ``type`` replaces it).
 
     Raises
     ------
@@ -151,7 +155,10 @@ def load_scenario(source: str | Path | Scenario, *assignments: str, **overrides)
         set_path(data, k, v)
     for k, v in overrides.items():
         key = k.replace("__", ".")
-        if isinstance(v, dict) and isinstance(data.get(key), dict):
+        same_type = not isinstance(v, dict) or v.get("type", data.get(key, {}).get("type")) == (
+            data.get(key, {}).get("type") if isinstance(data.get(key), dict) else None
+        )
+        if isinstance(v, dict) and isinstance(data.get(key), dict) and same_type:
             merged = dict(data[key])
             merged.update(v)
             v = merged

@@ -118,11 +118,25 @@ class SineSignal(Model):
 Signal = Annotated[ConstantSignal | StepSignal | SineSignal, Field(discriminator="type")]
 
 
-class DecentralizedSpec(Model):
-    """MODEL.md §5: each robot's own PVFC with consistent scaling ``c_i = μ + ρ_i m``."""
+class AssumedPayload(Model):
+    """What the controllers believe of the payload (a model mismatch when it differs)."""
+
+    mass: PositiveFloat | None = None
+    inertia: PositiveFloat | None = None
+
+
+class ControllerSpec(Model):
+    """The control law and its gains (MODEL.md §5).
+
+    ``decentralized``: each robot's own PVFC with consistent scaling ``c_i = μ + ρ_i m``.
+    ``centralized``: one PVFC on the reduced system ``(x_o, φ)`` (uses ``k_phi``).
+    ``tracking``: computed-torque PD on a timed circle at the field's speed, bandwidth
+    ``bandwidth`` (default ``2 γ_ref Ē_ref``). All three share the minor loop (``mu``)
+    and the orientation PD gains.
+    """
 
     ANGLES: ClassVar[tuple[str, ...]] = ("phi_off",)
-    type: Literal["decentralized"] = "decentralized"
+    type: Literal["decentralized", "centralized", "tracking"] = "decentralized"
     mu: PositiveFloat = 1.0
     rho: list[NonNegFloat] | None = None
     energy_ref: PositiveFloat = 0.5
@@ -133,9 +147,12 @@ class DecentralizedSpec(Model):
     phi_off: float = 0.0
     feedforward: bool = False
     v_I: float | Signal = 0.0
+    k_phi: PositiveFloat = 2.0
+    bandwidth: PositiveFloat | None = None
+    assumed_payload: AssumedPayload = AssumedPayload()
 
 
-ControllerSpec = Annotated[DecentralizedSpec, Field(discriminator="type")]
+DecentralizedSpec = ControllerSpec
 
 
 # -- sensors --------------------------------------------------------------------------
@@ -235,9 +252,65 @@ class InitialSpec(Model):
     castor: Literal["trailing"] | list[float] = "trailing"
 
 
+# -- disturbances and contact on the object -------------------------------------------
+class PushSpec(Model):
+    """A force pulse on the object's centre (N), half-sine or rectangular in time."""
+
+    type: Literal["push"] = "push"
+    start: NonNegFloat = 20.0
+    duration: PositiveFloat = 0.5
+    force: Vec2 = (0.0, -5.0)
+    torque: float = 0.0
+    shape: Literal["half_sine", "rectangular"] = "half_sine"
+
+
+class WallSpec(Model):
+    """A stiff spring–damper half-plane: ``normal`` points out of the wall into free
+    space through ``point``; it pushes the object's centre back (never pulls)."""
+
+    type: Literal["wall"] = "wall"
+    point: Vec2 = (0.0, 0.9)
+    normal: Vec2 = (0.0, -1.0)
+    stiffness: PositiveFloat = 2.0e4
+    damping: NonNegFloat = 200.0
+
+    @field_validator("normal")
+    @classmethod
+    def _normal(cls, v):
+        if (v[0] ** 2 + v[1] ** 2) ** 0.5 < 1e-9:
+            raise ValueError(f"wall normal must be non-zero, got {list(v)}")
+        return v
+
+
+class PostSpec(Model):
+    """A stiff round post of ``radius`` about ``center`` that blocks the object's centre."""
+
+    type: Literal["post"] = "post"
+    center: Vec2 = (0.0, 1.0)
+    radius: PositiveFloat = 0.1
+    stiffness: PositiveFloat = 2.0e4
+    damping: NonNegFloat = 200.0
+
+
+class HoldSpec(Model):
+    """The object pinned by a stiff spring–damper for ``duration`` seconds, as when a
+    person stops it: to ``point``, or (``point: null``) where it is at ``start``."""
+
+    type: Literal["hold"] = "hold"
+    start: NonNegFloat = 20.0
+    duration: PositiveFloat = 3.0
+    point: Vec2 | None = None
+    stiffness: PositiveFloat = 2.0e4
+    damping: NonNegFloat = 200.0
+
+
+Disturbance = Annotated[PushSpec | WallSpec | PostSpec | HoldSpec, Field(discriminator="type")]
+
+
 class MetricsSpec(Model):
     window: tuple[NonNegFloat, NonNegFloat] | None = None
     last: PositiveFloat | None = None
+    recovery_tolerance: PositiveFloat = 0.01
 
     @model_validator(mode="after")
     def _one(self):
@@ -264,6 +337,7 @@ class Scenario(Model):
     plant: PlantSpec = PlantSpec()
     initial: InitialSpec = InitialSpec()
     metrics: MetricsSpec = MetricsSpec()
+    disturbances: list[Disturbance] = Field(default_factory=list)
     duration: PositiveFloat = 60.0
     seed: int = Field(0, ge=0)
 
@@ -304,6 +378,15 @@ class Scenario(Model):
                     "timing.mode = continuous needs ideal sensing: sensors.force.filter = ideal, "
                     "sensors.observer.type = exact, sensors.dead_reckoning = false"
                 )
+        holds = [d for d in self.disturbances if d.type == "hold" and d.point is None]
+        if len(holds) > 1:
+            raise ValueError(
+                "disturbances: at most one hold may anchor where the object is (point: null)"
+            )
+        if self.controller.type == "tracking" and self.field.type != "circle":
+            raise ValueError(
+                "controller.type = tracking needs a circle field (it tracks a timed circle)"
+            )
         if self.duration < self.timing.period * self.timing.log_every:
             raise ValueError(
                 f"duration = {self.duration:g} s is shorter than one logged period "

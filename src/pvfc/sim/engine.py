@@ -29,6 +29,15 @@ from pvfc.sim.setup import Setup
 Array = jax.Array
 
 
+class Params(NamedTuple):
+    """The values a compiled run takes as arguments (all else is its structure)."""
+
+    robots: object  # stacked RobotParams
+    payload: object  # Payload
+    controller: object  # the controller's static knowledge (a pytree)
+    seed: Array
+
+
 class Carry(NamedTuple):
     """Everything the scan carries from one control period to the next."""
 
@@ -41,11 +50,15 @@ class Carry(NamedTuple):
     qF: Array  # (N,) flywheel velocities
     lam_prev: Array  # (N, 2) true joint forces of the previous sample
     phidd_prev: Array  # () φ̈ of the previous sample
+    env: Array  # (4,) environment: hold anchor (x, y), latched, start of this period
+    work: Array  # (2,) ∫ wrench power dt (environment), ∫ wheel power dt (actuators)
     alive: Array  # bool
     k_dead: Array  # int: first period found diverged (or -1)
     why: Array  # int: 0 none, 1 non-finite, 2 speed, 3 force
 
 
+#: control periods per scan iteration: halves the loop overhead (measured in benchmarks/)
+UNROLL = 2
 REASONS = {0: "", 1: "non-finite state", 2: "runaway speed", 3: "runaway joint force"}
 
 
@@ -77,9 +90,29 @@ class Engine:
             )
         )
 
+    def params(self) -> Params:
+        st = self.setup
+        return Params(st.plant.robots, st.plant.payload, st.controller, jnp.asarray(st.seed))
+
+    def bind(self, p: Params) -> Engine:
+        """This engine with the parameter values ``p`` (traced inside ``jit``/``vmap``)."""
+        import dataclasses
+
+        st = self.setup
+        plant = st.plant.with_params(p.robots, p.payload)
+        return Engine(dataclasses.replace(st, plant=plant, controller=p.controller, seed=p.seed))
+
     # -- helpers ----------------------------------------------------------------
-    def wrench(self, t, s: PlantState):
-        return None if self.setup.wrench is None else self.setup.wrench(t, s)
+    def wrench(self, t, s: PlantState, env):
+        return None if self.setup.wrench is None else self.setup.wrench(t, s, env)
+
+    def update_env(self, t, s: PlantState, env):
+        return env if self.setup.env_update is None else self.setup.env_update(t, s, env)
+
+    def work_rates(self, s: PlantState, d: PlantState, u, w):
+        """``(wrench power, wheel power)``: ``F·ẋ_o + T φ̇`` and ``Σ τ_eff ϕ̇``."""
+        env_p = jnp.zeros(()) if w is None else w @ s.nu
+        return jnp.stack([env_p, jnp.sum(self.plant.effective_torques(u, d.wheels) * d.wheels)])
 
     def initial_carry(self) -> Carry:
         st = self.setup
@@ -103,6 +136,8 @@ class Engine:
             qF=qF0,
             lam_prev=jnp.zeros((N, 2)),
             phidd_prev=jnp.zeros(()),
+            env=jnp.zeros(4),
+            work=jnp.zeros(2),
             alive=jnp.array(True),
             k_dead=jnp.array(-1),
             why=jnp.array(0),
@@ -115,56 +150,119 @@ class Engine:
 
         return registry.initial_flywheel(self.setup, s0)
 
-    def _log(self, t, s: PlantState, u, lam, force_meas, out, qF) -> dict:
-        st = self.setup
-        poses = self.plant.robot_poses(s)
-        eta = self.plant.velocities(s)
-        r = s.xo - jnp.asarray(st.center)
-        phi_off = st.controller.phi_off[0] if hasattr(st.controller, "phi_off") else 0.0
-        raw = jnp.arctan2(r[1], r[0]) + jnp.reshape(phi_off, ())
-        V = st.field(s.xo)
+    def _log(self, t, s: PlantState, u, lam, force_meas, out, qF, wrench, work) -> dict:
+        """What the scan stores per sample; derived variables are added after the run
+        (:meth:`derive`), vectorised, so the loop does no work for them."""
         return {
-            "object_x": s.xo[0],
-            "object_y": s.xo[1],
-            "object_phi": s.phi,
-            "object_vx": s.nu[0],
-            "object_vy": s.nu[1],
-            "object_omega": s.nu[2],
-            "robot_x": poses[:, 0],
-            "robot_y": poses[:, 1],
-            "robot_theta": poses[:, 2],
-            "robot_beta": s.beta,
-            "robot_zeta1": eta[:, 0],
-            "robot_zeta2": eta[:, 1],
-            "torque_right": u[:, 0],
-            "torque_left": u[:, 1],
-            "force_x": lam[:, 0],
-            "force_y": lam[:, 1],
-            "force_meas_x": force_meas[:, 0],
-            "force_meas_y": force_meas[:, 1],
+            "xo": s.xo,
+            "phi": s.phi,
+            "nu": s.nu,
+            "theta": s.theta,
+            "beta": s.beta,
+            "u": u,
+            "lam": lam,
+            "force_meas": force_meas,
             "energy": out.energy,
             "flywheel_velocity": qF,
-            "phi_desired": s.phi + wrap(raw - s.phi),
-            "field_vx": V[0],
-            "field_vy": V[1],
+            "wrench": jnp.zeros(3) if wrench is None else wrench,
+            "work": work,
+        }
+
+    def _log_layout(self) -> dict:
+        """Name → shape of each logged quantity (the order of the flat log rows)."""
+        N = self.N
+        return {
+            "xo": (2,), "phi": (), "nu": (3,), "theta": (N,), "beta": (N,), "u": (N, 2),
+            "lam": (N, 2), "force_meas": (N, 2), "energy": (N,), "flywheel_velocity": (N,),
+            "wrench": (3,), "work": (2,),
+        }  # fmt: skip
+
+    def unpack(self, rows: np.ndarray) -> dict:
+        """Split flat log rows ``(K, width)`` back into named arrays."""
+        out, i = {}, 0
+        for name, shape in self._log_layout().items():
+            n = int(np.prod(shape))
+            out[name] = rows[:, i : i + n].reshape((rows.shape[0], *shape))
+            i += n
+        return out
+
+    def derive(self, raw: dict) -> dict:
+        """The public result variables (ARCHITECTURE.md) from the raw log."""
+        st = self.setup
+        P = self.plant
+        K = raw["xo"].shape[0]
+        N = self.N
+
+        @jax.jit
+        def one(xo, phi, nu, theta, beta):
+            s = PlantState(xo=xo, phi=phi, theta=theta, beta=beta, wheels=jnp.zeros((N, 2)), nu=nu)
+            poses = P.robot_poses(s)
+            eta = P.velocities(s)
+            r = xo - jnp.asarray(st.center)
+            raw_d = jnp.arctan2(r[1], r[0]) + st.controller.phi_off[0]
+            return poses, eta, phi + wrap(raw_d - phi), st.field(xo)
+
+        if K:
+            poses, eta, phi_d, V = jax.vmap(one)(
+                raw["xo"], raw["phi"], raw["nu"], raw["theta"], raw["beta"]
+            )
+        else:
+            poses, eta, phi_d, V = (
+                jnp.zeros((0, N, 3)),
+                jnp.zeros((0, N, 2)),
+                jnp.zeros(0),
+                jnp.zeros((0, 2)),
+            )
+        poses, eta, V = np.asarray(poses), np.asarray(eta), np.asarray(V)
+        xo, nu, u, lam, fm = raw["xo"], raw["nu"], raw["u"], raw["lam"], raw["force_meas"]
+        return {
+            "object_x": xo[:, 0],
+            "object_y": xo[:, 1],
+            "object_phi": raw["phi"],
+            "object_vx": nu[:, 0],
+            "object_vy": nu[:, 1],
+            "object_omega": nu[:, 2],
+            "robot_x": poses[:, :, 0],
+            "robot_y": poses[:, :, 1],
+            "robot_theta": poses[:, :, 2],
+            "robot_beta": raw["beta"],
+            "robot_zeta1": eta[:, :, 0],
+            "robot_zeta2": eta[:, :, 1],
+            "torque_right": u[:, :, 0],
+            "torque_left": u[:, :, 1],
+            "force_x": lam[:, :, 0],
+            "force_y": lam[:, :, 1],
+            "force_meas_x": fm[:, :, 0],
+            "force_meas_y": fm[:, :, 1],
+            "energy": raw["energy"],
+            "flywheel_velocity": raw["flywheel_velocity"],
+            "phi_desired": np.asarray(phi_d),
+            "field_vx": V[:, 0],
+            "field_vy": V[:, 1],
+            "wrench_x": raw["wrench"][:, 0],
+            "wrench_y": raw["wrench"][:, 1],
+            "wrench_torque": raw["wrench"][:, 2],
+            "env_work": raw["work"][:, 0],
+            "actuator_work": raw["work"][:, 1],
         }
 
     def _check(self, c: Carry, new: Carry, k) -> Carry:
-        """Freeze the carry at the first non-finite or runaway state."""
+        """Record the first period whose state is non-finite or runs away.
+
+        The state is not frozen: NaNs propagate harmlessly and every sample after the
+        first bad one is discarded; the run stops at the end of the chunk.
+        """
         st = self.setup
-        leaves = jax.tree.leaves((new.plant, new.qF, new.filt, new.obs))
-        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
-        eta = self.plant.velocities(new.plant)
-        speed = jnp.maximum(jnp.max(jnp.abs(new.plant.nu)), jnp.max(jnp.abs(eta[:, 0])))
-        fast = speed > st.runaway_speed
+        # NaN and ±inf survive a sum
+        total = sum(jnp.sum(x) for x in jax.tree.leaves((new.plant, new.qF, new.filt, new.obs)))
+        finite = jnp.isfinite(total)
+        fast = jnp.max(jnp.abs(new.plant.nu)) > st.runaway_speed
         strong = jnp.max(jnp.abs(new.lam_prev)) > st.runaway_force
         bad = (~finite) | fast | strong
-        why = jnp.where(~finite, 1, jnp.where(fast, 2, jnp.where(strong, 3, 0)))
-        keep = c.alive & ~bad
-        out = jax.tree.map(lambda a, b: jnp.where(keep, a, b), new, c)
+        why = jnp.where(~finite, 1, jnp.where(fast, 2, 3))
         newly = c.alive & bad
-        return out._replace(
-            alive=keep,
+        return new._replace(
+            alive=c.alive & ~bad,
             k_dead=jnp.where(newly, k, c.k_dead),
             why=jnp.where(newly, why, c.why),
         )
@@ -178,8 +276,9 @@ class Engine:
         T = st.timing.period
         t = k * T
         s = c.plant
-        key = jax.random.fold_in(jax.random.PRNGKey(st.seed), k)
-        kf, kp, kr = jax.random.split(key, 3)
+        if sens.noisy:
+            key = jax.random.fold_in(jax.random.PRNGKey(st.seed), k)
+            kf, kp, kr = jax.random.split(key, 3)
         robots = P.robots
         # encoders and dead reckoning
         enc = quantize(s.wheels, sens.counts_per_rev)
@@ -228,21 +327,27 @@ class Engine:
         out = self.control(meas, c.qF, t, s)
         u = out.u
         bw = sens.force_bandwidth
+        env = self.update_env(t, s, c.env)
 
         def f(tt, y):
-            ss, filt = y
-            d, lam = P.dynamics(ss, u, self.wrench(tt, ss))
-            if bw is None:
-                return d, jnp.zeros_like(filt)
-            return d, bw * (jax.vmap(to_robot_frame)(ss.theta, lam) - filt)
+            ss, filt, _ = y
+            w = self.wrench(tt, ss, env)
+            d, lam = P.dynamics(ss, u, w)
+            dfilt = (
+                jnp.zeros_like(filt)
+                if bw is None
+                else bw * (jax.vmap(to_robot_frame)(ss.theta, lam) - filt)
+            )
+            return d, dfilt, self.work_rates(ss, d, u, w)
 
         h = st.timing.physics_step
-        d0, lam0 = P.dynamics(s, u, self.wrench(t, s))
+        w0 = self.wrench(t, s, env)
+        d0, lam0 = P.dynamics(s, u, w0)
 
         def sub(i, y):
             return RK4.step(f, t + i * h, y, h)
 
-        s1, filt1 = jax.lax.fori_loop(0, st.timing.substeps, sub, (s, c.filt))
+        s1, filt1, work1 = jax.lax.fori_loop(0, st.timing.substeps, sub, (s, c.filt, c.work))
         new = Carry(
             plant=s1,
             filt=filt1,
@@ -253,26 +358,28 @@ class Engine:
             qF=c.qF + T * out.tau_flywheel / self._flywheel_inertia(),
             lam_prev=lam0,
             phidd_prev=d0.nu[2],
+            env=env,
+            work=work1,
             alive=c.alive,
             k_dead=c.k_dead,
             why=c.why,
         )
         new = self._check(c, new, k)
-        log = self._log(t, s, u, lam0, force_w, out, c.qF) if with_log else None
+        log = self._log(t, s, u, lam0, force_w, out, c.qF, w0, c.work) if with_log else None
         return new, log
 
     def _flywheel_inertia(self):
         return self.setup.controller.flywheel
 
     # -- continuous timing -----------------------------------------------------------
-    def _continuous_control(self, t, s: PlantState, qF):
+    def _continuous_control(self, t, s: PlantState, qF, env):
         """Controller outputs with the loop in ``(λ, φ̈)`` closed exactly."""
         st = self.setup
         P = self.plant
         N = self.N
         poses = P.robot_poses(s)
         eta = P.velocities(s)
-        w = self.wrench(t, s)
+        w = self.wrench(t, s, env)
 
         def ctrl(z):
             meas = Measurement(
@@ -296,7 +403,7 @@ class Engine:
         z = jnp.linalg.solve(Jm, -r0)
         out = ctrl(z)
         d, lam = P.dynamics(s, out.u, w)
-        return out, d, lam
+        return out, d, lam, w
 
     def _continuous_period(self, c: Carry, k, with_log: bool):
         st = self.setup
@@ -304,22 +411,23 @@ class Engine:
         h = st.timing.physics_step
         t = k * T
         MF = self._flywheel_inertia()
+        env = self.update_env(t, c.plant, c.env)
 
         def f(tt, y):
-            ss, qF = y
-            out, d, _ = self._continuous_control(tt, ss, qF)
-            return d, out.tau_flywheel / MF
+            ss, qF, _ = y
+            out, d, _, w = self._continuous_control(tt, ss, qF, env)
+            return d, out.tau_flywheel / MF, self.work_rates(ss, d, out.u, w)
 
         def sub(i, y):
             return RK4.step(f, t + i * h, y, h)
 
-        s1, qF1 = jax.lax.fori_loop(0, st.timing.substeps, sub, (c.plant, c.qF))
-        out0, _, lam0 = self._continuous_control(t, c.plant, c.qF)
-        new = c._replace(plant=s1, qF=qF1, lam_prev=lam0)
+        s1, qF1, work1 = jax.lax.fori_loop(0, st.timing.substeps, sub, (c.plant, c.qF, c.work))
+        out0, _, lam0, w0 = self._continuous_control(t, c.plant, c.qF, env)
+        new = c._replace(plant=s1, qF=qF1, lam_prev=lam0, env=env, work=work1)
         new = self._check(c, new, k)
         log = None
         if with_log:
-            log = self._log(t, c.plant, out0.u, lam0, lam0, out0, c.qF)
+            log = self._log(t, c.plant, out0.u, lam0, lam0, out0, c.qF, w0, c.work)
         return new, log
 
     # -- the run --------------------------------------------------------------------
@@ -337,22 +445,30 @@ class Engine:
         return 1, n
 
     def build(self, logs_per_chunk: int | None = None):
-        """The jitted ``(carry, j0) -> (carry, logs)`` over ``logs_per_chunk`` samples."""
+        """``(params, carry, j0) -> (carry, log rows)`` over ``logs_per_chunk`` samples.
+
+        Not yet jitted (``jax.jit`` it, or ``jax.vmap`` it for a batch): the parameter
+        values are arguments, so every run of the same structure shares one compilation
+        (and one entry of the persistent compilation cache).
+        """
         st = self.setup
-        period = self._sampled_period if st.timing.mode == "sampled" else self._continuous_period
         every = st.timing.log_every
         n = self.n_logs if logs_per_chunk is None else logs_per_chunk
 
-        def chunk(c, j):
+        def chunk(eng, c, j):
+            period = eng._sampled_period if st.timing.mode == "sampled" else eng._continuous_period
             k0 = j * every
             c, log = period(c, k0, True)
             if every > 1:
                 c = jax.lax.fori_loop(1, every, lambda i, cc: period(cc, k0 + i, False)[0], c)
-            return c, log
+            # one flat row per sample: one write per period instead of one per variable
+            return c, jnp.concatenate([jnp.ravel(log[k]) for k in self._log_layout()])
 
-        @jax.jit
-        def run(c0, j0):
-            return jax.lax.scan(chunk, c0, j0 + jnp.arange(n))
+        def run(params, c0, j0):
+            eng = self.bind(params)
+            return jax.lax.scan(
+                lambda c, j: chunk(eng, c, j), c0, j0 + jnp.arange(n), unroll=UNROLL
+            )
 
         return run
 
@@ -384,17 +500,18 @@ class Engine:
         import time as _time
 
         n_chunks, per = self.chunking()
-        fn = self.build(per)
+        fn = jax.jit(self.build(per))
         c = self.initial_carry()
+        params = self.params()
         t0 = _time.perf_counter()
         if progress:
             progress("compile", 0.0, 1.0)
-        compiled = fn.lower(c, jnp.asarray(0)).compile()
+        compiled = fn.lower(params, c, jnp.asarray(0)).compile()
         t1 = _time.perf_counter()
         parts = []
         total = self.n_logs * self.setup.timing.log_every * self.setup.timing.period
         for i in range(n_chunks):
-            c, logs = compiled(c, jnp.asarray(i * per))
+            c, logs = compiled(params, c, jnp.asarray(i * per))
             parts.append(logs)
             if progress:
                 jax.block_until_ready(c)
@@ -407,12 +524,10 @@ class Engine:
                 break
         jax.block_until_ready(c)
         t2 = _time.perf_counter()
-        logs = {k: np.concatenate([np.asarray(p[k]) for p in parts]) for k in parts[0]}
+        rows = np.concatenate([np.asarray(p) for p in parts])
         if len(parts) < n_chunks:  # stopped early: pad so indices stay aligned
             missing = (n_chunks - len(parts)) * per
-            logs = {
-                k: np.concatenate([v, np.full((missing, *v.shape[1:]), np.nan)])
-                for k, v in logs.items()
-            }
-        times, logs, status = self.finish(logs, c)
+            rows = np.concatenate([rows, np.full((missing, rows.shape[1]), np.nan)])
+        times, logs, status = self.finish(self.unpack(rows), c)
+        logs = self.derive(logs)
         return times, logs, c, status, {"compile_s": t1 - t0, "run_s": t2 - t1}

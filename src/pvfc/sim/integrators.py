@@ -52,10 +52,19 @@ class ExplicitRungeKutta:
     def stages(self) -> int:
         return len(self.b)
 
-    def step(self, f: Callable[[Array, Array], Array], t: Array, y, h: float):
-        """One step of size ``h`` for ``ẏ = f(t, y)``; ``y`` may be any pytree."""
+    def step(self, f: Callable[[Array, Array], Array], t: Array, y, h: float, k1=None):
+        """One step of size ``h`` for ``ẏ = f(t, y)``; ``y`` may be any pytree.
+
+        ``k1``: ``f(t, y)`` when the caller has it already (the first stage is at
+        ``c_1 = 0``), so it is not evaluated twice.
+        """
+        if k1 is not None and self.c[0] != 0.0:
+            raise ValueError(f"{self.name}: k1 can be reused only when c[0] = 0")
         ks = []
         for i in range(self.stages):
+            if i == 0 and k1 is not None:
+                ks.append(k1)
+                continue
             yi = y
             for j, aij in enumerate(self.a[i]):
                 if aij != 0.0:

@@ -19,8 +19,22 @@ def window_mask(time: np.ndarray, duration: float, window=None, last=None) -> np
     return time >= time[-1] - last + 1e-12 if len(time) else np.zeros(0, bool)
 
 
+def recovery_time(time, dist, t_end, tol) -> float | None:
+    """Seconds after ``t_end`` until the contour error stays below ``tol`` (None: never)."""
+    after = time >= t_end
+    if not after.any():
+        return None
+    bad = after & (np.abs(dist) >= tol)
+    if not bad.any():
+        return 0.0
+    last_bad = np.nonzero(bad)[0][-1]
+    if last_bad + 1 >= len(time):
+        return None
+    return float(time[last_bad + 1] - t_end)
+
+
 def compute_metrics(result, field, attachments, window=None, last=None) -> dict:
-    """Contour, orientation, speed, energy, internal-force and torque metrics."""
+    """Contour, orientation, speed, energy, internal-force, torque and contact metrics."""
     d = result.data
     t = result.time
     if len(t) == 0:
@@ -51,8 +65,30 @@ def compute_metrics(result, field, attachments, window=None, last=None) -> dict:
         "speed_ratio": float(np.mean(speed[m] / np.maximum(vfield[m], 1e-12)))
         if m.any()
         else float("nan"),
-        "energy_drift": [float(v) for v in (E[-1] - E[0]) / E[0]],
+        # None where the energy starts at zero (the tracking baseline from rest)
+        "energy_drift": [
+            float((b - a) / a) if a > 0 else None for a, b in zip(E[0], E[-1], strict=True)
+        ],
         "internal_force_rms": rms(lam_I),
         "max_torque": float(np.max(torque)),
         "window": [float(t[m][0]), float(t[m][-1])] if m.any() else None,
+        **_contact_metrics(result, t, dist),
+    }
+
+
+def _contact_metrics(result, t, dist) -> dict:
+    d = result.data
+    if "wrench_x" not in d:
+        return {}
+    from pvfc.sim.disturbances import disturbance_end
+
+    F = np.hypot(d["wrench_x"], d["wrench_y"])
+    dist_list = getattr(result.scenario, "disturbances", [])
+    t_end = disturbance_end(dist_list)
+    tol = result.scenario.metrics.recovery_tolerance
+    return {
+        "peak_contact_force": float(np.max(F)) if len(F) else 0.0,
+        "environment_energy": float(d["env_work"][-1]),
+        "controller_energy": float(d["actuator_work"][-1]),
+        "recovery_time": None if t_end is None else recovery_time(t, dist, t_end, tol),
     }

@@ -33,6 +33,11 @@ VARIABLES: dict[str, tuple[tuple[str, ...], str, str]] = {
     "phi_desired": (("time",), "rad", "desired object orientation"),
     "field_vx": (("time",), "m s-1", "velocity field at the object centre x"),
     "field_vy": (("time",), "m s-1", "velocity field at the object centre y"),
+    "wrench_x": (("time",), "N", "external force on the object x (contact, push, hold)"),
+    "wrench_y": (("time",), "N", "external force on the object y"),
+    "wrench_torque": (("time",), "N m", "external torque on the object"),
+    "env_work": (("time",), "J", "work done by the environment on the object since t = 0"),
+    "actuator_work": (("time",), "J", "work done by the wheel torques since t = 0"),
 }
 
 

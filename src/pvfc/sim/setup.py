@@ -93,8 +93,9 @@ class Setup:
     """One run: plant, controllers, field, sensors, timing and initial state.
 
     ``controller_type`` selects the control law; ``controller`` holds its static
-    parameters. ``v_I(t)`` is the internal-force command, ``wrench(t, state, active)``
-    the external wrench on the object (``None``: none).
+    parameters. ``v_I(t)`` is the internal-force command, ``wrench(t, state, env)``
+    the external wrench on the object (``None``: none), ``env_update(t, state, env)``
+    latches the environment state at control periods (a hold's anchor).
     """
 
     plant: Plant
@@ -106,6 +107,7 @@ class Setup:
     initial: PlantState
     v_I: Callable[[Array], Array]
     wrench: Callable | None = None
+    env_update: Callable | None = None
     controller_type: str = "decentralized"
     seed: int = 0
     runaway_speed: float = 20.0

@@ -115,4 +115,27 @@ def compare_figures(results, labels, out_dir) -> dict:
         fig_energy(r, ax=ax, label=lab)
     paths["compare_energy.png"] = out / "compare_energy.png"
     save(fig, paths["compare_energy.png"])
+    if all("wrench_x" in r.data for r in results) and any(
+        np.any(r.data["wrench_x"] != 0) or np.any(r.data["wrench_y"] != 0) for r in results
+    ):
+        paths["compare_contact.png"] = out / "compare_contact.png"
+        save(fig_contact(results, labels), paths["compare_contact.png"])
     return paths
+
+
+def fig_contact(results, labels, ax=None):
+    """External force on the object and each controller's virtual energy minus the
+    environment's work (constant for a passive controller) against time."""
+    fig, (a1, a2) = new_figure(2, 1, figsize=(7, 6), sharex=True)
+    for r, lab in zip(results, labels, strict=True):
+        d = r.data
+        a1.plot(r.time, np.hypot(d["wrench_x"], d["wrench_y"]), lw=1.2, label=lab)
+        a2.plot(r.time, d["energy"].sum(axis=1) - d["env_work"], lw=1.2, label=lab)
+    a1.set_ylabel("|F_ext| (N)")
+    a1.grid(alpha=0.3)
+    a1.legend(fontsize=8)
+    a1.set_title(f"{results[0].scenario.name}: contact force and passivity")
+    a2.set_ylabel("Σ E_i − ∫F_ext·v (J)")
+    a2.set_xlabel("t (s)")
+    a2.grid(alpha=0.3)
+    return fig

@@ -1,0 +1,57 @@
+"""A timed-trajectory baseline: computed-torque PD on a timed circle.
+
+The same minor loops and object-level force distribution as the centralized PVFC
+(:mod:`pvfc.control.centralized`), but the object tracks ``x_d(t)`` moving round the
+field's circle at the field's speed::
+
+    x_d(t) = c + R (cos(θ0 + ω t), sin(θ0 + ω t)),   ω = ±v0/R
+    F = (Nμ + m)(ẍ_d + 2ζω_n (ẋ_d − ẋ) + ω_n² (x_d − x)),   ζ = 1
+
+The bandwidth ``ω_n`` defaults to the PVFC's convergence rate ``2 γ_ref Ē_ref`` (the
+decay rate of its angle to the field, MODEL.md P4), so both respond on the same time
+scale. The orientation uses the decentralized PD scaled to the reduced rotational
+inertia (same natural frequency): ``T = (I_c/I_o)(K_p e + K_d ė)``. Its "energy" is the
+reduced system's kinetic energy; nothing makes it passive.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from pvfc.control.centralized import CentralController, distribute, object_estimate
+from pvfc.control.decentralized import ControlOutput
+from pvfc.control.objectlevel import desired_orientation
+from pvfc.linalg import wrap
+
+
+def timed_circle(K: CentralController, center, t):
+    """``(x_d, ẋ_d, ẍ_d)`` at time ``t``."""
+    a = K.theta0 + K.rate * t
+    ca, sa = jnp.cos(a), jnp.sin(a)
+    R, w = K.radius, K.rate
+    xd = jnp.asarray(center) + R * jnp.stack([ca, sa])
+    vd = R * w * jnp.stack([-sa, ca])
+    ad = -R * w**2 * jnp.stack([ca, sa])
+    return xd, vd, ad
+
+
+def tracking_control(field, center, K: CentralController, meas, qF, t) -> ControlOutput:
+    N = meas.phi.shape[0]
+    xo, xod, phi, dphi = object_estimate(K, meas)
+    xd, vd, ad = timed_circle(K, center, t)
+    wn = K.omega_n
+    F = K.mass * (ad + 2.0 * wn * (vd - xod) + wn**2 * (xd - xo))
+    phi_d, phi_d_dot = desired_orientation(xo, xod, phi, jnp.asarray(center), K.phi_off[0])
+    scale = K.rot_inertia / K.robots.inertia[0]
+    T = scale * (K.Kp[0] * wrap(phi_d - phi) + K.Kd[0] * (phi_d_dot - dphi))
+    u, nu_prime = distribute(K, meas, phi, dphi, jnp.concatenate([F, T[None]]), meas.v_I)
+    energy = 0.5 * K.mass * (xod @ xod) + 0.5 * K.rot_inertia * dphi**2
+    return ControlOutput(
+        u=u,
+        tau_flywheel=jnp.zeros(N),
+        energy=jnp.full(N, energy / N),
+        phi_desired=jnp.full(N, phi_d),
+        nu_prime=nu_prime,
+        xo=jnp.tile(xo, (N, 1)),
+        xo_dot=jnp.tile(xod, (N, 1)),
+    )

@@ -1,0 +1,185 @@
+"""Centralized PVFC (the paper's ref. 7; MODEL.md §5, end) and its object-level tools.
+
+One controller with all robots' signals runs PVFC on the reduced system
+
+    M_c = diag((Nμ + m) I₂, I_o + μ Σ|a_j|²)   in (x_o, φ),
+    field (V(x_o), ∇φ_d·V − k_φ wrap(φ − φ_d)),
+
+with its own flywheel, distributes the object wrench with ``W⁺``, adds internal force in
+``ker W``, and closes every robot's minor loop (MODEL.md §5 step 6). With every joint a
+point mass ``μ`` and ``ν_i = ν'_i − μ φ̇² R a_i``, the object obeys
+``M_c (ẍ_o, φ̈) = Σ`` of the distributed wrench (for ``Σ a_i = 0``), so no ``φ̈`` is
+fed back.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pvfc.control.decentralized import (
+    ControlOutput,
+    DecentralizedGains,
+    build_controllers,
+    minor_loop,
+    object_from_robot,
+)
+from pvfc.control.objectlevel import desired_orientation, grasp_pinv
+from pvfc.core.pvfc import pvfc_law
+from pvfc.linalg import rot, wrap
+from pvfc.models.payload import Payload
+from pvfc.params import pytree_dataclass
+
+Array = jax.Array
+
+
+@pytree_dataclass
+class CentralController:
+    """Static knowledge of an object-level controller (centralized PVFC or tracking).
+
+    The per-robot arrays ``c``, ``energy``, ``flywheel``, ``mu``, ``Kp``, ``Kd``,
+    ``phi_off`` mirror the decentralized layout (shares ``1/N`` of the totals) so that
+    checks and logs treat all controllers alike.
+    """
+
+    robots: object  # RobotController, stacked: robot params, a_i, squeeze n_i
+    wrench_rows: Array  # (N, 2, 3) W_b⁺
+    mass: Array  # N μ + m
+    rot_inertia: Array  # I_o + μ Σ|a|²
+    total_energy: Array  # Ē
+    total_flywheel: Array  # M_F
+    total_gamma: Array  # γ
+    k_phi: Array  # 1/s
+    # timed-trajectory baseline
+    omega_n: Array  # closed-loop bandwidth (rad/s)
+    radius: Array
+    rate: Array  # signed angular rate of the timed circle (rad/s)
+    theta0: Array  # its initial angle
+    # mirrored per-robot views
+    c: Array
+    energy: Array
+    flywheel: Array
+    mu: Array
+    Kp: Array
+    Kd: Array
+    phi_off: Array
+
+
+def build_central(
+    robots,
+    payload: Payload,
+    gains: DecentralizedGains,
+    k_phi: float = 2.0,
+    omega_n: float | None = None,
+    radius: float = 1.0,
+    rate: float = 0.2,
+    theta0: float = 0.0,
+) -> CentralController:
+    """Object-level controller parameters with the decentralized gains' totals:
+    ``Ē = (Nμ + m) Ē_ref``, ``M_F = (Nμ + m) M_F,ref``, ``γ = γ_ref/(Nμ + m)``."""
+    N = payload.n_robots
+    per = build_controllers(robots, payload, np.full(N, 1.0 / N), gains)
+    a = np.asarray(payload.attachments, dtype=float)
+    mass = N * gains.mu + payload.mass
+    rot_inertia = payload.inertia + gains.mu * float(np.sum(a**2))
+    if omega_n is None:
+        omega_n = 2.0 * gains.gamma_ref * gains.energy_ref  # the PVFC's convergence rate (P4)
+
+    def full(v):
+        return jnp.full(N, float(v))
+
+    return CentralController(
+        robots=per,
+        wrench_rows=jnp.asarray(grasp_pinv(a)),
+        mass=jnp.asarray(mass),
+        rot_inertia=jnp.asarray(rot_inertia),
+        total_energy=jnp.asarray(mass * gains.energy_ref),
+        total_flywheel=jnp.asarray(mass * gains.flywheel_ref),
+        total_gamma=jnp.asarray(gains.gamma_ref / mass),
+        k_phi=jnp.asarray(float(k_phi)),
+        omega_n=jnp.asarray(float(omega_n)),
+        radius=jnp.asarray(float(radius)),
+        rate=jnp.asarray(float(rate)),
+        theta0=jnp.asarray(float(theta0)),
+        c=full(mass / N),
+        energy=full(mass * gains.energy_ref / N),
+        flywheel=full(mass * gains.flywheel_ref),
+        mu=full(gains.mu),
+        Kp=full(gains.Kp),
+        Kd=full(gains.Kd),
+        phi_off=full(gains.phi_off),
+    )
+
+
+def object_estimate(K: CentralController, meas):
+    """``(x_o, ẋ_o, φ, φ̇)``: the mean of every robot's own estimate."""
+    xo, xod = jax.vmap(lambda k, m: object_from_robot(k.robot, k.attachment, m))(K.robots, meas)
+    return xo.mean(0), xod.mean(0), meas.phi.mean(), meas.phi_dot.mean()
+
+
+def distribute(K: CentralController, meas, phi, dphi, wrench_world, v_I) -> Array:
+    """Every robot's torques for an object wrench (world frame) and internal force:
+    ``ν'_i = R W_b⁺_i [Rᵀ F, T] + R n_i v_I``, ``ν_i = ν'_i − μ φ̇² R a_i``, minor loops."""
+    R = rot(phi)
+    wb = jnp.concatenate([R.T @ wrench_world[:2], wrench_world[2:]])
+    nu_b = jnp.einsum("nij,j->ni", K.wrench_rows, wb) + K.robots.squeeze * v_I[:, None]
+    nu_prime = nu_b @ R.T
+    Ra = K.robots.attachment @ R.T
+    nu = nu_prime - K.mu[:, None] * dphi**2 * Ra
+    u = jax.vmap(minor_loop)(K.robots.robot, K.mu, meas.pose[:, 2], meas.eta, meas.force, nu)
+    return u, nu_prime
+
+
+def reduced_field(field, center, phi_off, k_phi):
+    """``V_c(x_o, φ) = (V(x_o), ∇φ_d·V − k_φ wrap(φ − φ_d))`` on the reduced system."""
+
+    def Vc(q):
+        xo, phi = q[:2], q[2]
+        V = field(xo)
+        r = xo - center
+        grad = jnp.stack([-r[1], r[0]]) / (r @ r)
+        phi_d = jnp.arctan2(r[1], r[0]) + phi_off
+        return jnp.concatenate([V, (grad @ V - k_phi * wrap(phi - phi_d))[None]])
+
+    return Vc
+
+
+def central_control(field, center, K: CentralController, meas, qF, t) -> ControlOutput:
+    """Centralized PVFC (MODEL.md §5, end): one reduced PVFC, forces by ``W⁺``."""
+    N = meas.phi.shape[0]
+    xo, xod, phi, dphi = object_estimate(K, meas)
+    q = jnp.concatenate([xo, phi[None]])
+    qd = jnp.concatenate([xod, dphi[None]])
+    Vc = reduced_field(field, jnp.asarray(center), K.phi_off[0], K.k_phi)
+    V, J = Vc(q), jax.jacfwd(Vc)(q)
+    Mdiag = jnp.stack([K.mass, K.mass, K.rot_inertia])
+    MF, Ebar = K.total_flywheel, K.total_energy
+    VF = jnp.sqrt((2.0 / MF) * (Ebar - 0.5 * jnp.sum(Mdiag * V**2)))
+    dVF = -(J.T @ (Mdiag * V)) / (MF * VF)
+    qF0 = qF[0]
+    qbar = jnp.concatenate([qd, qF0[None]])
+    w = jnp.concatenate([Mdiag * (J @ qd), (MF * (dVF @ qd))[None]])
+    P = jnp.concatenate([Mdiag * V, (MF * VF)[None]])
+    p = jnp.concatenate([Mdiag * qd, (MF * qF0)[None]])
+    tau = pvfc_law(w, P, p, qbar, Ebar, K.total_gamma)
+    u, nu_prime = distribute(K, meas, phi, dphi, tau[:3], meas.v_I)
+    energy = 0.5 * jnp.sum(Mdiag * qd**2) + 0.5 * MF * qF0**2
+    phi_d, _ = desired_orientation(xo, xod, phi, jnp.asarray(center), K.phi_off[0])
+    return ControlOutput(
+        u=u,
+        tau_flywheel=jnp.full(N, tau[3]),
+        energy=jnp.full(N, energy / N),
+        phi_desired=jnp.full(N, phi_d),
+        nu_prime=nu_prime,
+        xo=jnp.tile(xo, (N, 1)),
+        xo_dot=jnp.tile(xod, (N, 1)),
+    )
+
+
+def initial_central_flywheel(K: CentralController, nu0) -> Array:
+    """``q̇_F(0)`` holding ``Ē − ½ ν₀ᵀ M_c ν₀`` (one flywheel, repeated per robot)."""
+    Mdiag = jnp.stack([K.mass, K.mass, K.rot_inertia])
+    ke = 0.5 * jnp.sum(Mdiag * jnp.asarray(nu0) ** 2)
+    N = K.c.shape[0]
+    return jnp.full(N, jnp.sqrt(2.0 * (K.total_energy - ke) / K.total_flywheel))

@@ -1,0 +1,94 @@
+"""Engine, integrators, batches and long runs."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pvfc
+from pvfc.scenarios.load import ScenarioError
+from pvfc.sim.batch import simulate_batch
+from pvfc.sim.integrators import EULER, HEUN, RK4, ExplicitRungeKutta
+
+
+def test_integrators_orders():
+    # ẏ = y: the error of one step is O(h^(p+1))
+    f = lambda t, y: y  # noqa: E731
+    for method, order in ((EULER, 1), (HEUN, 2), (RK4, 4)):
+        errs = [
+            abs(float(method.step(f, 0.0, jnp.asarray(1.0), h)) - np.exp(h)) for h in (0.1, 0.05)
+        ]
+        assert errs[0] / errs[1] == pytest.approx(2 ** (order + 1), rel=0.15)
+    y = jnp.array([1.0, 2.0])
+    g = lambda t, y: jnp.array([y[1], -y[0] + t])  # noqa: E731
+    a = RK4.step(g, 0.3, y, 0.01)
+    b = RK4.step(g, 0.3, y, 0.01, k1=g(0.3, y))
+    assert np.array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_tableau_validation():
+    with pytest.raises(ValueError, match="sum to"):
+        ExplicitRungeKutta("bad", a=((), (1.0,)), b=(0.5, 0.6), c=(0.0, 1.0))
+    with pytest.raises(ValueError, match="differs from sum"):
+        ExplicitRungeKutta("bad", a=((), (1.0,)), b=(0.5, 0.5), c=(0.0, 0.5))
+
+
+def test_batch_matches_single_runs():
+    over = {
+        "controller.Kp": [1.0, 3.0, 2.0],
+        "robots.overrides.I_b": [0.5, 0.6, 0.45],
+        "seed": [0, 1, 2],
+    }
+    b = simulate_batch(pvfc.load_scenario("paper", duration=2.0), over, chunk_size=2)
+    assert len(b) == 3 and b.chunk_size == 2
+    df = b.to_dataframe()
+    assert list(df["controller.Kp"]) == [1.0, 3.0, 2.0]
+    for i in range(3):
+        s = pvfc.load_scenario(
+            "paper",
+            f"controller.Kp={over['controller.Kp'][i]}",
+            f"robots.overrides.I_b={over['robots.overrides.I_b'][i]}",
+            duration=2.0,
+            seed=i,
+        )
+        r = pvfc.simulate(s)
+        for k in ("object_x", "object_phi", "torque_right", "energy", "force_meas_x"):
+            np.testing.assert_allclose(b[i][k], r[k], atol=1e-8, rtol=0)
+        assert df["contour_error_rms"][i] == pytest.approx(r.metrics["contour_error_rms"], rel=1e-6)
+
+
+def test_batch_refuses_structure_changes():
+    with pytest.raises(ScenarioError, match="timing differs"):
+        simulate_batch("paper", [{"timing.substeps": 2}, {"timing.substeps": 3}])
+    with pytest.raises(ScenarioError, match="same length"):
+        simulate_batch("paper", {"seed": [1, 2], "controller.Kp": [1.0]})
+    with pytest.raises(ScenarioError, match=r"variant 1 .*controller\.mu"):
+        simulate_batch("paper", [{"controller.mu": 1.0}, {"controller.mu": -1.0}])
+
+
+def test_batch_keeps_diverged_variants_apart():
+    b = simulate_batch(
+        pvfc.load_scenario("paper", duration=3.0),
+        {"robots.overrides.I_b": [0.5, 1.0]},
+        check=False,
+    )
+    assert b[0].status == "ok" and b[1].status == "diverged"
+    assert len(b[0].time) == 1500 and len(b[1].time) < 1500
+    assert np.all(np.isfinite(b[1]["object_x"]))
+
+
+def test_log_every_subsamples_exactly():
+    full = pvfc.simulate(pvfc.load_scenario("paper", duration=1.0))
+    sub = pvfc.simulate(pvfc.load_scenario("paper", "timing.log_every=10", duration=1.0))
+    assert len(sub.time) == 50
+    np.testing.assert_allclose(sub.time, full.time[::10], atol=1e-15)
+    for k in ("object_x", "robot_theta", "energy", "torque_left"):
+        np.testing.assert_allclose(sub[k], full[k][::10], atol=1e-12, rtol=0)
+
+
+def test_one_hour_run():
+    r = pvfc.simulate(pvfc.load_scenario("paper", "timing.log_every=500", duration=3600.0))
+    assert r.status == "ok"
+    assert len(r.time) == 3600 and r.time[-1] == pytest.approx(3599.0)  # one sample a second
+    assert r.metrics["contour_error_rms"] < 0.01
+    # logged memory is what was asked for: samples × variables
+    assert sum(v.nbytes for v in r.data.values()) < 3600 * 60 * 8
