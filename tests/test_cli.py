@@ -199,3 +199,20 @@ def test_atomic_write_leaves_nothing_on_failure(tmp_path):
             f.write("partial")
         raise RuntimeError("interrupted")
     assert not target.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_compare_runs_each_controller(tmp_path):
+    r = runner.invoke(
+        app,
+        ["compare", "--run", "hold", "--set", "duration=11.0", "--set", "disturbances.0.start=10.2",
+         "--set", "disturbances.0.duration=0.5", "--out", str(tmp_path)],
+    )  # fmt: skip
+    assert r.exit_code == 0, r.output
+    for t in ("decentralized", "centralized", "tracking"):
+        assert (tmp_path / t / "result.nc").exists()
+    assert (tmp_path / "compare_contact.png").exists()
+    rows = json.loads((tmp_path / "compare.json").read_text())
+    assert [row["label"] for row in rows] == [
+        f"hold ({t})" for t in ("decentralized", "centralized", "tracking")
+    ]
+    assert rows[2]["peak_contact_force"] > rows[0]["peak_contact_force"]

@@ -67,8 +67,15 @@ def test_energy_conserved_without_torque(castor):
     assert float(jnp.linalg.norm(traj.nu[-1] - traj.nu[0])) > 1e-3  # it really moved
 
 
-def test_energy_balance_with_torques_and_wrench():
-    P = Plant(nomad_scout(), rod(0.4, 2.0), PlantOptions())
+@pytest.mark.parametrize(
+    "options",
+    [
+        PlantOptions(),
+        PlantOptions(viscous=0.02, coulomb=0.05, coulomb_smoothing=0.1, torque_limit=0.35),
+    ],
+)
+def test_energy_balance_with_torques_and_wrench(options):
+    P = Plant(nomad_scout(), rod(0.4, 2.0), options)
     s0 = state(P)
 
     def u_fn(t):
@@ -87,7 +94,15 @@ def test_energy_balance_with_torques_and_wrench():
     ss, work = traj
     ke = jax.vmap(P.kinetic_energy)(ss)
     assert float(jnp.max(jnp.abs(work))) > 0.05
+    # the wheels' work is that of the effective torques (saturated, minus friction)
     np.testing.assert_allclose(ke - ke[0], work, atol=1e-9)
+    if options.viscous:
+        raw = P.effective_torques(
+            jnp.array([[1.0, -1.0], [0.2, 0.0]]), jnp.array([[2.0, -2.0], [0.0, 1.0]])
+        )
+        expect = np.array([[0.35, -0.35], [0.2, 0.0]]) - 0.02 * np.array([[2.0, -2.0], [0.0, 1.0]])
+        expect = expect - 0.05 * np.tanh(np.array([[2.0, -2.0], [0.0, 1.0]]) / 0.1)
+        np.testing.assert_allclose(raw, expect, atol=1e-14)
 
 
 @given(

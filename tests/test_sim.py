@@ -92,3 +92,27 @@ def test_one_hour_run():
     assert r.metrics["contour_error_rms"] < 0.01
     # logged memory is what was asked for: samples × variables
     assert sum(v.nbytes for v in r.data.values()) < 3600 * 60 * 8
+
+
+def test_shared_compilation_cache_two_processes(tmp_path):
+    """Two processes compiling into one empty cache at once both succeed; a third hits it."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, PVFC_CACHE_DIR=str(tmp_path / "cache"))
+    code = "import pvfc, json; r = pvfc.simulate('paper', duration=0.2); print(json.dumps(r.compile_time_s))"
+    procs = [
+        subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, text=True)
+        for _ in range(2)
+    ]
+    outs = [p.communicate(timeout=300)[0] for p in procs]
+    assert all(p.returncode == 0 for p in procs)
+    entries = list((tmp_path / "cache").glob("*-cache"))
+    assert len(entries) >= 1
+    third = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    )
+    cold = min(float(o.strip().splitlines()[-1]) for o in outs)
+    warm = float(third.stdout.strip().splitlines()[-1])
+    assert warm < cold  # compiled code came from the cache

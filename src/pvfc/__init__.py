@@ -32,6 +32,13 @@ def simulate(scenario, *args, **kwargs):
     return simulate_scenario(scenario, *args, **kwargs)
 
 
+def simulate_batch(scenario, overrides, **kwargs):
+    """See :func:`pvfc.sim.batch.simulate_batch` (variants of one scenario, one vmap)."""
+    from pvfc.sim.batch import simulate_batch as _batch
+
+    return _batch(scenario, overrides, **kwargs)
+
+
 def load_scenario(source, *assignments, **overrides):
     """See :func:`pvfc.scenarios.load.load_scenario`."""
     from pvfc.scenarios.load import load_scenario as _load
@@ -59,4 +66,5 @@ __all__ = [
     "load_scenario",
     "self_paced",
     "simulate",
+    "simulate_batch",
 ]
