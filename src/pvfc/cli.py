@@ -350,7 +350,3 @@ def compare(
     write_text(out_dir / "compare.json", json.dumps(rows, indent=2) + "\n")
     for p in compare_figures(loaded, labels, out_dir).values():
         out.print(f"written: {p}")
-
-
-def main():  # pragma: no cover
-    app()

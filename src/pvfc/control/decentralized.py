@@ -7,7 +7,6 @@ data; the engine applies it to all robots with ``jax.vmap``.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -251,6 +250,3 @@ def initial_flywheel(ks: RobotController, xo_dot0) -> Array:
     """``q̇_F,i(0) = sqrt(2(Ē_i − ½ c_i |ẋ_o|²)/M_F,i)``: each flywheel holds the rest."""
     xo_dot0 = jnp.asarray(xo_dot0)
     return jnp.sqrt(2.0 * (ks.energy - 0.5 * ks.c * (xo_dot0 @ xo_dot0)) / ks.flywheel)
-
-
-InternalForce = float | Callable[[Array], Array]

@@ -8,8 +8,6 @@ from typing import Any, ClassVar
 
 from pydantic import BaseModel, ConfigDict, model_validator
 
-ANGLE_FIELDS_NOTE = "angles are in radians; a key with the suffix _deg is accepted in degrees"
-
 
 def _deg_to_rad(value):
     if isinstance(value, list | tuple):

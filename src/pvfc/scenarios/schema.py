@@ -152,9 +152,6 @@ class ControllerSpec(Model):
     assumed_payload: AssumedPayload = AssumedPayload()
 
 
-DecentralizedSpec = ControllerSpec
-
-
 # -- sensors --------------------------------------------------------------------------
 class ForceSensorSpec(Model):
     filter: Literal["first_order", "ideal"] = "first_order"
@@ -331,7 +328,7 @@ class Scenario(Model):
     robots: RobotsSpec = RobotsSpec()
     payload: PayloadSpec = RodSpec()
     field: FieldSpec = CircleSpec()
-    controller: ControllerSpec = DecentralizedSpec()
+    controller: ControllerSpec = ControllerSpec()
     sensors: SensorsSpec = SensorsSpec()
     timing: TimingSpec = TimingSpec()
     plant: PlantSpec = PlantSpec()

@@ -6,7 +6,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import jax
-import jax.numpy as jnp
 
 Array = jax.Array
 
@@ -89,7 +88,3 @@ EULER = ExplicitRungeKutta(name="euler", a=((),), b=(1.0,), c=(0.0,))
 HEUN = ExplicitRungeKutta(name="heun", a=((), (1.0,)), b=(0.5, 0.5), c=(0.0, 1.0))
 
 METHODS = {m.name: m for m in (RK4, HEUN, EULER)}
-
-
-def zeros_like_tree(tree):
-    return jax.tree.map(jnp.zeros_like, tree)

@@ -22,11 +22,25 @@ def contour_xy(scenario, n: int = 400) -> np.ndarray:
     return c + np.stack([ca * u - sa * v, sa * u + ca * v], axis=1)
 
 
+def _axes(ax):
+    """``(fig or None, ax)``: a new figure unless the caller gives the axes."""
+    if ax is None:
+        return new_figure()
+    return None, ax
+
+
+def _finish(ax, xlabel, ylabel, title, fig, legend_loc="best"):
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(loc=legend_loc, fontsize=8)
+    ax.set_title(title)
+    return fig or ax.figure
+
+
 def fig_trajectories(result, ax=None, label: str | None = None, desired: bool = True):
     """Fig. 5: the desired contour, the object centre and every robot's path."""
-    fig = None
-    if ax is None:
-        fig, ax = new_figure(figsize=(6.4, 6.0))
+    fig, ax = new_figure(figsize=(6.4, 6.0)) if ax is None else (None, ax)
     d = result.data
     if desired:
         cxy = contour_xy(result.scenario)
@@ -39,45 +53,28 @@ def fig_trajectories(result, ax=None, label: str | None = None, desired: bool = 
             )
         ax.plot(d["object_x"][0], d["object_y"][0], "ko", ms=4, label="start")
     ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8)
-    ax.set_title(f"{result.scenario.name}: trajectories")
-    return fig or ax.figure
+    return _finish(
+        ax, "x (m)", "y (m)", f"{result.scenario.name}: trajectories", fig, "upper right"
+    )
 
 
 def fig_orientation(result, ax=None, label: str | None = None):
     """The φ figure: ``φ`` and ``φ_d`` against time."""
-    fig = None
-    if ax is None:
-        fig, ax = new_figure()
+    fig, ax = _axes(ax)
     d, t = result.data, result.time
     ax.plot(t, d["phi_desired"], "k--", lw=1, label="φ_d" if label is None else f"φ_d ({label})")
     ax.plot(t, d["object_phi"], lw=1.4, label="φ" if label is None else f"φ ({label})")
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("rad")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(f"{result.scenario.name}: object orientation")
-    return fig or ax.figure
+    return _finish(ax, "t (s)", "rad", f"{result.scenario.name}: object orientation", fig)
 
 
 def fig_energy(result, ax=None, label: str | None = None):
     """Each robot's virtual energy ``E_i`` against time."""
-    fig = None
-    if ax is None:
-        fig, ax = new_figure()
+    fig, ax = _axes(ax)
     d, t = result.data, result.time
     for i in range(result.n_robots):
         name = f"robot {i + 1}" if label is None else f"{label}, robot {i + 1}"
         ax.plot(t, d["energy"][:, i], lw=1.2, label=name)
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("E_i (J)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(f"{result.scenario.name}: virtual energy")
-    return fig or ax.figure
+    return _finish(ax, "t (s)", "E_i (J)", f"{result.scenario.name}: virtual energy", fig)
 
 
 def paper_figures(result, out_dir=None) -> dict:
