@@ -216,3 +216,10 @@ def test_compare_runs_each_controller(tmp_path):
         f"hold ({t})" for t in ("decentralized", "centralized", "tracking")
     ]
     assert rows[2]["peak_contact_force"] > rows[0]["peak_contact_force"]
+
+
+def test_preset_name_beside_a_folder_of_that_name(tmp_path, monkeypatch):
+    (tmp_path / "paper").mkdir()  # e.g. an earlier `--out paper`
+    monkeypatch.chdir(tmp_path)
+    r = runner.invoke(app, ["validate", "paper"])
+    assert r.exit_code == 0, r.output

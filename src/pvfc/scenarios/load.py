@@ -35,7 +35,7 @@ def preset_text(name: str) -> str:
 def read_mapping(source: str | Path) -> dict:
     """The raw mapping of a preset name or a ``.yaml``/``.yml``/``.toml`` file."""
     path = Path(source)
-    if path.suffix.lower() in (".yaml", ".yml", ".toml", ".json") or path.exists():
+    if path.suffix.lower() in (".yaml", ".yml", ".toml", ".json") or path.is_file():
         if not path.is_file():
             raise ScenarioError(f"scenario file not found: {str(path)!r}")
         text = path.read_text(encoding="utf-8")
