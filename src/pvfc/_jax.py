@@ -6,6 +6,13 @@
   ``$XDG_CACHE_HOME/pvfc/jax``, else ``~/.cache/pvfc/jax``; ``PVFC_NO_CACHE=1`` turns
   it off. A size limit switches on JAX's LRU cache with its file lock (``filelock``),
   which makes reads and writes safe when several processes share the folder.
+* XLA:CPU's worker threads on one core. A pvfc run is a long loop of small kernels; on
+  a small machine handing them between cores costs more than running them in parallel
+  gains (measured on 2 cores: a paper run 0.45 s → 0.35 s, 64 batched 20 s runs
+  5.6 s → 4.8 s). The CPU client is created while the process is pinned to one core,
+  so its threads inherit that affinity; the affinity is then restored, so the caller's
+  own threads keep every core. ``PVFC_XLA_THREADS=all`` keeps JAX's default. It takes
+  effect only if pvfc is imported before JAX first runs anything.
 """
 
 import os
@@ -40,4 +47,23 @@ def _enable_cache() -> None:
     jax.config.update("jax_compilation_cache_max_size", 2 * 1024**3)
 
 
+def _pin_xla_threads() -> None:
+    if os.environ.get("PVFC_XLA_THREADS", "one").strip().lower() == "all":
+        return
+    if not hasattr(os, "sched_setaffinity"):
+        return  # not Linux: leave JAX as it is
+    try:
+        cores = os.sched_getaffinity(0)
+        if len(cores) < 2:
+            return
+        os.sched_setaffinity(0, {min(cores)})
+        try:
+            jax.devices("cpu")  # creates the CPU client and its thread pool now
+        finally:
+            os.sched_setaffinity(0, cores)
+    except (OSError, RuntimeError):
+        return
+
+
 _enable_cache()
+_pin_xla_threads()

@@ -57,8 +57,8 @@ class Carry(NamedTuple):
     why: Array  # int: 0 none, 1 non-finite, 2 speed, 3 force
 
 
-#: control periods per scan iteration: halves the loop overhead (measured in benchmarks/)
-UNROLL = 2
+#: control periods per scan iteration (2 and 3 measured no faster with XLA's workers on one core)
+UNROLL = 1
 REASONS = {0: "", 1: "non-finite state", 2: "runaway speed", 3: "runaway joint force"}
 
 
