@@ -156,6 +156,12 @@ def test_newton_on_object():
     np.testing.assert_allclose(m * d.nu[:2], lam.sum(0) + w[:2], atol=1e-12)
     moment = sum((E2 @ rot(s.phi) @ P.attachments[i]) @ lam[i] for i in range(2))
     np.testing.assert_allclose(Io * d.nu[2], moment + w[2], atol=1e-12)
+    from pvfc.models import grasp_matrix
+
+    W = grasp_matrix(P.payload, s.phi)
+    np.testing.assert_allclose(
+        W @ lam.reshape(-1) + w, [m * d.nu[0], m * d.nu[1], Io * d.nu[2]], atol=1e-12
+    )
 
 
 @pytest.mark.parametrize("N,payload", [(2, rod(0.4, 2.0)), (3, regular_polygon(3, 0.5, 3.0))])

@@ -42,6 +42,14 @@ def test_batch_matches_single_runs():
     assert len(b) == 3 and b.chunk_size == 2
     df = b.to_dataframe()
     assert list(df["controller.Kp"]) == [1.0, 3.0, 2.0]
+    import json
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as d:
+        b.write_table(Path(d) / "t.json")
+        rows = json.loads((Path(d) / "t.json").read_text())
+    assert [r["controller.Kp"] for r in rows] == [1.0, 3.0, 2.0] and "contour_error_rms" in rows[0]
     for i in range(3):
         s = pvfc.load_scenario(
             "paper",

@@ -9,18 +9,6 @@ import jax.numpy as jnp
 Array = jax.Array
 
 
-def inv2(A: Array) -> Array:
-    """Inverse of a 2×2 matrix by its adjugate."""
-    det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
-    adj = jnp.array([[A[1, 1], -A[0, 1]], [-A[1, 0], A[0, 0]]])
-    return adj / det
-
-
-def solve2(A: Array, b: Array) -> Array:
-    """``A⁻¹ b`` for 2×2 ``A`` (``b`` may be a vector or a matrix)."""
-    return inv2(A) @ b
-
-
 def solve3(A: Array, b: Array) -> Array:
     """``A⁻¹ b`` for 3×3 ``A`` by Cramer's rule with cross products (``b``: vector)."""
     c0, c1, c2 = A[:, 0], A[:, 1], A[:, 2]
