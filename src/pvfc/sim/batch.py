@@ -18,7 +18,7 @@ from pvfc.scenarios.build import build_setup
 from pvfc.scenarios.checks import field_region, run_checks
 from pvfc.scenarios.load import ScenarioError, load_scenario
 from pvfc.sim.engine import Engine
-from pvfc.sim.metrics import compute_metrics
+from pvfc.sim.metrics import scenario_metrics
 from pvfc.sim.result import Result
 
 #: variants per vmap call: per-run cost flattens out by 64 (benchmarks/results.md), and
@@ -196,7 +196,7 @@ def simulate_batch(
         times, logs, status = eng.finish(eng.unpack(rows), cK)
         res = Result(
             time=times,
-            data=eng.derive(logs),
+            data=e0.derive(logs, eng.params()),  # one compiled derive for the batch
             scenario=s,
             status=status["status"],
             diverged_at=status["diverged_at"],
@@ -209,13 +209,7 @@ def simulate_batch(
             / max(wall, 1e-12),
             created=created,
         )
-        res.metrics = compute_metrics(
-            res,
-            eng.setup.field,
-            eng.setup.plant.payload.attachments,
-            s.metrics.window,
-            s.metrics.last,
-        )
+        res.metrics = scenario_metrics(res, eng.setup)
         results.append(res)
         row = {"variant": i, **variants[i], "status": res.status, "diverged_at": res.diverged_at}
         for k, v in res.metrics.items():

@@ -89,6 +89,7 @@ class Engine:
                 *(jnp.asarray(m) for m in obs.discretisation),
             )
         )
+        self._derive_fn = None  # jitted once per engine by derive()
 
     def params(self) -> Params:
         st = self.setup
@@ -186,26 +187,30 @@ class Engine:
             i += n
         return out
 
-    def derive(self, raw: dict) -> dict:
-        """The public result variables (ARCHITECTURE.md) from the raw log."""
-        st = self.setup
-        P = self.plant
+    def _geometry(self, p: Params, xo, phi, nu, theta, beta):
+        """Robot poses and velocities, ``φ_d`` and ``V(x_o)`` at one logged sample."""
+        eng = self.bind(p)
+        st, P = eng.setup, eng.plant
+        s = PlantState(xo=xo, phi=phi, theta=theta, beta=beta, wheels=jnp.zeros((self.N, 2)), nu=nu)
+        r = xo - jnp.asarray(st.center)
+        raw_d = jnp.arctan2(r[1], r[0]) + st.controller.phi_off[0]
+        return P.robot_poses(s), P.velocities(s), phi + wrap(raw_d - phi), st.field(xo)
+
+    def derive(self, raw: dict, params: Params | None = None) -> dict:
+        """The public result variables (ARCHITECTURE.md) from the raw log.
+
+        ``params``: the run's parameter values (default: this engine's), so one engine
+        (and one compilation) serves every variant of a batch.
+        """
         K = raw["xo"].shape[0]
         N = self.N
-
-        @jax.jit
-        def one(xo, phi, nu, theta, beta):
-            s = PlantState(xo=xo, phi=phi, theta=theta, beta=beta, wheels=jnp.zeros((N, 2)), nu=nu)
-            poses = P.robot_poses(s)
-            eta = P.velocities(s)
-            r = xo - jnp.asarray(st.center)
-            raw_d = jnp.arctan2(r[1], r[0]) + st.controller.phi_off[0]
-            return poses, eta, phi + wrap(raw_d - phi), st.field(xo)
-
+        if self._derive_fn is None:
+            self._derive_fn = jax.jit(jax.vmap(self._geometry, in_axes=(None, 0, 0, 0, 0, 0)))
         if K:
-            poses, eta, phi_d, V = jax.vmap(one)(
-                raw["xo"], raw["phi"], raw["nu"], raw["theta"], raw["beta"]
-            )
+            poses, eta, phi_d, V = self._derive_fn(
+                self.params() if params is None else params,
+                raw["xo"], raw["phi"], raw["nu"], raw["theta"], raw["beta"],
+            )  # fmt: skip
         else:
             poses, eta, phi_d, V = (
                 jnp.zeros((0, N, 3)),
