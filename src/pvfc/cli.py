@@ -284,7 +284,7 @@ def compare(
     with each controller: ``pvfc compare --run hold``)."""
     from pvfc.scenarios.build import build_setup
     from pvfc.scenarios.load import ScenarioError
-    from pvfc.sim.metrics import compute_metrics
+    from pvfc.sim.metrics import scenario_metrics
     from pvfc.sim.run import simulate_scenario
     from pvfc.viz.figures import compare_figures
 
@@ -313,13 +313,7 @@ def compare(
     rows = []
     for p, r in zip(results, loaded, strict=True):
         setup = build_setup(r.scenario)
-        r.metrics = compute_metrics(
-            r,
-            setup.field,
-            setup.plant.payload.attachments,
-            r.scenario.metrics.window,
-            r.scenario.metrics.last,
-        )
+        r.metrics = scenario_metrics(r, setup)
         label = f"{r.scenario.name} ({r.scenario.controller.type})"
         if label in labels:
             label = f"{label} [{len(labels) + 1}]"

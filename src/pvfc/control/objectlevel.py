@@ -36,9 +36,8 @@ def grasp_pinv_and_squeeze(attachments) -> tuple[np.ndarray, np.ndarray]:
     """
     a = np.asarray(attachments, dtype=float)
     N = a.shape[0]
-    Ea = np.stack([-a[:, 1], a[:, 0]], axis=1)
-    W = np.concatenate([np.tile(np.eye(2), (1, N)), Ea.reshape(1, 2 * N)], axis=0)
-    Wp = np.linalg.pinv(W)
+    W = _grasp_matrix_body(a)
+    Wp = grasp_pinv(a).reshape(2 * N, 3)
     torque_rows = Wp[:, 2].reshape(N, 2)
     center = a.mean(axis=0)
     v = (center - a).reshape(-1)
@@ -52,10 +51,14 @@ def grasp_pinv(attachments) -> np.ndarray:
     """Object-frame ``W_b⁺`` split per robot: ``(N, 2, 3)``, robot ``i``'s force for a
     unit wrench ``(F_x, F_y, T)`` in the object frame (MODEL.md §5: distribute with W⁺)."""
     a = np.asarray(attachments, dtype=float)
+    return np.linalg.pinv(_grasp_matrix_body(a)).reshape(a.shape[0], 2, 3)
+
+
+def _grasp_matrix_body(a: np.ndarray) -> np.ndarray:
+    """``W_b = [S_1ᵀ … S_Nᵀ]`` at ``φ = 0`` (3 × 2N), ``S_i = [I₂ | E a_i]``."""
     N = a.shape[0]
     Ea = np.stack([-a[:, 1], a[:, 0]], axis=1)
-    W = np.concatenate([np.tile(np.eye(2), (1, N)), Ea.reshape(1, 2 * N)], axis=0)
-    return np.linalg.pinv(W).reshape(N, 2, 3)
+    return np.concatenate([np.tile(np.eye(2), (1, N)), Ea.reshape(1, 2 * N)], axis=0)
 
 
 def point_mass_pvfc(c, xdot, qF, V, dV, energy, MF, gamma):

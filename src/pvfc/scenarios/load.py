@@ -155,13 +155,13 @@ def load_scenario(source: str | Path | Scenario, *assignments: str, **overrides)
         set_path(data, k, v)
     for k, v in overrides.items():
         key = k.replace("__", ".")
-        same_type = not isinstance(v, dict) or v.get("type", data.get(key, {}).get("type")) == (
-            data.get(key, {}).get("type") if isinstance(data.get(key), dict) else None
-        )
-        if isinstance(v, dict) and isinstance(data.get(key), dict) and same_type:
-            merged = dict(data[key])
-            merged.update(v)
-            v = merged
+        cur = data.get(key)
+        if (
+            isinstance(v, dict)
+            and isinstance(cur, dict)
+            and v.get("type", cur.get("type")) == cur.get("type")
+        ):
+            v = {**cur, **v}
         set_path(data, key, v)
     return validate(data)
 

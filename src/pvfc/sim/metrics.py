@@ -92,3 +92,10 @@ def _contact_metrics(result, t, dist) -> dict:
         "controller_energy": float(d["actuator_work"][-1]),
         "recovery_time": None if t_end is None else recovery_time(t, dist, t_end, tol),
     }
+
+
+def scenario_metrics(result, setup) -> dict:
+    """:func:`compute_metrics` with the field, attachments and window of the run's own
+    scenario and setup (what every caller wants)."""
+    m = result.scenario.metrics
+    return compute_metrics(result, setup.field, setup.plant.payload.attachments, m.window, m.last)

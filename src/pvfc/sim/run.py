@@ -9,7 +9,7 @@ from pvfc.scenarios.build import build_setup
 from pvfc.scenarios.checks import run_checks
 from pvfc.scenarios.load import ScenarioError, load_scenario
 from pvfc.sim.engine import Engine
-from pvfc.sim.metrics import compute_metrics
+from pvfc.sim.metrics import scenario_metrics
 from pvfc.sim.result import Result
 
 
@@ -64,7 +64,5 @@ def simulate_scenario(
         realtime_factor=(float(times[-1]) if len(times) else 0.0) / max(timing["run_s"], 1e-12),
         created=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
     )
-    res.metrics = compute_metrics(
-        res, setup.field, setup.plant.payload.attachments, s.metrics.window, s.metrics.last
-    )
+    res.metrics = scenario_metrics(res, setup)
     return res
