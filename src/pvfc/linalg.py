@@ -1,5 +1,14 @@
-"""Closed forms for the small matrices of the run loop (ARCHITECTURE.md: ~4× faster than
-``jnp.linalg`` inside the compiled loop)."""
+"""Closed forms for the small matrices of the run loop.
+
+``solve3`` replaces ``jnp.linalg.solve`` (ARCHITECTURE.md: ~4× faster inside the
+compiled loop). The products ``vdot``, ``mv``, ``mtv``, ``mm`` and ``mtm`` replace ``@``
+and ``einsum`` on 2×2 and 2×3 blocks: XLA:CPU runs every ``dot`` as a library call of
+its own, which for these sizes costs far more than the arithmetic, while a broadcast
+product and a sum fuse with the element-wise work around them. On the paper run this
+took the loop from about 450 kernels per control period to about 260 and the run from
+0.33 s to 0.27 s (benchmarks/results.md). Each works on the last axes, so the same code
+serves one robot, ``vmap`` over robots and batches.
+"""
 
 from __future__ import annotations
 
@@ -9,14 +18,39 @@ import jax.numpy as jnp
 Array = jax.Array
 
 
+def vdot(a: Array, b: Array) -> Array:
+    """``a · b`` over the last axis."""
+    return jnp.sum(a * b, axis=-1)
+
+
+def mv(A: Array, x: Array) -> Array:
+    """``A x`` over the last two axes of ``A`` as a broadcast product and sum."""
+    return jnp.sum(A * x[..., None, :], axis=-1)
+
+
+def mtv(A: Array, x: Array) -> Array:
+    """``Aᵀ x`` over the last two axes of ``A``."""
+    return jnp.sum(A * x[..., :, None], axis=-2)
+
+
+def mm(A: Array, B: Array) -> Array:
+    """``A B`` over the last two axes."""
+    return jnp.sum(A[..., :, :, None] * B[..., None, :, :], axis=-2)
+
+
+def mtm(A: Array, B: Array) -> Array:
+    """``Aᵀ B`` over the last two axes."""
+    return jnp.sum(A[..., :, :, None] * B[..., :, None, :], axis=-3)
+
+
 def solve3(A: Array, b: Array) -> Array:
     """``A⁻¹ b`` for 3×3 ``A`` by Cramer's rule with cross products (``b``: vector)."""
     c0, c1, c2 = A[:, 0], A[:, 1], A[:, 2]
     r0 = jnp.cross(c1, c2)
     r1 = jnp.cross(c2, c0)
     r2 = jnp.cross(c0, c1)
-    det = c0 @ r0
-    return jnp.stack([r0 @ b, r1 @ b, r2 @ b]) / det
+    det = vdot(c0, r0)
+    return jnp.stack([vdot(r0, b), vdot(r1, b), vdot(r2, b)]) / det
 
 
 E2 = jnp.array([[0.0, -1.0], [1.0, 0.0]])

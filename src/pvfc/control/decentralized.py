@@ -19,7 +19,7 @@ from pvfc.control.objectlevel import (
     point_mass_pvfc,
 )
 from pvfc.fields.base import VelocityField
-from pvfc.linalg import E2, rot, wrap
+from pvfc.linalg import mtv, mv, rot, vdot, wrap
 from pvfc.models import robot as rb
 from pvfc.models.payload import Payload
 from pvfc.models.robot import RobotParams
@@ -182,8 +182,8 @@ def robot_control(
     th = meas.pose[2]
     phi, dphi, ddphi = meas.phi, meas.phi_dot, meas.phi_ddot
     Rphi = rot(phi)
-    Ra = Rphi @ k.attachment
-    ERa = E2 @ Ra
+    Ra = mv(Rphi, k.attachment)
+    ERa = jnp.stack([-Ra[1], Ra[0]])
     # 1. the object's position and velocity from robot i's own pose and joint
     xo, xo_dot = object_from_robot(p, k.attachment, meas)
     # 2. PVFC on the virtual system (μ + ρ_i m) I₂ (eqs. 69–71), field evaluated once
@@ -192,25 +192,25 @@ def robot_control(
     # 3. orientation (eqs. 78–80 corrected)
     phi_d, phi_d_dot = desired_orientation(xo, xo_dot, phi, center, k.phi_off)
     # feed-forward φ̈_d along the converged motion ẍ ≈ β (∂V/∂x) ẋ, β = |ẋ|/|V|
-    beta = jnp.sqrt((xo_dot @ xo_dot) / jnp.maximum(V @ V, 1e-12))
-    xo_ddot = beta * (dV @ xo_dot)
+    beta = jnp.sqrt(vdot(xo_dot, xo_dot) / jnp.maximum(vdot(V, V), 1e-12))
+    xo_ddot = beta * mv(dV, xo_dot)
     r = xo - center
-    s = r @ r
+    s = vdot(r, r)
     cross = r[0] * xo_dot[1] - r[1] * xo_dot[0]
-    phi_d_ddot = (r[0] * xo_ddot[1] - r[1] * xo_ddot[0]) / s - 2.0 * cross * (r @ xo_dot) / s**2
+    phi_d_ddot = (r[0] * xo_ddot[1] - r[1] * xo_ddot[0]) / s - 2.0 * cross * vdot(r, xo_dot) / s**2
     T_phi = (
         k.feedforward * k.inertia * phi_d_ddot
         + k.Kp * wrap(phi_d - phi)
         + k.Kd * (phi_d_dot - dphi)
     )
     # 4. object torque by W⁺ and internal force in ker W (eq. 74)
-    nu_I = Rphi @ (k.torque_row * T_phi + k.squeeze * meas.v_I)
+    nu_I = mv(Rphi, k.torque_row * T_phi + k.squeeze * meas.v_I)
     nu_prime = tau + nu_I
     # 5. eqs. 65–66
     nu = nu_prime + k.mu * (ddphi * ERa - dphi**2 * Ra)
     # 6. the joint behaves as the point mass μ: p̈_i = (ν_i − λ_i)/μ (eqs. 39, 56)
     u = minor_loop(p, k.mu, th, meas.eta, meas.force, nu)
-    energy = 0.5 * k.c * (xo_dot @ xo_dot) + 0.5 * k.flywheel * qF**2
+    energy = 0.5 * k.c * vdot(xo_dot, xo_dot) + 0.5 * k.flywheel * qF**2
     return ControlOutput(u, tauF, energy, phi_d, nu_prime, xo, xo_dot)
 
 
@@ -220,9 +220,9 @@ def object_from_robot(p: RobotParams, attachment, meas: Measurement) -> tuple[Ar
     p_i = Q_i − h f(θ_i),  x_o = p_i − R(φ) a_i,  ẋ_o = J_x η_i − φ̇ E R(φ) a_i
     """
     th = meas.pose[2]
-    Ra = rot(meas.phi) @ attachment
+    Ra = mv(rot(meas.phi), attachment)
     xo = meas.pose[:2] - p.h * rb.forward(th) - Ra
-    xo_dot = rb.joint_jacobian(p, th) @ meas.eta - meas.phi_dot * (E2 @ Ra)
+    xo_dot = mv(rb.joint_jacobian(p, th), meas.eta) - meas.phi_dot * jnp.stack([-Ra[1], Ra[0]])
     return xo, xo_dot
 
 
@@ -234,11 +234,12 @@ def minor_loop(p: RobotParams, mu, theta, eta, force, nu) -> Array:
         η̇_des = J_x⁻¹ ((ν_i − λ_i)/μ − J̇_x η_i),   u_i = G⁻¹ (M_r η̇_des + f_r + J_xᵀ λ_i)
     """
     Jx = rb.joint_jacobian(p, theta)
-    eta_dot_des = rb.joint_jacobian_inv(p, theta) @ (
-        (nu - force) / mu - rb.joint_jacobian_dot_eta(p, theta, eta)
+    eta_dot_des = mv(
+        rb.joint_jacobian_inv(p, theta),
+        (nu - force) / mu - rb.joint_jacobian_dot_eta(p, theta, eta),
     )
-    gen = rb.base_mass_matrix(p) @ eta_dot_des + rb.base_bias(p, eta) + Jx.T @ force
-    return rb.input_matrix_inv(p) @ gen
+    gen = mv(rb.base_mass_matrix(p), eta_dot_des) + rb.base_bias(p, eta) + mtv(Jx, force)
+    return mv(rb.input_matrix_inv(p), gen)
 
 
 def control_all(field: VelocityField, center, ks: RobotController, meas: Measurement, qF):

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pvfc.core.pvfc import pvfc_law
-from pvfc.linalg import wrap
+from pvfc.linalg import mtv, mv, vdot, wrap
 
 Array = jax.Array
 
@@ -69,10 +69,10 @@ def point_mass_pvfc(c, xdot, qF, V, dV, energy, MF, gamma):
 
     Returns ``(τ (2,), τ_F, V_F)``.
     """
-    VF = jnp.sqrt((2.0 / MF) * (energy - 0.5 * c * (V @ V)))
-    dVF = -c * (dV.T @ V) / (MF * VF)
+    VF = jnp.sqrt((2.0 / MF) * (energy - 0.5 * c * vdot(V, V)))
+    dVF = -c * mtv(dV, V) / (MF * VF)
     qbar = jnp.concatenate([xdot, qF[None]])
-    w = jnp.concatenate([c * (dV @ xdot), (MF * (dVF @ xdot))[None]])
+    w = jnp.concatenate([c * mv(dV, xdot), (MF * vdot(dVF, xdot))[None]])
     P = jnp.concatenate([c * V, (MF * VF)[None]])
     p = jnp.concatenate([c * xdot, (MF * qF)[None]])
     tau = pvfc_law(w, P, p, qbar, energy, gamma)
@@ -88,5 +88,5 @@ def desired_orientation(xo, xo_dot, phi, center, phi_off):
     r = xo - center
     raw = jnp.arctan2(r[1], r[0]) + phi_off
     phi_d = phi + wrap(raw - phi)
-    phi_d_dot = (r[0] * xo_dot[1] - r[1] * xo_dot[0]) / (r @ r)
+    phi_d_dot = (r[0] * xo_dot[1] - r[1] * xo_dot[0]) / vdot(r, r)
     return phi_d, phi_d_dot

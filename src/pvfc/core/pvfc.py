@@ -7,13 +7,14 @@ import jax.numpy as jnp
 
 from pvfc.core.system import MechanicalSystem
 from pvfc.fields.base import VelocityField, as_field
+from pvfc.linalg import vdot
 
 Array = jax.Array
 
 
 def coupling_term(w: Array, P: Array, qbar_dot: Array, energy) -> Array:
     """``(w Pᵀ − P wᵀ) q̄̇ / (2Ē)`` (first term of eq. 3)."""
-    return (w * (P @ qbar_dot) - P * (w @ qbar_dot)) / (2.0 * energy)
+    return (w * vdot(P, qbar_dot) - P * vdot(w, qbar_dot)) / (2.0 * energy)
 
 
 def pvfc_law(w: Array, P: Array, p: Array, qbar_dot: Array, energy, gamma) -> Array:
@@ -23,7 +24,9 @@ def pvfc_law(w: Array, P: Array, p: Array, qbar_dot: Array, energy, gamma) -> Ar
     ``P = M̄V̄``, ``p = M̄q̄̇``. Pure function of arrays (the energy and gain may be
     traced), shared by :class:`PVFC` and the cooperative controllers.
     """
-    return coupling_term(w, P, qbar_dot, energy) + gamma * (P * (p @ qbar_dot) - p * (P @ qbar_dot))
+    return coupling_term(w, P, qbar_dot, energy) + gamma * (
+        P * vdot(p, qbar_dot) - p * vdot(P, qbar_dot)
+    )
 
 
 class PVFC:

@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 
 from pvfc.fields.base import FieldBase
+from pvfc.linalg import vdot
 
 Array = jax.Array
 _E = jnp.array([[0.0, -1.0], [1.0, 0.0]])
@@ -64,17 +65,17 @@ class CircleField(FieldBase):
 
     def __call__(self, x: Array) -> Array:
         p = jnp.asarray(x) - jnp.asarray(self.center)
-        s = p @ p
+        s = vdot(p, p)
         R2 = self.radius**2
         g = -self.speed * (s - R2) / ((s + R2) * jnp.sqrt(s + self.epsilon**2))
         sign = -1.0 if self.clockwise else 1.0
         h = sign * 2.0 * self.speed * self.radius / (s + R2)
-        return g * p + h * (_E @ p)
+        return g * p + h * jnp.stack([-p[1], p[0]])
 
     def jacobian(self, x: Array) -> Array:
         """Analytic ``∂V/∂x`` (checked against AD and central differences in the tests)."""
         p = jnp.asarray(x) - jnp.asarray(self.center)
-        s = p @ p
+        s = vdot(p, p)
         R2 = self.radius**2
         v0, e2 = self.speed, self.epsilon**2
         sq = jnp.sqrt(s + e2)
@@ -86,7 +87,7 @@ class CircleField(FieldBase):
         sign = -1.0 if self.clockwise else 1.0
         h = sign * 2.0 * v0 * self.radius / (s + R2)
         dh = -h / (s + R2)
-        Ep = _E @ p
+        Ep = jnp.stack([-p[1], p[0]])
         return g * jnp.eye(2) + h * _E + 2.0 * jnp.outer(dg * p + dh * Ep, p)
 
     def contour_distance(self, x: Array) -> Array:

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pvfc.linalg import E2, rot, solve3
+from pvfc.linalg import mm, mtm, mtv, mv, rot, solve3
 from pvfc.models import robot as rb
 from pvfc.models.payload import Payload
 from pvfc.models.robot import RobotParams
@@ -132,12 +132,12 @@ class Plant:
         return jnp.concatenate([Q, state.theta[:, None]], axis=1)
 
     def _robot_terms(self, p: RobotParams, a_i, theta, beta, phi, nu):
-        Rphi = rot(phi)
-        S = jnp.concatenate([jnp.eye(2), (E2 @ Rphi @ a_i)[:, None]], axis=1)
+        Ra = mv(rot(phi), a_i)
+        S = jnp.concatenate([jnp.eye(2), jnp.stack([-Ra[1], Ra[0]])[:, None]], axis=1)
         Jinv = rb.joint_jacobian_inv(p, theta)
-        A = Jinv @ S
-        eta = A @ nu
-        c = Jinv @ (-(nu[2] ** 2) * (Rphi @ a_i) - rb.joint_jacobian_dot_eta(p, theta, eta))
+        A = mm(Jinv, S)
+        eta = mv(A, nu)
+        c = mv(Jinv, -(nu[2] ** 2) * Ra - rb.joint_jacobian_dot_eta(p, theta, eta))
         Mr = rb.mass_matrix(p, theta, beta, self.castor)
         fr = rb.bias(p, theta, beta, eta, self.castor)
         return A, eta, c, Mr, fr, Jinv
@@ -146,8 +146,9 @@ class Plant:
         """``η_i = A_i ν`` (N, 2)."""
 
         def one(p, a_i, th):
-            S = jnp.concatenate([jnp.eye(2), (E2 @ rot(state.phi) @ a_i)[:, None]], axis=1)
-            return rb.joint_jacobian_inv(p, th) @ S @ state.nu
+            Ra = mv(rot(state.phi), a_i)
+            S = jnp.concatenate([jnp.eye(2), jnp.stack([-Ra[1], Ra[0]])[:, None]], axis=1)
+            return mv(rb.joint_jacobian_inv(p, th), mv(S, state.nu))
 
         return jax.vmap(one)(self.robots, self.attachments, state.theta)
 
@@ -181,16 +182,16 @@ class Plant:
         )
         rates = jax.vmap(rb.wheel_rates)(self.robots, eta)
         G = jax.vmap(rb.input_matrix)(self.robots)
-        gen = jnp.einsum("nij,nj->ni", G, self.effective_torques(u, rates))  # G u_i
+        gen = mv(G, self.effective_torques(u, rates))  # G u_i
         m, Io = self.payload.mass, self.payload.inertia
-        rhs_i = gen - fr - jnp.einsum("nij,nj->ni", Mr, c)
-        Mtot = jnp.diag(jnp.stack([m, m, Io])) + jnp.einsum("nki,nkl,nlj->ij", A, Mr, A)
-        rhs = jnp.einsum("nki,nk->i", A, rhs_i)
+        rhs_i = gen - fr - mv(Mr, c)
+        Mtot = jnp.diag(jnp.stack([m, m, Io])) + jnp.sum(mtm(A, mm(Mr, A)), axis=0)
+        rhs = jnp.sum(mtv(A, rhs_i), axis=0)
         if wrench is not None:
             rhs = rhs + wrench
         nudot = solve3(Mtot, rhs)
-        etadot = jnp.einsum("nij,j->ni", A, nudot) + c
-        lam = jnp.einsum("nji,nj->ni", Jinv, gen - fr - jnp.einsum("nij,nj->ni", Mr, etadot))
+        etadot = mv(A, nudot) + c
+        lam = mtv(Jinv, gen - fr - mv(Mr, etadot))
         betadot = jax.vmap(rb.castor_rate)(self.robots, state.beta, eta)
         deriv = PlantState(
             xo=state.nu[:2],

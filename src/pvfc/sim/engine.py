@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pvfc.control.decentralized import Measurement, control_all, initial_flywheel
-from pvfc.linalg import wrap
+from pvfc.linalg import mv, wrap
 from pvfc.models import robot as rb
 from pvfc.models.plant import PlantState
 from pvfc.sensors.encoders import dead_reckoning, quantize
@@ -313,7 +313,7 @@ class Engine:
             phi_m = phi_m + sens.phi_noise * jax.random.normal(kp, phi_m.shape)
         if self._obs is not None:
             Lg, Phi, G0, G1 = self._obs
-            z = c.obs @ Phi.T + G0 * c.phi_prev[:, None] + G1 * (phi_m - c.phi_prev)[:, None]
+            z = mv(Phi, c.obs) + G0 * c.phi_prev[:, None] + G1 * (phi_m - c.phi_prev)[:, None]
             z = jnp.where(k == 0, c.obs, z)  # z(0) already matches φ(0)
             w_hat = z + Lg * phi_m[:, None]
             obs_next = z
