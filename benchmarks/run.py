@@ -7,6 +7,7 @@ the same run (real time; the batch of size 1), never asserted in the tests.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import resource
@@ -45,20 +46,21 @@ def single_run(scenario, repeats: int = 5):
     return times, t_compile, eng.setup.timing.n_periods
 
 
-def cold_and_cached_compile(tmp: Path) -> tuple[float, float]:
-    """Compilation time of ``pvfc run paper`` with an empty cache, then with it filled."""
+def cold_and_cached_compile(tmp: Path) -> list[tuple[float, float]]:
+    """``(compile, end to end)`` of ``pvfc.simulate('paper')`` in a new process, first
+    with an empty cache, then with it filled (end to end: the call, not the import)."""
     env = dict(os.environ, PVFC_CACHE_DIR=str(tmp / "cache"))
     code = (
-        "import pvfc, json; r = pvfc.simulate('paper', duration=2.0); "
-        "print(json.dumps(r.compile_time_s))"
+        "import time, json, pvfc; t0 = time.perf_counter(); r = pvfc.simulate('paper'); "
+        "print(json.dumps([r.compile_time_s, time.perf_counter() - t0]))"
     )
     out = []
     for _ in range(2):
         p = subprocess.run(
             [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
         )
-        out.append(float(p.stdout.strip().splitlines()[-1]))
-    return out[0], out[1]
+        out.append(tuple(json.loads(p.stdout.strip().splitlines()[-1])))
+    return out
 
 
 def peak_memory_paper() -> float:
@@ -71,6 +73,9 @@ def peak_memory_paper() -> float:
 
 
 def batch_cost(sizes, duration):
+    # warm-up: the first call in a process pays one-time costs (imports, small compiles)
+    # that would otherwise be charged to whichever batch size runs first
+    simulate_batch(pvfc.load_scenario("paper", duration=1.0), {"seed": [0]}, check=False)
     rows = []
     for B in sizes:
         seeds = list(range(B))
@@ -120,7 +125,7 @@ def main():
     paper = pvfc.load_scenario("paper")
     times, t_compile, periods = single_run(paper)
     tmin, tmed, tmax = min(times), statistics.median(times), max(times)
-    cold, cached = cold_and_cached_compile(tmp)
+    (cold, cold_e2e), (cached, cached_e2e) = cold_and_cached_compile(tmp)
     mem = peak_memory_paper()
     sizes = (1, 8, 64) if args.quick else (1, 8, 64, 256)
     rob = robots_cost()
@@ -144,6 +149,8 @@ def main():
         f"| real-time factor (60 s / wall) | {60.0 / tmin:.0f}× |",
         f"| compilation (in process) | {t_compile:.2f} s |",
         f"| `pvfc.simulate` compile, empty cache → cached (new process) | {cold:.2f} s → {cached:.2f} s |",
+        f"| `pvfc.simulate('paper')` end to end, empty cache → cached (new process) "
+        f"| {cold_e2e:.2f} s → {cached_e2e:.2f} s |",
         f"| peak memory of a paper run (max RSS) | {mem:.0f} MB |",
         "",
         "## Batches (`pvfc.simulate_batch`, paper-length runs, one vmap chunk of size B)",

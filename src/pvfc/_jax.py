@@ -5,7 +5,11 @@
   same scenario structure does not compile again: ``$PVFC_CACHE_DIR``, else
   ``$XDG_CACHE_HOME/pvfc/jax``, else ``~/.cache/pvfc/jax``; ``PVFC_NO_CACHE=1`` turns
   it off. A size limit switches on JAX's LRU cache with its file lock (``filelock``),
-  which makes reads and writes safe when several processes share the folder.
+  which makes reads and writes safe when several processes share the folder. Every
+  compilation is kept, the small ones too: a run also compiles some eighty small
+  programs (checks, set-up, eager operations), about 1.7 s in all when each process
+  compiles them again; from the cache a paper run takes 1.6 s end to end instead of
+  3.9 s, for some 1 MB of disk.
 * XLA:CPU's worker threads on one core. A pvfc run is a long loop of small kernels; on
   a small machine handing them between cores costs more than running them in parallel
   gains (measured on 2 cores: a paper run 0.45 s → 0.35 s, 64 batched 20 s runs
@@ -42,7 +46,7 @@ def _enable_cache() -> None:
     except OSError:
         return  # read-only home: run without the cache
     jax.config.update("jax_compilation_cache_dir", str(d))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     jax.config.update("jax_compilation_cache_max_size", 2 * 1024**3)
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
 
@@ -75,8 +76,7 @@ class PhiObserver:
         X = scipy.linalg.expm(M * T)
         return X[:2, :2], X[:2, 2], X[:2, 3]
 
-    def initial_state(
-        self, phi0: float, phi_dot0: float = 0.0, phi_ddot0: float = 0.0
-    ) -> np.ndarray:
-        """``z(0) = w(0) − L φ(0)`` so that the estimate starts exact."""
-        return np.array([phi_dot0, phi_ddot0]) - self.gains * phi0
+    def initial_state(self, phi0: float, phi_dot0: float = 0.0, phi_ddot0: float = 0.0):
+        """``z(0) = w(0) − L φ(0)`` so that the estimate starts exact (arrays may be traced)."""
+        w0 = jnp.stack([jnp.asarray(phi_dot0, dtype=float), jnp.asarray(phi_ddot0, dtype=float)])
+        return w0 - jnp.asarray(self.gains) * phi0

@@ -167,8 +167,12 @@ def simulate_batch(
         group = engines[g0 : g0 + B]
         pad = B - len(group)
         group = group + [group[-1]] * pad
-        params = jax.tree.map(lambda *xs: jnp.stack(xs), *[e.params() for e in group])
-        c = jax.tree.map(lambda *xs: jnp.stack(xs), *[e.initial_carry() for e in group])
+        # stacked in numpy: an eager jnp.stack compiles once per leaf shape (~0.5 s in all)
+        params = jax.tree.map(lambda *xs: jnp.asarray(np.stack(xs)), *[e.params() for e in group])
+        c = jax.tree.map(
+            lambda *xs: jnp.asarray(np.stack(xs)),
+            *[e0.initial_carry(e.params(), e.setup.initial) for e in group],
+        )
         if compiled is None:
             t0 = _time.perf_counter()
             compiled = fn.lower(params, c, jnp.asarray(0)).compile()
@@ -184,9 +188,10 @@ def simulate_batch(
         if len(parts) < n_chunks:
             missing = (n_chunks - len(parts)) * per
             rows = np.concatenate([rows, np.full((B, missing, rows.shape[2]), np.nan)], axis=1)
+        c_host = jax.tree.map(np.asarray, c)
         for j in range(B - pad):
             rows_all.append(rows[j])
-            carries.append(jax.tree.map(lambda x, j=j: x[j], c))
+            carries.append(jax.tree.map(lambda x, j=j: x[j], c_host))
         if progress:
             progress(min(g0 + B, len(engines)), len(engines))
     wall = _time.perf_counter() - t_start - t_compile

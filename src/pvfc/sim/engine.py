@@ -90,6 +90,7 @@ class Engine:
             )
         )
         self._derive_fn = None  # jitted once per engine by derive()
+        self._carry_fn = None  # jitted once per engine by initial_carry()
 
     def params(self) -> Params:
         st = self.setup
@@ -115,15 +116,28 @@ class Engine:
         env_p = jnp.zeros(()) if w is None else w @ s.nu
         return jnp.stack([env_p, jnp.sum(self.plant.effective_torques(u, d.wheels) * d.wheels)])
 
-    def initial_carry(self) -> Carry:
+    def initial_carry(self, params: Params | None = None, s0: PlantState | None = None) -> Carry:
+        """The carry at ``t = 0`` from the parameters and the initial plant state.
+
+        Compiled once per engine: run eagerly it would dispatch (and compile) some forty
+        small operations one by one, about 0.7 s on first use. A batch passes every
+        variant's ``params`` and ``s0`` to the first variant's engine.
+        """
+        if self._carry_fn is None:
+            self._carry_fn = jax.jit(lambda p, s: self.bind(p)._initial_carry(s))
+        return self._carry_fn(
+            self.params() if params is None else params,
+            self.setup.initial if s0 is None else s0,
+        )
+
+    def _initial_carry(self, s0: PlantState) -> Carry:
         st = self.setup
-        s0 = st.initial
         N = self.N
         poses = self.plant.robot_poses(s0)
         if st.sensors.observer is not None:
             # every robot's φ measurement starts at the true φ (θ̂ = θ at t = 0)
-            z0 = st.sensors.observer.initial_state(float(s0.phi), float(s0.nu[2]))
-            z0 = jnp.tile(jnp.asarray(z0), (N, 1))
+            z0 = st.sensors.observer.initial_state(s0.phi, s0.nu[2])
+            z0 = jnp.tile(z0, (N, 1))
         else:
             z0 = jnp.zeros((N, 2))
         qF0 = self.initial_flywheels(s0)
