@@ -10,6 +10,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import resource
 import statistics
 import subprocess
@@ -43,7 +44,50 @@ def single_run(scenario, repeats: int = 5):
         t0 = time.perf_counter()
         jax.block_until_ready(comp(p, c0, jnp.asarray(0)))
         times.append(time.perf_counter() - t0)
-    return times, t_compile, eng.setup.timing.n_periods
+    return times, t_compile, eng.setup.timing.n_periods, kernels_per_period(comp.as_text())
+
+
+#: HLO instructions that run no kernel of their own
+_FREE = {"parameter", "get-tuple-element", "bitcast", "constant", "tuple", "while"}
+
+
+def kernels_per_period(hlo_text: str) -> dict[str, int]:
+    """Kernels one control period runs, by kind, read from the compiled loop's HLO.
+
+    The outer ``while`` (one trip per logged period) is the control period; a ``while``
+    inside it (the RK4 substeps) counts its body times its known trip count.
+    """
+    bodies: dict[str, list[str]] = {}
+    name = None
+    for line in hlo_text.splitlines():
+        m = re.match(r"^(?:ENTRY )?%?(\S+) \(.*\{$", line)
+        if m:
+            name = m.group(1)
+            bodies[name] = []
+        elif name is not None and line.startswith("  "):
+            bodies[name].append(line)
+
+    def loops(lines):
+        for ln in lines:
+            if " while(" in ln:
+                body = re.search(r"body=%?([^,\s]+)", ln).group(1)
+                trips = re.search(r'known_trip_count":\{"n":"(\d+)"', ln)
+                yield body, int(trips.group(1)) if trips else 1
+
+    def count(body):
+        out: dict[str, int] = {}
+        for ln in bodies[body]:
+            m = re.search(r"= \S+ ([\w-]+)\(", ln)
+            if m and m.group(1) not in _FREE:
+                out[m.group(1)] = out.get(m.group(1), 0) + 1
+        for inner, trips in loops(bodies[body]):
+            for k, v in count(inner).items():
+                out[k] = out.get(k, 0) + trips * v
+        return out
+
+    entry = next(n for n in bodies if n.startswith("main"))
+    outer = max(loops(bodies[entry]), key=lambda bt: bt[1])[0]
+    return count(outer)
 
 
 def cold_and_cached_compile(tmp: Path) -> list[tuple[float, float]]:
@@ -110,7 +154,7 @@ def robots_cost():
                 controller={"rho": None},
                 duration=10.0,
             )
-        times, _, periods = single_run(s, repeats=3)
+        times, _, periods, _ = single_run(s, repeats=5)
         out.append((n, min(times) / periods * 1e6))
     return out
 
@@ -123,7 +167,7 @@ def main():
     tmp.mkdir(parents=True, exist_ok=True)
 
     paper = pvfc.load_scenario("paper")
-    times, t_compile, periods = single_run(paper)
+    times, t_compile, periods, kernels = single_run(paper)
     tmin, tmed, tmax = min(times), statistics.median(times), max(times)
     (cold, cold_e2e), (cached, cached_e2e) = cold_and_cached_compile(tmp)
     mem = peak_memory_paper()
@@ -153,9 +197,19 @@ def main():
         f"| {cold_e2e:.2f} s → {cached_e2e:.2f} s |",
         f"| peak memory of a paper run (max RSS) | {mem:.0f} MB |",
         "",
+        "## Profile: kernels one control period runs (from the compiled HLO)",
+        "",
+        "A period costs about 30 ns a kernel: the loop is bound by the number of kernels,",
+        "not by arithmetic. `dot` kernels are library calls that do not fuse.",
+        "",
+        "| kind | kernels per period |",
+        "|---|---|",
+        *[f"| {k} | {v} |" for k, v in sorted(kernels.items(), key=lambda kv: -kv[1])],
+        f"| all | {sum(kernels.values())} |",
+        "",
         "## Batches (`pvfc.simulate_batch`, paper-length runs, one vmap chunk of size B)",
         "",
-        "| batch size B | wall (s) | per run (s) | vs B = 1 | compile (s) |",
+        "| batch size B | wall (s) | per run (s) | vs B = 1 | compile (s), cache as found |",
         "|---|---|---|---|---|",
     ]
     base = batch[0][2]
@@ -165,7 +219,7 @@ def main():
         lines += ["", f"256 paper-length runs: {t256:.1f} s (target 60 s)."]
     lines += [
         "",
-        "## Cost per control step against the number of robots (10 s runs)",
+        "## Cost per control step against the number of robots (10 s runs, min of 5)",
         "",
         "| robots | µs per control period |",
         "|---|---|",
