@@ -155,8 +155,17 @@ class Plant:
     def effective_torques(self, u: Array, wheel_rates: Array) -> Array:
         """Saturation and wheel friction applied to commanded torques (N, 2)."""
         o = self.options
-        u = jnp.clip(u, -o.torque_limit, o.torque_limit)
-        return u - o.viscous * wheel_rates - o.coulomb * jnp.tanh(wheel_rates / o.coulomb_smoothing)
+
+        def off(v, none):  # a term switched off by a concrete value costs no kernel
+            return isinstance(v, int | float) and v == none
+
+        if not off(o.torque_limit, float("inf")):
+            u = jnp.clip(u, -o.torque_limit, o.torque_limit)
+        if not off(o.viscous, 0.0):
+            u = u - o.viscous * wheel_rates
+        if not off(o.coulomb, 0.0):
+            u = u - o.coulomb * jnp.tanh(wheel_rates / o.coulomb_smoothing)
+        return u
 
     # -- dynamics -----------------------------------------------------------------
     def dynamics(self, state: PlantState, u: Array, wrench: Array | None = None):
