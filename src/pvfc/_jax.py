@@ -12,7 +12,7 @@
   3.9 s, for some 1 MB of disk.
 * XLA:CPU's worker threads on one core. A pvfc run is a long loop of small kernels; on
   a small machine handing them between cores costs more than running them in parallel
-  gains (measured on 2 cores: a paper run 0.45 s → 0.35 s, 64 batched 20 s runs
+  gains (measured on 2 cores: a paper run 0.40 s → 0.25 s, 64 batched 20 s runs
   5.6 s → 4.8 s). The CPU client is created while the process is pinned to one core,
   so its threads inherit that affinity; the affinity is then restored, so the caller's
   own threads keep every core. ``PVFC_XLA_THREADS=all`` keeps JAX's default. It takes

@@ -5,9 +5,11 @@ compiled loop). The products ``vdot``, ``mv``, ``mtv``, ``mm`` and ``mtm`` repla
 and ``einsum`` on 2×2 and 2×3 blocks: XLA:CPU runs every ``dot`` as a library call of
 its own, which for these sizes costs far more than the arithmetic, while a broadcast
 product and a sum fuse with the element-wise work around them. On the paper run this
-took the loop from about 450 kernels per control period to about 260 and the run from
-0.33 s to 0.27 s (benchmarks/results.md). Each works on the last axes, so the same code
-serves one robot, ``vmap`` over robots and batches.
+took the loop from 455 kernels per control period to 293 and the run from
+0.34 s to 0.26 s (benchmarks/results.md). The sums stay ``jnp.sum`` reductions: spelt
+out as adds of slices they make fewer kernels but a slower run (0.30 s), as XLA then
+copies shared producers (sines, cosines) into every consumer. Each works on the last
+axes, so the same code serves one robot, ``vmap`` over robots and batches.
 """
 
 from __future__ import annotations
