@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from pvfc.linalg import mm, mtm, mtv, mv, solve3, vdot
+from pvfc.linalg import E2, mm, mtm, mtv, mv, perp, rot, solve3, vdot
 
 entries = st.floats(-10.0, 10.0, allow_nan=False, allow_infinity=False)
 
@@ -27,6 +27,13 @@ def test_products_match_einsum(A, B, x, y):
     AB = A @ B
     np.testing.assert_allclose(mtm(A, AB), np.einsum("nki,nkj->nij", A, AB), atol=1e-8)
     np.testing.assert_allclose(vdot(x, x), np.einsum("ni,ni->n", x, x), **tol)
+
+
+@settings(max_examples=30, deadline=None)
+@given(v=batch(3, 2))
+def test_perp_is_E_and_a_quarter_turn(v):
+    np.testing.assert_array_equal(perp(v), v @ np.asarray(E2).T)
+    np.testing.assert_allclose(perp(v), v @ np.asarray(rot(np.pi / 2)).T, atol=1e-13)
 
 
 def test_products_broadcast_one_matrix_over_a_batch():

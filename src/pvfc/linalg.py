@@ -58,6 +58,11 @@ def solve3(A: Array, b: Array) -> Array:
 E2 = jnp.array([[0.0, -1.0], [1.0, 0.0]])
 
 
+def perp(v: Array) -> Array:
+    """``E v = (−v_y, v_x)``, ``v`` turned by +90° (``E = R(π/2)``, MODEL.md §2)."""
+    return jnp.stack([-v[..., 1], v[..., 0]], axis=-1)
+
+
 def rot(a: Array) -> Array:
     """2-D rotation matrix ``R(a)``."""
     c, s = jnp.cos(a), jnp.sin(a)

@@ -27,7 +27,7 @@ from pvfc.control.decentralized import (
 )
 from pvfc.control.objectlevel import desired_orientation, grasp_pinv
 from pvfc.core.pvfc import pvfc_law
-from pvfc.linalg import rot, wrap
+from pvfc.linalg import perp, rot, wrap
 from pvfc.models.payload import Payload
 from pvfc.params import pytree_dataclass
 
@@ -138,7 +138,7 @@ def reduced_field(field, center, phi_off, k_phi):
         xo, phi = q[:2], q[2]
         V = field(xo)
         r = xo - center
-        grad = jnp.stack([-r[1], r[0]]) / (r @ r)
+        grad = perp(r) / (r @ r)
         phi_d = jnp.arctan2(r[1], r[0]) + phi_off
         return jnp.concatenate([V, (grad @ V - k_phi * wrap(phi - phi_d))[None]])
 

@@ -19,7 +19,7 @@ from pvfc.control.objectlevel import (
     point_mass_pvfc,
 )
 from pvfc.fields.base import VelocityField
-from pvfc.linalg import mtv, mv, rot, vdot, wrap
+from pvfc.linalg import mtv, mv, perp, rot, vdot, wrap
 from pvfc.models import robot as rb
 from pvfc.models.payload import Payload
 from pvfc.models.robot import RobotParams
@@ -183,7 +183,7 @@ def robot_control(
     phi, dphi, ddphi = meas.phi, meas.phi_dot, meas.phi_ddot
     Rphi = rot(phi)
     Ra = mv(Rphi, k.attachment)
-    ERa = jnp.stack([-Ra[1], Ra[0]])
+    ERa = perp(Ra)
     # 1. the object's position and velocity from robot i's own pose and joint
     xo, xo_dot = object_from_robot(p, k.attachment, meas)
     # 2. PVFC on the virtual system (μ + ρ_i m) I₂ (eqs. 69–71), field evaluated once
@@ -222,7 +222,7 @@ def object_from_robot(p: RobotParams, attachment, meas: Measurement) -> tuple[Ar
     th = meas.pose[2]
     Ra = mv(rot(meas.phi), attachment)
     xo = meas.pose[:2] - p.h * rb.forward(th) - Ra
-    xo_dot = mv(rb.joint_jacobian(p, th), meas.eta) - meas.phi_dot * jnp.stack([-Ra[1], Ra[0]])
+    xo_dot = mv(rb.joint_jacobian(p, th), meas.eta) - meas.phi_dot * perp(Ra)
     return xo, xo_dot
 
 

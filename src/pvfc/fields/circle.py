@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 
 from pvfc.fields.base import FieldBase
-from pvfc.linalg import vdot
+from pvfc.linalg import perp, vdot
 
 Array = jax.Array
 _E = jnp.array([[0.0, -1.0], [1.0, 0.0]])
@@ -70,7 +70,7 @@ class CircleField(FieldBase):
         g = -self.speed * (s - R2) / ((s + R2) * jnp.sqrt(s + self.epsilon**2))
         sign = -1.0 if self.clockwise else 1.0
         h = sign * 2.0 * self.speed * self.radius / (s + R2)
-        return g * p + h * jnp.stack([-p[1], p[0]])
+        return g * p + h * perp(p)
 
     def jacobian(self, x: Array) -> Array:
         """Analytic ``∂V/∂x`` (checked against AD and central differences in the tests)."""
@@ -87,7 +87,7 @@ class CircleField(FieldBase):
         sign = -1.0 if self.clockwise else 1.0
         h = sign * 2.0 * v0 * self.radius / (s + R2)
         dh = -h / (s + R2)
-        Ep = jnp.stack([-p[1], p[0]])
+        Ep = perp(p)
         return g * jnp.eye(2) + h * _E + 2.0 * jnp.outer(dg * p + dh * Ep, p)
 
     def contour_distance(self, x: Array) -> Array:

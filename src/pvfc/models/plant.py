@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pvfc.linalg import mm, mtm, mtv, mv, rot, solve3
+from pvfc.linalg import mm, mtm, mtv, mv, perp, rot, solve3
 from pvfc.models import robot as rb
 from pvfc.models.payload import Payload
 from pvfc.models.robot import RobotParams
@@ -133,7 +133,7 @@ class Plant:
 
     def _robot_terms(self, p: RobotParams, a_i, theta, beta, phi, nu):
         Ra = mv(rot(phi), a_i)
-        S = jnp.concatenate([jnp.eye(2), jnp.stack([-Ra[1], Ra[0]])[:, None]], axis=1)
+        S = jnp.concatenate([jnp.eye(2), perp(Ra)[:, None]], axis=1)
         Jinv = rb.joint_jacobian_inv(p, theta)
         A = mm(Jinv, S)
         eta = mv(A, nu)
@@ -147,7 +147,7 @@ class Plant:
 
         def one(p, a_i, th):
             Ra = mv(rot(state.phi), a_i)
-            S = jnp.concatenate([jnp.eye(2), jnp.stack([-Ra[1], Ra[0]])[:, None]], axis=1)
+            S = jnp.concatenate([jnp.eye(2), perp(Ra)[:, None]], axis=1)
             return mv(rb.joint_jacobian_inv(p, th), mv(S, state.nu))
 
         return jax.vmap(one)(self.robots, self.attachments, state.theta)
