@@ -155,7 +155,7 @@ def simulate_batch(
             for f in findings:
                 warnings.warn(f"variant {i}: {f.check}: {f.message}", UserWarning, stacklevel=2)
     e0 = engines[0]
-    n_chunks, per = e0.chunking()
+    _, per = e0.chunking()
     fn = jax.jit(jax.vmap(e0.build(per), in_axes=(0, 0, None)))
     B = min(chunk_size, len(engines))
     t_compile = 0.0
@@ -177,17 +177,7 @@ def simulate_batch(
             t0 = _time.perf_counter()
             compiled = fn.lower(params, c, jnp.asarray(0)).compile()
             t_compile = _time.perf_counter() - t0
-        parts = []
-        for i in range(n_chunks):
-            c, rows = compiled(params, c, jnp.asarray(i * per))
-            parts.append(rows)
-            if not bool(jnp.any(c.alive)):
-                break
-        jax.block_until_ready(c)
-        rows = np.concatenate([np.asarray(p) for p in parts], axis=1)
-        if len(parts) < n_chunks:
-            missing = (n_chunks - len(parts)) * per
-            rows = np.concatenate([rows, np.full((B, missing, rows.shape[2]), np.nan)], axis=1)
+        c, rows = e0.run_chunks(compiled, params, c)
         c_host = jax.tree.map(np.asarray, c)
         for j in range(B - pad):
             rows_all.append(rows[j])

@@ -18,7 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from pvfc.control.decentralized import Measurement, control_all, initial_flywheel
-from pvfc.linalg import mv, wrap
+from pvfc.control.objectlevel import desired_orientation
+from pvfc.linalg import mv, vdot
 from pvfc.models import robot as rb
 from pvfc.models.plant import PlantState
 from pvfc.sensors.encoders import dead_reckoning, quantize
@@ -113,7 +114,7 @@ class Engine:
 
     def work_rates(self, s: PlantState, d: PlantState, u, w):
         """``(wrench power, wheel power)``: ``F·ẋ_o + T φ̇`` and ``Σ τ_eff ϕ̇``."""
-        env_p = jnp.zeros(()) if w is None else w @ s.nu
+        env_p = jnp.zeros(()) if w is None else vdot(w, s.nu)
         return jnp.stack([env_p, jnp.sum(self.plant.effective_torques(u, d.wheels) * d.wheels)])
 
     def initial_carry(self, params: Params | None = None, s0: PlantState | None = None) -> Carry:
@@ -206,9 +207,10 @@ class Engine:
         eng = self.bind(p)
         st, P = eng.setup, eng.plant
         s = PlantState(xo=xo, phi=phi, theta=theta, beta=beta, wheels=jnp.zeros((self.N, 2)), nu=nu)
-        r = xo - jnp.asarray(st.center)
-        raw_d = jnp.arctan2(r[1], r[0]) + st.controller.phi_off[0]
-        return P.robot_poses(s), P.velocities(s), phi + wrap(raw_d - phi), st.field(xo)
+        phi_d, _ = desired_orientation(
+            xo, nu[:2], phi, jnp.asarray(st.center), st.controller.phi_off[0]
+        )
+        return P.robot_poses(s), P.velocities(s), phi_d, st.field(xo)
 
     def derive(self, raw: dict, params: Params | None = None) -> dict:
         """The public result variables (ARCHITECTURE.md) from the raw log.
@@ -514,6 +516,31 @@ class Engine:
             }
         return times, logs, status
 
+    def run_chunks(self, compiled, params: Params, c: Carry, on_chunk=None):
+        """Run a compiled chunk of :meth:`build` over the whole run, from carry ``c``.
+
+        Stops after the first chunk in which every run has diverged (one run, or every
+        variant of a batch); the rows of the chunks not run are NaN, so sample indices
+        stay aligned. ``on_chunk(i, carry)`` is called after chunk ``i``. Returns
+        ``(final carry, rows)``, rows ``(…, samples, width)``.
+        """
+        n_chunks, per = self.chunking()
+        parts = []
+        for i in range(n_chunks):
+            c, rows = compiled(params, c, jnp.asarray(i * per))
+            parts.append(rows)
+            if on_chunk:
+                on_chunk(i, c)
+            if not np.any(np.asarray(c.alive)):
+                break
+        jax.block_until_ready(c)
+        rows = np.concatenate([np.asarray(p) for p in parts], axis=-2)
+        if len(parts) < n_chunks:
+            shape = list(rows.shape)
+            shape[-2] = (n_chunks - len(parts)) * per
+            rows = np.concatenate([rows, np.full(shape, np.nan)], axis=-2)
+        return c, rows
+
     def run(self, progress=None):
         """Run to the end in chunks of one compiled scan.
 
@@ -523,7 +550,7 @@ class Engine:
         """
         import time as _time
 
-        n_chunks, per = self.chunking()
+        _, per = self.chunking()
         fn = jax.jit(self.build(per))
         c = self.initial_carry()
         params = self.params()
@@ -532,26 +559,14 @@ class Engine:
             progress("compile", 0.0, 1.0)
         compiled = fn.lower(params, c, jnp.asarray(0)).compile()
         t1 = _time.perf_counter()
-        parts = []
-        total = self.n_logs * self.setup.timing.log_every * self.setup.timing.period
-        for i in range(n_chunks):
-            c, logs = compiled(params, c, jnp.asarray(i * per))
-            parts.append(logs)
-            if progress:
-                jax.block_until_ready(c)
-                progress(
-                    "run",
-                    (i + 1) * per * self.setup.timing.log_every * self.setup.timing.period,
-                    total,
-                )
-            if not bool(c.alive):
-                break
-        jax.block_until_ready(c)
+        sample_s = self.setup.timing.log_every * self.setup.timing.period
+
+        def on_chunk(i, c):
+            jax.block_until_ready(c)
+            progress("run", (i + 1) * per * sample_s, self.n_logs * sample_s)
+
+        c, rows = self.run_chunks(compiled, params, c, on_chunk if progress else None)
         t2 = _time.perf_counter()
-        rows = np.concatenate([np.asarray(p) for p in parts])
-        if len(parts) < n_chunks:  # stopped early: pad so indices stay aligned
-            missing = (n_chunks - len(parts)) * per
-            rows = np.concatenate([rows, np.full((missing, rows.shape[1]), np.nan)])
         times, logs, status = self.finish(self.unpack(rows), c)
         logs = self.derive(logs)
         return times, logs, c, status, {"compile_s": t1 - t0, "run_s": t2 - t1}
