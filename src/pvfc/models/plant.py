@@ -21,7 +21,7 @@ from pvfc.linalg import mm, mtm, mtv, mv, perp, rot, solve3
 from pvfc.models import robot as rb
 from pvfc.models.payload import Payload
 from pvfc.models.robot import RobotParams
-from pvfc.params import pytree_dataclass, require
+from pvfc.params import is_concrete, pytree_dataclass, require
 
 Array = jax.Array
 
@@ -131,11 +131,16 @@ class Plant:
         Q = self.joint_points(state) + self.robots.h[:, None] * f
         return jnp.concatenate([Q, state.theta[:, None]], axis=1)
 
-    def _robot_terms(self, p: RobotParams, a_i, theta, beta, phi, nu):
+    @staticmethod
+    def _velocity_map(p: RobotParams, a_i, theta, phi):
+        """``(R(φ) a_i, J_x⁻¹, A_i = J_x⁻¹ S_i)`` of one robot (module docstring)."""
         Ra = mv(rot(phi), a_i)
         S = jnp.concatenate([jnp.eye(2), perp(Ra)[:, None]], axis=1)
         Jinv = rb.joint_jacobian_inv(p, theta)
-        A = mm(Jinv, S)
+        return Ra, Jinv, mm(Jinv, S)
+
+    def _robot_terms(self, p: RobotParams, a_i, theta, beta, phi, nu):
+        Ra, Jinv, A = self._velocity_map(p, a_i, theta, phi)
         eta = mv(A, nu)
         c = mv(Jinv, -(nu[2] ** 2) * Ra - rb.joint_jacobian_dot_eta(p, theta, eta))
         Mr = rb.mass_matrix(p, theta, beta, self.castor)
@@ -146,9 +151,7 @@ class Plant:
         """``η_i = A_i ν`` (N, 2)."""
 
         def one(p, a_i, th):
-            Ra = mv(rot(state.phi), a_i)
-            S = jnp.concatenate([jnp.eye(2), perp(Ra)[:, None]], axis=1)
-            return mv(rb.joint_jacobian_inv(p, th), mv(S, state.nu))
+            return mv(self._velocity_map(p, a_i, th, state.phi)[2], state.nu)
 
         return jax.vmap(one)(self.robots, self.attachments, state.theta)
 
@@ -157,7 +160,7 @@ class Plant:
         o = self.options
 
         def off(v, none):  # a term switched off by a concrete value costs no kernel
-            return isinstance(v, int | float) and v == none
+            return is_concrete(v) and float(v) == none
 
         if not off(o.torque_limit, float("inf")):
             u = jnp.clip(u, -o.torque_limit, o.torque_limit)
