@@ -21,7 +21,7 @@ import jax.numpy as jnp
 from pvfc.control.centralized import CentralController, distribute, object_estimate
 from pvfc.control.decentralized import ControlOutput
 from pvfc.control.objectlevel import desired_orientation
-from pvfc.linalg import wrap
+from pvfc.linalg import vdot, wrap
 
 
 def timed_circle(K: CentralController, center, t):
@@ -45,7 +45,7 @@ def tracking_control(field, center, K: CentralController, meas, qF, t) -> Contro
     scale = K.rot_inertia / K.robots.inertia[0]
     T = scale * (K.Kp[0] * wrap(phi_d - phi) + K.Kd[0] * (phi_d_dot - dphi))
     u, nu_prime = distribute(K, meas, phi, dphi, jnp.concatenate([F, T[None]]), meas.v_I)
-    energy = 0.5 * K.mass * (xod @ xod) + 0.5 * K.rot_inertia * dphi**2
+    energy = 0.5 * K.mass * vdot(xod, xod) + 0.5 * K.rot_inertia * dphi**2
     return ControlOutput(
         u=u,
         tau_flywheel=jnp.zeros(N),

@@ -27,7 +27,7 @@ from pvfc.control.decentralized import (
 )
 from pvfc.control.objectlevel import desired_orientation, grasp_pinv
 from pvfc.core.pvfc import pvfc_law
-from pvfc.linalg import perp, rot, wrap
+from pvfc.linalg import mtv, mv, perp, rot, vdot, wrap
 from pvfc.models.payload import Payload
 from pvfc.params import pytree_dataclass
 
@@ -122,10 +122,10 @@ def distribute(K: CentralController, meas, phi, dphi, wrench_world, v_I) -> Arra
     """Every robot's torques for an object wrench (world frame) and internal force:
     ``ν'_i = R W_b⁺_i [Rᵀ F, T] + R n_i v_I``, ``ν_i = ν'_i − μ φ̇² R a_i``, minor loops."""
     R = rot(phi)
-    wb = jnp.concatenate([R.T @ wrench_world[:2], wrench_world[2:]])
-    nu_b = jnp.einsum("nij,j->ni", K.wrench_rows, wb) + K.robots.squeeze * v_I[:, None]
-    nu_prime = nu_b @ R.T
-    Ra = K.robots.attachment @ R.T
+    wb = jnp.concatenate([mtv(R, wrench_world[:2]), wrench_world[2:]])
+    nu_b = mv(K.wrench_rows, wb) + K.robots.squeeze * v_I[:, None]
+    nu_prime = mv(R, nu_b)
+    Ra = mv(R, K.robots.attachment)
     nu = nu_prime - K.mu[:, None] * dphi**2 * Ra
     u = jax.vmap(minor_loop)(K.robots.robot, K.mu, meas.pose[:, 2], meas.eta, meas.force, nu)
     return u, nu_prime
@@ -138,9 +138,9 @@ def reduced_field(field, center, phi_off, k_phi):
         xo, phi = q[:2], q[2]
         V = field(xo)
         r = xo - center
-        grad = perp(r) / (r @ r)
+        grad = perp(r) / vdot(r, r)
         phi_d = jnp.arctan2(r[1], r[0]) + phi_off
-        return jnp.concatenate([V, (grad @ V - k_phi * wrap(phi - phi_d))[None]])
+        return jnp.concatenate([V, (vdot(grad, V) - k_phi * wrap(phi - phi_d))[None]])
 
     return Vc
 
@@ -156,10 +156,10 @@ def central_control(field, center, K: CentralController, meas, qF, t) -> Control
     Mdiag = jnp.stack([K.mass, K.mass, K.rot_inertia])
     MF, Ebar = K.total_flywheel, K.total_energy
     VF = jnp.sqrt((2.0 / MF) * (Ebar - 0.5 * jnp.sum(Mdiag * V**2)))
-    dVF = -(J.T @ (Mdiag * V)) / (MF * VF)
+    dVF = -mtv(J, Mdiag * V) / (MF * VF)
     qF0 = qF[0]
     qbar = jnp.concatenate([qd, qF0[None]])
-    w = jnp.concatenate([Mdiag * (J @ qd), (MF * (dVF @ qd))[None]])
+    w = jnp.concatenate([Mdiag * mv(J, qd), (MF * vdot(dVF, qd))[None]])
     P = jnp.concatenate([Mdiag * V, (MF * VF)[None]])
     p = jnp.concatenate([Mdiag * qd, (MF * qF0)[None]])
     tau = pvfc_law(w, P, p, qbar, Ebar, K.total_gamma)
