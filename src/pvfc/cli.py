@@ -288,7 +288,12 @@ def compare(
     from pvfc.sim.run import simulate_scenario
     from pvfc.viz.figures import compare_figures
 
-    results = list(results or [])
+    # (file, Result): files are read and their metrics computed anew; runs keep theirs
+    entries = []
+    for p in results or []:
+        r = _load_result(p)
+        r.metrics = scenario_metrics(r, build_setup(r.scenario))
+        entries.append((p, r))
     if run_preset is not None:
         for ctype in [c.strip() for c in controllers.split(",") if c.strip()]:
             s = _load(run_preset, [*(sets or []), f"controller.type={ctype}"])
@@ -303,17 +308,14 @@ def compare(
             path = out_dir / ctype / "result.nc"
             res.save(path)
             res.write_summary(out_dir / ctype / "summary.json")
-            results.append(path)
-    if not results:
+            entries.append((path, res))
+    if not entries:
         _fail("give RESULT.nc files or --run SCENARIO")
-    loaded = [_load_result(p) for p in results]
     labels = []
     cols = ("contour_error_rms", "contour_error_max", "orientation_error_rms", "speed_ratio",
             "internal_force_rms", "max_torque")  # fmt: skip
     rows = []
-    for p, r in zip(results, loaded, strict=True):
-        setup = build_setup(r.scenario)
-        r.metrics = scenario_metrics(r, setup)
+    for p, r in entries:
         label = f"{r.scenario.name} ({r.scenario.controller.type})"
         if label in labels:
             label = f"{label} [{len(labels) + 1}]"
@@ -342,5 +344,5 @@ def compare(
     from pvfc.io.atomic import write_text
 
     write_text(out_dir / "compare.json", json.dumps(rows, indent=2) + "\n")
-    for p in compare_figures(loaded, labels, out_dir).values():
+    for p in compare_figures([r for _, r in entries], labels, out_dir).values():
         out.print(f"written: {p}")
