@@ -23,18 +23,19 @@ import jax.numpy as jnp
 import numpy as np
 
 import pvfc
-from pvfc.scenarios.build import build_setup
-from pvfc.sim.batch import simulate_batch
-from pvfc.sim.engine import Engine
+from pvfc.scenarios.batch import simulate_batch
+from pvfc.scenarios.build import build
+
+pvfc.configure()
 
 HERE = Path(__file__).resolve().parent
 
 
 def single_run(scenario, repeats: int = 5):
     """Compile once, then time ``repeats`` full runs of the compiled loop."""
-    eng = Engine(build_setup(scenario))
-    fn = jax.jit(eng.build(eng.n_logs))
-    c0, p = eng.initial_carry(), eng.params()
+    loop = build(scenario).loop
+    fn = jax.jit(loop.build(loop.n_logs))
+    c0, p = loop.initial_carry(), loop.params()
     t0 = time.perf_counter()
     comp = fn.lower(p, c0, jnp.asarray(0)).compile()
     t_compile = time.perf_counter() - t0
@@ -44,7 +45,7 @@ def single_run(scenario, repeats: int = 5):
         t0 = time.perf_counter()
         jax.block_until_ready(comp(p, c0, jnp.asarray(0)))
         times.append(time.perf_counter() - t0)
-    return times, t_compile, eng.setup.timing.n_periods, kernels_per_period(comp.as_text())
+    return times, t_compile, loop.timing.n_periods, kernels_per_period(comp.as_text())
 
 
 #: HLO instructions that run no kernel of their own

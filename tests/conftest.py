@@ -4,7 +4,9 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 from hypothesis import settings
 
-import pvfc  # noqa: F401  (float64 on)
+import pvfc
+
+pvfc.configure()  # float64, the compilation cache, XLA's threads (what the CLI does)
 
 settings.register_profile("pvfc", max_examples=40, deadline=None, derandomize=True)
 settings.load_profile("pvfc")

@@ -89,23 +89,20 @@ def test_centralized_equals_decentralized_on_the_field():
 
 
 def test_contact_models():
-    from pvfc.scenarios import schema as sc
-    from pvfc.sim.disturbances import build_wrench
+    import jax.numpy as jnp
 
-    wall = sc.WallSpec(point=(0.0, 0.9), normal=(0.0, -1.0), stiffness=1000.0, damping=10.0)
-    post = sc.PostSpec(center=(0.0, 1.0), radius=0.1, stiffness=1000.0, damping=0.0)
-    from pvfc.models import Plant, nomad_scout, rod
+    from pvfc.models.environment import Environment, Post, Wall
 
-    plant = Plant(nomad_scout(), rod())
-    s_in = plant.initial_state(xo=(0.0, 0.95), nu=(0.0, 0.1, 0.0))
-    s_out = plant.initial_state(xo=(0.0, 0.5), nu=(0.0, 0.1, 0.0))
-    w, _ = build_wrench([wall])
+    wall = Wall(point=(0.0, 0.9), normal=(0.0, -1.0), stiffness=1000.0, damping=10.0)
+    post = Post(center=(0.0, 1.0), radius=0.1, stiffness=1000.0, damping=0.0)
+    x_in, x_out, nu = jnp.array([0.0, 0.95]), jnp.array([0.0, 0.5]), jnp.array([0.0, 0.1, 0.0])
+    w = Environment([wall]).wrench_fn
     np.testing.assert_allclose(
-        w(0.0, s_in, jnp_zeros()), [0.0, -(1000 * 0.05 + 10 * 0.1), 0.0], atol=1e-12
+        w(0.0, x_in, nu, jnp_zeros()), [0.0, -(1000 * 0.05 + 10 * 0.1), 0.0], atol=1e-12
     )
-    np.testing.assert_allclose(w(0.0, s_out, jnp_zeros()), 0.0)
-    w, _ = build_wrench([post])
-    f = np.asarray(w(0.0, s_in, jnp_zeros()))
+    np.testing.assert_allclose(w(0.0, x_out, nu, jnp_zeros()), 0.0)
+    w = Environment([post]).wrench_fn
+    f = np.asarray(w(0.0, x_in, nu, jnp_zeros()))
     assert f[1] < 0 and abs(f[0]) < 1e-12 and abs(f[1] + 1000 * 0.05) < 1e-9
 
 

@@ -11,12 +11,12 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import pvfc
-from pvfc.control.decentralized import Measurement, control_all
+from pvfc.control.decentralized import control_all
 from pvfc.control.objectlevel import desired_orientation, grasp_pinv_and_squeeze
 from pvfc.linalg import E2, rot, wrap
-from pvfc.scenarios.build import build_setup
-from pvfc.sim.engine import Engine
-from pvfc.sim.run import PredictedUnstableWarning
+from pvfc.parts import Measurement
+from pvfc.scenarios.build import build
+from pvfc.scenarios.run import PredictedUnstableWarning
 
 IDEAL = [
     "timing.mode=continuous",
@@ -26,9 +26,9 @@ IDEAL = [
 ]
 
 
-def continuous_engine(*extra, **kw):
+def continuous_loop(*extra, **kw):
     s = pvfc.load_scenario("paper", *IDEAL, *extra, **kw)
-    return Engine(build_setup(s)), s
+    return build(s).loop, s
 
 
 @given(
@@ -40,19 +40,21 @@ def continuous_engine(*extra, **kw):
     qF=st.floats(0.5, 0.9),
 )
 def test_closed_loop_identities(dx, dy, phi, th, nu, qF):
-    eng, s = continuous_engine("controller.v_I=3.0")
-    P = eng.plant
+    loop, s = continuous_loop("controller.v_I=3.0")
+    P = loop.plant.model
     state = P.initial_state(
         xo=(1.3 + dx, dy), phi=phi, theta=jnp.array(th), beta=jnp.zeros(2), nu=nu
     )
     qF = jnp.full(2, qF)
-    out, d, lam, _ = eng._continuous_control(0.0, state, qF, jnp.zeros(4))
-    k = eng.setup.controller
+    p = loop.params()
+    res = loop.continuous_control(p, 0.0, loop.plant.init(p.plant, state), qF)
+    out, d, lam = res.log, res.derivative.q, res.truth.joint_force
+    k = p.controller
     mu, m, Io, N = 1.0, 2.0, P.payload.inertia, 2
     xdd = d.nu[:2]
     # eq. 68 and λ_i = ν'_i − μ ẍ_o
-    np.testing.assert_allclose((N * mu + m) * xdd, out.nu_prime.sum(0), atol=1e-8)
-    np.testing.assert_allclose(lam, out.nu_prime - mu * xdd, atol=1e-8)
+    np.testing.assert_allclose((N * mu + m) * xdd, out["nu_prime"].sum(0), atol=1e-8)
+    np.testing.assert_allclose(lam, out["nu_prime"] - mu * xdd, atol=1e-8)
     # I_o φ̈ = T_φ with T_φ from the measured (exact) signals
     phi_d, phi_d_dot = desired_orientation(state.xo, state.nu[:2], state.phi, jnp.zeros(2), 0.0)
     T_phi = s.controller.Kp * wrap(phi_d - state.phi) + s.controller.Kd * (phi_d_dot - state.nu[2])
@@ -61,19 +63,20 @@ def test_closed_loop_identities(dx, dy, phi, th, nu, qF):
     e_phi = jnp.array([jnp.cos(state.phi), jnp.sin(state.phi)])
     np.testing.assert_allclose(0.5 * e_phi @ (lam[0] - lam[1]), 3.0, atol=1e-8)
     # each robot's own estimate of x_o is the true one
-    np.testing.assert_allclose(out.xo, jnp.tile(state.xo, (2, 1)), atol=1e-12)
+    np.testing.assert_allclose(out["xo_hat"], jnp.tile(state.xo, (2, 1)), atol=1e-12)
     assert k.c.shape == (2,)
 
 
 def test_energy_constant_and_force_limit():
-    eng, _s = continuous_engine(duration=25.0)
-    _times, logs, _, status, _ = eng.run()
+    loop, _s = continuous_loop(duration=25.0)
+    run = loop.run()
+    logs, status = run.data, run.status
     assert status["status"] == "ok"
     E = logs["energy"]
     drift = np.max(np.abs(E / E[0] - 1))
     assert drift < 1e-8, drift
     # after convergence: λ_i → β² ρ_i m (∂V/∂x) V + ν'_I,i  (MODEL.md §5, eq. 73 corrected)
-    field = eng.setup.field
+    field = loop.field
     xo = jnp.array([logs["object_x"][-1], logs["object_y"][-1]])
     v = np.array([logs["object_vx"][-1], logs["object_vy"][-1]])
     V = np.asarray(field(xo))
@@ -135,9 +138,8 @@ def test_large_mu_unfiltered_is_stable():
 
 
 def test_decentralization_in_fact():
-    eng, _ = continuous_engine()
-    st_ = eng.setup
-    P = eng.plant
+    loop, _ = continuous_loop()
+    P = loop.plant.model
     s = P.initial_state(xo=(1.2, 0.1), phi=0.2, theta=jnp.array([3.0, 3.3]), nu=(0.05, 0.1, 0.05))
     base = Measurement(
         pose=P.robot_poses(s),
@@ -146,12 +148,12 @@ def test_decentralization_in_fact():
         phi=jnp.full(2, s.phi),
         phi_dot=jnp.full(2, s.nu[2]),
         phi_ddot=jnp.full(2, 0.1),
-        v_I=jnp.zeros(2),
     )
     qF = jnp.array([0.8, 0.8])
-    a = control_all(st_.field, jnp.zeros(2), st_.controller, base, qF)
+    K = loop.params().controller
+    a = control_all(loop.field, jnp.zeros(2), K, base, qF, jnp.zeros(2))
     other = jax.tree.map(lambda x: x.at[1].set(x[1] * 1.7 + 0.3), base)
-    b = control_all(st_.field, jnp.zeros(2), st_.controller, other, qF.at[1].set(0.2))
+    b = control_all(loop.field, jnp.zeros(2), K, other, qF.at[1].set(0.2), jnp.array([0.0, 2.0]))
     assert np.array_equal(np.asarray(a.u[0]), np.asarray(b.u[0]))  # bit for bit
     assert not np.allclose(a.u[1], b.u[1])
 

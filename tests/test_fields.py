@@ -62,7 +62,7 @@ def test_circle_radial_closed_form():
     from pvfc.core import PVFC, point_mass
 
     # a kinematic integration of ẋ = V(x) (PVFC with β = 1 reproduces it)
-    from pvfc.sim.integrators import RK4
+    from pvfc.integrators import RK4
 
     dt, T = 1e-3, 10.0
     step = jax.jit(lambda x: RK4.step(lambda t, y: f(y), 0.0, x, dt))

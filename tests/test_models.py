@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from pvfc.integrators import RK4
 from pvfc.linalg import E2, rot
 from pvfc.models import (
     DAEPlant,
@@ -19,7 +20,6 @@ from pvfc.models import (
     rod,
 )
 from pvfc.models import robot as rb
-from pvfc.sim.integrators import RK4
 
 PI = np.pi
 

@@ -1,27 +1,42 @@
 """Sensors: observer, force filter, encoders and dead reckoning (MODEL.md §6)."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.signal
 
-from pvfc.models import nomad_scout
+from pvfc.models import nomad_scout, stack_robots
 from pvfc.models import robot as rb
+from pvfc.parts import Truth
 from pvfc.sensors import PhiObserver, dead_reckoning, quantize, to_robot_frame, to_world_frame
+from pvfc.sensors.suite import SensorSuite
+
+
+def _truth(phi):
+    """A robot at rest at the origin, heading 0, whose joint encoder reads ``phi``."""
+    z1, z2 = jnp.zeros((1, 1)), jnp.zeros((1, 2))
+    return Truth(
+        wheel_angles=z2, wheel_rates=z2, robot_pose=jnp.zeros((1, 3)), robot_twist=z2,
+        castor=z1[0], joint_angle=jnp.reshape(phi, (1,)), object_pose=jnp.stack([0.0, 0.0, phi]),
+        object_twist=jnp.zeros(3), joint_force=z2, object_accel=jnp.zeros(3),
+    )  # fmt: skip
 
 
 def run_observer(obs, phi_fn, T, n):
-    L = obs.gains
-    Phi, G0, G1 = obs.discretisation
-    z = obs.initial_state(phi_fn(0.0), 0.0, 0.0)
-    prev = phi_fn(0.0)
-    w = None
-    for k in range(1, n):
-        phi = phi_fn(k * T)
-        z = Phi @ z + G0 * prev + G1 * (phi - prev)
-        prev = phi
-        w = z + L * phi
-    return w
+    """The observer through the sensor suite's step, the code the loop runs (the first
+    sample keeps z(0) = −L φ(0), i.e. φ̇(0) = φ̈(0) = 0): ``ŵ`` after ``n`` samples."""
+    suite = SensorSuite(n=1, period=T, force_bandwidth=None, observer=obs, dead_reckoning=False)
+    params = stack_robots([nomad_scout()])
+    phis = jnp.asarray([phi_fn(k * T) for k in range(n)])
+    state, _ = suite.init(params, _truth(phis[0]))
+
+    def body(st, phi):
+        st, meas, _ = suite.step(params, st, _truth(phi), None, None)
+        return st, jnp.stack([meas.phi_dot[0], meas.phi_ddot[0]])
+
+    _, w = jax.lax.scan(body, state, phis)
+    return np.asarray(w[-1])
 
 
 def test_observer_gains_and_poles():

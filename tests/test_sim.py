@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 import pvfc
+from pvfc.integrators import EULER, HEUN, RK4, ExplicitRungeKutta
+from pvfc.scenarios.batch import simulate_batch
 from pvfc.scenarios.load import ScenarioError
-from pvfc.sim.batch import simulate_batch
-from pvfc.sim.integrators import EULER, HEUN, RK4, ExplicitRungeKutta
 
 
 def test_integrators_orders():

@@ -1,53 +1,110 @@
 """pvfc: Passive Velocity Field Control of cooperative mobile robots.
 
-Importing the package enables float64 in JAX.
+Importing the package changes no global state: JAX's float64, the compilation cache and
+the placement of XLA's threads are set by :func:`configure`, which :func:`simulate`,
+:func:`simulate_batch` and the CLI call (see :mod:`pvfc.config`).
 
 Quick tour::
 
     import pvfc
     s = pvfc.load_scenario("paper", controller__mu=1.0)
-    r = pvfc.simulate(s)           # -> Result
+    r = pvfc.simulate(s)           # -> Result (r.status, r.success, r.message)
     r.metrics, r.plot("out"), r.save("out/result.nc")
 """
 
-from pvfc import _jax  # noqa: F401  (float64 before anything else touches JAX)
-from pvfc.core import PVFC, MechanicalSystem, self_paced
-from pvfc.fields import CircleField, FunctionField, LevelSetField, check_field, ellipse_field
+from __future__ import annotations
 
-__version__ = "0.1.0"
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from pvfc.config import configure
+from pvfc.version import __version__
+
+if TYPE_CHECKING:  # the heavy modules load on first use (start-up time of the CLI)
+    from pvfc.scenarios.batch import BatchResult
+    from pvfc.scenarios.schema import Scenario
+    from pvfc.sim.result import Result
 
 
-def simulate(scenario, *args, **kwargs):
-    """Run a scenario (preset name, file, or :class:`Scenario`) and return a ``Result``.
+_LAZY = {
+    "PVFC": "pvfc.core",
+    "MechanicalSystem": "pvfc.core",
+    "self_paced": "pvfc.core",
+    "CircleField": "pvfc.fields",
+    "FunctionField": "pvfc.fields",
+    "LevelSetField": "pvfc.fields",
+    "check_field": "pvfc.fields",
+    "ellipse_field": "pvfc.fields",
+}
 
-    Given a :class:`pvfc.core.PVFC` controller instead, this is
-    :func:`pvfc.core.simulate` (a general mechanical system under PVFC).
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'pvfc' has no attribute {name!r}")
+
+
+def simulate(
+    scenario: Scenario | str | Path,
+    *,
+    duration: float | None = None,
+    progress=False,
+    check: bool = True,
+) -> Result:
+    """Run a cooperative scenario to its end (or to divergence).
+
+    Calls :func:`configure` first. The general-system simulator (one mechanical system
+    under PVFC) is :func:`pvfc.core.simulate`.
+
+    Parameters
+    ----------
+    scenario
+        A :class:`~pvfc.scenarios.schema.Scenario`, a preset name or a file path.
+    duration
+        Override of the simulated time (s).
+    progress
+        ``False``, or a callback ``(stage, done, total)`` (see
+        :meth:`pvfc.sim.loop.ClosedLoop.run`).
+    check
+        Run the pre-run checks: errors raise
+        :class:`~pvfc.scenarios.load.ScenarioError`, findings are issued as warnings.
+
+    Returns
+    -------
+    Result
+        With ``status``, ``success``, ``message``, the arrays, metrics and margins.
     """
-    if isinstance(scenario, PVFC):
-        from pvfc.core.simulate import simulate as core_simulate
+    configure()
+    from pvfc.scenarios.run import simulate_scenario
 
-        return core_simulate(scenario, *args, **kwargs)
-    from pvfc.sim.run import simulate_scenario
-
-    return simulate_scenario(scenario, *args, **kwargs)
-
-
-def simulate_batch(scenario, overrides, **kwargs):
-    """See :func:`pvfc.sim.batch.simulate_batch` (variants of one scenario, one vmap)."""
-    from pvfc.sim.batch import simulate_batch as _batch
-
-    return _batch(scenario, overrides, **kwargs)
+    return simulate_scenario(
+        scenario, duration=duration, progress=progress or None, check=check
+    )
 
 
-def load_scenario(source, *assignments, **overrides):
-    """See :func:`pvfc.scenarios.load.load_scenario`."""
+def simulate_batch(scenario, overrides, *, chunk_size: int = 64, check: bool = True,
+                   progress=None) -> BatchResult:
+    """Variants of one scenario as one ``vmap``-ed computation (calls :func:`configure`).
+
+    See :func:`pvfc.scenarios.batch.simulate_batch` for the parameters.
+    """
+    configure()
+    from pvfc.scenarios.batch import simulate_batch as _batch
+
+    return _batch(scenario, overrides, chunk_size=chunk_size, check=check, progress=progress)
+
+
+def load_scenario(source, *assignments: str, **overrides) -> Scenario:
+    """A validated scenario (see :func:`pvfc.scenarios.load.load_scenario`)."""
     from pvfc.scenarios.load import load_scenario as _load
 
     return _load(source, *assignments, **overrides)
 
 
-def load_result(path):
-    """See :func:`pvfc.io.netcdf.load_result`."""
+def load_result(path) -> Result:
+    """A result file written by :meth:`Result.save` (see :func:`pvfc.io.netcdf.load_result`)."""
     from pvfc.io.netcdf import load_result as _load
 
     return _load(path)
@@ -61,6 +118,7 @@ __all__ = [
     "MechanicalSystem",
     "__version__",
     "check_field",
+    "configure",
     "ellipse_field",
     "load_result",
     "load_scenario",

@@ -14,6 +14,8 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from pvfc.config import configure
+
 app = typer.Typer(
     name="pvfc",
     help="Passive Velocity Field Control of cooperative mobile robots.",
@@ -94,8 +96,9 @@ def run(
 ):
     """Run a scenario; write result.nc, summary.json and the figures."""
     from pvfc.scenarios.load import ScenarioError
-    from pvfc.sim.run import simulate_scenario
+    from pvfc.scenarios.run import simulate_scenario
 
+    configure()
     s = _load(scenario, sets, duration, seed)
     out_dir = out_dir or Path("runs") / s.name
     bar, cb = _progress()
@@ -179,12 +182,13 @@ def check(
     scenario: Annotated[str, typer.Argument(help="Scenario file or preset.")], sets: Sets = None
 ):
     """All pre-run checks and the stability margins (MODEL.md §7), without running."""
-    from pvfc.scenarios.build import build_setup
+    from pvfc.scenarios.build import build
     from pvfc.scenarios.checks import run_checks
 
+    configure()
     s = _load(scenario, sets)
     try:
-        findings, m = run_checks(build_setup(s))
+        findings, m = run_checks(build(s))
     except ValueError as e:
         _fail(str(e))
     t = Table(title=f"force-loop margins (μ = {m.mu:g}, {m.mode})")
@@ -282,17 +286,16 @@ def compare(
 ):
     """Metrics table and overlaid figures of several results (or of one scenario run
     with each controller: ``pvfc compare --run hold``)."""
-    from pvfc.scenarios.build import build_setup
     from pvfc.scenarios.load import ScenarioError
-    from pvfc.sim.metrics import scenario_metrics
-    from pvfc.sim.run import simulate_scenario
+    from pvfc.scenarios.run import scenario_metrics, simulate_scenario
     from pvfc.viz.figures import compare_figures
 
+    configure()
     # (file, Result): files are read and their metrics computed anew; runs keep theirs
     entries = []
     for p in results or []:
         r = _load_result(p)
-        r.metrics = scenario_metrics(r, build_setup(r.scenario))
+        r.metrics = scenario_metrics(r)
         entries.append((p, r))
     if run_preset is not None:
         for ctype in [c.strip() for c in controllers.split(",") if c.strip()]:

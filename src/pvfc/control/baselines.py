@@ -18,7 +18,12 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from pvfc.control.centralized import CentralController, distribute, object_estimate
+from pvfc.control.centralized import (
+    CentralController,
+    ObjectLevelController,
+    distribute,
+    object_estimate,
+)
 from pvfc.control.decentralized import ControlOutput
 from pvfc.control.objectlevel import desired_orientation
 from pvfc.linalg import vdot, wrap
@@ -35,16 +40,17 @@ def timed_circle(K: CentralController, center, t):
     return xd, vd, ad
 
 
-def tracking_control(field, center, K: CentralController, meas, qF, t) -> ControlOutput:
+def tracking_control(field, center, K: CentralController, meas, t, v_I) -> ControlOutput:
+    """Computed-torque PD on the timed circle (module docstring) at time ``t``."""
     N = meas.phi.shape[0]
     xo, xod, phi, dphi = object_estimate(K, meas)
     xd, vd, ad = timed_circle(K, center, t)
     wn = K.omega_n
     F = K.mass * (ad + 2.0 * wn * (vd - xod) + wn**2 * (xd - xo))
-    phi_d, phi_d_dot = desired_orientation(xo, xod, phi, jnp.asarray(center), K.phi_off[0])
+    phi_d, phi_d_dot = desired_orientation(xo, xod, phi, jnp.asarray(center), K.phi_off)
     scale = K.rot_inertia / K.robots.inertia[0]
-    T = scale * (K.Kp[0] * wrap(phi_d - phi) + K.Kd[0] * (phi_d_dot - dphi))
-    u, nu_prime = distribute(K, meas, phi, dphi, jnp.concatenate([F, T[None]]), meas.v_I)
+    T = scale * (K.Kp * wrap(phi_d - phi) + K.Kd * (phi_d_dot - dphi))
+    u, nu_prime = distribute(K, meas, phi, dphi, jnp.concatenate([F, T[None]]), v_I)
     energy = 0.5 * K.mass * vdot(xod, xod) + 0.5 * K.rot_inertia * dphi**2
     return ControlOutput(
         u=u,
@@ -55,3 +61,25 @@ def tracking_control(field, center, K: CentralController, meas, qF, t) -> Contro
         xo=jnp.tile(xo, (N, 1)),
         xo_dot=jnp.tile(xod, (N, 1)),
     )
+
+
+class TrackingController(ObjectLevelController):
+    """:class:`pvfc.parts.Controller`: the timed-trajectory baseline (no state, no
+    flywheel: its logged flywheel velocity is zero)."""
+
+    def init(self, params, twist0):
+        return None
+
+    def _log(self, out):
+        return {"energy": out.energy, "flywheel_velocity": jnp.zeros(self.n)}
+
+    def step(self, params, state, meas, t):
+        out = tracking_control(self.field, self.center, params, meas, t, self._v_I(t))
+        return state, out.u, self._log(out)
+
+    def law(self, params, state, meas, t):
+        out = tracking_control(self.field, self.center, params, meas, t, self._v_I(t))
+        return out.u, None, self._log(out)
+
+    def energy_levels(self, params):
+        return None  # the reduced kinetic energy it reports is no virtual energy budget

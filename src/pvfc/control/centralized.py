@@ -36,12 +36,7 @@ Array = jax.Array
 
 @pytree_dataclass
 class CentralController:
-    """Static knowledge of an object-level controller (centralized PVFC or tracking).
-
-    The per-robot arrays ``c``, ``energy``, ``flywheel``, ``mu``, ``Kp``, ``Kd``,
-    ``phi_off`` mirror the decentralized layout (shares ``1/N`` of the totals) so that
-    checks and logs treat all controllers alike.
-    """
+    """Static knowledge of an object-level controller (centralized PVFC or tracking)."""
 
     robots: object  # RobotController, stacked: robot params, a_i, squeeze n_i
     wrench_rows: Array  # (N, 2, 3) W_b⁺
@@ -56,11 +51,7 @@ class CentralController:
     radius: Array
     rate: Array  # signed angular rate of the timed circle (rad/s)
     theta0: Array  # its initial angle
-    # mirrored per-robot views
-    c: Array
-    energy: Array
-    flywheel: Array
-    mu: Array
+    mu: Array  # (N,) every robot's minor-loop mass
     Kp: Array
     Kd: Array
     phi_off: Array
@@ -102,13 +93,10 @@ def build_central(
         radius=jnp.asarray(float(radius)),
         rate=jnp.asarray(float(rate)),
         theta0=jnp.asarray(float(theta0)),
-        c=full(mass / N),
-        energy=full(mass * gains.energy_ref / N),
-        flywheel=full(mass * gains.flywheel_ref),
         mu=full(gains.mu),
-        Kp=full(gains.Kp),
-        Kd=full(gains.Kd),
-        phi_off=full(gains.phi_off),
+        Kp=jnp.asarray(float(gains.Kp)),
+        Kd=jnp.asarray(float(gains.Kd)),
+        phi_off=jnp.asarray(float(gains.phi_off)),
     )
 
 
@@ -145,30 +133,33 @@ def reduced_field(field, center, phi_off, k_phi):
     return Vc
 
 
-def central_control(field, center, K: CentralController, meas, qF, t) -> ControlOutput:
-    """Centralized PVFC (MODEL.md §5, end): one reduced PVFC, forces by ``W⁺``."""
+def central_control(field, center, K: CentralController, meas, qF0, v_I) -> ControlOutput:
+    """Centralized PVFC (MODEL.md §5, end): one reduced PVFC, forces by ``W⁺``.
+
+    ``qF0``: the one flywheel's velocity; ``v_I``: the internal-force command per robot.
+    ``tau_flywheel`` of the output is that flywheel's ``τ_F`` (a scalar).
+    """
     N = meas.phi.shape[0]
     xo, xod, phi, dphi = object_estimate(K, meas)
     q = jnp.concatenate([xo, phi[None]])
     qd = jnp.concatenate([xod, dphi[None]])
-    Vc = reduced_field(field, jnp.asarray(center), K.phi_off[0], K.k_phi)
+    Vc = reduced_field(field, jnp.asarray(center), K.phi_off, K.k_phi)
     V, J = Vc(q), jax.jacfwd(Vc)(q)
     Mdiag = jnp.stack([K.mass, K.mass, K.rot_inertia])
     MF, Ebar = K.total_flywheel, K.total_energy
     VF = jnp.sqrt((2.0 / MF) * (Ebar - 0.5 * jnp.sum(Mdiag * V**2)))
     dVF = -mtv(J, Mdiag * V) / (MF * VF)
-    qF0 = qF[0]
     qbar = jnp.concatenate([qd, qF0[None]])
     w = jnp.concatenate([Mdiag * mv(J, qd), (MF * vdot(dVF, qd))[None]])
     P = jnp.concatenate([Mdiag * V, (MF * VF)[None]])
     p = jnp.concatenate([Mdiag * qd, (MF * qF0)[None]])
     tau = pvfc_law(w, P, p, qbar, Ebar, K.total_gamma)
-    u, nu_prime = distribute(K, meas, phi, dphi, tau[:3], meas.v_I)
+    u, nu_prime = distribute(K, meas, phi, dphi, tau[:3], v_I)
     energy = 0.5 * jnp.sum(Mdiag * qd**2) + 0.5 * MF * qF0**2
-    phi_d, _ = desired_orientation(xo, xod, phi, jnp.asarray(center), K.phi_off[0])
+    phi_d, _ = desired_orientation(xo, xod, phi, jnp.asarray(center), K.phi_off)
     return ControlOutput(
         u=u,
-        tau_flywheel=jnp.full(N, tau[3]),
+        tau_flywheel=tau[3],
         energy=jnp.full(N, energy / N),
         phi_desired=jnp.full(N, phi_d),
         nu_prime=nu_prime,
@@ -178,8 +169,76 @@ def central_control(field, center, K: CentralController, meas, qF, t) -> Control
 
 
 def initial_central_flywheel(K: CentralController, nu0) -> Array:
-    """``q̇_F(0)`` holding ``Ē − ½ ν₀ᵀ M_c ν₀`` (one flywheel, repeated per robot)."""
+    """``q̇_F(0)`` holding ``Ē − ½ ν₀ᵀ M_c ν₀`` (the one flywheel)."""
     Mdiag = jnp.stack([K.mass, K.mass, K.rot_inertia])
     ke = 0.5 * jnp.sum(Mdiag * jnp.asarray(nu0) ** 2)
-    N = K.c.shape[0]
-    return jnp.full(N, jnp.sqrt(2.0 * (K.total_energy - ke) / K.total_flywheel))
+    return jnp.sqrt(2.0 * (K.total_energy - ke) / K.total_flywheel)
+
+
+class ObjectLevelController:
+    """Common part of the object-level controllers (one law for all robots, from every
+    robot's measurement): construction, parameters, checks' inputs.
+
+    Parameters
+    ----------
+    field, center
+        The velocity field and the centre of the orientation reference.
+    params
+        The concrete :class:`CentralController`.
+    period
+        Control period ``T_c`` (s).
+    v_I
+        The internal-force command ``v_I(t)`` (N).
+    """
+
+    def __init__(self, field, center, params: CentralController, period, v_I):
+        self.field = field
+        self.center = np.asarray(center, dtype=float)
+        self.defaults = params
+        self.period = period
+        self.v_I = v_I
+        self.n = int(np.shape(params.mu)[0])
+
+    def params(self) -> CentralController:
+        return self.defaults
+
+    def log_layout(self) -> dict[str, tuple[int, ...]]:
+        return {"energy": (self.n,), "flywheel_velocity": (self.n,)}
+
+    def _v_I(self, t):
+        return jnp.full(self.n, self.v_I(t))
+
+    def margin_inputs(self, params) -> dict:
+        # no φ̈ is fed back (module docstring): the orientation loop of §7 does not exist
+        return {"mu": float(params.mu[0]), "Kp": None, "Kd": float(params.Kd)}
+
+    def phi_offset(self, params):
+        return params.phi_off
+
+
+class CentralizedController(ObjectLevelController):
+    """:class:`pvfc.parts.Controller`: centralized PVFC (:func:`central_control`).
+
+    The state is the one flywheel's velocity (a scalar); the log reports it for every
+    robot and each robot's share ``E/N`` of the one energy.
+    """
+
+    def init(self, params: CentralController, twist0) -> Array:
+        return initial_central_flywheel(params, twist0)
+
+    def _log(self, out, qF):
+        return {"energy": out.energy, "flywheel_velocity": jnp.full(self.n, qF)}
+
+    def step(self, params, qF, meas, t):
+        out = central_control(self.field, self.center, params, meas, qF, self._v_I(t))
+        qF_next = qF + self.period * out.tau_flywheel / params.total_flywheel
+        return qF_next, out.u, self._log(out, qF)
+
+    def law(self, params, qF, meas, t):
+        out = central_control(self.field, self.center, params, meas, qF, self._v_I(t))
+        return out.u, out.tau_flywheel / params.total_flywheel, self._log(out, qF)
+
+    def energy_levels(self, params):
+        N = self.n
+        share = jnp.full(N, 1.0 / N)
+        return share * params.total_energy, share * params.mass

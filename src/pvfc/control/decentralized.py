@@ -22,8 +22,10 @@ from pvfc.fields.base import VelocityField
 from pvfc.linalg import mtv, mv, perp, rot, vdot, wrap
 from pvfc.models import robot as rb
 from pvfc.models.payload import Payload
+from pvfc.models.plant import stack_robots
 from pvfc.models.robot import RobotParams
 from pvfc.params import pytree_dataclass, require
+from pvfc.parts import Measurement
 
 Array = jax.Array
 
@@ -83,23 +85,6 @@ class RobotController:
     inertia: Array  # I_o
 
 
-class Measurement(NamedTuple):
-    """What robot ``i``'s own sensors report (world frame).
-
-    ``pose`` (3,) axle ``(x, y, θ)`` estimate; ``eta`` (2,) from its wheel encoders;
-    ``force`` (2,) its joint force ``λ_i``; ``phi``, ``phi_dot``, ``phi_ddot`` from its
-    joint encoder and observer; ``v_I`` the internal-force command at this instant.
-    """
-
-    pose: Array
-    eta: Array
-    force: Array
-    phi: Array
-    phi_dot: Array
-    phi_ddot: Array
-    v_I: Array
-
-
 class ControlOutput(NamedTuple):
     u: Array  # (2,) wheel torques (τ_R, τ_L)
     tau_flywheel: Array  # τ_F of the virtual flywheel
@@ -133,7 +118,6 @@ def build_controllers(robots, payload: Payload, rho, gains: DecentralizedGains) 
         raise ValueError(f"controller.rho must be >= 0, got {rho.tolist()}")
     torque_rows, squeeze = grasp_pinv_and_squeeze(a)
     c = gains.mu + rho * payload.mass
-    from pvfc.models.plant import stack_robots
 
     def full(v):
         return jnp.full(N, float(v))
@@ -162,6 +146,7 @@ def robot_control(
     k: RobotController,
     meas: Measurement,
     qF: Array,
+    v_I: Array,
 ) -> ControlOutput:
     """Robot ``i``'s wheel torques from its own signals (MODEL.md §5 steps 1–6).
 
@@ -177,6 +162,8 @@ def robot_control(
         Robot ``i``'s :class:`Measurement`.
     qF
         Its flywheel velocity ``q̇_F,i``.
+    v_I
+        The internal-force command at this instant (N).
     """
     p = k.robot
     th = meas.pose[2]
@@ -204,7 +191,7 @@ def robot_control(
         + k.Kd * (phi_d_dot - dphi)
     )
     # 4. object torque by W⁺ and internal force in ker W (eq. 74)
-    nu_I = mv(Rphi, k.torque_row * T_phi + k.squeeze * meas.v_I)
+    nu_I = mv(Rphi, k.torque_row * T_phi + k.squeeze * v_I)
     nu_prime = tau + nu_I
     # 5. eqs. 65–66
     nu = nu_prime + k.mu * (ddphi * ERa - dphi**2 * Ra)
@@ -242,12 +229,88 @@ def minor_loop(p: RobotParams, mu, theta, eta, force, nu) -> Array:
     return mv(rb.input_matrix_inv(p), gen)
 
 
-def control_all(field: VelocityField, center, ks: RobotController, meas: Measurement, qF):
-    """All robots' controllers side by side (``vmap``: no robot sees another's row)."""
-    return jax.vmap(robot_control, in_axes=(None, None, 0, 0, 0))(field, center, ks, meas, qF)
+def control_all(field: VelocityField, center, ks: RobotController, meas: Measurement, qF, v_I):
+    """All robots' controllers side by side (``vmap``: no robot sees another's row).
+
+    ``v_I``: the internal-force command, one entry per robot (N,).
+    """
+    return jax.vmap(robot_control, in_axes=(None, None, 0, 0, 0, 0))(
+        field, center, ks, meas, qF, v_I
+    )
 
 
 def initial_flywheel(ks: RobotController, xo_dot0) -> Array:
     """``q̇_F,i(0) = sqrt(2(Ē_i − ½ c_i |ẋ_o|²)/M_F,i)``: each flywheel holds the rest."""
     xo_dot0 = jnp.asarray(xo_dot0)
     return jnp.sqrt(2.0 * (ks.energy - 0.5 * ks.c * (xo_dot0 @ xo_dot0)) / ks.flywheel)
+
+
+class DecentralizedController:
+    """:class:`pvfc.parts.Controller`: every robot's own PVFC (MODEL.md §5), side by side.
+
+    Robot ``i``'s law (:func:`robot_control`) is applied to all robots with ``vmap``; it
+    receives robot ``i``'s parameters, its own :class:`~pvfc.parts.Measurement` row and
+    its own flywheel, and nothing else. The state is the flywheel velocities (N,),
+    integrated at the control period, ``q̇_F ← q̇_F + T_c τ_F / M_F,i``.
+
+    Parameters
+    ----------
+    field
+        The velocity field (static knowledge shared by design).
+    center
+        The centre of the orientation reference ``φ_d``.
+    params
+        The concrete :class:`RobotController` (the defaults of :meth:`params`).
+    period
+        Control period ``T_c`` (s).
+    v_I
+        The internal-force command ``v_I(t)`` (N).
+    """
+
+    def __init__(self, field: VelocityField, center, params: RobotController, period, v_I):
+        self.field = field
+        self.center = np.asarray(center, dtype=float)
+        self.defaults = params
+        self.period = period
+        self.v_I = v_I
+        self.n = int(np.shape(params.c)[0])
+
+    def params(self) -> RobotController:
+        return self.defaults
+
+    def init(self, params: RobotController, twist0) -> Array:
+        return initial_flywheel(params, twist0[:2])
+
+    def _outputs(self, params, qF, meas, t) -> ControlOutput:
+        v = jnp.full(self.n, self.v_I(t))
+        return control_all(self.field, jnp.asarray(self.center), params, meas, qF, v)
+
+    def log_layout(self) -> dict[str, tuple[int, ...]]:
+        return {"energy": (self.n,), "flywheel_velocity": (self.n,)}
+
+    @staticmethod
+    def _log(out: ControlOutput, qF) -> dict:
+        # beyond log_layout: diagnostics a caller may read (the loop logs the layout only)
+        return {
+            "energy": out.energy, "flywheel_velocity": qF, "phi_desired": out.phi_desired,
+            "nu_prime": out.nu_prime, "xo_hat": out.xo, "xo_dot_hat": out.xo_dot,
+        }  # fmt: skip
+
+    def step(self, params, qF, meas, t):
+        out = self._outputs(params, qF, meas, t)
+        qF_next = qF + self.period * out.tau_flywheel / params.flywheel
+        return qF_next, out.u, self._log(out, qF)
+
+    def law(self, params, qF, meas, t):
+        out = self._outputs(params, qF, meas, t)
+        return out.u, out.tau_flywheel / params.flywheel, self._log(out, qF)
+
+    def energy_levels(self, params):
+        return params.energy, params.c
+
+    def margin_inputs(self, params) -> dict:
+        return {"mu": float(params.mu[0]), "Kp": float(params.Kp[0]), "Kd": float(params.Kd[0])}
+
+    def phi_offset(self, params):
+        """``φ_off`` of the orientation reference (for the logged ``φ_d``)."""
+        return params.phi_off[0]

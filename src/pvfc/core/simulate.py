@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pvfc.core.pvfc import PVFC
-from pvfc.sim.integrators import RK4, ExplicitRungeKutta
+from pvfc.integrators import RK4, ExplicitRungeKutta
 
 Array = jax.Array
 
@@ -41,7 +41,7 @@ class PVFCResult:
 
     def plot(self, path=None):
         """Configuration, energy and convergence angle against time (see ``pvfc.viz``)."""
-        from pvfc.viz.core_plots import plot_pvfc_result
+        from pvfc.viz.core_plots import plot_pvfc_result  # hand-off to the plotting layer
 
         return plot_pvfc_result(self, path)
 

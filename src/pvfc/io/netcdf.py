@@ -2,19 +2,24 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from pvfc.io.atomic import atomic_path
+from pvfc.scenarios.build import build_payload, build_robots
+from pvfc.scenarios.load import ScenarioError, scenario_yaml, validate
+from pvfc.sim.result import Result
+from pvfc.sim.variables import variable
+from pvfc.version import __version__
 
 
 def to_dataset(result):
-    import xarray as xr
-
-    from pvfc import __version__
-    from pvfc.scenarios.load import scenario_yaml
-    from pvfc.sim.result import VARIABLES
+    """An ``xarray.Dataset`` of a :class:`Result`: units and long names from the
+    variable registry, the resolved scenario and the run's status as attributes."""
+    import xarray as xr  # start-up time: xarray costs ~0.4 s to import
 
     coords = {
         "time": ("time", result.time, {"units": "s", "long_name": "sample instant"}),
@@ -22,10 +27,8 @@ def to_dataset(result):
     }
     data_vars = {}
     for name, arr in result.data.items():
-        dims, units, long = VARIABLES.get(
-            name, (("time",) if arr.ndim == 1 else ("time", "robot"), "", name)
-        )
-        data_vars[name] = (dims, np.asarray(arr), {"units": units, "long_name": long})
+        v = variable(name)  # an unknown name is an error, never an empty unit
+        data_vars[name] = (v.dims, np.asarray(arr), {"units": v.units, "long_name": v.long_name})
     attrs = {
         "scenario": scenario_yaml(result.scenario),
         "pvfc_version": __version__,
@@ -39,6 +42,7 @@ def to_dataset(result):
 
 
 def save_result(result, path) -> Path:
+    """Write a :class:`Result` as NetCDF-4 (h5netcdf) atomically; returns the path."""
     path = Path(path)
     ds = to_dataset(result)
     with atomic_path(path) as tmp:
@@ -48,11 +52,7 @@ def save_result(result, path) -> Path:
 
 def load_result(path):
     """A :class:`pvfc.sim.result.Result` from a file written by :meth:`Result.save`."""
-    import xarray as xr
-    import yaml
-
-    from pvfc.scenarios.load import ScenarioError, validate
-    from pvfc.sim.result import Result
+    import xarray as xr  # start-up time: xarray costs ~0.4 s to import
 
     path = Path(path)
     if not path.is_file():
@@ -69,6 +69,7 @@ def load_result(path):
         raise ScenarioError(f"{path}: no embedded scenario (not written by pvfc)")
     scenario = validate(yaml.safe_load(attrs["scenario"]))
     da = attrs.get("diverged_at", np.nan)
+    robots, attachments = _geometry(scenario)
     return Result(
         time=time,
         data=data,
@@ -77,4 +78,16 @@ def load_result(path):
         diverged_at=None if (da is None or np.isnan(da)) else float(da),
         reason=str(attrs.get("reason", "")) or None,
         created=str(attrs.get("created", "")),
+        robots=robots,
+        attachments=attachments,
     )
+
+
+def _geometry(scenario):
+    """The robots' parameters and the attachment points, rebuilt from the scenario."""
+    try:
+        robots = [dataclasses.asdict(r) for r in build_robots(scenario)]
+        attachments = np.asarray(build_payload(scenario).attachments, dtype=float)
+    except ValueError:
+        return [], None
+    return robots, attachments

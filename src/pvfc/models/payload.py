@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pvfc.linalg import E2, rot
 from pvfc.params import is_concrete, pytree_dataclass, require
 
 Array = jax.Array
@@ -92,8 +93,6 @@ def regular_polygon(n: int, radius: float, mass: float, inertia: float | None = 
 
 def grasp_matrix(payload: Payload, phi: Array) -> Array:
     """``W = [S_1ᵀ … S_Nᵀ]`` (3 × 2N), ``S_i = [I₂ | E R(φ) a_i]``: forces → wrench."""
-    from pvfc.linalg import E2, rot
-
     a = jnp.asarray(payload.attachments)
     r = (E2 @ rot(phi) @ a.T).T  # (N, 2): E R a_i
     N = a.shape[0]

@@ -6,6 +6,8 @@ axle direction ``g(θ) = (cos θ, sin θ)``; velocities ``η = (ζ1, ζ2)``.
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 
@@ -61,8 +63,7 @@ class RobotParams:
             )
 
     def replace(self, **changes) -> RobotParams:
-        import dataclasses
-
+        """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
 
 

@@ -1,19 +1,34 @@
-"""From a validated :class:`Scenario` to the engine's :class:`Setup`."""
+"""From a validated :class:`Scenario` to its parts and their :class:`ClosedLoop`.
+
+The registries here map each scenario section's ``type`` to the function that builds
+its part: adding a controller is one class (``pvfc.control``), one spec
+(``pvfc.scenarios.schema``) and one entry of :data:`CONTROLLERS` (docs/extending.md).
+"""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import jax.numpy as jnp
 import numpy as np
 
-from pvfc.control.centralized import build_central
-from pvfc.control.decentralized import DecentralizedGains, build_controllers
+from pvfc.control.baselines import TrackingController
+from pvfc.control.centralized import CentralizedController, build_central
+from pvfc.control.decentralized import (
+    DecentralizedController,
+    DecentralizedGains,
+    build_controllers,
+)
 from pvfc.fields import CircleField, ellipse_field
 from pvfc.models import Payload, Plant, PlantOptions, nomad_scout, regular_polygon, rigid_body, rod
 from pvfc.models import robot as rb
+from pvfc.models.environment import Environment, Hold, Post, Push, Wall
+from pvfc.plants.minimal import MinimalPlant
 from pvfc.scenarios import schema as sc
 from pvfc.sensors.observer import PhiObserver
-from pvfc.sim.disturbances import build_wrench
-from pvfc.sim.setup import SensorSetup, Setup, Timing
+from pvfc.sensors.suite import SensorSuite
+from pvfc.sim.loop import ClosedLoop, Initial, LoopParams
+from pvfc.sim.timing import Timing
 
 PRESETS = {"nomad_scout": nomad_scout}
 
@@ -60,9 +75,11 @@ def build_signal(sig):
     return lambda t: sig.offset + sig.amplitude * jnp.sin(2 * jnp.pi * sig.frequency * t)
 
 
-def build_sensors(s: sc.Scenario) -> SensorSetup:
+def build_sensors(s: sc.Scenario, n: int) -> SensorSuite:
     se = s.sensors
-    return SensorSetup(
+    return SensorSuite(
+        n=n,
+        period=s.timing.period,
         force_bandwidth=None if se.force.filter == "ideal" else se.force.bandwidth,
         observer=None
         if se.observer.type == "exact"
@@ -75,6 +92,19 @@ def build_sensors(s: sc.Scenario) -> SensorSetup:
         phi_noise=se.joint_encoder.noise_std,
         rate_noise=se.encoders.noise_std,
     )
+
+
+#: disturbance type → its part (plain dataclasses of pvfc.models.environment)
+DISTURBANCES = {"push": Push, "wall": Wall, "post": Post, "hold": Hold}
+
+
+def build_environment(s: sc.Scenario) -> Environment:
+    parts = []
+    for d in s.disturbances:
+        kw = d.model_dump(exclude={"type"})
+        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in kw.items()}
+        parts.append(DISTURBANCES[d.type](**kw))
+    return Environment(parts)
 
 
 def _heading_for(direction, against: bool) -> float:
@@ -109,24 +139,8 @@ def build_initial(s: sc.Scenario, plant: Plant, field, center):
     return plant.initial_state(xo=xo, phi=phi, theta=theta, beta=beta, nu=nu)
 
 
-def build_setup(s: sc.Scenario, duration: float | None = None) -> Setup:
-    """Everything the engine needs, from a validated scenario."""
-    robots = build_robots(s)
-    payload = build_payload(s)
-    po = s.plant
-    options = PlantOptions(
-        viscous=po.viscous,
-        coulomb=po.coulomb,
-        coulomb_smoothing=po.coulomb_smoothing,
-        torque_limit=float("inf") if po.torque_limit is None else po.torque_limit,
-    )
-    plant = Plant(robots, payload, options)
-    field = build_field(s)
-    center = np.asarray(s.field.center, dtype=float)
-    c = s.controller
-    n = plant.n
-    rho = c.rho if c.rho is not None else [1.0 / n] * n
-    gains = DecentralizedGains(
+def _gains(c) -> DecentralizedGains:
+    return DecentralizedGains(
         mu=c.mu,
         energy_ref=c.energy_ref,
         flywheel_ref=c.flywheel_ref,
@@ -136,31 +150,102 @@ def build_setup(s: sc.Scenario, duration: float | None = None) -> Setup:
         phi_off=c.phi_off,
         feedforward=1.0 if c.feedforward else 0.0,
     )
+
+
+def _decentralized(s, ctx):
+    c = s.controller
+    n = len(ctx["robots"])
+    rho = c.rho if c.rho is not None else [1.0 / n] * n
+    params = build_controllers(ctx["robots"], ctx["believed_payload"], rho, _gains(c))
+    return DecentralizedController(ctx["field"], ctx["center"], params, s.timing.period, ctx["v_I"])
+
+
+def _timed_circle(s, ctx) -> dict:
+    """The tracking baseline's timed circle: radius, signed rate, initial angle."""
+    f = s.field
+    radius = getattr(f, "radius", 1.0)
+    rate = (-1.0 if getattr(f, "clockwise", False) else 1.0) * f.speed / radius
+    r0 = np.asarray(ctx["initial"].xo) - ctx["center"]
+    return {"radius": radius, "rate": rate, "theta0": float(np.arctan2(r0[1], r0[0]))}
+
+
+def _centralized(s, ctx):
+    c = s.controller
+    params = build_central(
+        ctx["robots"], ctx["believed_payload"], _gains(c), k_phi=c.k_phi, **_timed_circle(s, ctx)
+    )
+    return CentralizedController(ctx["field"], ctx["center"], params, s.timing.period, ctx["v_I"])
+
+
+def _tracking(s, ctx):
+    c = s.controller
+    params = build_central(
+        ctx["robots"], ctx["believed_payload"], _gains(c), omega_n=c.bandwidth,
+        **_timed_circle(s, ctx),
+    )  # fmt: skip
+    return TrackingController(ctx["field"], ctx["center"], params, s.timing.period, ctx["v_I"])
+
+
+#: controller type → builder ``(scenario, context) -> Controller``
+CONTROLLERS = {"decentralized": _decentralized, "centralized": _centralized, "tracking": _tracking}
+
+
+@dataclass(frozen=True)
+class Built:
+    """A scenario's closed loop and what the checks and metrics need besides it.
+
+    Attributes
+    ----------
+    loop : the :class:`ClosedLoop`
+    scenario : the resolved scenario
+    robots : the plant's robots (one :class:`~pvfc.models.RobotParams` each)
+    payload : the plant's payload
+    field, center : the task's velocity field and orientation centre
+    environment : the disturbances
+    """
+
+    loop: ClosedLoop
+    scenario: sc.Scenario
+    robots: list
+    payload: Payload
+    field: object
+    center: np.ndarray
+    environment: Environment
+
+
+def build(s: sc.Scenario, duration: float | None = None) -> Built:
+    """Every part of a validated scenario and their :class:`ClosedLoop`.
+
+    Raises
+    ------
+    ValueError
+        Naming the field, for values the schema cannot check alone.
+    """
+    robots = build_robots(s)
+    payload = build_payload(s)
+    po = s.plant
+    options = PlantOptions(
+        viscous=po.viscous,
+        coulomb=po.coulomb,
+        coulomb_smoothing=po.coulomb_smoothing,
+        torque_limit=float("inf") if po.torque_limit is None else po.torque_limit,
+    )
+    model = Plant(robots, payload, options)
+    field = build_field(s)
+    center = np.asarray(s.field.center, dtype=float)
+    c = s.controller
     ap = c.assumed_payload
-    assumed = Payload(
+    believed = Payload(
         mass=payload.mass if ap.mass is None else ap.mass,
         inertia=payload.inertia if ap.inertia is None else ap.inertia,
         attachments=payload.attachments,
     )
-    initial = build_initial(s, plant, field, center)
-    if c.type == "decentralized":
-        controller = build_controllers(robots, assumed, rho, gains)
-    else:
-        f = s.field
-        radius = getattr(f, "radius", 1.0)
-        rate = (-1.0 if getattr(f, "clockwise", False) else 1.0) * f.speed / radius
-        r0 = np.asarray(initial.xo) - center
-        controller = build_central(
-            robots,
-            assumed,
-            gains,
-            k_phi=c.k_phi,
-            omega_n=c.bandwidth,
-            radius=radius,
-            rate=rate,
-            theta0=float(np.arctan2(r0[1], r0[0])),
-        )
-    wrench, env_update = build_wrench(s.disturbances)
+    initial = build_initial(s, model, field, center)
+    ctx = {
+        "robots": robots, "believed_payload": believed, "field": field, "center": center,
+        "initial": initial, "v_I": build_signal(c.v_I),
+    }  # fmt: skip
+    controller = CONTROLLERS[c.type](s, ctx)
     timing = Timing(
         mode=s.timing.mode,
         period=s.timing.period,
@@ -168,17 +253,23 @@ def build_setup(s: sc.Scenario, duration: float | None = None) -> Setup:
         duration=s.duration if duration is None else duration,
         log_every=s.timing.log_every,
     )
-    return Setup(
-        plant=plant,
+    plant = MinimalPlant(model, substeps=timing.substeps)
+    environment = build_environment(s)
+    params = LoopParams(
+        plant=plant.params(),
+        sensors=model.robots,
+        controller=controller.params(),
+        seed=jnp.asarray(s.seed),
+    )
+    loop = ClosedLoop(
+        plant,
+        build_sensors(s, model.n),
+        controller,
+        timing,
+        Initial(initial, initial.nu),
         field=field,
         center=center,
-        controller=controller,
-        sensors=build_sensors(s),
-        timing=timing,
-        initial=initial,
-        v_I=build_signal(c.v_I),
-        wrench=wrench,
-        env_update=env_update,
-        controller_type=c.type,
-        seed=s.seed,
+        environment=environment,
+        params=params,
     )
+    return Built(loop, s, robots, payload, field, center, environment)

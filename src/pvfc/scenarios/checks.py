@@ -9,7 +9,7 @@ import numpy as np
 from pvfc.control.margins import Margins, compute_margins
 from pvfc.fields.check import check_field
 from pvfc.models import robot as rb
-from pvfc.sim.setup import Setup
+from pvfc.scenarios.build import Built
 
 
 @dataclass(frozen=True)
@@ -19,55 +19,57 @@ class Finding:
     message: str
 
 
-def field_region(setup: Setup, pad: float = 0.5) -> list[tuple[float, float]]:
+def field_region(built: Built, pad: float = 0.5) -> list[tuple[float, float]]:
     """A box holding the target contour and the start, padded: where the payload goes."""
-    f = setup.field
-    c = np.asarray(setup.center)
+    f = built.field
+    c = np.asarray(built.center)
     if hasattr(f, "radius"):
         ext = np.array([f.radius, f.radius])
     else:
         ext = np.array([max(f.semi_axes)] * 2)
-    x0 = np.asarray(setup.initial.xo)
+    x0 = np.asarray(built.loop.initial.plant.xo)
     lo = np.minimum(c - ext, x0) - pad
     hi = np.maximum(c + ext, x0) + pad
     return [(float(lo[0]), float(hi[0])), (float(lo[1]), float(hi[1]))]
 
 
-def margins_of(setup: Setup) -> Margins:
-    k = setup.controller
-    obs = setup.sensors.observer
+def margins_of(built: Built) -> Margins:
+    """MODEL.md §7's margins from what the controller and the sensors report."""
+    loop = built.loop
+    k = loop.controller.margin_inputs(loop.params().controller)
+    sens = loop.sensors.margin_inputs()
     return compute_margins(
-        setup.plant.robot_list,
-        setup.plant.payload,
-        float(k.mu[0]),
-        setup.sensors.force_bandwidth,
-        setup.timing.period,
-        setup.timing.mode,
-        # the φ̈ loop exists only in the decentralized law (the others need no φ̈)
-        Kp=float(k.Kp[0]) if setup.controller_type == "decentralized" else None,
-        Kd=float(k.Kd[0]),
-        observer_poles=None if obs is None else obs.poles,
+        built.robots,
+        built.payload,
+        k["mu"],
+        sens["force_bandwidth"],
+        loop.timing.period,
+        loop.timing.mode,
+        Kp=k["Kp"],
+        Kd=k["Kd"],
+        observer_poles=sens["observer_poles"],
     )
 
 
-def run_checks(setup: Setup, field_speed: float | None = None) -> tuple[list[Finding], Margins]:
+def run_checks(built: Built, field_speed: float | None = None) -> tuple[list[Finding], Margins]:
     """All pre-run checks; errors mean the run must not start.
 
     ``field_speed``: the field's maximum speed over the region when already known (a
     batch checks its shared field once).
     """
     out: list[Finding] = []
-    region = field_region(setup)
+    region = field_region(built)
     vmax = field_speed
     if vmax is None:
         try:
-            vmax = check_field(setup.field, region, n=25).max_speed
+            vmax = check_field(built.field, region, n=25).max_speed
         except ValueError as e:
             out.append(Finding("error", "field", str(e)))
-    k = setup.controller
-    if vmax is not None and hasattr(k, "energy"):
-        need = 0.5 * np.asarray(k.c) * vmax**2
-        have = np.asarray(k.energy)
+    loop = built.loop
+    levels = loop.controller.energy_levels(loop.params().controller)
+    if vmax is not None and levels is not None:
+        have, c = (np.asarray(x) for x in levels)
+        need = 0.5 * c * vmax**2
         for i, (h_, n_) in enumerate(zip(have, need, strict=True)):
             if not h_ > n_:
                 out.append(
@@ -76,7 +78,7 @@ def run_checks(setup: Setup, field_speed: float | None = None) -> tuple[list[Fin
                         "energy",
                         f"controller.energy_ref: robot {i} has Ē_i = {h_:.4g} J but the field needs "
                         f"½ c_i sup|V|² = {n_:.4g} J over x ∈ {region[0]}, y ∈ {region[1]}; "
-                        f"raise energy_ref above {n_ / np.asarray(k.c)[i]:.4g} J/kg (with a margin)",
+                        f"raise energy_ref above {n_ / c[i]:.4g} J/kg (with a margin)",
                     )
                 )
             elif h_ < 1.5 * n_:
@@ -88,8 +90,8 @@ def run_checks(setup: Setup, field_speed: float | None = None) -> tuple[list[Fin
                         f"½ c_i sup|V|² = {n_:.4g} J: V_F → 0 makes ∂V_F/∂x large",
                     )
                 )
-        v0 = np.asarray(setup.initial.nu[:2])
-        ke0 = 0.5 * np.asarray(k.c) * float(v0 @ v0)
+        v0 = np.asarray(loop.initial.twist[:2])
+        ke0 = 0.5 * c * float(v0 @ v0)
         if np.any(ke0 >= have):
             out.append(
                 Finding(
@@ -98,16 +100,16 @@ def run_checks(setup: Setup, field_speed: float | None = None) -> tuple[list[Fin
                     "initial.velocity: the object's initial kinetic energy exceeds Ē_i",
                 )
             )
-    m = margins_of(setup)
+    m = margins_of(built)
     if not m.stable:
         out.append(Finding("warning", "margins", m.message()))
     # heading zero dynamics: stable only when the joint leads the axle (h ζ1 < 0)
-    s0 = setup.initial
-    v = np.asarray(setup.field(s0.xo))
+    s0 = loop.initial.plant
+    v = np.asarray(built.field(s0.xo))
     if np.linalg.norm(np.asarray(s0.nu[:2])) > 1e-9:
         v = np.asarray(s0.nu[:2])
     vhat = v / max(np.linalg.norm(v), 1e-12)
-    for i, p in enumerate(setup.plant.robot_list):
+    for i, p in enumerate(built.robots):
         fwd = float(np.asarray(rb.forward(s0.theta[i])) @ vhat)
         if p.h * fwd > 0.1:
             out.append(

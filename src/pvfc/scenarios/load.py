@@ -4,14 +4,15 @@ from __future__ import annotations
 
 import copy
 import tomllib
+import typing
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import yaml
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
-from pvfc.scenarios.schema import Scenario
+from pvfc.scenarios.schema import CONTROLLER_SPECS, Scenario
 
 
 class ScenarioError(ValueError):
@@ -94,7 +95,7 @@ def format_errors(err: ValidationError) -> str:
     """One line per error: full dotted path, what was wrong, the value given."""
     lines = []
     for e in err.errors():
-        loc = [str(x) for x in e["loc"] if not (isinstance(x, str) and x in _UNION_TAGS)]
+        loc = [str(x) for x in e["loc"] if not _is_union_tag(x)]
         msg = e["msg"]
         if msg.startswith("Value error, "):
             msg = msg[len("Value error, ") :]
@@ -113,10 +114,39 @@ def format_errors(err: ValidationError) -> str:
     return "\n".join(lines)
 
 
-_UNION_TAGS = {
-    "rod", "rigid_body", "polygon", "circle", "ellipse", "decentralized", "centralized",
-    "tracking", "constant", "step", "sine", "push", "wall", "hold", "float",
-}  # fmt: skip
+def _discriminator_values(model, seen=None) -> set[str]:
+    """Every ``type`` literal of the models reachable from ``model`` (the schema's
+    discriminated unions), found by walking the field annotations."""
+    seen = set() if seen is None else seen
+    out: set[str] = set()
+    if model in seen:
+        return out
+    seen.add(model)
+
+    def walk(tp):
+        if isinstance(tp, type) and issubclass(tp, BaseModel):
+            t = tp.model_fields.get("type")
+            if t is not None and typing.get_origin(t.annotation) is typing.Literal:
+                out.update(typing.get_args(t.annotation))
+            out.update(_discriminator_values(tp, seen))
+            return
+        for arg in typing.get_args(tp):
+            walk(arg)
+
+    for f in model.model_fields.values():
+        walk(f.annotation)
+    return out
+
+
+#: location parts pydantic adds for union members: the discriminator values of the
+#: schema's tagged unions, and the labels of plain members (``float``, ``list[float]``)
+_UNION_TAGS = frozenset(_discriminator_values(Scenario))
+
+
+def _is_union_tag(x) -> bool:
+    return isinstance(x, str) and (
+        x in _UNION_TAGS or "[" in x or x in ("float", "int", "str", "bool", "none")
+    )
 
 
 def validate(data: dict) -> Scenario:
@@ -150,6 +180,7 @@ def load_scenario(source: str | Path | Scenario, *assignments: str, **overrides)
     else:
         data = read_mapping(source)
     data = copy.deepcopy(data)
+    ctype = _controller_type(data)
     for text in assignments:
         k, v = parse_assignment(text)
         set_path(data, k, v)
@@ -163,7 +194,29 @@ def load_scenario(source: str | Path | Scenario, *assignments: str, **overrides)
         ):
             v = {**cur, **v}
         set_path(data, key, v)
+    _switch_controller(data, ctype)
     return validate(data)
+
+
+def _controller_type(data) -> str | None:
+    c = data.get("controller") if isinstance(data, dict) else None
+    if isinstance(c, dict):
+        return c.get("type", "decentralized")
+    return None
+
+
+def _switch_controller(data: dict, old: str | None) -> None:
+    """After ``controller.type`` was changed, drop the old type's own keys (``rho``,
+    ``k_phi``, ``bandwidth``): the shared gains carry over, the rest does not."""
+    new = _controller_type(data)
+    if old is None or new == old:
+        return
+    if old not in CONTROLLER_SPECS or new not in CONTROLLER_SPECS:
+        return
+    keep = set(CONTROLLER_SPECS[new].model_fields)
+    own = set(CONTROLLER_SPECS[old].model_fields) - keep
+    for key in own:
+        data["controller"].pop(key, None)
 
 
 def scenario_yaml(s: Scenario) -> str:

@@ -125,20 +125,13 @@ class AssumedPayload(Model):
     inertia: PositiveFloat | None = None
 
 
-class ControllerSpec(Model):
-    """The control law and its gains (MODEL.md §5).
-
-    ``decentralized``: each robot's own PVFC with consistent scaling ``c_i = μ + ρ_i m``.
-    ``centralized``: one PVFC on the reduced system ``(x_o, φ)`` (uses ``k_phi``).
-    ``tracking``: computed-torque PD on a timed circle at the field's speed, bandwidth
-    ``bandwidth`` (default ``2 γ_ref Ē_ref``). All three share the minor loop (``mu``)
-    and the orientation PD gains.
-    """
+class _ControllerBase(Model):
+    """What every controller shares: the minor loop (``mu``), the energy design
+    (``energy_ref``, ``flywheel_ref``, ``gamma_ref``), the orientation PD and reference,
+    the internal-force command and the payload the controller believes in."""
 
     ANGLES: ClassVar[tuple[str, ...]] = ("phi_off",)
-    type: Literal["decentralized", "centralized", "tracking"] = "decentralized"
     mu: PositiveFloat = 1.0
-    rho: list[NonNegFloat] | None = None
     energy_ref: PositiveFloat = 0.5
     flywheel_ref: PositiveFloat = 1.0
     gamma_ref: PositiveFloat = 10.0
@@ -147,9 +140,40 @@ class ControllerSpec(Model):
     phi_off: float = 0.0
     feedforward: bool = False
     v_I: float | Signal = 0.0
-    k_phi: PositiveFloat = 2.0
-    bandwidth: PositiveFloat | None = None
     assumed_payload: AssumedPayload = AssumedPayload()
+
+
+class DecentralizedSpec(_ControllerBase):
+    """Each robot's own PVFC with consistent scaling ``c_i = μ + ρ_i m`` (MODEL.md §5);
+    ``rho``: the load shares ``ρ_i`` (default equal)."""
+
+    type: Literal["decentralized"] = "decentralized"
+    rho: list[NonNegFloat] | None = None
+
+
+class CentralizedSpec(_ControllerBase):
+    """One PVFC on the reduced system ``(x_o, φ)`` (the paper's ref. 7; MODEL.md §5, end);
+    ``k_phi`` (1/s): the rate of the orientation part of its field."""
+
+    type: Literal["centralized"] = "centralized"
+    k_phi: PositiveFloat = 2.0
+
+
+class TrackingSpec(_ControllerBase):
+    """Computed-torque PD on a timed circle at the field's speed, bandwidth ``bandwidth``
+    (rad/s; default ``2 γ_ref Ē_ref``, the PVFC's convergence rate)."""
+
+    type: Literal["tracking"] = "tracking"
+    bandwidth: PositiveFloat | None = None
+
+
+#: controller type → its spec (the registry of scenarios/build.py has the builders)
+CONTROLLER_SPECS = {"decentralized": DecentralizedSpec, "centralized": CentralizedSpec,
+                    "tracking": TrackingSpec}  # fmt: skip
+
+ControllerSpec = Annotated[
+    DecentralizedSpec | CentralizedSpec | TrackingSpec, Field(discriminator="type")
+]
 
 
 # -- sensors --------------------------------------------------------------------------
@@ -328,7 +352,7 @@ class Scenario(Model):
     robots: RobotsSpec = RobotsSpec()
     payload: PayloadSpec = RodSpec()
     field: FieldSpec = CircleSpec()
-    controller: ControllerSpec = ControllerSpec()
+    controller: ControllerSpec = DecentralizedSpec()
     sensors: SensorsSpec = SensorsSpec()
     timing: TimingSpec = TimingSpec()
     plant: PlantSpec = PlantSpec()

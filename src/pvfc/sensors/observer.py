@@ -20,10 +20,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
+
+from pvfc.linalg import mv
 
 
 @dataclass(frozen=True)
@@ -80,3 +84,35 @@ class PhiObserver:
         """``z(0) = w(0) − L φ(0)`` so that the estimate starts exact (arrays may be traced)."""
         w0 = jnp.stack([jnp.asarray(phi_dot0, dtype=float), jnp.asarray(phi_ddot0, dtype=float)])
         return w0 - jnp.asarray(self.gains) * phi0
+
+
+class ObserverState(NamedTuple):
+    """Per robot: ``z`` (N, 2), the previous measurement ``φ_{k−1}`` (N,), and whether a
+    sample has been taken (the first sample keeps ``z(0)``, which already matches φ(0))."""
+
+    z: jax.Array
+    phi_prev: jax.Array
+    started: jax.Array
+
+
+def observer_arrays(obs: PhiObserver) -> tuple:
+    """``(L, Φ, Γ0, Γ1)`` as JAX arrays (computed once, in numpy, per observer)."""
+    return (jnp.asarray(obs.gains), *(jnp.asarray(m) for m in obs.discretisation))
+
+
+def observer_init(obs: PhiObserver, n: int, phi0, phi_dot0) -> ObserverState:
+    """Every robot's observer starting exact at the true ``φ(0)``, ``φ̇(0)``."""
+    z0 = jnp.tile(obs.initial_state(phi0, phi_dot0), (n, 1))
+    return ObserverState(z0, jnp.full(n, phi0), jnp.array(False))
+
+
+def observer_update(arrays: tuple, st: ObserverState, phi_m) -> tuple[ObserverState, jax.Array]:
+    """One sample of every robot's observer: ``(state, ŵ (N, 2) = (φ̂̇, φ̂̈))``.
+
+    ``z_k = Φ z_{k−1} + Γ0 φ_{k−1} + Γ1 (φ_k − φ_{k−1})`` (first-order hold, module
+    docstring), ``ŵ_k = z_k + L φ_k``.
+    """
+    Lg, Phi, G0, G1 = arrays
+    z = mv(Phi, st.z) + G0 * st.phi_prev[:, None] + G1 * (phi_m - st.phi_prev)[:, None]
+    z = jnp.where(st.started, z, st.z)
+    return ObserverState(z, phi_m, jnp.array(True)), z + Lg * phi_m[:, None]

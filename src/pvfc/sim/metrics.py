@@ -33,8 +33,27 @@ def recovery_time(time, dist, t_end, tol) -> float | None:
     return float(time[last_bad + 1] - t_end)
 
 
-def compute_metrics(result, field, attachments, window=None, last=None) -> dict:
-    """Contour, orientation, speed, energy, internal-force, torque and contact metrics."""
+def compute_metrics(
+    result, field, attachments, window=None, last=None, *, disturbance_end=None,
+    recovery_tolerance: float = 0.01,
+) -> dict:
+    """Contour, orientation, speed, energy, internal-force, torque and contact metrics.
+
+    Parameters
+    ----------
+    result
+        Anything with ``time`` and ``data`` (a :class:`~pvfc.sim.result.Result`).
+    field
+        The velocity field (its ``contour_distance``).
+    attachments
+        (N, 2) the payload's attachment points (the internal-force basis).
+    window, last
+        The metrics window (see :func:`window_mask`).
+    disturbance_end
+        When the last push or hold ends (recovery time), or ``None``.
+    recovery_tolerance
+        Contour error (m) below which the run counts as recovered.
+    """
     d = result.data
     t = result.time
     if len(t) == 0:
@@ -72,30 +91,18 @@ def compute_metrics(result, field, attachments, window=None, last=None) -> dict:
         "internal_force_rms": rms(lam_I),
         "max_torque": float(np.max(torque)),
         "window": [float(t[m][0]), float(t[m][-1])] if m.any() else None,
-        **_contact_metrics(result, t, dist),
+        **_contact_metrics(result, t, dist, disturbance_end, recovery_tolerance),
     }
 
 
-def _contact_metrics(result, t, dist) -> dict:
+def _contact_metrics(result, t, dist, t_end, tol) -> dict:
     d = result.data
     if "wrench_x" not in d:
         return {}
-    from pvfc.sim.disturbances import disturbance_end
-
     F = np.hypot(d["wrench_x"], d["wrench_y"])
-    dist_list = getattr(result.scenario, "disturbances", [])
-    t_end = disturbance_end(dist_list)
-    tol = result.scenario.metrics.recovery_tolerance
     return {
         "peak_contact_force": float(np.max(F)) if len(F) else 0.0,
         "environment_energy": float(d["env_work"][-1]),
         "controller_energy": float(d["actuator_work"][-1]),
         "recovery_time": None if t_end is None else recovery_time(t, dist, t_end, tol),
     }
-
-
-def scenario_metrics(result, setup) -> dict:
-    """:func:`compute_metrics` with the field, attachments and window of the run's own
-    scenario and setup (what every caller wants)."""
-    m = result.scenario.metrics
-    return compute_metrics(result, setup.field, setup.plant.payload.attachments, m.window, m.last)

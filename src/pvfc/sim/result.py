@@ -1,45 +1,24 @@
-"""The result of a run: arrays with names from ARCHITECTURE.md, parameters, metrics."""
+"""The result of a run: arrays with names from ARCHITECTURE.md, parameters, metrics.
+
+:meth:`Result.plot`, :meth:`Result.save`, :meth:`Result.to_xarray` and
+:meth:`Result.animate` hand off to :mod:`pvfc.viz` and :mod:`pvfc.io` (as
+python-control's ``TimeResponseData.plot`` does): those are the only imports from this
+layer upwards, made inside the methods, and the layering test lists them.
+"""
 
 from __future__ import annotations
 
+import datetime as _dt
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-#: name → (dims, units, long name); the names are part of the public contract
-VARIABLES: dict[str, tuple[tuple[str, ...], str, str]] = {
-    "object_x": (("time",), "m", "object centre x"),
-    "object_y": (("time",), "m", "object centre y"),
-    "object_phi": (("time",), "rad", "object orientation (continuous)"),
-    "object_vx": (("time",), "m s-1", "object centre velocity x"),
-    "object_vy": (("time",), "m s-1", "object centre velocity y"),
-    "object_omega": (("time",), "rad s-1", "object angular velocity"),
-    "robot_x": (("time", "robot"), "m", "axle midpoint x"),
-    "robot_y": (("time", "robot"), "m", "axle midpoint y"),
-    "robot_theta": (("time", "robot"), "rad", "robot heading"),
-    "robot_beta": (("time", "robot"), "rad", "castor angle"),
-    "robot_zeta1": (("time", "robot"), "m s-1", "forward speed"),
-    "robot_zeta2": (("time", "robot"), "rad s-1", "yaw rate"),
-    "torque_right": (("time", "robot"), "N m", "right wheel torque"),
-    "torque_left": (("time", "robot"), "N m", "left wheel torque"),
-    "force_x": (("time", "robot"), "N", "joint force on the object x (world, true)"),
-    "force_y": (("time", "robot"), "N", "joint force on the object y (world, true)"),
-    "force_meas_x": (("time", "robot"), "N", "force sensor reading x (world)"),
-    "force_meas_y": (("time", "robot"), "N", "force sensor reading y (world)"),
-    "energy": (("time", "robot"), "J", "virtual energy of the robot's PVFC subsystem"),
-    "flywheel_velocity": (("time", "robot"), "1", "virtual flywheel velocity"),
-    "phi_desired": (("time",), "rad", "desired object orientation"),
-    "field_vx": (("time",), "m s-1", "velocity field at the object centre x"),
-    "field_vy": (("time",), "m s-1", "velocity field at the object centre y"),
-    "wrench_x": (("time",), "N", "external force on the object x (contact, push, hold)"),
-    "wrench_y": (("time",), "N", "external force on the object y"),
-    "wrench_torque": (("time",), "N m", "external torque on the object"),
-    "env_work": (("time",), "J", "work done by the environment on the object since t = 0"),
-    "actuator_work": (("time",), "J", "work done by the wheel torques since t = 0"),
-}
+from pvfc.sim.metrics import compute_metrics
+from pvfc.sim.variables import VARIABLES
 
+__all__ = ["VARIABLES", "Result", "make_result"]
 
 @dataclass
 class Result:
@@ -49,10 +28,16 @@ class Result:
     ----------
     time : (K,) sample instants ``t_k`` (s); the state at ``t_k`` is logged before the
         torques of step ``k`` act
-    data : variable name → array (see :data:`VARIABLES`)
+    data : variable name → array (see :data:`pvfc.sim.variables.REGISTRY`)
     scenario : the resolved :class:`pvfc.scenarios.Scenario`
     status : ``"ok"`` or ``"diverged"``; ``diverged_at`` (s) and ``reason`` say when/why
     metrics, margins : see ARCHITECTURE.md
+    wall_time_s, compile_time_s, realtime_factor : the loop's own time (after
+        compilation), its compilation, and simulated ÷ wall time
+    created : ISO time stamp (UTC)
+    robots : the plant's robot parameters (one mapping of ``RobotParams`` fields per robot)
+    attachments : (N, 2) the payload's attachment points ``a_i`` (object frame)
+    extra : free-form additions of callers
     """
 
     time: np.ndarray
@@ -67,7 +52,22 @@ class Result:
     compile_time_s: float = 0.0
     realtime_factor: float = 0.0
     created: str = ""
+    robots: list = field(default_factory=list)
+    attachments: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
+
+    @property
+    def success(self) -> bool:
+        """``True`` when the run reached its end (``status == "ok"``), as scipy's ``OdeResult``."""
+        return self.status == "ok"
+
+    @property
+    def message(self) -> str:
+        """One line on how the run ended."""
+        if self.status == "ok":
+            t = float(self.time[-1]) if len(self.time) else 0.0
+            return f"reached the end (t = {t:g} s)"
+        return f"diverged at t = {self.diverged_at:g} s: {self.reason}"
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.data[name]
@@ -79,13 +79,13 @@ class Result:
     # -- export -----------------------------------------------------------------------
     def to_xarray(self):
         """An ``xarray.Dataset`` with units and long names as attributes."""
-        from pvfc.io.netcdf import to_dataset
+        from pvfc.io.netcdf import to_dataset  # hand-off to the io layer
 
         return to_dataset(self)
 
     def save(self, path) -> Path:
         """Write NetCDF-4 atomically (temporary name, then rename)."""
-        from pvfc.io.netcdf import save_result
+        from pvfc.io.netcdf import save_result  # hand-off to the io layer
 
         return save_result(self, path)
 
@@ -93,6 +93,8 @@ class Result:
         return {
             "scenario": getattr(self.scenario, "name", ""),
             "status": self.status,
+            "success": self.success,
+            "message": self.message,
             "diverged_at": self.diverged_at,
             "reason": self.reason,
             "metrics": self.metrics,
@@ -105,7 +107,7 @@ class Result:
         }
 
     def write_summary(self, path) -> Path:
-        from pvfc.io.atomic import write_text
+        from pvfc.io.atomic import write_text  # hand-off to the io layer
 
         write_text(path, json.dumps(self.summary(), indent=2, default=_json_default) + "\n")
         return Path(path)
@@ -113,13 +115,13 @@ class Result:
     # -- figures --------------------------------------------------------------------------
     def plot(self, out_dir=None) -> dict:
         """The paper's figures (trajectories, orientation, energy); see :mod:`pvfc.viz`."""
-        from pvfc.viz.figures import paper_figures
+        from pvfc.viz.figures import paper_figures  # hand-off to the viz layer
 
         return paper_figures(self, out_dir)
 
     def animate(self, path, **kw) -> Path:
         """GIF or MP4 of the run (see :func:`pvfc.viz.animation.animate`)."""
-        from pvfc.viz.animation import animate
+        from pvfc.viz.animation import animate  # hand-off to the viz layer
 
         return animate(self, path, **kw)
 
@@ -130,3 +132,54 @@ def _json_default(o):
     if isinstance(o, np.ndarray):
         return o.tolist()
     raise TypeError(f"not JSON serialisable: {type(o)!r}")
+
+
+def make_result(run, scenario, *, field, margins: dict, metrics_window=None, metrics_last=None,
+                disturbance_end=None, recovery_tolerance=0.01, robots=(), attachments=None,
+                wall_time_s=None, compile_time_s=None, created=None) -> Result:
+    """A :class:`Result` from a loop's :class:`~pvfc.sim.loop.RunOutput`, its metrics
+    computed here (ARCHITECTURE.md: ``summary.json``).
+
+    Parameters
+    ----------
+    run
+        The loop's output (``time``, ``data``, ``status``, ``timings``).
+    scenario
+        The resolved scenario the run came from.
+    field
+        The velocity field (contour distance for the metrics).
+    margins
+        MODEL.md §7's margins as a mapping.
+    metrics_window, metrics_last
+        The metrics window: ``(t0, t1)`` or the last seconds (default: the last third).
+    disturbance_end
+        When the last push or hold ends (for the recovery time), or ``None``.
+    recovery_tolerance
+        Contour error (m) below which the run counts as recovered.
+    robots, attachments
+        The plant's robot parameters and the payload's attachment points.
+    wall_time_s, compile_time_s, created
+        Overrides of the run's own timings and time stamp (a batch shares them).
+    """
+    times = run.time
+    wall = run.timings["run_s"] if wall_time_s is None else wall_time_s
+    res = Result(
+        time=times,
+        data=run.data,
+        scenario=scenario,
+        status=run.status["status"],
+        diverged_at=run.status["diverged_at"],
+        reason=run.status["reason"],
+        margins=margins,
+        wall_time_s=wall,
+        compile_time_s=run.timings["compile_s"] if compile_time_s is None else compile_time_s,
+        realtime_factor=(float(times[-1]) if len(times) else 0.0) / max(wall, 1e-12),
+        created=created or _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        robots=list(robots),
+        attachments=None if attachments is None else np.asarray(attachments, dtype=float),
+    )
+    res.metrics = compute_metrics(
+        res, field, res.attachments, metrics_window, metrics_last,
+        disturbance_end=disturbance_end, recovery_tolerance=recovery_tolerance,
+    )  # fmt: skip
+    return res

@@ -4,24 +4,26 @@ forces as arrows, the desired contour and a clock. GIF (Pillow) or MP4 (imageio-
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
 from pvfc.io.atomic import atomic_path
 from pvfc.viz.figures import contour_xy
-from pvfc.viz.style import new_figure
+from pvfc.viz.style import new_figure, plt
 
 
 def _robot_params(result):
-    from pvfc.scenarios.build import build_robots
-
-    return build_robots(result.scenario)
+    """The robots' geometry the result carries (``Result.robots``)."""
+    if not result.robots:
+        raise ValueError("the result carries no robot parameters (Result.robots is empty)")
+    return [SimpleNamespace(**r) for r in result.robots]
 
 
 def _payload_outline(result):
-    from pvfc.scenarios.build import build_payload
-
-    a = np.asarray(build_payload(result.scenario).attachments)
+    if result.attachments is None:
+        raise ValueError("the result carries no attachment points (Result.attachments)")
+    a = np.asarray(result.attachments)
     if len(a) == 2:
         return a
     ang = np.arctan2(a[:, 1] - a[:, 1].mean(), a[:, 0] - a[:, 0].mean())
@@ -57,7 +59,7 @@ def animate(
         Arrow length per newton of joint force (m/N); by default the largest force of
         the run is drawn 0.3 m long.
     """
-    import imageio.v2 as imageio
+    import imageio.v2 as imageio  # start-up time: only an animation needs it
 
     path = Path(path)
     ext = path.suffix.lower()
@@ -138,8 +140,6 @@ def animate(
         fig.canvas.draw()
         buf = np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy()
         frames.append(buf)
-    import matplotlib.pyplot as plt
-
     plt.close(fig)
     with atomic_path(path) as tmp:
         if ext == ".gif":

@@ -14,11 +14,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from pvfc.fields.check import check_field
-from pvfc.scenarios.build import build_setup
+from pvfc.io.atomic import write_text
 from pvfc.scenarios.checks import field_region, run_checks
 from pvfc.scenarios.load import ScenarioError, load_scenario
-from pvfc.sim.engine import Engine
-from pvfc.sim.metrics import scenario_metrics
+from pvfc.scenarios.run import build_checked, result_of
+from pvfc.sim.loop import RunOutput
 from pvfc.sim.result import Result
 
 #: variants per vmap call: per-run cost flattens out by 64 (benchmarks/results.md), and
@@ -48,13 +48,12 @@ class BatchResult:
 
     def to_dataframe(self):
         """The metrics table as a ``pandas.DataFrame`` (energy drift per robot split)."""
-        import pandas as pd
+        import pandas as pd  # an optional dependency: imported only when asked for
 
         return pd.DataFrame(self.table)
 
     def write_table(self, path) -> None:
-        from pvfc.io.atomic import write_text
-
+        """Write the metrics table as JSON, atomically."""
         write_text(path, json.dumps(self.table, indent=2, default=float) + "\n")
 
 
@@ -135,16 +134,16 @@ def simulate_batch(
                     f"variant {i}: {k} differs from variant 0 ({st[k]!r} vs {ref[k]!r}); "
                     "a batch varies values, not structure: run such variants separately"
                 )
-    setups = [build_setup(s) for s in scenarios]
-    n_rob = {st.plant.n for st in setups}
-    castor = {st.plant.castor for st in setups}
+    builts = [build_checked(s) for s in scenarios]
+    n_rob = {b.loop.n for b in builts}
+    castor = {b.loop.plant.model.castor for b in builts}
     if len(n_rob) > 1 or len(castor) > 1:
         raise ScenarioError("variants differ in the number of robots or in castor dynamics")
-    engines = [Engine(st) for st in setups]
-    vmax = check_field(setups[0].field, field_region(setups[0]), n=25).max_speed
+    loops = [b.loop for b in builts]
+    vmax = check_field(builts[0].field, field_region(builts[0]), n=25).max_speed
     margins = []
-    for i, st in enumerate(setups):
-        findings, m = run_checks(st, field_speed=vmax)
+    for i, b in enumerate(builts):
+        findings, m = run_checks(b, field_speed=vmax)
         margins.append(m)
         if check:
             errors = [f for f in findings if f.level == "error"]
@@ -154,24 +153,24 @@ def simulate_batch(
                 )
             for f in findings:
                 warnings.warn(f"variant {i}: {f.check}: {f.message}", UserWarning, stacklevel=2)
-    e0 = engines[0]
+    e0 = loops[0]
     _, per = e0.chunking()
     fn = jax.jit(jax.vmap(e0.build(per), in_axes=(0, 0, None)))
-    B = min(chunk_size, len(engines))
+    B = min(chunk_size, len(loops))
     t_compile = 0.0
     compiled = None
     rows_all: list[np.ndarray] = []
     carries = []
     t_start = _time.perf_counter()
-    for g0 in range(0, len(engines), B):
-        group = engines[g0 : g0 + B]
+    for g0 in range(0, len(loops), B):
+        group = loops[g0 : g0 + B]
         pad = B - len(group)
         group = group + [group[-1]] * pad
         # stacked in numpy: an eager jnp.stack compiles once per leaf shape (~0.5 s in all)
         params = jax.tree.map(lambda *xs: jnp.asarray(np.stack(xs)), *[e.params() for e in group])
         c = jax.tree.map(
             lambda *xs: jnp.asarray(np.stack(xs)),
-            *[e0.initial_carry(e.params(), e.setup.initial) for e in group],
+            *[e0.initial_carry(e.params(), e.initial) for e in group],
         )
         if compiled is None:
             t0 = _time.perf_counter()
@@ -183,28 +182,19 @@ def simulate_batch(
             rows_all.append(rows[j])
             carries.append(jax.tree.map(lambda x, j=j: x[j], c_host))
         if progress:
-            progress(min(g0 + B, len(engines)), len(engines))
+            progress(min(g0 + B, len(loops)), len(loops))
     wall = _time.perf_counter() - t_start - t_compile
     created = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     results, table = [], []
-    for i, (eng, s, rows, cK) in enumerate(zip(engines, scenarios, rows_all, carries, strict=True)):
-        times, logs, status = eng.finish(eng.unpack(rows), cK)
-        res = Result(
-            time=times,
-            data=e0.derive(logs, eng.params()),  # one compiled derive for the batch
-            scenario=s,
-            status=status["status"],
-            diverged_at=status["diverged_at"],
-            reason=status["reason"],
-            margins=margins[i].to_dict(),
-            wall_time_s=wall / len(engines),
-            compile_time_s=t_compile,
-            realtime_factor=(float(times[-1]) if len(times) else 0.0)
-            * len(engines)
-            / max(wall, 1e-12),
-            created=created,
+    timings = {"compile_s": t_compile, "run_s": wall / len(loops)}
+    for i, (loop, b, rows, cK) in enumerate(zip(loops, builts, rows_all, carries, strict=True)):
+        times, logs, status = loop.finish(loop.unpack(rows), cK)
+        data = e0.derive(logs, loop.params())  # one compiled derive for the batch
+        res = result_of(
+            RunOutput(times, data, cK, status, timings), b, margins[i].to_dict(), created=created
         )
-        res.metrics = scenario_metrics(res, eng.setup)
+        # the batch's wall time is shared: simulated time of all variants per second
+        res.realtime_factor = (float(times[-1]) if len(times) else 0.0) * len(loops) / max(wall, 1e-12)
         results.append(res)
         row = {"variant": i, **variants[i], "status": res.status, "diverged_at": res.diverged_at}
         for k, v in res.metrics.items():

@@ -1,0 +1,168 @@
+"""JAX configuration for pvfc, made by one explicit call: :func:`configure`.
+
+``import pvfc`` changes nothing in JAX. :func:`configure` (which the CLI,
+:func:`pvfc.simulate` and :func:`pvfc.simulate_batch` call for you) does three things:
+
+* **float64** (``jax_enable_x64``): pvfc's identities hold to ~1e-10 and its runs are
+  bit-reproducible only in double precision (ARCHITECTURE.md). Code that builds pvfc's
+  compiled parts without the call gets a clear error from :func:`require_x64`.
+* **A persistent compilation cache** in the user's cache folder, so a second run of the
+  same scenario structure does not compile again: ``$PVFC_CACHE_DIR``, else
+  ``$XDG_CACHE_HOME/pvfc/jax``, else ``~/.cache/pvfc/jax``; ``PVFC_NO_CACHE=1`` or
+  ``cache=False`` turns it off. A size limit switches on JAX's LRU cache with its file
+  lock (``filelock``), which makes reads and writes safe when several processes share the
+  folder. Every compilation is kept, the small ones too: a run also compiles some
+  eighty small programs (checks, set-up, eager operations), about 1.7 s in all when each
+  process compiles them again. An unwritable folder gives one warning and no cache.
+* **Placement of XLA:CPU's worker threads** (``threads``). A pvfc run is a long loop of
+  small kernels; on a small machine handing them between cores costs more than running
+  them in parallel gains (measured on 2 cores: a paper run 0.40 s → 0.25 s). With
+  ``threads="one"`` the CPU client is created while the process is pinned to one core,
+  so its threads inherit that affinity; the affinity is then restored, so the caller's
+  own threads keep every core. The core is ``cpu`` if given, else ``$PVFC_CPU``, else
+  the core the process is running on now (so that two pvfc processes started at once
+  do not both take the lowest core). ``threads="all"`` (or ``PVFC_XLA_THREADS=all``)
+  keeps JAX's default. Placement can only be chosen before JAX creates its CPU client:
+  if something in the process already ran JAX, the threads stay where they are and
+  :func:`configure` says so in its return value (``"threads": "unchanged"``).
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from pathlib import Path
+
+_STATE: dict = {}
+
+
+def cache_dir() -> Path | None:
+    """The persistent compilation cache folder, or ``None`` when disabled."""
+    if os.environ.get("PVFC_NO_CACHE", "").strip() not in ("", "0"):
+        return None
+    if os.environ.get("PVFC_CACHE_DIR"):
+        return Path(os.environ["PVFC_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "pvfc" / "jax"
+
+
+def _enable_cache(jax) -> str | None:
+    d = cache_dir()
+    if d is None:
+        return None
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        probe = d / f".probe-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        warnings.warn(
+            f"compilation cache {str(d)!r} is not writable ({e.strerror}); running without it",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        return None
+    jax.config.update("jax_compilation_cache_dir", str(d))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    jax.config.update("jax_compilation_cache_max_size", 2 * 1024**3)
+    return str(d)
+
+
+def _current_cpu() -> int | None:
+    """The core this process last ran on (field 39 of ``/proc/self/stat``)."""
+    try:
+        with open("/proc/self/stat", encoding="ascii") as f:
+            text = f.read()
+        return int(text.rsplit(")", 1)[1].split()[36])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _backends_initialized(jax) -> bool:
+    try:
+        from jax._src import xla_bridge
+
+        return bool(xla_bridge.backends_are_initialized())
+    except (ImportError, AttributeError):
+        return False
+
+
+def _pin_xla_threads(jax, cpu: int | None) -> str:
+    if not hasattr(os, "sched_setaffinity"):
+        return "default"  # not Linux: leave JAX as it is
+    if _backends_initialized(jax):
+        return "unchanged"
+    try:
+        cores = os.sched_getaffinity(0)
+        if len(cores) < 2:
+            return "default"
+        if cpu is None and os.environ.get("PVFC_CPU", "").strip():
+            cpu = int(os.environ["PVFC_CPU"])
+        if cpu is None:
+            cpu = _current_cpu()
+        if cpu not in cores:
+            cpu = min(cores)
+        os.sched_setaffinity(0, {cpu})
+        try:
+            jax.devices("cpu")  # creates the CPU client and its thread pool now
+        finally:
+            os.sched_setaffinity(0, cores)
+    except (OSError, RuntimeError, ValueError):
+        return "default"
+    return f"core {cpu}"
+
+
+def configure(
+    *, x64: bool = True, cache: bool = True, threads: str | None = None, cpu: int | None = None
+) -> dict:
+    """Configure JAX for pvfc (idempotent: later calls return the first call's outcome).
+
+    Parameters
+    ----------
+    x64
+        Enable float64 (required by every compiled part of pvfc).
+    cache
+        Use the persistent compilation cache (see the module docstring).
+    threads
+        ``"one"`` (XLA's worker threads on one core), ``"all"`` (JAX's default) or
+        ``None``: ``$PVFC_XLA_THREADS`` if set, else ``"one"``.
+    cpu
+        The core for ``threads="one"`` (default: ``$PVFC_CPU``, else the current core).
+
+    Returns
+    -------
+    dict
+        ``{"x64": bool, "cache": folder or None, "threads": placement}``.
+    """
+    if _STATE:
+        return dict(_STATE)
+    import jax
+
+    if threads is None:
+        threads = os.environ.get("PVFC_XLA_THREADS", "one").strip().lower() or "one"
+    if threads not in ("one", "all"):
+        raise ValueError(f"threads must be 'one' or 'all', got {threads!r}")
+    if x64:
+        jax.config.update("jax_enable_x64", True)
+    _STATE["x64"] = bool(jax.config.jax_enable_x64)
+    _STATE["cache"] = _enable_cache(jax) if cache else None
+    _STATE["threads"] = _pin_xla_threads(jax, cpu) if threads == "one" else "default"
+    return dict(_STATE)
+
+
+def require_x64() -> None:
+    """Raise a clear error when JAX runs in float32 (pvfc needs float64).
+
+    Raises
+    ------
+    RuntimeError
+        If ``jax_enable_x64`` is off.
+    """
+    import jax
+
+    if not jax.config.jax_enable_x64:
+        raise RuntimeError(
+            "pvfc needs float64 in JAX (jax_enable_x64 is off in this process): call "
+            "pvfc.configure() first (or jax.config.update('jax_enable_x64', True))"
+        )

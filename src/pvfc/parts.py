@@ -1,0 +1,201 @@
+"""The contracts of the closed loop's parts: Plant, Sensors, Controller (docs/extending.md).
+
+A run is one pure function composed by :class:`pvfc.sim.loop.ClosedLoop` from three
+parts, as dm_control splits physics from task and diffrax solvers expose ``init`` /
+``step``. Each part owns its state as an opaque pytree; the loop never looks inside.
+Parameters (``params``) are pytrees passed as arguments of the compiled loop, so a
+batch varies them without recompiling; everything else a part holds is structure.
+
+Data between the parts:
+
+* :class:`Truth` — what the plant exposes to the sensors (true signals, world frame);
+* :class:`Measurement` — what robot ``i``'s own sensors report to its controller;
+* the wheel torques ``u`` (N, 2) the controller returns, held over the control period.
+
+The true plant state never reaches a controller: a controller sees only
+:class:`Measurement` rows, and the decentralized one only its own row.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple, Protocol, runtime_checkable
+
+import jax
+
+Array = jax.Array
+
+
+class Truth(NamedTuple):
+    """True signals of the plant at one instant (world frame, SI units).
+
+    Attributes
+    ----------
+    wheel_angles : (N, 2) wheel angles ``(ϕ_R, ϕ_L)`` (rad)
+    wheel_rates : (N, 2) wheel rates (rad/s)
+    robot_pose : (N, 3) axle midpoint and heading ``(x, y, θ)`` of each robot
+    robot_twist : (N, 2) ``η_i = (ζ1, ζ2)``: forward speed (m/s) and yaw rate (rad/s)
+    castor : (N,) castor angles ``β_i`` (rad)
+    joint_angle : (N,) ``φ − θ_i``, what robot ``i``'s joint encoder measures (rad)
+    object_pose : (3,) ``(x_o, y_o, φ)``
+    object_twist : (3,) ``(ẋ_o, ẏ_o, φ̇)``
+    joint_force : (N, 2) ``λ_i``, the force robot ``i`` applies to the object, as the
+        plant last evaluated it: at the start of its last step, under the torques
+        then applied (a force depends on the input, so a sampled force sensor reads
+        the value of the previous sample)
+    object_accel : (3,) ``ν̇`` at the same instant as ``joint_force``
+    """
+
+    wheel_angles: Array
+    wheel_rates: Array
+    robot_pose: Array
+    robot_twist: Array
+    castor: Array
+    joint_angle: Array
+    object_pose: Array
+    object_twist: Array
+    joint_force: Array
+    object_accel: Array
+
+
+class Measurement(NamedTuple):
+    """What a robot's own sensors report (world frame); leaves stacked over robots.
+
+    Attributes
+    ----------
+    pose : (3,) axle ``(x, y, θ)`` estimate (dead reckoning)
+    eta : (2,) ``(ζ1, ζ2)`` from the wheel encoders
+    force : (2,) its joint force ``λ_i`` (force sensor, in the world frame by its own
+        heading estimate)
+    phi, phi_dot, phi_ddot : the object's angle from the joint encoder and the robot's
+        heading, and the φ observer's estimates of its first two derivatives
+    """
+
+    pose: Array
+    eta: Array
+    force: Array
+    phi: Array
+    phi_dot: Array
+    phi_ddot: Array
+
+
+class Wrench(NamedTuple):
+    """An external wrench model and its state, handed to :meth:`Plant.step`.
+
+    ``fn(t, xo, nu, state) -> (F_x, F_y, T)`` at the object's centre, for the object
+    position ``xo`` (2,) and twist ``nu`` (3,) at any instant inside the period;
+    ``state`` is the environment's state latched at the period's start.
+    """
+
+    fn: Any
+    state: Any
+
+
+class Analog(NamedTuple):
+    """Continuous-time sensor dynamics (an analog filter), integrated by the plant.
+
+    ``rate(y, truth) -> ẏ`` with ``truth`` the :class:`Truth` at the integrator's stage;
+    ``y`` is the filter's state at the period's start.
+    """
+
+    rate: Any
+    y: Any
+
+
+@runtime_checkable
+class Plant(Protocol):
+    """Physics of the robots and the object over one control period.
+
+    A plant may integrate however it likes (RK4 in minimal coordinates, a
+    Lagrange-multiplier DAE, an external engine). Required attributes: ``n`` (robots).
+    """
+
+    n: int
+
+    def params(self) -> Any:
+        """Its default parameter values (a pytree: an argument of the compiled loop)."""
+
+    def init(self, params: Any, initial: Any) -> Any:
+        """The plant's state at ``t = 0`` from its parameters and initial condition."""
+
+    def step(
+        self,
+        params: Any,
+        state: Any,
+        u: Array,
+        t: Array,
+        period: float,
+        wrench: Wrench | None = None,
+        analog: Analog | None = None,
+    ) -> tuple[Any, Any, dict]:
+        """Advance one control period with the torques ``u`` (N, 2) held.
+
+        Returns ``(state, analog_y, log)``: the new state, the analog sensors' state
+        at the period's end (``None`` without ``analog``), and the plant's log entries
+        at the period's start (see :meth:`log_layout`).
+        """
+
+    def truth(self, params: Any, state: Any) -> Truth:
+        """The true signals at the state's instant (what sensors may read)."""
+
+    def log_layout(self) -> dict[str, tuple[int, ...]]:
+        """Name → shape of each entry of the log that :meth:`step` returns. Every
+        plant logs the object's ``xo`` (2,), ``phi``, ``nu`` (3,), the robots' headings
+        ``theta`` and castor angles ``beta`` (N,), the joint forces ``lam`` (N, 2), the
+        external ``wrench`` (3,) and the ``work`` (2,) of the environment and actuators."""
+
+    def signals(self, params: Any, row: dict) -> dict:
+        """``{"robot_pose": (N, 3), "robot_twist": (N, 2)}`` at one logged sample
+        (``row``: that sample's entries of :meth:`log_layout`)."""
+
+
+@runtime_checkable
+class Sensors(Protocol):
+    """Every robot's sensors: encoders, dead reckoning, force sensor, joint encoder,
+    φ observer, noise. ``analog`` is an :class:`Analog` rate function or ``None``."""
+
+    noisy: bool
+
+    def init(self, params: Any, truth: Truth) -> tuple[Any, Any]:
+        """``(state, analog_y)`` at ``t = 0`` (``analog_y`` is ``None`` without filters)."""
+
+    def step(
+        self, params: Any, state: Any, truth: Truth, analog_y: Any, key: Array | None
+    ) -> tuple[Any, Measurement, dict]:
+        """Sample every sensor: ``(state, measurement per robot, log)``.
+
+        ``key``: a PRNG key for this period (``None`` when not :attr:`noisy`).
+        """
+
+    def log_layout(self) -> dict[str, tuple[int, ...]]:
+        """Name → shape of each entry of the log that :meth:`step` returns."""
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """A control law with its own state (e.g. the virtual flywheels). It logs at least
+    ``energy`` and ``flywheel_velocity`` (N,) (zeros where it has none)."""
+
+    def params(self) -> Any:
+        """Its default parameter values (a pytree: an argument of the compiled loop)."""
+
+    def init(self, params: Any, twist0: Array) -> Any:
+        """Its state at ``t = 0``; ``twist0`` is the object's initial twist as the run's
+        initial condition states it (known to every part at the start)."""
+
+    def step(
+        self, params: Any, state: Any, meas: Measurement, t: Array
+    ) -> tuple[Any, Array, dict]:
+        """One control period: ``(state, u (N, 2), log)`` from the measurement only."""
+
+    def law(self, params: Any, state: Any, meas: Measurement, t: Array) -> tuple[Array, Any, dict]:
+        """The continuous-time law: ``(u, d state/dt, log)`` (continuous timing)."""
+
+    def energy_levels(self, params: Any) -> tuple[Any, Any] | None:
+        """``(Ē_i, c_i)`` per robot for the pre-run energy check, or ``None``."""
+
+    def margin_inputs(self, params: Any) -> dict:
+        """What MODEL.md §7's margins need: ``{"mu", "Kp", "Kd"}`` (``Kp`` ``None``
+        when the law does not feed ``φ̈`` back)."""
+
+    def log_layout(self) -> dict[str, tuple[int, ...]]:
+        """Name → shape of each entry of the log that :meth:`step` returns."""

@@ -1,0 +1,183 @@
+"""The minimal-coordinate plant as a loop part: RK4 over :meth:`pvfc.models.Plant.dynamics`.
+
+The physics is :class:`pvfc.models.Plant` (MODEL.md §4, paper eqs. 20–36); this part
+integrates it over one control period with the torques held (zero-order hold, MODEL.md
+§6), together with the analog sensor states (force filters) and the two work integrals
+``∫ F_ext·ν dt`` (environment) and ``∫ Σ τ_eff ϕ̇ dt`` (actuators), at every stage, so
+that a contact switching on inside a period is resolved by the physics step.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from pvfc.integrators import RK4, ExplicitRungeKutta
+from pvfc.linalg import vdot
+from pvfc.models import robot as rb
+from pvfc.models.payload import Payload
+from pvfc.models.plant import Plant, PlantState
+from pvfc.params import pytree_dataclass
+from pvfc.parts import Truth, Wrench
+
+Array = jax.Array
+
+
+@pytree_dataclass
+class PlantParams:
+    """The values of the plant a compiled run takes as arguments (stacked robots, payload)."""
+
+    robots: object
+    payload: Payload
+
+
+class MinimalState(NamedTuple):
+    """``q``: the configuration and twist; ``work``: (environment, actuators) work (J);
+    ``force``, ``accel``: ``λ`` (N, 2) and ``ν̇`` (3,) at the start of the last step."""
+
+    q: PlantState
+    work: Array
+    force: Array
+    accel: Array
+
+
+class MinimalPlant:
+    """:class:`pvfc.parts.Plant` for :class:`pvfc.models.Plant` (minimal coordinates).
+
+    Parameters
+    ----------
+    model
+        The cooperative plant (robots, payload, friction, saturation).
+    substeps
+        Integrator steps per control period (``h = T_c / substeps``).
+    method
+        The explicit Runge–Kutta method (default RK4).
+    """
+
+    def __init__(self, model: Plant, substeps: int = 2, method: ExplicitRungeKutta = RK4):
+        if not (isinstance(substeps, int) and substeps >= 1):
+            raise ValueError(f"timing.substeps must be an integer >= 1, got {substeps!r}")
+        self.model = model
+        self.n = model.n
+        self.substeps = substeps
+        self.method = method
+
+    def params(self) -> PlantParams:
+        """This plant's parameter values (the concrete ones it was built with)."""
+        return PlantParams(self.model.robots, self.model.payload)
+
+    def _bind(self, p: PlantParams) -> Plant:
+        return self.model.with_params(p.robots, p.payload)
+
+    # -- the protocol ------------------------------------------------------------
+    def init(self, params: PlantParams, initial: PlantState) -> MinimalState:
+        N = self.n
+        return MinimalState(initial, jnp.zeros(2), jnp.zeros((N, 2)), jnp.zeros(3))
+
+    def truth(self, params: PlantParams, state: MinimalState) -> Truth:
+        return self._truth(self._bind(params), state.q, state.force, state.accel)
+
+    @staticmethod
+    def _truth(P: Plant, s: PlantState, force, accel, eta=None) -> Truth:
+        eta = P.velocities(s) if eta is None else eta
+        return Truth(
+            wheel_angles=s.wheels,
+            wheel_rates=jax.vmap(rb.wheel_rates)(P.robots, eta),
+            robot_pose=P.robot_poses(s),
+            robot_twist=eta,
+            castor=s.beta,
+            joint_angle=s.phi - s.theta,
+            object_pose=jnp.concatenate([s.xo, s.phi[None]]),
+            object_twist=s.nu,
+            joint_force=force,
+            object_accel=accel,
+        )
+
+    def log_layout(self) -> dict[str, tuple[int, ...]]:
+        N = self.n
+        return {
+            "xo": (2,), "phi": (), "nu": (3,), "theta": (N,), "beta": (N,),
+            "lam": (N, 2), "wrench": (3,), "work": (2,),
+        }  # fmt: skip
+
+    def _power(self, P: Plant, s: PlantState, d: PlantState, u, w) -> Array:
+        """``(wrench power, wheel power)``: ``F·ν`` and ``Σ τ_eff ϕ̇``."""
+        env_p = jnp.zeros(()) if w is None else vdot(w, s.nu)
+        return jnp.stack([env_p, jnp.sum(P.effective_torques(u, d.wheels) * d.wheels)])
+
+    @staticmethod
+    def _wrench(wrench: Wrench | None, t, s: PlantState, env):
+        return None if wrench is None else wrench.fn(t, s.xo, s.nu, env)
+
+    def step(self, params, state: MinimalState, u, t, period, wrench=None, analog=None):
+        P = self._bind(params)
+        s = state.q
+        h = period / self.substeps
+        env = None if wrench is None else wrench.state
+        y_an = None if analog is None else analog.y
+
+        def f(tt, y, u, env):
+            ss, ya, _ = y
+            w = self._wrench(wrench, tt, ss, env)
+            d, lam = P.dynamics(ss, u, w)
+            dya = None if analog is None else analog.rate(ya, self._truth(P, ss, lam, d.nu))
+            return d, dya, self._power(P, ss, d, u, w)
+
+        w0 = self._wrench(wrench, t, s, env)
+        d0, lam0 = P.dynamics(s, u, w0)
+
+        def sub(i, y):
+            # the held torques ride in the loop state rather than being a loop invariant
+            # (XLA may sink invariants into the body; measured ~4 % faster this way)
+            y, held = y[:3], y[3:]
+            return (*self.method.step(lambda tt, yy: f(tt, yy, *held), t + i * h, y, h), *held)
+
+        s1, y1, work1, _, _ = jax.lax.fori_loop(
+            0, self.substeps, sub, (s, y_an, state.work, u, env)
+        )
+        log = {
+            "xo": s.xo, "phi": s.phi, "nu": s.nu, "theta": s.theta, "beta": s.beta,
+            "lam": lam0, "wrench": jnp.zeros(3) if w0 is None else w0, "work": state.work,
+        }  # fmt: skip
+        return MinimalState(s1, work1, lam0, d0.nu), y1, log
+
+    # -- continuous timing: the plant as a vector field ----------------------------
+    def derivative(self, params, state: MinimalState, u, t, wrench=None):
+        """``(d state/dt, truth)`` for continuous timing (the algebraic loop is closed
+        by the loop; ``truth.joint_force`` and ``object_accel`` are those under ``u``)."""
+        P = self._bind(params)
+        s = state.q
+        env = None if wrench is None else wrench.state
+        w = self._wrench(wrench, t, s, env)
+        d, lam = P.dynamics(s, u, w)
+        ds = MinimalState(d, self._power(P, s, d, u, w), jnp.zeros_like(lam), jnp.zeros(3))
+        return ds, self._truth(P, s, lam, d.nu), w
+
+    def stage_truth(self, params, state: MinimalState) -> Truth:
+        """The input-independent part of :meth:`truth` at an integrator stage."""
+        return self.truth(params, state)
+
+    def with_outputs(self, state: MinimalState, truth: Truth) -> MinimalState:
+        """The state with the joint force and acceleration last evaluated (``truth``)."""
+        return state._replace(force=truth.joint_force, accel=truth.object_accel)
+
+    def continuous_log(self, state: MinimalState, truth: Truth, w) -> dict:
+        """The plant's log entries at a sample in continuous timing."""
+        s = state.q
+        return {
+            "xo": s.xo, "phi": s.phi, "nu": s.nu, "theta": s.theta, "beta": s.beta,
+            "lam": truth.joint_force, "wrench": jnp.zeros(3) if w is None else w,
+            "work": state.work,
+        }  # fmt: skip
+
+    # -- post-processing -------------------------------------------------------------
+    def signals(self, params: PlantParams, row: dict) -> dict:
+        """Robot poses and twists at one logged sample (for the result variables)."""
+        P = self._bind(params)
+        s = PlantState(
+            xo=row["xo"], phi=row["phi"], theta=row["theta"], beta=row["beta"],
+            wheels=jnp.zeros((self.n, 2)), nu=row["nu"],
+        )  # fmt: skip
+        return {"robot_pose": P.robot_poses(s), "robot_twist": P.velocities(s)}

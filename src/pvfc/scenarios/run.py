@@ -1,0 +1,86 @@
+"""Running a scenario: checks, the compiled closed loop, a :class:`Result` with metrics."""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+
+from pvfc.scenarios.build import Built, build
+from pvfc.scenarios.checks import run_checks
+from pvfc.scenarios.load import ScenarioError, load_scenario
+from pvfc.sim.metrics import compute_metrics
+from pvfc.sim.result import Result, make_result
+
+
+class PredictedUnstableWarning(UserWarning):
+    """The margins of MODEL.md §7 predict that the run diverges."""
+
+
+def build_checked(s) -> Built:
+    """:func:`pvfc.scenarios.build.build`, its ``ValueError`` as a :class:`ScenarioError`."""
+    try:
+        return build(s)
+    except ValueError as e:
+        raise ScenarioError(str(e)) from None
+
+
+def result_of(run, built: Built, margins: dict, **kw) -> Result:
+    """The :class:`Result` of a loop's output, with the scenario's metrics."""
+    s = built.scenario
+    m = s.metrics
+    return make_result(
+        run,
+        s,
+        field=built.field,
+        margins=margins,
+        metrics_window=m.window,
+        metrics_last=m.last,
+        disturbance_end=built.environment.end(),
+        recovery_tolerance=m.recovery_tolerance,
+        robots=[dataclasses.asdict(r) for r in built.robots],
+        attachments=built.payload.attachments,
+        **kw,
+    )
+
+
+def scenario_metrics(result: Result) -> dict:
+    """The metrics of a result (e.g. one read from a file) by its own scenario."""
+    built = build_checked(result.scenario)
+    m = result.scenario.metrics
+    return compute_metrics(
+        result, built.field, built.payload.attachments, m.window, m.last,
+        disturbance_end=built.environment.end(), recovery_tolerance=m.recovery_tolerance,
+    )  # fmt: skip
+
+
+def simulate_scenario(
+    scenario, *, duration: float | None = None, progress=None, check: bool = True
+) -> Result:
+    """Run a scenario to the end (or to divergence) and return its :class:`Result`.
+
+    Parameters
+    ----------
+    scenario
+        A :class:`Scenario`, a preset name or a file path.
+    duration
+        Override of the simulated time (s).
+    progress
+        Optional callback ``(stage, done, total)``.
+    check
+        Run the pre-run checks: errors raise :class:`ScenarioError`, warnings (the
+        margins of MODEL.md §7, the heading branch) are issued as warnings.
+    """
+    s = load_scenario(scenario) if not hasattr(scenario, "model_dump") else scenario
+    if duration is not None:
+        s = load_scenario(s, duration=duration)
+    built = build_checked(s)
+    findings, margins = run_checks(built)
+    if check:
+        errors = [f for f in findings if f.level == "error"]
+        if errors:
+            raise ScenarioError("\n".join(f"{f.check}: {f.message}" for f in errors))
+        for f in findings:
+            cat = PredictedUnstableWarning if f.check == "margins" else UserWarning
+            warnings.warn(f"{f.check}: {f.message}", cat, stacklevel=2)
+    run = built.loop.run(progress)
+    return result_of(run, built, margins.to_dict())

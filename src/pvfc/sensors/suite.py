@@ -1,0 +1,203 @@
+"""Every robot's sensors as one loop part (paper §5.1; MODEL.md §6).
+
+Per control period and per robot, from the plant's :class:`~pvfc.parts.Truth`:
+
+1. wheel encoders (optionally quantised) and dead reckoning of the axle pose;
+2. wheel velocities: a tachometer (``rate``) or encoder increments over the period
+   (``difference``), optionally noisy, converted to ``η_i`` with the robot's own model;
+3. the joint force sensor: the analog filter ``ω_f/(s+ω_f)`` in the robot's frame
+   (integrated with the physics, :class:`~pvfc.parts.Analog`) or the sampled force of
+   the previous sample, plus bias and noise, reported in the world frame by the
+   robot's own heading estimate;
+4. the joint encoder ``φ − θ_i`` plus the dead-reckoned heading gives ``φ``, and the
+   minimal-order observer (:mod:`pvfc.sensors.observer`) gives ``φ̂̇``, ``φ̂̈`` (or, with
+   ``observer=None``, the exact ``φ̇`` and the previous sample's ``φ̈``).
+
+Robot ``i``'s row of the :class:`~pvfc.parts.Measurement` depends only on robot ``i``'s
+truth, its own parameters and its own noise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from pvfc.models import robot as rb
+from pvfc.parts import Measurement, Truth
+from pvfc.sensors.encoders import dead_reckoning, quantize
+from pvfc.sensors.force import to_robot_frame, to_world_frame
+from pvfc.sensors.observer import (
+    ObserverState,
+    PhiObserver,
+    observer_arrays,
+    observer_init,
+    observer_update,
+)
+
+Array = jax.Array
+
+
+class SensorState(NamedTuple):
+    """Dead-reckoned poses (N, 3), previous encoder readings (N, 2), the observer."""
+
+    pose_hat: Array
+    enc_prev: Array
+    observer: ObserverState
+
+
+@dataclass(frozen=True)
+class SensorSuite:
+    """:class:`pvfc.parts.Sensors` of every robot.
+
+    Parameters
+    ----------
+    n
+        Number of robots.
+    period
+        Control period ``T_c`` (s), the sampling period of every sensor.
+    force_bandwidth
+        ``ω_f`` of ``ω_f/(s+ω_f)`` (rad/s), or ``None`` for an unfiltered sampled force
+        (one period old).
+    observer
+        The φ observer, or ``None`` for the exact ``φ̇`` and the previous ``φ̈``.
+    dead_reckoning
+        Pose from the wheel encoders (else the true pose).
+    counts_per_rev
+        Encoder resolution (0 = exact angles).
+    wheel_velocity
+        ``"rate"`` (tachometer) or ``"difference"`` (encoder increments / period).
+    force_noise, force_bias, phi_noise, rate_noise
+        Noise standard deviations (N; rad; rad/s on each wheel rate) and a constant
+        force bias (N, robot frame), seeded per period.
+
+    The sensors' parameters (``params`` of :meth:`step`) are the robots' parameters as
+    the robots themselves know them (stacked :class:`~pvfc.models.RobotParams`).
+    """
+
+    n: int
+    period: float
+    force_bandwidth: float | None = 10.0
+    observer: PhiObserver | None = None
+    dead_reckoning: bool = True
+    counts_per_rev: float = 0.0
+    wheel_velocity: str = "rate"
+    force_noise: float = 0.0
+    force_bias: tuple[float, float] = (0.0, 0.0)
+    phi_noise: float = 0.0
+    rate_noise: float = 0.0
+
+    def __post_init__(self):
+        if self.wheel_velocity not in ("rate", "difference"):
+            raise ValueError(
+                "sensors.encoders.velocity must be 'rate' or 'difference', "
+                f"got {self.wheel_velocity!r}"
+            )
+        if self.observer is not None and self.observer.period != self.period:
+            raise ValueError(
+                f"the observer's period {self.observer.period!r} s differs from the "
+                f"sampling period {self.period!r} s"
+            )
+        object.__setattr__(
+            self, "_obs", None if self.observer is None else observer_arrays(self.observer)
+        )
+
+    @property
+    def noisy(self) -> bool:
+        return bool(self.force_noise or self.phi_noise or self.rate_noise)
+
+    @property
+    def analog(self):
+        """The force filters' rate ``ẏ = ω_f (R(θ)ᵀλ − y)``, or ``None`` (unfiltered)."""
+        bw = self.force_bandwidth
+        if bw is None:
+            return None
+
+        def rate(y, truth: Truth):
+            return bw * (jax.vmap(to_robot_frame)(truth.robot_pose[:, 2], truth.joint_force) - y)
+
+        return rate
+
+    def margin_inputs(self) -> dict:
+        """``{"force_bandwidth", "observer_poles"}`` for MODEL.md §7's margins."""
+        obs = self.observer
+        return {
+            "force_bandwidth": self.force_bandwidth,
+            "observer_poles": None if obs is None else obs.poles,
+        }
+
+    def init(self, params, truth: Truth):
+        N = self.n
+        phi0, phid0 = truth.object_pose[2], truth.object_twist[2]
+        if self.observer is not None:
+            obs = observer_init(self.observer, N, phi0, phid0)
+        else:
+            obs = ObserverState(jnp.zeros((N, 2)), jnp.full(N, phi0), jnp.array(False))
+        state = SensorState(
+            pose_hat=truth.robot_pose,
+            enc_prev=quantize(truth.wheel_angles, self.counts_per_rev),
+            observer=obs,
+        )
+        return state, (None if self.force_bandwidth is None else jnp.zeros((N, 2)))
+
+    def log_layout(self) -> dict[str, tuple[int, ...]]:
+        return {"force_meas": (self.n, 2)}
+
+    def step(self, params, state: SensorState, truth: Truth, analog_y, key):
+        N = self.n
+        T = self.period
+        if self.noisy:
+            kf, kp, kr = jax.random.split(key, 3)
+        # encoders and dead reckoning
+        enc = quantize(truth.wheel_angles, self.counts_per_rev)
+        if self.dead_reckoning:
+            pose_hat = jax.vmap(dead_reckoning)(params, state.pose_hat, enc - state.enc_prev)
+        else:
+            pose_hat = truth.robot_pose
+        if self.wheel_velocity == "difference":
+            rates = (enc - state.enc_prev) / T
+        else:
+            rates = truth.wheel_rates
+        if self.rate_noise:
+            rates = rates + self.rate_noise * jax.random.normal(kr, rates.shape)
+        eta_m = jax.vmap(rb.eta_from_wheel_rates)(params, rates)
+        # force sensors (robot frame), reported in the world frame by the robot's heading
+        if self.force_bandwidth is not None:
+            f_body = analog_y
+        else:
+            f_body = jax.vmap(to_robot_frame)(truth.robot_pose[:, 2], truth.joint_force)
+        f_body = f_body + jnp.asarray(self.force_bias)
+        if self.force_noise:
+            f_body = f_body + self.force_noise * jax.random.normal(kf, f_body.shape)
+        force_w = jax.vmap(to_world_frame)(pose_hat[:, 2], f_body)
+        # joint encoder + own heading, then the observer
+        phi_m = truth.joint_angle + pose_hat[:, 2]
+        if self.phi_noise:
+            phi_m = phi_m + self.phi_noise * jax.random.normal(kp, phi_m.shape)
+        if self._obs is not None:
+            obs, w_hat = observer_update(self._obs, state.observer, phi_m)
+            phi_dot, phi_ddot = w_hat[:, 0], w_hat[:, 1]
+        else:
+            obs = state.observer._replace(phi_prev=phi_m, started=jnp.array(True))
+            phi_dot = jnp.full(N, truth.object_twist[2])
+            phi_ddot = jnp.full(N, truth.object_accel[2])
+        meas = Measurement(
+            pose=pose_hat, eta=eta_m, force=force_w, phi=phi_m, phi_dot=phi_dot, phi_ddot=phi_ddot
+        )
+        return SensorState(pose_hat, enc, obs), meas, {"force_meas": force_w}
+
+
+def ideal_measurement(truth: Truth, force, phi_ddot) -> Measurement:
+    """Exact signals for continuous timing: true poses and twists, the joint forces
+    ``force`` (N, 2) and the object's ``φ̈`` as unknowns of the algebraic loop."""
+    N = truth.robot_pose.shape[0]
+    return Measurement(
+        pose=truth.robot_pose,
+        eta=truth.robot_twist,
+        force=force,
+        phi=jnp.full(N, truth.object_pose[2]),
+        phi_dot=jnp.full(N, truth.object_twist[2]),
+        phi_ddot=jnp.full(N, phi_ddot),
+    )

@@ -1,0 +1,436 @@
+"""The closed loop: Plant, Sensors and Controller composed into one pure period map.
+
+:class:`ClosedLoop` composes the three parts of :mod:`pvfc.parts` with an
+:class:`~pvfc.models.environment.Environment` (external wrenches) and a
+:class:`~pvfc.sim.divergence.Divergence` check into ``step(params, carry, k)``, one
+control period, which a ``jax.lax.scan`` runs in chunks. Each part's state is opaque
+to the loop. Two timings (MODEL.md §6):
+
+* ``sampled``: the sensors sample the plant's truth, the controller computes torques
+  from the measurement, the plant integrates the period with the torques held (and the
+  analog sensor filters with it);
+* ``continuous``: the controller runs at every integrator stage with exact signals
+  (ideal sensors). Its torques are affine in the joint forces ``λ`` and in ``φ̈``, and
+  so are the plant's outputs in the torques, so the algebraic loop closes exactly with
+  one small linear solve.
+
+The parameter values (:class:`LoopParams`) are arguments of the compiled loop, so every
+run of one structure shares one compilation (and one entry of the persistent cache).
+"""
+
+from __future__ import annotations
+
+import time as _time
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pvfc.config import require_x64
+from pvfc.control.objectlevel import desired_orientation
+from pvfc.integrators import RK4
+from pvfc.models.environment import Environment
+from pvfc.parts import Analog
+from pvfc.sensors.suite import ideal_measurement
+from pvfc.sim import variables
+from pvfc.sim.divergence import REASONS, Divergence, Health
+from pvfc.sim.timing import Timing
+
+Array = jax.Array
+
+#: control periods per scan iteration (2 and 3 measured no faster with XLA's workers on one core)
+UNROLL = 1
+
+
+class LoopParams(NamedTuple):
+    """The values a compiled run takes as arguments: one pytree per part, and the seed."""
+
+    plant: Any
+    sensors: Any
+    controller: Any
+    seed: Array
+
+
+class Initial(NamedTuple):
+    """The run's initial condition: the plant's initial state and the object's twist
+    (the latter is what the controller is told at ``t = 0``)."""
+
+    plant: Any
+    twist: Array
+
+
+class Carry(NamedTuple):
+    """What the scan carries from one period to the next; each part's state is opaque."""
+
+    plant: Any
+    analog: Any
+    sensors: Any
+    controller: Any
+    env: Array
+    health: Health
+
+
+class StageOutputs(NamedTuple):
+    """The loop closed exactly at one instant (:meth:`ClosedLoop.continuous_control`):
+    the torques, the controller's state rate and log, the plant's state derivative, the
+    truth under those torques (``joint_force``, ``object_accel``) and the wrench."""
+
+    u: Array
+    rate: Any
+    log: dict
+    derivative: Any
+    truth: Any
+    wrench: Any
+
+
+class RunOutput(NamedTuple):
+    """What :meth:`ClosedLoop.run` returns."""
+
+    time: np.ndarray
+    data: dict
+    carry: Carry
+    status: dict
+    timings: dict
+
+
+class ClosedLoop:
+    """One run's parts and timing, composed into a compiled loop.
+
+    Parameters
+    ----------
+    plant, sensors, controller
+        The parts (:class:`pvfc.parts.Plant`, :class:`~pvfc.parts.Sensors`,
+        :class:`~pvfc.parts.Controller`). For ``continuous`` timing the plant must also
+        provide ``derivative``, ``stage_truth``, ``with_outputs`` and ``continuous_log``
+        (as :class:`pvfc.plants.MinimalPlant` does).
+    timing
+        :class:`~pvfc.sim.timing.Timing`; the control period is ``substeps`` physics steps.
+    initial
+        :class:`Initial` condition.
+    field, center
+        The task: the velocity field and the orientation reference's centre, for the
+        logged ``field_v*`` and ``phi_desired``.
+    environment
+        External wrenches (default none).
+    divergence
+        The divergence check (default :class:`Divergence`).
+    params
+        Default :class:`LoopParams` (default: each part's own ``params()`` and seed 0).
+    """
+
+    def __init__(
+        self,
+        plant,
+        sensors,
+        controller,
+        timing: Timing,
+        initial: Initial,
+        *,
+        field,
+        center,
+        environment: Environment | None = None,
+        divergence: Divergence | None = None,
+        params: LoopParams | None = None,
+    ):
+        require_x64()
+        self.plant = plant
+        self.sensors = sensors
+        self.controller = controller
+        self.timing = timing
+        self.initial = initial
+        self.field = field
+        self.center = np.asarray(center, dtype=float)
+        self.environment = environment or Environment()
+        self.divergence = divergence or Divergence()
+        self.n = plant.n
+        if params is None:
+            params = LoopParams(
+                plant.params(), plant.params().robots, controller.params(), jnp.asarray(0)
+            )
+        self._params = params
+        if timing.mode == "continuous" and not hasattr(plant, "derivative"):
+            raise ValueError(
+                f"timing.mode = continuous needs a plant with a derivative; "
+                f"{type(plant).__name__} steps itself (use timing.mode = sampled)"
+            )
+        self._layout = self._merge_layouts()
+        self._carry_fn = None
+        self._signals_fn = None
+
+    def _merge_layouts(self) -> dict[str, tuple[int, ...]]:
+        out: dict[str, tuple[int, ...]] = {}
+        for part in (self.plant, self.sensors, self.controller):
+            for k, shape in part.log_layout().items():
+                if k in out:
+                    raise ValueError(f"log entry {k!r} is declared by two parts")
+                out[k] = tuple(shape)
+        out["u"] = (self.n, 2)
+        missing = variables.logged_signals() - set(out)
+        if missing:
+            raise ValueError(
+                f"the parts log no {sorted(missing)}; every result variable needs its signal "
+                "(pvfc.sim.variables.REGISTRY)"
+            )
+        return out
+
+    def params(self) -> LoopParams:
+        """The default parameter values of this run."""
+        return self._params
+
+    # -- one control period ------------------------------------------------------------
+    def _sampled_period(self, p: LoopParams, c: Carry, k, with_log: bool):
+        T = self.timing.period
+        t = k * T
+        truth = self.plant.truth(p.plant, c.plant)
+        key = jax.random.fold_in(jax.random.PRNGKey(p.seed), k) if self.sensors.noisy else None
+        sens, meas, slog = self.sensors.step(p.sensors, c.sensors, truth, c.analog, key)
+        ctrl, u, clog = self.controller.step(p.controller, c.controller, meas, t)
+        env = self.environment.step(c.env, t, truth.object_pose[:2])
+        rate = self.sensors.analog
+        analog = None if rate is None else Analog(rate, c.analog)
+        wrench = self.environment.wrench(env)
+        ps, y, plog = self.plant.step(p.plant, c.plant, u, t, T, wrench, analog)
+        health = self.divergence.step(
+            c.health, k, (ps, ctrl, y, sens), self.plant.truth(p.plant, ps)
+        )
+        log = {**plog, **slog, **clog, "u": u} if with_log else None
+        return Carry(ps, y, sens, ctrl, env, health), log
+
+    def continuous_control(self, p: LoopParams, t, ps, cs, wrench=None) -> StageOutputs:
+        """The controller and the plant at one instant with the algebraic loop in
+        ``(λ, φ̈)`` closed exactly (continuous timing, ideal sensing).
+
+        Parameters
+        ----------
+        p
+            The parameters.
+        t
+            Time (s).
+        ps, cs
+            The plant's and the controller's states.
+        wrench
+            The external :class:`~pvfc.parts.Wrench`, or ``None``.
+        """
+        N = self.n
+        truth = self.plant.stage_truth(p.plant, ps)
+
+        def ctrl(z):
+            meas = ideal_measurement(truth, z[: 2 * N].reshape(N, 2), z[2 * N])
+            return self.controller.law(p.controller, cs, meas, t)
+
+        def residual(z):
+            _, tr, _ = self.plant.derivative(p.plant, ps, ctrl(z)[0], t, wrench)
+            return jnp.concatenate([tr.joint_force.reshape(-1), tr.object_accel[2:]]) - z
+
+        z0 = jnp.zeros(2 * N + 1)
+        r0, J = jax.linearize(residual, z0)
+        Jm = jax.vmap(J)(jnp.eye(2 * N + 1)).T
+        z = jnp.linalg.solve(Jm, -r0)
+        u, rate, log = ctrl(z)
+        ds, tr, w = self.plant.derivative(p.plant, ps, u, t, wrench)
+        return StageOutputs(u, rate, log, ds, tr, w)
+
+    def _continuous_period(self, p: LoopParams, c: Carry, k, with_log: bool):
+        T = self.timing.period
+        h = self.timing.physics_step
+        t = k * T
+        env = self.environment.step(c.env, t, self.plant.truth(p.plant, c.plant).object_pose[:2])
+        wrench = self.environment.wrench(env)
+
+        def f(tt, y):
+            ps, cs = y
+            out = self.continuous_control(p, tt, ps, cs, wrench)
+            return out.derivative, out.rate
+
+        def sub(i, y):
+            return RK4.step(f, t + i * h, y, h)
+
+        ps1, cs1 = jax.lax.fori_loop(0, self.timing.substeps, sub, (c.plant, c.controller))
+        u0, _, clog, _, tr0, w0 = self.continuous_control(p, t, c.plant, c.controller, wrench)
+        ps1 = self.plant.with_outputs(ps1, tr0)
+        health = self.divergence.step(
+            c.health, k, (ps1, cs1, c.analog, c.sensors), self.plant.truth(p.plant, ps1)
+        )
+        new = c._replace(plant=ps1, controller=cs1, env=env, health=health)
+        log = None
+        if with_log:
+            plog = self.plant.continuous_log(c.plant, tr0, w0)
+            log = {**plog, "force_meas": tr0.joint_force, **clog, "u": u0}
+        return new, log
+
+    def step(self, params: LoopParams, carry: Carry, k, with_log: bool = True):
+        """One control period ``k``: ``(carry, log)`` (the log at the period's start)."""
+        if self.timing.mode == "sampled":
+            return self._sampled_period(params, carry, k, with_log)
+        return self._continuous_period(params, carry, k, with_log)
+
+    # -- the initial state -------------------------------------------------------------
+    def initial_carry(self, params: LoopParams | None = None, initial: Initial | None = None):
+        """The carry at ``t = 0``.
+
+        Compiled once per loop: run eagerly it would dispatch (and compile) some forty
+        small operations one by one, about 0.7 s on first use. A batch passes every
+        variant's ``params`` and ``initial`` to the first variant's loop.
+        """
+        if self._carry_fn is None:
+            self._carry_fn = jax.jit(self._initial_carry)
+        return self._carry_fn(
+            self.params() if params is None else params,
+            self.initial if initial is None else initial,
+        )
+
+    def _initial_carry(self, p: LoopParams, initial: Initial) -> Carry:
+        ps = self.plant.init(p.plant, initial.plant)
+        truth = self.plant.truth(p.plant, ps)
+        sens, y = self.sensors.init(p.sensors, truth)
+        ctrl = self.controller.init(p.controller, initial.twist)
+        return Carry(ps, y, sens, ctrl, self.environment.init(), self.divergence.init())
+
+    # -- the run in chunks -----------------------------------------------------------
+    @property
+    def n_logs(self) -> int:
+        return self.timing.n_logs
+
+    def chunking(self, target: int = 10) -> tuple[int, int]:
+        """``(n_chunks, logs_per_chunk)``: a divisor of the log count near ``target``
+        chunks, so one compiled chunk serves the whole run (progress, bounded memory)."""
+        n = self.n_logs
+        for d in sorted(range(1, min(n, 4 * target) + 1), key=lambda d: abs(d - target)):
+            if n % d == 0:
+                return d, n // d
+        return 1, n
+
+    def build(self, logs_per_chunk: int | None = None):
+        """``(params, carry, j0) -> (carry, log rows)`` over ``logs_per_chunk`` samples.
+
+        Not yet jitted (``jax.jit`` it, or ``jax.vmap`` it for a batch).
+        """
+        every = self.timing.log_every
+        n = self.n_logs if logs_per_chunk is None else logs_per_chunk
+        layout = self._layout
+
+        def sample(p, c, j):
+            k0 = j * every
+            c, log = self.step(p, c, k0, True)
+            if every > 1:
+                c = jax.lax.fori_loop(1, every, lambda i, cc: self.step(p, cc, k0 + i, False)[0], c)
+            # one flat row per sample: one write per period instead of one per variable
+            return c, jnp.concatenate([jnp.ravel(log[k]) for k in layout])
+
+        def run(params, c0, j0):
+            return jax.lax.scan(
+                lambda c, j: sample(params, c, j), c0, j0 + jnp.arange(n), unroll=UNROLL
+            )
+
+        return run
+
+    def unpack(self, rows: np.ndarray) -> dict:
+        """Split flat log rows ``(K, width)`` back into named arrays."""
+        out, i = {}, 0
+        for name, shape in self._layout.items():
+            n = int(np.prod(shape))
+            out[name] = rows[:, i : i + n].reshape((rows.shape[0], *shape))
+            i += n
+        return out
+
+    def run_chunks(self, compiled, params: LoopParams, c: Carry, on_chunk=None):
+        """Run a compiled chunk of :meth:`build` over the whole run, from carry ``c``.
+
+        Stops after the first chunk in which every run has diverged (one run, or every
+        variant of a batch); the rows of the chunks not run are NaN, so sample indices
+        stay aligned. ``on_chunk(i, carry)`` is called after chunk ``i``. Returns
+        ``(final carry, rows)``, rows ``(…, samples, width)``.
+        """
+        n_chunks, per = self.chunking()
+        parts = []
+        for i in range(n_chunks):
+            c, rows = compiled(params, c, jnp.asarray(i * per))
+            parts.append(rows)
+            if on_chunk:
+                on_chunk(i, c)
+            if not np.any(np.asarray(c.health.alive)):
+                break
+        jax.block_until_ready(c)
+        rows = np.concatenate([np.asarray(p) for p in parts], axis=-2)
+        if len(parts) < n_chunks:
+            shape = list(rows.shape)
+            shape[-2] = (n_chunks - len(parts)) * per
+            rows = np.concatenate([rows, np.full(shape, np.nan)], axis=-2)
+        return c, rows
+
+    def finish(self, logs: dict, cK: Carry):
+        """Truncate at divergence; ``(times, logs, status)``."""
+        k_dead = int(cK.health.k_dead)
+        T = self.timing.period
+        every = self.timing.log_every
+        times = np.arange(self.n_logs) * every * T
+        status = {"status": "ok", "diverged_at": None, "reason": None}
+        if k_dead >= 0:
+            keep = k_dead // every + 1
+            logs = {k: v[:keep] for k, v in logs.items()}
+            times = times[:keep]
+            status = {
+                "status": "diverged",
+                "diverged_at": float((k_dead + 1) * T),
+                "reason": REASONS[int(cK.health.why)],
+            }
+        return times, logs, status
+
+    # -- the result variables ------------------------------------------------------------
+    def _signals(self, p: LoopParams, row: dict) -> dict:
+        """The derived signals at one logged sample (:data:`variables.DERIVED_SIGNALS`)."""
+        sig = dict(self.plant.signals(p.plant, row))
+        phi_offset = getattr(self.controller, "phi_offset", None)
+        off = 0.0 if phi_offset is None else phi_offset(p.controller)
+        sig["phi_desired"], _ = desired_orientation(
+            row["xo"], row["nu"][:2], row["phi"], jnp.asarray(self.center), off
+        )
+        sig["field"] = self.field(row["xo"])
+        return sig
+
+    def derive(self, raw: dict, params: LoopParams | None = None) -> dict:
+        """The public result variables (:mod:`pvfc.sim.variables`) from the raw log.
+
+        ``params``: the run's parameter values (default: this loop's), so one loop (and
+        one compilation) serves every variant of a batch.
+        """
+        p = self.params() if params is None else params
+        inputs = {k: raw[k] for k in self.plant.log_layout()}
+        K = raw["xo"].shape[0]
+        if self._signals_fn is None:
+            self._signals_fn = jax.jit(jax.vmap(self._signals, in_axes=(None, 0)))
+        if K:
+            derived = self._signals_fn(p, inputs)
+        else:
+            shapes = jax.eval_shape(self._signals, p, jax.tree.map(lambda a: a[0], inputs))
+            derived = {k: np.zeros((0, *s.shape)) for k, s in shapes.items()}
+        signals = {**raw, **{k: np.asarray(v) for k, v in derived.items()}}
+        return variables.from_signals(signals)
+
+    def run(self, progress=None) -> RunOutput:
+        """Run to the end (or to divergence) in chunks of one compiled scan.
+
+        ``progress(stage, done, total)`` is called with ``("compile", 0, 1)``, then
+        ``("run", simulated_s, total_s)`` after every chunk.
+        """
+        _, per = self.chunking()
+        fn = jax.jit(self.build(per))
+        c = self.initial_carry()
+        params = self.params()
+        t0 = _time.perf_counter()
+        if progress:
+            progress("compile", 0.0, 1.0)
+        compiled = fn.lower(params, c, jnp.asarray(0)).compile()
+        t1 = _time.perf_counter()
+        sample_s = self.timing.log_every * self.timing.period
+
+        def on_chunk(i, c):
+            jax.block_until_ready(c)
+            progress("run", (i + 1) * per * sample_s, self.n_logs * sample_s)
+
+        c, rows = self.run_chunks(compiled, params, c, on_chunk if progress else None)
+        t2 = _time.perf_counter()
+        times, logs, status = self.finish(self.unpack(rows), c)
+        data = self.derive(logs)
+        return RunOutput(times, data, c, status, {"compile_s": t1 - t0, "run_s": t2 - t1})

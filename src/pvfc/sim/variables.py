@@ -1,0 +1,121 @@
+"""The one registry of result variables (ARCHITECTURE.md: the names are a public contract).
+
+Each :class:`Variable` names its dimensions, units, long name and its *source*: a
+signal the loop logs (declared by the parts' ``log_layout``) or one computed after
+the run from the logged samples (``robot_pose``, ``robot_twist``, ``phi_desired``,
+``field``), with the component it takes along the signal's last axis. From this table
+come the result arrays (:func:`from_signals`), the NetCDF attributes
+(:mod:`pvfc.io.netcdf`) and the README's table (:func:`markdown_table`). A name that is
+not here is an error, never an empty unit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One result variable.
+
+    Attributes
+    ----------
+    name : public name (NetCDF variable)
+    dims : ``("time",)`` or ``("time", "robot")``
+    units : UDUNITS string
+    long_name : description
+    source : the signal it is taken from
+    index : the component along the signal's last axis (``None``: the whole signal)
+    """
+
+    name: str
+    dims: tuple[str, ...]
+    units: str
+    long_name: str
+    source: str
+    index: int | None = None
+
+
+T, TR = ("time",), ("time", "robot")
+
+#: every result variable, in the order of the result files
+REGISTRY: tuple[Variable, ...] = (
+    Variable("object_x", T, "m", "object centre x", "xo", 0),
+    Variable("object_y", T, "m", "object centre y", "xo", 1),
+    Variable("object_phi", T, "rad", "object orientation (continuous)", "phi"),
+    Variable("object_vx", T, "m s-1", "object centre velocity x", "nu", 0),
+    Variable("object_vy", T, "m s-1", "object centre velocity y", "nu", 1),
+    Variable("object_omega", T, "rad s-1", "object angular velocity", "nu", 2),
+    Variable("robot_x", TR, "m", "axle midpoint x", "robot_pose", 0),
+    Variable("robot_y", TR, "m", "axle midpoint y", "robot_pose", 1),
+    Variable("robot_theta", TR, "rad", "robot heading", "robot_pose", 2),
+    Variable("robot_beta", TR, "rad", "castor angle", "beta"),
+    Variable("robot_zeta1", TR, "m s-1", "forward speed", "robot_twist", 0),
+    Variable("robot_zeta2", TR, "rad s-1", "yaw rate", "robot_twist", 1),
+    Variable("torque_right", TR, "N m", "right wheel torque", "u", 0),
+    Variable("torque_left", TR, "N m", "left wheel torque", "u", 1),
+    Variable("force_x", TR, "N", "joint force on the object x (world, true)", "lam", 0),
+    Variable("force_y", TR, "N", "joint force on the object y (world, true)", "lam", 1),
+    Variable("force_meas_x", TR, "N", "force sensor reading x (world)", "force_meas", 0),
+    Variable("force_meas_y", TR, "N", "force sensor reading y (world)", "force_meas", 1),
+    Variable("energy", TR, "J", "virtual energy of the robot's PVFC subsystem", "energy"),
+    Variable("flywheel_velocity", TR, "1", "virtual flywheel velocity", "flywheel_velocity"),
+    Variable("phi_desired", T, "rad", "desired object orientation", "phi_desired"),
+    Variable("field_vx", T, "m s-1", "velocity field at the object centre x", "field", 0),
+    Variable("field_vy", T, "m s-1", "velocity field at the object centre y", "field", 1),
+    Variable("wrench_x", T, "N", "external force on the object x (contact, push, hold)", "wrench", 0),
+    Variable("wrench_y", T, "N", "external force on the object y", "wrench", 1),
+    Variable("wrench_torque", T, "N m", "external torque on the object", "wrench", 2),
+    Variable("env_work", T, "J", "work done by the environment on the object since t = 0", "work", 0),
+    Variable("actuator_work", T, "J", "work done by the wheel torques since t = 0", "work", 1),
+)  # fmt: skip
+
+BY_NAME: dict[str, Variable] = {v.name: v for v in REGISTRY}
+
+#: name → (dims, units, long name), the form ARCHITECTURE.md documents
+VARIABLES: dict[str, tuple[tuple[str, ...], str, str]] = {
+    v.name: (v.dims, v.units, v.long_name) for v in REGISTRY
+}
+
+#: signals computed after the run from the logged samples (not logged by the loop)
+DERIVED_SIGNALS = ("robot_pose", "robot_twist", "phi_desired", "field")
+
+
+def variable(name: str) -> Variable:
+    """The registry entry of ``name``.
+
+    Raises
+    ------
+    KeyError
+        For a name that is not a result variable (the message lists the known ones).
+    """
+    try:
+        return BY_NAME[name]
+    except KeyError:
+        raise KeyError(
+            f"unknown result variable {name!r}; known: {', '.join(BY_NAME)}"
+        ) from None
+
+
+def logged_signals() -> set[str]:
+    """The signals the loop must log for the registry (all sources not derived)."""
+    return {v.source for v in REGISTRY} - set(DERIVED_SIGNALS)
+
+
+def from_signals(signals: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Every result variable from the signals (logged and derived), by the registry."""
+    out = {}
+    for v in REGISTRY:
+        a = signals[v.source]
+        out[v.name] = a if v.index is None else a[..., v.index]
+    return out
+
+
+def markdown_table() -> str:
+    """The README's table of result variables (generated, checked by a test)."""
+    rows = ["| variable | dims | units | meaning |", "|---|---|---|---|"]
+    for v in REGISTRY:
+        rows.append(f"| `{v.name}` | {', '.join(v.dims)} | {v.units} | {v.long_name} |")
+    return "\n".join(rows)
