@@ -99,7 +99,10 @@ def test_one_hour_run():
     assert len(r.time) == 3600 and r.time[-1] == pytest.approx(3599.0)  # one sample a second
     assert r.metrics["contour_error_rms"] < 0.01
     # logged memory is what was asked for: samples × variables
-    assert sum(v.nbytes for v in r.data.values()) < 3600 * 60 * 8
+    from pvfc.sim.variables import REGISTRY
+
+    cols = sum(1 if v.dims == ("time",) else r.n_robots for v in REGISTRY if v.name in r.data)
+    assert sum(v.nbytes for v in r.data.values()) == 3600 * cols * 8
 
 
 def test_shared_compilation_cache_two_processes(tmp_path):

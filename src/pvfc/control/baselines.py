@@ -65,21 +65,25 @@ def tracking_control(field, center, K: CentralController, meas, t, v_I) -> Contr
 
 class TrackingController(ObjectLevelController):
     """:class:`pvfc.parts.Controller`: the timed-trajectory baseline (no state, no
-    flywheel: its logged flywheel velocity is zero)."""
+    flywheel: its logged flywheel velocity is zero; ``guard`` does not apply)."""
 
     def init(self, params, twist0):
+        """No state."""
         return None
 
-    def _log(self, out):
-        return {"energy": out.energy, "flywheel_velocity": jnp.zeros(self.n)}
+    def _out(self, params, meas, t):
+        out = tracking_control(self.field, self.center, params, meas, t, self._v_I(t))
+        return self._compensated(params, out, meas)
 
     def step(self, params, state, meas, t):
-        out = tracking_control(self.field, self.center, params, meas, t, self._v_I(t))
-        return state, out.u, self._log(out)
+        """One period: the computed torques, held."""
+        out = self._out(params, meas, t)
+        return state, out.u, self._log(out, 0.0)
 
     def law(self, params, state, meas, t):
-        out = tracking_control(self.field, self.center, params, meas, t, self._v_I(t))
-        return out.u, None, self._log(out)
+        """The continuous-time law (no state rate)."""
+        return self._out(params, meas, t).u, None, self._log(self._out(params, meas, t), 0.0)
 
     def energy_levels(self, params):
-        return None  # the reduced kinetic energy it reports is no virtual energy budget
+        """``None``: the reduced kinetic energy it reports is no virtual energy budget."""
+        return None

@@ -22,6 +22,8 @@ from pvfc.control.decentralized import (
     ControlOutput,
     DecentralizedGains,
     build_controllers,
+    energy_guard,
+    friction_compensation,
     minor_loop,
     object_from_robot,
 )
@@ -66,11 +68,12 @@ def build_central(
     radius: float = 1.0,
     rate: float = 0.2,
     theta0: float = 0.0,
+    friction=(0.0, 0.0, 0.05),
 ) -> CentralController:
     """Object-level controller parameters with the decentralized gains' totals:
     ``Ē = (Nμ + m) Ē_ref``, ``M_F = (Nμ + m) M_F,ref``, ``γ = γ_ref/(Nμ + m)``."""
     N = payload.n_robots
-    per = build_controllers(robots, payload, np.full(N, 1.0 / N), gains)
+    per = build_controllers(robots, payload, np.full(N, 1.0 / N), gains, friction)
     a = np.asarray(payload.attachments, dtype=float)
     mass = N * gains.mu + payload.mass
     rot_inertia = payload.inertia + gains.mu * float(np.sum(a**2))
@@ -177,7 +180,7 @@ def initial_central_flywheel(K: CentralController, nu0) -> Array:
 
 class ObjectLevelController:
     """Common part of the object-level controllers (one law for all robots, from every
-    robot's measurement): construction, parameters, checks' inputs.
+    robot's measurement): construction, parameters, friction compensation, checks' inputs.
 
     Parameters
     ----------
@@ -189,30 +192,65 @@ class ObjectLevelController:
         Control period ``T_c`` (s).
     v_I
         The internal-force command ``v_I(t)`` (N).
+    compensate
+        Add the believed wheel friction to every robot's torques.
+    guard
+        Cap the one virtual energy at ``Ē`` every period (centralized PVFC only).
     """
 
-    def __init__(self, field, center, params: CentralController, period, v_I):
+    def __init__(self, field, center, params: CentralController, period, v_I,
+                 compensate: bool = False, guard: bool = False):  # fmt: skip
         self.field = field
         self.center = np.asarray(center, dtype=float)
         self.defaults = params
         self.period = period
         self.v_I = v_I
+        self.compensate = compensate
+        self.guard = guard
         self.n = int(np.shape(params.mu)[0])
 
     def params(self) -> CentralController:
+        """The concrete parameters it was built with."""
         return self.defaults
 
     def log_layout(self) -> dict[str, tuple[int, ...]]:
-        return {"energy": (self.n,), "flywheel_velocity": (self.n,)}
+        """Energies (each robot's share), flywheel, the object estimate (per robot)."""
+        N = self.n
+        return {
+            "energy": (N,), "flywheel_velocity": (N,), "xo_hat": (N, 2), "xo_dot_hat": (N, 2),
+        }  # fmt: skip
 
     def _v_I(self, t):
         return jnp.full(self.n, self.v_I(t))
 
+    def _compensated(self, K: CentralController, out: ControlOutput, meas) -> ControlOutput:
+        if not self.compensate:
+            return out
+        R = K.robots
+        comp = jax.vmap(friction_compensation)(
+            R.robot, meas.eta, R.comp_viscous, R.comp_coulomb, R.comp_smoothing
+        )
+        return out._replace(u=out.u + comp)
+
+    def _log(self, out: ControlOutput, qF) -> dict:
+        return {
+            "energy": out.energy, "flywheel_velocity": jnp.full(self.n, qF),
+            "xo_hat": out.xo, "xo_dot_hat": out.xo_dot,
+        }  # fmt: skip
+
     def margin_inputs(self, params) -> dict:
-        # no φ̈ is fed back (module docstring): the orientation loop of §7 does not exist
+        """``μ``, ``K_d``; ``K_p`` is ``None``: no ``φ̈`` is fed back (module docstring),
+        so the orientation loop of §7 does not exist."""
         return {"mu": float(params.mu[0]), "Kp": None, "Kd": float(params.Kd)}
 
     def phi_offset(self, params):
+        """``φ_off`` of the orientation reference.
+
+        Parameters
+        ----------
+        params
+            The controller's parameters.
+        """
         return params.phi_off
 
 
@@ -224,21 +262,35 @@ class CentralizedController(ObjectLevelController):
     """
 
     def init(self, params: CentralController, twist0) -> Array:
+        """The flywheel holding ``Ē`` minus the initial kinetic energy."""
         return initial_central_flywheel(params, twist0)
 
-    def _log(self, out, qF):
-        return {"energy": out.energy, "flywheel_velocity": jnp.full(self.n, qF)}
+    def _guarded(self, K: CentralController, qF, meas):
+        if not self.guard:
+            return qF
+        _, xod, _, dphi = object_estimate(K, meas)
+        # the reduced system's kinetic energy: (Nμ + m)|v̂|² and I_c φ̂̇², as one "c |v|²"
+        v = jnp.concatenate([jnp.sqrt(K.mass) * xod, jnp.sqrt(K.rot_inertia) * dphi[None]])
+        return energy_guard(1.0, K.total_flywheel, K.total_energy, v, qF)
+
+    def _outputs(self, K, qF, meas, t):
+        out = central_control(self.field, self.center, K, meas, qF, self._v_I(t))
+        return self._compensated(K, out, meas)
 
     def step(self, params, qF, meas, t):
-        out = central_control(self.field, self.center, params, meas, qF, self._v_I(t))
+        """One period: torques held, the flywheel advanced (after the guard, if on)."""
+        qF = self._guarded(params, qF, meas)
+        out = self._outputs(params, qF, meas, t)
         qF_next = qF + self.period * out.tau_flywheel / params.total_flywheel
         return qF_next, out.u, self._log(out, qF)
 
     def law(self, params, qF, meas, t):
-        out = central_control(self.field, self.center, params, meas, qF, self._v_I(t))
+        """The continuous-time law: torques and ``q̇̇_F = τ_F / M_F``."""
+        out = self._outputs(params, qF, meas, t)
         return out.u, out.tau_flywheel / params.total_flywheel, self._log(out, qF)
 
     def energy_levels(self, params):
+        """Each robot's share ``(Ē/N, (Nμ + m)/N)`` of the one energy."""
         N = self.n
         share = jnp.full(N, 1.0 / N)
         return share * params.total_energy, share * params.mass

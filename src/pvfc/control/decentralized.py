@@ -83,6 +83,9 @@ class RobotController:
     phi_off: Array
     feedforward: Array
     inertia: Array  # I_o
+    comp_viscous: Array  # compensated viscous wheel friction (N m s/rad)
+    comp_coulomb: Array  # compensated Coulomb wheel friction (N m)
+    comp_smoothing: Array  # ω_s of its tanh (rad/s)
 
 
 class ControlOutput(NamedTuple):
@@ -95,8 +98,24 @@ class ControlOutput(NamedTuple):
     xo_dot: Array
 
 
-def build_controllers(robots, payload: Payload, rho, gains: DecentralizedGains) -> RobotController:
+def build_controllers(
+    robots, payload: Payload, rho, gains: DecentralizedGains, friction=(0.0, 0.0, 0.05)
+) -> RobotController:
     """Per-robot static knowledge, stacked over robots (leaves of shape ``(N, …)``).
+
+    Parameters
+    ----------
+    robots
+        The robots as the controllers believe them (one :class:`RobotParams` or one each).
+    payload
+        The payload as believed (mass, inertia, attachment points).
+    rho
+        Load shares ``ρ_i`` (N,), ``Σ ρ_i = 1``.
+    gains
+        :class:`DecentralizedGains`.
+    friction
+        ``(viscous, coulomb, ω_s)``: the wheel friction the minor loop adds back, already
+        scaled by the compensation fraction (zeros: no compensation).
 
     Raises
     ------
@@ -137,6 +156,9 @@ def build_controllers(robots, payload: Payload, rho, gains: DecentralizedGains) 
         phi_off=full(gains.phi_off),
         feedforward=full(gains.feedforward),
         inertia=full(payload.inertia),
+        comp_viscous=full(friction[0]),
+        comp_coulomb=full(friction[1]),
+        comp_smoothing=full(friction[2]),
     )
 
 
@@ -245,6 +267,23 @@ def initial_flywheel(ks: RobotController, xo_dot0) -> Array:
     return jnp.sqrt(2.0 * (ks.energy - 0.5 * ks.c * (xo_dot0 @ xo_dot0)) / ks.flywheel)
 
 
+def friction_compensation(p: RobotParams, eta, viscous, coulomb, smoothing) -> Array:
+    """The believed wheel friction at the measured wheel rates, ``b ϕ̇ + c tanh(ϕ̇/ω_s)``
+    (N m per wheel), which the minor loop adds to its torques (MODEL.md §6)."""
+    rates = rb.wheel_rates(p, eta)
+    return viscous * rates + coulomb * jnp.tanh(rates / smoothing)
+
+
+def energy_guard(c, MF, energy, xo_dot, qF) -> Array:
+    """The flywheel velocity with the virtual energy capped at ``Ē``: if
+    ``½ c |v̂|² + ½ M_F q̇_F² > Ē``, ``q̇_F`` is scaled down (sign kept) so that the sum is
+    ``Ē`` (or to 0 when the kinetic part alone exceeds it). docs/passivity.md."""
+    kin = 0.5 * c * vdot(xo_dot, xo_dot)
+    over = kin + 0.5 * MF * qF**2 > energy
+    room = jnp.sqrt(jnp.maximum(2.0 * (energy - kin) / MF, 0.0))
+    return jnp.where(over, jnp.sign(qF) * room, qF)
+
+
 class DecentralizedController:
     """:class:`pvfc.parts.Controller`: every robot's own PVFC (MODEL.md §5), side by side.
 
@@ -265,28 +304,60 @@ class DecentralizedController:
         Control period ``T_c`` (s).
     v_I
         The internal-force command ``v_I(t)`` (N).
+    compensate
+        Add the believed wheel friction (``params.comp_*``) to the torques.
+    guard
+        Cap each robot's virtual energy at ``Ē_i`` every period (:func:`energy_guard`).
     """
 
-    def __init__(self, field: VelocityField, center, params: RobotController, period, v_I):
+    def __init__(
+        self, field: VelocityField, center, params: RobotController, period, v_I,
+        compensate: bool = False, guard: bool = False,
+    ):  # fmt: skip
         self.field = field
         self.center = np.asarray(center, dtype=float)
         self.defaults = params
         self.period = period
         self.v_I = v_I
+        self.compensate = compensate
+        self.guard = guard
         self.n = int(np.shape(params.c)[0])
 
     def params(self) -> RobotController:
+        """The concrete parameters it was built with."""
         return self.defaults
 
     def init(self, params: RobotController, twist0) -> Array:
+        """Each flywheel holding ``Ē_i`` minus the object's initial kinetic share."""
         return initial_flywheel(params, twist0[:2])
+
+    def _guarded(self, params, qF, meas):
+        if not self.guard:
+            return qF
+
+        def one(k, m, q):
+            _, xo_dot = object_from_robot(k.robot, k.attachment, m)
+            return energy_guard(k.c, k.flywheel, k.energy, xo_dot, q)
+
+        return jax.vmap(one)(params, meas, qF)
 
     def _outputs(self, params, qF, meas, t) -> ControlOutput:
         v = jnp.full(self.n, self.v_I(t))
-        return control_all(self.field, jnp.asarray(self.center), params, meas, qF, v)
+        out = control_all(self.field, jnp.asarray(self.center), params, meas, qF, v)
+        if self.compensate:
+            comp = jax.vmap(friction_compensation)(
+                params.robot, meas.eta, params.comp_viscous, params.comp_coulomb,
+                params.comp_smoothing,
+            )  # fmt: skip
+            out = out._replace(u=out.u + comp)
+        return out
 
     def log_layout(self) -> dict[str, tuple[int, ...]]:
-        return {"energy": (self.n,), "flywheel_velocity": (self.n,)}
+        """Energies, flywheels and each robot's estimate of the object's motion."""
+        N = self.n
+        return {
+            "energy": (N,), "flywheel_velocity": (N,), "xo_hat": (N, 2), "xo_dot_hat": (N, 2),
+        }  # fmt: skip
 
     @staticmethod
     def _log(out: ControlOutput, qF) -> dict:
@@ -297,20 +368,31 @@ class DecentralizedController:
         }  # fmt: skip
 
     def step(self, params, qF, meas, t):
+        """One period: torques held, flywheels advanced (after the guard, if on)."""
+        qF = self._guarded(params, qF, meas)
         out = self._outputs(params, qF, meas, t)
         qF_next = qF + self.period * out.tau_flywheel / params.flywheel
         return qF_next, out.u, self._log(out, qF)
 
     def law(self, params, qF, meas, t):
+        """The continuous-time law: torques and ``q̇̇_F = τ_F / M_F``."""
         out = self._outputs(params, qF, meas, t)
         return out.u, out.tau_flywheel / params.flywheel, self._log(out, qF)
 
     def energy_levels(self, params):
+        """``(Ē_i, c_i)``."""
         return params.energy, params.c
 
     def margin_inputs(self, params) -> dict:
+        """``μ``, ``K_p``, ``K_d`` (the φ̈ loop of §7 exists in this law)."""
         return {"mu": float(params.mu[0]), "Kp": float(params.Kp[0]), "Kd": float(params.Kd[0])}
 
     def phi_offset(self, params):
-        """``φ_off`` of the orientation reference (for the logged ``φ_d``)."""
+        """``φ_off`` of the orientation reference (for the logged ``φ_d``).
+
+        Parameters
+        ----------
+        params
+            The controller's parameters.
+        """
         return params.phi_off[0]

@@ -20,7 +20,16 @@ from pvfc.control.decentralized import (
     build_controllers,
 )
 from pvfc.fields import CircleField, ellipse_field
-from pvfc.models import Payload, Plant, PlantOptions, nomad_scout, regular_polygon, rigid_body, rod
+from pvfc.models import (
+    Payload,
+    Plant,
+    PlantOptions,
+    nomad_scout,
+    regular_polygon,
+    rigid_body,
+    rod,
+    stack_robots,
+)
 from pvfc.models import robot as rb
 from pvfc.models.environment import Environment, Hold, Post, Push, Wall
 from pvfc.plants.minimal import MinimalPlant
@@ -45,6 +54,27 @@ def build_robots(s: sc.Scenario):
             out.append(PRESETS[s.robots.preset](**kw))
         except ValueError as e:
             raise ValueError(f"robots (robot {i}): {e}") from None
+    return out
+
+
+def build_believed_robots(s: sc.Scenario, plant_robots: list) -> list:
+    """The robots as the controllers and sensors believe them (``controller.model.robots``):
+    the plant's own, or the preset's nominal values, with the belief's overrides."""
+    b = s.controller.model.robots
+    n = len(plant_robots)
+    base = b.overrides.model_dump(exclude_none=True)
+    each = b.each or [sc.RobotOverrides()] * n
+    if len(each) != n:
+        raise ValueError(f"controller.model.robots.each has {len(each)} entries for {n} robots")
+    out = []
+    for i in range(n):
+        kw = dict(base)
+        kw.update(each[i].model_dump(exclude_none=True))
+        try:
+            start = plant_robots[i] if b.preset is None else PRESETS[b.preset]()
+            out.append(start.replace(**kw) if kw else start)
+        except ValueError as e:
+            raise ValueError(f"controller.model.robots (robot {i}): {e}") from None
     return out
 
 
@@ -91,6 +121,10 @@ def build_sensors(s: sc.Scenario, n: int) -> SensorSuite:
         force_bias=tuple(se.force.bias),
         phi_noise=se.joint_encoder.noise_std,
         rate_noise=se.encoders.noise_std,
+        force_saturation=se.force.saturation,
+        angle_noise=se.encoders.angle_noise_std,
+        slip=se.encoders.slip_std,
+        joint_counts=se.joint_encoder.counts_per_rev,
     )
 
 
@@ -152,12 +186,29 @@ def _gains(c) -> DecentralizedGains:
     )
 
 
+def _friction(s, ctx) -> tuple[tuple[float, float, float], bool]:
+    """The compensated friction ``(b, c, ω_s)`` (believed values × the fraction) and
+    whether the minor loop adds it at all (a static switch: off costs nothing)."""
+    c = s.controller
+    f = c.model.friction
+    po = s.plant
+    visc = po.viscous if f.viscous is None else f.viscous
+    coul = po.coulomb if f.coulomb is None else f.coulomb
+    ws = po.coulomb_smoothing if f.coulomb_smoothing is None else f.coulomb_smoothing
+    on = c.compensation > 0 and (visc > 0 or coul > 0)
+    return (c.compensation * visc, c.compensation * coul, ws), on
+
+
 def _decentralized(s, ctx):
     c = s.controller
     n = len(ctx["robots"])
     rho = c.rho if c.rho is not None else [1.0 / n] * n
-    params = build_controllers(ctx["robots"], ctx["believed_payload"], rho, _gains(c))
-    return DecentralizedController(ctx["field"], ctx["center"], params, s.timing.period, ctx["v_I"])
+    friction, on = _friction(s, ctx)
+    params = build_controllers(ctx["robots"], ctx["believed_payload"], rho, _gains(c), friction)
+    return DecentralizedController(
+        ctx["field"], ctx["center"], params, s.timing.period, ctx["v_I"],
+        compensate=on, guard=c.energy_guard,
+    )  # fmt: skip
 
 
 def _timed_circle(s, ctx) -> dict:
@@ -171,19 +222,27 @@ def _timed_circle(s, ctx) -> dict:
 
 def _centralized(s, ctx):
     c = s.controller
+    friction, on = _friction(s, ctx)
     params = build_central(
-        ctx["robots"], ctx["believed_payload"], _gains(c), k_phi=c.k_phi, **_timed_circle(s, ctx)
-    )
-    return CentralizedController(ctx["field"], ctx["center"], params, s.timing.period, ctx["v_I"])
+        ctx["robots"], ctx["believed_payload"], _gains(c), k_phi=c.k_phi,
+        friction=friction, **_timed_circle(s, ctx),
+    )  # fmt: skip
+    return CentralizedController(
+        ctx["field"], ctx["center"], params, s.timing.period, ctx["v_I"],
+        compensate=on, guard=c.energy_guard,
+    )  # fmt: skip
 
 
 def _tracking(s, ctx):
     c = s.controller
+    friction, on = _friction(s, ctx)
     params = build_central(
         ctx["robots"], ctx["believed_payload"], _gains(c), omega_n=c.bandwidth,
-        **_timed_circle(s, ctx),
+        friction=friction, **_timed_circle(s, ctx),
     )  # fmt: skip
-    return TrackingController(ctx["field"], ctx["center"], params, s.timing.period, ctx["v_I"])
+    return TrackingController(
+        ctx["field"], ctx["center"], params, s.timing.period, ctx["v_I"], compensate=on
+    )
 
 
 #: controller type → builder ``(scenario, context) -> Controller``
@@ -200,6 +259,7 @@ class Built:
     scenario : the resolved scenario
     robots : the plant's robots (one :class:`~pvfc.models.RobotParams` each)
     payload : the plant's payload
+    believed_robots, believed_payload : the model the controllers and sensors use
     field, center : the task's velocity field and orientation centre
     environment : the disturbances
     """
@@ -208,6 +268,8 @@ class Built:
     scenario: sc.Scenario
     robots: list
     payload: Payload
+    believed_robots: list
+    believed_payload: Payload
     field: object
     center: np.ndarray
     environment: Environment
@@ -234,16 +296,17 @@ def build(s: sc.Scenario, duration: float | None = None) -> Built:
     field = build_field(s)
     center = np.asarray(s.field.center, dtype=float)
     c = s.controller
-    ap = c.assumed_payload
+    bp = c.model.payload
     believed = Payload(
-        mass=payload.mass if ap.mass is None else ap.mass,
-        inertia=payload.inertia if ap.inertia is None else ap.inertia,
+        mass=payload.mass if bp.mass is None else bp.mass,
+        inertia=payload.inertia if bp.inertia is None else bp.inertia,
         attachments=payload.attachments,
     )
+    believed_robots = build_believed_robots(s, robots)
     initial = build_initial(s, model, field, center)
     ctx = {
-        "robots": robots, "believed_payload": believed, "field": field, "center": center,
-        "initial": initial, "v_I": build_signal(c.v_I),
+        "robots": believed_robots, "believed_payload": believed, "field": field,
+        "center": center, "initial": initial, "v_I": build_signal(c.v_I),
     }  # fmt: skip
     controller = CONTROLLERS[c.type](s, ctx)
     timing = Timing(
@@ -257,7 +320,7 @@ def build(s: sc.Scenario, duration: float | None = None) -> Built:
     environment = build_environment(s)
     params = LoopParams(
         plant=plant.params(),
-        sensors=model.robots,
+        sensors=stack_robots(believed_robots),
         controller=controller.params(),
         seed=jnp.asarray(s.seed),
     )
@@ -272,4 +335,4 @@ def build(s: sc.Scenario, duration: float | None = None) -> Built:
         environment=environment,
         params=params,
     )
-    return Built(loop, s, robots, payload, field, center, environment)
+    return Built(loop, s, robots, payload, believed_robots, believed, field, center, environment)

@@ -38,9 +38,10 @@ def margins_of(built: Built) -> Margins:
     loop = built.loop
     k = loop.controller.margin_inputs(loop.params().controller)
     sens = loop.sensors.margin_inputs()
+    # the designer's margins: what the controller believes of the robots and payload
     return compute_margins(
-        built.robots,
-        built.payload,
+        built.believed_robots,
+        built.believed_payload,
         k["mu"],
         sens["force_bandwidth"],
         loop.timing.period,

@@ -39,6 +39,8 @@ def result_of(run, built: Built, margins: dict, **kw) -> Result:
         recovery_tolerance=m.recovery_tolerance,
         robots=[dataclasses.asdict(r) for r in built.robots],
         attachments=built.payload.attachments,
+        torque_limit=s.plant.torque_limit,
+        passive=s.controller.type != "tracking",
         **kw,
     )
 
@@ -50,6 +52,7 @@ def scenario_metrics(result: Result) -> dict:
     return compute_metrics(
         result, built.field, built.payload.attachments, m.window, m.last,
         disturbance_end=built.environment.end(), recovery_tolerance=m.recovery_tolerance,
+        torque_limit=result.scenario.plant.torque_limit,
     )  # fmt: skip
 
 

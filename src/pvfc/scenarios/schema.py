@@ -118,17 +118,54 @@ class SineSignal(Model):
 Signal = Annotated[ConstantSignal | StepSignal | SineSignal, Field(discriminator="type")]
 
 
-class AssumedPayload(Model):
-    """What the controllers believe of the payload (a model mismatch when it differs)."""
+class BelievedPayload(Model):
+    """What the controllers believe of the payload (a model mismatch when it differs;
+    unset: the true value)."""
 
     mass: PositiveFloat | None = None
     inertia: PositiveFloat | None = None
 
 
+class BelievedRobots(Model):
+    """The robots as the controllers and sensors know them (identified parameters).
+
+    Without ``preset`` the belief starts from the plant's own robots (no mismatch);
+    with it, from the preset's nominal values. ``overrides`` (all robots) and ``each``
+    (per robot) change fields from there: a wheel radius ``r_w`` or half track ``b``
+    that differs from the plant's is an odometry calibration error."""
+
+    preset: Literal["nomad_scout"] | None = None
+    overrides: RobotOverrides = RobotOverrides()
+    each: list[RobotOverrides] | None = None
+
+
+class BelievedFriction(Model):
+    """The wheel friction the controller compensates (MODEL.md §6), unset: the plant's."""
+
+    viscous: NonNegFloat | None = None
+    coulomb: NonNegFloat | None = None
+    coulomb_smoothing: PositiveFloat | None = None
+
+
+class ModelSpec(Model):
+    """The believed model, used by every model-based part of the controller and of the
+    sensors (minor loop, dead reckoning, wheel-rate → η conversion, friction
+    compensation) and by the margins. Default: equal to the plant."""
+
+    robots: BelievedRobots = BelievedRobots()
+    payload: BelievedPayload = BelievedPayload()
+    friction: BelievedFriction = BelievedFriction()
+
+
 class _ControllerBase(Model):
     """What every controller shares: the minor loop (``mu``), the energy design
     (``energy_ref``, ``flywheel_ref``, ``gamma_ref``), the orientation PD and reference,
-    the internal-force command and the payload the controller believes in."""
+    the internal-force command, the believed ``model``, the friction ``compensation``
+    (fraction 0–1 of the believed wheel friction added to the torques) and the
+    ``energy_guard`` (docs/passivity.md: each period the flywheel gives up the virtual
+    energy above ``Ē_i``; not used by the tracking baseline, which has no flywheel).
+
+    ``assumed_payload`` (deprecated) is read as ``model.payload``."""
 
     ANGLES: ClassVar[tuple[str, ...]] = ("phi_off",)
     mu: PositiveFloat = 1.0
@@ -140,7 +177,30 @@ class _ControllerBase(Model):
     phi_off: float = 0.0
     feedforward: bool = False
     v_I: float | Signal = 0.0
-    assumed_payload: AssumedPayload = AssumedPayload()
+    model: ModelSpec = ModelSpec()
+    compensation: Annotated[float, Field(ge=0, le=1)] = 0.0
+    energy_guard: bool = False
+
+    @model_validator(mode="before")
+    @classmethod
+    def _assumed_payload(cls, data):
+        if isinstance(data, dict) and "assumed_payload" in data:
+            import warnings
+
+            data = dict(data)
+            old = data.pop("assumed_payload")
+            warnings.warn(
+                "controller.assumed_payload is deprecated: use controller.model.payload",
+                DeprecationWarning,
+                stacklevel=2,
+            )
+            if old:
+                model = dict(data.get("model") or {})
+                if model.get("payload"):
+                    raise ValueError("give controller.model.payload, not also assumed_payload")
+                model["payload"] = old
+                data["model"] = model
+        return data
 
 
 class DecentralizedSpec(_ControllerBase):
@@ -178,10 +238,15 @@ ControllerSpec = Annotated[
 
 # -- sensors --------------------------------------------------------------------------
 class ForceSensorSpec(Model):
+    """The joint force sensor: the filter ``ω_f/(s+ω_f)`` (``bandwidth`` rad/s) or
+    ``ideal`` (the sampled force, one period old); white noise (N), a constant bias (N,
+    robot frame) and a saturation (N, per axis; unset: none)."""
+
     filter: Literal["first_order", "ideal"] = "first_order"
     bandwidth: PositiveFloat = 10.0
     noise_std: NonNegFloat = 0.0
     bias: Vec2 = (0.0, 0.0)
+    saturation: PositiveFloat | None = None
 
 
 class ObserverSpec(Model):
@@ -197,13 +262,25 @@ class ObserverSpec(Model):
 
 
 class EncoderSpec(Model):
+    """Wheel encoders (per wheel): ``counts_per_rev`` (0: exact angles), the velocity
+    from a tachometer (``rate``) or the increments over the period (``difference``),
+    ``noise_std`` (rad/s) on the rates, ``angle_noise_std`` (rad) on the angles before
+    dead reckoning, and ``slip_std``: the odometry model's random slip, a relative
+    error on every period's increments (``Δϕ (1 + ε)``, ``ε ~ N(0, slip_std²)``)."""
+
     counts_per_rev: NonNegFloat = 0.0
     velocity: Literal["rate", "difference"] = "rate"
     noise_std: NonNegFloat = 0.0
+    angle_noise_std: NonNegFloat = 0.0
+    slip_std: NonNegFloat = 0.0
 
 
 class JointEncoderSpec(Model):
+    """The passive joint's encoder of ``φ − θ_i``: ``counts_per_rev`` (0: exact) and
+    white noise (rad)."""
+
     noise_std: NonNegFloat = 0.0
+    counts_per_rev: NonNegFloat = 0.0
 
 
 class SensorsSpec(Model):

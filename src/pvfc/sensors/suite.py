@@ -72,9 +72,22 @@ class SensorSuite:
     force_noise, force_bias, phi_noise, rate_noise
         Noise standard deviations (N; rad; rad/s on each wheel rate) and a constant
         force bias (N, robot frame), seeded per period.
+    force_saturation
+        The force sensor's range (N, per axis of the robot frame), ``None``: unlimited.
+    angle_noise
+        White noise (rad) on every wheel-encoder angle, before quantisation and dead
+        reckoning.
+    slip
+        The odometry model's random slip: every period's encoder increments are
+        scaled by ``1 + ε``, ``ε ~ N(0, slip²)`` per wheel (real slip needs a contact
+        plant).
+    joint_counts
+        The joint encoder's counts per revolution (0: exact ``φ − θ_i``).
 
     The sensors' parameters (``params`` of :meth:`step`) are the robots' parameters as
-    the robots themselves know them (stacked :class:`~pvfc.models.RobotParams`).
+    the robots themselves know them (stacked :class:`~pvfc.models.RobotParams`, the
+    believed model): a wheel radius or track that differs from the plant's is an
+    odometry calibration error.
     """
 
     n: int
@@ -88,6 +101,10 @@ class SensorSuite:
     force_bias: tuple[float, float] = (0.0, 0.0)
     phi_noise: float = 0.0
     rate_noise: float = 0.0
+    force_saturation: float | None = None
+    angle_noise: float = 0.0
+    slip: float = 0.0
+    joint_counts: float = 0.0
 
     def __post_init__(self):
         if self.wheel_velocity not in ("rate", "difference"):
@@ -106,7 +123,11 @@ class SensorSuite:
 
     @property
     def noisy(self) -> bool:
-        return bool(self.force_noise or self.phi_noise or self.rate_noise)
+        """Whether any sensor draws random numbers (the loop then passes a key)."""
+        return bool(
+            self.force_noise or self.phi_noise or self.rate_noise or self.angle_noise
+            or self.slip
+        )  # fmt: skip
 
     @property
     def analog(self):
@@ -143,21 +164,41 @@ class SensorSuite:
         return state, (None if self.force_bandwidth is None else jnp.zeros((N, 2)))
 
     def log_layout(self) -> dict[str, tuple[int, ...]]:
-        return {"force_meas": (self.n, 2)}
+        N = self.n
+        return {
+            "force_meas": (N, 2), "pose_hat": (N, 3), "phi_meas": (N,),
+            "phi_dot_hat": (N,), "phi_ddot_hat": (N,),
+        }  # fmt: skip
+
+    @staticmethod
+    def continuous_log(truth: Truth, meas: Measurement) -> dict:
+        """The log entries of ideal sensing (continuous timing)."""
+        return {
+            "force_meas": truth.joint_force, "pose_hat": meas.pose, "phi_meas": meas.phi,
+            "phi_dot_hat": meas.phi_dot, "phi_ddot_hat": meas.phi_ddot,
+        }  # fmt: skip
 
     def step(self, params, state: SensorState, truth: Truth, analog_y, key):
         N = self.n
         T = self.period
         if self.noisy:
+            # the first three keys as before the odometry model (same seed, same bits)
             kf, kp, kr = jax.random.split(key, 3)
+            ka, ks = jax.random.fold_in(key, 3), jax.random.fold_in(key, 4)
         # encoders and dead reckoning
-        enc = quantize(truth.wheel_angles, self.counts_per_rev)
+        angles = truth.wheel_angles
+        if self.angle_noise:
+            angles = angles + self.angle_noise * jax.random.normal(ka, angles.shape)
+        enc = quantize(angles, self.counts_per_rev)
+        delta = enc - state.enc_prev
+        if self.slip:
+            delta = delta * (1.0 + self.slip * jax.random.normal(ks, delta.shape))
         if self.dead_reckoning:
-            pose_hat = jax.vmap(dead_reckoning)(params, state.pose_hat, enc - state.enc_prev)
+            pose_hat = jax.vmap(dead_reckoning)(params, state.pose_hat, delta)
         else:
             pose_hat = truth.robot_pose
         if self.wheel_velocity == "difference":
-            rates = (enc - state.enc_prev) / T
+            rates = delta / T
         else:
             rates = truth.wheel_rates
         if self.rate_noise:
@@ -171,9 +212,11 @@ class SensorSuite:
         f_body = f_body + jnp.asarray(self.force_bias)
         if self.force_noise:
             f_body = f_body + self.force_noise * jax.random.normal(kf, f_body.shape)
+        if self.force_saturation is not None:
+            f_body = jnp.clip(f_body, -self.force_saturation, self.force_saturation)
         force_w = jax.vmap(to_world_frame)(pose_hat[:, 2], f_body)
         # joint encoder + own heading, then the observer
-        phi_m = truth.joint_angle + pose_hat[:, 2]
+        phi_m = quantize(truth.joint_angle, self.joint_counts) + pose_hat[:, 2]
         if self.phi_noise:
             phi_m = phi_m + self.phi_noise * jax.random.normal(kp, phi_m.shape)
         if self._obs is not None:
@@ -186,7 +229,11 @@ class SensorSuite:
         meas = Measurement(
             pose=pose_hat, eta=eta_m, force=force_w, phi=phi_m, phi_dot=phi_dot, phi_ddot=phi_ddot
         )
-        return SensorState(pose_hat, enc, obs), meas, {"force_meas": force_w}
+        log = {
+            "force_meas": force_w, "pose_hat": pose_hat, "phi_meas": phi_m,
+            "phi_dot_hat": phi_dot, "phi_ddot_hat": phi_ddot,
+        }  # fmt: skip
+        return SensorState(pose_hat, enc, obs), meas, log
 
 
 def ideal_measurement(truth: Truth, force, phi_ddot) -> Measurement:

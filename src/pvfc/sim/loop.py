@@ -74,7 +74,8 @@ class Carry(NamedTuple):
 class StageOutputs(NamedTuple):
     """The loop closed exactly at one instant (:meth:`ClosedLoop.continuous_control`):
     the torques, the controller's state rate and log, the plant's state derivative, the
-    truth under those torques (``joint_force``, ``object_accel``) and the wrench."""
+    truth under those torques (``joint_force``, ``object_accel``), the wrench and the
+    (ideal) measurement."""
 
     u: Array
     rate: Any
@@ -82,6 +83,7 @@ class StageOutputs(NamedTuple):
     derivative: Any
     truth: Any
     wrench: Any
+    meas: Any
 
 
 class RunOutput(NamedTuple):
@@ -215,9 +217,11 @@ class ClosedLoop:
         N = self.n
         truth = self.plant.stage_truth(p.plant, ps)
 
+        def measure(z):
+            return ideal_measurement(truth, z[: 2 * N].reshape(N, 2), z[2 * N])
+
         def ctrl(z):
-            meas = ideal_measurement(truth, z[: 2 * N].reshape(N, 2), z[2 * N])
-            return self.controller.law(p.controller, cs, meas, t)
+            return self.controller.law(p.controller, cs, measure(z), t)
 
         def residual(z):
             _, tr, _ = self.plant.derivative(p.plant, ps, ctrl(z)[0], t, wrench)
@@ -229,7 +233,7 @@ class ClosedLoop:
         z = jnp.linalg.solve(Jm, -r0)
         u, rate, log = ctrl(z)
         ds, tr, w = self.plant.derivative(p.plant, ps, u, t, wrench)
-        return StageOutputs(u, rate, log, ds, tr, w)
+        return StageOutputs(u, rate, log, ds, tr, w, measure(z))
 
     def _continuous_period(self, p: LoopParams, c: Carry, k, with_log: bool):
         T = self.timing.period
@@ -247,7 +251,9 @@ class ClosedLoop:
             return RK4.step(f, t + i * h, y, h)
 
         ps1, cs1 = jax.lax.fori_loop(0, self.timing.substeps, sub, (c.plant, c.controller))
-        u0, _, clog, _, tr0, w0 = self.continuous_control(p, t, c.plant, c.controller, wrench)
+        u0, _, clog, _, tr0, w0, meas0 = self.continuous_control(
+            p, t, c.plant, c.controller, wrench
+        )
         ps1 = self.plant.with_outputs(ps1, tr0)
         health = self.divergence.step(
             c.health, k, (ps1, cs1, c.analog, c.sensors), self.plant.truth(p.plant, ps1)
@@ -256,7 +262,7 @@ class ClosedLoop:
         log = None
         if with_log:
             plog = self.plant.continuous_log(c.plant, tr0, w0)
-            log = {**plog, "force_meas": tr0.joint_force, **clog, "u": u0}
+            log = {**plog, **self.sensors.continuous_log(tr0, meas0), **clog, "u": u0}
         return new, log
 
     def step(self, params: LoopParams, carry: Carry, k, with_log: bool = True):

@@ -33,9 +33,17 @@ def recovery_time(time, dist, t_end, tol) -> float | None:
     return float(time[last_bad + 1] - t_end)
 
 
+#: thresholds of :func:`run_warnings` (documented in the README's Results section)
+WARN_ENERGY_EXCESS = 0.05  # virtual energy above E_i(0) + the environment's work, relative
+WARN_SPEED_RATIO = 0.2  # |speed ratio − 1|
+WARN_DEAD_RECKONING = 0.1  # m, dead-reckoned position error at the end
+WARN_OBJECT_ESTIMATE = 0.05  # m, rms of a robot's object-centre estimate error
+WARN_SATURATION = 0.01  # fraction of samples with a wheel torque at its limit
+
+
 def compute_metrics(
     result, field, attachments, window=None, last=None, *, disturbance_end=None,
-    recovery_tolerance: float = 0.01,
+    recovery_tolerance: float = 0.01, torque_limit: float | None = None,
 ) -> dict:
     """Contour, orientation, speed, energy, internal-force, torque and contact metrics.
 
@@ -53,6 +61,8 @@ def compute_metrics(
         When the last push or hold ends (recovery time), or ``None``.
     recovery_tolerance
         Contour error (m) below which the run counts as recovered.
+    torque_limit
+        The wheels' torque limit (N m) for the saturation time, or ``None``.
     """
     d = result.data
     t = result.time
@@ -91,8 +101,83 @@ def compute_metrics(
         "internal_force_rms": rms(lam_I),
         "max_torque": float(np.max(torque)),
         "window": [float(t[m][0]), float(t[m][-1])] if m.any() else None,
+        "energy_excess": _energy_excess(d, E),
+        "saturation_time": _saturation_time(d, torque_limit),
+        **_estimate_metrics(d, m),
         **_contact_metrics(result, t, dist, disturbance_end, recovery_tolerance),
     }
+
+
+def _energy_excess(d, E) -> list:
+    """Per robot ``max_t (E_i(t) − E_i(0) − W⁺(t)) / E_i(0)``: how far the virtual energy
+    rose above its start plus the environment's positive work so far (passivity,
+    MODEL.md P2, allows no more); ``None`` where ``E_i(0) = 0``."""
+    W = np.maximum(np.nan_to_num(d.get("env_work", np.zeros(len(E)))), 0.0)
+    out = []
+    for i in range(E.shape[1]):
+        e0 = E[0, i]
+        if not e0 > 0:
+            out.append(None)
+            continue
+        out.append(float(np.nanmax(E[:, i] - e0 - W) / e0))
+    return out
+
+
+def _saturation_time(d, limit) -> float:
+    """Fraction of samples in which some wheel torque is at its limit (0 without one)."""
+    if limit is None or not np.isfinite(limit) or not len(d["torque_right"]):
+        return 0.0
+    u = np.maximum(np.abs(d["torque_right"]), np.abs(d["torque_left"]))
+    return float(np.mean(np.any(u >= limit * (1 - 1e-9), axis=1)))
+
+
+def _estimate_metrics(d, m) -> dict:
+    """Dead-reckoning drift at the end (m, rad) and the robots' object-estimate error."""
+    if "robot_x_est" not in d or not len(d["robot_x"]):
+        return {}
+    dx = d["robot_x_est"][-1] - d["robot_x"][-1]
+    dy = d["robot_y_est"][-1] - d["robot_y"][-1]
+    dth = np.angle(np.exp(1j * (d["robot_theta_est"][-1] - d["robot_theta"][-1])))
+    ex = d["object_x_est"] - d["object_x"][:, None]
+    ey = d["object_y_est"] - d["object_y"][:, None]
+    err = np.hypot(ex, ey)
+    return {
+        "dead_reckoning_drift": [float(v) for v in np.hypot(dx, dy)],
+        "heading_drift": [float(v) for v in dth],
+        "object_estimate_error_rms": float(np.sqrt(np.mean(err[m] ** 2))) if m.any() else None,
+    }
+
+
+def run_warnings(metrics: dict, *, passive: bool = True) -> list[str]:
+    """What a run that "works" but breaks the method's promises should say.
+
+    Parameters
+    ----------
+    metrics
+        The run's metrics (:func:`compute_metrics`).
+    passive
+        Whether the controller claims passivity (not the tracking baseline).
+    """
+    out = []
+    for i, x in enumerate(metrics.get("energy_excess") or []):
+        if passive and x is not None and x > WARN_ENERGY_EXCESS:
+            out.append(
+                f"passivity lost: robot {i}'s virtual energy rose {x:+.1%} above its initial "
+                f"value plus the environment's work (threshold {WARN_ENERGY_EXCESS:.0%})"
+            )
+    sr = metrics.get("speed_ratio")
+    if sr is not None and np.isfinite(sr) and abs(sr - 1.0) > WARN_SPEED_RATIO:
+        out.append(f"speed ratio {sr:.3f}: the object does not move at the field's speed")
+    for i, x in enumerate(metrics.get("dead_reckoning_drift") or []):
+        if x > WARN_DEAD_RECKONING:
+            out.append(f"robot {i}'s dead-reckoned position is off by {x:.3f} m at the end")
+    e = metrics.get("object_estimate_error_rms")
+    if e is not None and e > WARN_OBJECT_ESTIMATE:
+        out.append(f"the robots' object-centre estimates are off by {e:.3f} m rms")
+    st = metrics.get("saturation_time") or 0.0
+    if st > WARN_SATURATION:
+        out.append(f"wheel torques at their limit {st:.1%} of the time")
+    return out
 
 
 def _contact_metrics(result, t, dist, t_end, tol) -> dict:

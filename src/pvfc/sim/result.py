@@ -13,9 +13,10 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import jax
 import numpy as np
 
-from pvfc.sim.metrics import compute_metrics
+from pvfc.sim.metrics import compute_metrics, run_warnings
 from pvfc.sim.variables import VARIABLES
 
 __all__ = ["VARIABLES", "Result", "make_result"]
@@ -37,6 +38,11 @@ class Result:
     created : ISO time stamp (UTC)
     robots : the plant's robot parameters (one mapping of ``RobotParams`` fields per robot)
     attachments : (N, 2) the payload's attachment points ``a_i`` (object frame)
+    warnings : what the run breaks of the method's promises though it did not diverge
+        (passivity lost, speed far from the field's, estimation errors, saturation);
+        ``status`` stays ``ok``
+    final_state : the loop's final carry (every part's state: plant, sensor estimates,
+        flywheels), on the host; not written to files
     extra : free-form additions of callers
     """
 
@@ -54,6 +60,8 @@ class Result:
     created: str = ""
     robots: list = field(default_factory=list)
     attachments: np.ndarray | None = None
+    warnings: list = field(default_factory=list)
+    final_state: object = None
     extra: dict = field(default_factory=dict)
 
     @property
@@ -95,6 +103,7 @@ class Result:
             "status": self.status,
             "success": self.success,
             "message": self.message,
+            "warnings": list(self.warnings),
             "diverged_at": self.diverged_at,
             "reason": self.reason,
             "metrics": self.metrics,
@@ -136,7 +145,8 @@ def _json_default(o):
 
 def make_result(run, scenario, *, field, margins: dict, metrics_window=None, metrics_last=None,
                 disturbance_end=None, recovery_tolerance=0.01, robots=(), attachments=None,
-                wall_time_s=None, compile_time_s=None, created=None) -> Result:
+                torque_limit=None, passive=True, wall_time_s=None, compile_time_s=None,
+                created=None) -> Result:
     """A :class:`Result` from a loop's :class:`~pvfc.sim.loop.RunOutput`, its metrics
     computed here (ARCHITECTURE.md: ``summary.json``).
 
@@ -158,6 +168,10 @@ def make_result(run, scenario, *, field, margins: dict, metrics_window=None, met
         Contour error (m) below which the run counts as recovered.
     robots, attachments
         The plant's robot parameters and the payload's attachment points.
+    torque_limit
+        The wheels' torque limit (N m), for the saturation time, or ``None``.
+    passive
+        Whether the controller claims passivity (the energy warning applies).
     wall_time_s, compile_time_s, created
         Overrides of the run's own timings and time stamp (a batch shares them).
     """
@@ -181,5 +195,8 @@ def make_result(run, scenario, *, field, margins: dict, metrics_window=None, met
     res.metrics = compute_metrics(
         res, field, res.attachments, metrics_window, metrics_last,
         disturbance_end=disturbance_end, recovery_tolerance=recovery_tolerance,
+        torque_limit=torque_limit,
     )  # fmt: skip
+    res.warnings = run_warnings(res.metrics, passive=passive)
+    res.final_state = jax.tree.map(np.asarray, run.carry)
     return res

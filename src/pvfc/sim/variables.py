@@ -28,6 +28,7 @@ class Variable:
     long_name : description
     source : the signal it is taken from
     index : the component along the signal's last axis (``None``: the whole signal)
+    optional : a part may not log its signal (then the variable is absent)
     """
 
     name: str
@@ -36,6 +37,7 @@ class Variable:
     long_name: str
     source: str
     index: int | None = None
+    optional: bool = False
 
 
 T, TR = ("time",), ("time", "robot")
@@ -70,6 +72,23 @@ REGISTRY: tuple[Variable, ...] = (
     Variable("wrench_torque", T, "N m", "external torque on the object", "wrench", 2),
     Variable("env_work", T, "J", "work done by the environment on the object since t = 0", "work", 0),
     Variable("actuator_work", T, "J", "work done by the wheel torques since t = 0", "work", 1),
+    # estimates: what each robot believes (MODEL.md §5 step 1, §6); optional signals
+    Variable("robot_x_est", TR, "m", "dead-reckoned axle midpoint x (the robot's estimate)",
+             "pose_hat", 0, True),
+    Variable("robot_y_est", TR, "m", "dead-reckoned axle midpoint y", "pose_hat", 1, True),
+    Variable("robot_theta_est", TR, "rad", "dead-reckoned heading", "pose_hat", 2, True),
+    Variable("phi_meas", TR, "rad", "object orientation from the joint encoder and the heading estimate",
+             "phi_meas", None, True),
+    Variable("phi_dot_est", TR, "rad s-1", "observer estimate of the object's angular velocity",
+             "phi_dot_hat", None, True),
+    Variable("phi_ddot_est", TR, "rad s-2", "observer estimate of the object's angular acceleration",
+             "phi_ddot_hat", None, True),
+    Variable("object_x_est", TR, "m", "the robot's estimate of the object centre x", "xo_hat", 0, True),
+    Variable("object_y_est", TR, "m", "the robot's estimate of the object centre y", "xo_hat", 1, True),
+    Variable("object_vx_est", TR, "m s-1", "the robot's estimate of the object velocity x",
+             "xo_dot_hat", 0, True),
+    Variable("object_vy_est", TR, "m s-1", "the robot's estimate of the object velocity y",
+             "xo_dot_hat", 1, True),
 )  # fmt: skip
 
 BY_NAME: dict[str, Variable] = {v.name: v for v in REGISTRY}
@@ -100,14 +119,17 @@ def variable(name: str) -> Variable:
 
 
 def logged_signals() -> set[str]:
-    """The signals the loop must log for the registry (all sources not derived)."""
-    return {v.source for v in REGISTRY} - set(DERIVED_SIGNALS)
+    """The signals the loop must log for the registry (the required sources not derived)."""
+    return {v.source for v in REGISTRY if not v.optional} - set(DERIVED_SIGNALS)
 
 
 def from_signals(signals: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Every result variable from the signals (logged and derived), by the registry."""
+    """Every result variable from the signals (logged and derived), by the registry
+    (an optional variable whose signal was not logged is left out)."""
     out = {}
     for v in REGISTRY:
+        if v.optional and v.source not in signals:
+            continue
         a = signals[v.source]
         out[v.name] = a if v.index is None else a[..., v.index]
     return out

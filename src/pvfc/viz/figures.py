@@ -47,15 +47,56 @@ def fig_trajectories(result, ax=None, label: str | None = None, desired: bool = 
         ax.plot(cxy[:, 0], cxy[:, 1], "k--", lw=1, label="desired contour")
     ax.plot(d["object_x"], d["object_y"], lw=1.8, label=label or "object centre")
     if label is None:
+        est = "robot_x_est" in d and _differs(d["robot_x_est"], d["robot_x"], d["robot_y_est"],
+                                               d["robot_y"])  # fmt: skip
         for i in range(result.n_robots):
-            ax.plot(
+            line = ax.plot(
                 d["robot_x"][:, i], d["robot_y"][:, i], lw=0.9, alpha=0.8, label=f"robot {i + 1}"
-            )
+            )[0]
+            if est:
+                ax.plot(
+                    d["robot_x_est"][:, i], d["robot_y_est"][:, i], ":", lw=0.9,
+                    color=line.get_color(), label=f"robot {i + 1}, dead-reckoned",
+                )  # fmt: skip
         ax.plot(d["object_x"][0], d["object_y"][0], "ko", ms=4, label="start")
     ax.set_aspect("equal")
     return _finish(
         ax, "x (m)", "y (m)", f"{result.scenario.name}: trajectories", fig, "upper right"
     )
+
+
+def _differs(xe, x, ye, y, tol: float = 1e-3) -> bool:
+    """Whether the dead-reckoned paths are visibly apart from the true ones (m)."""
+    return bool(np.nanmax(np.hypot(xe - x, ye - y)) > tol) if len(x) else False
+
+
+def fig_estimates(result, ax=None):
+    """Estimation errors against time: each robot's dead-reckoned position and heading,
+    its estimate of the object centre, and the observer's ``φ̂`` and ``φ̂̇`` errors."""
+    d, t = result.data, result.time
+    fig, axes = new_figure(2, 2, figsize=(11, 6.5), sharex=True)
+    (a, b), (c, e) = axes
+    for i in range(result.n_robots):
+        lab = f"robot {i + 1}"
+        a.plot(t, np.hypot(d["robot_x_est"][:, i] - d["robot_x"][:, i],
+                           d["robot_y_est"][:, i] - d["robot_y"][:, i]), lw=1, label=lab)  # fmt: skip
+        dth = np.angle(np.exp(1j * (d["robot_theta_est"][:, i] - d["robot_theta"][:, i])))
+        b.plot(t, dth, lw=1, label=lab)
+        c.plot(t, np.hypot(d["object_x_est"][:, i] - d["object_x"],
+                           d["object_y_est"][:, i] - d["object_y"]), lw=1, label=lab)  # fmt: skip
+        e.plot(t, d["phi_dot_est"][:, i] - d["object_omega"], lw=0.6, alpha=0.8, label=lab)
+    for ax_, yl, title in (
+        (a, "m", "dead-reckoned position error"), (b, "rad", "dead-reckoned heading error"),
+        (c, "m", "object-centre estimate error"), (e, "rad/s", "observer φ̂̇ − φ̇"),
+    ):  # fmt: skip
+        ax_.set_ylabel(yl)
+        ax_.set_title(title, fontsize=10)
+        ax_.grid(alpha=0.3)
+        ax_.legend(fontsize=8)
+    c.set_xlabel("t (s)")
+    e.set_xlabel("t (s)")
+    fig.suptitle(f"{result.scenario.name}: estimation errors")
+    return fig
 
 
 def fig_orientation(result, ax=None, label: str | None = None):
@@ -78,12 +119,15 @@ def fig_energy(result, ax=None, label: str | None = None):
 
 
 def paper_figures(result, out_dir=None) -> dict:
-    """The three figures; saved as PNG under ``out_dir`` when given."""
+    """The paper's three figures, and the estimation errors where the result has the
+    estimates; saved as PNG under ``out_dir`` when given."""
     figs = {
         "fig_trajectories.png": fig_trajectories(result),
         "fig_orientation.png": fig_orientation(result),
         "fig_energy.png": fig_energy(result),
     }
+    if "robot_x_est" in result.data and "object_x_est" in result.data:
+        figs["fig_estimates.png"] = fig_estimates(result)
     if out_dir is not None:
         out = Path(out_dir)
         paths = {}

@@ -2,7 +2,7 @@
 name: mass_mismatch
 description: >
   The paper's robots and rod, but the rod weighs 4 kg while every controller assumes
-  2 kg (controller.assumed_payload). PVFC still converges to the contour with a
+  2 kg (controller.model.payload). PVFC still converges to the contour with a
   slightly different speed; the energy bookkeeping shows the mismatch.
 payload: {type: rod, half_length: 0.4, mass: 4.0}
 field: {type: circle, center: [0.0, 0.0], radius: 1.0, speed: 0.2, epsilon: 0.05}
@@ -14,7 +14,7 @@ controller:
   gamma_ref: 10.0
   Kp: 2.0
   Kd: 1.0
-  assumed_payload: {mass: 2.0}
+  model: {payload: {mass: 2.0}}
 initial:
   object: {x: 1.3, y: 0.0, phi: desired}
   heading: against_travel

@@ -1,0 +1,67 @@
+# The paper's experiment as it could have been (§5): the robots are not the identified
+# model, the sensors are real ones, the wheel friction is only partly compensated.
+name: experiment
+description: >
+  The paper's experiment as it could have been. The controllers use the identified
+  nomad_scout model; the true robots differ from it (robot 0: m_b +8 %, I_b -6 %,
+  I_w +10 %, r_w +1 %, b -1 %; robot 1: m_b -5 %, I_b +9 %, I_w -7 %, r_w -1 %, b +1 %),
+  so dead reckoning has calibration errors. Wheel friction (viscous and Coulomb) is
+  compensated at 80 % of its identified value. 4096-count wheel encoders with the
+  velocity from increments, a 4096-count joint encoder, force noise 0.2 N, the paper's
+  force filter 10/(s+10), observer poles at -50 and 2 ms control; the energy guard on.
+robots:
+  preset: nomad_scout
+  each:
+    - {m_b: 27.0, I_b: 0.47, I_w: 0.0055, r_w: 0.0505, b: 0.1683}
+    - {m_b: 23.75, I_b: 0.545, I_w: 0.00465, r_w: 0.0495, b: 0.1717}
+payload:
+  type: rod
+  half_length: 0.4
+  mass: 2.0
+field:
+  type: circle
+  center: [0.0, 0.0]
+  radius: 1.0
+  speed: 0.2
+  epsilon: 0.05
+  clockwise: false
+controller:
+  type: decentralized
+  mu: 1.0
+  rho: [0.5, 0.5]
+  energy_ref: 0.5
+  flywheel_ref: 1.0
+  gamma_ref: 10.0
+  Kp: 2.0
+  Kd: 1.0
+  phi_off: 0.0
+  v_I: 0.0
+  # the identified model: nominal robots, the true payload, the identified friction
+  model:
+    robots: {preset: nomad_scout}
+    friction: {viscous: 0.0002, coulomb: 0.0004, coulomb_smoothing: 0.05}
+  compensation: 0.8
+  energy_guard: true
+plant:
+  viscous: 0.0002
+  coulomb: 0.0004
+  coulomb_smoothing: 0.05
+sensors:
+  force: {filter: first_order, bandwidth: 10.0, noise_std: 0.2}
+  observer: {type: minimal_order, poles: [-50.0, -50.0]}
+  encoders: {counts_per_rev: 4096, velocity: difference}
+  joint_encoder: {counts_per_rev: 4096}
+  dead_reckoning: true
+timing:
+  mode: sampled
+  period: 0.002
+  substeps: 2
+initial:
+  object: {x: 1.3, y: 0.0, phi: desired}
+  velocity: [0.0, 0.0, 0.0]
+  heading: against_travel
+  castor: trailing
+metrics:
+  last: 20.0
+duration: 60.0
+seed: 0
