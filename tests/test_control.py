@@ -53,10 +53,14 @@ def test_closed_loop_identities(dx, dy, phi, th, nu, qF):
     # eq. 68 and λ_i = ν'_i − μ ẍ_o
     np.testing.assert_allclose((N * mu + m) * xdd, out.nu_prime.sum(0), atol=1e-8)
     np.testing.assert_allclose(lam, out.nu_prime - mu * xdd, atol=1e-8)
-    # I_o φ̈ = T_φ with T_φ from the measured (exact) signals
-    phi_d, phi_d_dot = desired_orientation(state.xo, state.nu[:2], state.phi, jnp.zeros(2), 0.0)
+    # I_o φ̈ = T_φ = K_p (φ_d − φ) + K_d (φ̇_d − φ̇) (eq. 80; MODEL.md §5 step 3), φ_d and φ̇_d in
+    # closed form: the polar angle of x_o about the centre and its rate (x > 1, |φ_d − φ| < π)
+    x, y, vx, vy = (float(z) for z in (*state.xo, *state.nu[:2]))
+    phi_d, phi_d_dot = np.arctan2(y, x), (x * vy - y * vx) / (x**2 + y**2)
+    got = desired_orientation(state.xo, state.nu[:2], state.phi, jnp.zeros(2), 0.0)
+    np.testing.assert_allclose(got, (phi_d, phi_d_dot), rtol=0, atol=1e-14)
     T_phi = s.controller.Kp * wrap(phi_d - state.phi) + s.controller.Kd * (phi_d_dot - state.nu[2])
-    np.testing.assert_allclose(Io * d.nu[2], T_phi, atol=1e-8)
+    np.testing.assert_allclose(Io * d.nu[2], T_phi, atol=1e-12)  # measured ≤ 3.8e-14
     # λ_I = ½ n·(λ_1 − λ_2) = v_I  (ρ_1 = ρ_2)
     e_phi = jnp.array([jnp.cos(state.phi), jnp.sin(state.phi)])
     np.testing.assert_allclose(0.5 * e_phi @ (lam[0] - lam[1]), 3.0, atol=1e-8)

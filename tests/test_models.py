@@ -1,5 +1,7 @@
 """The cooperative plant: conservation laws and two independent formulations (MODEL.md §3–4)."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -7,6 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+import lagrange_oracle as lo
 from pvfc.linalg import E2, rot
 from pvfc.models import (
     DAEPlant,
@@ -17,6 +20,7 @@ from pvfc.models import (
     regular_polygon,
     rigid_body,
     rod,
+    stack_robots,
 )
 from pvfc.models import robot as rb
 from pvfc.sim.integrators import RK4
@@ -144,6 +148,175 @@ def test_plant_agrees_with_dae(th, be, nu, u, castor):
     np.testing.assert_allclose(lam, lam2, atol=1e-8)
     np.testing.assert_allclose(d.nu, dd.nu, atol=1e-8)
     np.testing.assert_allclose(d.beta, dd.beta, atol=1e-10)
+
+
+# -- the independent model (tests/lagrange_oracle.py: sympy, bodies and rolling constraints)
+robot_params = st.builds(
+    RobotParams,
+    m_b=st.floats(5.0, 40.0),
+    I_b=st.floats(0.1, 2.0),
+    a=st.floats(-0.1, 0.1),
+    r_w=st.floats(0.03, 0.1),
+    b=st.floats(0.1, 0.3),
+    I_w=st.floats(0.0, 0.01),
+    d=st.floats(0.02, 0.06),
+    L=st.floats(0.05, 0.2),
+    h=st.floats(0.05, 0.2) | st.floats(-0.2, -0.05),
+    castor_mass=st.floats(0.0, 1.0),
+    castor_inertia=st.floats(0.0, 0.005),
+)
+angle = st.floats(-PI, PI)
+
+
+@functools.cache
+def _robot_terms():
+    """The package's robot functions, compiled once with the parameters as arguments."""
+
+    def terms(p, th, be, eta):
+        return (
+            rb.mass_matrix(p, th, be, castor=True),
+            rb.bias(p, th, be, eta, castor=True),
+            rb.input_matrix(p),
+            rb.joint_jacobian(p, th),
+            rb.joint_jacobian_dot_eta(p, th, eta),
+            rb.castor_rate(p, be, eta),
+            rb.wheel_rates(p, eta),
+            rb.forward(th),
+            rb.base_mass_matrix(p),
+            rb.base_bias(p, eta),
+        )
+
+    return jax.jit(terms)
+
+
+@given(p=robot_params, th=angle, be=angle, eta=st.tuples(st.floats(-1, 1), st.floats(-2, 2)))
+def test_robot_terms_equal_the_sympy_lagrangian(p, th, be, eta):
+    """MODEL.md §3 / eq. 34 against a second derivation: ``T`` of body, wheels and castor
+    in ``(x, y, θ, β, ϕ_R, ϕ_L)``, the lift ``q̇ = S η`` solved from the four rolling
+    constraints, ``M_r = SᵀMS``, ``f_r = Sᵀ(MṠη + (∂(Mq̇)/∂q)q̇ − ∂T/∂q)``, ``G = SᵀB``;
+    the joint ``p = Q − h f``: ``J_x = (∂p/∂q) S``, ``J̇_x η = d/dt(J_x) η``; β̇ and the
+    wheel rates are rows of ``S`` (eq. 12). Measured: ≤ 2e-14 (relative to the entry)."""
+    pv = lo.params_vector(p)
+    q = np.array([0.3, -0.7, th, be, 0.0, 0.0])
+    e = np.array(eta)
+    Mr, fr, G, S = lo.reduced_robot(q, e, pv)
+    R = lo.robot_model()
+    Jp = lo._f(R["Jp"](q, pv))
+    Jx = Jp @ S
+    Jxdot_eta = (
+        lo._f(R["Jpdot_qd"](q, S @ e, pv)).ravel() + Jp @ lo._f(R["Sdot_eta"](q, e, pv)).ravel()
+    )
+    M, f, Gp, J, Jdot, bdot, rates, fwd, M0, f0 = _robot_terms()(p, th, be, jnp.array(e))
+    close = dict(rtol=1e-12, atol=1e-10)
+    np.testing.assert_allclose(M, Mr, **close)
+    np.testing.assert_allclose(f, fr, **close)
+    np.testing.assert_allclose(Gp, G, **close)
+    np.testing.assert_allclose(J, Jx, **close)
+    np.testing.assert_allclose(Jdot, Jxdot_eta, **close)
+    np.testing.assert_allclose(bdot, S[3] @ e, **close)
+    np.testing.assert_allclose(rates, S[4:] @ e, **close)
+    np.testing.assert_allclose(S[:2] @ e, e[0] * np.asarray(fwd), **close)
+    if p.castor_mass == 0 and p.castor_inertia == 0:  # the massless castor: eq. 34's M_r, f_r
+        np.testing.assert_allclose(M0, Mr, **close)
+        np.testing.assert_allclose(f0, fr, **close)
+
+
+@functools.cache
+def _plant_terms(N, friction):
+    """``Plant.dynamics`` and friends compiled once per structure; robots, payload and
+    state are arguments (``Plant.with_params``)."""
+    opts = (
+        PlantOptions(viscous=0.02, coulomb=0.05, coulomb_smoothing=0.1, torque_limit=0.8)
+        if friction
+        else PlantOptions()
+    )
+    base = Plant(nomad_scout(castor_mass=0.1), regular_polygon(N, 0.5, 1.0), opts)
+
+    def terms(robots, payload, s, u, w):
+        P = base.with_params(robots, payload)
+        d, lam = P.dynamics(s, u, w)
+        return d, lam, P.robot_poses(s), P.kinetic_energy(s)
+
+    return base, jax.jit(terms)
+
+
+def oracle_check(robots, payload, friction, th, be, nu, u, w, phi=0.4, xo=(0.3, -0.2)):
+    """``Plant.dynamics`` against :class:`lagrange_oracle.CooperativeDAE` at one state."""
+    N = payload.n_robots
+    base, terms = _plant_terms(N, friction)
+    o = base.options
+    D = lo.CooperativeDAE(
+        [lo.params_vector(r) for r in robots],
+        payload.mass,
+        payload.inertia,
+        payload.attachments,
+        (o.viscous, o.coulomb, o.coulomb_smoothing, o.torque_limit),
+    )
+    s = base.initial_state(xo=xo, phi=phi, theta=jnp.array(th), beta=jnp.array(be), nu=nu)
+    s = s._replace(wheels=jnp.arange(2.0 * N).reshape(N, 2))
+    d, lam, poses, ke = terms(stack_robots(robots), payload, s, jnp.array(u), jnp.array(w))
+    q = D.coordinates(np.asarray(s.xo), float(s.phi), th, be, np.asarray(s.wheels))
+    qd = D.velocities(q, np.array(nu))
+    qdd, lam_o = D.dynamics(q, qd, np.array(u), np.array(w))
+    rob = lambda k: np.array([qd[6 * i + k] for i in range(N)])  # noqa: E731
+    # velocities: poses, headings, castors and wheels of the minimal plant
+    np.testing.assert_allclose(poses[:, :2], [q[6 * i : 6 * i + 2] for i in range(N)], atol=1e-14)
+    np.testing.assert_allclose(d.theta, rob(2), atol=1e-12)
+    np.testing.assert_allclose(d.beta, rob(3), atol=1e-10)
+    np.testing.assert_allclose(d.wheels, np.stack([rob(4), rob(5)], 1), atol=1e-10)
+    np.testing.assert_allclose(ke, D.kinetic_energy(q, qd), rtol=1e-12)
+    # accelerations and joint forces (the multipliers of the joint constraints)
+    np.testing.assert_allclose(d.nu, qdd[-3:], rtol=1e-10, atol=1e-9)
+    np.testing.assert_allclose(lam, lam_o, rtol=1e-10, atol=1e-9)
+    return float(np.max(np.abs(lam_o)))
+
+
+@given(
+    p1=robot_params,
+    p2=robot_params,
+    th=st.tuples(angle, angle),
+    be=st.tuples(angle, angle),
+    nu=st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-2, 2)),
+    u=st.lists(st.floats(-2, 2), min_size=4, max_size=4),
+    friction=st.booleans(),
+)
+def test_plant_equals_independent_lagrange_multipliers(p1, p2, th, be, nu, u, friction):
+    """MODEL.md §4 (minimal coordinates, ``ν̇`` and ``λ_i = J_x⁻ᵀ(Gu − f_r − M_r η̇)``)
+    against the constrained Euler–Lagrange equations of all bodies in maximal
+    coordinates, ``M q̈ + bias = Bu + Aᵀμ``, ``Aq̈ = −Ȧq̇``, solved with numpy (eqs.
+    20–30): two different robots (castor mass, CoM offset, either sign of ``h``),
+    wheel friction and saturation, an external wrench. Measured: |Δν̇| ≤ 6e-14,
+    |Δλ| ≤ 1e-12 for |λ| up to 500 N."""
+    u = np.array(u).reshape(2, 2)
+    oracle_check([p1, p2], rod(0.4, 2.0), friction, th, be, nu, u, [0.3, -0.2, 0.1])
+
+
+@pytest.mark.parametrize(
+    "payload", [regular_polygon(3, 0.5, 3.0), rigid_body(2.5, 0.2, [[-0.4, 0.1], [0.5, 0.0]])]
+)
+def test_plant_equals_independent_lagrange_multipliers_general_payload(payload):
+    """As above for three robots on a triangle and an off-centre two-point body
+    (``Σ a_i ≠ 0``), at random states (seeded)."""
+    rng = np.random.default_rng(3)
+    N = payload.n_robots
+    robots = [nomad_scout(a=0.03 * i, castor_mass=0.3, castor_inertia=0.001) for i in range(N)]
+    big = 0.0
+    for _ in range(10):
+        big = max(
+            big,
+            oracle_check(
+                robots,
+                payload,
+                False,
+                rng.uniform(-PI, PI, N),
+                rng.uniform(-PI, PI, N),
+                tuple(rng.uniform(-1, 1, 3)),
+                rng.uniform(-2, 2, (N, 2)),
+                rng.uniform(-1, 1, 3),
+                phi=float(rng.uniform(-PI, PI)),
+            ),
+        )
+    assert big > 1.0  # real joint forces were compared
 
 
 def test_newton_on_object():
