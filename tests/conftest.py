@@ -8,3 +8,13 @@ import pvfc  # noqa: F401  (float64 on)
 
 settings.register_profile("pvfc", max_examples=40, deadline=None, derandomize=True)
 settings.load_profile("pvfc")
+
+# The ideal closed loop of MODEL.md §5 ("exact signals"): continuous-time control with the
+# algebraic loops in λ and φ̈ solved exactly, unfiltered force, exact φ̇/φ̈, true poses.
+# One definition for test_control.py and test_compare.py (`from conftest import IDEAL`).
+IDEAL = (
+    "timing.mode=continuous",
+    "sensors.force.filter=ideal",
+    "sensors.observer.type=exact",
+    "sensors.dead_reckoning=false",
+)

@@ -11,19 +11,13 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import pvfc
+from conftest import IDEAL
 from pvfc.control.decentralized import Measurement, control_all
 from pvfc.control.objectlevel import desired_orientation, grasp_pinv_and_squeeze
 from pvfc.linalg import E2, rot, wrap
 from pvfc.scenarios.build import build_setup
 from pvfc.sim.engine import Engine
 from pvfc.sim.run import PredictedUnstableWarning
-
-IDEAL = [
-    "timing.mode=continuous",
-    "sensors.force.filter=ideal",
-    "sensors.observer.type=exact",
-    "sensors.dead_reckoning=false",
-]
 
 
 def continuous_engine(*extra, **kw):

@@ -79,7 +79,16 @@ def test_circle_radial_closed_form():
         return r + R * np.log(np.abs((r - R) / (r + R)))
 
     np.testing.assert_allclose(F(r) - F(r[0]), -v0 * t, atol=1e-8)
-    assert PVFC(point_mass(1.0), f, energy=1.0)  # the field is usable by PVFC
+    # PVFC started on the field (q̇(0) = V(x₀), the flywheel holding Ē − ½|V|²: β = 1) stays
+    # on it (MODEL.md §1 P3: q̄̇ = βV̄ is invariant), so the closed form holds for the closed
+    # loop's r(t) too, with α ≡ 0 and H ≡ Ē. Measured: 3.9e-14, 8.7e-16, 1.0e-13.
+    x0 = jnp.array([2.5, 0.0])
+    res = simulate(PVFC(point_mass(1.0), f, energy=1.0), x0, f(x0), T, dt)
+    r_cl = np.linalg.norm(res.q, axis=1)
+    np.testing.assert_allclose(F(r_cl) - F(r_cl[0]), -v0 * res.t, atol=1e-12)
+    np.testing.assert_allclose(res.alpha, 0.0, atol=1e-13)
+    np.testing.assert_allclose(res.energy, 1.0, atol=1e-12)
+    assert r_cl[0] - r_cl[-1] > 1.0  # it travelled most of the way in to the circle
 
 
 def test_ellipse_level_set():
