@@ -24,20 +24,44 @@ def paper_run(tmp_path_factory):
     return out
 
 
+def recomputed_metrics(nc):
+    """Metrics of a paper-field run from its result file, in closed form (unit circle
+    about the origin, φ_off = 0; a 1 s run: the 20 s window is the whole run):
+    contour ``rms(‖x_o‖ − 1)`` (MODEL.md §2), orientation ``rms(wrap(atan2(y, x) − φ))``
+    (eq. 78 corrected), energy drift ``E(T)/E(0) − 1`` per robot."""
+    ds = xr.open_dataset(nc, engine="h5netcdf")
+    x, y, phi, E, t = (
+        ds[k].values for k in ("object_x", "object_y", "object_phi", "energy", "time")
+    )
+    ds.close()
+    rms = lambda z: float(np.sqrt(np.mean(z**2)))  # noqa: E731
+    return {
+        "contour_error_rms": rms(np.hypot(x, y) - 1.0),
+        "orientation_error_rms": rms(np.angle(np.exp(1j * (np.arctan2(y, x) - phi)))),
+        "energy_drift": list(E[-1] / E[0] - 1.0),
+        "window": [t[0], t[-1]],
+    }
+
+
 def test_run_writes_everything(paper_run):
-    for name in (
-        "result.nc",
-        "summary.json",
-        "fig_trajectories.png",
-        "fig_orientation.png",
-        "fig_energy.png",
-    ):
-        assert (paper_run / name).stat().st_size > 1000, name
+    """``run`` writes what it claims: three decodable figures (RGBA images with content),
+    and a summary whose metrics are those of the arrays in result.nc (recomputed here in
+    closed form; measured agreement ≤ 1.1e-15 relative)."""
+    import imageio.v2 as imageio
+
+    for name in ("fig_trajectories.png", "fig_orientation.png", "fig_energy.png"):
+        img = np.asarray(imageio.imread(paper_run / name))
+        assert img.ndim == 3 and img.shape[2] in (3, 4) and min(img.shape[:2]) >= 300, name
+        # measured 487, 646, 1209 distinct colours: axes, curves and labels were drawn
+        assert len(np.unique(img.reshape(-1, img.shape[2]), axis=0)) > 100, name
     summary = json.loads((paper_run / "summary.json").read_text())
     assert summary["status"] == "ok" and summary["diverged_at"] is None
     for key in ("metrics", "margins", "wall_time_s", "realtime_factor"):
         assert key in summary
-    assert len(summary["metrics"]["energy_drift"]) == 2
+    m, ref = summary["metrics"], recomputed_metrics(paper_run / "result.nc")
+    for key, value in ref.items():
+        assert m[key] == pytest.approx(value, rel=1e-12, abs=1e-15), key
+    assert m["contour_error_rms"] > 0.2  # 1 s from x_o = (1.3, 0): still far from the contour
 
 
 def test_netcdf_self_describing(paper_run):
@@ -88,11 +112,26 @@ def test_plot_animate_compare(paper_run, tmp_path):
     import imageio.v2 as imageio
 
     assert len(imageio.mimread(tmp_path / "anim.gif")) == 3
-    r = runner.invoke(app, ["compare", nc, nc, "--out", str(tmp_path / "cmp")])
+    # compare two different runs: each row holds the metrics of its own file (closed
+    # forms from the arrays, as above), and the stiffer orientation PD shows in its row
+    other = tmp_path / "kp4"
+    r = runner.invoke(
+        app,
+        ["run", "paper", "--set", "controller.Kp=4", "--out", str(other), *SHORT, "--no-figures"],
+    )
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(
+        app, ["compare", nc, str(other / "result.nc"), "--out", str(tmp_path / "cmp")]
+    )
     assert r.exit_code == 0, r.output
     assert "contour_error_rms" in r.output
     rows = json.loads((tmp_path / "cmp" / "compare.json").read_text())
-    assert len(rows) == 2 and rows[0]["contour_error_rms"] == rows[1]["contour_error_rms"]
+    assert len(rows) == 2
+    for row, f in zip(rows, (paper_run, other), strict=True):
+        for key, value in recomputed_metrics(f / "result.nc").items():
+            assert row[key] == pytest.approx(value, rel=1e-12, abs=1e-15), key
+    # measured 8.05e-3 rad (K_p = 2) and 6.01e-3 rad (K_p = 4)
+    assert rows[1]["orientation_error_rms"] < 0.85 * rows[0]["orientation_error_rms"]
     assert (tmp_path / "cmp" / "compare_trajectories.png").exists()
     r = runner.invoke(app, ["animate", nc, "--out", str(tmp_path / "x.avi")])
     assert r.exit_code == 2

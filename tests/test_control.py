@@ -86,13 +86,30 @@ def test_energy_constant_and_force_limit():
 
 
 def test_paper_scenario_acceptance():
+    """The paper's run (§5: sampled 2 ms loop, filtered force, observer, dead reckoning),
+    metrics over the last 20 s of 60 s, asserted at ~3× the measured values (the issue's
+    acceptance bounds 0.01 m, 0.02 rad, 5 % stay in the README), and the shape of the
+    virtual energy (MODEL.md §9: in the digital loop passivity leaks through the minor
+    loop's mismatch; here it only loses energy). Energy moves between the robots through
+    the object (MODEL.md §5), so a robot's own E_i may rise a little while the total
+    does not."""
     r = pvfc.simulate("paper")
     m = r.metrics
     assert r.status == "ok"
     assert m["window"][0] == pytest.approx(40.0, abs=0.01)
-    assert m["contour_error_rms"] < 0.01
-    assert m["orientation_error_rms"] < 0.02
-    assert all(abs(d) < 0.05 for d in m["energy_drift"])
+    assert m["contour_error_rms"] < 1.4e-4  # measured 4.46e-5 m
+    assert m["orientation_error_rms"] < 2.7e-7  # measured 8.69e-8 rad
+    for drift in m["energy_drift"]:
+        assert -0.03 < drift < -0.003  # measured −0.946 % for each robot
+    t, E = r.time, r["energy"]
+    late = t >= 1.0
+    total = E[late].sum(axis=1)
+    # after the first second the total never rises: measured max rise 0 J (largest step
+    # −4.4e-12 J); tolerance 1e-9 J
+    assert np.max(total - np.minimum.accumulate(total)) < 1e-9
+    # each robot: measured max rise 0 J (robot 1), 1.11e-4 J (robot 2, t ≈ 1–8.3 s), of 1 J
+    rise = E[late] - np.minimum.accumulate(E[late], axis=0)
+    assert np.max(rise) < 3.5e-4
     assert r.margins["stable"]
     assert np.all(np.isfinite(r["robot_x"]))
 
@@ -121,15 +138,15 @@ def test_large_mu_unfiltered_is_stable():
     assert r.margins["stable"]
     assert all(rm["stable"] for rm in r.margins["robots"])
     assert r.status == "ok"
-    assert r.metrics["contour_error_rms"] < 0.05
-    assert r.metrics["orientation_error_rms"] < 0.02
-    assert np.max(np.abs(r["robot_zeta2"][-3000:])) < 0.5  # no robot spins
+    assert r.metrics["contour_error_rms"] < 0.05  # measured 0.0169 m
+    assert r.metrics["orientation_error_rms"] < 5e-4  # measured 1.58e-4 rad
+    assert np.max(np.abs(r["robot_zeta2"][-3000:])) < 0.5  # no robot spins: measured 0.20
     # with the paper's observer and PD the orientation loop is predicted unstable, and it is
     s2 = pvfc.load_scenario("paper", *heavy, duration=30.0)
     with pytest.warns(PredictedUnstableWarning, match="orientation loop"):
         r2 = pvfc.simulate(s2)
     assert r2.margins["phi_loop_max_real_pole"] > 0
-    assert r2.metrics["orientation_error_rms"] > 0.5
+    assert r2.metrics["orientation_error_rms"] > 0.5  # measured 1.88 rad
 
 
 def test_decentralization_in_fact():
@@ -167,7 +184,14 @@ def test_grasp_quantities():
     assert abs(np.sum(Ea * sq)) < 1e-12
     np.testing.assert_allclose(rows.sum(0), 0, atol=1e-12)
     assert abs(np.sum(Ea * rows) - 1) < 1e-12
-    assert rot(0.0).shape == (2, 2)
+    # world frame at angle φ: both turn with R(φ) (W(φ) = diag(R, 1) W_b diag(Rᵀ, …)), so
+    # W(φ) maps the turned rows to the unit torque and the turned squeeze to no wrench
+    from pvfc.models import grasp_matrix, rigid_body
+
+    W = np.asarray(grasp_matrix(rigid_body(1.0, 1.0, t), 0.7))
+    R = np.asarray(rot(0.7))
+    np.testing.assert_allclose(W @ (rows @ R.T).reshape(-1), [0, 0, 1], atol=1e-14)
+    np.testing.assert_allclose(W @ (sq @ R.T).reshape(-1), 0, atol=1e-14)
 
 
 def test_bad_controller_input():

@@ -93,11 +93,21 @@ def test_log_every_subsamples_exactly():
         np.testing.assert_allclose(sub[k], full[k][::10], atol=1e-12, rtol=0)
 
 
+@pytest.mark.slow
 def test_one_hour_run():
+    """An hour of the paper's run (1.8 M periods), logged once a second. Still on the
+    contour at the end (~3× the measured values), and once converged the virtual energy
+    stays put: no secular drift over the hour, only a ~1e-6 J wander (MODEL.md §9)."""
     r = pvfc.simulate(pvfc.load_scenario("paper", "timing.log_every=500", duration=3600.0))
     assert r.status == "ok"
     assert len(r.time) == 3600 and r.time[-1] == pytest.approx(3599.0)  # one sample a second
-    assert r.metrics["contour_error_rms"] < 0.01
+    assert r.metrics["contour_error_rms"] < 3.3e-7  # measured 1.08e-7 m (last 20 s)
+    assert r.metrics["orientation_error_rms"] < 3.3e-7  # measured 1.11e-7 rad
+    # the drift at 1 h is the drift at 60 s (−0.9460 %, test_control): measured −0.94605 %
+    assert all(-0.0095 < d < -0.0094 for d in r.metrics["energy_drift"])
+    # t ≥ 60 s: measured range 9.8e-7 J, 1.02e-6 J per robot, 2.0e-6 J in total
+    E = r["energy"][r.time >= 60.0]
+    assert np.max(np.ptp(E, axis=0)) < 3e-6 and np.ptp(E.sum(axis=1)) < 6e-6
     # logged memory is what was asked for: samples × variables
     assert sum(v.nbytes for v in r.data.values()) < 3600 * 60 * 8
 
