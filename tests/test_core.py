@@ -1,5 +1,7 @@
 """Oracles of MODEL.md §1 for the general PVFC."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -46,18 +48,26 @@ def test_P1_lossless(q, qd, qF, gamma, energy):
     qF=st.floats(-3.0, 3.0),
 )
 def test_P3_identities(q, qd, qF):
-    c = arm_controller()
-    q = jnp.array(q)
-    qbar = jnp.concatenate([jnp.array(qd), jnp.array([qF])])
-    w, P, _ = c.augmented_terms(q, qbar)
-    Vbar = c.augmented_field(q)
+    w, Vbar, GV, tau_beta, w1 = _p3_terms()(jnp.array(q), jnp.array([*qd, qF]))
     assert abs(float(Vbar @ w)) < 1e-10 * (1 + float(jnp.abs(Vbar) @ jnp.abs(w)))
     # G V̄ = w for any q̄̇ (the coupling matrix built at q̄̇ acting on V̄)
-    np.testing.assert_allclose(c.coupling(w, P, Vbar), w, atol=1e-10)
+    np.testing.assert_allclose(GV, w, atol=1e-10)
     # q̄̇ = β V̄ is invariant: τ̄(βV̄) equals M̄ d(βV̄)/dt + C̄ βV̄ = β² w(V̄)
-    beta = 0.7
-    w1, _, _ = c.augmented_terms(q, Vbar)
-    np.testing.assert_allclose(c.augmented_torque(q, beta * Vbar), beta**2 * w1, atol=1e-10)
+    np.testing.assert_allclose(tau_beta, 0.7**2 * w1, atol=1e-10)
+
+
+@functools.cache
+def _p3_terms(beta=0.7):
+    """The controller's terms for test_P3_identities, compiled once (eager: ~25 s)."""
+    c = arm_controller()
+
+    def terms(q, qbar):
+        w, P, _ = c.augmented_terms(q, qbar)
+        Vbar = c.augmented_field(q)
+        w1, _, _ = c.augmented_terms(q, Vbar)
+        return w, Vbar, c.coupling(w, P, Vbar), c.augmented_torque(q, beta * Vbar), w1
+
+    return jax.jit(terms)
 
 
 def test_christoffel_skew():

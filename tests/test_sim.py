@@ -93,7 +93,7 @@ def test_log_every_subsamples_exactly():
         np.testing.assert_allclose(sub[k], full[k][::10], atol=1e-12, rtol=0)
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # 19–32 s alone (warm compilation cache), 115 s on a loaded machine
 def test_one_hour_run():
     """An hour of the paper's run (1.8 M periods), logged once a second. Still on the
     contour at the end (~3× the measured values), and once converged the virtual energy
@@ -112,6 +112,7 @@ def test_one_hour_run():
     assert sum(v.nbytes for v in r.data.values()) < 3600 * 60 * 8
 
 
+@pytest.mark.slow  # three fresh processes that compile: 33 s on a loaded 2-core machine
 def test_shared_compilation_cache_two_processes(tmp_path):
     """Two processes compiling into one empty cache at once both succeed; a third hits it."""
     import os
