@@ -137,6 +137,10 @@ def test_no_side_slip_and_joints_coincide(th, be, nu, phi):
     castor=st.booleans(),
 )
 def test_plant_agrees_with_dae(th, be, nu, u, castor):
+    """The package's own Lagrange-multiplier form (models/dae.py, eqs. 20–30) against its
+    minimal-coordinate plant. Both are built from the same robot terms (rb.*), so this
+    checks the two assemblies, not those terms: the independent check is
+    test_plant_equals_independent_lagrange_multipliers."""
     kw = {"castor_mass": 0.4, "castor_inertia": 0.001, "a": 0.03} if castor else {}
     P = paper_plant(**kw)
     D = DAEPlant(P)
@@ -151,6 +155,17 @@ def test_plant_agrees_with_dae(th, be, nu, u, castor):
 
 
 # -- the independent model (tests/lagrange_oracle.py: sympy, bodies and rolling constraints)
+def scaled(tol):
+    """``assert |a − b| ≤ tol · max(1, max|b|)`` elementwise: round-off relative to the
+    size of the quantity compared."""
+
+    def check(a, b):
+        b = np.asarray(b, dtype=float)
+        np.testing.assert_allclose(a, b, rtol=0, atol=tol * max(1.0, float(np.max(np.abs(b)))))
+
+    return check
+
+
 robot_params = st.builds(
     RobotParams,
     m_b=st.floats(5.0, 40.0),
@@ -195,7 +210,8 @@ def test_robot_terms_equal_the_sympy_lagrangian(p, th, be, eta):
     in ``(x, y, θ, β, ϕ_R, ϕ_L)``, the lift ``q̇ = S η`` solved from the four rolling
     constraints, ``M_r = SᵀMS``, ``f_r = Sᵀ(MṠη + (∂(Mq̇)/∂q)q̇ − ∂T/∂q)``, ``G = SᵀB``;
     the joint ``p = Q − h f``: ``J_x = (∂p/∂q) S``, ``J̇_x η = d/dt(J_x) η``; β̇ and the
-    wheel rates are rows of ``S`` (eq. 12). Measured: ≤ 2e-14 (relative to the entry)."""
+    wheel rates are rows of ``S`` (eq. 12). Measured over 500 random draws: ≤ 3.3e-15
+    relative to max(1, largest entry); tolerance 1e-13."""
     pv = lo.params_vector(p)
     q = np.array([0.3, -0.7, th, be, 0.0, 0.0])
     e = np.array(eta)
@@ -207,18 +223,18 @@ def test_robot_terms_equal_the_sympy_lagrangian(p, th, be, eta):
         lo._f(R["Jpdot_qd"](q, S @ e, pv)).ravel() + Jp @ lo._f(R["Sdot_eta"](q, e, pv)).ravel()
     )
     M, f, Gp, J, Jdot, bdot, rates, fwd, M0, f0 = _robot_terms()(p, th, be, jnp.array(e))
-    close = dict(rtol=1e-12, atol=1e-10)
-    np.testing.assert_allclose(M, Mr, **close)
-    np.testing.assert_allclose(f, fr, **close)
-    np.testing.assert_allclose(Gp, G, **close)
-    np.testing.assert_allclose(J, Jx, **close)
-    np.testing.assert_allclose(Jdot, Jxdot_eta, **close)
-    np.testing.assert_allclose(bdot, S[3] @ e, **close)
-    np.testing.assert_allclose(rates, S[4:] @ e, **close)
-    np.testing.assert_allclose(S[:2] @ e, e[0] * np.asarray(fwd), **close)
+    close = scaled(1e-13)
+    close(M, Mr)
+    close(f, fr)
+    close(Gp, G)
+    close(J, Jx)
+    close(Jdot, Jxdot_eta)
+    close(bdot, S[3] @ e)
+    close(rates, S[4:] @ e)
+    close(S[:2] @ e, e[0] * np.asarray(fwd))
     if p.castor_mass == 0 and p.castor_inertia == 0:  # the massless castor: eq. 34's M_r, f_r
-        np.testing.assert_allclose(M0, Mr, **close)
-        np.testing.assert_allclose(f0, fr, **close)
+        close(M0, Mr)
+        close(f0, fr)
 
 
 @functools.cache
@@ -266,8 +282,8 @@ def oracle_check(robots, payload, friction, th, be, nu, u, w, phi=0.4, xo=(0.3, 
     np.testing.assert_allclose(d.wheels, np.stack([rob(4), rob(5)], 1), atol=1e-10)
     np.testing.assert_allclose(ke, D.kinetic_energy(q, qd), rtol=1e-12)
     # accelerations and joint forces (the multipliers of the joint constraints)
-    np.testing.assert_allclose(d.nu, qdd[-3:], rtol=1e-10, atol=1e-9)
-    np.testing.assert_allclose(lam, lam_o, rtol=1e-10, atol=1e-9)
+    scaled(1e-12)(d.nu, qdd[-3:])
+    scaled(3e-12)(lam, lam_o)
     return float(np.max(np.abs(lam_o)))
 
 
@@ -285,8 +301,9 @@ def test_plant_equals_independent_lagrange_multipliers(p1, p2, th, be, nu, u, fr
     against the constrained Euler–Lagrange equations of all bodies in maximal
     coordinates, ``M q̈ + bias = Bu + Aᵀμ``, ``Aq̈ = −Ȧq̇``, solved with numpy (eqs.
     20–30): two different robots (castor mass, CoM offset, either sign of ``h``),
-    wheel friction and saturation, an external wrench. Measured: |Δν̇| ≤ 6e-14,
-    |Δλ| ≤ 1e-12 for |λ| up to 500 N."""
+    wheel friction and saturation, an external wrench. Measured over 400 random draws,
+    relative to max(1, largest entry): ν̇ 3.6e-14 (tolerance 1e-12), λ 1.5e-13
+    (tolerance 3e-12; |λ| up to 1.9 kN, |Δλ| up to 2.7e-11 N)."""
     u = np.array(u).reshape(2, 2)
     oracle_check([p1, p2], rod(0.4, 2.0), friction, th, be, nu, u, [0.3, -0.2, 0.1])
 
@@ -339,6 +356,8 @@ def test_newton_on_object():
 
 @pytest.mark.parametrize("N,payload", [(2, rod(0.4, 2.0)), (3, regular_polygon(3, 0.5, 3.0))])
 def test_trajectories_agree_with_dae(N, payload):
+    """Integrated trajectories of models/dae.py (Baumgarte-stabilised) and the minimal
+    plant agree, and the DAE's joint constraints stay satisfied (same rb.* terms)."""
     P = Plant(nomad_scout(), payload)
     D = DAEPlant(P, baumgarte=20.0)
     th = jnp.linspace(0.5, 2.5, N)
