@@ -1,16 +1,19 @@
 """Where the noise-driven virtual energy comes from (docs/passivity.md, MODEL.md §9).
 
-From a run's log (every period logged) the change of robot i's virtual energy over one
-period, ``E = ½ c |v̂|² + ½ M_F q̇_F²``, splits exactly into
+Robot i's virtual energy ``E = ½ c |v̂|² + ½ M_F q̇_F²`` changes over period k by
 
-    ΔE = T v̂ᵀ(c a − τ)                  (i)  minor-loop mismatch, a = Δv/T the true
-                                             acceleration of x_o over the period
-       + c v̂ᵀ(Δv̂ − Δv)                  (ii) the estimate's increments that are not
-                                             motion (noise through the observer's φ̂̇)
-       + ½ c |Δv̂|² + ½ M_F Δq̇_F²        (iii) second order
+    ΔE = [ΔK̂ − c vᵀΔv]            (A) bookkeeping: the estimate's kinetic energy against
+                                       the true motion's (telescopes: bounded, no drift)
+       + [c vᵀΔv − T vᵀτ]          (B) minor-loop mismatch: the realised virtual force
+                                       c a, a = Δv/T, against the PVFC force τ
+       + T (v − v̂)ᵀτ               (C) the flywheel pays T v̂ᵀτ, the plant receives T vᵀτ:
+                                       estimate noise correlated with τ makes energy
+       + ½ M_F (T τ_F / M_F)²       (D) the flywheel's explicit update, second order
+       + guard                      (E) what the energy guard took out
 
-with ``T v̂ᵀτ = −M_F q̇_F Δq̇_F`` (PVFC is lossless on (v̂, q̇_F), MODEL.md P1). Prints the
-60 s sums of each term for robot 0 (J), with and without the energy guard.
+(v the true velocity of x_o, v̂ robot i's estimate, τ, τ_F recomputed from the logged
+estimates with the controller's own ``point_mass_pvfc``; PVFC is lossless on
+(v̂, q̇_F), MODEL.md P1, so the sum is exact). Prints the 60 s sums for robot 0 (J).
 
     python3 benchmarks/passivity_budget.py
 """
@@ -19,47 +22,63 @@ from __future__ import annotations
 
 import warnings
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 import pvfc
+from pvfc.control.objectlevel import point_mass_pvfc
+from pvfc.scenarios.build import build
 
 
-def budget(*sets):
+def budget(*sets, robot: int = 0):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         s = pvfc.load_scenario("paper", *sets)
         r = pvfc.simulate(s)
-    d = r.data
-    c = s.controller.mu + 0.5 * s.payload.mass
-    MF = c * s.controller.flywheel_ref
-    i = 0
+    loop = build(s).loop
+    k = jax.tree.map(lambda x: x[robot], loop.params().controller)
+    d, T = r.data, s.timing.period
+    i = robot
     vh = np.stack([d["object_vx_est"][:, i], d["object_vy_est"][:, i]], axis=1)
+    xh = np.stack([d["object_x_est"][:, i], d["object_y_est"][:, i]], axis=1)
     v = np.stack([d["object_vx"], d["object_vy"]], axis=1)
     q = d["flywheel_velocity"][:, i]
     E = d["energy"][:, i]
-    dvh, dv, dq = np.diff(vh, axis=0), np.diff(v, axis=0), np.diff(q)
-    vk, qk = vh[:-1], q[:-1]
-    t_vtau = -MF * qk * dq  # T v̂ᵀτ
-    term1 = c * np.sum(vk * dv, axis=1) - t_vtau
-    term2 = c * np.sum(vk * (dvh - dv), axis=1)
-    term3 = 0.5 * c * np.sum(dvh**2, axis=1) + 0.5 * MF * dq**2
+
+    def law(x, vv, qq):
+        V, dV = loop.field.value_and_jacobian(x)
+        tau, tauF, _ = point_mass_pvfc(k.c, vv, qq, V, dV, k.energy, k.flywheel, k.gamma)
+        return tau, tauF
+
+    tau, tauF = (np.asarray(a) for a in jax.jit(jax.vmap(law))(jnp.asarray(xh), jnp.asarray(vh),
+                                                                 jnp.asarray(q)))  # fmt: skip
+    c, MF = float(k.c), float(k.flywheel)
+    dv, dvh = np.diff(v, axis=0), np.diff(vh, axis=0)
+    vk, vhk, tk, tFk, qk = v[:-1], vh[:-1], tau[:-1], tauF[:-1], q[:-1]
+    dKh = 0.5 * c * (np.sum(vh[1:] ** 2, 1) - np.sum(vhk**2, 1))
+    A = dKh - c * np.sum(vk * dv, 1)
+    B = c * np.sum(vk * dv, 1) - T * np.sum(vk * tk, 1)
+    C = T * np.sum((vk - vhk) * tk, 1)
+    dq = T * tFk / MF
+    D = 0.5 * MF * dq**2
+    G = 0.5 * MF * (q[1:] ** 2 - (qk + dq) ** 2)
     dE = np.diff(E)
-    # without the guard this is rounding; with it, the energy the guard took out
-    rest = dE - (term1 + term2 + term3)
-    return E[-1] - E[0], term1.sum(), term2.sum(), term3.sum(), rest.sum(), np.max(np.abs(rest))
+    lossless = np.max(np.abs(MF * qk * dq + T * np.sum(vhk * tk, 1)))
+    resid = np.max(np.abs(dE - (A + B + C + D + G)))
+    return [E[-1] - E[0], A.sum(), B.sum(), C.sum(), D.sum(), G.sum(), max(lossless, resid)]
 
 
 def main():
     pvfc.configure()
-    print("| joint noise | guard | ΔE (J) | (i) mismatch | (ii) estimate noise | (iii) 2nd order "
-          "| (iv) guard | max per-period rest |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| joint noise | guard | ΔE | (A) bookkeeping | (B) mismatch | (C) noise × τ "
+          "| (D) 2nd order | (E) guard | identity residual |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for sig in (0.0, 0.0003, 0.001):
         for g in ("false", "true"):
-            dE, a, b, c3, rest, mx = budget(f"sensors.joint_encoder.noise_std={sig}",
-                                            f"controller.energy_guard={g}")
-            print(f"| {sig * 1e3:g} mrad | {g} | {dE:+.4f} | {a:+.4f} | {b:+.4f} | {c3:+.4f} "
-                  f"| {rest:+.4f} | {mx:.1e} |", flush=True)
+            out = budget(f"sensors.joint_encoder.noise_std={sig}", f"controller.energy_guard={g}")
+            cells = " | ".join(f"{x:+.4f}" for x in out[:-1])
+            print(f"| {sig * 1e3:g} mrad | {g} | {cells} | {out[-1]:.1e} |", flush=True)
 
 
 if __name__ == "__main__":

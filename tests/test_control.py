@@ -11,19 +11,13 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import pvfc
+from conftest import IDEAL
 from pvfc.control.decentralized import control_all
 from pvfc.control.objectlevel import desired_orientation, grasp_pinv_and_squeeze
 from pvfc.linalg import E2, rot, wrap
 from pvfc.parts import Measurement
 from pvfc.scenarios.build import build
 from pvfc.scenarios.run import PredictedUnstableWarning
-
-IDEAL = [
-    "timing.mode=continuous",
-    "sensors.force.filter=ideal",
-    "sensors.observer.type=exact",
-    "sensors.dead_reckoning=false",
-]
 
 
 def continuous_loop(*extra, **kw):
@@ -53,18 +47,24 @@ def test_closed_loop_identities(dx, dy, phi, th, nu, qF):
     mu, m, Io, N = 1.0, 2.0, P.payload.inertia, 2
     xdd = d.nu[:2]
     # eq. 68 and λ_i = ν'_i − μ ẍ_o
-    np.testing.assert_allclose((N * mu + m) * xdd, out["nu_prime"].sum(0), atol=1e-8)
-    np.testing.assert_allclose(lam, out["nu_prime"] - mu * xdd, atol=1e-8)
-    # I_o φ̈ = T_φ with T_φ from the measured (exact) signals
-    phi_d, phi_d_dot = desired_orientation(state.xo, state.nu[:2], state.phi, jnp.zeros(2), 0.0)
+    np.testing.assert_allclose((N * mu + m) * xdd, out["nu_prime"].sum(0), atol=1e-12)  # measured ≤ 1.7e-13
+    np.testing.assert_allclose(lam, out["nu_prime"] - mu * xdd, atol=1e-12)  # ≤ 1.2e-13
+    # I_o φ̈ = T_φ = K_p (φ_d − φ) + K_d (φ̇_d − φ̇) (eq. 80; MODEL.md §5 step 3), φ_d and φ̇_d in
+    # closed form: the polar angle of x_o about the centre and its rate (x > 1, |φ_d − φ| < π)
+    x, y, vx, vy = (float(z) for z in (*state.xo, *state.nu[:2]))
+    phi_d, phi_d_dot = np.arctan2(y, x), (x * vy - y * vx) / (x**2 + y**2)
+    got = desired_orientation(state.xo, state.nu[:2], state.phi, jnp.zeros(2), 0.0)
+    np.testing.assert_allclose(got, (phi_d, phi_d_dot), rtol=0, atol=1e-14)
     T_phi = s.controller.Kp * wrap(phi_d - state.phi) + s.controller.Kd * (phi_d_dot - state.nu[2])
-    np.testing.assert_allclose(Io * d.nu[2], T_phi, atol=1e-8)
+    np.testing.assert_allclose(Io * d.nu[2], T_phi, atol=1e-12)  # measured ≤ 3.8e-14
     # λ_I = ½ n·(λ_1 − λ_2) = v_I  (ρ_1 = ρ_2)
     e_phi = jnp.array([jnp.cos(state.phi), jnp.sin(state.phi)])
-    np.testing.assert_allclose(0.5 * e_phi @ (lam[0] - lam[1]), 3.0, atol=1e-8)
+    np.testing.assert_allclose(0.5 * e_phi @ (lam[0] - lam[1]), 3.0, atol=1e-12)  # ≤ 5.5e-14
     # each robot's own estimate of x_o is the true one
     np.testing.assert_allclose(out["xo_hat"], jnp.tile(state.xo, (2, 1)), atol=1e-12)
-    assert k.c.shape == (2,)
+    # consistent scaling (MODEL.md §5 step 2): c_i = μ + ρ_i m, Ē_i = c_i Ē_ref, M_F,i = c_i M_F,ref
+    np.testing.assert_array_equal(np.asarray(k.c), [mu + 0.5 * m] * 2)
+    np.testing.assert_array_equal(np.asarray(k.energy), np.asarray(k.c) * 0.5)
 
 
 def test_energy_constant_and_force_limit():
@@ -91,13 +91,30 @@ def test_energy_constant_and_force_limit():
 
 
 def test_paper_scenario_acceptance():
+    """The paper's run (§5: sampled 2 ms loop, filtered force, observer, dead reckoning),
+    metrics over the last 20 s of 60 s, asserted at ~3× the measured values (the issue's
+    acceptance bounds 0.01 m, 0.02 rad, 5 % stay in the README), and the shape of the
+    virtual energy (MODEL.md §9: in the digital loop passivity leaks through the minor
+    loop's mismatch; here it only loses energy). Energy moves between the robots through
+    the object (MODEL.md §5), so a robot's own E_i may rise a little while the total
+    does not."""
     r = pvfc.simulate("paper")
     m = r.metrics
     assert r.status == "ok"
     assert m["window"][0] == pytest.approx(40.0, abs=0.01)
-    assert m["contour_error_rms"] < 0.01
-    assert m["orientation_error_rms"] < 0.02
-    assert all(abs(d) < 0.05 for d in m["energy_drift"])
+    assert m["contour_error_rms"] < 1.4e-4  # measured 4.46e-5 m
+    assert m["orientation_error_rms"] < 2.7e-7  # measured 8.69e-8 rad
+    for drift in m["energy_drift"]:
+        assert -0.03 < drift < -0.003  # measured −0.946 % for each robot
+    t, E = r.time, r["energy"]
+    late = t >= 1.0
+    total = E[late].sum(axis=1)
+    # after the first second the total never rises: measured max rise 0 J (largest step
+    # −4.4e-12 J); tolerance 1e-9 J
+    assert np.max(total - np.minimum.accumulate(total)) < 1e-9
+    # each robot: measured max rise 0 J (robot 1), 1.11e-4 J (robot 2, t ≈ 1–8.3 s), of 1 J
+    rise = E[late] - np.minimum.accumulate(E[late], axis=0)
+    assert np.max(rise) < 3.5e-4
     assert r.margins["stable"]
     assert np.all(np.isfinite(r["robot_x"]))
 
@@ -126,15 +143,15 @@ def test_large_mu_unfiltered_is_stable():
     assert r.margins["stable"]
     assert all(rm["stable"] for rm in r.margins["robots"])
     assert r.status == "ok"
-    assert r.metrics["contour_error_rms"] < 0.05
-    assert r.metrics["orientation_error_rms"] < 0.02
-    assert np.max(np.abs(r["robot_zeta2"][-3000:])) < 0.5  # no robot spins
+    assert r.metrics["contour_error_rms"] < 0.05  # measured 0.0169 m
+    assert r.metrics["orientation_error_rms"] < 5e-4  # measured 1.58e-4 rad
+    assert np.max(np.abs(r["robot_zeta2"][-3000:])) < 0.5  # no robot spins: measured 0.20
     # with the paper's observer and PD the orientation loop is predicted unstable, and it is
     s2 = pvfc.load_scenario("paper", *heavy, duration=30.0)
     with pytest.warns(PredictedUnstableWarning, match="orientation loop"):
         r2 = pvfc.simulate(s2)
     assert r2.margins["phi_loop_max_real_pole"] > 0
-    assert r2.metrics["orientation_error_rms"] > 0.5
+    assert r2.metrics["orientation_error_rms"] > 0.5  # measured 1.88 rad
 
 
 def test_decentralization_in_fact():
@@ -171,7 +188,14 @@ def test_grasp_quantities():
     assert abs(np.sum(Ea * sq)) < 1e-12
     np.testing.assert_allclose(rows.sum(0), 0, atol=1e-12)
     assert abs(np.sum(Ea * rows) - 1) < 1e-12
-    assert rot(0.0).shape == (2, 2)
+    # world frame at angle φ: both turn with R(φ) (W(φ) = diag(R, 1) W_b diag(Rᵀ, …)), so
+    # W(φ) maps the turned rows to the unit torque and the turned squeeze to no wrench
+    from pvfc.models import grasp_matrix, rigid_body
+
+    W = np.asarray(grasp_matrix(rigid_body(1.0, 1.0, t), 0.7))
+    R = np.asarray(rot(0.7))
+    np.testing.assert_allclose(W @ (rows @ R.T).reshape(-1), [0, 0, 1], atol=1e-14)
+    np.testing.assert_allclose(W @ (sq @ R.T).reshape(-1), 0, atol=1e-14)
 
 
 def test_bad_controller_input():

@@ -2,8 +2,9 @@
 name: mass_mismatch
 description: >
   The paper's robots and rod, but the rod weighs 4 kg while every controller assumes
-  2 kg (controller.model.payload). PVFC still converges to the contour with a
-  slightly different speed; the energy bookkeeping shows the mismatch.
+  2 kg (controller.model.payload). PVFC still converges, to a circle about 1 cm
+  outside the contour (the centripetal force is planned for 2 kg) and about 1 % slower;
+  the energy bookkeeping shows the mismatch.
 payload: {type: rod, half_length: 0.4, mass: 4.0}
 field: {type: circle, center: [0.0, 0.0], radius: 1.0, speed: 0.2, epsilon: 0.05}
 controller:
