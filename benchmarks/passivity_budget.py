@@ -54,7 +54,7 @@ def budget(*sets, robot: int = 0):
     tau, tauF = (np.asarray(a) for a in jax.jit(jax.vmap(law))(jnp.asarray(xh), jnp.asarray(vh),
                                                                  jnp.asarray(q)))  # fmt: skip
     c, MF = float(k.c), float(k.flywheel)
-    dv, dvh = np.diff(v, axis=0), np.diff(vh, axis=0)
+    dv = np.diff(v, axis=0)
     vk, vhk, tk, tFk, qk = v[:-1], vh[:-1], tau[:-1], tauF[:-1], q[:-1]
     dKh = 0.5 * c * (np.sum(vh[1:] ** 2, 1) - np.sum(vhk**2, 1))
     A = dKh - c * np.sum(vk * dv, 1)
