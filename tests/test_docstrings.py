@@ -387,7 +387,9 @@ def test_checker_passes_documented():
 
 
 def test_typer_checker_fails_without_help():
-    src = 'a = typer.Option("--out", "-o")\nb = typer.Argument(help="")\nc = typer.Option(help="x")\n'
+    src = (
+        'a = typer.Option("--out", "-o")\nb = typer.Argument(help="")\nc = typer.Option(help="x")\n'
+    )
     assert typer_help_errors(src, "cli.py") == [
         "cli.py:1: typer.Option without help=",
         "cli.py:2: typer.Argument without help=",
