@@ -88,7 +88,25 @@ def simulate_batch(scenario, overrides, *, chunk_size: int = 64, check: bool = T
                    progress=None) -> BatchResult:
     """Variants of one scenario as one ``vmap``-ed computation (calls :func:`configure`).
 
-    See :func:`pvfc.scenarios.batch.simulate_batch` for the parameters.
+    Parameters
+    ----------
+    scenario : Scenario, str or path
+        Base scenario: a :class:`~pvfc.scenarios.schema.Scenario`, a preset name or a
+        file path.
+    overrides : list of dict or dict of list
+        ``[{"key.path": value}, ...]`` (one mapping per variant) or
+        ``{"key.path": [values...]}`` of equal-length lists; only values vary, not the
+        structure (see :func:`pvfc.scenarios.batch.simulate_batch`).
+    chunk_size : int
+        Variants per ``vmap`` call (the last chunk is padded).
+    check : bool
+        Run the pre-run checks per variant: errors raise, warnings warn.
+    progress : callable, optional
+        ``(done_variants, total)`` callback.
+
+    Returns
+    -------
+    BatchResult
     """
     configure()
     from pvfc.scenarios.batch import simulate_batch as _batch
@@ -97,14 +115,44 @@ def simulate_batch(scenario, overrides, *, chunk_size: int = 64, check: bool = T
 
 
 def load_scenario(source, *assignments: str, **overrides) -> Scenario:
-    """A validated scenario (see :func:`pvfc.scenarios.load.load_scenario`)."""
+    """A validated scenario (see :func:`pvfc.scenarios.load.load_scenario`).
+
+    Parameters
+    ----------
+    source : str, path or Scenario
+        Preset name (``"paper"``), path to a YAML/TOML file, or a ``Scenario``.
+    *assignments : str
+        ``"key.path=value"`` strings, as with ``pvfc run --set``.
+    **overrides
+        Keyword overrides; nested keys with ``__`` (``controller__mu=60``) or a mapping
+        for a section (``controller={"mu": 60}``).
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ScenarioError
+        Naming the key, the value and what is allowed.
+    """
     from pvfc.scenarios.load import load_scenario as _load
 
     return _load(source, *assignments, **overrides)
 
 
 def load_result(path) -> Result:
-    """A result file written by :meth:`Result.save` (see :func:`pvfc.io.netcdf.load_result`)."""
+    """A result file written by :meth:`Result.save` (see :func:`pvfc.io.netcdf.load_result`).
+
+    Parameters
+    ----------
+    path : str or path-like
+        The ``RESULT.nc`` file.
+
+    Returns
+    -------
+    Result
+    """
     from pvfc.io.netcdf import load_result as _load
 
     return _load(path)

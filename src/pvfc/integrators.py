@@ -49,6 +49,7 @@ class ExplicitRungeKutta:
 
     @property
     def stages(self) -> int:
+        """Number of stages ``s`` (function evaluations per step)."""
         return len(self.b)
 
     def step(self, f: Callable[[Array, Array], Array], t: Array, y, h: float, k1=None):
@@ -56,6 +57,24 @@ class ExplicitRungeKutta:
 
         ``k1``: ``f(t, y)`` when the caller has it already (the first stage is at
         ``c_1 = 0``), so it is not evaluated twice.
+
+        Parameters
+        ----------
+        f : callable
+            Right-hand side ``f(t, y) -> ẏ``, returning a pytree shaped like ``y``.
+        t : scalar array
+            Time at the step's start (s).
+        y : pytree of arrays
+            State at ``t``.
+        h : float
+            Step size (s).
+        k1 : pytree of arrays, optional
+            ``f(t, y)``, already evaluated; allowed only when ``c[0] = 0``.
+
+        Returns
+        -------
+        pytree of arrays
+            The state at ``t + h``.
         """
         if k1 is not None and self.c[0] != 0.0:
             raise ValueError(f"{self.name}: k1 can be reused only when c[0] = 0")

@@ -21,32 +21,108 @@ Array = jax.Array
 
 
 def vdot(a: Array, b: Array) -> Array:
-    """``a · b`` over the last axis."""
+    """``a · b`` over the last axis.
+
+    Parameters
+    ----------
+    a, b : (..., n) array
+        Vectors along the last axis; leading axes broadcast.
+
+    Returns
+    -------
+    (...) array
+        ``Σ_k a[..., k] b[..., k]``.
+    """
     return jnp.sum(a * b, axis=-1)
 
 
 def mv(A: Array, x: Array) -> Array:
-    """``A x`` over the last two axes of ``A`` as a broadcast product and sum."""
+    """``A x`` over the last two axes of ``A`` as a broadcast product and sum.
+
+    Parameters
+    ----------
+    A : (..., m, n) array
+        Matrix (or stack of matrices).
+    x : (..., n) array
+        Vector; leading axes broadcast with those of ``A``.
+
+    Returns
+    -------
+    (..., m) array
+        ``A x``.
+    """
     return jnp.sum(A * x[..., None, :], axis=-1)
 
 
 def mtv(A: Array, x: Array) -> Array:
-    """``Aᵀ x`` over the last two axes of ``A``."""
+    """``Aᵀ x`` over the last two axes of ``A``.
+
+    Parameters
+    ----------
+    A : (..., m, n) array
+        Matrix (or stack of matrices).
+    x : (..., m) array
+        Vector; leading axes broadcast with those of ``A``.
+
+    Returns
+    -------
+    (..., n) array
+        ``Aᵀ x``.
+    """
     return jnp.sum(A * x[..., :, None], axis=-2)
 
 
 def mm(A: Array, B: Array) -> Array:
-    """``A B`` over the last two axes."""
+    """``A B`` over the last two axes.
+
+    Parameters
+    ----------
+    A : (..., m, k) array
+        Left factor.
+    B : (..., k, n) array
+        Right factor; leading axes broadcast with those of ``A``.
+
+    Returns
+    -------
+    (..., m, n) array
+        ``A B``.
+    """
     return jnp.sum(A[..., :, :, None] * B[..., None, :, :], axis=-2)
 
 
 def mtm(A: Array, B: Array) -> Array:
-    """``Aᵀ B`` over the last two axes."""
+    """``Aᵀ B`` over the last two axes.
+
+    Parameters
+    ----------
+    A : (..., k, m) array
+        Left factor, used transposed.
+    B : (..., k, n) array
+        Right factor; leading axes broadcast with those of ``A``.
+
+    Returns
+    -------
+    (..., m, n) array
+        ``Aᵀ B``.
+    """
     return jnp.sum(A[..., :, :, None] * B[..., :, None, :], axis=-3)
 
 
 def solve3(A: Array, b: Array) -> Array:
-    """``A⁻¹ b`` for 3×3 ``A`` by Cramer's rule with cross products (``b``: vector)."""
+    """``A⁻¹ b`` for 3×3 ``A`` by Cramer's rule with cross products (``b``: vector).
+
+    Parameters
+    ----------
+    A : (3, 3) array
+        Non-singular matrix (no batch axes: ``vmap`` for those).
+    b : (3,) array
+        Right-hand side.
+
+    Returns
+    -------
+    (3,) array
+        ``x`` with ``A x = b``.
+    """
     c0, c1, c2 = A[:, 0], A[:, 1], A[:, 2]
     r0 = jnp.cross(c1, c2)
     r1 = jnp.cross(c2, c0)
@@ -59,16 +135,49 @@ E2 = jnp.array([[0.0, -1.0], [1.0, 0.0]])
 
 
 def perp(v: Array) -> Array:
-    """``E v = (−v_y, v_x)``, ``v`` turned by +90° (``E = R(π/2)``, MODEL.md §2)."""
+    """``E v = (−v_y, v_x)``, ``v`` turned by +90° (``E = R(π/2)``, MODEL.md §2).
+
+    Parameters
+    ----------
+    v : (..., 2) array
+        Plane vector(s).
+
+    Returns
+    -------
+    (..., 2) array
+        ``E v``, same length as ``v``, turned counter-clockwise.
+    """
     return jnp.stack([-v[..., 1], v[..., 0]], axis=-1)
 
 
 def rot(a: Array) -> Array:
-    """2-D rotation matrix ``R(a)``."""
+    """2-D rotation matrix ``R(a)``.
+
+    Parameters
+    ----------
+    a : float or scalar array
+        Rotation angle (rad, counter-clockwise positive).
+
+    Returns
+    -------
+    (2, 2) array
+        ``[[cos a, −sin a], [sin a, cos a]]``.
+    """
     c, s = jnp.cos(a), jnp.sin(a)
     return jnp.array([[c, -s], [s, c]])
 
 
 def wrap(a: Array) -> Array:
-    """Angle wrapped to ``(−π, π]``."""
+    """Angle wrapped to ``(−π, π]``.
+
+    Parameters
+    ----------
+    a : array
+        Angle(s) (rad), any shape.
+
+    Returns
+    -------
+    array
+        ``a + 2πk`` in ``(−π, π]``, same shape as ``a``.
+    """
     return jnp.pi - jnp.mod(jnp.pi - a, 2 * jnp.pi)

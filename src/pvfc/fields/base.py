@@ -21,7 +21,20 @@ class VelocityField(Protocol):
 
     def __call__(self, x: Array) -> Array: ...
 
-    def jacobian(self, x: Array) -> Array: ...
+    def jacobian(self, x: Array) -> Array:
+        """The Jacobian ``∂V/∂x`` at ``x``.
+
+        Parameters
+        ----------
+        x : (n,) array
+            Configuration (for the paper's task: the object's centre ``x_o``, m).
+
+        Returns
+        -------
+        (n, n) array
+            ``J[i, j] = ∂V_i/∂x_j``.
+        """
+        ...
 
 
 class FieldBase:
@@ -35,10 +48,35 @@ class FieldBase:
         raise NotImplementedError
 
     def jacobian(self, x: Array) -> Array:
+        """``∂V/∂x`` at ``x`` by ``jax.jacfwd`` of ``__call__`` (in float64).
+
+        Parameters
+        ----------
+        x : (n,) array
+            Configuration.
+
+        Returns
+        -------
+        (n, n) array
+            ``J[i, j] = ∂V_i/∂x_j``.
+        """
         return jax.jacfwd(self.__call__)(jnp.asarray(x, dtype=jnp.float64))
 
     def value_and_jacobian(self, x: Array) -> tuple[Array, Array]:
-        """``(V(x), ∂V/∂x)`` in one pass (used once per control period)."""
+        """``(V(x), ∂V/∂x)`` in one pass (used once per control period).
+
+        Parameters
+        ----------
+        x : (n,) array
+            Configuration.
+
+        Returns
+        -------
+        V : (n,) array
+            The desired velocity at ``x``.
+        J : (n, n) array
+            Its Jacobian ``∂V/∂x``.
+        """
         return self(x), self.jacobian(x)
 
 
@@ -65,13 +103,41 @@ class FunctionField(FieldBase):
         return jnp.asarray(self._fn(x))
 
     def jacobian(self, x: Array) -> Array:
+        """``∂V/∂x``: the analytic ``jacobian`` if one was given, else by ``jax.jacfwd``.
+
+        Parameters
+        ----------
+        x : (n,) array
+            Configuration.
+
+        Returns
+        -------
+        (n, n) array
+            ``J[i, j] = ∂V_i/∂x_j``.
+        """
         if self._jac is None:
             return super().jacobian(x)
         return jnp.asarray(self._jac(x))
 
 
 def as_field(field: VelocityField | Callable[[Array], Array]) -> VelocityField:
-    """Accept a field object or a plain function."""
+    """Accept a field object or a plain function.
+
+    Parameters
+    ----------
+    field : VelocityField or callable
+        An object with ``__call__`` and ``jacobian`` (returned as it is), or a plain
+        JAX-traceable function ``x -> V(x)`` (wrapped in a :class:`FunctionField`).
+
+    Returns
+    -------
+    VelocityField
+
+    Raises
+    ------
+    TypeError
+        When ``field`` is not callable.
+    """
     if hasattr(field, "jacobian") and callable(field):
         return field  # type: ignore[return-value]
     if callable(field):

@@ -14,7 +14,22 @@ from pvfc.fields.base import VelocityField, as_field
 
 @dataclass(frozen=True)
 class FieldReport:
-    """What ``check_field`` measured over the sample points."""
+    """What ``check_field`` measured over the sample points.
+
+    Attributes
+    ----------
+    n_points : int
+        Number of grid points sampled.
+    finite : bool
+        Whether ``V`` and ``∂V/∂x`` are finite at every point.
+    max_speed : float
+        Largest ``|V|`` over the points (m/s for a position field).
+    max_jacobian_error : float
+        Largest error of ``field.jacobian`` against central differences, relative to
+        ``max(1, |J|)`` (max-norm).
+    worst_point : tuple of float
+        The point where that error is largest.
+    """
 
     n_points: int
     finite: bool
@@ -40,6 +55,9 @@ def check_field(
     region
         One ``(low, high)`` pair per coordinate; a grid of ``n`` points per axis is
         sampled (at most 4096 points in all).
+    n
+        Grid points per axis (default 15); clamped to at least 2 and to at most
+        ``4096 ** (1/dim)`` for ``dim`` coordinates.
     step
         Central-difference step.
     rtol
@@ -47,6 +65,11 @@ def check_field(
         ``max(1, |J|)``.
     max_speed
         If given, ``|V|`` above it fails the check.
+
+    Returns
+    -------
+    FieldReport
+        What was measured (every check passed).
 
     Raises
     ------

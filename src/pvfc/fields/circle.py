@@ -73,7 +73,21 @@ class CircleField(FieldBase):
         return g * p + h * perp(p)
 
     def jacobian(self, x: Array) -> Array:
-        """Analytic ``∂V/∂x`` (checked against AD and central differences in the tests)."""
+        """Analytic ``∂V/∂x`` (checked against AD and central differences in the tests).
+
+        With ``V = g p + h E p`` and ``s = pᵀp``:
+        ``∂V/∂x = g I + h E + 2 (g'(s) p + h'(s) E p) pᵀ``.
+
+        Parameters
+        ----------
+        x : (2,) array
+            Position (m).
+
+        Returns
+        -------
+        (2, 2) array
+            ``∂V/∂x`` (1/s).
+        """
         p = jnp.asarray(x) - jnp.asarray(self.center)
         s = vdot(p, p)
         R2 = self.radius**2
@@ -91,6 +105,17 @@ class CircleField(FieldBase):
         return g * jnp.eye(2) + h * _E + 2.0 * jnp.outer(dg * p + dh * Ep, p)
 
     def contour_distance(self, x: Array) -> Array:
-        """Signed distance from the target circle (positive outside), m."""
+        """Signed distance from the target circle (positive outside), m.
+
+        Parameters
+        ----------
+        x : (2,) array
+            Position (m).
+
+        Returns
+        -------
+        scalar array
+            ``|x − c| − R`` (m).
+        """
         p = jnp.asarray(x) - jnp.asarray(self.center)
         return jnp.sqrt(p @ p) - self.radius

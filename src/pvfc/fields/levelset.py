@@ -32,6 +32,8 @@ class LevelSetField(FieldBase):
         ``k > 0``, attraction to the contour (1/m in units of φ).
     delta
         Regularisation of ``|∇φ|`` near critical points, default 1e-3.
+    clockwise
+        Travel direction around the region ``φ < 0``; default counter-clockwise.
     """
 
     def __init__(
@@ -65,7 +67,19 @@ class LevelSetField(FieldBase):
         return self.speed * w / norm
 
     def contour_distance(self, x: Array) -> Array:
-        """First-order distance estimate ``φ / |∇φ|`` from the contour (m)."""
+        """First-order distance estimate ``φ / |∇φ|`` from the contour (m).
+
+        Parameters
+        ----------
+        x : (2,) array
+            Position (m).
+
+        Returns
+        -------
+        scalar array
+            ``φ(x) / sqrt(|∇φ(x)|² + δ²)``: positive outside the contour, in the units
+            of ``x`` when ``φ`` has units of length.
+        """
         f, grad = jax.value_and_grad(self.phi)(jnp.asarray(x))
         return f / jnp.sqrt(grad @ grad + self.delta**2)
 
@@ -80,8 +94,28 @@ def ellipse_field(
 ) -> LevelSetField:
     """Level-set field of the ellipse with the given centre, semi-axes and rotation (rad).
 
-    ``φ(x) = ½ (u²/a² + v²/b² − 1)·ab`` in the ellipse frame, scaled so that
+    ``φ(x) = ½ (u²/a² + v²/b² − 1)·sqrt(ab)`` in the ellipse frame, scaled so that
     ``|∇φ| ≈ 1`` on a circle (a = b) and φ has units of length.
+
+    Parameters
+    ----------
+    center : (2,) sequence of float
+        Ellipse centre (m).
+    semi_axes : (2,) sequence of float
+        Semi-axes ``(a, b) > 0`` (m), along the ellipse frame's ``u`` and ``v`` axes.
+    angle : float
+        Rotation of the ellipse frame from the world ``x`` axis (rad, CCW).
+    speed : float
+        ``v0 > 0`` (m/s), the speed along the contour.
+    gain : float
+        ``k > 0``, attraction to the contour (1/m).
+    clockwise : bool
+        Travel direction; default counter-clockwise.
+
+    Returns
+    -------
+    LevelSetField
+        With ``center``, ``semi_axes`` and ``angle`` kept as attributes.
     """
     a, b = (float(s) for s in semi_axes)
     if not (a > 0 and b > 0):

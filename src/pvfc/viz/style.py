@@ -12,13 +12,37 @@ from pvfc.io.atomic import atomic_path
 
 
 def new_figure(nrows: int = 1, ncols: int = 1, **kw):
+    """``plt.subplots`` with the package's defaults (6.4 × 4.0 in per panel, constrained).
+
+    Parameters
+    ----------
+    nrows, ncols : int
+        Grid of axes.
+    **kw
+        Passed to ``plt.subplots``; ``figsize`` and ``constrained_layout`` override
+        the defaults.
+
+    Returns
+    -------
+    fig : matplotlib.figure.Figure
+    axes : matplotlib.axes.Axes or array of Axes
+    """
     kw.setdefault("figsize", (6.4 * ncols, 4.0 * nrows))
     kw.setdefault("constrained_layout", True)
     return plt.subplots(nrows, ncols, **kw)
 
 
 def save(fig, path) -> None:
-    """Save atomically (temporary name, then rename) and close."""
+    """Save atomically (temporary name, then rename) and close.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure (closed afterwards).
+    path : str or path-like
+        Target file; its suffix picks the format (``.png``, ``.pdf``, ``.svg``…),
+        written at 120 dpi.
+    """
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=120, format=str(path).rsplit(".", 1)[-1])
     plt.close(fig)
