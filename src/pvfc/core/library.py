@@ -14,7 +14,20 @@ Array = jax.Array
 
 
 def point_mass(mass: float = 1.0, dim: int = 2) -> MechanicalSystem:
-    """A point mass ``M = m I`` in ``dim`` dimensions."""
+    """A point mass ``M = m I`` in ``dim`` dimensions.
+
+    Parameters
+    ----------
+    mass : float
+        ``m > 0`` (kg).
+    dim : int
+        Number of coordinates (m each).
+
+    Returns
+    -------
+    MechanicalSystem
+        With the constant mass matrix ``m I`` (``C = 0``).
+    """
     if not mass > 0:
         raise ValueError(f"mass must be > 0 kg, got {mass!r}")
     return MechanicalSystem(lambda q: mass * jnp.eye(dim))
@@ -31,6 +44,23 @@ def two_link_arm(
     """Planar two-link arm (centres of mass at mid-links) and its end-point kinematics.
 
     Returns ``(system, forward_kinematics)``; ``q = (q1, q2)`` are the joint angles.
+
+    Parameters
+    ----------
+    m1, m2 : float
+        Link masses (kg), each at its link's midpoint.
+    l1, l2 : float
+        Link lengths (m).
+    I1, I2 : float
+        Link inertias about their centres of mass (kg m²).
+
+    Returns
+    -------
+    system : MechanicalSystem
+        ``M(q)`` of the arm (``q1`` from the base's ``x`` axis, ``q2`` relative to
+        link 1, rad, CCW).
+    forward_kinematics : callable
+        ``q -> (x, y)`` of the end point (m).
     """
     for name, v in (("m1", m1), ("m2", m2), ("l1", l1), ("l2", l2), ("I1", I1), ("I2", I2)):
         if not v > 0:
@@ -59,6 +89,14 @@ class TaskSpaceField(FieldBase):
     """Pull a task-space field back to joint space: ``V(q) = J(q)⁻¹ V_x(fk(q))``.
 
     Valid away from kinematic singularities (``det J ≠ 0``).
+
+    Parameters
+    ----------
+    forward_kinematics : callable
+        JAX-traceable ``q -> x`` from joint space to task space, of equal dimension
+        (``J = ∂x/∂q`` square).
+    task_field : VelocityField or callable
+        The desired velocity ``V_x(x)`` in task space.
     """
 
     def __init__(self, forward_kinematics: Callable[[Array], Array], task_field: VelocityField):

@@ -13,7 +13,24 @@ Array = jax.Array
 
 
 def coupling_term(w: Array, P: Array, qbar_dot: Array, energy) -> Array:
-    """``(w Pᵀ − P wᵀ) q̄̇ / (2Ē)`` (first term of eq. 3)."""
+    """``(w Pᵀ − P wᵀ) q̄̇ / (2Ē)`` (first term of eq. 3).
+
+    Parameters
+    ----------
+    w : (n + 1,) array
+        ``w = M̄ V̄̇ + C̄ V̄``, the rate of the desired momentum along the motion.
+    P : (n + 1,) array
+        Desired momentum ``P = M̄ V̄``.
+    qbar_dot : (n + 1,) array
+        Augmented velocity ``q̄̇ = (q̇, q̇_F)``.
+    energy : float or scalar array
+        Desired total energy ``Ē`` (J).
+
+    Returns
+    -------
+    (n + 1,) array
+        The coupling torque, ``w (Pᵀq̄̇) − P (wᵀq̄̇)`` over ``2Ē``.
+    """
     return (w * vdot(P, qbar_dot) - P * vdot(w, qbar_dot)) / (2.0 * energy)
 
 
@@ -23,6 +40,27 @@ def pvfc_law(w: Array, P: Array, p: Array, qbar_dot: Array, energy, gamma) -> Ar
     ``τ̄ = (w Pᵀ − P wᵀ) q̄̇ / (2Ē) + γ (P pᵀ − p Pᵀ) q̄̇`` with ``w = M̄V̄̇ + C̄V̄``,
     ``P = M̄V̄``, ``p = M̄q̄̇``. Pure function of arrays (the energy and gain may be
     traced), shared by :class:`PVFC` and the cooperative controllers.
+
+    Parameters
+    ----------
+    w : (n + 1,) array
+        ``w = M̄ V̄̇ + C̄ V̄`` with ``V̄̇ = (∂V̄/∂q̄) q̄̇``.
+    P : (n + 1,) array
+        Desired momentum ``M̄ V̄``.
+    p : (n + 1,) array
+        Momentum ``M̄ q̄̇``.
+    qbar_dot : (n + 1,) array
+        Augmented velocity ``q̄̇ = (q̇, q̇_F)``.
+    energy : float or scalar array
+        Desired total energy ``Ē > 0`` (J).
+    gamma : float or scalar array
+        Convergence gain ``γ > 0`` (1/(J s)).
+
+    Returns
+    -------
+    (n + 1,) array
+        ``τ̄ = (τ, τ_F)``: the plant's generalized forces and the flywheel torque;
+        ``q̄̇ᵀ τ̄ = 0`` (P1).
     """
     return coupling_term(w, P, qbar_dot, energy) + gamma * (
         P * vdot(p, qbar_dot) - p * vdot(P, qbar_dot)
@@ -82,16 +120,48 @@ class PVFC:
 
     # -- the augmented field ------------------------------------------------------
     def field_energy(self, q: Array) -> Array:
-        """``½ V(q)ᵀ M(q) V(q)``."""
+        """``½ V(q)ᵀ M(q) V(q)``.
+
+        Parameters
+        ----------
+        q : (n,) array
+            Configuration.
+
+        Returns
+        -------
+        scalar array
+            Kinetic energy of the plant moving at the field's velocity (J).
+        """
         V = self.field(q)
         return 0.5 * V @ self.system.mass_matrix(q) @ V
 
     def flywheel_field(self, q: Array) -> Array:
-        """``V_F(q) = sqrt((2/M_F)(Ē − ½VᵀMV))``; NaN where the energy is short."""
+        """``V_F(q) = sqrt((2/M_F)(Ē − ½VᵀMV))``; NaN where the energy is short.
+
+        Parameters
+        ----------
+        q : (n,) array
+            Configuration.
+
+        Returns
+        -------
+        scalar array
+            The flywheel component of the augmented field ``V̄``.
+        """
         return jnp.sqrt((2.0 / self.flywheel_inertia) * (self.energy - self.field_energy(q)))
 
     def augmented_field(self, q: Array) -> Array:
         """``V̄(q) = (V(q), V_F(q))`` with ``½ V̄ᵀ M̄ V̄ ≡ Ē``.
+
+        Parameters
+        ----------
+        q : (n,) array
+            Configuration.
+
+        Returns
+        -------
+        (n + 1,) array
+            The augmented field (eq. 2, MODEL.md §1).
 
         Raises
         ------
@@ -115,7 +185,18 @@ class PVFC:
             )
 
     def augmented_mass(self, q: Array) -> Array:
-        """``M̄(q) = diag(M(q), M_F)``."""
+        """``M̄(q) = diag(M(q), M_F)``.
+
+        Parameters
+        ----------
+        q : (n,) array
+            Configuration.
+
+        Returns
+        -------
+        (n + 1, n + 1) array
+            The augmented mass matrix of eq. 2.
+        """
         M = self.system.mass_matrix(q)
         n = M.shape[0]
         Mbar = jnp.zeros((n + 1, n + 1)).at[:n, :n].set(M)
@@ -131,6 +212,18 @@ class PVFC:
             Plant configuration and velocity, shape ``(n,)``.
         flywheel_velocity
             ``q̇_F`` of the controller's virtual flywheel (scalar).
+
+        Returns
+        -------
+        tau : (n,) array
+            Generalized forces for the plant.
+        tau_F : scalar array
+            Torque on the flywheel (``M_F q̈_F = τ_F``), integrated by the caller.
+
+        Raises
+        ------
+        ValueError
+            When ``Ē <= ½ VᵀMV`` at a concrete ``q``.
         """
         q = jnp.asarray(q, dtype=jnp.float64)
         qdot = jnp.asarray(qdot, dtype=jnp.float64)
@@ -141,16 +234,62 @@ class PVFC:
         return tau_bar[:-1], tau_bar[-1]
 
     def augmented_torque(self, q: Array, qbar_dot: Array) -> Array:
-        """``τ̄`` for the augmented velocity ``q̄̇ = (q̇, q̇_F)``."""
+        """``τ̄`` for the augmented velocity ``q̄̇ = (q̇, q̇_F)``.
+
+        Parameters
+        ----------
+        q : (n,) array
+            Configuration.
+        qbar_dot : (n + 1,) array
+            Augmented velocity ``(q̇, q̇_F)``.
+
+        Returns
+        -------
+        (n + 1,) array
+            ``τ̄ = (τ, τ_F)`` of eq. 3.
+        """
         w, P, p = self.augmented_terms(q, qbar_dot)
         return pvfc_law(w, P, p, qbar_dot, self.energy, self.gamma)
 
     def coupling(self, w: Array, P: Array, qbar_dot: Array) -> Array:
-        """``(w Pᵀ − P wᵀ) q̄̇ / (2Ē)``: the part that transports ``q̄̇`` with ``V̄``."""
+        """``(w Pᵀ − P wᵀ) q̄̇ / (2Ē)``: the part that transports ``q̄̇`` with ``V̄``.
+
+        Parameters
+        ----------
+        w : (n + 1,) array
+            ``M̄ V̄̇ + C̄ V̄``.
+        P : (n + 1,) array
+            Desired momentum ``M̄ V̄``.
+        qbar_dot : (n + 1,) array
+            Augmented velocity ``(q̇, q̇_F)``.
+
+        Returns
+        -------
+        (n + 1,) array
+            :func:`coupling_term` with this controller's ``Ē``.
+        """
         return coupling_term(w, P, qbar_dot, self.energy)
 
     def augmented_terms(self, q: Array, qbar_dot: Array) -> tuple[Array, Array, Array]:
-        """``(w, P, p)`` of eq. 3 at ``(q, q̄̇)``."""
+        """``(w, P, p)`` of eq. 3 at ``(q, q̄̇)``.
+
+        Parameters
+        ----------
+        q : (n,) array
+            Configuration.
+        qbar_dot : (n + 1,) array
+            Augmented velocity ``(q̇, q̇_F)``.
+
+        Returns
+        -------
+        w : (n + 1,) array
+            ``M̄ V̄̇ + C̄ V̄`` with ``V̄̇ = (∂V̄/∂q) q̇`` and
+            ``∂V_F/∂q = −(1/(M_F V_F)) ∂(½ VᵀMV)/∂q``.
+        P : (n + 1,) array
+            Desired momentum ``M̄ V̄``.
+        p : (n + 1,) array
+            Momentum ``M̄ q̄̇``.
+        """
         n = q.shape[0]
         qdot = qbar_dot[:n]
         M = self.system.mass_matrix(q)
@@ -170,6 +309,18 @@ class PVFC:
     def initial_flywheel_velocity(self, q: Array, qdot: Array) -> Array:
         """``q̇_F(0) = sqrt(2(Ē − ½ q̇ᵀMq̇)/M_F)``: the flywheel holds the missing energy.
 
+        Parameters
+        ----------
+        q : (n,) array
+            Initial configuration.
+        qdot : (n,) array
+            Initial velocity.
+
+        Returns
+        -------
+        scalar array
+            The flywheel velocity that makes the total energy ``Ē`` (β = 1).
+
         Raises
         ------
         ValueError
@@ -185,13 +336,43 @@ class PVFC:
         return jnp.sqrt(2.0 * (self.energy - ke) / self.flywheel_inertia)
 
     def total_energy(self, q: Array, qdot: Array, flywheel_velocity: Array) -> Array:
-        """``H = ½ q̄̇ᵀ M̄ q̄̇`` (eq. 4)."""
+        """``H = ½ q̄̇ᵀ M̄ q̄̇`` (eq. 4).
+
+        Parameters
+        ----------
+        q : (n,) array
+            Configuration.
+        qdot : (n,) array
+            Plant velocity.
+        flywheel_velocity : scalar array
+            ``q̇_F``.
+
+        Returns
+        -------
+        scalar array
+            Plant plus flywheel kinetic energy (J); constant without external force (P2).
+        """
         return (
             self.system.kinetic_energy(q, qdot) + 0.5 * self.flywheel_inertia * flywheel_velocity**2
         )
 
     def alpha(self, q: Array, qdot: Array, flywheel_velocity: Array) -> Array:
-        """Angle ``α`` between ``q̄̇`` and ``V̄`` in the ``M̄`` metric (MODEL.md P4)."""
+        """Angle ``α`` between ``q̄̇`` and ``V̄`` in the ``M̄`` metric (MODEL.md P4).
+
+        Parameters
+        ----------
+        q : (n,) array
+            Configuration.
+        qdot : (n,) array
+            Plant velocity.
+        flywheel_velocity : scalar array
+            ``q̇_F``.
+
+        Returns
+        -------
+        scalar array
+            ``α ∈ [0, π]`` (rad); ``tan(α/2)`` decays as ``exp(−2γ sqrt(kĒ) t)``.
+        """
         qbar_dot = jnp.concatenate([qdot, jnp.reshape(flywheel_velocity, (1,))])
         Mbar = self.augmented_mass(q)
         Vbar = jnp.concatenate([self.field(q), self.flywheel_field(q)[None]])

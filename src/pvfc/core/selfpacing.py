@@ -42,7 +42,18 @@ class SelfPacedField(FieldBase):
         return jnp.concatenate([dqd + self.gain * (qd - q), jnp.ones((1,))])
 
     def path_error(self, x: Array) -> Array:
-        """``|q − q_d(s)|``."""
+        """``|q − q_d(s)|``.
+
+        Parameters
+        ----------
+        x : (n + 1,) array
+            ``(q, s)``: configuration and pseudo-time (rad).
+
+        Returns
+        -------
+        scalar array
+            Euclidean distance from ``q`` to the path point ``q_d(s)``.
+        """
         return jnp.linalg.norm(x[:-1] - self.path(x[-1]))
 
 
@@ -56,6 +67,24 @@ def self_paced(
 
     Returns the system on ``(q, s)`` with ``M_s(q, s) = diag(M(q), m_s)`` and the
     self-paced field; hand both to :class:`pvfc.core.PVFC`.
+
+    Parameters
+    ----------
+    system : MechanicalSystem
+        The plant on ``q`` (n coordinates).
+    path : callable
+        JAX-traceable ``s -> q_d(s)`` of shape ``(n,)``, typically ``2π``-periodic.
+    gain : float
+        ``K > 0`` (1/s): attraction of ``q`` to the path point.
+    pacing_inertia : float
+        ``m_s > 0``, the inertia of the pseudo-time coordinate.
+
+    Returns
+    -------
+    system : MechanicalSystem
+        The augmented system on ``(q, s)``.
+    field : SelfPacedField
+        ``V(q, s) = (q_d'(s) + K (q_d(s) − q), 1)``.
     """
     if not pacing_inertia > 0:
         raise ValueError(f"pacing_inertia must be > 0, got {pacing_inertia!r}")
@@ -70,7 +99,18 @@ def self_paced(
 
 
 def figure_eight(scale: float = 1.0) -> Callable[[Array], Array]:
-    """Lemniscate of Gerono ``q_d(s) = scale (sin s, sin s cos s)``: crosses itself at 0."""
+    """Lemniscate of Gerono ``q_d(s) = scale (sin s, sin s cos s)``: crosses itself at 0.
+
+    Parameters
+    ----------
+    scale : float
+        Half-width of the figure eight (units of ``q``).
+
+    Returns
+    -------
+    callable
+        ``s -> q_d(s)`` of shape ``(2,)``, ``2π``-periodic.
+    """
 
     def path(s):
         return scale * jnp.stack([jnp.sin(s), jnp.sin(s) * jnp.cos(s)])

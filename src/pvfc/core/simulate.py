@@ -40,7 +40,17 @@ class PVFCResult:
     params: dict = field(default_factory=dict)
 
     def plot(self, path=None):
-        """Configuration, energy and convergence angle against time (see ``pvfc.viz``)."""
+        """Configuration, energy and convergence angle against time (see ``pvfc.viz``).
+
+        Parameters
+        ----------
+        path : str or path-like, optional
+            Also save the figure there (format from the suffix).
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
         from pvfc.viz.core_plots import plot_pvfc_result  # hand-off to the plotting layer
 
         return plot_pvfc_result(self, path)
@@ -74,6 +84,13 @@ def simulate(
         Optional ``(t, q, q̇) -> F_e``.
     flywheel_velocity0
         Initial ``q̇_F``; by default the flywheel holds ``Ē − ½q̇ᵀMq̇``.
+    method
+        Fixed-step explicit Runge–Kutta method (:data:`pvfc.integrators.RK4`).
+
+    Returns
+    -------
+    PVFCResult
+        The trajectory at ``t = 0, dt, …, steps·dt``.
     """
     if not dt > 0:
         raise ValueError(f"dt must be > 0 s, got {dt!r}")

@@ -33,15 +33,52 @@ class MechanicalSystem:
         self.mass_matrix = mass_matrix
 
     def mass_matrix_derivative(self, q: Array) -> Array:
-        """``dM[i, j, k] = ∂M_ij/∂q_k``."""
+        """``dM[i, j, k] = ∂M_ij/∂q_k``.
+
+        Parameters
+        ----------
+        q : (n,) array
+            Configuration (generalized coordinates: m or rad).
+
+        Returns
+        -------
+        (n, n, n) array
+            The mass matrix's derivative, by ``jax.jacfwd``.
+        """
         return jax.jacfwd(self.mass_matrix)(jnp.asarray(q))
 
     def mass_matrix_dot(self, q: Array, qdot: Array) -> Array:
-        """``Ṁ = Σ_k ∂M/∂q_k q̇_k``."""
+        """``Ṁ = Σ_k ∂M/∂q_k q̇_k``.
+
+        Parameters
+        ----------
+        q : (n,) array
+            Configuration.
+        qdot : (n,) array
+            Velocity ``q̇``.
+
+        Returns
+        -------
+        (n, n) array
+            ``Ṁ(q, q̇)``.
+        """
         return self.mass_matrix_derivative(q) @ qdot
 
     def coriolis(self, q: Array, qdot: Array) -> Array:
-        """Christoffel Coriolis matrix ``C(q, q̇)`` (MODEL.md §1)."""
+        """Christoffel Coriolis matrix ``C(q, q̇)`` (MODEL.md §1).
+
+        Parameters
+        ----------
+        q : (n,) array
+            Configuration.
+        qdot : (n,) array
+            Velocity ``q̇``.
+
+        Returns
+        -------
+        (n, n) array
+            ``C_ij = Σ_k Γ_ijk q̇_k``; ``Ṁ − 2C`` is skew-symmetric.
+        """
         dM = self.mass_matrix_derivative(q)
         t1 = dM @ qdot  # Σ_k ∂M_ij/∂q_k q̇_k
         t2 = jnp.einsum("ikj,k->ij", dM, qdot)  # Σ_k ∂M_ik/∂q_j q̇_k
@@ -49,10 +86,38 @@ class MechanicalSystem:
         return 0.5 * (t1 + t2 - t3)
 
     def kinetic_energy(self, q: Array, qdot: Array) -> Array:
-        """``½ q̇ᵀ M(q) q̇``."""
+        """``½ q̇ᵀ M(q) q̇``.
+
+        Parameters
+        ----------
+        q : (n,) array
+            Configuration.
+        qdot : (n,) array
+            Velocity ``q̇``.
+
+        Returns
+        -------
+        scalar array
+            Kinetic energy (J when ``M`` and ``q`` are in SI units).
+        """
         return 0.5 * qdot @ self.mass_matrix(q) @ qdot
 
     def acceleration(self, q: Array, qdot: Array, tau: Array) -> Array:
-        """``q̈ = M⁻¹ (τ − C q̇)`` for a generalized force ``τ`` (control plus external)."""
+        """``q̈ = M⁻¹ (τ − C q̇)`` for a generalized force ``τ`` (control plus external).
+
+        Parameters
+        ----------
+        q : (n,) array
+            Configuration.
+        qdot : (n,) array
+            Velocity ``q̇``.
+        tau : (n,) array
+            Generalized force ``τ + F_e`` (N or N m per coordinate).
+
+        Returns
+        -------
+        (n,) array
+            The acceleration ``q̈`` of eq. 1.
+        """
         M = self.mass_matrix(q)
         return jnp.linalg.solve(M, tau - self.coriolis(q, qdot) @ qdot)
