@@ -52,11 +52,27 @@ class Payload:
 
     @property
     def n_robots(self) -> int:
+        """Number of robots ``N`` (attachment points)."""
         return int(np.shape(self.attachments)[0])
 
 
 def rod(half_length: float = 0.4, mass: float = 2.0, inertia: float | None = None) -> Payload:
-    """A rod of length ``2l``: ``a_1 = (−l, 0)``, ``a_2 = (l, 0)``, ``I_o = m (2l)²/12``."""
+    """A rod of length ``2l``: ``a_1 = (−l, 0)``, ``a_2 = (l, 0)``, ``I_o = m (2l)²/12``.
+
+    Parameters
+    ----------
+    half_length : float
+        ``l > 0`` (m): the joints sit at the rod's ends.
+    mass : float
+        ``m > 0`` (kg).
+    inertia : float, optional
+        ``I_o`` about the centre (kg m²); default that of a uniform thin rod.
+
+    Returns
+    -------
+    Payload
+        Two attachment points (paper §3.2).
+    """
     if not half_length > 0:
         raise ValueError(f"payload.half_length must be > 0 m, got {half_length!r}")
     if not mass > 0:
@@ -71,7 +87,22 @@ def rod(half_length: float = 0.4, mass: float = 2.0, inertia: float | None = Non
 
 
 def rigid_body(mass: float, inertia: float, attachments: Sequence[Sequence[float]]) -> Payload:
-    """A general planar rigid body with ``N`` attachment points in its frame."""
+    """A general planar rigid body with ``N`` attachment points in its frame.
+
+    Parameters
+    ----------
+    mass : float
+        ``m > 0`` (kg).
+    inertia : float
+        Yaw inertia ``I_o`` about the centre of mass (kg m²), > 0.
+    attachments : (N, 2) sequence
+        Joint points ``a_i`` in the object frame, relative to the centre of mass (m),
+        ``N >= 2`` and distinct.
+
+    Returns
+    -------
+    Payload
+    """
     return Payload(
         mass=float(mass), inertia=float(inertia), attachments=np.asarray(attachments, float)
     )
@@ -81,6 +112,22 @@ def regular_polygon(n: int, radius: float, mass: float, inertia: float | None = 
     """A plate with ``n`` attachment points on a circle (a triangle for ``n = 3``).
 
     Default inertia: a uniform disc of the given radius, ``m r²/2``.
+
+    Parameters
+    ----------
+    n : int
+        Number of attachment points (robots), >= 2; point ``k`` at angle
+        ``π + 2πk/n`` in the object frame.
+    radius : float
+        Radius of the circle through the points (m).
+    mass : float
+        ``m > 0`` (kg).
+    inertia : float, optional
+        ``I_o`` (kg m²); default ``m r²/2``.
+
+    Returns
+    -------
+    Payload
     """
     if n < 2:
         raise ValueError(f"payload.n must be >= 2, got {n}")
@@ -92,7 +139,21 @@ def regular_polygon(n: int, radius: float, mass: float, inertia: float | None = 
 
 
 def grasp_matrix(payload: Payload, phi: Array) -> Array:
-    """``W = [S_1ᵀ … S_Nᵀ]`` (3 × 2N), ``S_i = [I₂ | E R(φ) a_i]``: forces → wrench."""
+    """``W = [S_1ᵀ … S_Nᵀ]`` (3 × 2N), ``S_i = [I₂ | E R(φ) a_i]``: forces → wrench.
+
+    Parameters
+    ----------
+    payload : Payload
+        The object (attachments ``a_i``).
+    phi : scalar array
+        The object's angle ``φ`` (rad, CCW).
+
+    Returns
+    -------
+    (3, 2N) array
+        ``W λ = (Σ λ_i, Σ (E R(φ) a_i)·λ_i)``: the net force (N) and torque (N m) on the
+        object from the stacked joint forces ``λ`` (MODEL.md §4–5).
+    """
     a = jnp.asarray(payload.attachments)
     r = (E2 @ rot(phi) @ a.T).T  # (N, 2): E R a_i
     N = a.shape[0]
