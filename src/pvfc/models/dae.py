@@ -26,8 +26,25 @@ Array = jax.Array
 
 
 class DAEState(NamedTuple):
-    """``poses`` (N, 3) robot ``(x, y, θ)``, ``beta`` (N,), ``wheels`` (N, 2),
-    ``eta`` (N, 2), ``xo`` (2,), ``phi`` (), ``nu`` (3,)."""
+    """State of the Lagrange-multiplier plant (a pytree): every robot's own pose.
+
+    Attributes
+    ----------
+    poses : (N, 3) array
+        Robot axle midpoints and headings ``(x, y, θ)`` (m, m, rad).
+    beta : (N,) array
+        Castor angles ``β_i`` (rad).
+    wheels : (N, 2) array
+        Wheel angles ``(ϕ_R, ϕ_L)`` (rad).
+    eta : (N, 2) array
+        ``η_i = (ζ1, ζ2)``: forward speed (m/s) and yaw rate (rad/s).
+    xo : (2,) array
+        Object centre (m).
+    phi : () array
+        Object angle ``φ`` (rad, CCW).
+    nu : (3,) array
+        Object twist ``(ẋ_o, ẏ_o, φ̇)`` (m/s, m/s, rad/s).
+    """
 
     poses: Array
     beta: Array
@@ -54,6 +71,18 @@ class DAEPlant:
         self.alpha = float(baumgarte)
 
     def from_plant_state(self, s: PlantState) -> DAEState:
+        """The same instant as a DAE state (constraints satisfied exactly).
+
+        Parameters
+        ----------
+        s : PlantState
+            A state of the minimal-coordinate plant.
+
+        Returns
+        -------
+        DAEState
+            Robot poses and velocities computed from the object's pose and twist.
+        """
         return DAEState(
             poses=self.plant.robot_poses(s),
             beta=s.beta,
@@ -65,13 +94,36 @@ class DAEPlant:
         )
 
     def constraint(self, s: DAEState) -> Array:
-        """``g`` (N, 2): joint point from the robot minus joint point from the object."""
+        """``g`` (N, 2): joint point from the robot minus joint point from the object.
+
+        Parameters
+        ----------
+        s : DAEState
+            The state.
+
+        Returns
+        -------
+        (N, 2) array
+            Constraint violation ``(Q_i − h f(θ_i)) − (x_o + R(φ) a_i)`` (m), zero on
+            the constraint manifold (eqs. 24–27).
+        """
         pts_r = jax.vmap(rb.joint_point)(self.plant.robots, s.poses)
         pts_o = s.xo + (rot(s.phi) @ self.plant.attachments.T).T
         return pts_r - pts_o
 
     def constraint_jacobian(self, s: DAEState) -> Array:
-        """``J_s`` (2N × (2N + 3)), eq. 29 corrected."""
+        """``J_s`` (2N × (2N + 3)), eq. 29 corrected.
+
+        Parameters
+        ----------
+        s : DAEState
+            The state (robot headings and ``φ``).
+
+        Returns
+        -------
+        (2N, 2N + 3) array
+            ``ġ = J_s ẋ_s`` with ``ẋ_s = (η_1, …, η_N, ẋ_o, φ̇)`` (MODEL.md §8).
+        """
         N = self.plant.n
         rows = []
         for i in range(N):
@@ -83,7 +135,28 @@ class DAEPlant:
         return jnp.concatenate(rows, axis=0)
 
     def dynamics(self, s: DAEState, u: Array, wrench: Array | None = None):
-        """Derivative of the DAE state and the multipliers ``λ`` (N, 2)."""
+        """Derivative of the DAE state and the multipliers ``λ`` (N, 2).
+
+        Solves the saddle-point system of eq. 30 with the Baumgarte-stabilised
+        constraint acceleration (module docstring).
+
+        Parameters
+        ----------
+        s : DAEState
+            The state.
+        u : (N, 2) array
+            Wheel torques ``(τ_R, τ_L)`` (N m), before saturation and friction.
+        wrench : (3,) array, optional
+            External ``(F_x, F_y, T)`` on the object at its centre (N, N, N m).
+
+        Returns
+        -------
+        deriv : DAEState
+            The state derivative.
+        lam : (N, 2) array
+            The multipliers ``λ_i`` (N, world frame): the force robot ``i`` applies to
+            the object, as in :meth:`pvfc.models.plant.Plant.dynamics`.
+        """
         P = self.plant
         N = P.n
         Mr = jax.vmap(lambda p, th, be: rb.mass_matrix(p, th, be, P.castor))(
@@ -129,6 +202,18 @@ class DAEPlant:
         return deriv, lam
 
     def kinetic_energy(self, s: DAEState) -> Array:
+        """``½ ẋ_sᵀ M_s ẋ_s``: object plus robots (J).
+
+        Parameters
+        ----------
+        s : DAEState
+            The state.
+
+        Returns
+        -------
+        scalar array
+            Kinetic energy (J), to compare with :meth:`Plant.kinetic_energy`.
+        """
         P = self.plant
         Mr = jax.vmap(lambda p, th, be: rb.mass_matrix(p, th, be, P.castor))(
             P.robots, s.poses[:, 2], s.beta

@@ -33,7 +33,22 @@ def _spring_contact(depth, vel_n, k, c):
 
 @dataclass(frozen=True)
 class Push:
-    """A force pulse on the object's centre (N), half-sine or rectangular in time."""
+    """A force pulse on the object's centre (N), half-sine or rectangular in time.
+
+    Attributes
+    ----------
+    start : float
+        Onset time (s).
+    duration : float
+        Length of the pulse (s).
+    force : (2,) tuple of float
+        Peak force ``(F_x, F_y)`` (N, world frame).
+    torque : float
+        Peak torque about the centre (N m).
+    shape : str
+        ``"half_sine"`` (``sin(π (t − start)/duration)``, continuous in time) or
+        ``"rectangular"`` (on for the control periods that start inside the pulse).
+    """
 
     start: float = 20.0
     duration: float = 0.5
@@ -43,9 +58,29 @@ class Push:
 
     @property
     def end(self) -> float:
+        """When the pulse ends (s)."""
         return self.start + self.duration
 
     def wrench(self, t, xo, nu, env):
+        """The push's wrench at ``t``.
+
+        Parameters
+        ----------
+        t : scalar array
+            Time (s), any instant inside the period.
+        xo : (2,) array
+            Object centre (m); unused.
+        nu : (3,) array
+            Object twist; unused.
+        env : (4,) array
+            Environment state ``(anchor_x, anchor_y, latched, t_k)``; ``t_k`` switches
+            the rectangular pulse.
+
+        Returns
+        -------
+        (3,) array
+            ``(F_x, F_y, T)`` at the centre (N, N, N m).
+        """
         F = jnp.asarray([self.force[0], self.force[1], self.torque])
         if self.shape == "half_sine":  # continuous: may switch inside a period
             x = (t - self.start) / self.duration
@@ -58,7 +93,19 @@ class Push:
 @dataclass(frozen=True)
 class Wall:
     """A spring–damper half-plane: ``normal`` points out of the wall into free space
-    through ``point``; it pushes the object's centre back (never pulls)."""
+    through ``point``; it pushes the object's centre back (never pulls).
+
+    Attributes
+    ----------
+    point : (2,) tuple of float
+        A point on the wall's surface (m).
+    normal : (2,) tuple of float
+        Outward normal, into free space (normalised here; any length).
+    stiffness : float
+        Contact spring constant (N/m).
+    damping : float
+        Contact damping along the normal (N s/m); the contact force is clipped at 0.
+    """
 
     point: tuple[float, float] = (0.0, 0.9)
     normal: tuple[float, float] = (0.0, -1.0)
@@ -67,6 +114,25 @@ class Wall:
     end = None
 
     def wrench(self, t, xo, nu, env):
+        """The wall's contact force on the object's centre.
+
+        Parameters
+        ----------
+        t : scalar array
+            Time (s); unused.
+        xo : (2,) array
+            Object centre (m).
+        nu : (3,) array
+            Object twist ``(ẋ_o, ẏ_o, φ̇)``; its normal velocity feeds the damper.
+        env : (4,) array
+            Environment state; unused.
+
+        Returns
+        -------
+        (3,) array
+            ``(F_x, F_y, 0)`` (N): ``max(k·depth − c·v_n, 0)`` along the normal while the
+            centre is inside the wall, else zero.
+        """
         n = np.asarray(self.normal, float)
         n = jnp.asarray(n / np.linalg.norm(n))
         depth = -(xo - jnp.asarray(self.point)) @ n
@@ -76,7 +142,19 @@ class Wall:
 
 @dataclass(frozen=True)
 class Post:
-    """A round post of ``radius`` about ``center`` that blocks the object's centre."""
+    """A round post of ``radius`` about ``center`` that blocks the object's centre.
+
+    Attributes
+    ----------
+    center : (2,) tuple of float
+        Post centre (m).
+    radius : float
+        Post radius (m).
+    stiffness : float
+        Contact spring constant (N/m).
+    damping : float
+        Contact damping along the radial normal (N s/m).
+    """
 
     center: tuple[float, float] = (0.0, 1.0)
     radius: float = 0.1
@@ -85,6 +163,25 @@ class Post:
     end = None
 
     def wrench(self, t, xo, nu, env):
+        """The post's contact force on the object's centre.
+
+        Parameters
+        ----------
+        t : scalar array
+            Time (s); unused.
+        xo : (2,) array
+            Object centre (m).
+        nu : (3,) array
+            Object twist; its radial velocity feeds the damper.
+        env : (4,) array
+            Environment state; unused.
+
+        Returns
+        -------
+        (3,) array
+            ``(F_x, F_y, 0)`` (N), radially outward while the centre is within
+            ``radius`` of ``center``, else zero.
+        """
         r = xo - jnp.asarray(self.center)
         dist = jnp.sqrt(r @ r + 1e-18)
         n = r / dist
@@ -95,7 +192,22 @@ class Post:
 @dataclass(frozen=True)
 class Hold:
     """The object pinned by a spring–damper for ``duration`` seconds, as when a person
-    stops it: to ``point``, or (``point=None``) where it is at ``start``."""
+    stops it: to ``point``, or (``point=None``) where it is at ``start``.
+
+    Attributes
+    ----------
+    start : float
+        When the hold begins (s); it switches at control-period boundaries.
+    duration : float
+        How long it holds (s).
+    point : (2,) tuple of float or None
+        Anchor (m); ``None`` anchors where the object's centre is at the first period
+        at or after ``start`` (latched by :meth:`Environment.step`).
+    stiffness : float
+        Spring constant to the anchor (N/m).
+    damping : float
+        Damping on the centre's velocity (N s/m).
+    """
 
     start: float = 20.0
     duration: float = 3.0
@@ -105,9 +217,28 @@ class Hold:
 
     @property
     def end(self) -> float:
+        """When the hold ends (s)."""
         return self.start + self.duration
 
     def wrench(self, t, xo, nu, env):
+        """The holding spring–damper's force on the object's centre.
+
+        Parameters
+        ----------
+        t : scalar array
+            Time (s); unused (the switch uses ``t_k`` from ``env``).
+        xo : (2,) array
+            Object centre (m).
+        nu : (3,) array
+            Object twist; ``(ẋ_o, ẏ_o)`` feeds the damper.
+        env : (4,) array
+            Environment state ``(anchor_x, anchor_y, latched, t_k)``.
+
+        Returns
+        -------
+        (3,) array
+            ``(−k (x_o − anchor) − c ẋ_o, 0)`` while on, else zero (N).
+        """
         anchor = env[:2] if self.point is None else jnp.asarray(self.point)
         tk = env[3]
         on = (tk >= self.start - 1e-12) & (tk < self.start + self.duration - 1e-12)
@@ -138,10 +269,32 @@ class Environment:
         return bool(self.parts)
 
     def init(self) -> Array:
+        """The environment state at ``t = 0``: ``(anchor_x, anchor_y, latched, t_k)`` all 0.
+
+        Returns
+        -------
+        (4,) array
+        """
         return jnp.zeros(4)
 
     def step(self, env: Array, t, xo) -> Array:
-        """The state at the start of the period beginning at ``t`` (object at ``xo``)."""
+        """The state at the start of the period beginning at ``t`` (object at ``xo``).
+
+        Parameters
+        ----------
+        env : (4,) array
+            The state ``(anchor_x, anchor_y, latched, t_k)`` from the previous period.
+        t : scalar array
+            The period's start time (s), stored as ``t_k``.
+        xo : (2,) array
+            Object centre at ``t`` (m): the anchor when a hold with ``point=None``
+            latches now.
+
+        Returns
+        -------
+        (4,) array
+            The updated state.
+        """
         env = env.at[3].set(t)
         if self._latch_start is None:
             return env
@@ -149,14 +302,42 @@ class Environment:
         return jnp.where(now, jnp.concatenate([xo, jnp.ones(1), env[3:]]), env)
 
     def wrench_fn(self, t, xo, nu, env) -> Array:
-        """The sum of every part's wrench."""
+        """The sum of every part's wrench.
+
+        Parameters
+        ----------
+        t : scalar array
+            Time (s), any instant inside the period.
+        xo : (2,) array
+            Object centre (m).
+        nu : (3,) array
+            Object twist ``(ẋ_o, ẏ_o, φ̇)`` (m/s, m/s, rad/s).
+        env : (4,) array
+            Environment state latched at the period's start.
+
+        Returns
+        -------
+        (3,) array
+            ``(F_x, F_y, T)`` at the centre (N, N, N m).
+        """
         out = self.parts[0].wrench(t, xo, nu, env)
         for p in self.parts[1:]:
             out = out + p.wrench(t, xo, nu, env)
         return out
 
     def wrench(self, env: Array) -> Wrench | None:
-        """The :class:`~pvfc.parts.Wrench` handed to the plant (``None``: no parts)."""
+        """The :class:`~pvfc.parts.Wrench` handed to the plant (``None``: no parts).
+
+        Parameters
+        ----------
+        env : (4,) array
+            Environment state at the period's start.
+
+        Returns
+        -------
+        Wrench or None
+            :meth:`wrench_fn` with ``env``.
+        """
         return Wrench(self.wrench_fn, env) if self.parts else None
 
     def end(self) -> float | None:

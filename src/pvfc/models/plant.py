@@ -29,8 +29,20 @@ Array = jax.Array
 class PlantState(NamedTuple):
     """State of the cooperative plant (a pytree).
 
-    ``xo`` (2,), ``phi`` (), ``theta`` (N,), ``beta`` (N,), ``wheels`` (N, 2) wheel
-    angles ``(ϕ_R, ϕ_L)``, ``nu`` (3,) ``= (ẋ_o, ẏ_o, φ̇)``.
+    Attributes
+    ----------
+    xo : (2,) array
+        Object centre ``x_o`` (m, world frame).
+    phi : () array
+        Object angle ``φ`` (rad, CCW).
+    theta : (N,) array
+        Robot headings ``θ_i`` (rad).
+    beta : (N,) array
+        Castor angles ``β_i`` (rad).
+    wheels : (N, 2) array
+        Wheel angles ``(ϕ_R, ϕ_L)`` (rad).
+    nu : (3,) array
+        Object twist ``ν = (ẋ_o, ẏ_o, φ̇)`` (m/s, m/s, rad/s).
     """
 
     xo: Array
@@ -67,7 +79,18 @@ class PlantOptions:
 
 
 def stack_robots(robots) -> RobotParams:
-    """Stack a sequence of :class:`RobotParams` into one with leaves of shape ``(N,)``."""
+    """Stack a sequence of :class:`RobotParams` into one with leaves of shape ``(N,)``.
+
+    Parameters
+    ----------
+    robots : iterable of RobotParams
+        One per robot, in attachment order.
+
+    Returns
+    -------
+    RobotParams
+        Every field an ``(N,)`` array (for ``vmap`` over robots).
+    """
     robots = list(robots)
     return jax.tree.map(lambda *xs: jnp.asarray(np.array(xs, dtype=float)), *robots)
 
@@ -112,6 +135,18 @@ class Plant:
         Used to pass parameters into a compiled run as arguments (batches with ``vmap``,
         one compilation for every run of the same structure); no validation here: the
         values were validated when their concrete plant was built.
+
+        Parameters
+        ----------
+        robots : RobotParams
+            Stacked robot parameters, leaves of shape ``(N,)`` (:func:`stack_robots`).
+        payload : Payload
+            Payload with the same number of attachments.
+
+        Returns
+        -------
+        Plant
+            A shallow copy holding these values.
         """
         other = object.__new__(Plant)
         other.__dict__.update(self.__dict__)
@@ -122,11 +157,33 @@ class Plant:
 
     # -- kinematics --------------------------------------------------------------
     def joint_points(self, state: PlantState) -> Array:
-        """``x_o + R(φ) a_i`` (N, 2), the joint points computed from the object."""
+        """``x_o + R(φ) a_i`` (N, 2), the joint points computed from the object.
+
+        Parameters
+        ----------
+        state : PlantState
+            The plant's state.
+
+        Returns
+        -------
+        (N, 2) array
+            Joint positions ``p_i`` (m, world frame).
+        """
         return state.xo + (rot(state.phi) @ self.attachments.T).T
 
     def robot_poses(self, state: PlantState) -> Array:
-        """Axle midpoints and headings ``(x, y, θ)`` (N, 3): ``Q_i = x_o + R a_i + h f(θ_i)``."""
+        """Axle midpoints and headings ``(x, y, θ)`` (N, 3): ``Q_i = x_o + R a_i + h f(θ_i)``.
+
+        Parameters
+        ----------
+        state : PlantState
+            The plant's state.
+
+        Returns
+        -------
+        (N, 3) array
+            Poses ``(x, y, θ)`` (m, m, rad) of the robots' axle midpoints (MODEL.md §4).
+        """
         f = jax.vmap(rb.forward)(state.theta)
         Q = self.joint_points(state) + self.robots.h[:, None] * f
         return jnp.concatenate([Q, state.theta[:, None]], axis=1)
@@ -148,7 +205,18 @@ class Plant:
         return A, eta, c, Mr, fr, Jinv
 
     def velocities(self, state: PlantState) -> Array:
-        """``η_i = A_i ν`` (N, 2)."""
+        """``η_i = A_i ν`` (N, 2).
+
+        Parameters
+        ----------
+        state : PlantState
+            The plant's state.
+
+        Returns
+        -------
+        (N, 2) array
+            ``η_i = (ζ1, ζ2)``: each robot's forward speed (m/s) and yaw rate (rad/s).
+        """
 
         def one(p, a_i, th):
             return mv(self._velocity_map(p, a_i, th, state.phi)[2], state.nu)
@@ -156,7 +224,21 @@ class Plant:
         return jax.vmap(one)(self.robots, self.attachments, state.theta)
 
     def effective_torques(self, u: Array, wheel_rates: Array) -> Array:
-        """Saturation and wheel friction applied to commanded torques (N, 2)."""
+        """Saturation and wheel friction applied to commanded torques (N, 2).
+
+        Parameters
+        ----------
+        u : (N, 2) array
+            Commanded wheel torques ``(τ_R, τ_L)`` (N m).
+        wheel_rates : (N, 2) array
+            Wheel rates ``(ϕ̇_R, ϕ̇_L)`` (rad/s), for the friction terms.
+
+        Returns
+        -------
+        (N, 2) array
+            Clipped to ``±torque_limit``, minus viscous and smoothed Coulomb friction
+            (:class:`PlantOptions`), N m.
+        """
         o = self.options
 
         def off(v, none):  # a term switched off by a concrete value costs no kernel
@@ -216,7 +298,18 @@ class Plant:
         return deriv, lam
 
     def kinetic_energy(self, state: PlantState) -> Array:
-        """``½ νᵀ M(q) ν`` = object plus robots (J)."""
+        """``½ νᵀ M(q) ν`` = object plus robots (J).
+
+        Parameters
+        ----------
+        state : PlantState
+            The plant's state.
+
+        Returns
+        -------
+        scalar array
+            Kinetic energy (J); conserved with ``u = 0`` and no external wrench.
+        """
         eta = self.velocities(state)
         Mr = jax.vmap(lambda p, th, be: rb.mass_matrix(p, th, be, self.castor))(
             self.robots, state.theta, state.beta
@@ -226,7 +319,20 @@ class Plant:
         return obj + 0.5 * jnp.einsum("ni,nij,nj->", eta, Mr, eta)
 
     def wheel_power(self, state: PlantState, u: Array) -> Array:
-        """``Σ (τ_R ϕ̇_R + τ_L ϕ̇_L)`` of the effective torques (W)."""
+        """``Σ (τ_R ϕ̇_R + τ_L ϕ̇_L)`` of the effective torques (W).
+
+        Parameters
+        ----------
+        state : PlantState
+            The plant's state.
+        u : (N, 2) array
+            Commanded wheel torques (N m), before :meth:`effective_torques`.
+
+        Returns
+        -------
+        scalar array
+            Power of the actuators into the plant, friction included (W).
+        """
         rates = jax.vmap(rb.wheel_rates)(self.robots, self.velocities(state))
         return jnp.sum(self.effective_torques(u, rates) * rates)
 
@@ -243,6 +349,23 @@ class Plant:
 
         Defaults: every robot at ``θ = φ`` (facing along the object's y axis), castor
         ``β = 0``, wheel angles zero.
+
+        Parameters
+        ----------
+        xo : (2,) sequence
+            Object centre (m).
+        phi : float
+            Object angle (rad).
+        theta : (N,) sequence, optional
+            Robot headings (rad); default ``φ`` for every robot.
+        beta : (N,) sequence, optional
+            Castor angles (rad); default 0.
+        nu : (3,) sequence
+            Object twist ``(ẋ_o, ẏ_o, φ̇)`` (m/s, m/s, rad/s).
+
+        Returns
+        -------
+        PlantState
         """
         N = self.n
         theta = jnp.full(N, phi) if theta is None else jnp.asarray(theta, dtype=float)
