@@ -27,15 +27,35 @@ Array = jax.Array
 
 @pytree_dataclass
 class PlantParams:
-    """The values of the plant a compiled run takes as arguments (stacked robots, payload)."""
+    """The values of the plant a compiled run takes as arguments (stacked robots, payload).
+
+    Attributes
+    ----------
+    robots : RobotParams
+        The robots' true parameters, stacked (leaves of shape ``(N,)``).
+    payload : Payload
+        The carried object's true mass, inertia and attachments.
+    """
 
     robots: object
     payload: Payload
 
 
 class MinimalState(NamedTuple):
-    """``q``: the configuration and twist; ``work``: (environment, actuators) work (J);
-    ``force``, ``accel``: ``λ`` (N, 2) and ``ν̇`` (3,) at the start of the last step."""
+    """The plant part's state (a pytree).
+
+    Attributes
+    ----------
+    q : PlantState
+        The configuration and twist.
+    work : (2,) array
+        Work done on the plant since ``t = 0`` (J): by the environment's wrench
+        (``∫ F_ext·ν dt``) and by the actuators (``∫ Σ τ_eff ϕ̇ dt``).
+    force : (N, 2) array
+        ``λ`` (N, world frame) at the start of the last step.
+    accel : (3,) array
+        ``ν̇`` (m/s², m/s², rad/s²) at the start of the last step.
+    """
 
     q: PlantState
     work: Array
@@ -73,10 +93,37 @@ class MinimalPlant:
 
     # -- the protocol ------------------------------------------------------------
     def init(self, params: PlantParams, initial: PlantState) -> MinimalState:
+        """The state at ``t = 0``: ``initial``, zero work, force and acceleration.
+
+        Parameters
+        ----------
+        params : PlantParams
+            Parameter values (unused: the state does not depend on them).
+        initial : PlantState
+            The initial configuration and twist.
+
+        Returns
+        -------
+        MinimalState
+        """
         N = self.n
         return MinimalState(initial, jnp.zeros(2), jnp.zeros((N, 2)), jnp.zeros(3))
 
     def truth(self, params: PlantParams, state: MinimalState) -> Truth:
+        """The true signals at the state's instant (what sensors may read).
+
+        Parameters
+        ----------
+        params : PlantParams
+            Parameter values.
+        state : MinimalState
+            The plant's state.
+
+        Returns
+        -------
+        Truth
+            ``joint_force`` and ``object_accel`` as at the start of the last step.
+        """
         return self._truth(self._bind(params), state.q, state.force, state.accel)
 
     @staticmethod
@@ -96,6 +143,14 @@ class MinimalPlant:
         )
 
     def log_layout(self) -> dict[str, tuple[int, ...]]:
+        """Name → shape of each log entry of :meth:`step` (:meth:`pvfc.parts.Plant.log_layout`).
+
+        Returns
+        -------
+        dict of str to tuple of int
+            ``xo`` (2,), ``phi`` (), ``nu`` (3,), ``theta``, ``beta`` (N,), ``lam``
+            (N, 2), ``wrench`` (3,), ``work`` (2,).
+        """
         N = self.n
         return {
             "xo": (2,), "phi": (), "nu": (3,), "theta": (N,), "beta": (N,),
@@ -112,6 +167,34 @@ class MinimalPlant:
         return None if wrench is None else wrench.fn(t, s.xo, s.nu, env)
 
     def step(self, params, state: MinimalState, u, t, period, wrench=None, analog=None):
+        """Advance one control period with the torques ``u`` held (``substeps`` RK steps).
+
+        Parameters
+        ----------
+        params : PlantParams
+            Parameter values (possibly traced).
+        state : MinimalState
+            State at the period's start.
+        u : (N, 2) array
+            Wheel torques ``(τ_R, τ_L)`` (N m), held over the period.
+        t : scalar array
+            The period's start time (s).
+        period : float
+            The control period ``T_c`` (s).
+        wrench : Wrench, optional
+            The environment's wrench function and its state latched at ``t``.
+        analog : Analog, optional
+            The analog sensors' rate function and state, integrated with the physics.
+
+        Returns
+        -------
+        state : MinimalState
+            State at ``t + period``.
+        analog_y : array or None
+            The analog sensors' state at ``t + period``.
+        log : dict
+            Entries of :meth:`log_layout` at the period's start.
+        """
         P = self._bind(params)
         s = state.q
         h = period / self.substeps
@@ -146,7 +229,30 @@ class MinimalPlant:
     # -- continuous timing: the plant as a vector field ----------------------------
     def derivative(self, params, state: MinimalState, u, t, wrench=None):
         """``(d state/dt, truth)`` for continuous timing (the algebraic loop is closed
-        by the loop; ``truth.joint_force`` and ``object_accel`` are those under ``u``)."""
+        by the loop; ``truth.joint_force`` and ``object_accel`` are those under ``u``).
+
+        Parameters
+        ----------
+        params : PlantParams
+            Parameter values.
+        state : MinimalState
+            The state.
+        u : (N, 2) array
+            Wheel torques (N m).
+        t : scalar array
+            Time (s).
+        wrench : Wrench, optional
+            The environment's wrench function and state.
+
+        Returns
+        -------
+        deriv : MinimalState
+            ``d state/dt`` (zeros for ``force`` and ``accel``).
+        truth : Truth
+            The true signals under ``u``.
+        w : (3,) array or None
+            The external wrench at ``t`` (N, N, N m).
+        """
         P = self._bind(params)
         s = state.q
         env = None if wrench is None else wrench.state
@@ -156,15 +262,54 @@ class MinimalPlant:
         return ds, self._truth(P, s, lam, d.nu), w
 
     def stage_truth(self, params, state: MinimalState) -> Truth:
-        """The input-independent part of :meth:`truth` at an integrator stage."""
+        """The input-independent part of :meth:`truth` at an integrator stage.
+
+        Parameters
+        ----------
+        params : PlantParams
+            Parameter values.
+        state : MinimalState
+            The stage's state.
+
+        Returns
+        -------
+        Truth
+        """
         return self.truth(params, state)
 
     def with_outputs(self, state: MinimalState, truth: Truth) -> MinimalState:
-        """The state with the joint force and acceleration last evaluated (``truth``)."""
+        """The state with the joint force and acceleration last evaluated (``truth``).
+
+        Parameters
+        ----------
+        state : MinimalState
+            The state.
+        truth : Truth
+            Its ``joint_force`` and ``object_accel`` are stored.
+
+        Returns
+        -------
+        MinimalState
+        """
         return state._replace(force=truth.joint_force, accel=truth.object_accel)
 
     def continuous_log(self, state: MinimalState, truth: Truth, w) -> dict:
-        """The plant's log entries at a sample in continuous timing."""
+        """The plant's log entries at a sample in continuous timing.
+
+        Parameters
+        ----------
+        state : MinimalState
+            The state at the sample.
+        truth : Truth
+            The true signals there (for ``lam``).
+        w : (3,) array or None
+            The external wrench there.
+
+        Returns
+        -------
+        dict
+            Entries of :meth:`log_layout`.
+        """
         s = state.q
         return {
             "xo": s.xo, "phi": s.phi, "nu": s.nu, "theta": s.theta, "beta": s.beta,
@@ -174,7 +319,20 @@ class MinimalPlant:
 
     # -- post-processing -------------------------------------------------------------
     def signals(self, params: PlantParams, row: dict) -> dict:
-        """Robot poses and twists at one logged sample (for the result variables)."""
+        """Robot poses and twists at one logged sample (for the result variables).
+
+        Parameters
+        ----------
+        params : PlantParams
+            Parameter values.
+        row : dict
+            One sample's entries of :meth:`log_layout`.
+
+        Returns
+        -------
+        dict
+            ``{"robot_pose": (N, 3), "robot_twist": (N, 2)}``.
+        """
         P = self._bind(params)
         s = PlantState(
             xo=row["xo"], phi=row["phi"], theta=row["theta"], beta=row["beta"],

@@ -12,7 +12,20 @@ Array = jax.Array
 
 
 def quantize(angles: Array, counts_per_rev: float) -> Array:
-    """Encoder reading: the angle floored to whole counts (``counts_per_rev = 0``: exact)."""
+    """Encoder reading: the angle floored to whole counts (``counts_per_rev = 0``: exact).
+
+    Parameters
+    ----------
+    angles : array
+        True wheel angles (rad), any shape.
+    counts_per_rev : float
+        Encoder resolution (counts per revolution); 0 for an ideal encoder.
+
+    Returns
+    -------
+    array
+        ``floor(angle/q) q`` with ``q = 2π/counts_per_rev`` (rad), same shape.
+    """
     if not counts_per_rev:
         return angles
     q = 2.0 * jnp.pi / counts_per_rev
@@ -25,6 +38,20 @@ def dead_reckoning(p: RobotParams, pose: Array, delta_wheels: Array) -> Array:
     With ``Δs = r_w (Δϕ_R + Δϕ_L)/2`` and ``Δθ = r_w (Δϕ_R − Δϕ_L)/(2b)``, the axle
     midpoint moves along a circular arc of constant curvature; in the forward direction
     ``f`` taken at the mid-heading, the chord is ``Δs · sinc(Δθ/2)``.
+
+    Parameters
+    ----------
+    p : RobotParams
+        The robot as the estimator knows it (``r_w``, ``b``).
+    pose : (3,) array
+        Pose estimate ``(x, y, θ)`` of the axle midpoint at the period's start (m, m, rad).
+    delta_wheels : (2,) array
+        Encoder increments ``(Δϕ_R, Δϕ_L)`` over the period (rad).
+
+    Returns
+    -------
+    (3,) array
+        The pose estimate at the period's end.
     """
     ds = 0.5 * p.r_w * (delta_wheels[0] + delta_wheels[1])
     dth = 0.5 * p.r_w * (delta_wheels[0] - delta_wheels[1]) / p.b

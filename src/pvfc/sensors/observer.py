@@ -61,11 +61,13 @@ class PhiObserver:
 
     @property
     def F(self) -> np.ndarray:
+        """``F = A22 − L A12 = [[−l1, 1], [−l2, 0]]``, the error dynamics' matrix."""
         l1, l2 = self.gains
         return np.array([[-l1, 1.0], [-l2, 0.0]])
 
     @property
     def Phi(self) -> np.ndarray:
+        """``Φ = exp(F T_c)``, the transition matrix over one period."""
         return scipy.linalg.expm(self.F * self.period)
 
     @property
@@ -81,14 +83,39 @@ class PhiObserver:
         return X[:2, :2], X[:2, 2], X[:2, 3]
 
     def initial_state(self, phi0: float, phi_dot0: float = 0.0, phi_ddot0: float = 0.0):
-        """``z(0) = w(0) − L φ(0)`` so that the estimate starts exact (arrays may be traced)."""
+        """``z(0) = w(0) − L φ(0)`` so that the estimate starts exact (arrays may be traced).
+
+        Parameters
+        ----------
+        phi0 : float or scalar array
+            ``φ(0)`` (rad).
+        phi_dot0 : float or scalar array
+            ``φ̇(0)`` (rad/s).
+        phi_ddot0 : float or scalar array
+            ``φ̈(0)`` (rad/s²).
+
+        Returns
+        -------
+        (2,) array
+            The observer state ``z(0)``.
+        """
         w0 = jnp.stack([jnp.asarray(phi_dot0, dtype=float), jnp.asarray(phi_ddot0, dtype=float)])
         return w0 - jnp.asarray(self.gains) * phi0
 
 
 class ObserverState(NamedTuple):
-    """Per robot: ``z`` (N, 2), the previous measurement ``φ_{k−1}`` (N,), and whether a
-    sample has been taken (the first sample keeps ``z(0)``, which already matches φ(0))."""
+    """Every robot's observer state (a pytree).
+
+    Attributes
+    ----------
+    z : (N, 2) array
+        Observer state ``z`` per robot (``ŵ = z + L φ``).
+    phi_prev : (N,) array
+        The previous measurement ``φ_{k−1}`` (rad).
+    started : () bool array
+        Whether a sample has been taken (the first sample keeps ``z(0)``, which
+        already matches φ(0)).
+    """
 
     z: jax.Array
     phi_prev: jax.Array
@@ -96,12 +123,40 @@ class ObserverState(NamedTuple):
 
 
 def observer_arrays(obs: PhiObserver) -> tuple:
-    """``(L, Φ, Γ0, Γ1)`` as JAX arrays (computed once, in numpy, per observer)."""
+    """``(L, Φ, Γ0, Γ1)`` as JAX arrays (computed once, in numpy, per observer).
+
+    Parameters
+    ----------
+    obs : PhiObserver
+        The observer's poles and period.
+
+    Returns
+    -------
+    tuple of arrays
+        ``L`` (2,), ``Φ`` (2, 2), ``Γ0`` (2,), ``Γ1`` (2,): the argument ``arrays`` of
+        :func:`observer_update`.
+    """
     return (jnp.asarray(obs.gains), *(jnp.asarray(m) for m in obs.discretisation))
 
 
 def observer_init(obs: PhiObserver, n: int, phi0, phi_dot0) -> ObserverState:
-    """Every robot's observer starting exact at the true ``φ(0)``, ``φ̇(0)``."""
+    """Every robot's observer starting exact at the true ``φ(0)``, ``φ̇(0)``.
+
+    Parameters
+    ----------
+    obs : PhiObserver
+        The observer.
+    n : int
+        Number of robots ``N``.
+    phi0 : float or scalar array
+        ``φ(0)`` (rad).
+    phi_dot0 : float or scalar array
+        ``φ̇(0)`` (rad/s); ``φ̈(0)`` is taken as 0.
+
+    Returns
+    -------
+    ObserverState
+    """
     z0 = jnp.tile(obs.initial_state(phi0, phi_dot0), (n, 1))
     return ObserverState(z0, jnp.full(n, phi0), jnp.array(False))
 
@@ -111,6 +166,22 @@ def observer_update(arrays: tuple, st: ObserverState, phi_m) -> tuple[ObserverSt
 
     ``z_k = Φ z_{k−1} + Γ0 φ_{k−1} + Γ1 (φ_k − φ_{k−1})`` (first-order hold, module
     docstring), ``ŵ_k = z_k + L φ_k``.
+
+    Parameters
+    ----------
+    arrays : tuple
+        ``(L, Φ, Γ0, Γ1)`` from :func:`observer_arrays`.
+    st : ObserverState
+        State after the previous sample.
+    phi_m : (N,) array
+        Each robot's measured ``φ_k`` (rad).
+
+    Returns
+    -------
+    state : ObserverState
+        State after this sample.
+    w_hat : (N, 2) array
+        Estimates ``(φ̂̇, φ̂̈)`` (rad/s, rad/s²).
     """
     Lg, Phi, G0, G1 = arrays
     z = mv(Phi, st.z) + G0 * st.phi_prev[:, None] + G1 * (phi_m - st.phi_prev)[:, None]

@@ -41,7 +41,17 @@ Array = jax.Array
 
 
 class SensorState(NamedTuple):
-    """Dead-reckoned poses (N, 3), previous encoder readings (N, 2), the observer."""
+    """Dead-reckoned poses (N, 3), previous encoder readings (N, 2), the observer.
+
+    Attributes
+    ----------
+    pose_hat : (N, 3) array
+        Each robot's pose estimate ``(x, y, θ)`` of its axle midpoint (m, m, rad).
+    enc_prev : (N, 2) array
+        Encoder readings ``(ϕ_R, ϕ_L)`` at the previous sample (rad).
+    observer : ObserverState
+        The φ observers' state.
+    """
 
     pose_hat: Array
     enc_prev: Array
@@ -106,6 +116,7 @@ class SensorSuite:
 
     @property
     def noisy(self) -> bool:
+        """Whether any noise is on (then :meth:`step` needs a PRNG key)."""
         return bool(self.force_noise or self.phi_noise or self.rate_noise)
 
     @property
@@ -129,6 +140,22 @@ class SensorSuite:
         }
 
     def init(self, params, truth: Truth):
+        """The sensors' state at ``t = 0``: pose estimates and observers start exact.
+
+        Parameters
+        ----------
+        params : RobotParams
+            The robots as they know themselves (stacked, leaves ``(N,)``); unused here.
+        truth : Truth
+            The plant's true signals at ``t = 0``.
+
+        Returns
+        -------
+        state : SensorState
+        analog_y : (N, 2) array or None
+            The force filters' initial output (zero, body frame), ``None`` without
+            filter.
+        """
         N = self.n
         phi0, phid0 = truth.object_pose[2], truth.object_twist[2]
         if self.observer is not None:
@@ -143,9 +170,39 @@ class SensorSuite:
         return state, (None if self.force_bandwidth is None else jnp.zeros((N, 2)))
 
     def log_layout(self) -> dict[str, tuple[int, ...]]:
+        """``{"force_meas": (N, 2)}``: the measured joint forces (N, world frame).
+
+        Returns
+        -------
+        dict of str to tuple of int
+        """
         return {"force_meas": (self.n, 2)}
 
     def step(self, params, state: SensorState, truth: Truth, analog_y, key):
+        """Sample every sensor at the period's end (steps 1–4 of the module docstring).
+
+        Parameters
+        ----------
+        params : RobotParams
+            The robots as they know themselves (stacked, leaves ``(N,)``): ``r_w`` and
+            ``b`` for dead reckoning and ``η`` from wheel rates.
+        state : SensorState
+            State after the previous sample.
+        truth : Truth
+            The plant's true signals now.
+        analog_y : (N, 2) array or None
+            The force filters' output (N, body frame), integrated by the plant.
+        key : PRNG key or None
+            This period's key; ``None`` unless :attr:`noisy`.
+
+        Returns
+        -------
+        state : SensorState
+        meas : Measurement
+            One row per robot, from that robot's own sensors only.
+        log : dict
+            ``{"force_meas": (N, 2)}``.
+        """
         N = self.n
         T = self.period
         if self.noisy:
@@ -191,7 +248,22 @@ class SensorSuite:
 
 def ideal_measurement(truth: Truth, force, phi_ddot) -> Measurement:
     """Exact signals for continuous timing: true poses and twists, the joint forces
-    ``force`` (N, 2) and the object's ``φ̈`` as unknowns of the algebraic loop."""
+    ``force`` (N, 2) and the object's ``φ̈`` as unknowns of the algebraic loop.
+
+    Parameters
+    ----------
+    truth : Truth
+        The plant's true signals.
+    force : (N, 2) array
+        Joint forces ``λ_i`` (N, world frame), as iterated by the loop's solver.
+    phi_ddot : scalar array
+        The object's ``φ̈`` (rad/s²), likewise.
+
+    Returns
+    -------
+    Measurement
+        Every robot's row with the exact ``φ``, ``φ̇`` and the given ``φ̈``.
+    """
     N = truth.robot_pose.shape[0]
     return Measurement(
         pose=truth.robot_pose,
