@@ -84,6 +84,13 @@ class Wrench(NamedTuple):
     ``fn(t, xo, nu, state) -> (F_x, F_y, T)`` at the object's centre, for the object
     position ``xo`` (2,) and twist ``nu`` (3,) at any instant inside the period;
     ``state`` is the environment's state latched at the period's start.
+
+    Attributes
+    ----------
+    fn : callable
+        ``fn(t, xo, nu, state) -> (3,)`` wrench ``(F_x, F_y, T)`` (N, N, N m).
+    state : pytree
+        The environment's state (e.g. :meth:`pvfc.models.environment.Environment.step`).
     """
 
     fn: Any
@@ -95,6 +102,13 @@ class Analog(NamedTuple):
 
     ``rate(y, truth) -> ẏ`` with ``truth`` the :class:`Truth` at the integrator's stage;
     ``y`` is the filter's state at the period's start.
+
+    Attributes
+    ----------
+    rate : callable
+        ``rate(y, truth) -> ẏ``, a pytree shaped like ``y``.
+    y : pytree of arrays
+        The filters' state at the period's start (e.g. ``(N, 2)`` force-filter outputs).
     """
 
     rate: Any
@@ -107,6 +121,29 @@ class Plant(Protocol):
 
     A plant may integrate however it likes (RK4 in minimal coordinates, a
     Lagrange-multiplier DAE, an external engine). Required attributes: ``n`` (robots).
+
+    Parameters
+    ----------
+    params : pytree
+        (of every method) The plant's parameter values, as :meth:`params` returns them
+        or traced (an argument of the compiled loop).
+    initial : pytree
+        (:meth:`init`) The run's initial condition (e.g. a
+        :class:`pvfc.models.plant.PlantState`).
+    state : pytree
+        The plant's own state, as :meth:`init` or :meth:`step` returned it.
+    u : (N, 2) array
+        (:meth:`step`) Wheel torques ``(τ_R, τ_L)`` (N m), held over the period.
+    t : scalar array
+        (:meth:`step`) The period's start time (s).
+    period : float
+        (:meth:`step`) The control period ``T_c`` (s).
+    wrench : Wrench, optional
+        (:meth:`step`) External wrench on the object; ``None`` for none.
+    analog : Analog, optional
+        (:meth:`step`) Analog sensor dynamics to integrate with the physics.
+    row : dict
+        (:meth:`signals`) One logged sample's entries of :meth:`log_layout`.
     """
 
     n: int
@@ -151,7 +188,22 @@ class Plant(Protocol):
 @runtime_checkable
 class Sensors(Protocol):
     """Every robot's sensors: encoders, dead reckoning, force sensor, joint encoder,
-    φ observer, noise. ``analog`` is an :class:`Analog` rate function or ``None``."""
+    φ observer, noise. ``analog`` is an :class:`Analog` rate function or ``None``.
+
+    Parameters
+    ----------
+    params : pytree
+        (of every method) The robots' parameters as the robots know them (stacked
+        :class:`~pvfc.models.RobotParams`).
+    truth : Truth
+        The plant's true signals at the sample.
+    state : pytree
+        The sensors' own state, as :meth:`init` or :meth:`step` returned it.
+    analog_y : pytree or None
+        (:meth:`step`) The analog filters' state at the sample, integrated by the plant.
+    key : PRNG key or None
+        (:meth:`step`) This period's key (``None`` when not :attr:`noisy`).
+    """
 
     noisy: bool
 
@@ -173,7 +225,24 @@ class Sensors(Protocol):
 @runtime_checkable
 class Controller(Protocol):
     """A control law with its own state (e.g. the virtual flywheels). It logs at least
-    ``energy`` and ``flywheel_velocity`` (N,) (zeros where it has none)."""
+    ``energy`` and ``flywheel_velocity`` (N,) (zeros where it has none).
+
+    Parameters
+    ----------
+    params : pytree
+        (of every method) The controller's parameter values (gains, energies, the
+        robots and payload as the controller assumes them), as :meth:`params` returns
+        them or traced.
+    twist0 : (3,) array
+        (:meth:`init`) The object's initial twist ``(ẋ_o, ẏ_o, φ̇)``.
+    state : pytree
+        The controller's own state, as :meth:`init` or :meth:`step` returned it.
+    meas : Measurement
+        Every robot's measurement row (a decentralized law uses only row ``i`` for
+        robot ``i``).
+    t : scalar array
+        Time at the sample (s).
+    """
 
     def params(self) -> Any:
         """Its default parameter values (a pytree: an argument of the compiled loop)."""
