@@ -30,7 +30,27 @@ from pvfc.linalg import vdot, wrap
 
 
 def timed_circle(K: CentralController, center, t):
-    """``(x_d, ẋ_d, ẍ_d)`` at time ``t``."""
+    """``(x_d, ẋ_d, ẍ_d)`` at time ``t``.
+
+    Parameters
+    ----------
+    K : CentralController
+        Holds the circle's ``radius`` (m), signed ``rate`` ``ω`` (rad/s) and initial
+        angle ``theta0`` (rad).
+    center : (2,) array
+        The circle's centre (m).
+    t : scalar array
+        Time (s).
+
+    Returns
+    -------
+    xd : (2,) array
+        Desired position (m).
+    vd : (2,) array
+        Desired velocity (m/s).
+    ad : (2,) array
+        Desired acceleration (m/s²).
+    """
     a = K.theta0 + K.rate * t
     ca, sa = jnp.cos(a), jnp.sin(a)
     R, w = K.radius, K.rate
@@ -41,7 +61,30 @@ def timed_circle(K: CentralController, center, t):
 
 
 def tracking_control(field, center, K: CentralController, meas, t, v_I) -> ControlOutput:
-    """Computed-torque PD on the timed circle (module docstring) at time ``t``."""
+    """Computed-torque PD on the timed circle (module docstring) at time ``t``.
+
+    Parameters
+    ----------
+    field : VelocityField
+        The velocity field; unused (the reference is the timed circle), kept for the
+        object-level controllers' common signature.
+    center : (2,) array
+        Centre of the circle and of the orientation reference (m).
+    K : CentralController
+        The controller's static knowledge.
+    meas : Measurement
+        Every robot's measurement row, stacked.
+    t : scalar array
+        Time (s).
+    v_I : (N,) array
+        Internal-force command per robot (N).
+
+    Returns
+    -------
+    ControlOutput
+        Leaves per robot; ``tau_flywheel`` zero, ``energy`` each robot's share of the
+        reduced system's kinetic energy.
+    """
     N = meas.phi.shape[0]
     xo, xod, phi, dphi = object_estimate(K, meas)
     xd, vd, ad = timed_circle(K, center, t)
@@ -68,18 +111,83 @@ class TrackingController(ObjectLevelController):
     flywheel: its logged flywheel velocity is zero)."""
 
     def init(self, params, twist0):
+        """No state: ``None``.
+
+        Parameters
+        ----------
+        params : CentralController
+            Parameter values; unused.
+        twist0 : (3,) array
+            The object's initial twist; unused.
+
+        Returns
+        -------
+        None
+        """
         return None
 
     def _log(self, out):
         return {"energy": out.energy, "flywheel_velocity": jnp.zeros(self.n)}
 
     def step(self, params, state, meas, t):
+        """One control period of :func:`tracking_control`.
+
+        Parameters
+        ----------
+        params : CentralController
+            Parameter values.
+        state : None
+            The (empty) state, returned unchanged.
+        meas : Measurement
+            Every robot's measurement row.
+        t : scalar array
+            Sample time (s).
+
+        Returns
+        -------
+        state : None
+        u : (N, 2) array
+            Wheel torques (N m).
+        log : dict
+            ``energy`` and a zero ``flywheel_velocity`` (N,).
+        """
         out = tracking_control(self.field, self.center, params, meas, t, self._v_I(t))
         return state, out.u, self._log(out)
 
     def law(self, params, state, meas, t):
+        """The continuous-time law (continuous timing).
+
+        Parameters
+        ----------
+        params : CentralController
+            Parameter values.
+        state : None
+            The (empty) state.
+        meas : Measurement
+            Every robot's measurement row.
+        t : scalar array
+            Time (s).
+
+        Returns
+        -------
+        u : (N, 2) array
+            Wheel torques (N m).
+        state_dot : None
+        log : dict
+        """
         out = tracking_control(self.field, self.center, params, meas, t, self._v_I(t))
         return out.u, None, self._log(out)
 
     def energy_levels(self, params):
+        """``None``: no virtual energy budget to check.
+
+        Parameters
+        ----------
+        params : CentralController
+            Parameter values; unused.
+
+        Returns
+        -------
+        None
+        """
         return None  # the reduced kinetic energy it reports is no virtual energy budget

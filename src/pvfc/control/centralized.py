@@ -36,7 +36,43 @@ Array = jax.Array
 
 @pytree_dataclass
 class CentralController:
-    """Static knowledge of an object-level controller (centralized PVFC or tracking)."""
+    """Static knowledge of an object-level controller (centralized PVFC or tracking).
+
+    Attributes
+    ----------
+    robots : RobotController
+        Per-robot knowledge, stacked: robot parameters, ``a_i``, squeeze ``n_i``
+        (built with equal ``ρ_i``; only those fields are used).
+    wrench_rows : (N, 2, 3) array
+        ``W_b⁺`` split per robot (object frame).
+    mass : scalar array
+        ``Nμ + m`` (kg), the translational mass of the reduced system ``M_c``.
+    rot_inertia : scalar array
+        ``I_o + μ Σ|a_j|²`` (kg m²), its rotational inertia.
+    total_energy : scalar array
+        ``Ē = (Nμ + m) Ē_ref`` (J).
+    total_flywheel : scalar array
+        ``M_F = (Nμ + m) M_F,ref``.
+    total_gamma : scalar array
+        ``γ = γ_ref / (Nμ + m)``.
+    k_phi : scalar array
+        ``k_φ`` (1/s), the orientation component's attraction to ``φ_d``.
+    omega_n : scalar array
+        Closed-loop bandwidth of the timed-trajectory baseline (rad/s).
+    radius : scalar array
+        Radius of the baseline's timed circle (m).
+    rate : scalar array
+        Signed angular rate of the timed circle (rad/s, CCW positive).
+    theta0 : scalar array
+        Its initial angle (rad).
+    mu : (N,) array
+        Every robot's minor-loop mass ``μ`` (kg).
+    Kp, Kd : scalar array
+        Orientation PD gains of the baseline (N m/rad, N m s/rad); ``Kd`` also feeds
+        MODEL.md §7's margins.
+    phi_off : scalar array
+        ``φ_off`` (rad).
+    """
 
     robots: object  # RobotController, stacked: robot params, a_i, squeeze n_i
     wrench_rows: Array  # (N, 2, 3) W_b⁺
@@ -68,7 +104,33 @@ def build_central(
     theta0: float = 0.0,
 ) -> CentralController:
     """Object-level controller parameters with the decentralized gains' totals:
-    ``Ē = (Nμ + m) Ē_ref``, ``M_F = (Nμ + m) M_F,ref``, ``γ = γ_ref/(Nμ + m)``."""
+    ``Ē = (Nμ + m) Ē_ref``, ``M_F = (Nμ + m) M_F,ref``, ``γ = γ_ref/(Nμ + m)``.
+
+    Parameters
+    ----------
+    robots : RobotParams or sequence of RobotParams
+        The robots as the controller knows them (one per attachment, or one for all).
+    payload : Payload
+        The object as the controller assumes it.
+    gains : DecentralizedGains
+        Design parameters: ``μ``, the reference energy, flywheel and gain, ``Kp``,
+        ``Kd``, ``φ_off``.
+    k_phi : float
+        ``k_φ`` (1/s) of the reduced field's orientation component.
+    omega_n : float, optional
+        Bandwidth of the timed-trajectory baseline (rad/s); default
+        ``2 γ_ref Ē_ref``, the PVFC's convergence rate (P4).
+    radius : float
+        Radius of the baseline's timed circle (m).
+    rate : float
+        Its signed angular rate (rad/s).
+    theta0 : float
+        Its initial angle (rad).
+
+    Returns
+    -------
+    CentralController
+    """
     N = payload.n_robots
     per = build_controllers(robots, payload, np.full(N, 1.0 / N), gains)
     a = np.asarray(payload.attachments, dtype=float)
@@ -101,14 +163,56 @@ def build_central(
 
 
 def object_estimate(K: CentralController, meas):
-    """``(x_o, ẋ_o, φ, φ̇)``: the mean of every robot's own estimate."""
+    """``(x_o, ẋ_o, φ, φ̇)``: the mean of every robot's own estimate.
+
+    Parameters
+    ----------
+    K : CentralController
+        The controller's static knowledge.
+    meas : Measurement
+        Every robot's measurement row, stacked.
+
+    Returns
+    -------
+    xo : (2,) array
+        Object centre (m).
+    xo_dot : (2,) array
+        Its velocity (m/s).
+    phi : scalar array
+        Object angle (rad).
+    phi_dot : scalar array
+        Its rate (rad/s).
+    """
     xo, xod = jax.vmap(lambda k, m: object_from_robot(k.robot, k.attachment, m))(K.robots, meas)
     return xo.mean(0), xod.mean(0), meas.phi.mean(), meas.phi_dot.mean()
 
 
 def distribute(K: CentralController, meas, phi, dphi, wrench_world, v_I) -> Array:
     """Every robot's torques for an object wrench (world frame) and internal force:
-    ``ν'_i = R W_b⁺_i [Rᵀ F, T] + R n_i v_I``, ``ν_i = ν'_i − μ φ̇² R a_i``, minor loops."""
+    ``ν'_i = R W_b⁺_i [Rᵀ F, T] + R n_i v_I``, ``ν_i = ν'_i − μ φ̇² R a_i``, minor loops.
+
+    Parameters
+    ----------
+    K : CentralController
+        The controller's static knowledge.
+    meas : Measurement
+        Every robot's measurement row (headings, ``η_i``, ``λ_i`` for the minor loops).
+    phi : scalar array
+        Object angle ``φ`` (rad).
+    dphi : scalar array
+        Its rate ``φ̇`` (rad/s).
+    wrench_world : (3,) array
+        Object wrench ``(F_x, F_y, T)`` to realise (N, N, N m; world frame).
+    v_I : (N,) array
+        Internal-force command per robot (N).
+
+    Returns
+    -------
+    u : (N, 2) array
+        Wheel torques (N m).
+    nu_prime : (N, 2) array
+        ``ν'_i`` (N, world frame).
+    """
     R = rot(phi)
     wb = jnp.concatenate([mtv(R, wrench_world[:2]), wrench_world[2:]])
     nu_b = mv(K.wrench_rows, wb) + K.robots.squeeze * v_I[:, None]
@@ -120,7 +224,24 @@ def distribute(K: CentralController, meas, phi, dphi, wrench_world, v_I) -> Arra
 
 
 def reduced_field(field, center, phi_off, k_phi):
-    """``V_c(x_o, φ) = (V(x_o), ∇φ_d·V − k_φ wrap(φ − φ_d))`` on the reduced system."""
+    """``V_c(x_o, φ) = (V(x_o), ∇φ_d·V − k_φ wrap(φ − φ_d))`` on the reduced system.
+
+    Parameters
+    ----------
+    field : VelocityField
+        The velocity field ``V(x_o)``.
+    center : (2,) array
+        Centre of the orientation reference (m).
+    phi_off : scalar array
+        ``φ_off`` (rad): ``φ_d = atan2(y_c, x_c) + φ_off``.
+    k_phi : scalar array
+        ``k_φ`` (1/s).
+
+    Returns
+    -------
+    callable
+        ``q = (x_o, φ) -> V_c(q)``, shape ``(3,)`` (m/s, m/s, rad/s).
+    """
 
     def Vc(q):
         xo, phi = q[:2], q[2]
@@ -138,6 +259,27 @@ def central_control(field, center, K: CentralController, meas, qF0, v_I) -> Cont
 
     ``qF0``: the one flywheel's velocity; ``v_I``: the internal-force command per robot.
     ``tau_flywheel`` of the output is that flywheel's ``τ_F`` (a scalar).
+
+    Parameters
+    ----------
+    field : VelocityField
+        The velocity field ``V(x_o)``.
+    center : (2,) array
+        Centre of the orientation reference (m).
+    K : CentralController
+        The controller's static knowledge.
+    meas : Measurement
+        Every robot's measurement row, stacked.
+    qF0 : scalar array
+        The flywheel's velocity.
+    v_I : (N,) array
+        Internal-force command per robot (N).
+
+    Returns
+    -------
+    ControlOutput
+        Leaves per robot (``energy`` each robot's share ``E/N``), except the scalar
+        ``tau_flywheel``.
     """
     N = meas.phi.shape[0]
     xo, xod, phi, dphi = object_estimate(K, meas)
@@ -169,7 +311,20 @@ def central_control(field, center, K: CentralController, meas, qF0, v_I) -> Cont
 
 
 def initial_central_flywheel(K: CentralController, nu0) -> Array:
-    """``q̇_F(0)`` holding ``Ē − ½ ν₀ᵀ M_c ν₀`` (the one flywheel)."""
+    """``q̇_F(0)`` holding ``Ē − ½ ν₀ᵀ M_c ν₀`` (the one flywheel).
+
+    Parameters
+    ----------
+    K : CentralController
+        The controller's static knowledge.
+    nu0 : (3,) array
+        The object's initial twist ``(ẋ_o, ẏ_o, φ̇)``.
+
+    Returns
+    -------
+    scalar array
+        Initial flywheel velocity.
+    """
     Mdiag = jnp.stack([K.mass, K.mass, K.rot_inertia])
     ke = 0.5 * jnp.sum(Mdiag * jnp.asarray(nu0) ** 2)
     return jnp.sqrt(2.0 * (K.total_energy - ke) / K.total_flywheel)
@@ -200,19 +355,55 @@ class ObjectLevelController:
         self.n = int(np.shape(params.mu)[0])
 
     def params(self) -> CentralController:
+        """The default parameter values (:meth:`pvfc.parts.Controller.params`).
+
+        Returns
+        -------
+        CentralController
+        """
         return self.defaults
 
     def log_layout(self) -> dict[str, tuple[int, ...]]:
+        """``{"energy": (N,), "flywheel_velocity": (N,)}``.
+
+        Returns
+        -------
+        dict of str to tuple of int
+        """
         return {"energy": (self.n,), "flywheel_velocity": (self.n,)}
 
     def _v_I(self, t):
         return jnp.full(self.n, self.v_I(t))
 
     def margin_inputs(self, params) -> dict:
+        """``{"mu", "Kp": None, "Kd"}`` for MODEL.md §7's margins.
+
+        Parameters
+        ----------
+        params : CentralController
+            Parameter values.
+
+        Returns
+        -------
+        dict
+            ``Kp`` is ``None``: no ``φ̈`` is fed back.
+        """
         # no φ̈ is fed back (module docstring): the orientation loop of §7 does not exist
         return {"mu": float(params.mu[0]), "Kp": None, "Kd": float(params.Kd)}
 
     def phi_offset(self, params):
+        """``φ_off`` of the orientation reference (for the logged ``φ_d``).
+
+        Parameters
+        ----------
+        params : CentralController
+            Parameter values.
+
+        Returns
+        -------
+        scalar array
+            ``φ_off`` (rad).
+        """
         return params.phi_off
 
 
@@ -224,21 +415,92 @@ class CentralizedController(ObjectLevelController):
     """
 
     def init(self, params: CentralController, twist0) -> Array:
+        """The flywheel velocity at ``t = 0`` (:func:`initial_central_flywheel`).
+
+        Parameters
+        ----------
+        params : CentralController
+            Parameter values.
+        twist0 : (3,) array
+            The object's initial twist ``(ẋ_o, ẏ_o, φ̇)``.
+
+        Returns
+        -------
+        scalar array
+        """
         return initial_central_flywheel(params, twist0)
 
     def _log(self, out, qF):
         return {"energy": out.energy, "flywheel_velocity": jnp.full(self.n, qF)}
 
     def step(self, params, qF, meas, t):
+        """One control period: torques and the flywheel advanced by one Euler step.
+
+        Parameters
+        ----------
+        params : CentralController
+            Parameter values.
+        qF : scalar array
+            The flywheel velocity (the controller's state).
+        meas : Measurement
+            Every robot's measurement row.
+        t : scalar array
+            Sample time (s), for ``v_I(t)``.
+
+        Returns
+        -------
+        qF : scalar array
+            Flywheel velocity for the next period.
+        u : (N, 2) array
+            Wheel torques (N m).
+        log : dict
+            :meth:`log_layout` entries.
+        """
         out = central_control(self.field, self.center, params, meas, qF, self._v_I(t))
         qF_next = qF + self.period * out.tau_flywheel / params.total_flywheel
         return qF_next, out.u, self._log(out, qF)
 
     def law(self, params, qF, meas, t):
+        """The continuous-time law (continuous timing).
+
+        Parameters
+        ----------
+        params : CentralController
+            Parameter values.
+        qF : scalar array
+            The flywheel velocity.
+        meas : Measurement
+            Every robot's measurement row.
+        t : scalar array
+            Time (s).
+
+        Returns
+        -------
+        u : (N, 2) array
+            Wheel torques (N m).
+        qF_dot : scalar array
+            ``τ_F / M_F``.
+        log : dict
+            :meth:`log_layout` entries.
+        """
         out = central_control(self.field, self.center, params, meas, qF, self._v_I(t))
         return out.u, out.tau_flywheel / params.total_flywheel, self._log(out, qF)
 
     def energy_levels(self, params):
+        """``(Ē/N, (Nμ + m)/N)`` per robot: equal shares of the one energy level.
+
+        Parameters
+        ----------
+        params : CentralController
+            Parameter values.
+
+        Returns
+        -------
+        energy : (N,) array
+            Each robot's share of ``Ē`` (J).
+        c : (N,) array
+            Each robot's share of the mass ``Nμ + m`` (kg).
+        """
         N = self.n
         share = jnp.full(N, 1.0 / N)
         return share * params.total_energy, share * params.mass

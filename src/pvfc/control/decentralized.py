@@ -67,6 +67,37 @@ class RobotController:
     and the object's geometry and inertia (MODEL.md §5).
 
     Build with :func:`build_controllers`; the leaves are stacked over robots.
+
+    Attributes
+    ----------
+    robot : RobotParams
+        Robot ``i``'s own parameters as it knows them.
+    attachment : (2,) array
+        ``a_i``, its joint point in the object frame (m).
+    torque_row : (2,) array
+        Its rows of ``W_b⁺ [0, 0, 1]ᵀ`` (1/m): its share of a unit object torque, in the
+        object frame (:func:`~pvfc.control.objectlevel.grasp_pinv_and_squeeze`).
+    squeeze : (2,) array
+        ``n_i``, its internal-force direction in the object frame (``v_I > 0``
+        compresses).
+    c : scalar array
+        ``c_i = μ + ρ_i m`` (kg), the mass of its virtual system (eqs. 69–70).
+    energy : scalar array
+        ``Ē_i = c_i Ē_ref`` (J).
+    flywheel : scalar array
+        ``M_F,i = c_i M_F,ref``.
+    gamma : scalar array
+        ``γ_i = γ_ref / c_i``.
+    mu : scalar array
+        Virtual joint mass ``μ`` (kg).
+    Kp, Kd : scalar array
+        Orientation PD gains (N m/rad, N m s/rad).
+    phi_off : scalar array
+        ``φ_off`` (rad).
+    feedforward : scalar array
+        Scale of the ``I_o φ̈_d`` feed-forward (0 or 1).
+    inertia : scalar array
+        The object's yaw inertia ``I_o`` (kg m²).
     """
 
     robot: RobotParams
@@ -86,6 +117,26 @@ class RobotController:
 
 
 class ControlOutput(NamedTuple):
+    """What robot ``i``'s law computes in one evaluation (leaves stacked under ``vmap``).
+
+    Attributes
+    ----------
+    u : (2,) array
+        Wheel torques ``(τ_R, τ_L)`` (N m).
+    tau_flywheel : scalar array
+        ``τ_F`` of the virtual flywheel.
+    energy : scalar array
+        ``E_i = ½ c_i |ẋ_o|² + ½ M_F,i q̇_F²`` (J), the robot's virtual energy.
+    phi_desired : scalar array
+        ``φ_d`` (rad).
+    nu_prime : (2,) array
+        ``ν'_i = ν'_pvfc,i + ν'_I,i`` (N, world frame; eq. 71).
+    xo : (2,) array
+        Robot ``i``'s estimate of ``x_o`` (m).
+    xo_dot : (2,) array
+        Its estimate of ``ẋ_o`` (m/s).
+    """
+
     u: Array  # (2,) wheel torques (τ_R, τ_L)
     tau_flywheel: Array  # τ_F of the virtual flywheel
     energy: Array  # E_i = ½ c_i |ẋ_o|² + ½ M_F,i q̇_F²
@@ -97,6 +148,24 @@ class ControlOutput(NamedTuple):
 
 def build_controllers(robots, payload: Payload, rho, gains: DecentralizedGains) -> RobotController:
     """Per-robot static knowledge, stacked over robots (leaves of shape ``(N, …)``).
+
+    Parameters
+    ----------
+    robots : RobotParams or sequence of RobotParams
+        The robots as they know themselves: one per attachment point, or one for all.
+    payload : Payload
+        The object as the controllers assume it (mass, inertia, attachments).
+    rho : (N,) sequence of float
+        Load-sharing coefficients ``ρ_i >= 0``, ``Σ ρ_i = 1`` (eqs. 69–70; ½ each
+        for two robots on a rod).
+    gains : DecentralizedGains
+        The shared design parameters.
+
+    Returns
+    -------
+    RobotController
+        Leaves stacked over robots, with the consistent scaling
+        ``Ē_i = c_i Ē_ref``, ``M_F,i = c_i M_F,ref``, ``γ_i = γ_ref / c_i`` (MODEL.md §5).
 
     Raises
     ------
@@ -164,6 +233,11 @@ def robot_control(
         Its flywheel velocity ``q̇_F,i``.
     v_I
         The internal-force command at this instant (N).
+
+    Returns
+    -------
+    ControlOutput
+        Robot ``i``'s torques, flywheel torque and diagnostics.
     """
     p = k.robot
     th = meas.pose[2]
@@ -205,6 +279,22 @@ def object_from_robot(p: RobotParams, attachment, meas: Measurement) -> tuple[Ar
     """Robot i's own estimate of ``x_o`` and ``ẋ_o`` (MODEL.md §5 step 1)::
 
     p_i = Q_i − h f(θ_i),  x_o = p_i − R(φ) a_i,  ẋ_o = J_x η_i − φ̇ E R(φ) a_i
+
+    Parameters
+    ----------
+    p : RobotParams
+        Robot ``i``'s own parameters (joint offset ``h``).
+    attachment : (2,) array
+        ``a_i`` in the object frame (m).
+    meas : Measurement
+        Robot ``i``'s row: pose estimate, ``η_i``, ``φ`` and ``φ̂̇``.
+
+    Returns
+    -------
+    xo : (2,) array
+        The object centre (m).
+    xo_dot : (2,) array
+        Its velocity (m/s).
     """
     th = meas.pose[2]
     Ra = mv(rot(meas.phi), attachment)
@@ -219,6 +309,27 @@ def minor_loop(p: RobotParams, mu, theta, eta, force, nu) -> Array:
     MODEL.md §5 step 6 (eqs. 39 and 56 in one line)::
 
         η̇_des = J_x⁻¹ ((ν_i − λ_i)/μ − J̇_x η_i),   u_i = G⁻¹ (M_r η̇_des + f_r + J_xᵀ λ_i)
+
+    Parameters
+    ----------
+    p : RobotParams
+        Robot ``i``'s own model (``M_r``, ``f_r``, ``G``, ``J_x``; massless castor).
+    mu : scalar array
+        Virtual joint mass ``μ`` (kg); MODEL.md §7 bounds its choice.
+    theta : scalar array
+        Heading estimate ``θ_i`` (rad).
+    eta : (2,) array
+        Measured ``η_i = (ζ1, ζ2)`` (m/s, rad/s).
+    force : (2,) array
+        Measured joint force ``λ_i`` (N, world frame).
+    nu : (2,) array
+        ``ν_i``, the force commanded on the virtual point mass (N, world frame;
+        eqs. 65–66).
+
+    Returns
+    -------
+    (2,) array
+        Wheel torques ``u_i = (τ_R, τ_L)`` (N m).
     """
     Jx = rb.joint_jacobian(p, theta)
     eta_dot_des = mv(
@@ -233,6 +344,26 @@ def control_all(field: VelocityField, center, ks: RobotController, meas: Measure
     """All robots' controllers side by side (``vmap``: no robot sees another's row).
 
     ``v_I``: the internal-force command, one entry per robot (N,).
+
+    Parameters
+    ----------
+    field : VelocityField
+        The velocity field ``V(x_o)``.
+    center : (2,) array
+        Centre of the orientation reference ``φ_d`` (m).
+    ks : RobotController
+        Every robot's static knowledge, stacked (leaves ``(N, …)``).
+    meas : Measurement
+        Every robot's measurement row, stacked.
+    qF : (N,) array
+        Every robot's flywheel velocity ``q̇_F,i``.
+    v_I : (N,) array
+        Internal-force command per robot (N).
+
+    Returns
+    -------
+    ControlOutput
+        Leaves stacked over robots.
     """
     return jax.vmap(robot_control, in_axes=(None, None, 0, 0, 0, 0))(
         field, center, ks, meas, qF, v_I
@@ -240,7 +371,20 @@ def control_all(field: VelocityField, center, ks: RobotController, meas: Measure
 
 
 def initial_flywheel(ks: RobotController, xo_dot0) -> Array:
-    """``q̇_F,i(0) = sqrt(2(Ē_i − ½ c_i |ẋ_o|²)/M_F,i)``: each flywheel holds the rest."""
+    """``q̇_F,i(0) = sqrt(2(Ē_i − ½ c_i |ẋ_o|²)/M_F,i)``: each flywheel holds the rest.
+
+    Parameters
+    ----------
+    ks : RobotController
+        Every robot's static knowledge, stacked.
+    xo_dot0 : (2,) array
+        The object's initial velocity ``ẋ_o(0)`` (m/s).
+
+    Returns
+    -------
+    (N,) array
+        Initial flywheel velocities (NaN where ``Ē_i`` is below the kinetic energy).
+    """
     xo_dot0 = jnp.asarray(xo_dot0)
     return jnp.sqrt(2.0 * (ks.energy - 0.5 * ks.c * (xo_dot0 @ xo_dot0)) / ks.flywheel)
 
@@ -276,9 +420,29 @@ class DecentralizedController:
         self.n = int(np.shape(params.c)[0])
 
     def params(self) -> RobotController:
+        """The default parameter values (:meth:`pvfc.parts.Controller.params`).
+
+        Returns
+        -------
+        RobotController
+        """
         return self.defaults
 
     def init(self, params: RobotController, twist0) -> Array:
+        """Every robot's flywheel velocity at ``t = 0`` (:func:`initial_flywheel`).
+
+        Parameters
+        ----------
+        params : RobotController
+            Parameter values (stacked over robots).
+        twist0 : (3,) array
+            The object's initial twist ``(ẋ_o, ẏ_o, φ̇)``.
+
+        Returns
+        -------
+        (N,) array
+            ``q̇_F,i(0)``.
+        """
         return initial_flywheel(params, twist0[:2])
 
     def _outputs(self, params, qF, meas, t) -> ControlOutput:
@@ -286,6 +450,12 @@ class DecentralizedController:
         return control_all(self.field, jnp.asarray(self.center), params, meas, qF, v)
 
     def log_layout(self) -> dict[str, tuple[int, ...]]:
+        """``{"energy": (N,), "flywheel_velocity": (N,)}``: ``E_i`` (J) and ``q̇_F,i``.
+
+        Returns
+        -------
+        dict of str to tuple of int
+        """
         return {"energy": (self.n,), "flywheel_velocity": (self.n,)}
 
     @staticmethod
@@ -297,20 +467,101 @@ class DecentralizedController:
         }  # fmt: skip
 
     def step(self, params, qF, meas, t):
+        """One control period: torques and the flywheels advanced by one Euler step.
+
+        Parameters
+        ----------
+        params : RobotController
+            Parameter values (stacked over robots).
+        qF : (N,) array
+            The flywheel velocities (the controller's state).
+        meas : Measurement
+            Every robot's measurement row; robot ``i`` uses only its own.
+        t : scalar array
+            Sample time (s), for ``v_I(t)``.
+
+        Returns
+        -------
+        qF : (N,) array
+            Flywheel velocities for the next period, ``q̇_F + T_c τ_F / M_F,i``.
+        u : (N, 2) array
+            Wheel torques (N m), held over the period.
+        log : dict
+            :meth:`log_layout` entries and diagnostics (``phi_desired``, ``nu_prime``,
+            ``xo_hat``, ``xo_dot_hat``).
+        """
         out = self._outputs(params, qF, meas, t)
         qF_next = qF + self.period * out.tau_flywheel / params.flywheel
         return qF_next, out.u, self._log(out, qF)
 
     def law(self, params, qF, meas, t):
+        """The continuous-time law (continuous timing).
+
+        Parameters
+        ----------
+        params : RobotController
+            Parameter values (stacked over robots).
+        qF : (N,) array
+            The flywheel velocities.
+        meas : Measurement
+            Every robot's measurement row.
+        t : scalar array
+            Time (s).
+
+        Returns
+        -------
+        u : (N, 2) array
+            Wheel torques (N m).
+        qF_dot : (N,) array
+            ``τ_F / M_F,i``.
+        log : dict
+            As for :meth:`step`.
+        """
         out = self._outputs(params, qF, meas, t)
         return out.u, out.tau_flywheel / params.flywheel, self._log(out, qF)
 
     def energy_levels(self, params):
+        """``(Ē_i, c_i)`` per robot, for the pre-run energy check.
+
+        Parameters
+        ----------
+        params : RobotController
+            Parameter values.
+
+        Returns
+        -------
+        energy : (N,) array
+            ``Ē_i`` (J).
+        c : (N,) array
+            ``c_i = μ + ρ_i m`` (kg).
+        """
         return params.energy, params.c
 
     def margin_inputs(self, params) -> dict:
+        """``{"mu", "Kp", "Kd"}`` for MODEL.md §7's margins (robot 0's values).
+
+        Parameters
+        ----------
+        params : RobotController
+            Parameter values.
+
+        Returns
+        -------
+        dict
+        """
         return {"mu": float(params.mu[0]), "Kp": float(params.Kp[0]), "Kd": float(params.Kd[0])}
 
     def phi_offset(self, params):
-        """``φ_off`` of the orientation reference (for the logged ``φ_d``)."""
+        """``φ_off`` of the orientation reference (for the logged ``φ_d``).
+
+        Parameters
+        ----------
+        params : RobotController
+            Parameter values.
+
+        Returns
+        -------
+        scalar array
+            Robot 0's ``φ_off`` (rad).
+        """
         return params.phi_off[0]

@@ -30,7 +30,22 @@ from pvfc.models.robot import RobotParams, apparent_masses
 
 @dataclass(frozen=True)
 class RobotMargin:
-    """Margins of one robot's force loop."""
+    """Margins of one robot's force loop.
+
+    Attributes
+    ----------
+    robot : int
+        Robot index ``i``.
+    apparent_mass_forward, apparent_mass_sideways : float
+        ``M_r[0,0]`` and ``M_r[1,1]/h²`` (kg), the apparent masses at the joint.
+    k_forward, k_sideways : float
+        Loop gains ``k = m_app/μ − 1``.
+    pole_forward, pole_sideways : float
+        Discrete poles ``1 − α(1 + k)`` (filtered), ``−k`` (unfiltered) or 0
+        (continuous timing).
+    stable : bool
+        Both poles inside the unit circle.
+    """
 
     robot: int
     apparent_mass_forward: float
@@ -44,7 +59,29 @@ class RobotMargin:
 
 @dataclass(frozen=True)
 class Margins:
-    """MODEL.md §7 for one configuration."""
+    """MODEL.md §7 for one configuration.
+
+    Attributes
+    ----------
+    mode : str
+        Timing mode, ``"sampled"`` or ``"continuous"``.
+    mu : float
+        Virtual joint mass ``μ`` (kg).
+    alpha : float or None
+        ``α = 1 − exp(−ω_f T_c)``; ``None`` for an unfiltered force.
+    robots : tuple of RobotMargin
+        Each robot's force loop.
+    phi_loop_gain : float
+        ``g = μΣ|a|²/(I_o + μΣ|a|²)``, the ``φ̈`` loop gain.
+    phi_loop_max_real_pole : float or None
+        Largest real part of the orientation loop's poles (1/s); ``None`` when not
+        computed (no ``Kp``, or continuous timing).
+    stable : bool
+        Every force loop stable and the orientation pole (if computed) negative.
+    mu_suggested : float
+        A ``μ`` between the apparent masses (kg): the geometric mean of the smallest
+        and largest.
+    """
 
     mode: str
     mu: float
@@ -56,6 +93,12 @@ class Margins:
     mu_suggested: float
 
     def to_dict(self) -> dict:
+        """The margins as plain dicts and lists (for JSON and result attributes).
+
+        Returns
+        -------
+        dict
+        """
         d = asdict(self)
         d["robots"] = [asdict(r) for r in self.robots]
         return d
@@ -115,6 +158,10 @@ def compute_margins(
     Kp, Kd, observer_poles
         Orientation PD gains and the φ observer's poles (``None``: a one-period-old
         ``φ̈``); with ``Kp`` given, the orientation loop's poles are computed too.
+
+    Returns
+    -------
+    Margins
     """
     N = payload.n_robots
     if isinstance(robots, RobotParams):
@@ -164,7 +211,32 @@ def orientation_loop_max_real_pole(
     observer_poles: tuple[float, float] | None,
     period: float,
 ) -> float:
-    """Largest real part of the orientation loop's poles (see the module notes)."""
+    """Largest real part of the orientation loop's poles (see the module notes).
+
+    Roots of ``[(I_o + μΣ|a|²)(s + p1)(s + p2) − μΣ|a|² p1 p2] s² +
+    (K_d s + K_p)(s + p1)(s + p2)``.
+
+    Parameters
+    ----------
+    inertia : float
+        The object's yaw inertia ``I_o`` (kg m²).
+    mu_s2 : float
+        ``μ Σ|a_j|²`` (kg m²).
+    Kp : float
+        Orientation proportional gain (N m/rad).
+    Kd : float
+        Orientation derivative gain (N m s/rad).
+    observer_poles : (2,) tuple of float or None
+        The φ observer's poles (1/s, negative); ``None`` models a one-period-old
+        ``φ̈`` as ``(1 + sT_c/2)⁻²``.
+    period : float
+        Control period ``T_c`` (s).
+
+    Returns
+    -------
+    float
+        ``max Re s`` (1/s); negative when the loop is stable.
+    """
     if observer_poles is None:
         p1 = p2 = 2.0 / period
     else:

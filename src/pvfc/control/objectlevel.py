@@ -49,7 +49,19 @@ def grasp_pinv_and_squeeze(attachments) -> tuple[np.ndarray, np.ndarray]:
 
 def grasp_pinv(attachments) -> np.ndarray:
     """Object-frame ``W_b⁺`` split per robot: ``(N, 2, 3)``, robot ``i``'s force for a
-    unit wrench ``(F_x, F_y, T)`` in the object frame (MODEL.md §5: distribute with W⁺)."""
+    unit wrench ``(F_x, F_y, T)`` in the object frame (MODEL.md §5: distribute with W⁺).
+
+    Parameters
+    ----------
+    attachments : (N, 2) array_like
+        ``a_i`` in the object frame (m).
+
+    Returns
+    -------
+    (N, 2, 3) ndarray
+        Robot ``i``'s block of the pseudo-inverse ``W_b⁺`` of the grasp matrix at
+        ``φ = 0``.
+    """
     a = np.asarray(attachments, dtype=float)
     return np.linalg.pinv(_grasp_matrix_body(a)).reshape(a.shape[0], 2, 3)
 
@@ -68,6 +80,34 @@ def point_mass_pvfc(c, xdot, qF, V, dV, energy, MF, gamma):
     ``V̇ = (∂V/∂x) ẋ`` and ``∂V_F/∂x = −c (∂V/∂x)ᵀV / (M_F V_F)``.
 
     Returns ``(τ (2,), τ_F, V_F)``.
+
+    Parameters
+    ----------
+    c : scalar array
+        Mass of the virtual system ``c_i = μ + ρ_i m`` (kg).
+    xdot : (2,) array
+        Velocity ``ẋ_o`` (m/s).
+    qF : scalar array
+        Flywheel velocity ``q̇_F``.
+    V : (2,) array
+        Field ``V(x_o)`` (m/s).
+    dV : (2, 2) array
+        Its Jacobian ``∂V/∂x`` (1/s).
+    energy : scalar array
+        ``Ē`` (J).
+    MF : scalar array
+        Flywheel inertia ``M_F``.
+    gamma : scalar array
+        Convergence gain ``γ``.
+
+    Returns
+    -------
+    tau : (2,) array
+        ``ν'_pvfc`` (N): the PVFC force on the virtual point mass.
+    tau_F : scalar array
+        Torque on the flywheel.
+    V_F : scalar array
+        The flywheel's field component ``sqrt((2/M_F)(Ē − ½ c |V|²))``.
     """
     VF = jnp.sqrt((2.0 / MF) * (energy - 0.5 * c * vdot(V, V)))
     dVF = -c * mtv(dV, V) / (MF * VF)
@@ -84,6 +124,26 @@ def desired_orientation(xo, xo_dot, phi, center, phi_off):
 
     ``φ_d = atan2(y_c, x_c) + φ_off`` about the field's centre, made continuous by
     taking it within π of the measured ``φ``; ``φ̇_d`` along the actual velocity.
+
+    Parameters
+    ----------
+    xo : (2,) array
+        Object centre ``x_o`` (m).
+    xo_dot : (2,) array
+        Its actual velocity (m/s).
+    phi : scalar array
+        Measured ``φ`` (rad), the branch ``φ_d`` is taken near.
+    center : (2,) array
+        Centre about which the radial angle is measured (m).
+    phi_off : scalar array
+        ``φ_off`` (rad), added to the radial angle.
+
+    Returns
+    -------
+    phi_d : scalar array
+        ``φ_d`` (rad), within π of ``phi``.
+    phi_d_dot : scalar array
+        ``φ̇_d = (x_c ẏ_c − y_c ẋ_c)/(x_c² + y_c²)`` (rad/s) relative to ``center``.
     """
     r = xo - center
     raw = jnp.arctan2(r[1], r[0]) + phi_off
