@@ -17,7 +17,17 @@ REASONS = {0: "", 1: "non-finite state", 2: "runaway speed", 3: "runaway joint f
 
 
 class Health(NamedTuple):
-    """``alive``; ``k_dead``: the first period found diverged (or −1); ``why`` (REASONS)."""
+    """``alive``; ``k_dead``: the first period found diverged (or −1); ``why`` (REASONS).
+
+    Attributes
+    ----------
+    alive : () bool array
+        No period has diverged yet.
+    k_dead : () int array
+        Index of the first control period found diverged, or −1.
+    why : () int array
+        Its reason, a key of :data:`REASONS` (0 while alive).
+    """
 
     alive: Array
     k_dead: Array
@@ -43,10 +53,34 @@ class Divergence:
     runaway_force: float = 1e5
 
     def init(self) -> Health:
+        """Alive, no diverged period.
+
+        Returns
+        -------
+        Health
+        """
         return Health(jnp.array(True), jnp.array(-1), jnp.array(0))
 
     def step(self, h: Health, k, states, truth: Truth) -> Health:
-        """The health after period ``k`` given every part's new state and the new truth."""
+        """The health after period ``k`` given every part's new state and the new truth.
+
+        Parameters
+        ----------
+        h : Health
+            The health before period ``k``.
+        k : int array
+            The control period's index.
+        states : pytree
+            Every part's new state (checked for non-finite leaves).
+        truth : Truth
+            The plant's true signals after the period (``object_twist`` against
+            ``runaway_speed``, ``joint_force`` against ``runaway_force``).
+
+        Returns
+        -------
+        Health
+            Records the first bad period and its reason; later ones do not overwrite.
+        """
         # NaN and ±inf survive a sum
         finite = jnp.isfinite(sum(jnp.sum(x) for x in jax.tree.leaves(states)))
         fast = jnp.max(jnp.abs(truth.object_twist)) > self.runaway_speed

@@ -44,7 +44,20 @@ UNROLL = 1
 
 
 class LoopParams(NamedTuple):
-    """The values a compiled run takes as arguments: one pytree per part, and the seed."""
+    """The values a compiled run takes as arguments: one pytree per part, and the seed.
+
+    Attributes
+    ----------
+    plant : pytree
+        The plant's parameters (e.g. :class:`~pvfc.plants.minimal.PlantParams`).
+    sensors : pytree
+        The sensors' parameters: the robots as they know themselves.
+    controller : pytree
+        The controller's parameters (e.g. the stacked
+        :class:`~pvfc.control.decentralized.RobotController`).
+    seed : () int array
+        Seed of the sensor noise (one PRNG key per period is folded from it).
+    """
 
     plant: Any
     sensors: Any
@@ -54,14 +67,38 @@ class LoopParams(NamedTuple):
 
 class Initial(NamedTuple):
     """The run's initial condition: the plant's initial state and the object's twist
-    (the latter is what the controller is told at ``t = 0``)."""
+    (the latter is what the controller is told at ``t = 0``).
+
+    Attributes
+    ----------
+    plant : pytree
+        The plant's initial condition (e.g. a :class:`~pvfc.models.plant.PlantState`).
+    twist : (3,) array
+        The object's initial twist ``(ẋ_o, ẏ_o, φ̇)`` (m/s, m/s, rad/s).
+    """
 
     plant: Any
     twist: Array
 
 
 class Carry(NamedTuple):
-    """What the scan carries from one period to the next; each part's state is opaque."""
+    """What the scan carries from one period to the next; each part's state is opaque.
+
+    Attributes
+    ----------
+    plant : pytree
+        The plant's state.
+    analog : pytree or None
+        The analog sensor filters' state (integrated by the plant).
+    sensors : pytree
+        The sensors' state.
+    controller : pytree
+        The controller's state (e.g. the flywheel velocities).
+    env : (4,) array
+        The environment's state (:class:`~pvfc.models.environment.Environment`).
+    health : Health
+        The divergence check's record.
+    """
 
     plant: Any
     analog: Any
@@ -74,7 +111,23 @@ class Carry(NamedTuple):
 class StageOutputs(NamedTuple):
     """The loop closed exactly at one instant (:meth:`ClosedLoop.continuous_control`):
     the torques, the controller's state rate and log, the plant's state derivative, the
-    truth under those torques (``joint_force``, ``object_accel``) and the wrench."""
+    truth under those torques (``joint_force``, ``object_accel``) and the wrench.
+
+    Attributes
+    ----------
+    u : (N, 2) array
+        Wheel torques (N m).
+    rate : pytree
+        The controller's state derivative.
+    log : dict
+        The controller's log entries.
+    derivative : pytree
+        The plant's state derivative.
+    truth : Truth
+        The true signals under ``u``.
+    wrench : (3,) array or None
+        The external wrench at that instant (N, N, N m).
+    """
 
     u: Array
     rate: Any
@@ -85,7 +138,22 @@ class StageOutputs(NamedTuple):
 
 
 class RunOutput(NamedTuple):
-    """What :meth:`ClosedLoop.run` returns."""
+    """What :meth:`ClosedLoop.run` returns.
+
+    Attributes
+    ----------
+    time : (K,) ndarray
+        Sample times (s), truncated at divergence.
+    data : dict of str to ndarray
+        The public result variables (:mod:`pvfc.sim.variables`).
+    carry : Carry
+        The final carry.
+    status : dict
+        ``status`` (``"ok"`` or ``"diverged"``), ``diverged_at`` (s or ``None``) and
+        ``reason`` (:data:`~pvfc.sim.divergence.REASONS`).
+    timings : dict
+        Wall-clock ``compile_s`` and ``run_s`` (s).
+    """
 
     time: np.ndarray
     data: dict
@@ -260,7 +328,26 @@ class ClosedLoop:
         return new, log
 
     def step(self, params: LoopParams, carry: Carry, k, with_log: bool = True):
-        """One control period ``k``: ``(carry, log)`` (the log at the period's start)."""
+        """One control period ``k``: ``(carry, log)`` (the log at the period's start).
+
+        Parameters
+        ----------
+        params : LoopParams
+            The parameter values.
+        carry : Carry
+            The carry at the period's start.
+        k : int array
+            The period's index (``t = k T_c``).
+        with_log : bool
+            Build the log (``False`` on periods that are not logged).
+
+        Returns
+        -------
+        carry : Carry
+            The carry at the period's end.
+        log : dict or None
+            Every part's log entries and ``u``.
+        """
         if self.timing.mode == "sampled":
             return self._sampled_period(params, carry, k, with_log)
         return self._continuous_period(params, carry, k, with_log)
@@ -272,6 +359,17 @@ class ClosedLoop:
         Compiled once per loop: run eagerly it would dispatch (and compile) some forty
         small operations one by one, about 0.7 s on first use. A batch passes every
         variant's ``params`` and ``initial`` to the first variant's loop.
+
+        Parameters
+        ----------
+        params : LoopParams, optional
+            Parameter values; default :meth:`params`.
+        initial : Initial, optional
+            Initial condition; default the loop's own.
+
+        Returns
+        -------
+        Carry
         """
         if self._carry_fn is None:
             self._carry_fn = jax.jit(self._initial_carry)
@@ -290,11 +388,24 @@ class ClosedLoop:
     # -- the run in chunks -----------------------------------------------------------
     @property
     def n_logs(self) -> int:
+        """Logged samples of the run (:attr:`Timing.n_logs`)."""
         return self.timing.n_logs
 
     def chunking(self, target: int = 10) -> tuple[int, int]:
         """``(n_chunks, logs_per_chunk)``: a divisor of the log count near ``target``
-        chunks, so one compiled chunk serves the whole run (progress, bounded memory)."""
+        chunks, so one compiled chunk serves the whole run (progress, bounded memory).
+
+        Parameters
+        ----------
+        target : int
+            Wanted number of chunks.
+
+        Returns
+        -------
+        n_chunks, logs_per_chunk : int
+            With ``n_chunks · logs_per_chunk = n_logs``; ``(1, n_logs)`` when no divisor
+            up to ``4 target`` exists.
+        """
         n = self.n_logs
         for d in sorted(range(1, min(n, 4 * target) + 1), key=lambda d: abs(d - target)):
             if n % d == 0:
@@ -305,6 +416,18 @@ class ClosedLoop:
         """``(params, carry, j0) -> (carry, log rows)`` over ``logs_per_chunk`` samples.
 
         Not yet jitted (``jax.jit`` it, or ``jax.vmap`` it for a batch).
+
+        Parameters
+        ----------
+        logs_per_chunk : int, optional
+            Logged samples per call; default the whole run.
+
+        Returns
+        -------
+        callable
+            ``run(params, carry, j0) -> (carry, rows)``, ``j0`` the first sample's index
+            and ``rows`` of shape ``(logs_per_chunk, width)`` (flat log rows,
+            :meth:`unpack`).
         """
         every = self.timing.log_every
         n = self.n_logs if logs_per_chunk is None else logs_per_chunk
@@ -326,7 +449,18 @@ class ClosedLoop:
         return run
 
     def unpack(self, rows: np.ndarray) -> dict:
-        """Split flat log rows ``(K, width)`` back into named arrays."""
+        """Split flat log rows ``(K, width)`` back into named arrays.
+
+        Parameters
+        ----------
+        rows : (K, width) ndarray
+            Log rows of :meth:`build`.
+
+        Returns
+        -------
+        dict of str to ndarray
+            Log entry → ``(K, *shape)`` in the parts' merged layout.
+        """
         out, i = {}, 0
         for name, shape in self._layout.items():
             n = int(np.prod(shape))
@@ -341,6 +475,23 @@ class ClosedLoop:
         variant of a batch); the rows of the chunks not run are NaN, so sample indices
         stay aligned. ``on_chunk(i, carry)`` is called after chunk ``i``. Returns
         ``(final carry, rows)``, rows ``(…, samples, width)``.
+
+        Parameters
+        ----------
+        compiled : callable
+            A compiled (jitted, or vmapped and jitted) :meth:`build` over
+            ``logs_per_chunk`` of :meth:`chunking`.
+        params : LoopParams
+            Parameter values (stacked for a batch).
+        c : Carry
+            The initial carry.
+        on_chunk : callable, optional
+            ``on_chunk(i, carry)`` after chunk ``i``.
+
+        Returns
+        -------
+        carry : Carry
+        rows : ndarray
         """
         n_chunks, per = self.chunking()
         parts = []
@@ -360,7 +511,24 @@ class ClosedLoop:
         return c, rows
 
     def finish(self, logs: dict, cK: Carry):
-        """Truncate at divergence; ``(times, logs, status)``."""
+        """Truncate at divergence; ``(times, logs, status)``.
+
+        Parameters
+        ----------
+        logs : dict of str to ndarray
+            The unpacked log (:meth:`unpack`).
+        cK : Carry
+            The final carry (its ``health``).
+
+        Returns
+        -------
+        times : (K,) ndarray
+            Sample times (s), up to and including the first diverged period's sample.
+        logs : dict of str to ndarray
+            Truncated likewise.
+        status : dict
+            ``status``, ``diverged_at`` (s) and ``reason``.
+        """
         k_dead = int(cK.health.k_dead)
         T = self.timing.period
         every = self.timing.log_every
@@ -394,6 +562,18 @@ class ClosedLoop:
 
         ``params``: the run's parameter values (default: this loop's), so one loop (and
         one compilation) serves every variant of a batch.
+
+        Parameters
+        ----------
+        raw : dict of str to ndarray
+            The (truncated) log.
+        params : LoopParams, optional
+            The run's parameter values.
+
+        Returns
+        -------
+        dict of str to ndarray
+            Result variable name → array (time first).
         """
         p = self.params() if params is None else params
         inputs = {k: raw[k] for k in self.plant.log_layout()}
@@ -413,6 +593,15 @@ class ClosedLoop:
 
         ``progress(stage, done, total)`` is called with ``("compile", 0, 1)``, then
         ``("run", simulated_s, total_s)`` after every chunk.
+
+        Parameters
+        ----------
+        progress : callable, optional
+            ``progress(stage, done, total)``.
+
+        Returns
+        -------
+        RunOutput
         """
         _, per = self.chunking()
         fn = jax.jit(self.build(per))

@@ -11,7 +11,23 @@ from pvfc.control.objectlevel import grasp_pinv_and_squeeze
 
 def window_mask(time: np.ndarray, duration: float, window=None, last=None) -> np.ndarray:
     """Samples of the metrics window: ``window = (t0, t1)``, the ``last`` seconds, or
-    by default the last third of the run."""
+    by default the last third of the run.
+
+    Parameters
+    ----------
+    time : (K,) ndarray
+        Sample times (s).
+    duration : float
+        The run's duration (s), for the default window.
+    window : (2,) sequence of float, optional
+        ``(t0, t1)`` (s), inclusive; takes precedence over ``last``.
+    last : float, optional
+        Length of the window ending at the last sample (s); default ``duration / 3``.
+
+    Returns
+    -------
+    (K,) bool ndarray
+    """
     if window is not None:
         return (time >= window[0]) & (time <= window[1])
     if last is None:
@@ -20,7 +36,25 @@ def window_mask(time: np.ndarray, duration: float, window=None, last=None) -> np
 
 
 def recovery_time(time, dist, t_end, tol) -> float | None:
-    """Seconds after ``t_end`` until the contour error stays below ``tol`` (None: never)."""
+    """Seconds after ``t_end`` until the contour error stays below ``tol`` (None: never).
+
+    Parameters
+    ----------
+    time : (K,) ndarray
+        Sample times (s).
+    dist : (K,) ndarray
+        Signed contour distance (m).
+    t_end : float
+        When the last disturbance ended (s).
+    tol : float
+        Contour error (m) below which the run counts as recovered.
+
+    Returns
+    -------
+    float or None
+        0 when it never leaves the band after ``t_end``; ``None`` when it is outside
+        the band at the last sample, or no sample follows ``t_end``.
+    """
     after = time >= t_end
     if not after.any():
         return None

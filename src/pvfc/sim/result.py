@@ -30,7 +30,9 @@ class Result:
         torques of step ``k`` act
     data : variable name → array (see :data:`pvfc.sim.variables.REGISTRY`)
     scenario : the resolved :class:`pvfc.scenarios.Scenario`
-    status : ``"ok"`` or ``"diverged"``; ``diverged_at`` (s) and ``reason`` say when/why
+    status : ``"ok"`` or ``"diverged"``
+    diverged_at : when the run diverged (s), or ``None``
+    reason : why (:data:`pvfc.sim.divergence.REASONS`), or ``None``
     metrics, margins : see ARCHITECTURE.md
     wall_time_s, compile_time_s, realtime_factor : the loop's own time (after
         compilation), its compilation, and simulated ÷ wall time
@@ -74,6 +76,7 @@ class Result:
 
     @property
     def n_robots(self) -> int:
+        """Number of robots ``N`` (the robot axis of the data)."""
         return int(self.data["robot_x"].shape[1])
 
     # -- export -----------------------------------------------------------------------
@@ -84,12 +87,31 @@ class Result:
         return to_dataset(self)
 
     def save(self, path) -> Path:
-        """Write NetCDF-4 atomically (temporary name, then rename)."""
+        """Write NetCDF-4 atomically (temporary name, then rename).
+
+        Parameters
+        ----------
+        path : str or path-like
+            Target ``.nc`` file.
+
+        Returns
+        -------
+        Path
+            The file written (see :func:`pvfc.io.netcdf.save_result`).
+        """
         from pvfc.io.netcdf import save_result  # hand-off to the io layer
 
         return save_result(self, path)
 
     def summary(self) -> dict:
+        """The run's ``summary.json`` content (ARCHITECTURE.md).
+
+        Returns
+        -------
+        dict
+            Scenario name, status, success, message, divergence, metrics, margins,
+            timings, simulated time and seed.
+        """
         return {
             "scenario": getattr(self.scenario, "name", ""),
             "status": self.status,
@@ -107,6 +129,17 @@ class Result:
         }
 
     def write_summary(self, path) -> Path:
+        """Write :meth:`summary` as indented JSON, atomically.
+
+        Parameters
+        ----------
+        path : str or path-like
+            Target file (``summary.json``).
+
+        Returns
+        -------
+        Path
+        """
         from pvfc.io.atomic import write_text  # hand-off to the io layer
 
         write_text(path, json.dumps(self.summary(), indent=2, default=_json_default) + "\n")
@@ -114,13 +147,37 @@ class Result:
 
     # -- figures --------------------------------------------------------------------------
     def plot(self, out_dir=None) -> dict:
-        """The paper's figures (trajectories, orientation, energy); see :mod:`pvfc.viz`."""
+        """The paper's figures (trajectories, orientation, energy); see :mod:`pvfc.viz`.
+
+        Parameters
+        ----------
+        out_dir : str or path-like, optional
+            Save them there as PNG.
+
+        Returns
+        -------
+        dict
+            File name → figure, or (with ``out_dir``) file name → path written.
+        """
         from pvfc.viz.figures import paper_figures  # hand-off to the viz layer
 
         return paper_figures(self, out_dir)
 
     def animate(self, path, **kw) -> Path:
-        """GIF or MP4 of the run (see :func:`pvfc.viz.animation.animate`)."""
+        """GIF or MP4 of the run (see :func:`pvfc.viz.animation.animate`).
+
+        Parameters
+        ----------
+        path : str or path-like
+            Target ``.gif`` or ``.mp4``.
+        **kw
+            ``fps``, ``speedup``, ``max_frames``, ``dpi``, ``force_scale`` of
+            :func:`pvfc.viz.animation.animate`.
+
+        Returns
+        -------
+        Path
+        """
         from pvfc.viz.animation import animate  # hand-off to the viz layer
 
         return animate(self, path, **kw)

@@ -41,6 +41,7 @@ class Timing:
 
     @property
     def physics_step(self) -> float:
+        """The integrator step ``h = T_c / substeps`` (s)."""
         return self.period / self.substeps
 
     @property
@@ -50,5 +51,7 @@ class Timing:
 
     @property
     def n_periods(self) -> int:
+        """Control periods of the run: ``duration / period`` rounded, down to a whole
+        number of logging intervals (at least one)."""
         k = round(self.duration / self.period)
         return max(self.log_every, k - k % self.log_every)

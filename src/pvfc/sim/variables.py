@@ -86,6 +86,15 @@ DERIVED_SIGNALS = ("robot_pose", "robot_twist", "phi_desired", "field")
 def variable(name: str) -> Variable:
     """The registry entry of ``name``.
 
+    Parameters
+    ----------
+    name : str
+        A public result-variable name (e.g. ``"object_x"``).
+
+    Returns
+    -------
+    Variable
+
     Raises
     ------
     KeyError
@@ -105,7 +114,20 @@ def logged_signals() -> set[str]:
 
 
 def from_signals(signals: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Every result variable from the signals (logged and derived), by the registry."""
+    """Every result variable from the signals (logged and derived), by the registry.
+
+    Parameters
+    ----------
+    signals : dict of str to ndarray
+        Every source signal the registry names (logged and derived), with time
+        (and robot) as the leading axes.
+
+    Returns
+    -------
+    dict of str to ndarray
+        Result variable name → its array: the source, or its ``index``-th component
+        along the last axis.
+    """
     out = {}
     for v in REGISTRY:
         a = signals[v.source]

@@ -49,15 +49,26 @@ def animate(
 
     Parameters
     ----------
+    result
+        The :class:`~pvfc.sim.result.Result` (at least 2 samples).
+    path
+        Target file; its suffix ``.gif`` or ``.mp4`` picks the format.
     fps
         Frames per second of the video.
     speedup
         Simulated seconds per video second.
     max_frames
         Cap on the number of frames (e.g. for a quick preview).
+    dpi
+        Resolution of the rendered frames (dots per inch).
     force_scale
         Arrow length per newton of joint force (m/N); by default the largest force of
         the run is drawn 0.3 m long.
+
+    Returns
+    -------
+    Path
+        The file written.
     """
     import imageio.v2 as imageio  # start-up time: only an animation needs it
 

@@ -10,7 +10,20 @@ from pvfc.viz.style import new_figure, save
 
 
 def contour_xy(scenario, n: int = 400) -> np.ndarray:
-    """Points of the field's target contour (circle or ellipse) for plotting."""
+    """Points of the field's target contour (circle or ellipse) for plotting.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its ``field`` section (circle or ellipse).
+    n : int
+        Number of points.
+
+    Returns
+    -------
+    (n, 2) ndarray
+        Points on the contour (m), closed (the first point repeated at ``s = 2π``).
+    """
     f = scenario.field
     s = np.linspace(0, 2 * np.pi, n)
     c = np.asarray(f.center)
@@ -39,7 +52,23 @@ def _finish(ax, xlabel, ylabel, title, fig, legend_loc="best"):
 
 
 def fig_trajectories(result, ax=None, label: str | None = None, desired: bool = True):
-    """Fig. 5: the desired contour, the object centre and every robot's path."""
+    """Fig. 5: the desired contour, the object centre and every robot's path.
+
+    Parameters
+    ----------
+    result : Result
+        The run.
+    ax : matplotlib.axes.Axes, optional
+        Draw there (for overlays); default a new figure.
+    label : str, optional
+        Label of the object's path; with a label the robots' paths are not drawn.
+    desired : bool
+        Also draw the desired contour.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     fig, ax = new_figure(figsize=(6.4, 6.0)) if ax is None else (None, ax)
     d = result.data
     if desired:
@@ -59,7 +88,21 @@ def fig_trajectories(result, ax=None, label: str | None = None, desired: bool = 
 
 
 def fig_orientation(result, ax=None, label: str | None = None):
-    """The φ figure: ``φ`` and ``φ_d`` against time."""
+    """The φ figure: ``φ`` and ``φ_d`` against time.
+
+    Parameters
+    ----------
+    result : Result
+        The run.
+    ax : matplotlib.axes.Axes, optional
+        Draw there; default a new figure.
+    label : str, optional
+        Suffix of the legend entries (for overlays).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     fig, ax = _axes(ax)
     d, t = result.data, result.time
     ax.plot(t, d["phi_desired"], "k--", lw=1, label="φ_d" if label is None else f"φ_d ({label})")
@@ -68,7 +111,21 @@ def fig_orientation(result, ax=None, label: str | None = None):
 
 
 def fig_energy(result, ax=None, label: str | None = None):
-    """Each robot's virtual energy ``E_i`` against time."""
+    """Each robot's virtual energy ``E_i`` against time.
+
+    Parameters
+    ----------
+    result : Result
+        The run.
+    ax : matplotlib.axes.Axes, optional
+        Draw there; default a new figure.
+    label : str, optional
+        Prefix of the legend entries (for overlays).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     fig, ax = _axes(ax)
     d, t = result.data, result.time
     for i in range(result.n_robots):
@@ -78,7 +135,21 @@ def fig_energy(result, ax=None, label: str | None = None):
 
 
 def paper_figures(result, out_dir=None) -> dict:
-    """The three figures; saved as PNG under ``out_dir`` when given."""
+    """The three figures; saved as PNG under ``out_dir`` when given.
+
+    Parameters
+    ----------
+    result : Result
+        The run.
+    out_dir : str or path-like, optional
+        Folder for ``fig_trajectories.png``, ``fig_orientation.png`` and
+        ``fig_energy.png``.
+
+    Returns
+    -------
+    dict
+        File name → figure, or (with ``out_dir``) file name → path written.
+    """
     figs = {
         "fig_trajectories.png": fig_trajectories(result),
         "fig_orientation.png": fig_orientation(result),
@@ -95,7 +166,23 @@ def paper_figures(result, out_dir=None) -> dict:
 
 
 def compare_figures(results, labels, out_dir) -> dict:
-    """Overlaid trajectories, orientations and energies of several results."""
+    """Overlaid trajectories, orientations and energies of several results.
+
+    Parameters
+    ----------
+    results : sequence of Result
+        The runs (the first one's contour is drawn).
+    labels : sequence of str
+        One legend label per result.
+    out_dir : str or path-like
+        Folder for the ``compare_*.png`` files (plus ``compare_contact.png`` when some
+        run has an external force).
+
+    Returns
+    -------
+    dict
+        File name → path written.
+    """
     out = Path(out_dir)
     fig, ax = new_figure(figsize=(6.4, 6.0))
     for k, (r, lab) in enumerate(zip(results, labels, strict=True)):
@@ -122,7 +209,21 @@ def compare_figures(results, labels, out_dir) -> dict:
 
 def fig_contact(results, labels, ax=None):
     """External force on the object and each controller's virtual energy minus the
-    environment's work (constant for a passive controller) against time."""
+    environment's work (constant for a passive controller) against time.
+
+    Parameters
+    ----------
+    results : sequence of Result
+        The runs (each with the ``wrench_*`` and ``env_work`` variables).
+    labels : sequence of str
+        One legend label per result.
+    ax : optional
+        Unused: the figure always has its own two panels.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     fig, (a1, a2) = new_figure(2, 1, figsize=(7, 6), sharex=True)
     for r, lab in zip(results, labels, strict=True):
         d = r.data
