@@ -31,7 +31,24 @@ STRUCTURE = ("field", "sensors", "timing", "plant", "duration", "metrics")
 
 @dataclass
 class BatchResult:
-    """One :class:`Result` per variant and a metrics table (one row per variant)."""
+    """One :class:`Result` per variant and a metrics table (one row per variant).
+
+    Attributes
+    ----------
+    results : list of Result
+        One per variant, in the order given.
+    overrides : list of dict
+        Each variant's ``{"key.path": value}`` overrides.
+    wall_time_s : float
+        Wall time of all the runs after compilation (s).
+    compile_time_s : float
+        Compilation time of the one shared loop (s).
+    chunk_size : int
+        Variants per ``vmap`` call actually used.
+    table : list of dict
+        One row per variant: its index, overrides, status and scalar metrics
+        (``energy_drift_<robot>`` per robot).
+    """
 
     results: list[Result]
     overrides: list[dict]
@@ -53,7 +70,13 @@ class BatchResult:
         return pd.DataFrame(self.table)
 
     def write_table(self, path) -> None:
-        """Write the metrics table as JSON, atomically."""
+        """Write the metrics table as JSON, atomically.
+
+        Parameters
+        ----------
+        path : str or path-like
+            Target file.
+        """
         write_text(path, json.dumps(self.table, indent=2, default=float) + "\n")
 
 

@@ -34,6 +34,23 @@ PRESETS = {"nomad_scout": nomad_scout}
 
 
 def build_robots(s: sc.Scenario):
+    """The plant's robots: the preset with the overrides for all, then each robot's.
+
+    Parameters
+    ----------
+    s : Scenario
+        Its ``robots`` section (and the payload's robot count).
+
+    Returns
+    -------
+    list of RobotParams
+        One per attachment point.
+
+    Raises
+    ------
+    ValueError
+        Naming the robot, for a parameter out of range.
+    """
     n = sc.n_robots(s)
     base = s.robots.overrides.model_dump(exclude_none=True)
     each = s.robots.each or [sc.RobotOverrides()] * n
@@ -49,6 +66,17 @@ def build_robots(s: sc.Scenario):
 
 
 def build_payload(s: sc.Scenario):
+    """The carried object of the ``payload`` section (rod, regular polygon or rigid body).
+
+    Parameters
+    ----------
+    s : Scenario
+        The scenario.
+
+    Returns
+    -------
+    Payload
+    """
     p = s.payload
     if isinstance(p, sc.RodSpec):
         return rod(p.half_length, p.mass, p.inertia)
@@ -58,6 +86,18 @@ def build_payload(s: sc.Scenario):
 
 
 def build_field(s: sc.Scenario):
+    """The velocity field of the ``field`` section.
+
+    Parameters
+    ----------
+    s : Scenario
+        The scenario.
+
+    Returns
+    -------
+    CircleField or LevelSetField
+        The circle field (MODEL.md §2) or an ellipse level-set field.
+    """
     f = s.field
     if isinstance(f, sc.CircleSpec):
         return CircleField(f.center, f.radius, f.speed, f.epsilon, f.clockwise)
@@ -65,6 +105,18 @@ def build_field(s: sc.Scenario):
 
 
 def build_signal(sig):
+    """A scalar signal of time from its spec (e.g. the internal-force command ``v_I``).
+
+    Parameters
+    ----------
+    sig : float or ConstantSignal or StepSignal or SineSignal
+        A number (constant) or a signal spec.
+
+    Returns
+    -------
+    callable
+        JAX-traceable ``t -> value`` (``t`` in s).
+    """
     if isinstance(sig, int | float):
         value = float(sig)
         return lambda t: jnp.asarray(value)
@@ -76,6 +128,19 @@ def build_signal(sig):
 
 
 def build_sensors(s: sc.Scenario, n: int) -> SensorSuite:
+    """Every robot's sensors from the ``sensors`` section (MODEL.md §6).
+
+    Parameters
+    ----------
+    s : Scenario
+        The scenario (its ``sensors`` and the control period).
+    n : int
+        Number of robots.
+
+    Returns
+    -------
+    SensorSuite
+    """
     se = s.sensors
     return SensorSuite(
         n=n,
@@ -99,6 +164,17 @@ DISTURBANCES = {"push": Push, "wall": Wall, "post": Post, "hold": Hold}
 
 
 def build_environment(s: sc.Scenario) -> Environment:
+    """The disturbances of the ``disturbances`` list as one environment part.
+
+    Parameters
+    ----------
+    s : Scenario
+        The scenario.
+
+    Returns
+    -------
+    Environment
+    """
     parts = []
     for d in s.disturbances:
         kw = d.model_dump(exclude={"type"})
@@ -114,6 +190,28 @@ def _heading_for(direction, against: bool) -> float:
 
 
 def build_initial(s: sc.Scenario, plant: Plant, field, center):
+    """The plant's initial state from the ``initial`` section.
+
+    ``phi: desired`` starts the object at ``φ_d``; ``heading: against_travel`` turns
+    every robot's forward direction against the initial direction of travel (the
+    given velocity, else the field's) and ``along_travel`` along it; ``castor:
+    trailing`` sets ``β = π`` for a robot that drives backwards, else 0.
+
+    Parameters
+    ----------
+    s : Scenario
+        The scenario.
+    plant : Plant
+        The plant (robot count).
+    field : VelocityField
+        The velocity field (the direction of travel from rest).
+    center : (2,) ndarray
+        Centre of the orientation reference (m).
+
+    Returns
+    -------
+    PlantState
+    """
     ini = s.initial
     xo = np.array([ini.object.x, ini.object.y])
     phi_off = getattr(s.controller, "phi_off", 0.0)
@@ -215,6 +313,17 @@ class Built:
 
 def build(s: sc.Scenario, duration: float | None = None) -> Built:
     """Every part of a validated scenario and their :class:`ClosedLoop`.
+
+    Parameters
+    ----------
+    s : Scenario
+        A validated scenario.
+    duration : float, optional
+        Override of ``s.duration`` (s).
+
+    Returns
+    -------
+    Built
 
     Raises
     ------

@@ -14,13 +14,39 @@ from pvfc.scenarios.build import Built
 
 @dataclass(frozen=True)
 class Finding:
+    """One result of a pre-run check.
+
+    Attributes
+    ----------
+    level : str
+        ``"error"`` (the run must not start) or ``"warning"``.
+    check : str
+        Which check: ``"field"``, ``"energy"``, ``"margins"`` or ``"heading"``.
+    message : str
+        What was found, naming the scenario key and a remedy.
+    """
+
     level: str  # "error" or "warning"
     check: str
     message: str
 
 
 def field_region(built: Built, pad: float = 0.5) -> list[tuple[float, float]]:
-    """A box holding the target contour and the start, padded: where the payload goes."""
+    """A box holding the target contour and the start, padded: where the payload goes.
+
+    Parameters
+    ----------
+    built : Built
+        The built scenario (field, centre, initial object position).
+    pad : float
+        Margin added on every side (m).
+
+    Returns
+    -------
+    list of (float, float)
+        ``[(x_low, x_high), (y_low, y_high)]`` (m), as :func:`pvfc.fields.check_field`
+        takes it.
+    """
     f = built.field
     c = np.asarray(built.center)
     if hasattr(f, "radius"):
@@ -34,7 +60,19 @@ def field_region(built: Built, pad: float = 0.5) -> list[tuple[float, float]]:
 
 
 def margins_of(built: Built) -> Margins:
-    """MODEL.md §7's margins from what the controller and the sensors report."""
+    """MODEL.md §7's margins from what the controller and the sensors report.
+
+    Parameters
+    ----------
+    built : Built
+        The built scenario.
+
+    Returns
+    -------
+    Margins
+        From the plant's true robots and payload, the controller's ``μ``, ``Kp``,
+        ``Kd``, the force filter's bandwidth and the observer's poles.
+    """
     loop = built.loop
     k = loop.controller.margin_inputs(loop.params().controller)
     sens = loop.sensors.margin_inputs()
@@ -56,6 +94,23 @@ def run_checks(built: Built, field_speed: float | None = None) -> tuple[list[Fin
 
     ``field_speed``: the field's maximum speed over the region when already known (a
     batch checks its shared field once).
+
+    Checks: the field (finite, Jacobian) over :func:`field_region`; every robot's
+    energy level ``Ē_i > ½ c_i sup|V|²`` (MODEL.md §1) with a 50 % margin, and above
+    the initial kinetic energy; the force and orientation loop margins (MODEL.md §7);
+    the initial heading branch (MODEL.md §3).
+
+    Parameters
+    ----------
+    built : Built
+        The built scenario.
+    field_speed : float, optional
+        ``sup |V|`` over the region (m/s), if known.
+
+    Returns
+    -------
+    findings : list of Finding
+    margins : Margins
     """
     out: list[Finding] = []
     region = field_region(built)

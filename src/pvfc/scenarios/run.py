@@ -17,7 +17,17 @@ class PredictedUnstableWarning(UserWarning):
 
 
 def build_checked(s) -> Built:
-    """:func:`pvfc.scenarios.build.build`, its ``ValueError`` as a :class:`ScenarioError`."""
+    """:func:`pvfc.scenarios.build.build`, its ``ValueError`` as a :class:`ScenarioError`.
+
+    Parameters
+    ----------
+    s : Scenario
+        A validated scenario.
+
+    Returns
+    -------
+    Built
+    """
     try:
         return build(s)
     except ValueError as e:
@@ -25,7 +35,24 @@ def build_checked(s) -> Built:
 
 
 def result_of(run, built: Built, margins: dict, **kw) -> Result:
-    """The :class:`Result` of a loop's output, with the scenario's metrics."""
+    """The :class:`Result` of a loop's output, with the scenario's metrics.
+
+    Parameters
+    ----------
+    run : RunOutput
+        The loop's output.
+    built : Built
+        The built scenario (metrics settings, field, disturbances, robots, payload).
+    margins : dict
+        MODEL.md §7's margins as a mapping (:meth:`Margins.to_dict`).
+    **kw
+        Passed to :func:`pvfc.sim.result.make_result` (``wall_time_s``,
+        ``compile_time_s``, ``created``).
+
+    Returns
+    -------
+    Result
+    """
     s = built.scenario
     m = s.metrics
     return make_result(
@@ -44,7 +71,18 @@ def result_of(run, built: Built, margins: dict, **kw) -> Result:
 
 
 def scenario_metrics(result: Result) -> dict:
-    """The metrics of a result (e.g. one read from a file) by its own scenario."""
+    """The metrics of a result (e.g. one read from a file) by its own scenario.
+
+    Parameters
+    ----------
+    result : Result
+        A result with its embedded scenario.
+
+    Returns
+    -------
+    dict
+        As :func:`pvfc.sim.metrics.compute_metrics`.
+    """
     built = build_checked(result.scenario)
     m = result.scenario.metrics
     return compute_metrics(
@@ -69,6 +107,10 @@ def simulate_scenario(
     check
         Run the pre-run checks: errors raise :class:`ScenarioError`, warnings (the
         margins of MODEL.md §7, the heading branch) are issued as warnings.
+
+    Returns
+    -------
+    Result
     """
     s = load_scenario(scenario) if not hasattr(scenario, "model_dump") else scenario
     if duration is not None:
