@@ -15,7 +15,35 @@ Vec2 = tuple[float, float]
 
 # -- robots ---------------------------------------------------------------------------
 class RobotOverrides(Model):
-    """Any subset of :class:`pvfc.models.RobotParams` fields (SI units)."""
+    """Any subset of :class:`pvfc.models.RobotParams` fields (SI units).
+
+    ``None`` keeps the preset's value.
+
+    Attributes
+    ----------
+    m_b : float, optional
+        Body mass (kg), > 0.
+    I_b : float, optional
+        Body yaw inertia about its centre of mass (kg m²), > 0.
+    a : float, optional
+        Centre-of-mass offset ahead of the axle midpoint ``Q`` (m).
+    r_w : float, optional
+        Wheel radius (m), > 0.
+    b : float, optional
+        Half track (m), > 0.
+    I_w : float, optional
+        Wheel spin inertia (kg m²), >= 0.
+    d : float, optional
+        Castor offset (m), > 0.
+    L : float, optional
+        Steering axis distance behind ``Q`` (m), > 0.
+    h : float, optional
+        Passive-joint offset, joint at ``Q − h f`` (m), ≠ 0.
+    castor_mass : float, optional
+        Castor wheel mass (kg), >= 0.
+    castor_inertia : float, optional
+        Castor wheel yaw inertia (kg m²), >= 0.
+    """
 
     m_b: PositiveFloat | None = None
     I_b: PositiveFloat | None = None
@@ -38,7 +66,17 @@ class RobotOverrides(Model):
 
 
 class RobotsSpec(Model):
-    """A preset plus overrides for all robots and, optionally, per robot."""
+    """A preset plus overrides for all robots and, optionally, per robot.
+
+    Attributes
+    ----------
+    preset : str
+        ``"nomad_scout"`` (:func:`pvfc.models.nomad_scout`).
+    overrides : RobotOverrides
+        Changes for every robot.
+    each : list of RobotOverrides, optional
+        One entry per robot, applied after ``overrides``.
+    """
 
     preset: Literal["nomad_scout"] = "nomad_scout"
     overrides: RobotOverrides = RobotOverrides()
@@ -47,6 +85,20 @@ class RobotsSpec(Model):
 
 # -- payloads -------------------------------------------------------------------------
 class RodSpec(Model):
+    """A rod of length ``2 l`` with a joint at each end (the paper's object, §3.2).
+
+    Attributes
+    ----------
+    type : str
+        ``"rod"``.
+    half_length : float
+        ``l`` (m), > 0.
+    mass : float
+        ``m`` (kg), > 0.
+    inertia : float, optional
+        ``I_o`` (kg m²); default that of a uniform rod, ``m (2l)²/12``.
+    """
+
     type: Literal["rod"] = "rod"
     half_length: PositiveFloat = 0.4
     mass: PositiveFloat = 2.0
@@ -54,6 +106,20 @@ class RodSpec(Model):
 
 
 class RigidBodySpec(Model):
+    """A general planar rigid body with ``N >= 2`` attachment points.
+
+    Attributes
+    ----------
+    type : str
+        ``"rigid_body"``.
+    mass : float
+        ``m`` (kg), > 0.
+    inertia : float
+        ``I_o`` about the centre of mass (kg m²), > 0.
+    attachments : list of (float, float)
+        Joint points ``a_i`` in the object frame, relative to the centre of mass (m).
+    """
+
     type: Literal["rigid_body"] = "rigid_body"
     mass: PositiveFloat
     inertia: PositiveFloat
@@ -61,6 +127,22 @@ class RigidBodySpec(Model):
 
 
 class PolygonSpec(Model):
+    """A plate with ``n`` attachment points on a circle (:func:`pvfc.models.regular_polygon`).
+
+    Attributes
+    ----------
+    type : str
+        ``"polygon"``.
+    n : int
+        Number of attachment points (robots), >= 2.
+    radius : float
+        Radius of the circle through them (m), > 0.
+    mass : float
+        ``m`` (kg), > 0.
+    inertia : float, optional
+        ``I_o`` (kg m²); default a uniform disc, ``m r²/2``.
+    """
+
     type: Literal["polygon"] = "polygon"
     n: int = Field(3, ge=2)
     radius: PositiveFloat = 0.5
@@ -73,6 +155,24 @@ PayloadSpec = Annotated[RodSpec | RigidBodySpec | PolygonSpec, Field(discriminat
 
 # -- fields ---------------------------------------------------------------------------
 class CircleSpec(Model):
+    """The regularised Lyapunov circle field (MODEL.md §2, :class:`pvfc.fields.CircleField`).
+
+    Attributes
+    ----------
+    type : str
+        ``"circle"``.
+    center : (float, float)
+        Circle centre ``c`` (m).
+    radius : float
+        ``R`` (m), > 0.
+    speed : float
+        ``v0`` (m/s), > 0.
+    epsilon : float
+        Regularisation ``ε`` (m), >= 0.
+    clockwise : bool
+        Travel direction (default counter-clockwise, as in the paper).
+    """
+
     type: Literal["circle"] = "circle"
     center: Vec2 = (0.0, 0.0)
     radius: PositiveFloat = 1.0
@@ -82,6 +182,26 @@ class CircleSpec(Model):
 
 
 class EllipseSpec(Model):
+    """An ellipse as a level-set field (:func:`pvfc.fields.ellipse_field`).
+
+    Attributes
+    ----------
+    type : str
+        ``"ellipse"``.
+    center : (float, float)
+        Ellipse centre (m).
+    semi_axes : (float, float)
+        Semi-axes ``(a, b)`` (m), > 0.
+    angle : float
+        Rotation of the ellipse (rad; or ``angle_deg`` in degrees).
+    speed : float
+        ``v0`` (m/s), > 0.
+    gain : float
+        Attraction to the contour ``k`` (1/m), > 0.
+    clockwise : bool
+        Travel direction (default counter-clockwise).
+    """
+
     ANGLES: ClassVar[tuple[str, ...]] = ("angle",)
     type: Literal["ellipse"] = "ellipse"
     center: Vec2 = (0.0, 0.0)
@@ -97,11 +217,35 @@ FieldSpec = Annotated[CircleSpec | EllipseSpec, Field(discriminator="type")]
 
 # -- controllers ----------------------------------------------------------------------
 class ConstantSignal(Model):
+    """A constant signal.
+
+    Attributes
+    ----------
+    type : str
+        ``"constant"``.
+    value : float
+        Its value (e.g. N for ``v_I``).
+    """
+
     type: Literal["constant"] = "constant"
     value: float = 0.0
 
 
 class StepSignal(Model):
+    """A step from ``before`` to ``after`` at ``time``.
+
+    Attributes
+    ----------
+    type : str
+        ``"step"``.
+    before : float
+        Value for ``t < time``.
+    after : float
+        Value for ``t >= time``.
+    time : float
+        Step time (s), >= 0.
+    """
+
     type: Literal["step"] = "step"
     before: float = 0.0
     after: float = 1.0
@@ -109,6 +253,20 @@ class StepSignal(Model):
 
 
 class SineSignal(Model):
+    """``offset + amplitude · sin(2π · frequency · t)``.
+
+    Attributes
+    ----------
+    type : str
+        ``"sine"``.
+    offset : float
+        Mean value.
+    amplitude : float
+        Amplitude.
+    frequency : float
+        Frequency (Hz), > 0.
+    """
+
     type: Literal["sine"] = "sine"
     offset: float = 0.0
     amplitude: float = 1.0
@@ -119,7 +277,15 @@ Signal = Annotated[ConstantSignal | StepSignal | SineSignal, Field(discriminator
 
 
 class AssumedPayload(Model):
-    """What the controllers believe of the payload (a model mismatch when it differs)."""
+    """What the controllers believe of the payload (a model mismatch when it differs).
+
+    Attributes
+    ----------
+    mass : float, optional
+        Believed mass (kg); ``None``: the true one.
+    inertia : float, optional
+        Believed yaw inertia (kg m²); ``None``: the true one.
+    """
 
     mass: PositiveFloat | None = None
     inertia: PositiveFloat | None = None
@@ -128,7 +294,32 @@ class AssumedPayload(Model):
 class _ControllerBase(Model):
     """What every controller shares: the minor loop (``mu``), the energy design
     (``energy_ref``, ``flywheel_ref``, ``gamma_ref``), the orientation PD and reference,
-    the internal-force command and the payload the controller believes in."""
+    the internal-force command and the payload the controller believes in.
+
+    Attributes
+    ----------
+    mu : float
+        Virtual joint mass ``μ`` (kg), > 0 (MODEL.md §5, §7).
+    energy_ref : float
+        ``Ē_ref`` (J/kg): robot ``i``'s energy level is ``Ē_i = c_i Ē_ref``.
+    flywheel_ref : float
+        ``M_F,ref``: ``M_F,i = c_i M_F,ref``.
+    gamma_ref : float
+        ``γ_ref``: ``γ_i = γ_ref / c_i``.
+    Kp : float
+        Orientation proportional gain (N m/rad), >= 0.
+    Kd : float
+        Orientation derivative gain (N m s/rad), >= 0.
+    phi_off : float
+        ``φ_off`` (rad; or ``phi_off_deg``): the object's angle relative to the radial
+        direction, ``φ_d = atan2(y_c, x_c) + φ_off``.
+    feedforward : bool
+        Add the ``I_o φ̈_d`` feed-forward to the orientation PD.
+    v_I : float or ConstantSignal or StepSignal or SineSignal
+        Internal-force command ``v_I(t)`` (N; > 0 compresses).
+    assumed_payload : AssumedPayload
+        The payload the controller believes in.
+    """
 
     ANGLES: ClassVar[tuple[str, ...]] = ("phi_off",)
     mu: PositiveFloat = 1.0
@@ -145,7 +336,15 @@ class _ControllerBase(Model):
 
 class DecentralizedSpec(_ControllerBase):
     """Each robot's own PVFC with consistent scaling ``c_i = μ + ρ_i m`` (MODEL.md §5);
-    ``rho``: the load shares ``ρ_i`` (default equal)."""
+    ``rho``: the load shares ``ρ_i`` (default equal).
+
+    Attributes
+    ----------
+    type : str
+        ``"decentralized"``.
+    rho : list of float, optional
+        Load shares ``ρ_i >= 0``, one per robot, summing to 1; default ``1/N`` each.
+    """
 
     type: Literal["decentralized"] = "decentralized"
     rho: list[NonNegFloat] | None = None
@@ -153,7 +352,15 @@ class DecentralizedSpec(_ControllerBase):
 
 class CentralizedSpec(_ControllerBase):
     """One PVFC on the reduced system ``(x_o, φ)`` (the paper's ref. 7; MODEL.md §5, end);
-    ``k_phi`` (1/s): the rate of the orientation part of its field."""
+    ``k_phi`` (1/s): the rate of the orientation part of its field.
+
+    Attributes
+    ----------
+    type : str
+        ``"centralized"``.
+    k_phi : float
+        ``k_φ`` (1/s), > 0.
+    """
 
     type: Literal["centralized"] = "centralized"
     k_phi: PositiveFloat = 2.0
@@ -161,7 +368,15 @@ class CentralizedSpec(_ControllerBase):
 
 class TrackingSpec(_ControllerBase):
     """Computed-torque PD on a timed circle at the field's speed, bandwidth ``bandwidth``
-    (rad/s; default ``2 γ_ref Ē_ref``, the PVFC's convergence rate)."""
+    (rad/s; default ``2 γ_ref Ē_ref``, the PVFC's convergence rate).
+
+    Attributes
+    ----------
+    type : str
+        ``"tracking"``.
+    bandwidth : float, optional
+        Closed-loop bandwidth ``ω_n`` (rad/s), > 0.
+    """
 
     type: Literal["tracking"] = "tracking"
     bandwidth: PositiveFloat | None = None
@@ -178,6 +393,21 @@ ControllerSpec = Annotated[
 
 # -- sensors --------------------------------------------------------------------------
 class ForceSensorSpec(Model):
+    """The joint force sensor (MODEL.md §6).
+
+    Attributes
+    ----------
+    filter : str
+        ``"first_order"`` (``ω_f/(s + ω_f)``, analog) or ``"ideal"`` (the sampled force,
+        one period old).
+    bandwidth : float
+        ``ω_f`` (rad/s), > 0; 10 in the paper.
+    noise_std : float
+        Standard deviation of white noise on each component (N), >= 0.
+    bias : (float, float)
+        Constant bias (N, robot frame).
+    """
+
     filter: Literal["first_order", "ideal"] = "first_order"
     bandwidth: PositiveFloat = 10.0
     noise_std: NonNegFloat = 0.0
@@ -185,6 +415,17 @@ class ForceSensorSpec(Model):
 
 
 class ObserverSpec(Model):
+    """The φ observer (MODEL.md §6).
+
+    Attributes
+    ----------
+    type : str
+        ``"minimal_order"`` or ``"exact"`` (the true ``φ̇`` and the previous sample's
+        ``φ̈``).
+    poles : (float, float)
+        Observer poles (1/s), both < 0; ``(−50, −50)`` in the paper.
+    """
+
     type: Literal["minimal_order", "exact"] = "minimal_order"
     poles: tuple[float, float] = (-50.0, -50.0)
 
@@ -197,16 +438,52 @@ class ObserverSpec(Model):
 
 
 class EncoderSpec(Model):
+    """The wheel encoders.
+
+    Attributes
+    ----------
+    counts_per_rev : float
+        Resolution (counts per revolution); 0 for exact angles.
+    velocity : str
+        ``"rate"`` (a tachometer) or ``"difference"`` (encoder increments / period).
+    noise_std : float
+        Standard deviation of the noise on each wheel rate (rad/s), >= 0.
+    """
+
     counts_per_rev: NonNegFloat = 0.0
     velocity: Literal["rate", "difference"] = "rate"
     noise_std: NonNegFloat = 0.0
 
 
 class JointEncoderSpec(Model):
+    """The joint encoder, which measures ``φ − θ_i``.
+
+    Attributes
+    ----------
+    noise_std : float
+        Standard deviation of its noise (rad), >= 0.
+    """
+
     noise_std: NonNegFloat = 0.0
 
 
 class SensorsSpec(Model):
+    """Every robot's sensors (MODEL.md §6).
+
+    Attributes
+    ----------
+    force : ForceSensorSpec
+        The joint force sensor.
+    observer : ObserverSpec
+        The φ observer.
+    encoders : EncoderSpec
+        The wheel encoders.
+    joint_encoder : JointEncoderSpec
+        The joint encoder.
+    dead_reckoning : bool
+        Pose from the wheel encoders (else the true pose).
+    """
+
     force: ForceSensorSpec = ForceSensorSpec()
     observer: ObserverSpec = ObserverSpec()
     encoders: EncoderSpec = EncoderSpec()
@@ -216,6 +493,23 @@ class SensorsSpec(Model):
 
 # -- timing, plant, initial state -------------------------------------------------------
 class TimingSpec(Model):
+    """How time advances (:class:`pvfc.sim.timing.Timing`).
+
+    Attributes
+    ----------
+    mode : str
+        ``"sampled"`` (digital controller, zero-order hold) or ``"continuous"`` (ideal
+        sensing only).
+    period : float
+        Control period ``T_c`` (s), > 0; 2 ms in the paper.
+    physics_step : float, optional
+        Integrator step (s); ``period`` must be a whole multiple of it.
+    substeps : int, optional
+        Integrator steps per period, >= 1 (default 2, or ``period / physics_step``).
+    log_every : int
+        Log every k-th control period, >= 1.
+    """
+
     mode: Literal["sampled", "continuous"] = "sampled"
     period: PositiveFloat = 0.002
     physics_step: PositiveFloat | None = None
@@ -239,6 +533,8 @@ class TimingSpec(Model):
 
     @property
     def n_substeps(self) -> int:
+        """Integrator steps per control period: ``substeps``, else ``period /
+        physics_step``, else 2."""
         if self.substeps is not None:
             return self.substeps
         if self.physics_step is not None:
@@ -247,6 +543,20 @@ class TimingSpec(Model):
 
 
 class PlantSpec(Model):
+    """Optional effects of the plant (:class:`pvfc.models.PlantOptions`).
+
+    Attributes
+    ----------
+    viscous : float
+        Wheel viscous friction (N m s/rad), >= 0.
+    coulomb : float
+        Wheel Coulomb friction (N m), >= 0.
+    coulomb_smoothing : float
+        ``ω_s`` of its ``tanh(ϕ̇/ω_s)`` smoothing (rad/s), > 0.
+    torque_limit : float, optional
+        Wheel torque saturation (N m); ``None``: none.
+    """
+
     viscous: NonNegFloat = 0.0
     coulomb: NonNegFloat = 0.0
     coulomb_smoothing: PositiveFloat = 0.05
@@ -254,6 +564,16 @@ class PlantSpec(Model):
 
 
 class ObjectPose(Model):
+    """The object's initial pose.
+
+    Attributes
+    ----------
+    x, y : float
+        Centre (m).
+    phi : float or str
+        Angle (rad; or ``phi_deg``), or ``"desired"`` for ``φ_d`` at the start.
+    """
+
     ANGLES: ClassVar[tuple[str, ...]] = ("phi",)
     x: float = 1.3
     y: float = 0.0
@@ -264,7 +584,20 @@ class InitialSpec(Model):
     """Initial state. ``heading``: ``against_travel`` (the stable, towed heading for
     ``h > 0``, MODEL.md §3), ``along_travel``, or one angle ``θ_i`` (rad) per robot.
     ``castor``: ``trailing`` (behind the steering axis for the initial direction of
-    travel) or one angle per robot. ``velocity``: ``(ẋ_o, ẏ_o, φ̇)``."""
+    travel) or one angle per robot. ``velocity``: ``(ẋ_o, ẏ_o, φ̇)``.
+
+    Attributes
+    ----------
+    object : ObjectPose
+        The object's pose.
+    velocity : (float, float, float)
+        The object's twist ``(ẋ_o, ẏ_o, φ̇)`` (m/s, m/s, rad/s).
+    heading : str or list of float
+        ``"against_travel"``, ``"along_travel"`` or ``θ_i`` per robot (rad; or
+        ``heading_deg``).
+    castor : str or list of float
+        ``"trailing"`` or ``β_i`` per robot (rad; or ``castor_deg``).
+    """
 
     ANGLES: ClassVar[tuple[str, ...]] = ("heading", "castor")
     object: ObjectPose = ObjectPose()
@@ -275,7 +608,23 @@ class InitialSpec(Model):
 
 # -- disturbances and contact on the object -------------------------------------------
 class PushSpec(Model):
-    """A force pulse on the object's centre (N), half-sine or rectangular in time."""
+    """A force pulse on the object's centre (N), half-sine or rectangular in time.
+
+    Attributes
+    ----------
+    type : str
+        ``"push"``.
+    start : float
+        Onset (s), >= 0.
+    duration : float
+        Length (s), > 0.
+    force : (float, float)
+        Peak force ``(F_x, F_y)`` (N, world frame).
+    torque : float
+        Peak torque (N m).
+    shape : str
+        ``"half_sine"`` or ``"rectangular"``.
+    """
 
     type: Literal["push"] = "push"
     start: NonNegFloat = 20.0
@@ -287,7 +636,21 @@ class PushSpec(Model):
 
 class WallSpec(Model):
     """A stiff spring–damper half-plane: ``normal`` points out of the wall into free
-    space through ``point``; it pushes the object's centre back (never pulls)."""
+    space through ``point``; it pushes the object's centre back (never pulls).
+
+    Attributes
+    ----------
+    type : str
+        ``"wall"``.
+    point : (float, float)
+        A point on the wall's surface (m).
+    normal : (float, float)
+        Outward normal (non-zero; normalised).
+    stiffness : float
+        Contact stiffness (N/m), > 0.
+    damping : float
+        Contact damping (N s/m), >= 0.
+    """
 
     type: Literal["wall"] = "wall"
     point: Vec2 = (0.0, 0.9)
@@ -304,7 +667,21 @@ class WallSpec(Model):
 
 
 class PostSpec(Model):
-    """A stiff round post of ``radius`` about ``center`` that blocks the object's centre."""
+    """A stiff round post of ``radius`` about ``center`` that blocks the object's centre.
+
+    Attributes
+    ----------
+    type : str
+        ``"post"``.
+    center : (float, float)
+        Post centre (m).
+    radius : float
+        Post radius (m), > 0.
+    stiffness : float
+        Contact stiffness (N/m), > 0.
+    damping : float
+        Contact damping (N s/m), >= 0.
+    """
 
     type: Literal["post"] = "post"
     center: Vec2 = (0.0, 1.0)
@@ -315,7 +692,23 @@ class PostSpec(Model):
 
 class HoldSpec(Model):
     """The object pinned by a stiff spring–damper for ``duration`` seconds, as when a
-    person stops it: to ``point``, or (``point: null``) where it is at ``start``."""
+    person stops it: to ``point``, or (``point: null``) where it is at ``start``.
+
+    Attributes
+    ----------
+    type : str
+        ``"hold"``.
+    start : float
+        When it begins (s), >= 0.
+    duration : float
+        How long it holds (s), > 0.
+    point : (float, float), optional
+        Anchor (m); ``None``: where the object is at ``start``.
+    stiffness : float
+        Spring constant (N/m), > 0.
+    damping : float
+        Damping (N s/m), >= 0.
+    """
 
     type: Literal["hold"] = "hold"
     start: NonNegFloat = 20.0
@@ -329,6 +722,18 @@ Disturbance = Annotated[PushSpec | WallSpec | PostSpec | HoldSpec, Field(discrim
 
 
 class MetricsSpec(Model):
+    """The metrics window and the recovery criterion (:func:`pvfc.sim.metrics.compute_metrics`).
+
+    Attributes
+    ----------
+    window : (float, float), optional
+        ``(t0, t1)`` (s) with ``t1 > t0``.
+    last : float, optional
+        The last seconds of the run (s); not with ``window``. Neither: the last third.
+    recovery_tolerance : float
+        Contour error (m) below which the run counts as recovered after a disturbance.
+    """
+
     window: tuple[NonNegFloat, NonNegFloat] | None = None
     last: PositiveFloat | None = None
     recovery_tolerance: PositiveFloat = 0.01
@@ -345,7 +750,39 @@ class MetricsSpec(Model):
 
 
 class Scenario(Model):
-    """A complete, validated scenario (every run's input, stored in its result)."""
+    """A complete, validated scenario (every run's input, stored in its result).
+
+    Attributes
+    ----------
+    name : str
+        Short name (figure titles, summaries).
+    description : str
+        Free text.
+    robots : RobotsSpec
+        The robots.
+    payload : RodSpec or RigidBodySpec or PolygonSpec
+        The carried object (its attachment count is the robot count).
+    field : CircleSpec or EllipseSpec
+        The task's velocity field.
+    controller : DecentralizedSpec or CentralizedSpec or TrackingSpec
+        The control law and its gains.
+    sensors : SensorsSpec
+        The sensors.
+    timing : TimingSpec
+        Control period, integrator steps, logging.
+    plant : PlantSpec
+        Friction and saturation.
+    initial : InitialSpec
+        The initial state.
+    metrics : MetricsSpec
+        How the metrics are computed.
+    disturbances : list of PushSpec, WallSpec, PostSpec or HoldSpec
+        External wrenches on the object.
+    duration : float
+        Simulated time (s), > 0.
+    seed : int
+        Seed of the sensor noise, >= 0.
+    """
 
     name: str = "scenario"
     description: str = ""
@@ -417,6 +854,17 @@ class Scenario(Model):
 
 
 def n_robots(s: Scenario) -> int:
+    """Number of robots: the payload's attachment count.
+
+    Parameters
+    ----------
+    s : Scenario
+        The scenario.
+
+    Returns
+    -------
+    int
+    """
     p = s.payload
     if isinstance(p, RodSpec):
         return 2
