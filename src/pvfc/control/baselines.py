@@ -30,7 +30,27 @@ from pvfc.linalg import vdot, wrap
 
 
 def timed_circle(K: CentralController, center, t):
-    """``(x_d, ẋ_d, ẍ_d)`` at time ``t``."""
+    """``(x_d, ẋ_d, ẍ_d)`` at time ``t``.
+
+    Parameters
+    ----------
+    K : CentralController
+        Holds the circle's ``radius`` (m), signed ``rate`` ``ω`` (rad/s) and initial
+        angle ``theta0`` (rad).
+    center : (2,) array
+        The circle's centre (m).
+    t : scalar array
+        Time (s).
+
+    Returns
+    -------
+    xd : (2,) array
+        Desired position (m).
+    vd : (2,) array
+        Desired velocity (m/s).
+    ad : (2,) array
+        Desired acceleration (m/s²).
+    """
     a = K.theta0 + K.rate * t
     ca, sa = jnp.cos(a), jnp.sin(a)
     R, w = K.radius, K.rate
@@ -41,7 +61,30 @@ def timed_circle(K: CentralController, center, t):
 
 
 def tracking_control(field, center, K: CentralController, meas, t, v_I) -> ControlOutput:
-    """Computed-torque PD on the timed circle (module docstring) at time ``t``."""
+    """Computed-torque PD on the timed circle (module docstring) at time ``t``.
+
+    Parameters
+    ----------
+    field : VelocityField
+        The velocity field; unused (the reference is the timed circle), kept for the
+        object-level controllers' common signature.
+    center : (2,) array
+        Centre of the circle and of the orientation reference (m).
+    K : CentralController
+        The controller's static knowledge.
+    meas : Measurement
+        Every robot's measurement row, stacked.
+    t : scalar array
+        Time (s).
+    v_I : (N,) array
+        Internal-force command per robot (N).
+
+    Returns
+    -------
+    ControlOutput
+        Leaves per robot; ``tau_flywheel`` zero, ``energy`` each robot's share of the
+        reduced system's kinetic energy.
+    """
     N = meas.phi.shape[0]
     xo, xod, phi, dphi = object_estimate(K, meas)
     xd, vd, ad = timed_circle(K, center, t)
@@ -68,7 +111,10 @@ class TrackingController(ObjectLevelController):
     flywheel: its logged flywheel velocity is zero; ``guard`` does not apply)."""
 
     def init(self, params, twist0):
-        """No state."""
+        """No state.
+
+        Implements :meth:`pvfc.parts.Controller.init`.
+        """
         return None
 
     def _out(self, params, meas, t):
@@ -76,14 +122,23 @@ class TrackingController(ObjectLevelController):
         return self._compensated(params, out, meas)
 
     def step(self, params, state, meas, t):
-        """One period: the computed torques, held."""
+        """One period: the computed torques, held.
+
+        Implements :meth:`pvfc.parts.Controller.step`.
+        """
         out = self._out(params, meas, t)
         return state, out.u, self._log(out, 0.0)
 
     def law(self, params, state, meas, t):
-        """The continuous-time law (no state rate)."""
+        """The continuous-time law (no state rate).
+
+        Implements :meth:`pvfc.parts.Controller.law`.
+        """
         return self._out(params, meas, t).u, None, self._log(self._out(params, meas, t), 0.0)
 
     def energy_levels(self, params):
-        """``None``: the reduced kinetic energy it reports is no virtual energy budget."""
+        """``None``: the reduced kinetic energy it reports is no virtual energy budget.
+
+        Implements :meth:`pvfc.parts.Controller.energy_levels`.
+        """
         return None

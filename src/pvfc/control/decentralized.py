@@ -67,6 +67,42 @@ class RobotController:
     and the object's geometry and inertia (MODEL.md §5).
 
     Build with :func:`build_controllers`; the leaves are stacked over robots.
+
+    Attributes
+    ----------
+    robot : RobotParams
+        Robot ``i``'s own parameters as it knows them.
+    attachment : (2,) array
+        ``a_i``, its joint point in the object frame (m).
+    torque_row : (2,) array
+        Its rows of ``W_b⁺ [0, 0, 1]ᵀ`` (1/m): its share of a unit object torque, in the
+        object frame (:func:`~pvfc.control.objectlevel.grasp_pinv_and_squeeze`).
+    squeeze : (2,) array
+        ``n_i``, its internal-force direction in the object frame (``v_I > 0``
+        compresses).
+    c : scalar array
+        ``c_i = μ + ρ_i m`` (kg), the mass of its virtual system (eqs. 69–70).
+    energy : scalar array
+        ``Ē_i = c_i Ē_ref`` (J).
+    flywheel : scalar array
+        ``M_F,i = c_i M_F,ref``.
+    gamma : scalar array
+        ``γ_i = γ_ref / c_i``.
+    mu : scalar array
+        Virtual joint mass ``μ`` (kg).
+    Kp, Kd : scalar array
+        Orientation PD gains (N m/rad, N m s/rad).
+    phi_off : scalar array
+        ``φ_off`` (rad).
+    feedforward : scalar array
+        Scale of the ``I_o φ̈_d`` feed-forward (0 or 1).
+    inertia : scalar array
+        The object's yaw inertia ``I_o`` (kg m²).
+    comp_viscous, comp_coulomb : scalar array
+        The wheel friction the minor loop adds back: viscous (N m s/rad) and Coulomb
+        (N m), the believed values times ``controller.compensation``.
+    comp_smoothing : scalar array
+        ``ω_s`` (rad/s) of the Coulomb term's ``tanh(ϕ̇/ω_s)``.
     """
 
     robot: RobotParams
@@ -89,6 +125,26 @@ class RobotController:
 
 
 class ControlOutput(NamedTuple):
+    """What robot ``i``'s law computes in one evaluation (leaves stacked under ``vmap``).
+
+    Attributes
+    ----------
+    u : (2,) array
+        Wheel torques ``(τ_R, τ_L)`` (N m).
+    tau_flywheel : scalar array
+        ``τ_F`` of the virtual flywheel.
+    energy : scalar array
+        ``E_i = ½ c_i |ẋ_o|² + ½ M_F,i q̇_F²`` (J), the robot's virtual energy.
+    phi_desired : scalar array
+        ``φ_d`` (rad).
+    nu_prime : (2,) array
+        ``ν'_i = ν'_pvfc,i + ν'_I,i`` (N, world frame; eq. 71).
+    xo : (2,) array
+        Robot ``i``'s estimate of ``x_o`` (m).
+    xo_dot : (2,) array
+        Its estimate of ``ẋ_o`` (m/s).
+    """
+
     u: Array  # (2,) wheel torques (τ_R, τ_L)
     tau_flywheel: Array  # τ_F of the virtual flywheel
     energy: Array  # E_i = ½ c_i |ẋ_o|² + ½ M_F,i q̇_F²
@@ -186,6 +242,11 @@ def robot_control(
         Its flywheel velocity ``q̇_F,i``.
     v_I
         The internal-force command at this instant (N).
+
+    Returns
+    -------
+    ControlOutput
+        Robot ``i``'s torques, flywheel torque and diagnostics.
     """
     p = k.robot
     th = meas.pose[2]
@@ -227,6 +288,22 @@ def object_from_robot(p: RobotParams, attachment, meas: Measurement) -> tuple[Ar
     """Robot i's own estimate of ``x_o`` and ``ẋ_o`` (MODEL.md §5 step 1)::
 
     p_i = Q_i − h f(θ_i),  x_o = p_i − R(φ) a_i,  ẋ_o = J_x η_i − φ̇ E R(φ) a_i
+
+    Parameters
+    ----------
+    p : RobotParams
+        Robot ``i``'s own parameters (joint offset ``h``).
+    attachment : (2,) array
+        ``a_i`` in the object frame (m).
+    meas : Measurement
+        Robot ``i``'s row: pose estimate, ``η_i``, ``φ`` and ``φ̂̇``.
+
+    Returns
+    -------
+    xo : (2,) array
+        The object centre (m).
+    xo_dot : (2,) array
+        Its velocity (m/s).
     """
     th = meas.pose[2]
     Ra = mv(rot(meas.phi), attachment)
@@ -241,6 +318,27 @@ def minor_loop(p: RobotParams, mu, theta, eta, force, nu) -> Array:
     MODEL.md §5 step 6 (eqs. 39 and 56 in one line)::
 
         η̇_des = J_x⁻¹ ((ν_i − λ_i)/μ − J̇_x η_i),   u_i = G⁻¹ (M_r η̇_des + f_r + J_xᵀ λ_i)
+
+    Parameters
+    ----------
+    p : RobotParams
+        Robot ``i``'s own model (``M_r``, ``f_r``, ``G``, ``J_x``; massless castor).
+    mu : scalar array
+        Virtual joint mass ``μ`` (kg); MODEL.md §7 bounds its choice.
+    theta : scalar array
+        Heading estimate ``θ_i`` (rad).
+    eta : (2,) array
+        Measured ``η_i = (ζ1, ζ2)`` (m/s, rad/s).
+    force : (2,) array
+        Measured joint force ``λ_i`` (N, world frame).
+    nu : (2,) array
+        ``ν_i``, the force commanded on the virtual point mass (N, world frame;
+        eqs. 65–66).
+
+    Returns
+    -------
+    (2,) array
+        Wheel torques ``u_i = (τ_R, τ_L)`` (N m).
     """
     Jx = rb.joint_jacobian(p, theta)
     eta_dot_des = mv(
@@ -255,6 +353,26 @@ def control_all(field: VelocityField, center, ks: RobotController, meas: Measure
     """All robots' controllers side by side (``vmap``: no robot sees another's row).
 
     ``v_I``: the internal-force command, one entry per robot (N,).
+
+    Parameters
+    ----------
+    field : VelocityField
+        The velocity field ``V(x_o)``.
+    center : (2,) array
+        Centre of the orientation reference ``φ_d`` (m).
+    ks : RobotController
+        Every robot's static knowledge, stacked (leaves ``(N, …)``).
+    meas : Measurement
+        Every robot's measurement row, stacked.
+    qF : (N,) array
+        Every robot's flywheel velocity ``q̇_F,i``.
+    v_I : (N,) array
+        Internal-force command per robot (N).
+
+    Returns
+    -------
+    ControlOutput
+        Leaves stacked over robots.
     """
     return jax.vmap(robot_control, in_axes=(None, None, 0, 0, 0, 0))(
         field, center, ks, meas, qF, v_I
@@ -262,14 +380,44 @@ def control_all(field: VelocityField, center, ks: RobotController, meas: Measure
 
 
 def initial_flywheel(ks: RobotController, xo_dot0) -> Array:
-    """``q̇_F,i(0) = sqrt(2(Ē_i − ½ c_i |ẋ_o|²)/M_F,i)``: each flywheel holds the rest."""
+    """``q̇_F,i(0) = sqrt(2(Ē_i − ½ c_i |ẋ_o|²)/M_F,i)``: each flywheel holds the rest.
+
+    Parameters
+    ----------
+    ks : RobotController
+        Every robot's static knowledge, stacked.
+    xo_dot0 : (2,) array
+        The object's initial velocity ``ẋ_o(0)`` (m/s).
+
+    Returns
+    -------
+    (N,) array
+        Initial flywheel velocities (NaN where ``Ē_i`` is below the kinetic energy).
+    """
     xo_dot0 = jnp.asarray(xo_dot0)
     return jnp.sqrt(2.0 * (ks.energy - 0.5 * ks.c * (xo_dot0 @ xo_dot0)) / ks.flywheel)
 
 
 def friction_compensation(p: RobotParams, eta, viscous, coulomb, smoothing) -> Array:
     """The believed wheel friction at the measured wheel rates, ``b ϕ̇ + c tanh(ϕ̇/ω_s)``
-    (N m per wheel), which the minor loop adds to its torques (MODEL.md §6)."""
+    (N m per wheel), which the minor loop adds to its torques (MODEL.md §6).
+
+    Parameters
+    ----------
+    p : RobotParams
+        The robot as believed (its wheel radius and half track convert ``η`` to rates).
+    eta : (2,) array
+        Its measured ``(ζ1, ζ2)``.
+    viscous, coulomb : scalar array
+        Compensated viscous (N m s/rad) and Coulomb (N m) coefficients.
+    smoothing : scalar array
+        ``ω_s`` (rad/s).
+
+    Returns
+    -------
+    (2,) array
+        Torques ``(τ_R, τ_L)`` to add (N m).
+    """
     rates = rb.wheel_rates(p, eta)
     return viscous * rates + coulomb * jnp.tanh(rates / smoothing)
 
@@ -277,7 +425,27 @@ def friction_compensation(p: RobotParams, eta, viscous, coulomb, smoothing) -> A
 def energy_guard(c, MF, energy, xo_dot, qF) -> Array:
     """The flywheel velocity with the virtual energy capped at ``Ē``: if
     ``½ c |v̂|² + ½ M_F q̇_F² > Ē``, ``q̇_F`` is scaled down (sign kept) so that the sum is
-    ``Ē`` (or to 0 when the kinetic part alone exceeds it). docs/passivity.md."""
+    ``Ē`` (or to 0 when the kinetic part alone exceeds it). docs/passivity.md.
+
+    Parameters
+    ----------
+    c : scalar array
+        The virtual mass ``c_i = μ + ρ_i m`` (kg).
+    MF : scalar array
+        The flywheel's inertia ``M_F,i``.
+    energy : scalar array
+        The ceiling ``Ē_i`` (J).
+    xo_dot : array
+        The estimated velocity ``v̂`` (m/s), or any vector whose ``½ c |·|²`` is the
+        kinetic part.
+    qF : scalar array
+        The flywheel velocity before the guard.
+
+    Returns
+    -------
+    scalar array
+        The flywheel velocity after it.
+    """
     kin = 0.5 * c * vdot(xo_dot, xo_dot)
     over = kin + 0.5 * MF * qF**2 > energy
     room = jnp.sqrt(jnp.maximum(2.0 * (energy - kin) / MF, 0.0))
@@ -324,11 +492,17 @@ class DecentralizedController:
         self.n = int(np.shape(params.c)[0])
 
     def params(self) -> RobotController:
-        """The concrete parameters it was built with."""
+        """The concrete parameters it was built with.
+
+        Implements :meth:`pvfc.parts.Controller.params`.
+        """
         return self.defaults
 
     def init(self, params: RobotController, twist0) -> Array:
-        """Each flywheel holding ``Ē_i`` minus the object's initial kinetic share."""
+        """Each flywheel holding ``Ē_i`` minus the object's initial kinetic share.
+
+        Implements :meth:`pvfc.parts.Controller.init`.
+        """
         return initial_flywheel(params, twist0[:2])
 
     def _guarded(self, params, qF, meas):
@@ -353,7 +527,10 @@ class DecentralizedController:
         return out
 
     def log_layout(self) -> dict[str, tuple[int, ...]]:
-        """Energies, flywheels and each robot's estimate of the object's motion."""
+        """Energies, flywheels and each robot's estimate of the object's motion.
+
+        Implements :meth:`pvfc.parts.Controller.log_layout`.
+        """
         N = self.n
         return {
             "energy": (N,), "flywheel_velocity": (N,), "xo_hat": (N, 2), "xo_dot_hat": (N, 2),
@@ -368,23 +545,35 @@ class DecentralizedController:
         }  # fmt: skip
 
     def step(self, params, qF, meas, t):
-        """One period: torques held, flywheels advanced (after the guard, if on)."""
+        """One period: torques held, flywheels advanced (after the guard, if on).
+
+        Implements :meth:`pvfc.parts.Controller.step`.
+        """
         qF = self._guarded(params, qF, meas)
         out = self._outputs(params, qF, meas, t)
         qF_next = qF + self.period * out.tau_flywheel / params.flywheel
         return qF_next, out.u, self._log(out, qF)
 
     def law(self, params, qF, meas, t):
-        """The continuous-time law: torques and ``q̇̇_F = τ_F / M_F``."""
+        """The continuous-time law: torques and ``q̇̇_F = τ_F / M_F``.
+
+        Implements :meth:`pvfc.parts.Controller.law`.
+        """
         out = self._outputs(params, qF, meas, t)
         return out.u, out.tau_flywheel / params.flywheel, self._log(out, qF)
 
     def energy_levels(self, params):
-        """``(Ē_i, c_i)``."""
+        """``(Ē_i, c_i)``.
+
+        Implements :meth:`pvfc.parts.Controller.energy_levels`.
+        """
         return params.energy, params.c
 
     def margin_inputs(self, params) -> dict:
-        """``μ``, ``K_p``, ``K_d`` (the φ̈ loop of §7 exists in this law)."""
+        """``μ``, ``K_p``, ``K_d`` (the φ̈ loop of §7 exists in this law).
+
+        Implements :meth:`pvfc.parts.Controller.margin_inputs`.
+        """
         return {"mu": float(params.mu[0]), "Kp": float(params.Kp[0]), "Kd": float(params.Kd[0])}
 
     def phi_offset(self, params):

@@ -105,6 +105,15 @@ DERIVED_SIGNALS = ("robot_pose", "robot_twist", "phi_desired", "field")
 def variable(name: str) -> Variable:
     """The registry entry of ``name``.
 
+    Parameters
+    ----------
+    name : str
+        A public result-variable name (e.g. ``"object_x"``).
+
+    Returns
+    -------
+    Variable
+
     Raises
     ------
     KeyError
@@ -125,7 +134,18 @@ def logged_signals() -> set[str]:
 
 def from_signals(signals: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """Every result variable from the signals (logged and derived), by the registry
-    (an optional variable whose signal was not logged is left out)."""
+    (an optional variable whose signal was not logged is left out).
+
+    Parameters
+    ----------
+    signals : dict of str to ndarray
+        Every source signal (logged and derived), time (and robot) leading.
+
+    Returns
+    -------
+    dict of str to ndarray
+        Result variable name → its array.
+    """
     out = {}
     for v in REGISTRY:
         if v.optional and v.source not in signals:
