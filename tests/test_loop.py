@@ -210,3 +210,49 @@ def test_result_status_success_message():
     assert r.status == "diverged" and not r.success
     assert r.message == f"diverged at t = {r.diverged_at:g} s: {r.reason}"
     assert r.summary()["success"] is False
+
+
+class BiasFrom:
+    """Sensors that add a bias to one robot's force reading from period ``k1`` on (a
+    test-only wrapper around the real suite: its state gains a period counter)."""
+
+    def __init__(self, inner, robot, k1, bias):
+        self.inner, self.robot, self.k1, self.bias = inner, robot, k1, jnp.asarray(bias)
+        self.noisy, self.analog, self.n = inner.noisy, inner.analog, inner.n
+
+    def init(self, params, truth):
+        st, y = self.inner.init(params, truth)
+        return (st, jnp.array(0)), y
+
+    def step(self, params, state, truth, analog_y, key):
+        st, k = state
+        st, meas, log = self.inner.step(params, st, truth, analog_y, key)
+        on = jnp.where(k >= self.k1, 1.0, 0.0)
+        meas = meas._replace(force=meas.force.at[self.robot].add(on * self.bias))
+        return (st, k + 1), meas, log
+
+    def log_layout(self):
+        return self.inner.log_layout()
+
+    def margin_inputs(self):
+        return self.inner.margin_inputs()
+
+
+def test_decentralization_in_the_loop():
+    """Robot 1's force sensor reads a bias from t = 1 s (period k1 = 500): robot 0's
+    torques are bit-identical up to and including period k1 (its own measurement at k1
+    depends only on the physics up to t_k1, which robot 1's new torque has not yet
+    touched), and differ from the next period on, when the physics carries the change."""
+    ref = build(pvfc.load_scenario("paper", duration=1.2)).loop
+    k1 = 500
+    loop = ClosedLoop(
+        ref.plant, BiasFrom(ref.sensors, 1, k1, [3.0, -2.0]), ref.controller, ref.timing,
+        ref.initial, field=ref.field, center=ref.center, params=ref.params(),
+    )  # fmt: skip
+    a, b = ref.run().data, loop.run().data
+    for name in ("torque_right", "torque_left"):
+        assert a[name][: k1 + 1, 0].tobytes() == b[name][: k1 + 1, 0].tobytes()
+        assert not np.array_equal(a[name][k1 + 1 :, 0], b[name][k1 + 1 :, 0])
+        # robot 1 reacts at once, and nothing before k1 changed for it either
+        assert a[name][:k1, 1].tobytes() == b[name][:k1, 1].tobytes()
+        assert a[name][k1, 1] != b[name][k1, 1]

@@ -189,3 +189,32 @@ def test_experiment_preset():
     dr = r.metrics["dead_reckoning_drift"]
     assert all(d > 1e-3 for d in dr), dr
     assert max(r.metrics["energy_excess"]) <= 0.02
+
+
+def test_quantised_wheel_encoders_bound_the_heading_error_in_the_loop():
+    """In the loop: the dead-reckoned heading is r/(2b) times the difference of the two
+    wheels' summed increments, i.e. of their current readings (the plant rolls without
+    slip: θ̇ = r(ϕ̇_R − ϕ̇_L)/(2b)), so with 4096 counts its error stays within
+    r q / b (q = 2π/4096) for all time and never accumulates."""
+    r = _run("paper", "sensors.encoders.counts_per_rev=4096", duration=20.0)
+    p = nomad_scout()
+    bound = p.r_w * (2 * np.pi / 4096) / p.b
+    err = np.angle(np.exp(1j * (r["robot_theta_est"] - r["robot_theta"])))
+    assert np.max(np.abs(err)) <= bound + 1e-10
+    assert np.max(np.abs(err)) > 0.3 * bound  # the quantisation shows
+
+
+def test_joint_encoder_noise_has_its_stated_distribution():
+    """φ measured = φ + N(0, σ²) per robot and period, independent of the truth: over
+    10 000 samples the sample std is σ within 3 %, the mean 0 within 4 σ/√n."""
+    sigma = 0.002
+    r = _run(
+        "paper", f"sensors.joint_encoder.noise_std={sigma}", "sensors.dead_reckoning=false",
+        duration=10.0,
+    )  # fmt: skip
+    e = (r["phi_meas"] - r["object_phi"][:, None]).ravel()
+    assert abs(e.std() / sigma - 1) < 0.03
+    assert abs(e.mean()) < 4 * sigma / np.sqrt(e.size)
+    # the two robots' noises are independent
+    n0, n1 = (r["phi_meas"][:, i] - r["object_phi"] for i in (0, 1))
+    assert abs(np.corrcoef(n0, n1)[0, 1]) < 0.05
