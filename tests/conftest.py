@@ -2,13 +2,18 @@ import os
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
-from hypothesis import settings
+from hypothesis import Phase, settings
 
 import pvfc
 
 pvfc.configure()  # float64, the compilation cache, XLA's threads (what the CLI does)
 
 settings.register_profile("pvfc", max_examples=40, deadline=None, derandomize=True)
+# tools/mutation_check.py: report a failure at once, without shrinking it
+settings.register_profile(
+    "mutation", max_examples=40, deadline=None, derandomize=True,
+    phases=[Phase.explicit, Phase.reuse, Phase.generate],
+)  # fmt: skip
 settings.load_profile("pvfc")
 
 # The ideal closed loop of MODEL.md §5 ("exact signals"): continuous-time control with the
