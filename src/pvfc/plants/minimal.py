@@ -142,6 +142,18 @@ class MinimalPlant:
             object_accel=accel,
         )
 
+    @staticmethod
+    def watched(state: MinimalState):
+        """What the divergence check watches: the configuration and twist (the work
+        integrals and the last forces follow from them).
+
+        Parameters
+        ----------
+        state : MinimalState
+            The plant's state.
+        """
+        return state.q
+
     def log_layout(self) -> dict[str, tuple[int, ...]]:
         """Name → shape of each log entry of :meth:`step` (:meth:`pvfc.parts.Plant.log_layout`).
 

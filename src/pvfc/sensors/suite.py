@@ -191,6 +191,18 @@ class SensorSuite:
         )
         return state, (None if self.force_bandwidth is None else jnp.zeros((N, 2)))
 
+    @staticmethod
+    def watched(state: SensorState):
+        """What the divergence check watches: the observer, the one estimate with
+        dynamics of its own (the poses follow the encoders, which follow the plant).
+
+        Parameters
+        ----------
+        state : SensorState
+            The sensors' state.
+        """
+        return state.observer.z
+
     def log_layout(self) -> dict[str, tuple[int, ...]]:
         """Implements :meth:`pvfc.parts.Sensors.log_layout`."""
         N = self.n

@@ -264,7 +264,7 @@ class ClosedLoop:
         wrench = self.environment.wrench(env)
         ps, y, plog = self.plant.step(p.plant, c.plant, u, t, T, wrench, analog)
         health = self.divergence.step(
-            c.health, k, (ps, ctrl, y, sens), self.plant.truth(p.plant, ps)
+            c.health, k, self._watched(ps, ctrl, y, sens), self.plant.truth(p.plant, ps)
         )
         log = {**plog, **slog, **clog, "u": u} if with_log else None
         return Carry(ps, y, sens, ctrl, env, health), log
@@ -326,14 +326,26 @@ class ClosedLoop:
         )
         ps1 = self.plant.with_outputs(ps1, tr0)
         health = self.divergence.step(
-            c.health, k, (ps1, cs1, c.analog, c.sensors), self.plant.truth(p.plant, ps1)
-        )
+            c.health, k, self._watched(ps1, cs1, c.analog, c.sensors),
+            self.plant.truth(p.plant, ps1),
+        )  # fmt: skip
         new = c._replace(plant=ps1, controller=cs1, env=env, health=health)
         log = None
         if with_log:
             plog = self.plant.continuous_log(c.plant, tr0, w0)
             log = {**plog, **self.sensors.continuous_log(tr0, meas0), **clog, "u": u0}
         return new, log
+
+    def _watched(self, ps, cs, y, ss):
+        """The states the divergence check watches: what each part's optional
+        ``watched(state)`` names (its own dynamics), else its whole state. Every leaf
+        checked costs a kernel a period; quantities driven by others need no check."""
+
+        def pick(part, st):
+            f = getattr(part, "watched", None)
+            return st if f is None else f(st)
+
+        return (pick(self.plant, ps), pick(self.controller, cs), y, pick(self.sensors, ss))
 
     def step(self, params: LoopParams, carry: Carry, k, with_log: bool = True):
         """One control period ``k``: ``(carry, log)`` (the log at the period's start).
