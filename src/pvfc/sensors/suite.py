@@ -250,57 +250,20 @@ class SensorSuite:
         meas : Measurement
             One row per robot, from that robot's own sensors only.
         log : dict
-            ``{"force_meas": (N, 2)}``.
+            The readings and estimates of :meth:`log_layout`.
 
         Implements :meth:`pvfc.parts.Sensors.step`.
         """
-        N = self.n
-        T = self.period
         if self.noisy:
             # the first three keys as before the odometry model (same seed, same bits)
             kf, kp, kr = jax.random.split(key, 3)
-            ka, ks = jax.random.fold_in(key, 3), jax.random.fold_in(key, 4)
-        # encoders and dead reckoning
-        angles = truth.wheel_angles
-        if self.angle_noise:
-            angles = angles + self.angle_noise * jax.random.normal(ka, angles.shape)
-        enc = quantize(angles, self.counts_per_rev)
-        delta = enc - state.enc_prev
-        if self.slip:
-            delta = delta * (1.0 + self.slip * jax.random.normal(ks, delta.shape))
-        if self.dead_reckoning:
-            pose_hat = jax.vmap(dead_reckoning)(params, state.pose_hat, delta)
+            keys = {"f": kf, "p": kp, "r": kr, "a": jax.random.fold_in(key, 3),
+                    "s": jax.random.fold_in(key, 4)}  # fmt: skip
         else:
-            pose_hat = truth.robot_pose
-        if self.wheel_velocity == "difference":
-            rates = delta / T
-        else:
-            rates = truth.wheel_rates
-        if self.rate_noise:
-            rates = rates + self.rate_noise * jax.random.normal(kr, rates.shape)
-        eta_m = jax.vmap(rb.eta_from_wheel_rates)(params, rates)
-        # force sensors (robot frame), reported in the world frame by the robot's heading
-        if self.force_bandwidth is not None:
-            f_body = analog_y
-        else:
-            f_body = jax.vmap(to_robot_frame)(truth.robot_pose[:, 2], truth.joint_force)
-        f_body = f_body + jnp.asarray(self.force_bias)
-        if self.force_noise:
-            f_body = f_body + self.force_noise * jax.random.normal(kf, f_body.shape)
-        if self.force_saturation is not None:
-            f_body = jnp.clip(f_body, -self.force_saturation, self.force_saturation)
-        force_w = jax.vmap(to_world_frame)(pose_hat[:, 2], f_body)
-        # joint encoder + own heading, then the observer
-        phi_m = quantize(truth.joint_angle, self.joint_counts) + pose_hat[:, 2]
-        if self.phi_noise:
-            phi_m = phi_m + self.phi_noise * jax.random.normal(kp, phi_m.shape)
-        if self._obs is not None:
-            obs, w_hat = observer_update(self._obs, state.observer, phi_m)
-            phi_dot, phi_ddot = w_hat[:, 0], w_hat[:, 1]
-        else:
-            obs = state.observer._replace(phi_prev=phi_m, started=jnp.array(True))
-            phi_dot = jnp.full(N, truth.object_twist[2])
-            phi_ddot = jnp.full(N, truth.object_accel[2])
+            keys = {}
+        pose_hat, enc, eta_m = self._odometry(params, state, truth, keys)
+        force_w = self._force(truth, analog_y, pose_hat, keys)
+        obs, phi_m, phi_dot, phi_ddot = self._orientation(state, truth, pose_hat, keys)
         meas = Measurement(
             pose=pose_hat, eta=eta_m, force=force_w, phi=phi_m, phi_dot=phi_dot, phi_ddot=phi_ddot
         )
@@ -309,6 +272,53 @@ class SensorSuite:
             "phi_dot_hat": phi_dot, "phi_ddot_hat": phi_ddot,
         }  # fmt: skip
         return SensorState(pose_hat, enc, obs), meas, log
+
+    def _odometry(self, params, state: SensorState, truth: Truth, keys):
+        """Wheel encoders → dead-reckoned poses and ``η`` (steps 1–2)."""
+        angles = truth.wheel_angles
+        if self.angle_noise:
+            angles = angles + self.angle_noise * jax.random.normal(keys["a"], angles.shape)
+        enc = quantize(angles, self.counts_per_rev)
+        delta = enc - state.enc_prev
+        if self.slip:
+            delta = delta * (1.0 + self.slip * jax.random.normal(keys["s"], delta.shape))
+        if self.dead_reckoning:
+            pose_hat = jax.vmap(dead_reckoning)(params, state.pose_hat, delta)
+        else:
+            pose_hat = truth.robot_pose
+        if self.wheel_velocity == "difference":
+            rates = delta / self.period
+        else:
+            rates = truth.wheel_rates
+        if self.rate_noise:
+            rates = rates + self.rate_noise * jax.random.normal(keys["r"], rates.shape)
+        return pose_hat, enc, jax.vmap(rb.eta_from_wheel_rates)(params, rates)
+
+    def _force(self, truth: Truth, analog_y, pose_hat, keys):
+        """The force sensor (robot frame), reported in the world frame by the robot's
+        own heading estimate (step 3)."""
+        if self.force_bandwidth is not None:
+            f_body = analog_y
+        else:
+            f_body = jax.vmap(to_robot_frame)(truth.robot_pose[:, 2], truth.joint_force)
+        f_body = f_body + jnp.asarray(self.force_bias)
+        if self.force_noise:
+            f_body = f_body + self.force_noise * jax.random.normal(keys["f"], f_body.shape)
+        if self.force_saturation is not None:
+            f_body = jnp.clip(f_body, -self.force_saturation, self.force_saturation)
+        return jax.vmap(to_world_frame)(pose_hat[:, 2], f_body)
+
+    def _orientation(self, state: SensorState, truth: Truth, pose_hat, keys):
+        """The joint encoder plus the own heading, then the observer (step 4)."""
+        N = self.n
+        phi_m = quantize(truth.joint_angle, self.joint_counts) + pose_hat[:, 2]
+        if self.phi_noise:
+            phi_m = phi_m + self.phi_noise * jax.random.normal(keys["p"], phi_m.shape)
+        if self._obs is not None:
+            obs, w_hat = observer_update(self._obs, state.observer, phi_m)
+            return obs, phi_m, w_hat[:, 0], w_hat[:, 1]
+        obs = state.observer._replace(phi_prev=phi_m, started=jnp.array(True))
+        return obs, phi_m, jnp.full(N, truth.object_twist[2]), jnp.full(N, truth.object_accel[2])
 
 
 def ideal_measurement(truth: Truth, force, phi_ddot) -> Measurement:
