@@ -1,17 +1,42 @@
 """The ``pvfc`` command line: a thin Typer layer over the library.
 
-Exit codes: 0 ok, 1 the run diverged (results kept), 2 invalid input.
+Exit codes
+----------
+0
+    Done.
+1
+    The run diverged; its results are kept (``status: diverged`` in ``summary.json``).
+2
+    Invalid input or an unusable output location; the message names the key or the
+    option, the value and what is allowed. Nothing is written: scenarios, options,
+    result files read, the memory a run needs and the output folder are all checked
+    before anything is compiled or simulated.
+3
+    ``pvfc run RESULT.nc`` re-ran the file's scenario and the result differs from the
+    file (an array, the status, or the file was changed after pvfc wrote it: its
+    ``content_sha256`` does not match). The differences are listed. A re-run never
+    replaces the file it was run from unless it is reproduced bit for bit or
+    ``--force`` is given.
+
+Every result folder is written as a set (:mod:`pvfc.io.output`): all files into a
+temporary sibling folder, then put in place in one step. User strings (scenario names,
+keys, values, paths) are printed as text, never as Rich markup.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import math
+import os
+import signal
 import warnings
 from pathlib import Path
 from typing import Annotated
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 app = typer.Typer(
@@ -24,28 +49,166 @@ app = typer.Typer(
 err = Console(stderr=True, soft_wrap=True)
 out = Console(soft_wrap=True)
 
+EXIT_OK, EXIT_DIVERGED, EXIT_INPUT, EXIT_DIFFERS = 0, 1, 2, 3
 
-def _fail(message: str, code: int = 2):
-    err.print(f"[bold red]error:[/] {message}", highlight=False, markup=True)
+
+def _e(value) -> str:
+    """A user string for a Rich console: printed as is, never read as markup."""
+    return escape(str(value))
+
+
+def _fail(message: str, code: int = EXIT_INPUT):
+    err.print(f"[bold red]error:[/] {_e(message)}", highlight=False)
     raise typer.Exit(code)
+
+
+def _warn(message: str, prefix: str = "warning") -> None:
+    err.print(f"[yellow]{_e(prefix)}:[/] {_e(message)}", highlight=False)
+
+
+def _print_warnings(caught, prefix: str = "warning") -> None:
+    """Each distinct warning once (with its count): a run can repeat one hundreds of
+    times, e.g. a compilation-cache error for every compiled program."""
+    counts: dict[str, int] = {}
+    for w in caught:
+        text = str(w.message)
+        if text.startswith(
+            ("Error reading persistent compilation cache", "Error writing persistent")
+        ):
+            text = "the compilation cache cannot be used: " + text.split(": ", 1)[-1]
+        counts[text] = counts.get(text, 0) + 1
+    for text, n in counts.items():
+        _warn(text + (f" (×{n})" if n > 1 else ""), prefix)
+
+
+def _cache_usable() -> None:
+    """Probe the persistent compilation cache once; if it cannot be written, say so once
+    and run without it (JAX would warn for every program it compiles)."""
+    import tempfile
+
+    from pvfc._jax import cache_dir
+
+    d = cache_dir()
+    if d is None or not d.is_dir():
+        return
+    try:
+        with tempfile.TemporaryFile(dir=d):
+            pass
+    except OSError as e:
+        import jax
+
+        jax.config.update("jax_enable_compilation_cache", False)
+        _warn(
+            f"the compilation cache {d} cannot be written ({e.strerror or e}); running "
+            "without it (PVFC_NO_CACHE=1 silences this)"
+        )
+
+
+def _load_result(path):
+    from pvfc.io.netcdf import load_result
+    from pvfc.scenarios.load import ScenarioError
+
+    try:
+        return load_result(path)
+    except ScenarioError as e:
+        _fail(str(e))
+
+
+def _is_result_path(source) -> bool:
+    return str(source).lower().endswith(".nc")
 
 
 def _load(
     source: str, sets: list[str] | None, duration: float | None = None, seed: int | None = None
 ):
-    from pvfc.io.netcdf import load_result
+    """The scenario of ``source`` with the overrides (and, for a ``RESULT.nc``, the
+    result it was read from: arrays and all, read before anything is written)."""
     from pvfc.scenarios.load import ScenarioError, load_scenario
 
+    old = _load_result(source) if _is_result_path(source) else None
     try:
-        base = load_result(source).scenario if str(source).endswith(".nc") else source
         kw = {}
         if duration is not None:
             kw["duration"] = duration
         if seed is not None:
             kw["seed"] = seed
-        return load_scenario(base, *(sets or []), **kw)
+        s = load_scenario(old.scenario if old else source, *(sets or []), **kw)
     except ScenarioError as e:
         _fail(str(e))
+    return s, old
+
+
+def _limits(s) -> None:
+    """Refuse, before anything is built, a run this machine cannot hold."""
+    from pvfc.scenarios.limits import check_limits
+    from pvfc.scenarios.load import ScenarioError
+
+    try:
+        check_limits(s)
+    except ScenarioError as e:
+        _fail(str(e))
+
+
+def _prepare_output(destination: Path, subfolders=()):
+    from pvfc.io.output import OutputError, OutputSet
+
+    try:
+        return OutputSet.prepare(destination, subfolders)
+    except OutputError as e:
+        _fail(str(e))
+
+
+@contextlib.contextmanager
+def _terminate_cleanly():
+    """SIGTERM as an exception, so that a killed run removes its staging folder."""
+
+    def handler(signum, frame):
+        raise SystemExit(128 + signum)
+
+    try:
+        previous = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _simulate(s, quiet: bool, prefix: str = "warning"):
+    from pvfc.scenarios.load import ScenarioError
+    from pvfc.sim.run import simulate_scenario
+
+    _cache_usable()
+    bar, cb = _progress()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            if quiet:
+                res = simulate_scenario(s)
+            else:
+                with bar:
+                    res = simulate_scenario(s, progress=cb)
+        except ScenarioError as e:
+            _print_warnings(caught, prefix)
+            _fail(str(e))
+    _print_warnings(caught, prefix)
+    return res
+
+
+def _write_run(res, folder: Path, figures: bool) -> None:
+    """A run's files into ``folder`` (the staging folder of its set)."""
+    from pvfc.io.atomic import write_text
+    from pvfc.io.output import summary_json
+
+    try:
+        res.save(folder / "result.nc")
+        write_text(folder / "summary.json", summary_json(res.summary()))
+        if figures and len(res.time) > 1:
+            res.plot(folder)
+    except OSError as e:  # a full disk, say: the checks up front cannot foresee it
+        _fail(f"cannot write the results ({e.strerror or e}); nothing was written")
 
 
 def _progress():
@@ -80,63 +243,110 @@ Sets = Annotated[
 ]
 
 
+def _inside(path, folder: Path) -> bool:
+    """Whether ``path`` lies inside ``folder`` (which a result set would replace)."""
+    try:
+        p = Path(os.path.realpath(path))
+        f = Path(os.path.realpath(folder))
+    except (ValueError, OSError):
+        return False
+    return f in p.parents
+
+
 @app.command()
 def run(
     scenario: Annotated[
         str, typer.Argument(help="Preset name, scenario file, or RESULT.nc to re-run.")
     ],
-    out_dir: Annotated[Path | None, typer.Option("--out", "-o", help="Output folder.")] = None,
+    out_dir: Annotated[
+        Path | None,
+        typer.Option("--out", "-o", help="Output folder (default runs/NAME), replaced as a whole."),
+    ] = None,
     sets: Sets = None,
     duration: Annotated[float | None, typer.Option(help="Simulated time (s).")] = None,
     seed: Annotated[int | None, typer.Option(help="Random seed.")] = None,
     figures: Annotated[bool, typer.Option(help="Write the figures.")] = True,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")] = False,
+    force: Annotated[
+        bool,
+        typer.Option(help="Replace the RESULT.nc re-run even when the re-run differs from it."),
+    ] = False,
 ):
-    """Run a scenario; write result.nc, summary.json and the figures."""
-    from pvfc.scenarios.load import ScenarioError
-    from pvfc.sim.run import simulate_scenario
+    """Run a scenario; write result.nc, summary.json and the figures.
 
-    s = _load(scenario, sets, duration, seed)
-    out_dir = out_dir or Path("runs") / s.name
-    bar, cb = _progress()
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        try:
-            if quiet:
-                res = simulate_scenario(s)
-            else:
-                with bar:
-                    res = simulate_scenario(s, progress=cb)
-        except ScenarioError as e:
-            _fail(str(e))
-    for w in caught:
-        err.print(f"[yellow]warning:[/] {w.message}", highlight=False)
-    res.save(out_dir / "result.nc")
-    res.write_summary(out_dir / "summary.json")
-    if figures and len(res.time) > 1:
-        res.plot(out_dir)
-    if str(scenario).endswith(".nc"):
-        from pvfc.io.netcdf import load_result
+    With a RESULT.nc and no changes (--set, --duration, --seed) it is a re-run: the
+    file is read first and compared bit for bit; exit code 3 when they differ.
+    """
+    from pvfc.io.netcdf import differences
+    from pvfc.io.output import OutputError, safe_component
 
-        old = load_result(scenario)
-        same = all(
-            k in old.data
-            and old.data[k].shape == v.shape
-            and (old.data[k].tobytes() == v.tobytes())
-            for k, v in res.data.items()
+    s, old = _load(scenario, sets, duration, seed)
+    _limits(s)
+    if out_dir is None:
+        # the name comes from the file: one harmless path component, under runs/
+        out_dir = Path("runs") / safe_component(s.name)
+    rerun = old is not None and not sets and duration is None and seed is None
+    replaces_source = old is not None and _inside(scenario, out_dir)
+    if replaces_source and not rerun and not force:
+        _fail(
+            f"--out {out_dir} holds {scenario}, which this changed run would replace; "
+            "choose another --out, or --force"
         )
-        out.print(f"re-run of {scenario}: arrays {'identical (bit for bit)' if same else 'DIFFER'}")
+    with _terminate_cleanly(), _prepare_output(out_dir) as oset:
+        res = _simulate(s, quiet)
+        diffs = differences(old, res) if rerun else []
+        if diffs and replaces_source and not force:
+            oset.discard()
+            _report_rerun(scenario, diffs)
+            err.print(
+                f"[bold red]not written:[/] {_e(out_dir)} holds {_e(scenario)}; the re-run "
+                "differs from it and would replace it (--force replaces it)",
+                highlight=False,
+            )
+            raise typer.Exit(EXIT_DIFFERS)
+        _write_run(res, oset.staging, figures)
+        try:
+            oset.commit()
+        except (OutputError, OSError) as e:
+            _fail(str(e))
+    if rerun:
+        _report_rerun(scenario, diffs)
     _print_summary(res, out_dir)
+    if diffs:
+        raise typer.Exit(EXIT_DIFFERS)
     if res.status == "diverged":
         err.print(
-            f"[bold red]diverged[/] at t = {res.diverged_at:.3f} s ({res.reason}); results kept in {out_dir}"
+            f"[bold red]diverged[/] at t = {res.diverged_at:.3f} s ({_e(res.reason)}); "
+            f"results kept in {_e(out_dir)}",
+            highlight=False,
         )
-        raise typer.Exit(1)
+        raise typer.Exit(EXIT_DIVERGED)
+
+
+def _report_rerun(source, diffs: list[str]) -> None:
+    if not diffs:
+        out.print(f"re-run of {_e(source)}: arrays identical (bit for bit)", highlight=False)
+        return
+    out.print(f"re-run of {_e(source)}: arrays DIFFER", highlight=False)
+    for d in diffs[:12]:
+        out.print(f"  {_e(d)}", highlight=False)
+    if len(diffs) > 12:
+        out.print(f"  … and {len(diffs) - 12} more", highlight=False)
+
+
+def _num(v, spec: str = ".4g") -> str:
+    """A metric for a table: ``—`` for a missing or non-numeric value."""
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        try:
+            v = float(v)
+        except (TypeError, ValueError):
+            return "—"
+    return format(v, spec)
 
 
 def _print_summary(res, out_dir):
     m = res.metrics
-    t = Table(title=f"{res.scenario.name}: {res.status}", show_header=True)
+    t = Table(title=f"{_e(res.scenario.name)}: {_e(res.status)}", show_header=True)
     t.add_column("metric")
     t.add_column("value", justify="right")
     for k in (
@@ -148,29 +358,33 @@ def _print_summary(res, out_dir):
         "max_torque",
     ):
         if k in m:
-            t.add_row(k, f"{m[k]:.4g}")
+            t.add_row(k, _num(m[k]))
     if "energy_drift" in m:
         t.add_row(
             "energy_drift",
-            ", ".join("n/a" if v is None else f"{v:+.3%}" for v in m["energy_drift"]),
+            ", ".join("n/a" if v is None else _num(v, "+.3%") for v in m["energy_drift"]),
         )
     for k in ("peak_contact_force", "environment_energy", "controller_energy", "recovery_time"):
-        if m.get(k) is not None and (k != "peak_contact_force" or m[k] > 0):
-            t.add_row(k, f"{m[k]:.4g}")
+        v = m.get(k)
+        if v is not None and (k != "peak_contact_force" or (isinstance(v, float) and v > 0)):
+            t.add_row(k, _num(v))
     t.add_row("wall_time_s", f"{res.wall_time_s:.3f} (+ compile {res.compile_time_s:.2f})")
     t.add_row("realtime_factor", f"{res.realtime_factor:.0f}×")
     out.print(t)
-    out.print(f"written: {out_dir}/result.nc, summary.json")
+    out.print(f"written: {_e(out_dir)}/result.nc, summary.json", highlight=False)
 
 
 @app.command("validate")
 def validate_cmd(
     scenario: Annotated[str, typer.Argument(help="Scenario file or preset.")], sets: Sets = None
 ):
-    """Validate a scenario file against the schema."""
-    s = _load(scenario, sets)
+    """Validate a scenario file against the schema (and the limits a run checks)."""
+    s, _ = _load(scenario, sets)
+    _limits(s)
     out.print(
-        f"[green]valid[/]: {s.name} ({s.payload.type}, {s.field.type} field, {s.controller.type})"
+        f"[green]valid[/]: {_e(s.name)} ({_e(s.payload.type)}, {_e(s.field.type)} field, "
+        f"{_e(s.controller.type)})",
+        highlight=False,
     )
 
 
@@ -182,12 +396,13 @@ def check(
     from pvfc.scenarios.build import build_setup
     from pvfc.scenarios.checks import run_checks
 
-    s = _load(scenario, sets)
+    s, _ = _load(scenario, sets)
+    _limits(s)
     try:
         findings, m = run_checks(build_setup(s))
     except ValueError as e:
         _fail(str(e))
-    t = Table(title=f"force-loop margins (μ = {m.mu:g}, {m.mode})")
+    t = Table(title=f"force-loop margins (μ = {m.mu:g}, {_e(m.mode)})")
     for col in ("robot", "m_app fwd", "m_app side", "pole fwd", "pole side", "stable"):
         t.add_column(col, justify="right")
     for r in m.robots:
@@ -200,9 +415,9 @@ def check(
     errors = [f for f in findings if f.level == "error"]
     for f in findings:
         colour = "red" if f.level == "error" else "yellow"
-        err.print(f"[{colour}]{f.level}[/] {f.check}: {f.message}", highlight=False)
+        err.print(f"[{colour}]{f.level}[/] {_e(f.check)}: {_e(f.message)}", highlight=False)
     if errors:
-        raise typer.Exit(2)
+        raise typer.Exit(EXIT_INPUT)
     out.print("[green]checks passed[/]" + (" with warnings" if findings else ""))
 
 
@@ -218,7 +433,7 @@ def presets():
     t.add_column("description")
     for n in preset_names():
         desc = (yaml.safe_load(preset_text(n)).get("description") or "").strip().split(". ")[0]
-        t.add_row(n, desc)
+        t.add_row(_e(n), _e(desc))
     out.print(t)
 
 
@@ -230,14 +445,16 @@ def schema():
     typer.echo(json.dumps(Scenario.model_json_schema(), indent=2))
 
 
-def _load_result(path):
-    from pvfc.io.netcdf import load_result
-    from pvfc.scenarios.load import ScenarioError
-
+def _writable_folder_or_fail(folder: Path, option: str = "--out") -> None:
+    """``folder`` exists as a folder (created if missing) and can be written."""
     try:
-        return load_result(path)
-    except ScenarioError as e:
-        _fail(str(e))
+        if folder.exists() and not folder.is_dir():
+            _fail(f"{option} {folder} exists and is not a folder")
+        folder.mkdir(parents=True, exist_ok=True)
+    except (OSError, ValueError) as e:
+        _fail(f"{option} {folder}: cannot create it ({getattr(e, 'strerror', None) or e})")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        _fail(f"{option} {folder}: the folder is not writable")
 
 
 @app.command()
@@ -247,31 +464,54 @@ def plot(
 ):
     """Draw the figures of a result file."""
     res = _load_result(result)
-    paths = res.plot(out_dir or result.parent)
+    folder = out_dir or result.parent
+    _writable_folder_or_fail(folder)
+    if len(res.time) < 2:
+        _fail(f"{result}: one sample only; nothing to draw")
+    try:
+        paths = res.plot(folder)
+    except OSError as e:
+        _fail(f"--out {folder}: cannot write the figures ({e.strerror or e})")
     for p in paths.values():
-        out.print(f"written: {p}")
+        out.print(f"written: {_e(p)}", highlight=False)
 
 
 @app.command()
 def animate(
     result: Annotated[Path, typer.Argument(help="RESULT.nc")],
     out_file: Annotated[Path, typer.Option("--out", "-o", help="FILE.gif or FILE.mp4")],
-    fps: int = 20,
-    speedup: float = 4.0,
-    max_frames: Annotated[int | None, typer.Option(help="Cap the frame count.")] = None,
+    fps: Annotated[int, typer.Option(help="Frames per second (1 to 120).")] = 20,
+    speedup: Annotated[float, typer.Option(help="Simulated seconds per video second.")] = 4.0,
+    max_frames: Annotated[int | None, typer.Option(help="Cap the frame count (≥ 1).")] = None,
 ):
     """Animate a result (robots, castors, payload, joint forces, contour, clock)."""
-    res = _load_result(result)
+    if not 1 <= fps <= 120:
+        _fail(f"--fps must be an integer from 1 to 120, got {fps}")
+    if not (math.isfinite(speedup) and speedup > 0):
+        _fail(f"--speedup must be a finite number > 0, got {speedup}")
+    if max_frames is not None and max_frames < 1:
+        _fail(f"--max-frames must be ≥ 1, got {max_frames}")
     if out_file.suffix.lower() not in (".gif", ".mp4"):
         _fail(f"--out must end in .gif or .mp4, got {out_file.name!r}")
-    res.animate(out_file, fps=fps, speedup=speedup, max_frames=max_frames)
-    out.print(f"written: {out_file}")
+    if out_file.is_dir():
+        _fail(f"--out {out_file} is a folder; give a file name ending in .gif or .mp4")
+    res = _load_result(result)
+    if len(res.time) < 2:
+        _fail(f"{result}: one sample only; nothing to animate")
+    _writable_folder_or_fail(out_file.parent)
+    try:
+        res.animate(out_file, fps=fps, speedup=speedup, max_frames=max_frames)
+    except OSError as e:
+        _fail(f"--out {out_file}: cannot write it ({e.strerror or e})")
+    out.print(f"written: {_e(out_file)}", highlight=False)
 
 
 @app.command()
 def compare(
     results: Annotated[list[Path] | None, typer.Argument(help="RESULT.nc files")] = None,
-    out_dir: Annotated[Path, typer.Option("--out", "-o")] = Path("compare"),
+    out_dir: Annotated[
+        Path, typer.Option("--out", "-o", help="Output folder, replaced as a whole.")
+    ] = Path("compare"),
     run_preset: Annotated[
         str | None, typer.Option("--run", help="Run this scenario with each controller first.")
     ] = None,
@@ -282,67 +522,90 @@ def compare(
 ):
     """Metrics table and overlaid figures of several results (or of one scenario run
     with each controller: ``pvfc compare --run hold``)."""
+    from pvfc.io.atomic import write_text
+    from pvfc.io.output import OutputError, finite_or_none
     from pvfc.scenarios.build import build_setup
-    from pvfc.scenarios.load import ScenarioError
+    from pvfc.scenarios.schema import n_robots
     from pvfc.sim.metrics import scenario_metrics
-    from pvfc.sim.run import simulate_scenario
     from pvfc.viz.figures import compare_figures
 
-    # (file, Result): files are read and their metrics computed anew; runs keep theirs
-    entries = []
+    # everything is read and validated before anything runs or is written
+    entries = []  # (file, Result): files are read and their metrics computed anew
     for p in results or []:
         r = _load_result(p)
-        r.metrics = scenario_metrics(r, build_setup(r.scenario))
+        try:
+            r.metrics = scenario_metrics(r, build_setup(r.scenario))
+        except ValueError as e:
+            _fail(f"{p}: {e}")
         entries.append((p, r))
+    planned = []  # (controller type, Scenario)
     if run_preset is not None:
-        for ctype in [c.strip() for c in controllers.split(",") if c.strip()]:
-            s = _load(run_preset, [*(sets or []), f"controller.type={ctype}"])
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always")
-                try:
-                    res = simulate_scenario(s)
-                except ScenarioError as e:
-                    _fail(str(e))
-            for w in caught:
-                err.print(f"[yellow]warning ({ctype}):[/] {w.message}", highlight=False)
-            path = out_dir / ctype / "result.nc"
-            res.save(path)
-            res.write_summary(out_dir / ctype / "summary.json")
-            entries.append((path, res))
-    if not entries:
+        ctypes = [c.strip() for c in controllers.split(",") if c.strip()]
+        if not ctypes:
+            _fail("--controllers is empty; e.g. decentralized,centralized,tracking")
+        twice = sorted({c for c in ctypes if ctypes.count(c) > 1})
+        if twice:
+            _fail(f"--controllers names {', '.join(twice)} more than once")
+        for ctype in ctypes:
+            s, _ = _load(run_preset, [*(sets or []), f"controller.type={ctype}"])
+            _limits(s)
+            planned.append((ctype, s))
+    if not entries and not planned:
         _fail("give RESULT.nc files or --run SCENARIO")
-    labels = []
+    counts = [(str(p), r.n_robots) for p, r in entries]
+    counts += [(f"--run {run_preset} ({c})", n_robots(s)) for c, s in planned]
+    if len({n for _, n in counts}) > 1:
+        _fail(
+            "compare needs results with the same number of robots; got "
+            + ", ".join(f"{n} in {name}" for name, n in counts)
+        )
+    with _terminate_cleanly(), _prepare_output(out_dir, [c for c, _ in planned]) as oset:
+        for ctype, s in planned:
+            res = _simulate(s, quiet=True, prefix=f"warning ({ctype})")
+            _write_run(res, oset.staging / ctype, figures=False)
+            entries.append((out_dir / ctype / "result.nc", res))
+        labels = []
+        rows = []
+        for p, r in entries:
+            label = f"{r.scenario.name} ({r.scenario.controller.type})"
+            if label in labels:
+                label = f"{label} [{len(labels) + 1}]"
+            labels.append(label)
+            rows.append({"label": label, "file": str(p), "status": r.status, **r.metrics})
+        write_text(
+            oset.staging / "compare.json",
+            json.dumps(finite_or_none(rows), indent=2, allow_nan=False) + "\n",
+        )
+        figs = compare_figures([r for _, r in entries], labels, oset.staging)
+        try:
+            oset.commit()
+        except (OutputError, OSError) as e:
+            _fail(str(e))
     cols = ("contour_error_rms", "contour_error_max", "orientation_error_rms", "speed_ratio",
             "internal_force_rms", "max_torque")  # fmt: skip
-    rows = []
-    for p, r in entries:
-        label = f"{r.scenario.name} ({r.scenario.controller.type})"
-        if label in labels:
-            label = f"{label} [{len(labels) + 1}]"
-        labels.append(label)
-        rows.append({"label": label, "file": str(p), "status": r.status, **r.metrics})
     # one row per metric, one column per result: readable in a narrow terminal
     t = Table(title="comparison")
     t.add_column("metric")
     for i in range(len(rows)):
         t.add_column(f"[{i + 1}]", justify="right")
-    t.add_row("status", *(r["status"] for r in rows))
+    t.add_row("status", *(_e(r["status"]) for r in rows))
     for c in cols:
-        t.add_row(c, *(f"{r.get(c, float('nan')):.4g}" for r in rows))
+        t.add_row(c, *(_num(r.get(c, float("nan"))) for r in rows))
     t.add_row(
         "energy_drift",
         *(
-            ", ".join("n/a" if v is None else f"{v:+.2%}" for v in r.get("energy_drift", []))
+            ", ".join("n/a" if v is None else _num(v, "+.2%") for v in r.get("energy_drift", []))
             for r in rows
         ),
     )
     for c in ("peak_contact_force", "environment_energy", "controller_energy", "recovery_time"):
-        t.add_row(c, *("—" if r.get(c) is None else f"{r[c]:.4g}" for r in rows))
+        t.add_row(c, *("—" if r.get(c) is None else _num(r[c]) for r in rows))
     out.print(t)
     for i, r in enumerate(rows):
-        out.print(f"[{i + 1}] {r['label']}: {r['file']}")
-    from pvfc.io.atomic import write_text
+        out.print(f"[{i + 1}] {_e(r['label'])}: {_e(r['file'])}", highlight=False)
+    for name in figs:
+        out.print(f"written: {_e(out_dir / name)}", highlight=False)
 
-    write_text(out_dir / "compare.json", json.dumps(rows, indent=2) + "\n")
-    for p in compare_figures([r for _, r in entries], labels, out_dir).values():
-        out.print(f"written: {p}")
+
+if __name__ == "__main__":
+    app()

@@ -1,12 +1,50 @@
-"""Results as self-describing NetCDF-4 files (h5netcdf), written atomically."""
+"""Results as self-describing NetCDF-4 files (h5netcdf), written atomically.
+
+Every file carries ``content_sha256``, a digest of its embedded scenario text, status
+and arrays (:func:`content_digest`): a re-run from the file (``pvfc run RESULT.nc``)
+tells a file changed after it was written from one its scenario reproduces.
+:func:`load_result` reads a file it did not write as an input error, never a crash:
+missing variables, a foreign or damaged file, a bad ``scenario`` attribute.
+"""
 
 from __future__ import annotations
 
+import hashlib
+import math
 from pathlib import Path
 
 import numpy as np
 
 from pvfc.io.atomic import atomic_path
+from pvfc.io.render import clip, quote
+
+#: NetCDF attribute holding :func:`content_digest`
+DIGEST_ATTR = "content_sha256"
+
+
+def content_digest(time, data: dict, scenario_text: str, status: str, diverged_at, reason) -> str:
+    """SHA-256 of what a result file asserts: scenario text, status, time and arrays.
+
+    NaN payload bits are normalised (one NaN), so that the digest does not depend on
+    how a NaN was produced or stored.
+    """
+    h = hashlib.sha256()
+    h.update(b"pvfc-result-1\0")
+    da = (
+        ""
+        if diverged_at is None or not math.isfinite(float(diverged_at))
+        else repr(float(diverged_at))
+    )
+    for text in (scenario_text, str(status), da, str(reason or "")):
+        b = text.encode("utf-8", "surrogatepass")
+        h.update(len(b).to_bytes(8, "little") + b)
+    for name, arr in [("time", time), *sorted(data.items())]:
+        a = np.ascontiguousarray(arr)
+        if a.dtype.kind == "f":
+            a = np.where(np.isnan(a), np.nan, a).astype(a.dtype)
+        head = f"{name}|{a.dtype.str}|{a.shape}".encode()
+        h.update(len(head).to_bytes(8, "little") + head + a.tobytes())
+    return h.hexdigest()
 
 
 def to_dataset(result):
@@ -26,14 +64,18 @@ def to_dataset(result):
             name, (("time",) if arr.ndim == 1 else ("time", "robot"), "", name)
         )
         data_vars[name] = (dims, np.asarray(arr), {"units": units, "long_name": long})
+    text = scenario_yaml(result.scenario)
     attrs = {
-        "scenario": scenario_yaml(result.scenario),
+        "scenario": text,
         "pvfc_version": __version__,
         "seed": int(getattr(result.scenario, "seed", 0)),
         "created": result.created,
         "status": result.status,
         "diverged_at": np.nan if result.diverged_at is None else float(result.diverged_at),
         "reason": result.reason or "",
+        DIGEST_ATTR: content_digest(
+            result.time, result.data, text, result.status, result.diverged_at, result.reason
+        ),
     }
     return xr.Dataset(data_vars, coords=coords, attrs=attrs)
 
@@ -47,34 +89,142 @@ def save_result(result, path) -> Path:
 
 
 def load_result(path):
-    """A :class:`pvfc.sim.result.Result` from a file written by :meth:`Result.save`."""
+    """A :class:`pvfc.sim.result.Result` from a file written by :meth:`Result.save`.
+
+    Everything is read into memory before this returns (a later write to the same path
+    cannot change it). ``result.extra`` holds ``scenario_text`` (the attribute as
+    stored) and ``digest_ok``: ``True``/``False`` whether the file's
+    ``content_sha256`` matches its content, ``None`` for a file without one.
+
+    Raises
+    ------
+    ScenarioError
+        Not a readable pvfc result: not found, not NetCDF-4/HDF5, ``time`` or a
+        variable missing or of the wrong shape, no samples, a ``scenario`` attribute
+        that is not valid scenario YAML, a ``status`` or ``diverged_at`` of the wrong
+        kind.
+    """
     import xarray as xr
-    import yaml
 
-    from pvfc.scenarios.load import ScenarioError, validate
-    from pvfc.sim.result import Result
+    from pvfc.scenarios.load import ScenarioError, parse_yaml, validate
+    from pvfc.sim.result import VARIABLES, Result
 
-    path = Path(path)
-    if not path.is_file():
-        raise ScenarioError(f"result file not found: {str(path)!r}")
+    where = quote(str(path))
+    try:
+        path = Path(path)
+        found = path.is_file()
+    except (ValueError, OSError):
+        found = False
+    if not found:
+        raise ScenarioError(f"result file not found: {where}")
     try:
         with xr.open_dataset(path, engine="h5netcdf") as ds:
             ds.load()
-            data = {k: np.asarray(v.values) for k, v in ds.data_vars.items()}
-            time = np.asarray(ds["time"].values)
+            data = {str(k): np.asarray(v.values) for k, v in ds.data_vars.items()}
+            dims = {str(k): tuple(str(d) for d in v.dims) for k, v in ds.data_vars.items()}
+            time = np.asarray(ds["time"].values) if "time" in ds.variables else None
             attrs = dict(ds.attrs)
-    except (OSError, ValueError) as e:
-        raise ScenarioError(f"{path}: not a pvfc result file ({e})") from None
-    if "scenario" not in attrs:
-        raise ScenarioError(f"{path}: no embedded scenario (not written by pvfc)")
-    scenario = validate(yaml.safe_load(attrs["scenario"]))
+    except Exception as e:  # h5py and xarray raise many kinds for a foreign file
+        raise ScenarioError(
+            f"{where}: not a pvfc result file ({type(e).__name__}: {clip(str(e), 200)})"
+        ) from None
+    if time is None:
+        raise ScenarioError(f"{where}: no 'time' coordinate (not a pvfc result file)")
+    if time.ndim != 1 or time.dtype.kind not in "fiu":
+        raise ScenarioError(f"{where}: 'time' must be a 1-D numeric array")
+    if len(time) == 0:
+        raise ScenarioError(f"{where}: the result has no samples")
+    missing = [k for k in VARIABLES if k not in data]
+    if missing:
+        more = f" and {len(missing) - 5} more" if len(missing) > 5 else ""
+        raise ScenarioError(f"{where}: variables missing: {', '.join(missing[:5])}{more}")
+    for k, (want, _, _) in VARIABLES.items():
+        a = data[k]
+        if dims[k] != want or a.dtype.kind not in "fiu" or a.shape[0] != len(time):
+            raise ScenarioError(
+                f"{where}: variable {k!r} must be numeric over {want} with one value per "
+                f"sample, got dims {dims[k]}, shape {a.shape}, dtype {a.dtype}"
+            )
+    text = attrs.get("scenario")
+    if text is None:
+        raise ScenarioError(f"{where}: no embedded scenario (not written by pvfc)")
+    if not isinstance(text, str):
+        raise ScenarioError(
+            f"{where}: the 'scenario' attribute must be text, got {type(text).__name__}"
+        )
+    raw = parse_yaml(text, f"{where} (scenario attribute)")
+    if not isinstance(raw, dict):
+        raise ScenarioError(f"{where}: the embedded scenario is not a mapping")
+    try:
+        scenario = validate(raw)
+    except ScenarioError as e:
+        raise ScenarioError(f"{where}: embedded scenario: {e}") from None
+    status = attrs.get("status", "ok")
+    if status not in ("ok", "diverged"):
+        raise ScenarioError(
+            f"{where}: attribute 'status' must be 'ok' or 'diverged', got {quote(status)}"
+        )
     da = attrs.get("diverged_at", np.nan)
+    if isinstance(da, np.ndarray) and da.size == 1:
+        da = da.reshape(()).item()
+    if isinstance(da, bool | np.bool_) or not isinstance(da, int | float | np.number):
+        raise ScenarioError(f"{where}: attribute 'diverged_at' must be a number, got {quote(da)}")
+    da = float(da)
+    reason = attrs.get("reason", "")
+    reason = reason if isinstance(reason, str) else str(reason)
+    digest = attrs.get(DIGEST_ATTR)
+    ok = None
+    if digest is not None:
+        da_or_none = None if math.isnan(da) else da
+        ok = str(digest) == content_digest(time, data, text, status, da_or_none, reason or None)
     return Result(
         time=time,
         data=data,
         scenario=scenario,
-        status=str(attrs.get("status", "ok")),
-        diverged_at=None if (da is None or np.isnan(da)) else float(da),
-        reason=str(attrs.get("reason", "")) or None,
+        status=str(status),
+        diverged_at=None if math.isnan(da) else da,
+        reason=reason or None,
         created=str(attrs.get("created", "")),
+        extra={"scenario_text": text, "digest_ok": ok},
     )
+
+
+def differences(old, new) -> list[str]:
+    """How a re-run ``new`` differs from the result ``old`` it was run from.
+
+    Compared: whether ``old``'s file still matches its ``content_sha256`` (a change
+    of any array, attribute of the status or the embedded scenario after writing),
+    the status, ``diverged_at``, the time axis and every variable (names, dtype, shape
+    and bytes, bit for bit).
+
+    Returns
+    -------
+    list of str
+        One line per difference; empty when the re-run reproduced the file.
+    """
+    out = []
+    if old.extra.get("digest_ok") is False:
+        out.append("the file was changed after pvfc wrote it (content_sha256 does not match)")
+    if old.status != new.status:
+        out.append(f"status {old.status} → {new.status}")
+    if old.diverged_at != new.diverged_at:
+        out.append(f"diverged_at {old.diverged_at} → {new.diverged_at}")
+    pairs = [("time", np.asarray(old.time), np.asarray(new.time))]
+    for k in sorted(set(old.data) | set(new.data)):
+        if k not in new.data:
+            out.append(f"{k}: only in the file")
+        elif k not in old.data:
+            out.append(f"{k}: missing from the file")
+        else:
+            pairs.append((k, np.asarray(old.data[k]), np.asarray(new.data[k])))
+    for k, a, b in pairs:
+        if a.dtype != b.dtype or a.shape != b.shape:
+            out.append(f"{k}: {a.dtype}{list(a.shape)} → {b.dtype}{list(b.shape)}")
+        elif a.tobytes() != b.tobytes():
+            n = (
+                int(np.sum(~((a == b) | (np.isnan(a) & np.isnan(b)))))
+                if a.dtype.kind == "f"
+                else -1
+            )
+            out.append(f"{k}: {n if n >= 0 else 'some'} of {a.size} values differ")
+    return out

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import itertools
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -11,7 +12,12 @@ from typing import Any
 import yaml
 from pydantic import ValidationError
 
+from pvfc.io import safe_yaml
+from pvfc.io.render import clip, quote
 from pvfc.scenarios.schema import Scenario
+
+#: largest scenario file read (bytes); a scenario is a few kilobytes
+MAX_FILE_BYTES = 10 * 1024**2
 
 
 class ScenarioError(ValueError):
@@ -25,52 +31,164 @@ def preset_names() -> list[str]:
 
 
 def preset_text(name: str) -> str:
-    root = resources.files("pvfc.scenarios") / "presets"
-    f = root / f"{name}.yaml"
-    if not f.is_file():
-        raise ScenarioError(f"unknown preset {name!r}; available: {', '.join(preset_names())}")
-    return f.read_text(encoding="utf-8")
+    """The YAML text of the packaged preset ``name``.
+
+    Raises
+    ------
+    ScenarioError
+        ``name`` is not one of :func:`preset_names` (a name is never a path: ``../x``
+        or ``/etc/x`` reads nothing).
+    """
+    names = preset_names()
+    if name not in names:
+        raise ScenarioError(f"unknown preset {quote(name)}; available: {', '.join(names)}")
+    return (resources.files("pvfc.scenarios") / "presets" / f"{name}.yaml").read_text(
+        encoding="utf-8"
+    )
+
+
+def parse_yaml(text: str, where: str) -> Any:
+    """``text`` parsed by :func:`pvfc.io.safe_yaml.load`; every refusal a :class:`ScenarioError`.
+
+    Parameters
+    ----------
+    text
+        A YAML document (a scenario, a result file's ``scenario`` attribute).
+    where
+        What to call it in a message (a file name).
+    """
+    try:
+        return safe_yaml.load(text)
+    except yaml.YAMLError as e:
+        raise ScenarioError(f"{where}: cannot parse: {clip(str(e))}") from None
+    except ValueError as e:  # an integer of more than 4300 digits
+        raise ScenarioError(f"{where}: cannot parse: {clip(str(e))}") from None
+    except RecursionError:
+        raise ScenarioError(f"{where}: cannot parse: nested too deeply") from None
+
+
+def _check_tree(data: Any, where: str) -> None:
+    """Refuse nesting deeper than YAML's limit and non-string keys in data of any origin
+    (TOML, a Python mapping), walking iteratively so that no depth can overflow."""
+    stack = [(data, 0, "")]
+    while stack:
+        node, depth, path = stack.pop()
+        if depth > safe_yaml.MAX_DEPTH:
+            raise ScenarioError(f"{where}: nested deeper than {safe_yaml.MAX_DEPTH} levels")
+        if isinstance(node, dict):
+            for k, v in node.items():
+                if not isinstance(k, str):
+                    raise ScenarioError(
+                        f"{where}: {path or '(top level)'}: key {quote(k)} is not a string"
+                    )
+                stack.append((v, depth + 1, f"{path}.{k}" if path else k))
+        elif isinstance(node, list | tuple):
+            stack.extend((v, depth + 1, f"{path}.{i}") for i, v in enumerate(node))
 
 
 def read_mapping(source: str | Path) -> dict:
     """The raw mapping of a preset name or a ``.yaml``/``.yml``/``.toml`` file."""
-    path = Path(source)
-    if path.suffix.lower() in (".yaml", ".yml", ".toml", ".json") or path.is_file():
-        if not path.is_file():
-            raise ScenarioError(f"scenario file not found: {str(path)!r}")
-        text = path.read_text(encoding="utf-8")
+    try:
+        path = Path(source)
+        is_file = path.is_file()
+    except (ValueError, OSError):  # a NUL in the name, a name too long
+        raise ScenarioError(f"not a usable file name: {quote(str(source))}") from None
+    if path.suffix.lower() in (".yaml", ".yml", ".toml", ".json") or is_file:
+        if not is_file:
+            raise ScenarioError(f"scenario file not found: {quote(str(path))}")
+        where = quote(str(path))
         try:
-            if path.suffix.lower() == ".toml":
+            with open(path, "rb") as f:
+                raw = f.read(MAX_FILE_BYTES + 1)
+        except OSError as e:
+            raise ScenarioError(f"{where}: cannot read: {e.strerror or e}") from None
+        if len(raw) > MAX_FILE_BYTES:
+            raise ScenarioError(f"{where}: larger than {MAX_FILE_BYTES} bytes; not a scenario")
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError as e:
+            raise ScenarioError(
+                f"{where}: not UTF-8 text (byte {raw[e.start]:#04x} at offset {e.start})"
+            ) from None
+        if path.suffix.lower() == ".toml":
+            try:
                 data = tomllib.loads(text)
-            else:
-                data = yaml.safe_load(text)
-        except (yaml.YAMLError, tomllib.TOMLDecodeError) as e:
-            raise ScenarioError(f"{path}: cannot parse: {e}") from None
+            except tomllib.TOMLDecodeError as e:
+                raise ScenarioError(f"{where}: cannot parse: {clip(str(e))}") from None
+            except RecursionError:
+                raise ScenarioError(f"{where}: cannot parse: nested too deeply") from None
+        else:
+            data = parse_yaml(text, where)
         if data is None:
-            raise ScenarioError(f"{path}: the file is empty; a scenario is a mapping of keys")
+            raise ScenarioError(f"{where}: the file is empty; a scenario is a mapping of keys")
     else:
-        data = yaml.safe_load(preset_text(str(source)))
+        where = quote(str(source))
+        data = parse_yaml(preset_text(str(source)), where)
     if not isinstance(data, dict):
-        raise ScenarioError(f"{source}: a scenario must be a mapping, got {type(data).__name__}")
+        raise ScenarioError(f"{where}: a scenario must be a mapping, got {type(data).__name__}")
+    _check_tree(data, where)
     return data
 
 
+def _index(node: list, k: str, done: str, pad: bool = False) -> int:
+    """``k`` as an index into the list ``node`` at the path ``done``; with ``pad``, a
+    missing item on the way to a key is created (an empty mapping, as are the items
+    before it)."""
+    where = done or "(top level)"
+    if not (k.isascii() and k.isdigit()):
+        raise ScenarioError(f"{where} is a list: {quote(k)} is not an index (0 to {len(node)})")
+    i = int(k)
+    if pad and len(node) <= i < len(node) + 1000:
+        node.extend({} for _ in range(i + 1 - len(node)))
+    elif i > len(node):
+        raise ScenarioError(
+            f"{where}.{k}: index out of range; the list has {len(node)} items "
+            f"(0 to {len(node) - 1}, or {len(node)} to append)"
+        )
+    return i
+
+
 def set_path(data: dict, dotted: str, value: Any) -> None:
-    """Set ``a.b.c = value`` in a nested mapping (list items by index: ``a.0.b``)."""
+    """Set ``a.b.c = value`` in a nested mapping, creating what is missing.
+
+    List items are addressed by index (``a.0.b``). A missing or scalar step becomes a
+    mapping, or a list where the next key is an index; a missing list item on the way
+    to a key becomes a mapping (and so do missing items before it), so that
+    ``robots.each.1.I_b=1`` creates ``robots.each: [{}, {I_b: 1}]``. A value itself
+    may go one past the end of a list (appended), not further.
+
+    Raises
+    ------
+    ScenarioError
+        An empty key, a non-integer index into a list, an index past the end.
+    """
     keys = dotted.split(".")
+    if any(k == "" for k in keys):
+        raise ScenarioError(f"{quote(dotted)}: empty key in the path")
     node: Any = data
-    for k in keys[:-1]:
+    done = ""
+    for k, nxt_key in itertools.pairwise(keys):
+        fresh: Any = [] if nxt_key.isascii() and nxt_key.isdigit() else {}
         if isinstance(node, list):
-            node = node[int(k)]
-            continue
-        nxt = node.get(k)
-        if not isinstance(nxt, dict | list):
-            nxt = {}
-            node[k] = nxt
-        node = nxt
+            i = _index(node, k, done, pad=isinstance(fresh, dict))
+            if i == len(node):
+                node.append(fresh)
+            elif not isinstance(node[i], dict | list):
+                node[i] = fresh
+            node = node[i]
+        else:
+            nxt = node.get(k)
+            if not isinstance(nxt, dict | list):
+                nxt = node[k] = fresh
+            node = nxt
+        done = f"{done}.{k}" if done else k
     last = keys[-1]
     if isinstance(node, list):
-        node[int(last)] = value
+        i = _index(node, last, done)
+        if i == len(node):
+            node.append(value)
+        else:
+            node[i] = value
     else:
         node[last] = value
 
@@ -78,52 +196,83 @@ def set_path(data: dict, dotted: str, value: Any) -> None:
 def parse_assignment(text: str) -> tuple[str, Any]:
     """``"controller.mu=60"`` → ``("controller.mu", 60)`` (values parsed as YAML)."""
     if "=" not in text:
-        raise ScenarioError(f"--set expects key.path=value, got {text!r}")
+        raise ScenarioError(f"--set expects key.path=value, got {quote(text)}")
     key, raw = text.split("=", 1)
     key = key.strip()
     if not key:
-        raise ScenarioError(f"--set expects key.path=value, got {text!r}")
+        raise ScenarioError(f"--set expects key.path=value, got {quote(text)}")
     try:
-        value = yaml.safe_load(raw)
-    except yaml.YAMLError:
-        value = raw
+        value = safe_yaml.load(raw)
+    except safe_yaml.AliasBombError as e:
+        raise ScenarioError(f"--set {quote(key)}: {clip(str(e))}") from None
+    except (yaml.YAMLError, ValueError, RecursionError):
+        value = raw  # not YAML: the text itself (a name with a colon, say)
+    _check_tree(value, f"--set {quote(key)}")
     return key, value
 
 
 def format_errors(err: ValidationError) -> str:
-    """One line per error: full dotted path, what was wrong, the value given."""
+    """One line per error: full dotted path, what was wrong, the value given.
+
+    Values are quoted by :func:`pvfc.io.render.quote` (bounded length and work: a
+    value may be an alias bomb), and at most 20 errors are listed.
+    """
     lines = []
-    for e in err.errors():
+    errors = err.errors(include_url=False)
+    for e in errors[:20]:
         loc = [str(x) for x in e["loc"] if not (isinstance(x, str) and x in _UNION_TAGS)]
+        ctx = e.get("ctx") or {}
+        kind = e.get("type")
         msg = e["msg"]
         if msg.startswith("Value error, "):
             msg = msg[len("Value error, ") :]
-        if "Unable to extract tag" in msg:
-            tags = e.get("ctx", {}).get("expected_tags") or ""
+        show = True
+        if kind == "pvfc_unknown_key":
+            loc = [*loc, str(ctx.get("key", ""))]
+            show = False
+        elif kind == "pvfc_strict":
+            loc = [*loc, *(str(i) for i in ctx.get("path", []))]
+            msg = f"expected {ctx.get('expected')}, got {ctx.get('got')}"
+            show = False
+        elif kind == "pvfc_key_type":
+            show = False
+        elif "Unable to extract tag" in msg or kind == "union_tag_not_found":
+            tags = ctx.get("expected_tags") or ""
             msg = f"missing key 'type' (one of {tags})" if tags else "missing key 'type'"
-        if msg.startswith("unknown key "):
-            key = msg.split("'")[1]
-            loc = [*loc, key]
-        path = ".".join(loc) or "(top level)"
+        elif kind == "union_tag_invalid":
+            msg = f"type {quote(ctx.get('tag'))} is not one of {ctx.get('expected_tags', '')}"
+            show = False
+        path = ".".join(quote(x)[1:-1] if len(x) > 60 else x for x in loc) or "(top level)"
         given = e.get("input")
-        show = (
-            "" if msg.startswith("unknown key") or isinstance(given, dict) else f" (got {given!r})"
-        )
-        lines.append(f"{path}: {msg}{show}")
+        if show and not isinstance(given, dict):
+            msg = f"{msg} (got {quote(given)})"
+        lines.append(f"{path}: {msg}")
+    if len(errors) > 20:
+        lines.append(f"… and {len(errors) - 20} more errors")
     return "\n".join(lines)
 
 
 _UNION_TAGS = {
     "rod", "rigid_body", "polygon", "circle", "ellipse", "decentralized", "centralized",
-    "tracking", "constant", "step", "sine", "push", "wall", "hold", "float",
+    "tracking", "constant", "step", "sine", "push", "wall", "post", "hold", "float",
 }  # fmt: skip
 
 
 def validate(data: dict) -> Scenario:
+    """A :class:`Scenario` from plain data, or a :class:`ScenarioError` naming every key.
+
+    Raises
+    ------
+    ScenarioError
+        Invalid data; also (a safety net) when a validator meets arithmetic it cannot
+        do, or nesting Python cannot follow, instead of a traceback.
+    """
     try:
         return Scenario.model_validate(data)
     except ValidationError as e:
         raise ScenarioError(format_errors(e)) from None
+    except (ArithmeticError, RecursionError) as e:
+        raise ScenarioError(f"invalid scenario: {type(e).__name__}: {clip(str(e))}") from None
 
 
 def load_scenario(source: str | Path | Scenario, *assignments: str, **overrides) -> Scenario:
@@ -155,6 +304,7 @@ def load_scenario(source: str | Path | Scenario, *assignments: str, **overrides)
         set_path(data, k, v)
     for k, v in overrides.items():
         key = k.replace("__", ".")
+        _check_tree(v, key)
         cur = data.get(key)
         if (
             isinstance(v, dict)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, ClassVar, Literal
 
 from pydantic import Field, field_validator, model_validator
@@ -202,7 +203,7 @@ class TimingSpec(Model):
     def _steps(self):
         if self.physics_step is not None:
             ratio = self.period / self.physics_step
-            if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            if not math.isfinite(ratio) or abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
                 raise ValueError(
                     f"period = {self.period:g} s must be an integer multiple of "
                     f"physics_step = {self.physics_step:g} s (ratio {ratio:.6g})"
@@ -274,7 +275,7 @@ class WallSpec(Model):
     @field_validator("normal")
     @classmethod
     def _normal(cls, v):
-        if (v[0] ** 2 + v[1] ** 2) ** 0.5 < 1e-9:
+        if math.hypot(v[0], v[1]) < 1e-9:  # hypot: no overflow for huge components
             raise ValueError(f"wall normal must be non-zero, got {list(v)}")
         return v
 

@@ -1,0 +1,93 @@
+"""Quoting user values in messages, with a bound on the text and on the work.
+
+Every message that shows a value the user gave (a scenario's key, a ``--set`` value,
+an attribute of a result file) goes through :func:`quote`. A YAML document can make a
+small file into a structure of billions of nodes by aliases (``&a [*b, *b, …]``), and
+an integer of a million digits is a few hundred kilobytes of text; ``repr`` of either
+would hang the program or flood the terminal. :func:`quote` looks at a bounded number
+of items at a bounded depth and cuts its text at ``limit`` characters.
+"""
+
+from __future__ import annotations
+
+import reprlib
+
+#: longest quoted value in a message (characters)
+LIMIT = 200
+
+
+class _Bounded(reprlib.Repr):
+    def __init__(self) -> None:
+        super().__init__()
+        # at most 6 items at each of 4 levels: a few thousand items visited, whatever
+        # the structure behind them
+        self.maxlevel = 4
+        self.maxtuple = self.maxlist = self.maxarray = self.maxset = 6
+        self.maxfrozenset = self.maxdeque = self.maxdict = 6
+        self.maxstring = LIMIT
+        self.maxlong = 60
+        self.maxother = LIMIT
+
+    def repr_int(self, x: int, level: int) -> str:
+        # repr() of a huge int is quadratic and, past 4300 digits, an error (Python 3.11)
+        if x.bit_length() > 190:
+            return f"<integer of about {int(x.bit_length() * 0.30103) + 1} digits>"
+        return super().repr_int(x, level)
+
+    def repr_dict(self, x: dict, level: int) -> str:
+        # reprlib sorts all the keys first; keep the given order and stop early
+        n = len(x)
+        if n == 0:
+            return "{}"
+        if level <= 0:
+            return "{...}"
+        parts = []
+        for i, (k, v) in enumerate(x.items()):
+            if i >= self.maxdict:
+                parts.append("...")
+                break
+            parts.append(f"{self.repr1(k, level - 1)}: {self.repr1(v, level - 1)}")
+        return "{" + ", ".join(parts) + "}"
+
+    def repr_instance(self, x: object, level: int) -> str:
+        if isinstance(x, bytes | bytearray):
+            head = bytes(x[: self.maxstring])
+            return repr(head) + ("..." if len(x) > self.maxstring else "")
+        try:
+            s = repr(x)
+        except Exception:  # a foreign object whose __repr__ fails must not hide the message
+            return f"<{type(x).__name__}>"
+        return s if len(s) <= self.maxother else s[: self.maxother - 3] + "..."
+
+
+_REPR = _Bounded()
+
+
+def quote(value: object, limit: int = LIMIT) -> str:
+    """``repr(value)`` for a message: at most ``limit`` characters, bounded work.
+
+    Parameters
+    ----------
+    value
+        Any value, e.g. a parsed YAML structure (shared sub-structures are visited as
+        often as they occur, but only a bounded number of items is visited at all).
+    limit
+        Longest result; longer text is cut and ends in ``…``.
+
+    Returns
+    -------
+    str
+        The quoted value.
+    """
+    try:
+        s = _REPR.repr(value)
+    except RecursionError:
+        s = f"<{type(value).__name__} nested too deeply>"
+    if len(s) > limit:
+        s = s[: limit - 1] + "…"
+    return s
+
+
+def clip(text: str, limit: int = 4 * LIMIT) -> str:
+    """``text`` cut to ``limit`` characters (a message built from user data)."""
+    return text if len(text) <= limit else text[: limit - 1] + "…"

@@ -1,0 +1,111 @@
+"""Sizes a run needs, estimated from the scenario before anything is built or compiled.
+
+A scenario of a few bytes can ask for more than any machine holds (``duration: 1e9``,
+a polygon of 100 000 robots); found after the compilation, that is a crash of the
+compiler or of the machine, not a message. :func:`check_limits` refuses such a
+scenario up front, naming the figure and the limit.
+
+* Memory. The compiled loop keeps its whole log: ``duration / (period · log_every)``
+  samples of ``11 + 10 N`` float64 values (``N`` robots); the derived variables, the
+  result's arrays and the file written from them bring the peak to about
+  :data:`PEAK_FACTOR` times that. The limit is half of the machine's physical memory,
+  or ``PVFC_MAX_MEMORY`` (bytes, or with a suffix ``K``, ``M``, ``G``, ``T``: binary
+  multiples).
+* Robots. The set-up and the pre-run checks work robot by robot; :data:`MAX_ROBOTS`
+  robots take some ten seconds to set up.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+
+from pvfc.scenarios.load import ScenarioError
+from pvfc.scenarios.schema import PolygonSpec, Scenario, n_robots
+
+#: most robots a scenario may have
+MAX_ROBOTS = 1000
+#: peak memory of a run over the size of its log (derived variables, result, file)
+PEAK_FACTOR = 3.0
+#: share of the physical memory a run may use when ``PVFC_MAX_MEMORY`` is not set
+MEMORY_SHARE = 0.5
+
+_UNITS = {"": 1, "K": 1024, "M": 1024**2, "G": 1024**3, "T": 1024**4}
+
+
+def samples(scenario: Scenario) -> float:
+    """Number of logged samples of a run (a float: it may be astronomically large)."""
+    t = scenario.timing
+    return math.floor(scenario.duration / (t.period * t.log_every)) + 1.0
+
+
+def estimate_memory(scenario: Scenario) -> float:
+    """Estimated peak memory of a run of ``scenario`` (bytes) beyond the fixed cost of
+    JAX and the compiled program.
+
+    Parameters
+    ----------
+    scenario
+        A validated scenario.
+
+    Returns
+    -------
+    float
+        ``PEAK_FACTOR · samples · (11 + 10 N) · 8`` (a float: it may exceed any int).
+    """
+    return PEAK_FACTOR * samples(scenario) * (11 + 10 * n_robots(scenario)) * 8.0
+
+
+def memory_limit() -> float:
+    """The most memory a run may be estimated to need (bytes).
+
+    Raises
+    ------
+    ScenarioError
+        ``PVFC_MAX_MEMORY`` is set to something that is not a size.
+    """
+    text = os.environ.get("PVFC_MAX_MEMORY", "").strip()
+    if text:
+        m = re.fullmatch(r"([0-9]+(?:\.[0-9]*)?)\s*([KMGT]?)i?B?", text, re.IGNORECASE)
+        if not m:
+            raise ScenarioError(
+                f"PVFC_MAX_MEMORY = {text[:40]!r} is not a size (bytes, or e.g. 4G, 512M)"
+            )
+        return float(m.group(1)) * _UNITS[m.group(2).upper()]
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):  # not POSIX: assume a small machine
+        total = 8 * 1024**3
+    return MEMORY_SHARE * total
+
+
+def _size(b: float) -> str:
+    for unit, k in (("TB", 1024**4), ("GB", 1024**3), ("MB", 1024**2)):
+        if b >= k:
+            return f"{b / k:.3g} {unit}"
+    return f"{b / 1024:.3g} kB"
+
+
+def check_limits(scenario: Scenario) -> None:
+    """Refuse a scenario that cannot run on this machine (see the module docstring).
+
+    Raises
+    ------
+    ScenarioError
+        Naming the key, the estimate and the limit.
+    """
+    n = n_robots(scenario)
+    if n > MAX_ROBOTS:
+        key = "payload.n" if isinstance(scenario.payload, PolygonSpec) else "payload.attachments"
+        raise ScenarioError(f"{key}: {n} robots; at most {MAX_ROBOTS} are supported")
+    need, limit = estimate_memory(scenario), memory_limit()
+    if need > limit:
+        t = scenario.timing
+        raise ScenarioError(
+            f"duration: a run of {scenario.duration:g} s with {n} robots logs "
+            f"{samples(scenario):.3g} samples (period {t.period:g} s, log_every "
+            f"{t.log_every}) and needs about {_size(need)} of memory; the limit is "
+            f"{_size(limit)} (half the machine's memory, or PVFC_MAX_MEMORY). "
+            "Shorten the run or raise timing.log_every"
+        )
