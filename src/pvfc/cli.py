@@ -96,8 +96,10 @@ def _cache_usable() -> None:
             pass
     except OSError as e:
         import jax
+        from jax.experimental.compilation_cache import compilation_cache
 
         jax.config.update("jax_enable_compilation_cache", False)
+        compilation_cache.reset_cache()  # it may have been set up by an earlier compilation
         _warn(
             f"the compilation cache {d} cannot be written ({e.strerror or e}); running "
             "without it (PVFC_NO_CACHE=1 silences this)"
@@ -530,14 +532,7 @@ def compare(
     from pvfc.viz.figures import compare_figures
 
     # everything is read and validated before anything runs or is written
-    entries = []  # (file, Result): files are read and their metrics computed anew
-    for p in results or []:
-        r = _load_result(p)
-        try:
-            r.metrics = scenario_metrics(r, build_setup(r.scenario))
-        except ValueError as e:
-            _fail(f"{p}: {e}")
-        entries.append((p, r))
+    entries = [(p, _load_result(p)) for p in results or []]  # (file, Result)
     planned = []  # (controller type, Scenario)
     if run_preset is not None:
         ctypes = [c.strip() for c in controllers.split(",") if c.strip()]
@@ -559,6 +554,11 @@ def compare(
             "compare needs results with the same number of robots; got "
             + ", ".join(f"{n} in {name}" for name, n in counts)
         )
+    for p, r in entries:  # files: their metrics computed anew
+        try:
+            r.metrics = scenario_metrics(r, build_setup(r.scenario))
+        except ValueError as e:
+            _fail(f"{p}: {e}")
     with _terminate_cleanly(), _prepare_output(out_dir, [c for c, _ in planned]) as oset:
         for ctype, s in planned:
             res = _simulate(s, quiet=True, prefix=f"warning ({ctype})")

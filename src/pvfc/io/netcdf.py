@@ -159,6 +159,16 @@ def load_result(path):
         scenario = validate(raw)
     except ScenarioError as e:
         raise ScenarioError(f"{where}: embedded scenario: {e}") from None
+    from pvfc.scenarios.schema import n_robots
+
+    if data["robot_x"].shape[1:] != (n_robots(scenario),):
+        raise ScenarioError(
+            f"{where}: the arrays hold {data['robot_x'].shape[1:]} robots, its scenario "
+            f"{n_robots(scenario)}"
+        )
+    for k, (want, _, _) in VARIABLES.items():
+        if want == ("time", "robot") and data[k].shape != data["robot_x"].shape:
+            raise ScenarioError(f"{where}: variable {k!r} has shape {data[k].shape}")
     status = attrs.get("status", "ok")
     if status not in ("ok", "diverged"):
         raise ScenarioError(

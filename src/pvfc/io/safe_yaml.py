@@ -103,6 +103,19 @@ class StrictLoader(yaml.SafeLoader):
 StrictLoader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_12, list("-+0123456789."))
 
 
+class StrictDumper(yaml.SafeDumper):
+    """``SafeDumper`` that quotes the strings :class:`StrictLoader` would read as numbers
+    (``"1e3"``), so that what it writes reads back the same."""
+
+
+StrictDumper.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_12, list("-+0123456789."))
+
+
+def dump(data: Any) -> str:
+    """``data`` as YAML text that :func:`load` reads back unchanged (keys in order)."""
+    return yaml.dump(data, Dumper=StrictDumper, sort_keys=False, allow_unicode=False)
+
+
 def _expanded_size(node: Node, memo: dict[int, tuple[int, int]], depth: int = 1) -> tuple[int, int]:
     """``(nodes, height)`` that ``node`` stands for with every alias expanded.
 
@@ -148,12 +161,26 @@ def _expanded_size(node: Node, memo: dict[int, tuple[int, int]], depth: int = 1)
 
 def _unshare(value: Any) -> Any:
     """A copy of ``value`` in which no list or mapping occurs twice (bounded: the size
-    was checked before)."""
+    was checked before), every string checked to be valid Unicode."""
     if isinstance(value, dict):
-        return {k: _unshare(v) for k, v in value.items()}
+        return {_text(k): _unshare(v) for k, v in value.items()}
     if isinstance(value, list):
         return [_unshare(v) for v in value]
+    if isinstance(value, str):
+        return _text(value)
     return value
+
+
+def _text(s: Any) -> Any:
+    # "\ud800" escapes make lone surrogates, which no file, terminal or JSON can hold
+    if isinstance(s, str):
+        try:
+            s.encode("utf-8")
+        except UnicodeEncodeError:
+            raise ConstructorError(
+                None, None, f"invalid Unicode in the string {quote(s)} (a lone surrogate)"
+            ) from None
+    return s
 
 
 def load(text: str) -> Any:

@@ -134,7 +134,13 @@ def _verdict(tp: Any, v: Any) -> _Verdict:
                 worst = r
         return worst
     if tp is str:
-        return _Verdict(_OK) if isinstance(v, str) else _Verdict(_REJECT, "a string")
+        if not isinstance(v, str):
+            return _Verdict(_REJECT, "a string")
+        try:
+            v.encode("utf-8")  # a lone surrogate cannot be written to any file
+        except UnicodeEncodeError:
+            return _Verdict(_OBJECT, "valid Unicode text", (), v)
+        return _Verdict(_OK)
     if tp is type(None):
         return _Verdict(_OK) if v is None else _Verdict(_REJECT, "null")
     if origin is Literal:
@@ -184,7 +190,7 @@ class Model(BaseModel):
                 raise PydanticCustomError(
                     "pvfc_unknown_key",
                     "unknown key {shown}{tip} (allowed: {allowed})",
-                    {"key": key, "shown": quote(key), "tip": tip, "allowed": allowed},
+                    {"key": quote(key)[1:-1], "shown": quote(key), "tip": tip, "allowed": allowed},
                 )
         # here rather than in a field validator: pydantic allows none on a union's tag
         for key, value in data.items():

@@ -67,21 +67,46 @@ def parse_yaml(text: str, where: str) -> Any:
         raise ScenarioError(f"{where}: cannot parse: nested too deeply") from None
 
 
+def _unicode(s: str, where: str) -> None:
+    try:
+        s.encode("utf-8")
+    except UnicodeEncodeError:
+        raise ScenarioError(f"{where}: invalid Unicode (a lone surrogate) in {quote(s)}") from None
+
+
+def _short(path: str) -> str:
+    """A dotted path for a message: its first keys (a deep path is thousands long)."""
+    keys = path.split(".") if path else ["(top level)"]
+    return ".".join(keys[:6]) + (".…" if len(keys) > 6 else "")
+
+
 def _check_tree(data: Any, where: str) -> None:
-    """Refuse nesting deeper than YAML's limit and non-string keys in data of any origin
-    (TOML, a Python mapping), walking iteratively so that no depth can overflow."""
+    """Refuse nesting deeper than YAML's limit, more values than its alias limit and
+    non-string keys in data of any origin (TOML, a Python mapping), walking iteratively
+    so that no depth can overflow."""
     stack = [(data, 0, "")]
+    seen = 0
     while stack:
         node, depth, path = stack.pop()
+        seen += 1
+        if seen > safe_yaml.MAX_NODES:  # shared sub-structures (a bomb built in Python)
+            raise ScenarioError(
+                f"{where}: {_short(path)}: more than {safe_yaml.MAX_NODES} values in all"
+            )
         if depth > safe_yaml.MAX_DEPTH:
-            raise ScenarioError(f"{where}: nested deeper than {safe_yaml.MAX_DEPTH} levels")
+            raise ScenarioError(
+                f"{where}: {_short(path)}: nested deeper than {safe_yaml.MAX_DEPTH} levels"
+            )
         if isinstance(node, dict):
             for k, v in node.items():
                 if not isinstance(k, str):
                     raise ScenarioError(
                         f"{where}: {path or '(top level)'}: key {quote(k)} is not a string"
                     )
+                _unicode(k, where)
                 stack.append((v, depth + 1, f"{path}.{k}" if path else k))
+        elif isinstance(node, str):
+            _unicode(node, where)
         elif isinstance(node, list | tuple):
             stack.extend((v, depth + 1, f"{path}.{i}") for i, v in enumerate(node))
 
@@ -267,6 +292,9 @@ def validate(data: dict) -> Scenario:
         Invalid data; also (a safety net) when a validator meets arithmetic it cannot
         do, or nesting Python cannot follow, instead of a traceback.
     """
+    # the limits of a file for data from anywhere: pydantic reports a RecursionError of
+    # its own on 5000 levels as an "Exception ignored" on stderr
+    _check_tree(data, "scenario")
     try:
         return Scenario.model_validate(data)
     except ValidationError as e:
@@ -318,4 +346,4 @@ def load_scenario(source: str | Path | Scenario, *assignments: str, **overrides)
 
 def scenario_yaml(s: Scenario) -> str:
     """The resolved scenario as YAML text (stored in every result)."""
-    return yaml.safe_dump(s.model_dump(mode="json"), sort_keys=False)
+    return safe_yaml.dump(s.model_dump(mode="json"))

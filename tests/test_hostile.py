@@ -1,0 +1,906 @@
+"""Hostile and careless input (issue 13): each class through the real command line.
+
+Every class has at least one test in a subprocess (``python -m pvfc.cli``, the
+package found from ``pvfc.__file__``, ``tmp_path`` as the working folder) asserting the
+exit code, no traceback, the key named in the message, nothing under the final name
+and nothing outside ``--out``. Further cases of a class run in-process (Typer's
+runner, the loader) because a subprocess costs a JAX import each.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import h5netcdf
+import numpy as np
+import pytest
+import xarray as xr
+import yaml
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from typer.testing import CliRunner
+
+import pvfc
+from pvfc.cli import app
+from pvfc.io import output, safe_yaml
+from pvfc.io.netcdf import load_result
+from pvfc.io.render import quote
+from pvfc.scenarios import limits
+from pvfc.scenarios.load import (
+    ScenarioError,
+    load_scenario,
+    parse_yaml,
+    preset_names,
+    read_mapping,
+    scenario_yaml,
+    validate,
+)
+from pvfc.scenarios.schema import Scenario
+
+SRC = Path(pvfc.__file__).resolve().parents[1]
+ENV = {
+    **os.environ,
+    "PYTHONPATH": os.pathsep.join([str(SRC), *filter(None, [os.environ.get("PYTHONPATH")])]),
+    "MPLBACKEND": "Agg",
+}
+runner = CliRunner()
+SHORT = ["--duration", "0.2", "-q"]
+
+
+def cli(*args: str, cwd: Path, env: dict | None = None, timeout: float = 180):
+    """``pvfc ARGS`` in a new process."""
+    return subprocess.run(
+        [sys.executable, "-m", "pvfc.cli", *args],
+        cwd=cwd,
+        env=env or ENV,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def input_error(r, *words: str) -> None:
+    """Exit code 2, no traceback, every word in the message."""
+    text = getattr(r, "stderr", None)
+    text = r.output if text is None else text
+    code = getattr(r, "returncode", getattr(r, "exit_code", None))
+    assert code == 2, (code, text)
+    assert "Traceback" not in text, text
+    for w in words:
+        assert w in text, (w, text)
+
+
+def tree(root: Path) -> set[str]:
+    """Every path under ``root``, relative."""
+    return {str(p.relative_to(root)) for p in root.rglob("*")}
+
+
+def bomb_yaml(levels: int = 9, key: str = "name") -> str:
+    """A few lines whose aliases stand for 10**levels nodes under ``key``."""
+    lines = ["a0: &a0 [x, x, x, x, x, x, x, x, x, x]"]
+    for i in range(1, levels):
+        lines.append(f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 10) + "]")
+    return "\n".join(lines) + f"\n{key}: *a{levels - 1}\n"
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory) -> Path:
+    """A short paper run written by the real command line (its folder)."""
+    cwd = tmp_path_factory.mktemp("base")
+    r = cli("run", "paper", *SHORT, "--out", "paper", cwd=cwd)
+    assert r.returncode == 0, r.stderr
+    return cwd / "paper"
+
+
+def tamper(path: Path, what: str) -> None:
+    """Change a result file in place, as an editor (or a bit flip) would."""
+    with h5netcdf.File(path, "a") as f:
+        if what == "array":
+            v = f.variables["object_x"]
+            a = v[:]
+            a[3] += 1e-12
+            v[:] = a
+        elif what == "scenario":
+            f.attrs["scenario"] = f.attrs["scenario"].replace("mu: 1.0", "mu: 1.5")
+        elif what == "name":
+            f.attrs["scenario"] = f.attrs["scenario"].replace("name: paper", "name: renamed")
+        else:
+            raise ValueError(what)
+
+
+# -- 1. a re-run into its own folder -----------------------------------------------------
+def test_rerun_into_own_folder_reports_tampering_and_keeps_the_file(base, tmp_path):
+    own = tmp_path / "runs" / "paper"  # the default --out of the paper scenario
+    shutil.copytree(base, own)
+    tamper(own / "result.nc", "array")
+    before = (own / "result.nc").read_bytes()
+    r = cli("run", "runs/paper/result.nc", "-q", "--no-figures", cwd=tmp_path)
+    assert r.returncode == 3, r.stderr
+    assert "Traceback" not in r.stderr
+    assert "DIFFER" in r.stdout and "object_x" in r.stdout and "content_sha256" in r.stdout
+    assert "--force" in r.stderr
+    assert (own / "result.nc").read_bytes() == before
+    assert tree(tmp_path) == {"runs", "runs/paper", *(f"runs/paper/{n}" for n in tree(base))}
+
+
+@pytest.mark.parametrize("what", ["scenario", "name"])
+def test_rerun_tampered_scenario_differs_and_force_replaces(base, tmp_path, what):
+    own = tmp_path / "own"
+    shutil.copytree(base, own)
+    tamper(own / "result.nc", what)
+    before = (own / "result.nc").read_bytes()
+    args = ["run", str(own / "result.nc"), "--out", str(own), "-q", "--no-figures"]
+    r = runner.invoke(app, args)
+    assert r.exit_code == 3, r.output
+    assert "DIFFER" in r.output and (own / "result.nc").read_bytes() == before
+    r = runner.invoke(app, [*args, "--force"])
+    assert r.exit_code == 3, r.output
+    new = load_result(own / "result.nc")
+    assert new.extra["digest_ok"] is True and (own / "result.nc").read_bytes() != before
+
+
+def test_rerun_untouched_into_own_folder_is_identical(base, tmp_path):
+    own = tmp_path / "own"
+    shutil.copytree(base, own)
+    old = load_result(own / "result.nc")
+    r = runner.invoke(app, ["run", str(own / "result.nc"), "--out", str(own), "-q"])
+    assert r.exit_code == 0, r.output
+    assert "identical (bit for bit)" in r.output
+    new = load_result(own / "result.nc")
+    for k in old.data:
+        assert old.data[k].tobytes() == new.data[k].tobytes(), k
+
+
+def test_changed_run_refuses_to_replace_its_source(base, tmp_path):
+    own = tmp_path / "own"
+    shutil.copytree(base, own)
+    before = (own / "result.nc").read_bytes()
+    r = runner.invoke(
+        app, ["run", str(own / "result.nc"), "--out", str(own), "--set", "controller.mu=2", "-q"]
+    )
+    input_error(r, "--force")
+    assert (own / "result.nc").read_bytes() == before
+
+
+# -- 2. the scenario name stays inside runs/ ----------------------------------------------
+def test_name_cannot_escape_the_output_folder(tmp_path):
+    work = tmp_path / "a" / "b"
+    work.mkdir(parents=True)
+    (work / "s.yaml").write_text("name: ../../elsewhere\nduration: 0.2\n")
+    r = cli("run", "s.yaml", "-q", "--no-figures", cwd=work)
+    assert r.returncode == 0, r.stderr
+    assert tree(tmp_path) == {
+        "a",
+        "a/b",
+        "a/b/s.yaml",
+        "a/b/runs",
+        "a/b/runs/elsewhere",
+        "a/b/runs/elsewhere/result.nc",
+        "a/b/runs/elsewhere/summary.json",
+    }
+
+
+@pytest.mark.parametrize(
+    "name,want",
+    [
+        ("/abs/elsewhere", "abs_elsewhere"),
+        ("..", "scenario"),
+        ("", "scenario"),
+        ("a\0b", "a_b"),
+        ("x/../../y", "x_.._.._y"),
+        (".hidden", "hidden"),
+        ("ok-1.2", "ok-1.2"),
+        ("C:\\win", "C_win"),
+        ("é l", "é_l"),
+    ],
+)
+def test_safe_component(name, want):
+    got = output.safe_component(name)
+    assert got == want
+    assert "/" not in got and got not in ("", ".", "..") and "\0" not in got
+
+
+def test_embedded_name_of_a_result_cannot_escape(base, tmp_path, monkeypatch):
+    f = tmp_path / "r.nc"
+    shutil.copy(base / "result.nc", f)
+    with h5netcdf.File(f, "a") as h:
+        h.attrs["scenario"] = h.attrs["scenario"].replace("name: paper", f"name: {tmp_path}/x")
+    work = tmp_path / "w"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    r = runner.invoke(app, ["run", str(f), "-q", "--no-figures"])
+    assert r.exit_code == 3, r.output  # the file was changed after it was written
+    assert not (tmp_path / "x").exists()
+    assert (work / "runs" / output.safe_component(f"{tmp_path}/x") / "result.nc").is_file()
+
+
+# -- 3. alias bombs: bounded messages, no hang ----------------------------------------------
+def test_alias_bomb_file_refused_quickly(tmp_path):
+    (tmp_path / "bomb.yaml").write_text(bomb_yaml())
+    t = time.perf_counter()
+    r = cli("validate", "bomb.yaml", cwd=tmp_path, timeout=60)
+    input_error(r, "bomb.yaml", "aliases")
+    assert time.perf_counter() - t < 30
+    assert len(r.stderr) < 2000
+
+
+def test_alias_bomb_in_a_result_file(base, tmp_path):
+    f = tmp_path / "r.nc"
+    shutil.copy(base / "result.nc", f)
+    with h5netcdf.File(f, "a") as h:
+        h.attrs["scenario"] = bomb_yaml(key="initial")
+    for cmd in (["run", str(f), "-q", "--out", str(tmp_path / "o")], ["plot", str(f)]):
+        input_error(runner.invoke(app, cmd), "aliases")
+    assert not (tmp_path / "o").exists()
+
+
+def test_bounded_messages_for_python_bombs():
+    b: list = [1] * 10
+    for _ in range(40):
+        b = [b] * 10  # 10**40 nodes, a few kilobytes
+    t = time.perf_counter()
+    for key in ("name", "description"):
+        with pytest.raises(ScenarioError) as e:
+            validate({key: b})
+        assert key in str(e.value) and len(str(e.value)) < 400
+    with pytest.raises(ScenarioError, match=r"initial\.heading"):
+        validate({"initial": {"heading": b}})
+    with pytest.raises(ScenarioError, match="more than"):
+        load_scenario("paper", initial={"heading": b})
+    assert len(quote(b)) <= 200 and len(quote("x" * 10**7)) <= 200
+    assert "digits" in quote(10**5000)
+    assert time.perf_counter() - t < 5
+
+
+@pytest.mark.parametrize(
+    "text,words",
+    [
+        ("a: &a [*a]\n", ["aliases"]),
+        ("a: " + "[" * 5000 + "]" * 5000 + "\n", ["deeper"]),
+        ("a: " + "{b: " * 3000 + "1" + "}" * 3000 + "\n", ["deeper"]),
+        ("a0: &a0 [1]\n" + "".join(f"a{i}: &a{i} [*a{i - 1}]\n" for i in range(1, 80)), ["deeper"]),
+    ],
+    ids=["recursive", "deep-lists", "deep-maps", "alias-chain"],
+)
+def test_yaml_structure_limits(text, words):
+    with pytest.raises(ScenarioError) as e:
+        parse_yaml(text, "t")
+    for w in words:
+        assert w in str(e.value)
+
+
+# -- 4. NaN and ±inf rejected for every float ------------------------------------------------
+def test_nan_in_a_list_refused_by_the_cli(tmp_path):
+    r = cli(
+        "run", "wall", "--set", "disturbances.0.point=[.nan,0.9]", "-q", "--out", "o", cwd=tmp_path
+    )
+    input_error(r, "disturbances.0.point.0", "finite")
+    assert tree(tmp_path) == set()
+
+
+def _leaves(data, path=()):
+    if isinstance(data, dict):
+        for k, v in data.items():
+            yield from _leaves(v, (*path, k))
+    elif isinstance(data, list):
+        for i, v in enumerate(data):
+            yield from _leaves(v, (*path, str(i)))
+    else:
+        yield ".".join(path), data
+
+
+def _float_paths():
+    # every float (or optional float, now null) of the resolved presets
+    paths = {}
+    for preset in preset_names():
+        for variant in ([], ["payload={type: polygon, n: 3}", "controller.rho=null"]):
+            s = load_scenario(preset, *variant)
+            for p, v in _leaves(yaml.safe_load(scenario_yaml(s))):
+                if (isinstance(v, float) or v is None) and p not in paths:
+                    paths[p] = (preset, variant)
+    return paths
+
+
+FLOAT_PATHS = _float_paths()
+
+
+@pytest.mark.parametrize("bad", [".nan", ".inf", "-.inf"])
+def test_every_float_rejects_nan_and_inf(bad):
+    assert len(FLOAT_PATHS) > 60
+    for p, (preset, variant) in FLOAT_PATHS.items():
+        with pytest.raises(ScenarioError) as e:
+            load_scenario(preset, *variant, f"{p}={bad}")
+        assert p in str(e.value), (p, str(e.value))
+
+
+def test_nan_and_inf_from_options_and_files(tmp_path):
+    input_error(runner.invoke(app, ["run", "paper", "--duration", "inf", "-q"]), "duration")
+    input_error(runner.invoke(app, ["run", "paper", "--duration", "nan", "-q"]), "duration")
+    (tmp_path / "s.toml").write_text("[payload]\nmass = nan\n")
+    input_error(runner.invoke(app, ["validate", str(tmp_path / "s.toml")]), "payload.mass")
+    with pytest.raises(ScenarioError, match=r"controller\.mu"):
+        load_scenario("paper", controller__mu=float("inf"))
+
+
+# -- 5. no tracebacks for invalid input ---------------------------------------------------------
+def test_non_utf8_file_exit_2(tmp_path):
+    (tmp_path / "s.yaml").write_bytes(b"name: \xff\xfe\n")
+    input_error(cli("validate", "s.yaml", cwd=tmp_path), "s.yaml", "UTF-8")
+
+
+BAD_FILES = [
+    ("a: " + "[" * 5000 + "]" * 5000 + "\n", "deeper"),
+    ("1: 2\n", "key 1"),
+    ("on: 2\n", "not a string"),
+    ("seed: 1e29\n", "seed"),
+    ("seed: 100000000000000000000000000000\n", "seed"),
+    ("seed: " + "9" * 5000 + "\n", "digits"),
+    ("timing: {physics_step: 5.0e-324}\n", "timing"),
+    ("payload: {type: polygon, n: 100000}\n", "payload.n"),
+    ("duration: 1.0e9\n", "memory"),
+    ("x" * 100 + ": 1\n", "unknown key"),
+    ("- 1\n- 2\n", "mapping"),
+    ("!!binary aGVsbG8=\n", "mapping"),
+    ("name: !!python/object:os.system x\n", "cannot parse"),
+]
+
+
+@pytest.mark.parametrize("text,word", BAD_FILES, ids=[w for _, w in BAD_FILES])
+def test_bad_files_exit_2(tmp_path, text, word):
+    f = tmp_path / "s.yaml"
+    f.write_text(text)
+    for cmd in ("validate", "check"):
+        input_error(runner.invoke(app, [cmd, str(f)]), word)
+    input_error(runner.invoke(app, ["run", str(f), "-q", "--out", str(tmp_path / "o")]), word)
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(
+    "assignment,words",
+    [
+        ("sensors.observer.poles.5=-10", ["sensors.observer.poles.5", "out of range"]),
+        ("sensors.observer.poles.x=", ["sensors.observer.poles", "not an index"]),
+        ("sensors.observer.poles.0.x=1", ["sensors.observer.poles.0"]),
+        ("controller.[/]=1", ["controller.[/]", "unknown key"]),
+        ("controller..mu=1", ["empty key"]),
+        ("seed=1e29", ["seed"]),
+        ("payload={type: polygon, n: 100000};controller.rho=null", ["payload.n", "1000"]),
+        ("disturbances.0.type=bogus", ["disturbances.0", "bogus"]),
+    ],
+)
+def test_bad_sets_exit_2(assignment, words):
+    sets = [a for x in assignment.split(";") for a in ("--set", x)]
+    input_error(runner.invoke(app, ["validate", "paper", *sets]), *words)
+
+
+def test_memory_limit_refused_with_the_figure(monkeypatch, tmp_path):
+    monkeypatch.chdir(tmp_path)
+    s = load_scenario("paper")
+    need = limits.estimate_memory(s)
+    assert need == pytest.approx(3 * (60 / 0.002) * (11 + 20) * 8, rel=1e-3)
+    monkeypatch.setenv("PVFC_MAX_MEMORY", "1M")
+    input_error(runner.invoke(app, ["run", "paper", "-q"]), "memory", "MB", "PVFC_MAX_MEMORY")
+    monkeypatch.setenv("PVFC_MAX_MEMORY", "lots")
+    input_error(runner.invoke(app, ["validate", "paper"]), "PVFC_MAX_MEMORY")
+    assert tree(tmp_path) == set()
+
+
+def _write(ds: xr.Dataset, path: Path) -> Path:
+    ds.to_netcdf(path, engine="h5netcdf")
+    return path
+
+
+def test_damaged_result_files_exit_2(base, tmp_path):
+    ds = xr.open_dataset(base / "result.nc", engine="h5netcdf").load()
+    blob = (base / "result.nc").read_bytes()
+    (tmp_path / ".result.x.tmp.nc").write_bytes(blob[: len(blob) // 2])
+    (tmp_path / "text.nc").write_text("not netcdf\n")
+    bad = {
+        "notime.nc": _write(xr.Dataset({"a": ("x", np.arange(3.0))}), tmp_path / "notime.nc"),
+        "missing.nc": _write(ds.drop_vars("energy"), tmp_path / "missing.nc"),
+        "zero.nc": _write(ds.isel(time=slice(0, 0)), tmp_path / "zero.nc"),
+        "robots.nc": _write(ds.isel(robot=slice(0, 1)), tmp_path / "robots.nc"),
+        ".result.x.tmp.nc": tmp_path / ".result.x.tmp.nc",
+        "text.nc": tmp_path / "text.nc",
+    }
+    for attr, value, name in [
+        ("scenario", "a: [\n", "badyaml.nc"),
+        ("scenario", 5, "int.nc"),
+        ("diverged_at", "soon", "text_da.nc"),
+        ("status", "fine", "st.nc"),
+    ]:
+        d = ds.copy(deep=True)
+        d.attrs[attr] = value
+        bad[name] = _write(d, tmp_path / name)
+    words = {
+        "notime.nc": "time",
+        "missing.nc": "energy",
+        "zero.nc": "no samples",
+        "robots.nc": "robots",
+        "badyaml.nc": "scenario",
+        "int.nc": "scenario",
+        "text_da.nc": "diverged_at",
+        "st.nc": "status",
+        ".result.x.tmp.nc": "not a pvfc",
+        "text.nc": "not a pvfc",
+    }
+    others = [
+        lambda f: ["plot", str(f)],
+        lambda f: ["animate", str(f), "--out", str(tmp_path / "a.gif")],
+        lambda f: ["compare", str(f), "--out", str(tmp_path / "c")],
+    ]
+    for k, (name, f) in enumerate(bad.items()):  # each through run and one other command
+        for cmd in (["run", str(f), "-q", "--out", str(tmp_path / "o")], others[k % 3](f)):
+            input_error(runner.invoke(app, cmd), name, words[name])
+    assert not any((tmp_path / n).exists() for n in ("o", "a.gif", "c"))
+
+
+def test_bad_animate_options_exit_2(base, tmp_path):
+    nc = str(base / "result.nc")
+    gif = str(tmp_path / "a.gif")
+    for opts, word in [
+        (["--fps", "0"], "--fps"),
+        (["--fps", "-5"], "--fps"),
+        (["--speedup", "nan"], "--speedup"),
+        (["--speedup", "0"], "--speedup"),
+        (["--speedup", "inf"], "--speedup"),
+        (["--max-frames", "0"], "--max-frames"),
+    ]:
+        input_error(runner.invoke(app, ["animate", nc, "--out", gif, *opts]), word)
+    assert tree(tmp_path) == set()
+
+
+def test_compare_different_robot_counts_exit_2(base, tmp_path):
+    ds = xr.open_dataset(base / "result.nc", engine="h5netcdf").load()
+    grown = {
+        k: (
+            v.dims,
+            np.concatenate([v.values, v.values[:, -1:]], axis=1) if "robot" in v.dims else v.values,
+            v.attrs,
+        )
+        for k, v in ds.data_vars.items()
+    }
+    three = xr.Dataset(grown, coords={"time": ds["time"], "robot": np.arange(3)}, attrs=ds.attrs)
+    three.attrs["scenario"] = (
+        ds.attrs["scenario"]
+        .replace(
+            "payload:\n  type: rod\n  half_length: 0.4\n  mass: 2.0\n  inertia: null",
+            "payload:\n  type: polygon\n  n: 3",
+        )
+        .replace("  rho:\n  - 0.5\n  - 0.5\n", "  rho: null\n")
+    )
+    f = _write(three, tmp_path / "three.nc")
+    assert load_result(f).n_robots == 3
+    r = runner.invoke(
+        app, ["compare", str(base / "result.nc"), str(f), "--out", str(tmp_path / "c")]
+    )
+    input_error(r, "same number of robots", "three.nc")
+    assert not (tmp_path / "c").exists()
+
+
+# -- 6. rich markup in user strings is never interpreted --------------------------------------
+def test_markup_in_names_printed_as_text(tmp_path):
+    (tmp_path / "s.yaml").write_text('name: "[/]"\n')
+    r = cli("validate", "s.yaml", cwd=tmp_path)
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    assert "valid: [/]" in r.stdout
+
+
+def test_markup_link_and_keys_not_rendered(tmp_path):
+    (tmp_path / "s.yaml").write_text('name: "[link=http://example.com]click[/link] [bold]b"\n')
+    r = runner.invoke(app, ["validate", str(tmp_path / "s.yaml")])
+    assert r.exit_code == 0 and "[link=http://example.com]click[/link] [bold]b" in r.output
+    input_error(runner.invoke(app, ["run", "paper", "--set", "[red]x[/]=1"]), "[red]x[/]")
+    input_error(runner.invoke(app, ["run", "[/]", "-q"]), "unknown preset '[/]'")
+
+
+# -- 7. output problems found before compiling ------------------------------------------------
+# a run that would take minutes (1e5 s simulated, little memory): a refusal after the
+# simulation would run past the subprocess timeout
+LONG = ["--duration", "1e5", "--set", "timing.log_every=1000", "-q"]
+
+
+def test_output_file_in_the_way_refused_up_front(tmp_path):
+    (tmp_path / "o").write_text("mine\n")
+    r = cli("run", "paper", *LONG, "--out", "o", cwd=tmp_path, timeout=60)
+    input_error(r, "--out o", "not a folder")
+    assert tree(tmp_path) == {"o"} and (tmp_path / "o").read_text() == "mine\n"
+
+
+def test_output_problems_refused_up_front(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "sj" / "summary.json").mkdir(parents=True)
+    (tmp_path / "user").mkdir()
+    (tmp_path / "user" / "notes.txt").write_text("mine\n")
+    cases = [
+        ("sj", "summary.json"),
+        ("user", "notes.txt"),
+        ("a\0b", "null byte"),
+        (".", "current folder"),
+        (str(tmp_path), "current folder"),
+        ("/proc/pvfc-no/x", "--out"),
+    ]
+    before = tree(tmp_path)
+    for dest, word in cases:
+        r = runner.invoke(app, ["run", "paper", *LONG, "--out", dest])
+        input_error(r, word)
+    assert tree(tmp_path) == before
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+def test_read_only_output_refused(tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        input_error(runner.invoke(app, ["run", "paper", *LONG, "--out", str(ro / "x")]), "write")
+        input_error(runner.invoke(app, ["run", "paper", *LONG, "--out", str(ro)]), "writable")
+    finally:
+        ro.chmod(0o700)
+
+
+# -- 8. a result folder is written as a set ------------------------------------------------------
+def _consistent(folder: Path) -> int:
+    """The set in ``folder`` comes from one run (seed 1 with figures, or seed 2 without):
+    its seed."""
+    r = load_result(folder / "result.nc")
+    s = json.loads((folder / "summary.json").read_text())
+    assert s["seed"] == r.scenario.seed and s["simulated_s"] == pytest.approx(float(r.time[-1]))
+    figs = {p.name for p in folder.glob("fig_*.png")}
+    want = {"fig_trajectories.png", "fig_orientation.png", "fig_energy.png"}
+    assert figs == (want if r.scenario.seed == 1 else set())
+    return r.scenario.seed
+
+
+# the same duration as every other run here: one compiled program, from the cache
+FIRST = ["--seed", "1", *SHORT]
+SECOND = ["--seed", "2", *SHORT, "--no-figures"]
+
+
+def test_second_run_replaces_the_whole_set(tmp_path):
+    a = cli("run", "paper", *FIRST, "--out", "o", cwd=tmp_path)
+    assert a.returncode == 0, a.stderr
+    b = cli("run", "paper", *SECOND, "--out", "o", cwd=tmp_path)
+    assert b.returncode == 0, b.stderr
+    assert _consistent(tmp_path / "o") == 2
+    assert tree(tmp_path) == {"o", "o/result.nc", "o/summary.json"}
+
+
+def test_concurrent_runs_never_mix(tmp_path):
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-m", "pvfc.cli", "run", "paper", "--out", "o", *args],
+            cwd=tmp_path,
+            env=ENV,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for args in (FIRST, SECOND)
+    ]
+    for p in procs:
+        _, e = p.communicate(timeout=180)
+        assert p.returncode == 0, e
+    _consistent(tmp_path / "o")
+    assert {p.split("/")[0] for p in tree(tmp_path)} == {"o"}
+
+
+def test_killed_run_leaves_nothing_finished_and_is_cleaned(tmp_path):
+    p = subprocess.Popen(
+        [sys.executable, "-m", "pvfc.cli", "run", "paper", *LONG, "--out", "o"],
+        cwd=tmp_path,
+        env=ENV,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while not list(tmp_path.glob(".o.pvfc-tmp.*")) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert list(tmp_path.glob(".o.pvfc-tmp.*")), "no staging folder appeared"
+    finally:
+        p.send_signal(signal.SIGKILL)
+        p.wait(timeout=30)
+    assert not (tmp_path / "o").exists()
+    r = cli("run", "paper", *SHORT, "--no-figures", "--out", "o", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert tree(tmp_path) == {"o", "o/result.nc", "o/summary.json"}  # the stale one is gone
+
+
+def test_interrupted_figures_leave_nothing(tmp_path, monkeypatch):
+    from pvfc.sim.result import Result
+
+    def interrupted(self, out_dir=None):
+        (Path(out_dir) / "fig_trajectories.png").write_bytes(b"half")
+        raise KeyboardInterrupt  # as Ctrl-C while the figures are drawn
+
+    monkeypatch.setattr(Result, "plot", interrupted)
+    r = runner.invoke(app, ["run", "paper", *SHORT, "--out", str(tmp_path / "o")])
+    assert r.exit_code != 0
+    assert tree(tmp_path) == set()
+
+
+def test_stale_staging_folders(tmp_path):
+    host = output._host()
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    old = tmp_path / f".o.pvfc-tmp.{host}.{dead.pid}.abc"
+    alive = tmp_path / f".o.pvfc-tmp.{host}.{os.getpid()}.abc"
+    remote = tmp_path / ".o.pvfc-tmp.elsewhere.1.abc"
+    for d in (old, alive, remote):
+        d.mkdir()
+        (d / "result.nc").write_bytes(b"x" * 10)
+    os.utime(remote, (time.time() - 2 * output.STALE_AGE_S,) * 2)
+    removed = output.clean_stale(tmp_path, "o")
+    assert set(removed) == {old, remote} and alive.exists()
+
+
+# -- 9. summary.json is standard JSON --------------------------------------------------------------
+def _strict(text: str):
+    def refuse(name):
+        raise ValueError(f"non-standard JSON constant {name}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_summary_is_standard_json_with_nan_metrics(tmp_path):
+    # a metrics window past the end of the run: every windowed metric is NaN
+    r = cli(
+        "run",
+        "paper",
+        *SHORT,
+        "--no-figures",
+        "--set",
+        "metrics.window=[10,20]",
+        "--set",
+        "metrics.last=null",
+        "--out",
+        "o",
+        cwd=tmp_path,
+    )
+    assert r.returncode == 0, r.stderr
+    s = _strict((tmp_path / "o" / "summary.json").read_text())
+    assert s["metrics"]["contour_error_rms"] is None
+
+
+def test_summary_json_writer():
+    s = {"a": float("nan"), "b": [1.0, float("inf")], "c": np.float64("-inf"), "d": np.array([1.5])}
+    assert _strict(output.summary_json(s)) == {"a": None, "b": [1.0, None], "c": None, "d": [1.5]}
+
+
+# -- 10. smaller ------------------------------------------------------------------------------------
+def test_validate_rejects_what_run_rejects(tmp_path):
+    (tmp_path / "s.yaml").write_text("payload: {type: rod, mass: .inf}\n")
+    input_error(runner.invoke(app, ["validate", str(tmp_path / "s.yaml")]), "payload.mass")
+    (tmp_path / "d.yaml").write_text("duration: .inf\n")
+    input_error(runner.invoke(app, ["check", str(tmp_path / "d.yaml")]), "duration")
+
+
+def test_compare_validates_every_controller_first(tmp_path):
+    r = runner.invoke(
+        app,
+        [
+            "compare",
+            "--run",
+            "paper",
+            "--controllers",
+            "decentralized,bogus",
+            "--out",
+            str(tmp_path / "c"),
+        ],
+    )
+    input_error(r, "bogus", "controller.type")
+    assert tree(tmp_path) == set()
+    r = runner.invoke(app, ["compare", "--run", "paper", "--controllers", "tracking,tracking"])
+    input_error(r, "tracking")
+
+
+def test_unwritable_cache_warns_once(tmp_path):
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    cache.chmod(0o500)
+    locked = False
+    if os.access(cache, os.W_OK):  # root: only an immutable folder refuses writes
+        locked = subprocess.run(["chattr", "+i", str(cache)], capture_output=True).returncode == 0
+        if not locked:
+            cache.chmod(0o700)
+            pytest.skip("cannot make a folder unwritable here")
+    try:
+        env = {**ENV, "PVFC_CACHE_DIR": str(cache)}
+        env.pop("PVFC_NO_CACHE", None)
+        r = cli("run", "paper", *SHORT, "--no-figures", "--out", "o", cwd=tmp_path, env=env)
+    finally:
+        if locked:
+            subprocess.run(["chattr", "-i", str(cache)], check=False)
+        cache.chmod(0o700)
+    assert r.returncode == 0, r.stderr
+    # one from the CLI; at most two more from programs compiled while pvfc is imported
+    assert r.stderr.count("compilation cache") <= 3, r.stderr[:3000]
+
+
+def test_numbers_are_numbers():
+    for text in (
+        "controller.mu=true",
+        "controller.mu='60'",
+        "field.clockwise=1",
+        "seed=true",
+        "seed='1'",
+        "initial.heading=[1, '2']",
+    ):
+        with pytest.raises(ScenarioError, match=text.split("=")[0]):
+            load_scenario("paper", text)
+    s = load_scenario("paper", "controller.mu=60", "seed=3.0", "timing.period=1e-3")
+    assert s.controller.mu == 60.0 and s.seed == 3 and s.timing.period == 0.001
+    s = load_scenario("paper", "initial.object.phi=desired", "controller.v_I={type: step}")
+    assert s.initial.object.phi == "desired"
+
+
+def test_duplicate_keys_name_both_lines(tmp_path):
+    f = tmp_path / "s.yaml"
+    f.write_text("controller:\n  mu: 1\n  Kp: 2\n  mu: 3\n")
+    input_error(runner.invoke(app, ["validate", str(f)]), "duplicate key 'mu'", "lines 2 and 4")
+    f.write_text("base: &b {mu: 2, Kp: 1}\ncontroller:\n  <<: *b\n  mu: 3\n")
+    assert read_mapping(f)["controller"] == {"mu": 3, "Kp": 1}  # a merge may be overridden
+
+
+def test_set_creates_lists_and_maps():
+    s = load_scenario("paper", "robots.each.0.I_b=1", "robots.each.1.I_b=2")
+    assert [e.I_b for e in s.robots.each] == [1.0, 2.0]
+    s = load_scenario("paper", "robots.each.1.I_b=2")  # item 0 created empty
+    assert [e.I_b for e in s.robots.each] == [None, 2.0]
+    s = load_scenario("paper", "disturbances.0.type=push", "disturbances.0.start=0.1")
+    assert s.disturbances[0].start == 0.1
+    with pytest.raises(ScenarioError, match=r"robots.each: 1 entries|robots.each has 1"):
+        load_scenario("paper", "robots.each.0.I_b=1")
+
+
+# -- the loader under random mutations ---------------------------------------------------------------
+PRESETS = {n: read_mapping(n) for n in preset_names()}
+SCALARS = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(),
+    st.integers(min_value=-(2**70), max_value=2**70),
+    st.floats(),
+    st.sampled_from([float("nan"), float("inf"), -float("inf"), 0.0, -0.0, 1e308, 5e-324]),
+    st.text(max_size=20),
+    st.sampled_from(
+        [
+            "desired",
+            "polygon",
+            "push",
+            "wall",
+            "hold",
+            "post",
+            "circle",
+            "ellipse",
+            "[/]",
+            "1e3",
+            "60",
+            "",
+        ]
+    ),
+    st.text(min_size=5000, max_size=6000),
+)
+VALUES = st.recursive(
+    SCALARS,
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=4), st.dictionaries(st.text(max_size=8), inner, max_size=4)
+    ),
+    max_leaves=12,
+)
+
+
+def _paths(data, prefix=()):
+    # not below 8 levels: a mutation may have nested a value 5000 deep
+    yield prefix
+    if len(prefix) >= 8:
+        return
+    if isinstance(data, dict):
+        for k, v in data.items():
+            yield from _paths(v, (*prefix, k))
+    elif isinstance(data, list):
+        for i, v in enumerate(data):
+            yield from _paths(v, (*prefix, i))
+
+
+def _nest(v, depth):
+    for _ in range(depth):
+        v = [v]
+    return v
+
+
+@st.composite
+def mutated(draw):
+    data = json.loads(json.dumps(PRESETS[draw(st.sampled_from(sorted(PRESETS)))]))
+    for _ in range(draw(st.integers(1, 4))):
+        paths = list(_paths(data))
+        path = draw(st.sampled_from(paths))
+        parent = data
+        for k in path[:-1]:
+            parent = parent[k]
+        action = draw(st.sampled_from(["replace", "delete", "add", "nest", "key"]))
+        if not path:
+            if action == "replace":
+                data = draw(VALUES)
+                if not isinstance(data, dict):
+                    return data
+            continue
+        last = path[-1]
+        if action == "replace":
+            parent[last] = draw(VALUES)
+        elif action == "delete":
+            del parent[last]
+        elif action == "add" and isinstance(parent[last], dict):
+            parent[last][draw(st.text(max_size=10))] = draw(VALUES)
+        elif action == "add" and isinstance(parent[last], list):
+            parent[last].append(draw(VALUES))
+        elif action == "nest":
+            parent[last] = _nest(parent[last], draw(st.sampled_from([1, 3, 60, 5000])))
+        elif action == "key" and isinstance(parent, dict):
+            parent[draw(st.one_of(st.integers(), st.none(), st.booleans()))] = parent.pop(last)
+    return data
+
+
+FUZZ_DIR = Path(tempfile.mkdtemp(prefix="pvfc-fuzz-"))
+
+
+def _depth(data) -> int:
+    deepest, stack = 0, [(data, 0)]
+    while stack:
+        node, d = stack.pop()
+        deepest = max(deepest, d)
+        if isinstance(node, dict):
+            stack.extend((v, d + 1) for v in node.values())
+        elif isinstance(node, list):
+            stack.extend((v, d + 1) for v in node)
+    return deepest
+
+
+def _route(data, route: str):
+    """The scenario (or the error) ``data`` gives along one way into the loader."""
+    if route == "dict":
+        return validate(data) if isinstance(data, dict) else load_scenario("paper", name=data)
+    if _depth(data) > 100:  # beyond what json/yaml here can write (the files test it)
+        return None
+    if route == "set":
+        text = "initial=" + json.dumps(data, allow_nan=True)
+    else:
+        text = yaml.safe_dump(data, allow_unicode=True)
+    if route == "set":
+        return load_scenario("paper", text)
+    f = FUZZ_DIR / "s.yaml"
+    f.write_text(text, encoding="utf-8")
+    return validate(read_mapping(f))
+
+
+@settings(max_examples=500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(mutated(), st.sampled_from(["dict", "file", "set"]))
+def test_loader_fuzz_scenario_error_or_valid(data, route):
+    try:
+        s = _route(data, route)
+        if s is None:
+            return
+        limits.check_limits(s)
+    except ScenarioError as e:
+        assert len(str(e)) < 20_000
+        return
+    assert isinstance(s, Scenario)
+    # a valid scenario survives its own result file's round trip
+    assert validate(parse_yaml(scenario_yaml(s), "round trip")) == s
+    for p, v in _leaves(yaml.safe_load(scenario_yaml(s))):
+        assert not (isinstance(v, float) and not math.isfinite(v)), p
+
+
+def test_safe_yaml_numbers():
+    got = safe_yaml.load("a: 1e3\nb: .5\nc: 2.0e4\nd: -1E-3\ne: 12\nf: '1e3'\ng: ._\n")
+    assert got == {"a": 1000.0, "b": 0.5, "c": 20000.0, "d": -0.001, "e": 12, "f": "1e3", "g": "._"}
