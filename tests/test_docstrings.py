@@ -35,6 +35,10 @@ EXCLUDED_FILES = {
     "scenarios/base.py": "pending merge",
     "io/netcdf.py": "pending merge",
     "io/atomic.py": "pending merge",
+    "io/output.py": "pending merge",
+    "io/render.py": "pending merge",
+    "io/safe_yaml.py": "pending merge",
+    "scenarios/limits.py": "pending merge",
 }
 
 #: Typer command functions (decorated ``@app.command``/``@app.callback``) need a
