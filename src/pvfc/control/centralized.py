@@ -27,7 +27,7 @@ from pvfc.control.decentralized import (
     minor_loop,
     object_from_robot,
 )
-from pvfc.control.objectlevel import desired_orientation, grasp_pinv
+from pvfc.control.objectlevel import desired_orientation, grasp_pinv, orientation_reference
 from pvfc.core.pvfc import pvfc_law
 from pvfc.linalg import mtv, mv, perp, rot, vdot, wrap
 from pvfc.models.payload import Payload
@@ -122,8 +122,22 @@ def distribute(K: CentralController, meas, phi, dphi, wrench_world, v_I) -> Arra
     return u, nu_prime
 
 
-def reduced_field(field, center, phi_off, k_phi):
-    """``V_c(x_o, φ) = (V(x_o), ∇φ_d·V − k_φ wrap(φ − φ_d))`` on the reduced system."""
+def reduced_field(field, center, phi_off, k_phi, orientation: str = "radial"):
+    """``V_c(x_o, φ) = (V(x_o), ∇φ_d·V − k_φ wrap(φ − φ_d))`` on the reduced system.
+
+    ``orientation``: the reference ``φ_d`` (``radial``, the paper's; ``tangent`` or
+    ``constant``, :func:`pvfc.control.objectlevel.orientation_reference`, whose
+    ``φ̇_d`` along ``ẋ = V`` is ``∇φ_d·V``).
+    """
+    if orientation != "radial":
+
+        def Vc_other(q):
+            xo, phi = q[:2], q[2]
+            V = field(xo)
+            phi_d, rate = orientation_reference(orientation, field, xo, V, phi, center, phi_off)
+            return jnp.concatenate([V, (rate - k_phi * wrap(phi - phi_d))[None]])
+
+        return Vc_other
 
     def Vc(q):
         xo, phi = q[:2], q[2]
@@ -136,17 +150,20 @@ def reduced_field(field, center, phi_off, k_phi):
     return Vc
 
 
-def central_control(field, center, K: CentralController, meas, qF0, v_I) -> ControlOutput:
+def central_control(
+    field, center, K: CentralController, meas, qF0, v_I, orientation: str = "radial"
+) -> ControlOutput:
     """Centralized PVFC (MODEL.md §5, end): one reduced PVFC, forces by ``W⁺``.
 
-    ``qF0``: the one flywheel's velocity; ``v_I``: the internal-force command per robot.
+    ``qF0``: the one flywheel's velocity; ``v_I``: the internal-force command per robot;
+    ``orientation``: the reference ``φ_d`` (static, :func:`reduced_field`).
     ``tau_flywheel`` of the output is that flywheel's ``τ_F`` (a scalar).
     """
     N = meas.phi.shape[0]
     xo, xod, phi, dphi = object_estimate(K, meas)
     q = jnp.concatenate([xo, phi[None]])
     qd = jnp.concatenate([xod, dphi[None]])
-    Vc = reduced_field(field, jnp.asarray(center), K.phi_off, K.k_phi)
+    Vc = reduced_field(field, jnp.asarray(center), K.phi_off, K.k_phi, orientation)
     V, J = Vc(q), jax.jacfwd(Vc)(q)
     Mdiag = jnp.stack([K.mass, K.mass, K.rot_inertia])
     MF, Ebar = K.total_flywheel, K.total_energy
@@ -159,7 +176,12 @@ def central_control(field, center, K: CentralController, meas, qF0, v_I) -> Cont
     tau = pvfc_law(w, P, p, qbar, Ebar, K.total_gamma)
     u, nu_prime = distribute(K, meas, phi, dphi, tau[:3], v_I)
     energy = 0.5 * jnp.sum(Mdiag * qd**2) + 0.5 * MF * qF0**2
-    phi_d, _ = desired_orientation(xo, xod, phi, jnp.asarray(center), K.phi_off)
+    if orientation == "radial":
+        phi_d, _ = desired_orientation(xo, xod, phi, jnp.asarray(center), K.phi_off)
+    else:
+        phi_d, _ = orientation_reference(
+            orientation, field, xo, xod, phi, jnp.asarray(center), K.phi_off
+        )
     return ControlOutput(
         u=u,
         tau_flywheel=tau[3],
@@ -196,10 +218,14 @@ class ObjectLevelController:
         Add the believed wheel friction to every robot's torques.
     guard
         Cap the one virtual energy at ``Ē`` every period (centralized PVFC only).
+    orientation
+        The orientation reference (``radial``, ``tangent``, ``constant``), static.
     """
 
     def __init__(self, field, center, params: CentralController, period, v_I,
-                 compensate: bool = False, guard: bool = False):  # fmt: skip
+                 compensate: bool = False, guard: bool = False,
+                 orientation: str = "radial"):  # fmt: skip
+        self.orientation = orientation
         self.field = field
         self.center = np.asarray(center, dtype=float)
         self.defaults = params
@@ -274,7 +300,7 @@ class CentralizedController(ObjectLevelController):
         return energy_guard(1.0, K.total_flywheel, K.total_energy, v, qF)
 
     def _outputs(self, K, qF, meas, t):
-        out = central_control(self.field, self.center, K, meas, qF, self._v_I(t))
+        out = central_control(self.field, self.center, K, meas, qF, self._v_I(t), self.orientation)
         return self._compensated(K, out, meas)
 
     def step(self, params, qF, meas, t):

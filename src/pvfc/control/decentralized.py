@@ -16,6 +16,7 @@ import numpy as np
 from pvfc.control.objectlevel import (
     desired_orientation,
     grasp_pinv_and_squeeze,
+    orientation_rate_and_accel,
     point_mass_pvfc,
 )
 from pvfc.fields.base import VelocityField
@@ -169,6 +170,7 @@ def robot_control(
     meas: Measurement,
     qF: Array,
     v_I: Array,
+    orientation: str = "radial",
 ) -> ControlOutput:
     """Robot ``i``'s wheel torques from its own signals (MODEL.md §5 steps 1–6).
 
@@ -186,6 +188,9 @@ def robot_control(
         Its flywheel velocity ``q̇_F,i``.
     v_I
         The internal-force command at this instant (N).
+    orientation
+        The orientation reference (``radial``, ``tangent``, ``constant``; see
+        :func:`pvfc.control.objectlevel.orientation_reference`): static knowledge.
     """
     p = k.robot
     th = meas.pose[2]
@@ -199,14 +204,22 @@ def robot_control(
     V, dV = field.value_and_jacobian(xo)
     tau, tauF, _ = point_mass_pvfc(k.c, xo_dot, qF, V, dV, k.energy, k.flywheel, k.gamma)
     # 3. orientation (eqs. 78–80 corrected)
-    phi_d, phi_d_dot = desired_orientation(xo, xo_dot, phi, center, k.phi_off)
     # feed-forward φ̈_d along the converged motion ẍ ≈ β (∂V/∂x) ẋ, β = |ẋ|/|V|
     beta = jnp.sqrt(vdot(xo_dot, xo_dot) / jnp.maximum(vdot(V, V), 1e-12))
     xo_ddot = beta * mv(dV, xo_dot)
-    r = xo - center
-    s = vdot(r, r)
-    cross = r[0] * xo_dot[1] - r[1] * xo_dot[0]
-    phi_d_ddot = (r[0] * xo_ddot[1] - r[1] * xo_ddot[0]) / s - 2.0 * cross * vdot(r, xo_dot) / s**2
+    if orientation == "radial":
+        # the paper's reference, in closed form (kept as it was: bit-identical runs)
+        phi_d, phi_d_dot = desired_orientation(xo, xo_dot, phi, center, k.phi_off)
+        r = xo - center
+        s = vdot(r, r)
+        cross = r[0] * xo_dot[1] - r[1] * xo_dot[0]
+        phi_d_ddot = (
+            (r[0] * xo_ddot[1] - r[1] * xo_ddot[0]) / s - 2.0 * cross * vdot(r, xo_dot) / s**2
+        )
+    else:
+        phi_d, phi_d_dot, phi_d_ddot = orientation_rate_and_accel(
+            orientation, field, xo, xo_dot, xo_ddot, phi, center, k.phi_off
+        )
     T_phi = (
         k.feedforward * k.inertia * phi_d_ddot
         + k.Kp * wrap(phi_d - phi)
@@ -251,14 +264,20 @@ def minor_loop(p: RobotParams, mu, theta, eta, force, nu) -> Array:
     return mv(rb.input_matrix_inv(p), gen)
 
 
-def control_all(field: VelocityField, center, ks: RobotController, meas: Measurement, qF, v_I):
+def control_all(
+    field: VelocityField, center, ks: RobotController, meas: Measurement, qF, v_I,
+    orientation: str = "radial",
+):  # fmt: skip
     """All robots' controllers side by side (``vmap``: no robot sees another's row).
 
-    ``v_I``: the internal-force command, one entry per robot (N,).
+    ``v_I``: the internal-force command, one entry per robot (N,); ``orientation``: the
+    reference of :func:`robot_control` (static).
     """
-    return jax.vmap(robot_control, in_axes=(None, None, 0, 0, 0, 0))(
-        field, center, ks, meas, qF, v_I
-    )
+
+    def one(k, m, q, v):
+        return robot_control(field, center, k, m, q, v, orientation)
+
+    return jax.vmap(one)(ks, meas, qF, v_I)
 
 
 def initial_flywheel(ks: RobotController, xo_dot0) -> Array:
@@ -308,12 +327,15 @@ class DecentralizedController:
         Add the believed wheel friction (``params.comp_*``) to the torques.
     guard
         Cap each robot's virtual energy at ``Ē_i`` every period (:func:`energy_guard`).
+    orientation
+        The orientation reference (``radial``, ``tangent``, ``constant``), static.
     """
 
     def __init__(
         self, field: VelocityField, center, params: RobotController, period, v_I,
-        compensate: bool = False, guard: bool = False,
+        compensate: bool = False, guard: bool = False, orientation: str = "radial",
     ):  # fmt: skip
+        self.orientation = orientation
         self.field = field
         self.center = np.asarray(center, dtype=float)
         self.defaults = params
@@ -343,7 +365,9 @@ class DecentralizedController:
 
     def _outputs(self, params, qF, meas, t) -> ControlOutput:
         v = jnp.full(self.n, self.v_I(t))
-        out = control_all(self.field, jnp.asarray(self.center), params, meas, qF, v)
+        out = control_all(
+            self.field, jnp.asarray(self.center), params, meas, qF, v, self.orientation
+        )
         if self.compensate:
             comp = jax.vmap(friction_compensation)(
                 params.robot, meas.eta, params.comp_viscous, params.comp_coulomb,

@@ -90,3 +90,66 @@ def desired_orientation(xo, xo_dot, phi, center, phi_off):
     phi_d = phi + wrap(raw - phi)
     phi_d_dot = (r[0] * xo_dot[1] - r[1] * xo_dot[0]) / vdot(r, r)
     return phi_d, phi_d_dot
+
+
+#: the orientation references a scenario may select (``controller.orientation``)
+ORIENTATIONS = ("radial", "tangent", "constant")
+
+
+def orientation_reference(kind: str, field, xo, xo_dot, phi, center, phi_off):
+    """``φ_d`` and ``φ̇_d`` of the orientation reference ``kind``, in closed form.
+
+    Parameters
+    ----------
+    kind : str
+        ``radial``: :func:`desired_orientation` (the paper's, eqs. 78–79);
+        ``tangent``: ``φ_d = atan2(V_y, V_x) + φ_off`` along the field's direction, with
+        ``φ̇_d = ∇φ_d·ẋ = (V × (∂V/∂x) ẋ)/|V|²``; ``constant``: ``φ_d = φ_off``, ``φ̇_d = 0``.
+    field
+        The velocity field (used by ``tangent``).
+    xo, xo_dot : (2,)
+        The object's position and velocity.
+    phi : scalar
+        The measured ``φ``: ``φ_d`` is taken within π of it (continuous).
+    center : (2,)
+        The centre of the radial reference.
+    phi_off : scalar
+        ``φ_off`` (rad).
+
+    Notes
+    -----
+    ``tangent`` needs ``V ≠ 0`` (a point attractor's goal is not); ``|V|²`` is floored
+    at 1e-12 (m/s)² so that it stays finite there.
+    """
+    if kind == "radial":
+        return desired_orientation(xo, xo_dot, phi, center, phi_off)
+    if kind == "constant":
+        return phi + wrap(phi_off - phi), jnp.zeros_like(phi)
+    if kind == "tangent":
+        V, dV = field.value_and_jacobian(xo)
+        raw = jnp.arctan2(V[1], V[0]) + phi_off
+        a = mv(dV, xo_dot)
+        rate = (V[0] * a[1] - V[1] * a[0]) / jnp.maximum(vdot(V, V), 1e-12)
+        return phi + wrap(raw - phi), rate
+    raise ValueError(f"orientation must be one of {ORIENTATIONS}, got {kind!r}")
+
+
+def orientation_rate_and_accel(kind: str, field, xo, xo_dot, xo_ddot, phi, center, phi_off):
+    """``(φ_d, φ̇_d, φ̈_d)``: :func:`orientation_reference` and its time derivative along
+    ``(ẋ, ẍ)`` by forward-mode differentiation (the feed-forward of non-radial
+    references).
+
+    Parameters
+    ----------
+    kind, field, xo, xo_dot, phi, center, phi_off
+        As for :func:`orientation_reference`.
+    xo_ddot : (2,)
+        The object's acceleration (or its prediction).
+    """
+
+    def rate(x, v):
+        return orientation_reference(kind, field, x, v, phi, center, phi_off)[1]
+
+    phi_d, _ = orientation_reference(kind, field, xo, xo_dot, phi, center, phi_off)
+    phi_d_dot, phi_d_ddot = jax.jvp(rate, (xo, xo_dot), (xo_dot, xo_ddot))
+    return phi_d, phi_d_dot, phi_d_ddot

@@ -19,7 +19,15 @@ from pvfc.control.decentralized import (
     DecentralizedGains,
     build_controllers,
 )
-from pvfc.fields import CircleField, ellipse_field
+from pvfc.fields import (
+    CircleField,
+    LineField,
+    ObstacleField,
+    PathField,
+    PointField,
+    Superquadric,
+    ellipse_field,
+)
 from pvfc.models import (
     Payload,
     Plant,
@@ -88,10 +96,35 @@ def build_payload(s: sc.Scenario):
 
 
 def build_field(s: sc.Scenario):
-    f = s.field
-    if isinstance(f, sc.CircleSpec):
-        return CircleField(f.center, f.radius, f.speed, f.epsilon, f.clockwise)
-    return ellipse_field(f.center, f.semi_axes, f.angle, f.speed, f.gain, f.clockwise)
+    """The scenario's velocity field (:data:`FIELDS` by ``field.type``)."""
+    return field_of(s.field)
+
+
+def field_of(f):
+    """The field of one field spec (obstacles wrap their inner field)."""
+    return FIELDS[f.type](f)
+
+
+def _obstacle(o) -> Superquadric:
+    if isinstance(o, sc.CircleObstacleSpec):
+        return Superquadric(o.center, (o.radius, o.radius), 0.0, 1, o.inflate)
+    axes = o.half_sizes if isinstance(o, sc.BoxObstacleSpec) else o.semi_axes
+    return Superquadric(o.center, axes, o.angle, o.exponent, o.inflate)
+
+
+#: field type → builder ``spec -> field`` (docs/extending.md)
+FIELDS = {
+    "circle": lambda f: CircleField(f.center, f.radius, f.speed, f.epsilon, f.clockwise),
+    "ellipse": lambda f: ellipse_field(
+        f.center, f.semi_axes, f.angle, f.speed, f.gain, f.clockwise
+    ),
+    "path": lambda f: PathField(f.points, f.closed, f.speed, f.length, f.samples),
+    "line": lambda f: LineField(f.point, f.angle, f.speed, f.length),
+    "point": lambda f: PointField(f.goal, f.speed, f.radius),
+    "obstacles": lambda f: ObstacleField(
+        field_of(f.field), [_obstacle(o) for o in f.obstacles], f.margin, f.tangent_gain
+    ),
+}
 
 
 def build_signal(sig):
@@ -151,7 +184,13 @@ def build_initial(s: sc.Scenario, plant: Plant, field, center):
     ini = s.initial
     xo = np.array([ini.object.x, ini.object.y])
     phi_off = getattr(s.controller, "phi_off", 0.0)
-    if ini.object.phi == "desired":
+    kind = getattr(s.controller, "orientation", "radial")
+    if ini.object.phi == "desired" and kind == "tangent":
+        v0 = np.asarray(field(jnp.asarray(xo)))
+        phi = float(np.arctan2(v0[1], v0[0]) + phi_off)
+    elif ini.object.phi == "desired" and kind == "constant":
+        phi = float(phi_off)
+    elif ini.object.phi == "desired":
         r = xo - center
         phi = float(np.arctan2(r[1], r[0]) + phi_off)
     else:
@@ -207,13 +246,15 @@ def _decentralized(s, ctx):
     params = build_controllers(ctx["robots"], ctx["believed_payload"], rho, _gains(c), friction)
     return DecentralizedController(
         ctx["field"], ctx["center"], params, s.timing.period, ctx["v_I"],
-        compensate=on, guard=c.energy_guard,
+        compensate=on, guard=c.energy_guard, orientation=c.orientation,
     )  # fmt: skip
 
 
 def _timed_circle(s, ctx) -> dict:
     """The tracking baseline's timed circle: radius, signed rate, initial angle."""
     f = s.field
+    if f.type == "obstacles":
+        f = f.field
     radius = getattr(f, "radius", 1.0)
     rate = (-1.0 if getattr(f, "clockwise", False) else 1.0) * f.speed / radius
     r0 = np.asarray(ctx["initial"].xo) - ctx["center"]
@@ -229,7 +270,7 @@ def _centralized(s, ctx):
     )  # fmt: skip
     return CentralizedController(
         ctx["field"], ctx["center"], params, s.timing.period, ctx["v_I"],
-        compensate=on, guard=c.energy_guard,
+        compensate=on, guard=c.energy_guard, orientation=c.orientation,
     )  # fmt: skip
 
 
@@ -294,7 +335,8 @@ def build(s: sc.Scenario, duration: float | None = None) -> Built:
     )
     model = Plant(robots, payload, options)
     field = build_field(s)
-    center = np.asarray(s.field.center, dtype=float)
+    # the radial reference's centre: the field's (a path's: its points' mean)
+    center = np.asarray(getattr(field, "center", (0.0, 0.0)), dtype=float)
     c = s.controller
     bp = c.model.payload
     believed = Payload(

@@ -23,11 +23,17 @@ def field_region(built: Built, pad: float = 0.5) -> list[tuple[float, float]]:
     """A box holding the target contour and the start, padded: where the payload goes."""
     f = built.field
     c = np.asarray(built.center)
+    x0 = np.asarray(built.loop.initial.plant.xo)
+    if hasattr(f, "bounds"):
+        # paths, lines, points and obstacle compositions know their own extent
+        blo, bhi = (np.asarray(b, dtype=float) for b in f.bounds())
+        lo = np.minimum(blo, x0) - pad
+        hi = np.maximum(bhi, x0) + pad
+        return [(float(lo[0]), float(hi[0])), (float(lo[1]), float(hi[1]))]
     if hasattr(f, "radius"):
         ext = np.array([f.radius, f.radius])
     else:
         ext = np.array([max(f.semi_axes)] * 2)
-    x0 = np.asarray(built.loop.initial.plant.xo)
     lo = np.minimum(c - ext, x0) - pad
     hi = np.maximum(c + ext, x0) + pad
     return [(float(lo[0]), float(hi[0])), (float(lo[1]), float(hi[1]))]

@@ -92,7 +92,108 @@ class EllipseSpec(Model):
     clockwise: bool = False
 
 
-FieldSpec = Annotated[CircleSpec | EllipseSpec, Field(discriminator="type")]
+class PathSpec(Model):
+    """A path through ``points`` (waypoints, or samples of a parametric curve): a cubic
+    spline, periodic when ``closed``, natural and extended by its end tangents when
+    open; ``length`` (m) is the convergence length ``ℓ`` (keep it below the smallest
+    radius of curvature); ``samples`` per segment seed the closest-point search."""
+
+    type: Literal["path"] = "path"
+    points: list[Vec2] = Field(min_length=2)
+    closed: bool = False
+    speed: PositiveFloat = 0.2
+    length: PositiveFloat = 0.3
+    samples: int = Field(16, ge=2)
+
+    @model_validator(mode="after")
+    def _enough(self):
+        if self.closed and len(self.points) < 3:
+            raise ValueError(f"a closed path needs >= 3 points, got {len(self.points)}")
+        return self
+
+
+class LineSpec(Model):
+    """The straight line through ``point`` travelled at ``angle`` (rad)."""
+
+    ANGLES: ClassVar[tuple[str, ...]] = ("angle",)
+    type: Literal["line"] = "line"
+    point: Vec2 = (0.0, 0.0)
+    angle: float = 0.0
+    speed: PositiveFloat = 0.2
+    length: PositiveFloat = 0.5
+
+
+class PointSpec(Model):
+    """Point attractor to ``goal``, speed ``v0 d/sqrt(d² + r²)`` (``radius`` = r)."""
+
+    type: Literal["point"] = "point"
+    goal: Vec2 = (0.0, 0.0)
+    speed: PositiveFloat = 0.2
+    radius: PositiveFloat = 0.2
+
+
+class CircleObstacleSpec(Model):
+    type: Literal["circle"] = "circle"
+    center: Vec2
+    radius: PositiveFloat
+    inflate: NonNegFloat = 0.0
+
+
+class BoxObstacleSpec(Model):
+    """A box (``half_sizes``, ``angle`` rad) as a superquadric of ``exponent``."""
+
+    ANGLES: ClassVar[tuple[str, ...]] = ("angle",)
+    type: Literal["box"] = "box"
+    center: Vec2
+    half_sizes: tuple[PositiveFloat, PositiveFloat]
+    angle: float = 0.0
+    exponent: int = Field(6, ge=1)
+    inflate: NonNegFloat = 0.0
+
+
+class SuperquadricObstacleSpec(Model):
+    ANGLES: ClassVar[tuple[str, ...]] = ("angle",)
+    type: Literal["superquadric"] = "superquadric"
+    center: Vec2
+    semi_axes: tuple[PositiveFloat, PositiveFloat]
+    angle: float = 0.0
+    exponent: int = Field(2, ge=1)
+    inflate: NonNegFloat = 0.0
+
+
+ObstacleSpec = Annotated[
+    CircleObstacleSpec | BoxObstacleSpec | SuperquadricObstacleSpec, Field(discriminator="type")
+]
+
+BaseFieldSpec = Annotated[
+    CircleSpec | EllipseSpec | PathSpec | LineSpec | PointSpec, Field(discriminator="type")
+]
+
+
+class ObstaclesSpec(Model):
+    """``field`` modulated round ``obstacles`` (pvfc.fields.obstacles): ``margin`` (m),
+    the influence beyond each inflated boundary; ``tangent_gain``, the tangential
+    speed-up ``1 + k_t w`` near it."""
+
+    type: Literal["obstacles"] = "obstacles"
+    field: BaseFieldSpec
+    obstacles: list[ObstacleSpec] = Field(min_length=1)
+    margin: PositiveFloat = 0.3
+    tangent_gain: NonNegFloat = 1.0
+
+    @model_validator(mode="before")
+    @classmethod
+    def _inner_type(cls, data):
+        inner = data.get("field") if isinstance(data, dict) else None
+        if isinstance(inner, dict) and "type" not in inner:
+            data = {**data, "field": {"type": "circle", **inner}}
+        return data
+
+
+FieldSpec = Annotated[
+    CircleSpec | EllipseSpec | PathSpec | LineSpec | PointSpec | ObstaclesSpec,
+    Field(discriminator="type"),
+]
 
 
 # -- controllers ----------------------------------------------------------------------
@@ -159,7 +260,10 @@ class ModelSpec(Model):
 
 class _ControllerBase(Model):
     """What every controller shares: the minor loop (``mu``), the energy design
-    (``energy_ref``, ``flywheel_ref``, ``gamma_ref``), the orientation PD and reference,
+    (``energy_ref``, ``flywheel_ref``, ``gamma_ref``), the orientation PD and reference
+    (``orientation``: ``radial`` ``φ_d = atan2(x_o − c) + φ_off``, the paper's;
+    ``tangent`` ``φ_d = atan2(V(x_o)) + φ_off``, along the field; ``constant``
+    ``φ_d = φ_off``),
     the internal-force command, the believed ``model``, the friction ``compensation``
     (fraction 0–1 of the believed wheel friction added to the torques) and the
     ``energy_guard`` (docs/passivity.md: each period the flywheel gives up the virtual
@@ -175,6 +279,7 @@ class _ControllerBase(Model):
     Kp: NonNegFloat = 2.0
     Kd: NonNegFloat = 1.0
     phi_off: float = 0.0
+    orientation: Literal["radial", "tangent", "constant"] = "radial"
     feedforward: bool = False
     v_I: float | Signal = 0.0
     model: ModelSpec = ModelSpec()

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pvfc.config import require_x64
-from pvfc.control.objectlevel import desired_orientation
+from pvfc.control.objectlevel import desired_orientation, orientation_reference
 from pvfc.integrators import RK4
 from pvfc.models.environment import Environment
 from pvfc.parts import Analog
@@ -389,9 +389,16 @@ class ClosedLoop:
         sig = dict(self.plant.signals(p.plant, row))
         phi_offset = getattr(self.controller, "phi_offset", None)
         off = 0.0 if phi_offset is None else phi_offset(p.controller)
-        sig["phi_desired"], _ = desired_orientation(
-            row["xo"], row["nu"][:2], row["phi"], jnp.asarray(self.center), off
-        )
+        kind = getattr(self.controller, "orientation", "radial")
+        if kind == "radial":
+            sig["phi_desired"], _ = desired_orientation(
+                row["xo"], row["nu"][:2], row["phi"], jnp.asarray(self.center), off
+            )
+        else:
+            sig["phi_desired"], _ = orientation_reference(
+                kind, self.field, row["xo"], row["nu"][:2], row["phi"],
+                jnp.asarray(self.center), off,
+            )  # fmt: skip
         sig["field"] = self.field(row["xo"])
         return sig
 

@@ -105,7 +105,23 @@ def compute_metrics(
         "saturation_time": _saturation_time(d, torque_limit),
         **_estimate_metrics(d, m),
         **_contact_metrics(result, t, dist, disturbance_end, recovery_tolerance),
+        **_obstacle_metrics(d, field),
     }
+
+
+def _obstacle_metrics(d, field) -> dict:
+    """With obstacles (``field.clearance``): the smallest distance over the whole run
+    from any real (uninflated) obstacle boundary to the object's centre and to each
+    robot's axle midpoint ``Q_i`` (m; negative: penetration)."""
+    if not hasattr(field, "clearance") or not len(d["object_x"]):
+        return {}
+    clear = jax.jit(jax.vmap(field.clearance))
+    xo = jnp.asarray(np.stack([d["object_x"], d["object_y"]], axis=1))
+    robots = [
+        float(np.min(clear(jnp.asarray(np.stack([d["robot_x"][:, i], d["robot_y"][:, i]], 1)))))
+        for i in range(d["robot_x"].shape[1])
+    ]
+    return {"obstacle_clearance": float(np.min(clear(xo))), "robot_obstacle_clearance": robots}
 
 
 def _energy_excess(d, E) -> list:

@@ -6,12 +6,20 @@ from pathlib import Path
 
 import numpy as np
 
+from pvfc.fields.obstacles import Superquadric
+from pvfc.fields.paths import PathField
 from pvfc.viz.style import new_figure, save
 
 
 def contour_xy(scenario, n: int = 400) -> np.ndarray:
-    """Points of the field's target contour (circle or ellipse) for plotting."""
+    """Points of the field's target contour for plotting: circle, ellipse, path (the
+    spline), line (±2 m about its point), point (the goal); obstacles: their field's
+    (:func:`obstacle_outlines` draws the obstacles)."""
     f = scenario.field
+    if f.type == "obstacles":
+        f = f.field
+    if f.type in ("path", "line", "point"):
+        return _contour_of_spec(f, n)
     s = np.linspace(0, 2 * np.pi, n)
     c = np.asarray(f.center)
     if f.type == "circle":
@@ -20,6 +28,32 @@ def contour_xy(scenario, n: int = 400) -> np.ndarray:
     u, v = a * np.cos(s), b * np.sin(s)
     ca, sa = np.cos(f.angle), np.sin(f.angle)
     return c + np.stack([ca * u - sa * v, sa * u + ca * v], axis=1)
+
+
+def _contour_of_spec(f, n: int) -> np.ndarray:
+    """The path's spline, a stretch of the line, or the goal, (n, 2) or (1, 2)."""
+    if f.type == "path":
+        return PathField(f.points, f.closed).polyline(n)
+    if f.type == "line":
+        t = np.array([np.cos(f.angle), np.sin(f.angle)])
+        return np.asarray(f.point) + np.linspace(-2.0, 2.0, n)[:, None] * t
+    return np.asarray(f.goal, dtype=float)[None]
+
+
+def obstacle_outlines(scenario, n: int = 100) -> list[np.ndarray]:
+    """Each obstacle's real (uninflated) boundary, (n + 1, 2) closed polygons."""
+    f = scenario.field
+    if f.type != "obstacles":
+        return []
+    out = []
+    for o in f.obstacles:
+        axes = (o.radius, o.radius) if o.type == "circle" else getattr(
+            o, "half_sizes", getattr(o, "semi_axes", None))  # fmt: skip
+        q = Superquadric(o.center, axes, getattr(o, "angle", 0.0),
+                         getattr(o, "exponent", 1))  # fmt: skip
+        b = q.boundary(n, inflated=False)
+        out.append(np.vstack([b, b[:1]]))
+    return out
 
 
 def _axes(ax):
@@ -44,7 +78,12 @@ def fig_trajectories(result, ax=None, label: str | None = None, desired: bool = 
     d = result.data
     if desired:
         cxy = contour_xy(result.scenario)
-        ax.plot(cxy[:, 0], cxy[:, 1], "k--", lw=1, label="desired contour")
+        if len(cxy) == 1:
+            ax.plot(cxy[:, 0], cxy[:, 1], "k*", ms=10, label="goal")
+        else:
+            ax.plot(cxy[:, 0], cxy[:, 1], "k--", lw=1, label="desired contour")
+        for k, b in enumerate(obstacle_outlines(result.scenario)):
+            ax.fill(b[:, 0], b[:, 1], color="0.6", alpha=0.6, label="obstacle" if k == 0 else None)
     ax.plot(d["object_x"], d["object_y"], lw=1.8, label=label or "object centre")
     if label is None:
         est = "robot_x_est" in d and _differs(d["robot_x_est"], d["robot_x"], d["robot_y_est"],
