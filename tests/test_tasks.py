@@ -230,7 +230,7 @@ def test_goal_preset_sampled():
     d = r.data
     err = np.hypot(d["object_x"][-1] - 2.0, d["object_y"][-1] - 1.0)
     speed = np.hypot(d["object_vx"][-1], d["object_vy"][-1])
-    assert err < 0.01 and speed < 1e-3  # measured ~1e-6 m, ~1e-6 m/s
+    assert err < 0.01 and speed < 1e-3  # measured 1.6e-7 m, 1.6e-7 m/s
     E = d["energy"].sum(axis=1)
     # sampled, filtered sensing: the paper's ~1 % energy drift (measured 1.03e-2)
     assert np.max(np.abs(E - E[0])) / E[0] < 0.02
