@@ -22,7 +22,7 @@ LAYERS = {
     "pvfc.models": 3,
     "pvfc.sensors": 4, "pvfc.control": 4, "pvfc.plants": 4,
     "pvfc.sim": 5,
-    "pvfc.scenarios": 6,
+    "pvfc.scenarios": 6, "pvfc.analysis": 6,
     "pvfc.io": 7, "pvfc.viz": 7,
     "pvfc.cli": 8,
     "pvfc": 9,  # the package's own __init__: the public API over everything

@@ -1,0 +1,1 @@
+"""Stability of the sampled closed loop and gains tuned through the simulation."""
