@@ -349,3 +349,182 @@ def compare(
     write_text(out_dir / "compare.json", json.dumps(rows, indent=2) + "\n")
     for p in compare_figures([r for _, r in entries], labels, out_dir).values():
         out.print(f"written: {p}")
+
+
+# -- pvfc.analysis: exact stability of the sampled loop and tuning (issue 18) -------------
+@app.command("analyze")
+def analyze_cmd(
+    scenario: Annotated[str, typer.Argument(help="Preset name or scenario file.")],
+    sets: Sets = None,
+    start: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--start",
+            help="Warm up from this override of the scenario (key.path=value, repeatable) "
+            "when the scenario itself does not converge in a run.",
+        ),
+    ] = None,
+    settle: Annotated[float | None, typer.Option(help="Warm-up simulated time (s).")] = None,
+    json_file: Annotated[Path | None, typer.Option("--json", help="Write the analysis here.")] = None,
+    modes: Annotated[int, typer.Option(help="Modes to list.")] = 8,
+):
+    """Multipliers of the sampled closed loop about its steady motion: the exact
+    small-signal stability (exit 1 when a mode lies outside the unit circle)."""
+    from pvfc.analysis.analyze import AnalysisError, analyze
+    from pvfc.analysis.steady import SteadyStateError
+    from pvfc.io.atomic import write_text
+
+    configure()
+    s = _load(scenario, sets)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            a = analyze(s, start=start or None, settle=settle)
+    except (AnalysisError, SteadyStateError) as e:
+        _fail(str(e))
+    ss, m = a.steady, a.multipliers
+    st = a.steady_summary
+    out.print(
+        f"steady motion: r = {st['radius_m']:.9g} m, v = {st['speed_m_s']:.6g} m/s, "
+        f"φ − φ_d = {st['phi_minus_phi_d_rad']:+.2e} rad; Newton residual {ss.residual:.2e} "
+        f"after {ss.iterations} iterations (warm-up {ss.settle_s:g} s from {ss.start}"
+        + (f", continued in {ss.continuation} parameter step(s)" if ss.continuation else "")
+        + ")"
+    )
+    t = Table(title=f"{s.name}: modes of the sampled loop ({m.size} states, T = {m.period:g} s)")
+    for col in ("multiplier", "|λ|", "τ (s)", "f (Hz)", "lives in"):
+        t.add_column(col, justify="left" if col == "lives in" else "right")
+    for md in m.modes[:modes]:
+        z = md.multiplier
+        colour = "red" if md.modulus >= 1 else ""
+        t.add_row(
+            f"{z.real:+.6f}{z.imag:+.6f}j", f"[{colour}]{md.modulus:.6f}[/]" if colour else f"{md.modulus:.6f}",
+            f"{md.time_constant_s:.4g}", f"{md.frequency_hz:.3g}", ", ".join(md.lives_in()),
+        )  # fmt: skip
+    out.print(t)
+    t = Table(title="symmetry multipliers (on the unit circle by structure)")
+    for col in ("direction", "count", "multipliers", "max |λ − predicted|"):
+        t.add_column(col, justify="left" if col == "direction" else "right")
+    for g in m.symmetry:
+        shown = sorted({f"{z.real:.9f}{z.imag:+.2e}j" for z in g.multipliers})
+        t.add_row(g.label, str(len(g.multipliers)), ", ".join(shown), f"{g.deviation:.1e}")
+    out.print(t)
+    tc = m.slowest_time_constant_s
+    verdict = (
+        f"[green]stable[/]: spectral radius {a.spectral_radius:.6f} (slowest mode decays "
+        f"in {tc:.4g} s)"
+        if a.stable
+        else f"[bold red]UNSTABLE[/]: spectral radius {a.spectral_radius:.6f} (grows e-fold "
+        f"in {-tc:.4g} s)"
+    )
+    out.print(
+        verdict + "; MODEL.md §7 margins: " + ("stable" if a.margins.get("stable") else "unstable")
+    )
+    if a.noise_removed:
+        out.print("linearised without noise: " + ", ".join(a.noise_removed))
+    if json_file is not None:
+        write_text(json_file, json.dumps(a.to_dict(None), indent=2, default=float) + "\n")
+        out.print(f"written: {json_file}")
+    if not a.stable:
+        raise typer.Exit(1)
+
+
+@app.command("tune")
+def tune_cmd(
+    scenario: Annotated[str, typer.Argument(help="Preset name or scenario file.")],
+    vary: Annotated[
+        str, typer.Option(help="Comma-separated keys, e.g. controller.Kp,controller.Kd.")
+    ],
+    steps: Annotated[int, typer.Option(help="Adam steps.")] = 30,
+    lr: Annotated[float, typer.Option(help="Adam's step in the box coordinates.")] = 0.1,
+    sets: Sets = None,
+    duration: Annotated[float | None, typer.Option(help="Simulated time (s).")] = None,
+    bound: Annotated[
+        list[str] | None, typer.Option(help="Bounds key=lo:hi (repeatable).")
+    ] = None,
+    weight: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Objective weights name=value (contour, orientation, energy, multiplier, "
+            "rho_max; repeatable)."
+        ),
+    ] = None,
+    window: Annotated[str | None, typer.Option(help="Error window t0:t1 (s).")] = None,
+    mode: Annotated[str, typer.Option(help="forward or reverse gradients.")] = "forward",
+    holdout_seed: Annotated[int | None, typer.Option(help="Noise seed to check on.")] = None,
+    out_file: Annotated[Path | None, typer.Option("--out", "-o", help="Result JSON.")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")] = False,
+):
+    """Tune scenario values by gradients through the sampled simulation (Adam, optax)."""
+    from dataclasses import replace
+
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from pvfc.analysis.analyze import AnalysisError
+    from pvfc.analysis.tune import Objective, tune
+
+    configure()
+    s = _load(scenario, sets, duration)
+    keys = [k.strip() for k in vary.split(",") if k.strip()]
+    bounds = {}
+    for b in bound or []:
+        try:
+            k, rng = b.split("=", 1)
+            lo, hi = (float(x) for x in rng.split(":"))
+        except ValueError:
+            _fail(f"--bound expects key=lo:hi, got {b!r}")
+        bounds[k.strip()] = (lo, hi)
+    obj = Objective()
+    for w in weight or []:
+        try:
+            k, v = w.split("=", 1)
+            obj = replace(obj, **{k.strip(): float(v)})
+        except (ValueError, TypeError):
+            _fail(f"--weight expects one of contour, orientation, energy, multiplier, rho_max=value; got {w!r}")
+    if window is not None:
+        try:
+            t0, t1 = (float(x) for x in window.split(":"))
+        except ValueError:
+            _fail(f"--window expects t0:t1, got {window!r}")
+        obj = replace(obj, window=(t0, t1))
+    out_file = out_file or Path("runs") / s.name / "tune.json"
+    bar = Progress(
+        TextColumn("[bold]tuning"), BarColumn(), TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(), console=err, disable=quiet,
+    )  # fmt: skip
+    task = bar.add_task("tune", total=steps, info="compiling")
+
+    def cb(i, n, J):
+        bar.update(task, completed=i, info=f"step {i}/{n}  J = {J:.6g}")
+
+    try:
+        with bar, warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            res = tune(
+                s, keys, objective=obj, bounds=bounds or None, steps=steps, learning_rate=lr,
+                mode=mode, holdout_seed=holdout_seed, out=out_file, progress=cb,
+            )  # fmt: skip
+    except (AnalysisError, ValueError, FloatingPointError) as e:
+        _fail(str(e))
+    t = Table(title=f"{s.name}: tuning ({res.settings['mode']} gradients, {steps} steps)")
+    t.add_column("")
+    t.add_column("initial", justify="right")
+    t.add_column(f"best (step {res.best['step']})", justify="right")
+    t.add_row("objective", f"{res.initial['objective']:.6g}", f"{res.best['objective']:.6g}")
+    for k in res.initial["terms"]:
+        t.add_row(k, f"{res.initial['terms'][k]:.4g}", f"{res.best['terms'][k]:.4g}")
+    for k in res.vary:
+        t.add_row(k, f"{res.initial['values'][k]:.5g}", f"{res.best['values'][k]:.5g}")
+    if res.holdout:
+        h = res.holdout
+        t.add_row(
+            f"objective, seed {h['seed']}", f"{h['initial']['objective']:.6g}",
+            f"{h['best']['objective']:.6g}",
+        )  # fmt: skip
+    out.print(t)
+    out.print(
+        f"improvement {res.improvement:.1%}; wall time {res.wall_s:.1f} s "
+        f"(compile {res.compile_s:.1f} s)"
+    )
+    out.print("use: " + " ".join(f"--set {o}" for o in res.overrides()))
+    out.print(f"written: {out_file}")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time as _time
 from dataclasses import dataclass, field
 
@@ -26,6 +27,34 @@ NOISE_KEYS = (
     "sensors.joint_encoder.noise_std",
     "sensors.encoders.noise_std",
 )
+
+
+#: compiled maps by loop structure, so that analyses of one structure (a grid, the
+#: start and the target of a continuation, repeated calls) trace and compile once
+_MAPS: dict = {}
+_MAPS_SIZE = 8
+
+
+def structure_key(s: sc.Scenario, loop) -> str:
+    """What the compiled maps depend on besides the parameter values (JSON text)."""
+    d = s.model_dump(mode="json")
+    key = {k: d[k] for k in ("field", "sensors", "timing", "plant")}
+    key["controller"] = [d["controller"]["type"], d["controller"]["v_I"]]
+    key["payload"] = d["payload"]["type"]
+    key["n"] = loop.n
+    key["castor"] = bool(getattr(loop.plant, "model", None) and loop.plant.model.castor)
+    return json.dumps(key, sort_keys=True)
+
+
+def _maps_for(s: sc.Scenario, loop) -> PeriodMaps:
+    key = structure_key(s, loop)
+    if key not in _MAPS:
+        if len(_MAPS) >= _MAPS_SIZE:
+            _MAPS.pop(next(iter(_MAPS)))
+        _MAPS[key] = PeriodMaps(
+            loop, loop.initial_carry(), round(loop.timing.duration / loop.timing.period)
+        )
+    return _MAPS[key]
 
 
 class AnalysisError(ValueError):
@@ -212,6 +241,8 @@ def analyze(
     s, removed = without_noise(s)
     built = build_checked(s)
     loop = built.loop
+    if maps is None:
+        maps = _maps_for(s, loop)
     candidates: list = []
     if start is None:
         candidates.append((None, "scenario"))

@@ -161,9 +161,14 @@ class Multipliers:
         }
 
 
-def symmetry_counts(maps: PeriodMaps) -> tuple[list[tuple[str, int]], int]:
-    """``([(label, count) at 1], pairs at e^{±iΔψ})`` predicted by the loop's structure."""
-    loop = maps.loop
+def symmetry_counts(loop) -> tuple[list[tuple[str, int]], int]:
+    """``([(label, count) at 1], pairs at e^{±iΔψ})`` predicted by the loop's structure.
+
+    Parameters
+    ----------
+    loop
+        The :class:`~pvfc.sim.loop.ClosedLoop`.
+    """
     N = loop.n
     at_one = [("rotation along the circle", 1)]
     if loop.controller.energy_levels(loop.params().controller) is not None:
@@ -227,7 +232,7 @@ def multipliers(maps: PeriodMaps, p: LoopParams, ss: SteadyState) -> Multipliers
     J = np.asarray(maps.full_jacobian(p, v, jnp.asarray(ss.rotation)))
     n = J.shape[0]
     w, vl, vr = scipy.linalg.eig(J, left=True, right=True)
-    at_one, pairs = symmetry_counts(maps)
+    at_one, pairs = symmetry_counts(maps.loop)
     k1 = sum(k for _, k in at_one)
     pool = np.arange(n)
     sel1, a1, b1 = _nearest(w, pool, 1.0, k1)

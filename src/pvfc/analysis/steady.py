@@ -84,15 +84,50 @@ class PeriodMaps:
         self.layout = cy.layout_of(template)
         self.keep = cy.reduced_indices(self.layout)
         self._fill = np.asarray(cy.flatten(cy.to_slice(self.template, self.center, self.gains)))
+        # the period is compiled twice (each costs seconds on a cold cache): in the
+        # warm-up loop (which also gives one period) and in its Jacobian over the flat
+        # state; the reduced and the co-rotating Jacobians follow by the chain rule from
+        # the Jacobians of the slice and of the rotation, which hold no period
         self.advance = jax.jit(self._advance)
-        self.reduced = jax.jit(self._reduced)
-        self.reduced_jacobian = jax.jit(jax.jacfwd(self._reduced, argnums=1))
-        self.full = jax.jit(self._full)
-        self.full_jacobian = jax.jit(jax.jacfwd(self._full, argnums=1))
-        self.step = jax.jit(self._step)
+        self.raw_and_jacobian = jax.jit(
+            jax.jacfwd(lambda p, v: (self._raw(p, v),) * 2, argnums=1, has_aux=True)
+        )
+        self.slice_and_jacobian = jax.jit(jax.jacfwd(lambda v: (self._slice(v),) * 2, has_aux=True))
+        self.rotation_jacobian = jax.jit(jax.jacfwd(self._rotate))
         self.error_jacobian = jax.jit(jax.jacfwd(self._errors, argnums=1))
 
-    # -- the maps ---------------------------------------------------------------------
+    def step(self, p: LoopParams, c: Carry) -> Carry:
+        """One period (by the warm-up's compiled loop)."""
+        return self.advance(p, c, self.k, jnp.asarray(1))
+
+    def reduced_and_jacobian(self, p: LoopParams, r) -> tuple[np.ndarray, np.ndarray]:
+        """``(∂g/∂r, g(r))`` of the reduced period map ``g = slice ∘ F ∘ lift``."""
+        v = self._fill.copy()
+        v[self.keep] = np.asarray(r)
+        JF, Fv = self.raw_and_jacobian(p, jnp.asarray(v))
+        D, sv = self.slice_and_jacobian(Fv)
+        D, JF, sv = np.asarray(D), np.asarray(JF), np.asarray(sv)
+        return D[self.keep] @ JF[:, self.keep], sv[self.keep]
+
+    def reduced(self, p: LoopParams, r) -> np.ndarray:
+        """``g(r)``: the reduced period map."""
+        return self.reduced_and_jacobian(p, r)[1]
+
+    def full_jacobian(self, p: LoopParams, v, dpsi) -> np.ndarray:
+        """The Jacobian of the period map in the frame rotated back by ``dpsi`` (flat
+        coordinates; the shifts of the cyclic coordinates do not change it)."""
+        JF, Fv = self.raw_and_jacobian(p, jnp.asarray(v))
+        return np.asarray(self.rotation_jacobian(Fv, jnp.asarray(dpsi))) @ np.asarray(JF)
+
+    def _raw(self, p: LoopParams, v):
+        return cy.flatten(self._step(p, cy.unflatten(v, self.template)))
+
+    def _slice(self, v):
+        return cy.flatten(cy.to_slice(cy.unflatten(v, self.template), self.center, self.gains))
+
+    def _rotate(self, v, dpsi):
+        return cy.flatten(cy.rotate(cy.unflatten(v, self.template), -dpsi, self.center, self.gains))
+
     def _step(self, p: LoopParams, c: Carry) -> Carry:
         return self.loop.step(p, c, self.k, False)[0]
 
@@ -106,21 +141,13 @@ class PeriodMaps:
 
     def lift(self, r) -> Carry:
         """The carry on the slice with reduced coordinates ``r``."""
-        v = jnp.asarray(self._fill).at[self.keep].set(r)
-        return cy.unflatten(v, self.template)
+        v = self._fill.copy()
+        v[self.keep] = np.asarray(r)
+        return cy.unflatten(jnp.asarray(v), self.template)
 
-    def reduce(self, c: Carry):
+    def reduce(self, c: Carry) -> np.ndarray:
         """The reduced coordinates of any carry (moved to the slice first)."""
-        return cy.flatten(cy.to_slice(c, self.center, self.gains))[self.keep]
-
-    def _reduced(self, p: LoopParams, r):
-        return self.reduce(self._step(p, self.lift(r)))
-
-    def _full(self, p: LoopParams, v, dpsi):
-        """One period in the frame rotated back by ``dpsi`` (flat coordinates); the
-        cyclic coordinates advance (their shifts do not change the Jacobian)."""
-        c = self._step(p, cy.unflatten(v, self.template))
-        return cy.flatten(cy.rotate(c, -dpsi, self.center, self.gains))
+        return np.asarray(self._slice(cy.flatten(c)))[self.keep]
 
 
 @dataclass
@@ -187,7 +214,8 @@ def newton(
     ``(r, residual, history)``.
     """
     r = np.asarray(r0, dtype=float)
-    res = np.asarray(maps.reduced(p, r)) - r
+    Jg, g = maps.reduced_and_jacobian(p, r)
+    res = g - r
     err = float(np.max(np.abs(res)))
     best = (r, err)
     hist = [err]
@@ -195,14 +223,15 @@ def newton(
     for _ in range(max_iter):
         if not np.isfinite(err) or err <= tol:
             break
-        A = np.asarray(maps.reduced_jacobian(p, r)) - np.eye(r.size)
+        A = Jg - np.eye(r.size)
         if not np.all(np.isfinite(A)):
             break
         U, S, Vt = np.linalg.svd(A)
         k = r.size - n_null
         dr = -(Vt[:k].T @ ((U[:, :k].T @ res) / S[:k]))
         r = r + dr
-        res = np.asarray(maps.reduced(p, r)) - r
+        Jg, g = maps.reduced_and_jacobian(p, r)
+        res = g - r
         err = float(np.max(np.abs(res)))
         hist.append(err)
         if err < best[1]:

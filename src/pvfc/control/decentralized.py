@@ -179,7 +179,10 @@ def robot_control(
     # 3. orientation (eqs. 78–80 corrected)
     phi_d, phi_d_dot = desired_orientation(xo, xo_dot, phi, center, k.phi_off)
     # feed-forward φ̈_d along the converged motion ẍ ≈ β (∂V/∂x) ẋ, β = |ẋ|/|V|
-    beta = jnp.sqrt(vdot(xo_dot, xo_dot) / jnp.maximum(vdot(V, V), 1e-12))
+    b2 = vdot(xo_dot, xo_dot) / jnp.maximum(vdot(V, V), 1e-12)
+    # from rest ẋ = 0, where √'s derivative is infinite: the inner where keeps tangents
+    # finite (zero) there and changes no value (differentiable runs, pvfc.analysis.tune)
+    beta = jnp.where(b2 > 0, jnp.sqrt(jnp.where(b2 > 0, b2, 1.0)), 0.0)
     xo_ddot = beta * mv(dV, xo_dot)
     r = xo - center
     s = vdot(r, r)
