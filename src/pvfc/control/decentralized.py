@@ -261,7 +261,10 @@ def robot_control(
     tau, tauF, _ = point_mass_pvfc(k.c, xo_dot, qF, V, dV, k.energy, k.flywheel, k.gamma)
     # 3. orientation (eqs. 78–80 corrected)
     # feed-forward φ̈_d along the converged motion ẍ ≈ β (∂V/∂x) ẋ, β = |ẋ|/|V|
-    beta = jnp.sqrt(vdot(xo_dot, xo_dot) / jnp.maximum(vdot(V, V), 1e-12))
+    b2 = vdot(xo_dot, xo_dot) / jnp.maximum(vdot(V, V), 1e-12)
+    # from rest ẋ = 0, where √'s derivative is infinite: the inner where keeps tangents
+    # finite (zero) there and changes no value (differentiable runs, pvfc.analysis.tune)
+    beta = jnp.where(b2 > 0, jnp.sqrt(jnp.where(b2 > 0, b2, 1.0)), 0.0)
     xo_ddot = beta * mv(dV, xo_dot)
     if orientation == "radial":
         # the paper's reference, in closed form (kept as it was: bit-identical runs)
