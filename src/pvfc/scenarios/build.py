@@ -24,6 +24,8 @@ from pvfc.models import Payload, Plant, PlantOptions, nomad_scout, regular_polyg
 from pvfc.models import robot as rb
 from pvfc.models.environment import Environment, Hold, Post, Push, Wall
 from pvfc.plants.minimal import MinimalPlant
+from pvfc.plants.mjcf import MjcfOptions
+from pvfc.plants.mujoco import MujocoPlant
 from pvfc.scenarios import schema as sc
 from pvfc.sensors.observer import PhiObserver
 from pvfc.sensors.suite import SensorSuite
@@ -190,6 +192,27 @@ def _tracking(s, ctx):
 CONTROLLERS = {"decentralized": _decentralized, "centralized": _centralized, "tracking": _tracking}
 
 
+def _minimal_plant(s: sc.Scenario, model: Plant, timing: Timing):
+    return MinimalPlant(model, substeps=timing.substeps)
+
+
+def mjcf_options(s: sc.Scenario) -> MjcfOptions:
+    """The :class:`~pvfc.plants.mjcf.MjcfOptions` of ``plant.mujoco``."""
+    return MjcfOptions(**s.plant.mujoco.model_dump())
+
+
+def _mujoco_plant(s: sc.Scenario, model: Plant, timing: Timing):
+    # the mujoco package itself is imported by the plant when one is built (start-up)
+    return MujocoPlant(
+        model.robot_list, model.payload, mjcf_options(s), model.options, timing.period,
+        shape=s.payload.type,
+    )  # fmt: skip
+
+
+#: plant type → builder ``(scenario, minimal model, timing) -> plant``
+PLANTS = {"minimal": _minimal_plant, "mujoco": _mujoco_plant}
+
+
 @dataclass(frozen=True)
 class Built:
     """A scenario's closed loop and what the checks and metrics need besides it.
@@ -253,7 +276,7 @@ def build(s: sc.Scenario, duration: float | None = None) -> Built:
         duration=s.duration if duration is None else duration,
         log_every=s.timing.log_every,
     )
-    plant = MinimalPlant(model, substeps=timing.substeps)
+    plant = PLANTS[po.type](s, model, timing)
     environment = build_environment(s)
     params = LoopParams(
         plant=plant.params(),

@@ -8,6 +8,7 @@ import warnings
 from pvfc.scenarios.build import Built, build
 from pvfc.scenarios.checks import run_checks
 from pvfc.scenarios.load import ScenarioError, load_scenario
+from pvfc.sim.driver import Driver, steps_itself
 from pvfc.sim.metrics import compute_metrics
 from pvfc.sim.result import Result, make_result
 
@@ -41,6 +42,14 @@ def result_of(run, built: Built, margins: dict, **kw) -> Result:
         attachments=built.payload.attachments,
         **kw,
     )
+
+
+def run_loop(built: Built, progress=None):
+    """Run a built scenario's loop: compiled whole (:meth:`ClosedLoop.run`), or period by
+    period through :class:`pvfc.sim.driver.Driver` when its plant steps itself (MuJoCo)."""
+    if steps_itself(built.loop.plant):
+        return Driver(built.loop).run(progress)
+    return built.loop.run(progress)
 
 
 def scenario_metrics(result: Result) -> dict:
@@ -82,5 +91,5 @@ def simulate_scenario(
         for f in findings:
             cat = PredictedUnstableWarning if f.check == "margins" else UserWarning
             warnings.warn(f"{f.check}: {f.message}", cat, stacklevel=2)
-    run = built.loop.run(progress)
+    run = run_loop(built, progress)
     return result_of(run, built, margins.to_dict())

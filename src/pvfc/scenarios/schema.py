@@ -246,11 +246,52 @@ class TimingSpec(Model):
         return 2
 
 
+class MujocoSpec(Model):
+    """MuJoCo's settings for ``plant.type = mujoco`` (defaults from the project's MuJoCo
+    measurements, contacts stiffened for the no-slip limit; README "MuJoCo plant").
+
+    ``timestep`` (s) divides the control period; ``integrator`` one that
+    ``mj_step1``/``mj_step2`` support; ``iterations``/``tolerance`` of the Newton
+    solver; ``friction`` the ground's sliding coefficient μ; ``solref``
+    ``(timeconst, dampratio)`` and ``solimp`` ``(dmin, dmax, width, midpoint, power)`` the
+    wheel–ground contact softness; ``condim`` the contact dimensionality (3: sliding
+    friction); ``impratio`` of the elliptic cone; ``noslip_iterations`` MuJoCo's no-slip
+    post-solver; ``castor``: ``sphere`` (frictionless ball, as the minimal model's massless
+    castor) or ``swivel`` (steering hinge with a wheel, β measured)."""
+
+    timestep: PositiveFloat = 0.001
+    integrator: Literal["implicitfast", "implicit", "Euler"] = "implicitfast"
+    iterations: int = Field(50, ge=1)
+    tolerance: PositiveFloat = 1e-10
+    friction: NonNegFloat = 1.0
+    solref: tuple[PositiveFloat, PositiveFloat] = (0.004, 1.0)
+    solimp: tuple[float, float, float, float, float] = (0.99, 0.999, 0.0005, 0.5, 2.0)
+    condim: Literal[1, 3, 4, 6] = 3
+    impratio: PositiveFloat = 10.0
+    noslip_iterations: int = Field(0, ge=0)
+    castor: Literal["sphere", "swivel"] = "sphere"
+
+    @field_validator("solimp")
+    @classmethod
+    def _solimp(cls, v):
+        if not (0 < v[0] < 1 and 0 < v[1] < 1 and v[2] > 0 and 0 < v[3] < 1 and v[4] >= 1):
+            raise ValueError(
+                "solimp must be (dmin, dmax, width, midpoint, power) with 0 < dmin, dmax < 1, "
+                f"width > 0, 0 < midpoint < 1, power >= 1; got {list(v)}"
+            )
+        return v
+
+
 class PlantSpec(Model):
+    """The plant: ``type`` ``minimal`` (minimal coordinates, RK4) or ``mujoco`` (MuJoCo's
+    contact physics, settings under ``mujoco``); wheel friction and torque limit for both."""
+
+    type: Literal["minimal", "mujoco"] = "minimal"
     viscous: NonNegFloat = 0.0
     coulomb: NonNegFloat = 0.0
     coulomb_smoothing: PositiveFloat = 0.05
     torque_limit: PositiveFloat | None = None
+    mujoco: MujocoSpec = MujocoSpec()
 
 
 class ObjectPose(Model):

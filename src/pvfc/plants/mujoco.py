@@ -1,0 +1,558 @@
+"""MuJoCo as a second, independent plant: contact physics, real wheel slip.
+
+The model is generated from the parameters by :mod:`pvfc.plants.mjcf` (a kinematic
+tree: object on a free joint, each robot on a ball joint at its passive joint, wheels
+on hinges rolling on spheres). MuJoCo cannot be traced by JAX, so this plant *steps
+itself*: :class:`pvfc.sim.driver.Driver` calls, once per control period,
+
+1. :meth:`MujocoPlant.advance` (Python): the period's torques and external wrench are
+   applied (held), ``mj_step2`` finishes the step begun at the period's start, the
+   remaining ``mj_step`` substeps run, and ``mj_step1`` computes the position and
+   velocity stages at the next period's start. It returns that observation (the raw
+   ``sensordata``) and the records of the period's substeps (``sensordata`` after each
+   step: the values at the step's start, the force sensors under the torques held);
+2. the compiled period map, in which :meth:`MujocoPlant.absorb` turns those records
+   into the plant's traced state and the :class:`~pvfc.parts.Truth`, and integrates the
+   analog sensor filters over the substeps.
+
+Conventions as in :class:`pvfc.plants.MinimalPlant`: ``truth.joint_force`` is ``λ_i``,
+the force robot ``i`` applies to the object (world frame), at the start of the last
+period under the torques then applied (the MuJoCo force sensor at the passive joint
+reads the force of the object on the robot's subtree, in the robot's frame: ``λ_i`` is
+minus that, rotated by the heading); ``object_accel`` likewise.
+
+Where the JAX side integrates over a period's substeps (MuJoCo steps of length ``h``):
+
+* the analog filters ``ẏ = rate(y, truth)``: one RK4 step per MuJoCo step with the
+  truth (the force) held at its value at that step's start. For the first-order force
+  filter this is the exact zero-order-hold solution up to ``(ω_f h)⁵/120`` (≈ 1e-12 at
+  ``ω_f = 10``, ``h = 1 ms``);
+* the sphere castor's angle ``β`` (the minimal model's massless castor, eq. 12) by RK4
+  with the robot's twist held per step (the swivel castor's ``β`` is measured);
+* the work integrals (environment, actuators) by the trapezoidal rule over the steps.
+
+The external wrench (disturbances) is evaluated at the period's start and held over the
+period (MuJoCo's ``xfrc_applied``), where the minimal plant evaluates it at every RK
+stage.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pvfc.integrators import RK4
+from pvfc.models import robot as rb
+from pvfc.models.payload import Payload
+from pvfc.models.plant import Plant, PlantOptions, PlantState
+from pvfc.parts import Truth
+from pvfc.plants.minimal import PlantParams
+from pvfc.plants.mjcf import MjcfOptions, generate_mjcf
+
+Array = jax.Array
+
+
+def _wrap(a):
+    return jnp.mod(a + jnp.pi, 2.0 * jnp.pi) - jnp.pi
+
+
+class SensorIndex(NamedTuple):
+    """Where each signal sits in ``sensordata`` (integer index arrays, static).
+
+    Per robot (leading axis N): ``Q_pos`` (3), ``xaxis`` (3), ``Q_vel`` (3), ``angvel``
+    (3), ``wheel_pos`` (2), ``wheel_vel`` (2), ``castor_pos``/``castor_vel`` (1, or
+    empty without a swivel castor), ``force`` (3). The object: ``o_pos``, ``o_xaxis``,
+    ``o_vel``, ``o_angvel``, ``o_acc``, ``o_angacc`` (3 each).
+    """
+
+    Q_pos: np.ndarray
+    xaxis: np.ndarray
+    Q_vel: np.ndarray
+    angvel: np.ndarray
+    wheel_pos: np.ndarray
+    wheel_vel: np.ndarray
+    castor_pos: np.ndarray
+    castor_vel: np.ndarray
+    force: np.ndarray
+    o_pos: np.ndarray
+    o_xaxis: np.ndarray
+    o_vel: np.ndarray
+    o_angvel: np.ndarray
+    o_acc: np.ndarray
+    o_angacc: np.ndarray
+
+
+def sensor_index(model, n: int, swivel: bool) -> SensorIndex:
+    """The :class:`SensorIndex` of a compiled model with ``n`` robots."""
+
+    def rng(name):
+        s = model.sensor(name)
+        a = int(model.sensor_adr[s.id])
+        return np.arange(a, a + int(model.sensor_dim[s.id]))
+
+    def per(fmt):
+        return np.stack([rng(fmt.format(r=f"robot{i + 1}")) for i in range(n)])
+
+    def pair(fmt):
+        return np.stack(
+            [
+                np.concatenate([rng(fmt.format(r=f"robot{i + 1}", s=s)) for s in "RL"])
+                for i in range(n)
+            ]
+        )
+
+    empty = np.zeros((n, 0), dtype=int)
+    return SensorIndex(
+        Q_pos=per("{r}_Q_pos"),
+        xaxis=per("{r}_xaxis"),
+        Q_vel=per("{r}_Q_vel"),
+        angvel=per("{r}_angvel"),
+        wheel_pos=pair("{r}_wheel_{s}_pos"),
+        wheel_vel=pair("{r}_wheel_{s}_vel"),
+        castor_pos=per("{r}_castor_pos") if swivel else empty,
+        castor_vel=per("{r}_castor_vel") if swivel else empty,
+        force=per("{r}_force"),
+        o_pos=rng("object_pos"),
+        o_xaxis=rng("object_xaxis"),
+        o_vel=rng("object_vel"),
+        o_angvel=rng("object_angvel"),
+        o_acc=rng("object_acc"),
+        o_angacc=rng("object_angacc"),
+    )
+
+
+class MujocoState(NamedTuple):
+    """The traced side of the MuJoCo plant at a period's start ``t_k``.
+
+    ``obs``: the raw ``sensordata`` at ``t_k`` (position and velocity stages);
+    ``theta`` (N,), ``phi``: the headings and the object's angle, continuous (unwrapped
+    against the previous period); ``beta`` (N,) castor angles; ``work`` (2,):
+    (environment, actuators) work since ``t = 0`` (J); ``force`` (N, 2), ``accel`` (3,):
+    ``λ`` and ``ν̇`` at the start of the last period; ``u`` (N, 2), ``wrench`` (3,): the
+    torques (after saturation) and the external wrench held over the current period.
+    """
+
+    obs: Array
+    theta: Array
+    phi: Array
+    beta: Array
+    work: Array
+    force: Array
+    accel: Array
+    u: Array
+    wrench: Array
+
+
+class Kinematics(NamedTuple):
+    """The signals read from one ``sensordata`` row (world frame, angles wrapped)."""
+
+    Q: Array
+    theta: Array
+    eta: Array
+    wheels: Array
+    rates: Array
+    castor: Array
+    castor_rate: Array
+    force_body: Array
+    xo: Array
+    phi: Array
+    nu: Array
+    accel: Array
+    side_slip: Array
+
+
+class MujocoPlant:
+    """:class:`pvfc.parts.Plant`-like part backed by MuJoCo (a plant that steps itself).
+
+    Parameters
+    ----------
+    robots
+        One :class:`~pvfc.models.RobotParams` per attachment point.
+    payload
+        The carried :class:`~pvfc.models.Payload`.
+    options
+        :class:`~pvfc.plants.mjcf.MjcfOptions` (``plant.mujoco``).
+    plant_options
+        Wheel friction and the torque limit (:class:`~pvfc.models.PlantOptions`).
+    period
+        The control period (s): a whole number of ``options.timestep``.
+    shape
+        The payload's drawing (``"rod"`` or a plate outline), visual only.
+
+    Attributes
+    ----------
+    n : number of robots
+    steps_itself : True (the loop runs it through :class:`pvfc.sim.driver.Driver`)
+    model : the minimal-coordinate :class:`~pvfc.models.Plant` of the same parameters
+        (its kinematics place the initial state and give the twists)
+    xml : the generated MJCF
+    mj_model : the compiled ``mujoco.MjModel``
+    substeps : MuJoCo steps per control period
+    """
+
+    steps_itself = True
+    #: log entries known only after the period's first MuJoCo step (the driver fills
+    #: them into the period's row from the next :meth:`absorb`)
+    late_entries = ("lam",)
+
+    def __init__(
+        self,
+        robots,
+        payload: Payload,
+        options: MjcfOptions | None = None,
+        plant_options: PlantOptions | None = None,
+        period: float = 0.002,
+        shape: str = "rigid_body",
+    ):
+        import mujoco  # start-up: loaded only when a MuJoCo plant is built
+
+        self._mj = mujoco
+        self.options = options or MjcfOptions()
+        self.plant_options = plant_options or PlantOptions()
+        self.model = Plant(robots, payload, self.plant_options)
+        self.n = self.model.n
+        ratio = period / self.options.timestep
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(
+                f"timing.period = {period:g} s must be a whole number of "
+                f"plant.mujoco.timestep = {self.options.timestep:g} s"
+            )
+        self.substeps = round(ratio)
+        self.period = float(period)
+        self.swivel = self.options.castor == "swivel"
+        self.xml = generate_mjcf(
+            list(self.model.robot_list), payload, options=self.options,
+            plant_options=self.plant_options, shape=shape,
+        )  # fmt: skip
+        self.mj_model = mujoco.MjModel.from_xml_string(self.xml)
+        self.mj_data = mujoco.MjData(self.mj_model)
+        self.index = sensor_index(self.mj_model, self.n, self.swivel)
+        m = self.mj_model
+        self._object_body = m.body("object").id
+        self._qadr = {
+            name: (int(m.jnt_qposadr[m.joint(name).id]), int(m.jnt_dofadr[m.joint(name).id]))
+            for name in [m.joint(j).name for j in range(m.njnt)]
+        }
+        self._warn = (
+            mujoco.mjtWarning.mjWARN_BADQACC,
+            mujoco.mjtWarning.mjWARN_BADQPOS,
+            mujoco.mjtWarning.mjWARN_BADQVEL,
+        )
+        self.reason: str | None = None
+        #: MuJoCo steps of settling onto the contacts before t = 0 (0.1 s)
+        self.settle_steps = round(0.1 / self.options.timestep)
+        #: how far the object's centre moved while settling (m), put back after it
+        self.settle_drift = 0.0
+
+    # -- parameters ------------------------------------------------------------------
+    def params(self) -> PlantParams:
+        """The robots' and the payload's values (compiled into the MuJoCo model; the
+        traced side uses them for the castor's kinematics and the wheel work)."""
+        return PlantParams(self.model.robots, self.model.payload)
+
+    # -- the Python side: MuJoCo itself ------------------------------------------------
+    def reset(self, initial: PlantState) -> np.ndarray:
+        """Put MuJoCo in the initial state; returns the observation at ``t = 0``.
+
+        Parameters
+        ----------
+        initial
+            The initial condition in the minimal plant's coordinates (object pose and
+            twist, headings, castor angles, wheel angles); the robots' twists follow
+            from the no-slip kinematics.
+        """
+        mj, m, d = self._mj, self.mj_model, self.mj_data
+        mj.mj_resetData(m, d)
+        P = self.model
+        s = jax.tree.map(np.asarray, initial)
+        eta = np.asarray(P.velocities(initial))
+        rates = np.asarray(jax.vmap(rb.wheel_rates)(P.robots, jnp.asarray(eta)))
+        z0 = float(m.body_pos[self._object_body][2])
+
+        def yaw(a):
+            return np.array([np.cos(a / 2), 0.0, 0.0, np.sin(a / 2)])
+
+        q, v = self._qadr["object"]
+        d.qpos[q : q + 7] = [*s.xo, z0, *yaw(float(s.phi))]
+        d.qvel[v : v + 6] = [s.nu[0], s.nu[1], 0.0, 0.0, 0.0, s.nu[2]]
+        for i in range(self.n):
+            r = f"robot{i + 1}"
+            q, v = self._qadr[f"{r}_pin"]
+            d.qpos[q : q + 4] = yaw(float(s.theta[i] - s.phi))
+            d.qvel[v : v + 3] = [0.0, 0.0, eta[i, 1] - s.nu[2]]
+            for j, side in enumerate("RL"):
+                q, v = self._qadr[f"{r}_wheel_{side}"]
+                d.qpos[q] = s.wheels[i, j]
+                d.qvel[v] = rates[i, j]
+            if self.swivel:
+                q, v = self._qadr[f"{r}_castor"]
+                d.qpos[q] = s.beta[i]
+                d.qvel[v] = float(rb.castor_rate(P.robot_list[i], s.beta[i], eta[i]))
+        # settle onto the contacts at rest with the torques off (the model starts with
+        # the wheels just touching: without this the first steps are a free fall and a
+        # bounce), then put back the horizontal pose and set the initial velocities
+        vel = d.qvel.copy()
+        d.qvel[:] = 0.0
+        d.ctrl[:] = 0.0
+        for _ in range(self.settle_steps):
+            mj.mj_step(m, d)
+        q, v = self._qadr["object"]
+        self.settle_drift = float(np.hypot(*(d.qpos[q : q + 2] - s.xo)))
+        d.qpos[q : q + 2] = s.xo
+        d.qvel[:] = vel
+        d.time = 0.0
+        self._warnings = self._warning_count()
+        self.reason = None
+        mj.mj_step1(m, d)
+        return d.sensordata.copy()
+
+    def _warning_count(self) -> int:
+        return int(sum(self.mj_data.warning[w].number for w in self._warn))
+
+    def advance(self, u: np.ndarray, wrench: np.ndarray | None, out: np.ndarray | None = None):
+        """One control period with the torques ``u`` (2N,) and ``wrench`` (3,) held.
+
+        Parameters
+        ----------
+        u
+            The wheel torques ``(τ_R, τ_L)`` of every robot, flat (robot-major).
+        wrench
+            ``(F_x, F_y, T)`` on the object's centre (world), or ``None``.
+        out
+            Where to write, ``(S + 1, nsensordata)`` (default: a new array).
+
+        Returns
+        -------
+        np.ndarray
+            Rows ``0..S−1``: ``sensordata`` of each substep (values at the step's start,
+            the force sensors under ``u``); row ``S``: the observation at the next
+            period's start (position and velocity stages). A MuJoCo instability (MuJoCo
+            then resets its state) makes the observation non-finite.
+        """
+        mj, m, d = self._mj, self.mj_model, self.mj_data
+        S = self.substeps
+        if out is None:
+            out = np.zeros((S + 1, m.nsensordata))
+        d.ctrl[:] = u
+        if wrench is not None:
+            xf = d.xfrc_applied[self._object_body]
+            xf[0], xf[1], xf[5] = wrench[0], wrench[1], wrench[2]
+        mj.mj_step2(m, d)
+        out[0] = d.sensordata
+        for j in range(1, S):
+            mj.mj_step(m, d)
+            out[j] = d.sensordata
+        mj.mj_step1(m, d)
+        out[S] = d.sensordata
+        if self._warning_count() != self._warnings:
+            out[S] = np.nan
+            self.reason = "MuJoCo reported an unstable simulation (bad qacc/qpos/qvel)"
+        return out
+
+    def state_vector(self) -> np.ndarray:
+        """MuJoCo's full physics state (``mjSTATE_PHYSICS``) now, for checks."""
+        mj, m, d = self._mj, self.mj_model, self.mj_data
+        spec = mj.mjtState.mjSTATE_PHYSICS
+        out = np.zeros(mj.mj_stateSize(m, spec))
+        mj.mj_getState(m, d, out, spec)
+        return out
+
+    # -- the traced side ----------------------------------------------------------------
+    def kinematics(self, raw: Array) -> Kinematics:
+        """The signals of one ``sensordata`` row (see :class:`SensorIndex`)."""
+        ix = self.index
+        xa = raw[ix.xaxis]
+        theta = jnp.arctan2(xa[:, 1], xa[:, 0])
+        f = jax.vmap(rb.forward)(theta)
+        g = jax.vmap(rb.axle)(theta)
+        vQ = raw[ix.Q_vel][:, :2]
+        w = raw[ix.angvel][:, 2]
+        eta = jnp.stack([jnp.sum(vQ * f, axis=1), w], axis=1)
+        oxa = raw[ix.o_xaxis]
+        castor = raw[ix.castor_pos][:, 0] if self.swivel else jnp.zeros(self.n)
+        crate = raw[ix.castor_vel][:, 0] if self.swivel else jnp.zeros(self.n)
+        return Kinematics(
+            Q=raw[ix.Q_pos][:, :2],
+            theta=theta,
+            eta=eta,
+            wheels=raw[ix.wheel_pos],
+            rates=raw[ix.wheel_vel],
+            castor=castor,
+            castor_rate=crate,
+            force_body=raw[ix.force][:, :2],
+            xo=raw[ix.o_pos][:2],
+            phi=jnp.arctan2(oxa[1], oxa[0]),
+            nu=jnp.concatenate([raw[ix.o_vel][:2], raw[ix.o_angvel][2:]]),
+            accel=jnp.concatenate([raw[ix.o_acc][:2], raw[ix.o_angacc][2:]]),
+            side_slip=jnp.sum(vQ * g, axis=1),
+        )
+
+    def _lam(self, kin: Kinematics) -> Array:
+        """``λ_i`` (world): minus the force of the object on robot ``i``, rotated by θ_i."""
+        c, s = jnp.cos(kin.theta), jnp.sin(kin.theta)
+        fb = -kin.force_body
+        return jnp.stack([c * fb[:, 0] - s * fb[:, 1], s * fb[:, 0] + c * fb[:, 1]], axis=1)
+
+    def _truth(self, kin: Kinematics, theta, phi, beta, force, accel) -> Truth:
+        return Truth(
+            wheel_angles=kin.wheels,
+            wheel_rates=kin.rates,
+            robot_pose=jnp.concatenate([kin.Q, theta[:, None]], axis=1),
+            robot_twist=kin.eta,
+            castor=beta,
+            joint_angle=phi - theta,
+            object_pose=jnp.concatenate([kin.xo, phi[None]]),
+            object_twist=kin.nu,
+            joint_force=force,
+            object_accel=accel,
+        )
+
+    def start(self, params: PlantParams, initial: PlantState, obs: Array) -> MujocoState:
+        """The traced state at ``t = 0`` from the observation of :meth:`reset`.
+
+        The continuous angles start from the initial condition's (so that a heading of
+        ``−π`` stays ``−π``); ``λ`` and ``ν̇`` start at zero, as the minimal plant's.
+        """
+        N = self.n
+        kin = self.kinematics(obs)
+        theta = initial.theta + _wrap(kin.theta - initial.theta)
+        phi = initial.phi + _wrap(kin.phi - initial.phi)
+        beta = kin.castor if self.swivel else jnp.asarray(initial.beta, dtype=float)
+        z = jnp.zeros((N, 2))
+        return MujocoState(obs, theta, phi, beta, jnp.zeros(2), z, jnp.zeros(3), z, jnp.zeros(3))
+
+    def truth(self, params: PlantParams, state: MujocoState) -> Truth:
+        """The true signals at the state's instant (what the sensors may read)."""
+        kin = self.kinematics(state.obs)
+        return self._truth(kin, state.theta, state.phi, state.beta, state.force, state.accel)
+
+    def _torques(self, u, rates):
+        """The wheels' net torques: saturation and friction as MuJoCo applies them."""
+        o = self.plant_options
+        u = jnp.clip(u, -o.torque_limit, o.torque_limit)
+        if o.viscous:
+            u = u - o.viscous * rates
+        if o.coulomb:
+            u = u - o.coulomb * jnp.sign(rates)
+        return u
+
+    def absorb(self, params: PlantParams, state: MujocoState, obs, rec, h, analog=None):
+        """The state at the next period's start from MuJoCo's records of the period.
+
+        Parameters
+        ----------
+        params
+            The plant's parameters (the robots' castor geometry).
+        state
+            The state at the period's start (with the torques and wrench held).
+        obs
+            ``sensordata`` at the next period's start.
+        rec
+            ``sensordata`` at each substep's start (S, nsensordata).
+        h
+            The substep (s); 0 for "no period yet" (the first call), which leaves the
+            integrals as they are.
+        analog
+            The sensors' :class:`~pvfc.parts.Analog` filters, or ``None``.
+
+        Returns
+        -------
+        (MujocoState, analog_y, dict)
+            The new state, the filters' state at the next period's start, and the
+            entries of :attr:`late_entries` for the period just run.
+        """
+        robots = params.robots
+        kins = jax.vmap(self.kinematics)(rec)
+        kin = self.kinematics(obs)
+        theta = state.theta + _wrap(kin.theta - state.theta)
+        phi = state.phi + _wrap(kin.phi - state.phi)
+        lam = self._lam(jax.tree.map(lambda x: x[0], kins))
+        accel = kins.accel[0]
+
+        def step(carry, kj):
+            y, beta = carry
+            if analog is not None:
+                th = state.theta + _wrap(kj.theta - state.theta)
+                ph = state.phi + _wrap(kj.phi - state.phi)
+                tr = self._truth(kj, th, ph, beta, self._lam(kj), kj.accel)
+                y = RK4.step(lambda t, yy: analog.rate(yy, tr), 0.0, y, h)
+            if not self.swivel:
+
+                def brate(t, b):
+                    return jax.vmap(rb.castor_rate)(robots, b, kj.eta)
+
+                beta = RK4.step(brate, 0.0, beta, h)
+            return (y, beta), None
+
+        y0 = None if analog is None else analog.y
+        (y, beta), _ = jax.lax.scan(step, (y0, state.beta), kins)
+        if self.swivel:
+            beta = state.beta + _wrap(kin.castor - state.beta)
+
+        # trapezoidal work over the substeps' boundaries (the last is the next start)
+        rates = jnp.concatenate([kins.rates, kin.rates[None]])
+        nus = jnp.concatenate([kins.nu, kin.nu[None]])
+        p_act = jnp.sum(self._torques(state.u, rates) * rates, axis=(1, 2))
+        p_env = nus @ state.wrench
+        power = jnp.stack([p_env, p_act], axis=1)
+        work = state.work + h * (0.5 * power[0] + jnp.sum(power[1:-1], axis=0) + 0.5 * power[-1])
+        new = MujocoState(obs, theta, phi, beta, work, lam, accel, state.u, state.wrench)
+        return new, y, {"lam": lam}
+
+    def hold(self, params: PlantParams, state: MujocoState, u, wrench) -> MujocoState:
+        """The state with this period's torques and external wrench (held)."""
+        w = jnp.zeros(3) if wrench is None else wrench
+        return state._replace(u=u, wrench=w)
+
+    def log_layout(self) -> dict[str, tuple[int, ...]]:
+        """The plant's log: every plant's entries (:class:`pvfc.parts.Plant`), the robots'
+        measured poses and twists (``mj_pose``, ``mj_twist``: MuJoCo's robots are not
+        placed by the object's pose as the minimal plant's are) and the wheel ``slip``
+        (N, 3): longitudinal ``r_w ϕ̇ − (ζ1 ± b ζ2)`` of each wheel and the axle's side
+        velocity ``v_Q·g`` (m/s; all zero without slip)."""
+        N = self.n
+        return {
+            "xo": (2,), "phi": (), "nu": (3,), "theta": (N,), "beta": (N,),
+            "lam": (N, 2), "wrench": (3,), "work": (2,),
+            "mj_pose": (N, 3), "mj_twist": (N, 2), "slip": (N, 3),
+        }  # fmt: skip
+
+    def log(self, params: PlantParams, state: MujocoState) -> dict:
+        """The log entries at the state's instant (``lam`` is filled in later)."""
+        kin = self.kinematics(state.obs)
+        r = params.robots
+        roll = r.r_w[:, None] * kin.rates
+        ideal = jnp.stack(
+            [kin.eta[:, 0] + r.b * kin.eta[:, 1], kin.eta[:, 0] - r.b * kin.eta[:, 1]], 1
+        )
+        slip = jnp.concatenate([roll - ideal, kin.side_slip[:, None]], axis=1)
+        return {
+            "xo": kin.xo, "phi": state.phi, "nu": kin.nu, "theta": state.theta,
+            "beta": state.beta, "lam": jnp.zeros((self.n, 2)), "wrench": state.wrench,
+            "work": state.work,
+            "mj_pose": jnp.concatenate([kin.Q, state.theta[:, None]], axis=1),
+            "mj_twist": kin.eta, "slip": slip,
+        }  # fmt: skip
+
+    def signals(self, params: PlantParams, row: dict) -> dict:
+        """Robot poses and twists at one logged sample: MuJoCo's, as logged."""
+        return {"robot_pose": row["mj_pose"], "robot_twist": row["mj_twist"]}
+
+    # -- what a traced loop would need (refused) ------------------------------------------
+    def init(self, params, initial):
+        """Not available: MuJoCo cannot be traced (use :class:`pvfc.sim.driver.Driver`)."""
+        raise TypeError(_REFUSED)
+
+    def step(self, params, state, u, t, period, wrench=None, analog=None):
+        """Not available: MuJoCo cannot be traced (use :class:`pvfc.sim.driver.Driver`)."""
+        raise TypeError(_REFUSED)
+
+
+_REFUSED = (
+    "the MuJoCo plant steps itself and cannot run inside a compiled scan "
+    "(batches and pvfc.sim.loop.ClosedLoop.run need plant.type = minimal); "
+    "run it with pvfc.sim.driver.Driver (simulate_scenario does)"
+)
