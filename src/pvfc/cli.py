@@ -349,3 +349,36 @@ def compare(
     write_text(out_dir / "compare.json", json.dumps(rows, indent=2) + "\n")
     for p in compare_figures([r for _, r in entries], labels, out_dir).values():
         out.print(f"written: {p}")
+
+
+@app.command("export-mjcf")
+def export_mjcf(
+    scenario: Annotated[str, typer.Argument(help="Preset name, scenario file, or RESULT.nc.")],
+    out_file: Annotated[Path, typer.Option("--out", "-o", help="FILE.xml")],
+    sets: Sets = None,
+):
+    """Write the scenario's MuJoCo model (MJCF), placed at its initial state, for
+    MuJoCo's viewer: ``python -m mujoco.viewer --mjcf FILE.xml`` (any ``plant.type``;
+    the settings are those of ``plant.mujoco``)."""
+    import mujoco
+
+    from pvfc.io.atomic import write_text
+    from pvfc.plants.mjcf import generate_mjcf
+    from pvfc.scenarios.build import mjcf_options
+    from pvfc.scenarios.load import ScenarioError
+    from pvfc.scenarios.run import build_checked
+
+    configure()
+    s = _load(scenario, sets)
+    try:
+        built = build_checked(s)
+        xml = generate_mjcf(
+            built.robots, built.payload, options=mjcf_options(s),
+            plant_options=built.loop.plant.model.options, initial=built.loop.initial.plant,
+            shape=s.payload.type, name=s.name,
+        )  # fmt: skip
+        mujoco.MjModel.from_xml_string(xml)  # refuse to write a model MuJoCo cannot load
+    except (ScenarioError, ValueError) as e:
+        _fail(str(e))
+    write_text(out_file, xml)
+    out.print(f"written: {out_file}")

@@ -34,6 +34,7 @@ chatter on a plane), with an elliptic friction cone and the ground's friction.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
@@ -260,7 +261,7 @@ def generate_mjcf(
     lim = float(po.torque_limit) if limited else 0.0
 
     L: list[str] = []
-    L.append(f'<mujoco model="{name}">')
+    L.append(f"<mujoco model={quoteattr(name)}>")
     L.append('  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>')
     L.append(
         f'  <option timestep="{_f(opt.timestep)}" integrator="{opt.integrator}" solver="Newton" '

@@ -124,28 +124,6 @@ def sensor_index(model, n: int, swivel: bool) -> SensorIndex:
     )
 
 
-class MujocoState(NamedTuple):
-    """The traced side of the MuJoCo plant at a period's start ``t_k``.
-
-    ``obs``: the raw ``sensordata`` at ``t_k`` (position and velocity stages);
-    ``theta`` (N,), ``phi``: the headings and the object's angle, continuous (unwrapped
-    against the previous period); ``beta`` (N,) castor angles; ``work`` (2,):
-    (environment, actuators) work since ``t = 0`` (J); ``force`` (N, 2), ``accel`` (3,):
-    ``λ`` and ``ν̇`` at the start of the last period; ``u`` (N, 2), ``wrench`` (3,): the
-    torques (after saturation) and the external wrench held over the current period.
-    """
-
-    obs: Array
-    theta: Array
-    phi: Array
-    beta: Array
-    work: Array
-    force: Array
-    accel: Array
-    u: Array
-    wrench: Array
-
-
 class Kinematics(NamedTuple):
     """The signals read from one ``sensordata`` row (world frame, angles wrapped)."""
 
@@ -162,6 +140,29 @@ class Kinematics(NamedTuple):
     nu: Array
     accel: Array
     side_slip: Array
+
+
+class MujocoState(NamedTuple):
+    """The traced side of the MuJoCo plant at a period's start ``t_k``.
+
+    ``kin``: the :class:`Kinematics` read from ``sensordata`` at ``t_k`` (position and
+    velocity stages);
+    ``theta`` (N,), ``phi``: the headings and the object's angle, continuous (unwrapped
+    against the previous period); ``beta`` (N,) castor angles; ``work`` (2,):
+    (environment, actuators) work since ``t = 0`` (J); ``force`` (N, 2), ``accel`` (3,):
+    ``λ`` and ``ν̇`` at the start of the last period; ``u`` (N, 2), ``wrench`` (3,): the
+    torques (after saturation) and the external wrench held over the current period.
+    """
+
+    kin: Kinematics
+    theta: Array
+    phi: Array
+    beta: Array
+    work: Array
+    force: Array
+    accel: Array
+    u: Array
+    wrench: Array
 
 
 class MujocoPlant:
@@ -236,11 +237,6 @@ class MujocoPlant:
             name: (int(m.jnt_qposadr[m.joint(name).id]), int(m.jnt_dofadr[m.joint(name).id]))
             for name in [m.joint(j).name for j in range(m.njnt)]
         }
-        self._warn = (
-            mujoco.mjtWarning.mjWARN_BADQACC,
-            mujoco.mjtWarning.mjWARN_BADQPOS,
-            mujoco.mjtWarning.mjWARN_BADQVEL,
-        )
         self.reason: str | None = None
         #: MuJoCo steps of settling onto the contacts before t = 0 (0.1 s)
         self.settle_steps = round(0.1 / self.options.timestep)
@@ -304,13 +300,10 @@ class MujocoPlant:
         d.qpos[q : q + 2] = s.xo
         d.qvel[:] = vel
         d.time = 0.0
-        self._warnings = self._warning_count()
+        self._clock = 0
         self.reason = None
         mj.mj_step1(m, d)
         return d.sensordata.copy()
-
-    def _warning_count(self) -> int:
-        return int(sum(self.mj_data.warning[w].number for w in self._warn))
 
     def advance(self, u: np.ndarray, wrench: np.ndarray | None, out: np.ndarray | None = None):
         """One control period with the torques ``u`` (2N,) and ``wrench`` (3,) held.
@@ -347,7 +340,10 @@ class MujocoPlant:
             out[j] = d.sensordata
         mj.mj_step1(m, d)
         out[S] = d.sensordata
-        if self._warning_count() != self._warnings:
+        self._clock += S
+        # an unstable step makes MuJoCo warn and reset its state, and with it the clock
+        # (one float to compare: cheaper per period than reading its warning counters)
+        if d.time < (self._clock - 0.5) * m.opt.timestep:
             out[S] = np.nan
             self.reason = "MuJoCo reported an unstable simulation (bad qacc/qpos/qvel)"
         return out
@@ -361,8 +357,12 @@ class MujocoPlant:
         return out
 
     # -- the traced side ----------------------------------------------------------------
-    def kinematics(self, raw: Array) -> Kinematics:
-        """The signals of one ``sensordata`` row (see :class:`SensorIndex`)."""
+    def kinematics(self, raw) -> Kinematics:
+        """The signals of one ``sensordata`` row (see :class:`SensorIndex`).
+
+        ``raw``: the row, or anything indexed like it by the static index arrays of
+        :class:`SensorIndex` (the driver passes a view over small pieces of it).
+        """
         ix = self.index
         xa = raw[ix.xaxis]
         theta = jnp.arctan2(xa[:, 1], xa[:, 0])
@@ -422,11 +422,11 @@ class MujocoPlant:
         phi = initial.phi + _wrap(kin.phi - initial.phi)
         beta = kin.castor if self.swivel else jnp.asarray(initial.beta, dtype=float)
         z = jnp.zeros((N, 2))
-        return MujocoState(obs, theta, phi, beta, jnp.zeros(2), z, jnp.zeros(3), z, jnp.zeros(3))
+        return MujocoState(kin, theta, phi, beta, jnp.zeros(2), z, jnp.zeros(3), z, jnp.zeros(3))
 
     def truth(self, params: PlantParams, state: MujocoState) -> Truth:
         """The true signals at the state's instant (what the sensors may read)."""
-        kin = self.kinematics(state.obs)
+        kin = state.kin
         return self._truth(kin, state.theta, state.phi, state.beta, state.force, state.accel)
 
     def _torques(self, u, rates):
@@ -451,7 +451,7 @@ class MujocoPlant:
         obs
             ``sensordata`` at the next period's start.
         rec
-            ``sensordata`` at each substep's start (S, nsensordata).
+            ``sensordata`` at each substep's start (a sequence of S rows).
         h
             The substep (s); 0 for "no period yet" (the first call), which leaves the
             integrals as they are.
@@ -465,41 +465,40 @@ class MujocoPlant:
             entries of :attr:`late_entries` for the period just run.
         """
         robots = params.robots
-        kins = jax.vmap(self.kinematics)(rec)
+        # the substeps as a Python loop over rows (S is small and static): no stacked
+        # (S, nsensordata) array, so that every buffer of the compiled period stays small
+        kins = [self.kinematics(r) for r in rec]
         kin = self.kinematics(obs)
         theta = state.theta + _wrap(kin.theta - state.theta)
         phi = state.phi + _wrap(kin.phi - state.phi)
-        lam = self._lam(jax.tree.map(lambda x: x[0], kins))
-        accel = kins.accel[0]
-
-        def step(carry, kj):
-            y, beta = carry
+        lam = self._lam(kins[0])
+        accel = kins[0].accel
+        y = None if analog is None else analog.y
+        beta = state.beta
+        for kj in kins:
             if analog is not None:
                 th = state.theta + _wrap(kj.theta - state.theta)
                 ph = state.phi + _wrap(kj.phi - state.phi)
                 tr = self._truth(kj, th, ph, beta, self._lam(kj), kj.accel)
-                y = RK4.step(lambda t, yy: analog.rate(yy, tr), 0.0, y, h)
+                y = RK4.step(lambda t, yy, tr=tr: analog.rate(yy, tr), 0.0, y, h)
             if not self.swivel:
 
-                def brate(t, b):
-                    return jax.vmap(rb.castor_rate)(robots, b, kj.eta)
+                def brate(t, b, eta=kj.eta):
+                    return jax.vmap(rb.castor_rate)(robots, b, eta)
 
                 beta = RK4.step(brate, 0.0, beta, h)
-            return (y, beta), None
-
-        y0 = None if analog is None else analog.y
-        (y, beta), _ = jax.lax.scan(step, (y0, state.beta), kins)
         if self.swivel:
             beta = state.beta + _wrap(kin.castor - state.beta)
 
         # trapezoidal work over the substeps' boundaries (the last is the next start)
-        rates = jnp.concatenate([kins.rates, kin.rates[None]])
-        nus = jnp.concatenate([kins.nu, kin.nu[None]])
-        p_act = jnp.sum(self._torques(state.u, rates) * rates, axis=(1, 2))
-        p_env = nus @ state.wrench
-        power = jnp.stack([p_env, p_act], axis=1)
-        work = state.work + h * (0.5 * power[0] + jnp.sum(power[1:-1], axis=0) + 0.5 * power[-1])
-        new = MujocoState(obs, theta, phi, beta, work, lam, accel, state.u, state.wrench)
+        def power(k):
+            p_act = jnp.sum(self._torques(state.u, k.rates) * k.rates)
+            return jnp.stack([k.nu @ state.wrench, p_act])
+
+        pw = [power(k) for k in [*kins, kin]]
+        inner = sum(pw[1:-1], jnp.zeros(2))
+        work = state.work + h * (0.5 * pw[0] + inner + 0.5 * pw[-1])
+        new = MujocoState(kin, theta, phi, beta, work, lam, accel, state.u, state.wrench)
         return new, y, {"lam": lam}
 
     def hold(self, params: PlantParams, state: MujocoState, u, wrench) -> MujocoState:
@@ -522,7 +521,7 @@ class MujocoPlant:
 
     def log(self, params: PlantParams, state: MujocoState) -> dict:
         """The log entries at the state's instant (``lam`` is filled in later)."""
-        kin = self.kinematics(state.obs)
+        kin = state.kin
         r = params.robots
         roll = r.r_w[:, None] * kin.rates
         ideal = jnp.stack(

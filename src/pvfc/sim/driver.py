@@ -8,22 +8,28 @@ and :meth:`~pvfc.sim.loop.ClosedLoop.derive`, so the run returns the same
 :class:`~pvfc.sim.loop.RunOutput` (same variables, metrics, figures, divergence
 status). Per control period ``k``:
 
-1. one compiled call ``period(params, carry, pending, obs_k, rec_{k−1}, k, h)``: the
-   plant absorbs MuJoCo's records of period ``k − 1`` (the analog sensor filters
-   integrated over its substeps, the castor, the work), gives the truth at ``t_k``;
-   the divergence check of period ``k − 1``; the sensors sample, the controller
-   computes ``u_k``; the environment's wrench at ``t_k``; the row of period ``k − 1`` is
-   completed with the entries the plant knows only after stepping (the joint force at
-   ``t_{k−1}`` under ``u_{k−1}``, the minimal plant's ``lam`` convention);
+1. one compiled call: the plant absorbs the engine's records of period ``k − 1`` (the
+   analog sensor filters integrated over its substeps, the castor, the work) and gives
+   the truth at ``t_k``; the divergence check of period ``k − 1``; the sensors sample,
+   the controller computes ``u_k``; the environment's wrench at ``t_k``; the log row of
+   period ``k − 1`` is completed with the entries the plant knows only after stepping
+   (the joint force at ``t_{k−1}`` under ``u_{k−1}``: the minimal plant's ``lam``);
 2. the plant advances the period in Python with ``u_k`` and the wrench held.
 
 A plant that steps itself provides, besides ``n``, ``params()``, ``log_layout()`` and
 ``signals(params, row)`` of :class:`pvfc.parts.Plant`: ``steps_itself = True``,
 ``late_entries`` (log names filled from the next period), ``substeps``, and
-``reset(initial) -> obs``, ``advance(u, wrench) -> (obs, rec)`` (Python),
-``start(params, initial, obs)``, ``absorb(params, state, obs, rec, h, analog)``,
-``truth(params, state)``, ``hold(params, state, u, wrench)``, ``log(params, state)``
-(traced); see :class:`pvfc.plants.mujoco.MujocoPlant`.
+``reset(initial) -> obs``, ``advance(u, wrench, out)`` (Python, see
+:class:`pvfc.plants.mujoco.MujocoPlant`), ``start(params, initial, obs)``,
+``absorb(params, state, obs, rec, h, analog)``, ``truth(params, state)``,
+``hold(params, state, u, wrench)`` and ``log(params, state)`` (traced).
+
+**Why the arrays are cut into pieces of 64 numbers.** XLA:CPU runs a program's kernels
+one after the other only when every buffer they touch is at most 512 bytes; otherwise
+it schedules them on its thread pool, which for a period's ~125 small kernels cost
+~100 µs of hand-offs per call here, ten times the arithmetic. So the parameters, the
+carry and the engine's rows travel as tuples of float64 arrays of at most 64 values
+(:class:`Packer`, :class:`RowView`), and no leaf is larger.
 
 Same seed, same bits: the engine is deterministic and the noise keys are those of the
 loop (``fold_in(PRNGKey(seed), k)``).
@@ -36,15 +42,123 @@ import time as _time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.flatten_util import ravel_pytree
 
 from pvfc.parts import Analog
 from pvfc.sim.loop import Carry, ClosedLoop, RunOutput
 
+#: the most float64 values in one array of the compiled period (512 bytes: XLA:CPU's
+#: threshold for running kernels sequentially)
+PIECE = 64
+
 
 def steps_itself(plant) -> bool:
-    """True for a plant that the :class:`Driver` must run (``plant.steps_itself``)."""
+    """True for a plant that the :class:`Driver` must run (``plant.steps_itself``).
+
+    Parameters
+    ----------
+    plant
+        Any loop part.
+    """
     return bool(getattr(plant, "steps_itself", False))
+
+
+class Packer:
+    """A pytree as a tuple of float64 arrays of at most ``size`` values, and back.
+
+    Leaves are laid end to end and cut at multiples of ``size``; integer and boolean
+    leaves are exact in float64 (integers below 2⁵³).
+
+    Parameters
+    ----------
+    example
+        A pytree with the structure, shapes and dtypes to pack.
+    size
+        The largest piece.
+    """
+
+    def __init__(self, example, size: int = PIECE):
+        leaves, self.treedef = jax.tree.flatten(example)
+        self.meta = [(tuple(jnp.shape(x)), jnp.result_type(x)) for x in leaves]
+        self.size = size
+        self.total = int(sum(int(np.prod(s)) for s, _ in self.meta))
+        big = [s for s, _ in self.meta if int(np.prod(s)) > size]
+        if big:
+            raise ValueError(f"leaves larger than {size} values: {big}")
+
+    @property
+    def n_pieces(self) -> int:
+        """How many arrays :meth:`pack` returns."""
+        return -(-self.total // self.size)
+
+    def pack(self, tree) -> tuple:
+        """The pieces of ``tree`` (traced or concrete)."""
+        flat = [jnp.ravel(x).astype(jnp.float64) for x in jax.tree.leaves(tree)]
+        pieces, cur, room = [], [], self.size
+        for x in flat:
+            i = 0
+            while i < x.shape[0]:
+                take = min(room, x.shape[0] - i)
+                cur.append(x[i : i + take])
+                i += take
+                room -= take
+                if room == 0:
+                    pieces.append(jnp.concatenate(cur))
+                    cur, room = [], self.size
+        if cur:
+            pieces.append(jnp.concatenate(cur))
+        return tuple(pieces)
+
+    def unpack(self, pieces):
+        """The pytree of ``pieces`` (a sequence of :attr:`n_pieces` arrays)."""
+        leaves, p, off = [], 0, 0
+        for shape, dtype in self.meta:
+            n, parts = int(np.prod(shape)), []
+            while n:
+                take = min(n, self.size - off)
+                parts.append(pieces[p][off : off + take])
+                n -= take
+                off += take
+                if off == self.size:
+                    p, off = p + 1, 0
+            x = parts[0] if len(parts) == 1 else jnp.concatenate(parts)
+            leaves.append(x.reshape(shape).astype(dtype))
+        return jax.tree.unflatten(self.treedef, leaves)
+
+
+class RowView:
+    """One row of the engine's flat input, seen through pieces of :data:`PIECE` values.
+
+    ``view[idx]`` with a static integer array ``idx`` gathers those entries of the row
+    (shape ``idx.shape``) from the pieces with small slices only.
+
+    Parameters
+    ----------
+    pieces
+        The pieces of the flat input (traced arrays of :data:`PIECE` values, the last
+        maybe shorter).
+    start
+        Where the row begins in the flat input.
+    """
+
+    def __init__(self, pieces, start: int):
+        self.pieces = pieces
+        self.start = start
+
+    def __getitem__(self, idx):
+        idx = np.asarray(idx)
+        g = (self.start + idx.reshape(-1)).tolist()
+        parts, i = [], 0
+        while i < len(g):
+            j = i
+            while j + 1 < len(g) and g[j + 1] == g[j] + 1 and g[j + 1] % PIECE != 0:
+                j += 1
+            p, o = divmod(g[i], PIECE)
+            parts.append(self.pieces[p][o : o + j - i + 1])
+            i = j + 1
+        if not parts:
+            return jnp.zeros(idx.shape)
+        out = parts[0] if len(parts) == 1 else jnp.concatenate(parts)
+        return out.reshape(idx.shape)
 
 
 class Driver:
@@ -67,23 +181,12 @@ class Driver:
         self.loop = loop
         self.plant = loop.plant
         self._names = list(loop._layout)
-        self._sizes = [int(np.prod(loop._layout[k])) for k in self._names]
-        self._offsets = np.cumsum([0, *self._sizes])
-        self._late = {
-            k: (int(self._offsets[i]), int(self._offsets[i + 1]))
-            for i, k in enumerate(self._names)
-            if k in self.plant.late_entries
-        }
-        self.width = int(self._offsets[-1])
-        self._fn = None
+        self.width = int(sum(int(np.prod(s)) for s in loop._layout.values()))
         #: the raw log of the last run (every logged signal, diagnostics included)
         self.raw: dict | None = None
 
     # -- the compiled period map ----------------------------------------------------------
-    def _row(self, log: dict) -> jax.Array:
-        return jnp.concatenate([jnp.ravel(log[k]) for k in self._names])
-
-    def period(self, p, c: Carry, pending, obs, rec, k, h):
+    def period(self, p, c: Carry, pending: dict, obs, rec, k, h):
         """One control period ``k`` (see the module docstring).
 
         Parameters
@@ -94,9 +197,10 @@ class Driver:
             The :class:`~pvfc.sim.loop.Carry` at the start of period ``k − 1`` (the
             plant's state holding that period's torques).
         pending
-            The flat log row of period ``k − 1`` without its late entries.
+            The log of period ``k − 1`` (name → array) without its late entries.
         obs, rec
-            The engine's observation at ``t_k`` and its records of period ``k − 1``.
+            The engine's observation at ``t_k`` and its records of period ``k − 1`` (a
+            sequence of ``substeps`` rows), each indexable like a ``sensordata`` row.
         k
             The period's index.
         h
@@ -104,13 +208,12 @@ class Driver:
 
         Returns
         -------
-        (Carry, pending, row, out)
-            The carry at ``t_k``, this period's pending row, the complete row of period
-            ``k − 1``, and ``out = (u (2N), wrench (3), alive)`` for the engine.
+        (Carry, dict, dict, tuple)
+            The carry at ``t_k``, this period's pending log, the complete log of period
+            ``k − 1``, and ``(u, wrench, alive)`` for the engine.
         """
         loop, plant = self.loop, self.plant
-        T = loop.timing.period
-        t = k * T
+        t = k * loop.timing.period
         rate = loop.sensors.analog
         analog = None if rate is None else Analog(rate, c.analog)
         ps, y, late = plant.absorb(p.plant, c.plant, obs, rec, h, analog)
@@ -118,23 +221,20 @@ class Driver:
         checked = loop.divergence.step(c.health, k - 1, (ps, c.controller, y, c.sensors), truth)
         first = k == 0
         health = jax.tree.map(lambda a, b: jnp.where(first, a, b), c.health, checked)
-        row = pending
-        for name, (i0, i1) in self._late.items():
-            row = row.at[i0:i1].set(jnp.ravel(late[name]))
+        done = {**pending, **late}
         key = jax.random.fold_in(jax.random.PRNGKey(p.seed), k) if loop.sensors.noisy else None
         sens, meas, slog = loop.sensors.step(p.sensors, c.sensors, truth, y, key)
         ctrl, u, clog = loop.controller.step(p.controller, c.controller, meas, t)
         env = loop.environment.step(c.env, t, truth.object_pose[:2])
         wrench = loop.environment.wrench(env)
-        w = None
+        w = jnp.zeros(3)
         if wrench is not None:
             w = wrench.fn(t, truth.object_pose[:2], truth.object_twist, wrench.state)
         ps = plant.hold(p.plant, ps, u, w)
         log = {**plant.log(p.plant, ps), **slog, **clog, "u": u}
-        out = jnp.concatenate(
-            [jnp.ravel(u), jnp.zeros(3) if w is None else w, health.alive.astype(float)[None]]
-        )
-        return Carry(ps, y, sens, ctrl, env, health), self._row(log), row, out
+        log = {name: jnp.asarray(log[name]) for name in self._names}
+        out = (u, w, health.alive.astype(jnp.float64))
+        return Carry(ps, y, sens, ctrl, env, health), log, done, out
 
     def _initial(self, p, initial, obs):
         loop = self.loop
@@ -143,49 +243,76 @@ class Driver:
         sens, y = loop.sensors.init(p.sensors, truth)
         ctrl = loop.controller.init(p.controller, initial.twist)
         c = Carry(ps, y, sens, ctrl, loop.environment.init(), loop.divergence.init())
-        return c, jnp.zeros(self.width)
+        zeros = {name: jnp.zeros(shape) for name, shape in loop._layout.items()}
+        return c, zeros
 
     def compile(self, obs0: np.ndarray):
-        """The compiled period map on flat arrays, and the flat initial carry.
+        """The compiled period map on small arrays, and the packed initial carry.
 
-        A call's cost is dominated by its argument count (about 4.5 µs per array in
-        and out on this project's machine, against ~10 µs of arithmetic per period), so
-        the parameters, the carry (with the pending row) and the engine's input each
-        travel as one flat float64 array (``jax.flatten_util.ravel_pytree``; integer
-        and boolean leaves are exact in float64) and the outputs as one.
+        Parameters
+        ----------
+        obs0
+            The engine's observation at ``t = 0`` (:meth:`reset`'s).
 
         Returns
         -------
-        (step, flat_params, flat_carry, unravel_carry)
-            ``step(flat_params, flat_carry, inp) -> (flat_carry, out)`` with ``inp`` the
-            engine's records and observation (S + 1 rows of ``sensordata``) followed by
-            ``(k, h)``, and ``out = (u (2N), wrench (3), alive, row of period k − 1)``.
+        (step, params, carry, packers)
+            ``step(params, carry, inp) -> (carry, out)`` on tuples of small arrays: the
+            packed :class:`~pvfc.sim.loop.LoopParams`, the packed ``(Carry, pending
+            log)``, and the pieces of the engine's flat input (``substeps`` record rows
+            and the observation, then ``(k, h)``); ``out`` packs ``(u, wrench, alive)``
+            and the log of period ``k − 1`` in the loop's layout order. ``packers``:
+            the carry's and the output's :class:`Packer`.
         """
         p = self.loop.params()
-        c0 = jax.jit(self._initial)(p, self.loop.initial, obs0)
-        fp, unravel_p = ravel_pytree(p)
-        fc, unravel_c = ravel_pytree(c0)
         S, n_obs = self.plant.substeps, obs0.shape[0]
+        n_in = (S + 1) * n_obs + 2
+        inp = np.zeros(n_in)
+        inp[S * n_obs : S * n_obs + n_obs] = obs0
+        views = tuple(inp[i : i + PIECE] for i in range(0, n_in, PIECE))
 
-        def step(fp, fc, inp):
-            p = unravel_p(fp)
-            c, pending = unravel_c(fc)
-            buf = inp[:-2].reshape(S + 1, n_obs)
-            k = inp[-2].astype(jnp.int64)
-            c, pending, row, out = self.period(p, c, pending, buf[S], buf[:S], k, inp[-1])
-            return ravel_pytree((c, pending))[0], jnp.concatenate([out, row])
+        def initial(p, pieces):
+            return self._initial(p, self.loop.initial, RowView(pieces, S * n_obs))
 
-        inp = np.zeros((S + 1) * n_obs + 2)
-        compiled = jax.jit(step).lower(fp, fc, inp).compile()
-        return compiled, fp, fc, unravel_c
+        pp = Packer(p)
+        cp = Packer(jax.eval_shape(initial, p, views))
+        shapes = self.loop._layout
+        op = Packer(
+            (jnp.zeros((self.plant.n, 2)), jnp.zeros(3), jnp.zeros(()),
+             [jnp.zeros(shapes[name]) for name in self._names])
+        )  # fmt: skip
+
+        def step(fp, fc, pieces):
+            params = pp.unpack(fp)
+            c, pending = cp.unpack(fc)
+            rec = [RowView(pieces, j * n_obs) for j in range(S)]
+            obs = RowView(pieces, S * n_obs)
+            kh = RowView(pieces, n_in - 2)
+            k = kh[np.array(0)].astype(jnp.int64)
+            c, log, done, (u, w, alive) = self.period(
+                params, c, pending, obs, rec, k, kh[np.array(1)]
+            )
+            out = op.pack((u, w, alive, [done[name] for name in self._names]))
+            return cp.pack((c, log)), out
+
+        # a jitted function's own dispatch (C++) costs far less per call than calling a
+        # lowered-and-compiled ``Compiled`` object (a Python path, ~100 µs more here)
+        jitted = jax.jit(step)
+        fp = jax.jit(pp.pack)(p)
+        fc = jax.jit(lambda p, pieces: cp.pack(initial(p, pieces)))(p, views)
+        jax.block_until_ready(jitted(fp, fc, views))  # the first call compiles
+        return jitted, fp, fc, (cp, op)
 
     # -- the run -----------------------------------------------------------------------
     def run(self, progress=None) -> RunOutput:
         """Run to the end (or to divergence): the same :class:`RunOutput` as
         :meth:`ClosedLoop.run`.
 
-        ``progress(stage, done, total)`` is called with ``("compile", 0, 1)``, then
-        ``("run", simulated_s, total_s)`` about every tenth of the run.
+        Parameters
+        ----------
+        progress
+            Optional ``progress(stage, done, total)``, called with ``("compile", 0, 1)``,
+            then ``("run", simulated_s, total_s)`` about every tenth of the run.
         """
         loop, plant = self.loop, self.plant
         timing = loop.timing
@@ -198,19 +325,21 @@ class Driver:
         if progress:
             progress("compile", 0.0, 1.0)
         obs = plant.reset(loop.initial.plant)
-        step, fp, fc, unravel_c = self.compile(obs)
-        t1 = _time.perf_counter()
+        step, fp, fc, (cp, _) = self.compile(obs)
         S, n_obs = plant.substeps, obs.shape[0]
-        inp = np.zeros((S + 1) * n_obs + 2)
+        n_in = (S + 1) * n_obs + 2
+        inp = np.zeros(n_in)
         buf = inp[:-2].reshape(S + 1, n_obs)  # the engine writes its records here
         buf[S] = obs
+        views = tuple(inp[i : i + PIECE] for i in range(0, n_in, PIECE))
+        t1 = _time.perf_counter()
         N2 = 2 * plant.n
         rows = np.full((n_logs, self.width), np.nan)
         report = max(1, K // 10)
         for k in range(K + 1):
             inp[-2] = k
-            fc, out = step(fp, fc, inp)
-            out = np.asarray(out)
+            fc, out = step(fp, fc, views)
+            out = np.concatenate([np.asarray(o) for o in out])
             if k >= 1 and (k - 1) % every == 0:
                 rows[(k - 1) // every] = out[N2 + 4 :]
             if out[N2 + 3] < 0.5 or k == K:
@@ -219,7 +348,7 @@ class Driver:
             inp[-1] = h
             if progress and (k + 1) % report == 0:
                 progress("run", (k + 1) * T, K * T)
-        c, _ = unravel_c(fc)
+        c, _ = cp.unpack(fc)
         jax.block_until_ready(c)
         t2 = _time.perf_counter()
         logs = loop.unpack(rows)
