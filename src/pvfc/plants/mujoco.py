@@ -348,6 +348,46 @@ class MujocoPlant:
             self.reason = "MuJoCo reported an unstable simulation (bad qacc/qpos/qvel)"
         return out
 
+    def open_loop(self, initial: PlantState, torques: np.ndarray) -> dict[str, np.ndarray]:
+        """Play a torque sequence open loop from ``initial`` (no sensors, no controller).
+
+        Parameters
+        ----------
+        initial
+            The initial condition (as for :meth:`reset`).
+        torques
+            ``(K, N, 2)`` wheel torques, one row per control period (held).
+
+        Returns
+        -------
+        dict
+            At each period's start (K samples): ``xo`` (K, 2), ``phi`` (K,) and
+            ``theta`` (K, N), continuous, and ``lam`` (K, N, 2), the joint forces at the
+            period's start under its torques (the minimal plant's logged ``lam``).
+        """
+        ix = self.index
+        torques = np.asarray(torques, dtype=float)
+        K, S = torques.shape[0], self.substeps
+        buf = np.zeros((S + 1, self.mj_model.nsensordata))
+        buf[S] = self.reset(initial)
+        out = {k: [] for k in ("xo", "phi", "theta", "lam")}
+        for k in range(K):
+            row = buf[S]
+            out["xo"].append(row[ix.o_pos][:2].copy())
+            out["phi"].append(np.arctan2(row[ix.o_xaxis][1], row[ix.o_xaxis][0]))
+            th = np.arctan2(row[ix.xaxis][:, 1], row[ix.xaxis][:, 0])
+            out["theta"].append(th)
+            self.advance(torques[k].reshape(-1), None, out=buf)
+            fb = -buf[0][ix.force][:, :2]  # the object's force on the robot, robot frame
+            c, s_ = np.cos(th), np.sin(th)
+            out["lam"].append(np.stack([c * fb[:, 0] - s_ * fb[:, 1], s_ * fb[:, 0] + c * fb[:, 1]], 1))
+        res = {k: np.asarray(v) for k, v in out.items()}
+        # continuous angles, on the branch of the initial condition's
+        for key, a0 in (("phi", float(initial.phi)), ("theta", np.asarray(initial.theta, float))):
+            a = np.unwrap(res[key], axis=0)
+            res[key] = a + 2 * np.pi * np.round((a0 - a[0]) / (2 * np.pi))
+        return res
+
     def state_vector(self) -> np.ndarray:
         """MuJoCo's full physics state (``mjSTATE_PHYSICS``) now, for checks."""
         mj, m, d = self._mj, self.mj_model, self.mj_data

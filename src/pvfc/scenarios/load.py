@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import tomllib
+import types
 import typing
 from importlib import resources
 from pathlib import Path
@@ -123,15 +124,18 @@ def _discriminator_values(model, seen=None) -> set[str]:
         return out
     seen.add(model)
 
-    def walk(tp):
+    def walk(tp, member=False):
         if isinstance(tp, type) and issubclass(tp, BaseModel):
             t = tp.model_fields.get("type")
-            if t is not None and typing.get_origin(t.annotation) is typing.Literal:
+            # only a union member's tag appears in an error's location (``plant.type``
+            # names no member: its value ``mujoco`` is also the key ``plant.mujoco``)
+            if member and t is not None and typing.get_origin(t.annotation) is typing.Literal:
                 out.update(typing.get_args(t.annotation))
             out.update(_discriminator_values(tp, seen))
             return
+        union = typing.get_origin(tp) in (typing.Union, types.UnionType)
         for arg in typing.get_args(tp):
-            walk(arg)
+            walk(arg, union)
 
     for f in model.model_fields.values():
         walk(f.annotation)

@@ -184,6 +184,7 @@ class Driver:
         self.width = int(sum(int(np.prod(s)) for s in loop._layout.values()))
         #: the raw log of the last run (every logged signal, diagnostics included)
         self.raw: dict | None = None
+        self._compiled = None
 
     # -- the compiled period map ----------------------------------------------------------
     def period(self, p, c: Carry, pending: dict, obs, rec, k, h):
@@ -246,30 +247,45 @@ class Driver:
         zeros = {name: jnp.zeros(shape) for name, shape in loop._layout.items()}
         return c, zeros
 
-    def compile(self, obs0: np.ndarray):
-        """The compiled period map on small arrays, and the packed initial carry.
+    def compile(self, obs0: np.ndarray, params=None):
+        """The compiled period map on small arrays, and the packed start of a run.
+
+        The compiled functions are kept: later runs of this driver (other parameter
+        values, another seed) reuse them.
 
         Parameters
         ----------
         obs0
-            The engine's observation at ``t = 0`` (:meth:`reset`'s).
+            The engine's observation at ``t = 0`` (the plant's ``reset``).
+        params
+            The :class:`~pvfc.sim.loop.LoopParams` (default: the loop's).
 
         Returns
         -------
         (step, params, carry, packers)
-            ``step(params, carry, inp) -> (carry, out)`` on tuples of small arrays: the
-            packed :class:`~pvfc.sim.loop.LoopParams`, the packed ``(Carry, pending
-            log)``, and the pieces of the engine's flat input (``substeps`` record rows
-            and the observation, then ``(k, h)``); ``out`` packs ``(u, wrench, alive)``
-            and the log of period ``k − 1`` in the loop's layout order. ``packers``:
-            the carry's and the output's :class:`Packer`.
+            ``step(params, carry, pieces) -> (carry, out)`` on tuples of small arrays:
+            the packed parameters, the packed ``(Carry, pending log)``, and the pieces of
+            the engine's flat input (``substeps`` record rows and the observation, then
+            ``(k, h)``); ``out`` packs ``(u, wrench, alive)`` and the log of period
+            ``k − 1`` in the loop's layout order. ``packers``: the carry's and the
+            output's :class:`Packer`, and the compiled unpacking of the carry.
         """
-        p = self.loop.params()
+        p = self.loop.params() if params is None else params
         S, n_obs = self.plant.substeps, obs0.shape[0]
         n_in = (S + 1) * n_obs + 2
         inp = np.zeros(n_in)
         inp[S * n_obs : S * n_obs + n_obs] = obs0
         views = tuple(inp[i : i + PIECE] for i in range(0, n_in, PIECE))
+        if self._compiled is None or self._compiled[0] != n_obs:
+            self._compiled = (n_obs, *self._build(p, views, S, n_obs))
+        _, jitted, pack_params, start, packers = self._compiled
+        fp = pack_params(p)
+        fc = start(p, views)
+        jax.block_until_ready(jitted(fp, fc, views))  # the first call compiles
+        return jitted, fp, fc, packers
+
+    def _build(self, p, views, S: int, n_obs: int):
+        n_in = (S + 1) * n_obs + 2
 
         def initial(p, pieces):
             return self._initial(p, self.loop.initial, RowView(pieces, S * n_obs))
@@ -297,14 +313,12 @@ class Driver:
 
         # a jitted function's own dispatch (C++) costs far less per call than calling a
         # lowered-and-compiled ``Compiled`` object (a Python path, ~100 µs more here)
-        jitted = jax.jit(step)
-        fp = jax.jit(pp.pack)(p)
-        fc = jax.jit(lambda p, pieces: cp.pack(initial(p, pieces)))(p, views)
-        jax.block_until_ready(jitted(fp, fc, views))  # the first call compiles
-        return jitted, fp, fc, (cp, op)
+        start = jax.jit(lambda p, pieces: cp.pack(initial(p, pieces)))
+        unpack = jax.jit(cp.unpack)
+        return jax.jit(step), jax.jit(pp.pack), start, (cp, op, unpack)
 
     # -- the run -----------------------------------------------------------------------
-    def run(self, progress=None) -> RunOutput:
+    def run(self, progress=None, params=None) -> RunOutput:
         """Run to the end (or to divergence): the same :class:`RunOutput` as
         :meth:`ClosedLoop.run`.
 
@@ -313,8 +327,12 @@ class Driver:
         progress
             Optional ``progress(stage, done, total)``, called with ``("compile", 0, 1)``,
             then ``("run", simulated_s, total_s)`` about every tenth of the run.
+        params
+            The :class:`~pvfc.sim.loop.LoopParams` of this run (default: the loop's);
+            the same structure reuses the compiled period map.
         """
         loop, plant = self.loop, self.plant
+        p = loop.params() if params is None else params
         timing = loop.timing
         every = timing.log_every
         n_logs = timing.n_logs
@@ -325,7 +343,7 @@ class Driver:
         if progress:
             progress("compile", 0.0, 1.0)
         obs = plant.reset(loop.initial.plant)
-        step, fp, fc, (cp, _) = self.compile(obs)
+        step, fp, fc, (_, _, unpack) = self.compile(obs, p)
         S, n_obs = plant.substeps, obs.shape[0]
         n_in = (S + 1) * n_obs + 2
         inp = np.zeros(n_in)
@@ -348,7 +366,7 @@ class Driver:
             inp[-1] = h
             if progress and (k + 1) % report == 0:
                 progress("run", (k + 1) * T, K * T)
-        c, _ = cp.unpack(fc)
+        c, _ = unpack(fc)
         jax.block_until_ready(c)
         t2 = _time.perf_counter()
         logs = loop.unpack(rows)
@@ -356,5 +374,5 @@ class Driver:
         times, logs, status = loop.finish(logs, c)
         if status["status"] == "diverged" and getattr(plant, "reason", None):
             status["reason"] = f"{status['reason']} ({plant.reason})"
-        data = loop.derive(logs)
+        data = loop.derive(logs, p)
         return RunOutput(times, data, c, status, {"compile_s": t1 - t0, "run_s": t2 - t1})
