@@ -37,6 +37,7 @@ loop (``fold_in(PRNGKey(seed), k)``).
 
 from __future__ import annotations
 
+import gc
 import time as _time
 
 import jax
@@ -281,7 +282,8 @@ class Driver:
         _, jitted, pack_params, start, packers = self._compiled
         fp = pack_params(p)
         fc = start(p, views)
-        jax.block_until_ready(jitted(fp, fc, views))  # the first call compiles
+        # the first calls compile (the step, and the carry's unpacking at the end)
+        jax.block_until_ready((jitted(fp, fc, views), packers[2](fc)))
         return jitted, fp, fc, packers
 
     def _build(self, p, views, S: int, n_obs: int):
@@ -352,20 +354,29 @@ class Driver:
         views = tuple(inp[i : i + PIECE] for i in range(0, n_in, PIECE))
         t1 = _time.perf_counter()
         N2 = 2 * plant.n
+        env = bool(loop.environment)
         rows = np.full((n_logs, self.width), np.nan)
         report = max(1, K // 10)
-        for k in range(K + 1):
-            inp[-2] = k
-            fc, out = step(fp, fc, views)
-            out = np.concatenate([np.asarray(o) for o in out])
-            if k >= 1 and (k - 1) % every == 0:
-                rows[(k - 1) // every] = out[N2 + 4 :]
-            if out[N2 + 3] < 0.5 or k == K:
-                break  # diverged in period k − 1 (or the run is complete)
-            plant.advance(out[:N2], out[N2 : N2 + 3] if loop.environment else None, out=buf)
-            inp[-1] = h
-            if progress and (k + 1) % report == 0:
-                progress("run", (k + 1) * T, K * T)
+        # the loop allocates a few small objects per period and frees them at once; the
+        # cycle collector's passes over the process's objects are pure overhead here
+        gc_was = gc.isenabled()
+        gc.disable()
+        try:
+            for k in range(K + 1):
+                inp[-2] = k
+                fc, out = step(fp, fc, views)
+                out = np.concatenate([np.asarray(o) for o in out])
+                if k >= 1 and (k - 1) % every == 0:
+                    rows[(k - 1) // every] = out[N2 + 4 :]
+                if out[N2 + 3] < 0.5 or k == K:
+                    break  # diverged in period k − 1 (or the run is complete)
+                plant.advance(out[:N2], out[N2 : N2 + 3] if env else None, out=buf)
+                inp[-1] = h
+                if progress and (k + 1) % report == 0:
+                    progress("run", (k + 1) * T, K * T)
+        finally:
+            if gc_was:
+                gc.enable()
         c, _ = unpack(fc)
         jax.block_until_ready(c)
         t2 = _time.perf_counter()
