@@ -11,9 +11,10 @@ status). Per control period ``k``:
 1. one compiled call: the plant absorbs the engine's records of period ``k − 1`` (the
    analog sensor filters integrated over its substeps, the castor, the work) and gives
    the truth at ``t_k``; the divergence check of period ``k − 1``; the sensors sample,
-   the controller computes ``u_k``; the environment's wrench at ``t_k``; the log row of
-   period ``k − 1`` is completed with the entries the plant knows only after stepping
-   (the joint force at ``t_{k−1}`` under ``u_{k−1}``: the minimal plant's ``lam``);
+   the controller computes ``u_k``; the environment's wrench at ``t_k``; the log of
+   period ``k``, and the entries of period ``k − 1``'s log that the plant knows only
+   after stepping (the joint force at ``t_{k−1}`` under ``u_{k−1}``: the minimal
+   plant's ``lam``), which fill that period's row;
 2. the plant advances the period in Python with ``u_k`` and the wrench held.
 
 A plant that steps itself provides, besides ``n``, ``params()``, ``log_layout()`` and
@@ -188,7 +189,7 @@ class Driver:
         self._compiled = None
 
     # -- the compiled period map ----------------------------------------------------------
-    def period(self, p, c: Carry, pending: dict, obs, rec, k, h):
+    def period(self, p, c: Carry, obs, rec, k, h):
         """One control period ``k`` (see the module docstring).
 
         Parameters
@@ -198,8 +199,6 @@ class Driver:
         c
             The :class:`~pvfc.sim.loop.Carry` at the start of period ``k − 1`` (the
             plant's state holding that period's torques).
-        pending
-            The log of period ``k − 1`` (name → array) without its late entries.
         obs, rec
             The engine's observation at ``t_k`` and its records of period ``k − 1`` (a
             sequence of ``substeps`` rows), each indexable like a ``sensordata`` row.
@@ -211,8 +210,9 @@ class Driver:
         Returns
         -------
         (Carry, dict, dict, tuple)
-            The carry at ``t_k``, this period's pending log, the complete log of period
-            ``k − 1``, and ``(u, wrench, alive)`` for the engine.
+            The carry at ``t_k``, this period's log (its late entries not yet known),
+            the late entries of period ``k − 1``, and ``(u, wrench, alive)`` for the
+            engine.
         """
         loop, plant = self.loop, self.plant
         t = k * loop.timing.period
@@ -223,7 +223,6 @@ class Driver:
         checked = loop.divergence.step(c.health, k - 1, (ps, c.controller, y, c.sensors), truth)
         first = k == 0
         health = jax.tree.map(lambda a, b: jnp.where(first, a, b), c.health, checked)
-        done = {**pending, **late}
         key = jax.random.fold_in(jax.random.PRNGKey(p.seed), k) if loop.sensors.noisy else None
         sens, meas, slog = loop.sensors.step(p.sensors, c.sensors, truth, y, key)
         ctrl, u, clog = loop.controller.step(p.controller, c.controller, meas, t)
@@ -236,7 +235,7 @@ class Driver:
         log = {**plant.log(p.plant, ps), **slog, **clog, "u": u}
         log = {name: jnp.asarray(log[name]) for name in self._names}
         out = (u, w, health.alive.astype(jnp.float64))
-        return Carry(ps, y, sens, ctrl, env, health), log, done, out
+        return Carry(ps, y, sens, ctrl, env, health), log, late, out
 
     def _initial(self, p, initial, obs):
         loop = self.loop
@@ -244,9 +243,7 @@ class Driver:
         truth = self.plant.truth(p.plant, ps)
         sens, y = loop.sensors.init(p.sensors, truth)
         ctrl = loop.controller.init(p.controller, initial.twist)
-        c = Carry(ps, y, sens, ctrl, loop.environment.init(), loop.divergence.init())
-        zeros = {name: jnp.zeros(shape) for name, shape in loop._layout.items()}
-        return c, zeros
+        return Carry(ps, y, sens, ctrl, loop.environment.init(), loop.divergence.init())
 
     def compile(self, obs0: np.ndarray, params=None):
         """The compiled period map on small arrays, and the packed start of a run.
@@ -265,11 +262,12 @@ class Driver:
         -------
         (step, params, carry, packers)
             ``step(params, carry, pieces) -> (carry, out)`` on tuples of small arrays:
-            the packed parameters, the packed ``(Carry, pending log)``, and the pieces of
-            the engine's flat input (``substeps`` record rows and the observation, then
-            ``(k, h)``); ``out`` packs ``(u, wrench, alive)`` and the log of period
-            ``k − 1`` in the loop's layout order. ``packers``: the carry's and the
-            output's :class:`Packer`, and the compiled unpacking of the carry.
+            the packed parameters, the packed :class:`~pvfc.sim.loop.Carry`, and the
+            pieces of the engine's flat input (``substeps`` record rows and the
+            observation, then ``(k, h)``); ``out`` packs ``(u, wrench, alive)``, the log
+            of period ``k`` in the loop's layout order (late entries zero) and the late
+            entries of period ``k − 1``. ``packers``: the carry's and the output's
+            :class:`Packer`, and the compiled unpacking of the carry.
         """
         p = self.loop.params() if params is None else params
         S, n_obs = self.plant.substeps, obs0.shape[0]
@@ -295,29 +293,42 @@ class Driver:
         pp = Packer(p)
         cp = Packer(jax.eval_shape(initial, p, views))
         shapes = self.loop._layout
+        late = self.plant.late_entries
         op = Packer(
             (jnp.zeros((self.plant.n, 2)), jnp.zeros(3), jnp.zeros(()),
-             [jnp.zeros(shapes[name]) for name in self._names])
+             [jnp.zeros(shapes[name]) for name in self._names],
+             [jnp.zeros(shapes[name]) for name in late])
         )  # fmt: skip
 
         def step(fp, fc, pieces):
             params = pp.unpack(fp)
-            c, pending = cp.unpack(fc)
+            c = cp.unpack(fc)
             rec = [RowView(pieces, j * n_obs) for j in range(S)]
             obs = RowView(pieces, S * n_obs)
             kh = RowView(pieces, n_in - 2)
             k = kh[np.array(0)].astype(jnp.int64)
-            c, log, done, (u, w, alive) = self.period(
-                params, c, pending, obs, rec, k, kh[np.array(1)]
+            c, log, done, (u, w, alive) = self.period(params, c, obs, rec, k, kh[np.array(1)])
+            out = op.pack(
+                (u, w, alive, [log[name] for name in self._names], [done[n] for n in late])
             )
-            out = op.pack((u, w, alive, [done[name] for name in self._names]))
-            return cp.pack((c, log)), out
+            return cp.pack(c), out
 
         # a jitted function's own dispatch (C++) costs far less per call than calling a
         # lowered-and-compiled ``Compiled`` object (a Python path, ~100 µs more here)
         start = jax.jit(lambda p, pieces: cp.pack(initial(p, pieces)))
         unpack = jax.jit(cp.unpack)
         return jax.jit(step), jax.jit(pp.pack), start, (cp, op, unpack)
+
+    def _late_slots(self, start: int) -> list:
+        """``((row from, row to), (out from, out to))`` of each late entry."""
+        offsets = np.cumsum([0, *(int(np.prod(self.loop._layout[n])) for n in self._names)])
+        where = {n: (int(offsets[i]), int(offsets[i + 1])) for i, n in enumerate(self._names)}
+        slots, j = [], start
+        for name in self.plant.late_entries:
+            i0, i1 = where[name]
+            slots.append(((i0, i1), (j, j + i1 - i0)))
+            j += i1 - i0
+        return slots
 
     # -- the run -----------------------------------------------------------------------
     def run(self, progress=None, params=None) -> RunOutput:
@@ -355,6 +366,7 @@ class Driver:
         t1 = _time.perf_counter()
         N2 = 2 * plant.n
         env = bool(loop.environment)
+        late_slots = self._late_slots(N2 + 4 + self.width)
         rows = np.full((n_logs, self.width), np.nan)
         report = max(1, K // 10)
         # the loop allocates a few small objects per period and frees them at once; the
@@ -366,8 +378,12 @@ class Driver:
                 inp[-2] = k
                 fc, out = step(fp, fc, views)
                 out = np.concatenate([np.asarray(o) for o in out])
-                if k >= 1 and (k - 1) % every == 0:
-                    rows[(k - 1) // every] = out[N2 + 4 :]
+                if k % every == 0 and k < K:
+                    rows[k // every] = out[N2 + 4 : N2 + 4 + self.width]
+                if k >= 1 and (k - 1) % every == 0:  # the late entries of period k − 1
+                    row = rows[(k - 1) // every]
+                    for (i0, i1), (j0, j1) in late_slots:
+                        row[i0:i1] = out[j0:j1]
                 if out[N2 + 3] < 0.5 or k == K:
                     break  # diverged in period k − 1 (or the run is complete)
                 plant.advance(out[:N2], out[N2 : N2 + 3] if env else None, out=buf)
@@ -377,7 +393,7 @@ class Driver:
         finally:
             if gc_was:
                 gc.enable()
-        c, _ = unpack(fc)
+        c = unpack(fc)
         jax.block_until_ready(c)
         t2 = _time.perf_counter()
         logs = loop.unpack(rows)
