@@ -392,13 +392,21 @@ def generate_mjcf(
 
 
 def sensor_elements(n: int, swivel: bool) -> list[str]:
-    """The sensors, in the order of ``sensordata`` (what :class:`SensorIndex` reads).
+    """The sensors, in the order of ``sensordata`` (what ``pvfc.plants.mujoco.SensorIndex``
+    reads).
 
     Per robot: the axle midpoint ``Q`` (position, linear velocity, world), the body's
     x axis ``g`` (its heading), its angular velocity (world), the wheel angles and
     rates, the castor angle and rate (swivel castor), and the force sensor at the
     passive joint (site frame = robot frame). The object: position, x axis, linear and
     angular velocity and acceleration of its centre of mass (world).
+
+    Parameters
+    ----------
+    n
+        Number of robots.
+    swivel
+        Swivel castors (their angle and rate are sensed too).
     """
     out = []
     for i in range(n):

@@ -86,7 +86,17 @@ class SensorIndex(NamedTuple):
 
 
 def sensor_index(model, n: int, swivel: bool) -> SensorIndex:
-    """The :class:`SensorIndex` of a compiled model with ``n`` robots."""
+    """The :class:`SensorIndex` of a compiled model.
+
+    Parameters
+    ----------
+    model
+        The ``mujoco.MjModel`` of :func:`pvfc.plants.mjcf.generate_mjcf`.
+    n
+        Its number of robots.
+    swivel
+        Whether its castors are swivel castors (with angle sensors).
+    """
 
     def rng(name):
         s = model.sensor(name)
@@ -380,7 +390,9 @@ class MujocoPlant:
             self.advance(torques[k].reshape(-1), None, out=buf)
             fb = -buf[0][ix.force][:, :2]  # the object's force on the robot, robot frame
             c, s_ = np.cos(th), np.sin(th)
-            out["lam"].append(np.stack([c * fb[:, 0] - s_ * fb[:, 1], s_ * fb[:, 0] + c * fb[:, 1]], 1))
+            out["lam"].append(
+                np.stack([c * fb[:, 0] - s_ * fb[:, 1], s_ * fb[:, 0] + c * fb[:, 1]], 1)
+            )
         res = {k: np.asarray(v) for k, v in out.items()}
         # continuous angles, on the branch of the initial condition's
         for key, a0 in (("phi", float(initial.phi)), ("theta", np.asarray(initial.theta, float))):
@@ -389,7 +401,8 @@ class MujocoPlant:
         return res
 
     def state_vector(self) -> np.ndarray:
-        """MuJoCo's full physics state (``mjSTATE_PHYSICS``) now, for checks."""
+        """MuJoCo's full physics state (``mjSTATE_PHYSICS``) now, for checks (no
+        parameters)."""
         mj, m, d = self._mj, self.mj_model, self.mj_data
         spec = mj.mjtState.mjSTATE_PHYSICS
         out = np.zeros(mj.mj_stateSize(m, spec))
@@ -400,8 +413,11 @@ class MujocoPlant:
     def kinematics(self, raw) -> Kinematics:
         """The signals of one ``sensordata`` row (see :class:`SensorIndex`).
 
-        ``raw``: the row, or anything indexed like it by the static index arrays of
-        :class:`SensorIndex` (the driver passes a view over small pieces of it).
+        Parameters
+        ----------
+        raw
+            The row, or anything indexed like it by the static index arrays of
+            :class:`SensorIndex` (the driver passes a view over small pieces of it).
         """
         ix = self.index
         xa = raw[ix.xaxis]
@@ -455,6 +471,15 @@ class MujocoPlant:
 
         The continuous angles start from the initial condition's (so that a heading of
         ``−π`` stays ``−π``); ``λ`` and ``ν̇`` start at zero, as the minimal plant's.
+
+        Parameters
+        ----------
+        params
+            The plant's parameters (unused: MuJoCo has its own model).
+        initial
+            The initial condition given to :meth:`reset`.
+        obs
+            :meth:`reset`'s observation (a ``sensordata`` row, or a view of one).
         """
         N = self.n
         kin = self.kinematics(obs)
@@ -465,7 +490,15 @@ class MujocoPlant:
         return MujocoState(kin, theta, phi, beta, jnp.zeros(2), z, jnp.zeros(3), z, jnp.zeros(3))
 
     def truth(self, params: PlantParams, state: MujocoState) -> Truth:
-        """The true signals at the state's instant (what the sensors may read)."""
+        """The true signals at the state's instant (what the sensors may read).
+
+        Parameters
+        ----------
+        params
+            The plant's parameters.
+        state
+            The traced :class:`MujocoState`.
+        """
         kin = state.kin
         return self._truth(kin, state.theta, state.phi, state.beta, state.force, state.accel)
 
@@ -542,7 +575,19 @@ class MujocoPlant:
         return new, y, {"lam": lam}
 
     def hold(self, params: PlantParams, state: MujocoState, u, wrench) -> MujocoState:
-        """The state with this period's torques and external wrench (held)."""
+        """The state with this period's torques and external wrench (held).
+
+        Parameters
+        ----------
+        params
+            The plant's parameters.
+        state
+            The state at the period's start.
+        u
+            The torques (N, 2) the controller commands.
+        wrench
+            The external ``(F_x, F_y, T)`` at the object's centre, or ``None``.
+        """
         w = jnp.zeros(3) if wrench is None else wrench
         return state._replace(u=u, wrench=w)
 
@@ -560,7 +605,15 @@ class MujocoPlant:
         }  # fmt: skip
 
     def log(self, params: PlantParams, state: MujocoState) -> dict:
-        """The log entries at the state's instant (``lam`` is filled in later)."""
+        """The log entries at the state's instant (``lam`` is filled in later).
+
+        Parameters
+        ----------
+        params
+            The plant's parameters (the wheels' radius and track, for the slip).
+        state
+            The state at the period's start, holding its torques and wrench.
+        """
         kin = state.kin
         r = params.robots
         roll = r.r_w[:, None] * kin.rates
@@ -577,16 +630,36 @@ class MujocoPlant:
         }  # fmt: skip
 
     def signals(self, params: PlantParams, row: dict) -> dict:
-        """Robot poses and twists at one logged sample: MuJoCo's, as logged."""
+        """Robot poses and twists at one logged sample: MuJoCo's, as logged.
+
+        Parameters
+        ----------
+        params
+            The plant's parameters (unused).
+        row
+            That sample's entries of :meth:`log_layout`.
+        """
         return {"robot_pose": row["mj_pose"], "robot_twist": row["mj_twist"]}
 
     # -- what a traced loop would need (refused) ------------------------------------------
     def init(self, params, initial):
-        """Not available: MuJoCo cannot be traced (use :class:`pvfc.sim.driver.Driver`)."""
+        """Not available: MuJoCo cannot be traced (use :class:`pvfc.sim.driver.Driver`).
+
+        Parameters
+        ----------
+        params, initial
+            As :meth:`pvfc.parts.Plant.init`'s.
+        """
         raise TypeError(_REFUSED)
 
     def step(self, params, state, u, t, period, wrench=None, analog=None):
-        """Not available: MuJoCo cannot be traced (use :class:`pvfc.sim.driver.Driver`)."""
+        """Not available: MuJoCo cannot be traced (use :class:`pvfc.sim.driver.Driver`).
+
+        Parameters
+        ----------
+        params, state, u, t, period, wrench, analog
+            As :meth:`pvfc.parts.Plant.step`'s.
+        """
         raise TypeError(_REFUSED)
 
 

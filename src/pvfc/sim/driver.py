@@ -93,7 +93,13 @@ class Packer:
         return -(-self.total // self.size)
 
     def pack(self, tree) -> tuple:
-        """The pieces of ``tree`` (traced or concrete)."""
+        """The pieces of ``tree``.
+
+        Parameters
+        ----------
+        tree
+            A pytree of the example's structure (traced or concrete).
+        """
         flat = [jnp.ravel(x).astype(jnp.float64) for x in jax.tree.leaves(tree)]
         pieces, cur, room = [], [], self.size
         for x in flat:
@@ -111,7 +117,13 @@ class Packer:
         return tuple(pieces)
 
     def unpack(self, pieces):
-        """The pytree of ``pieces`` (a sequence of :attr:`n_pieces` arrays)."""
+        """The pytree of ``pieces``.
+
+        Parameters
+        ----------
+        pieces
+            A sequence of :attr:`n_pieces` arrays from :meth:`pack`.
+        """
         leaves, p, off = [], 0, 0
         for shape, dtype in self.meta:
             n, parts = int(np.prod(shape)), []
