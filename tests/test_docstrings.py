@@ -29,17 +29,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 SRC = ROOT / "src" / "pvfc"
 
 #: files not checked, each with its reason (paths relative to src/pvfc)
-EXCLUDED_FILES = {
-    "cli.py": "pending merge",
-    "scenarios/load.py": "pending merge",
-    "scenarios/base.py": "pending merge",
-    "io/netcdf.py": "pending merge",
-    "io/atomic.py": "pending merge",
-    "io/output.py": "pending merge",
-    "io/render.py": "pending merge",
-    "io/safe_yaml.py": "pending merge",
-    "scenarios/limits.py": "pending merge",
-}
+EXCLUDED_FILES: dict[str, str] = {}
 
 #: Typer command functions (decorated ``@app.command``/``@app.callback``) need a
 #: docstring (Typer's help text) but no Parameters section: their parameters are documented

@@ -235,6 +235,24 @@ def reduced_field(field, center, phi_off, k_phi, orientation: str = "radial"):
     ``orientation``: the reference ``φ_d`` (``radial``, the paper's; ``tangent`` or
     ``constant``, :func:`pvfc.control.objectlevel.orientation_reference`, whose
     ``φ̇_d`` along ``ẋ = V`` is ``∇φ_d·V``).
+
+    Parameters
+    ----------
+    field : VelocityField
+        The velocity field ``V(x_o)`` (m/s).
+    center : (2,) array
+        Centre of the radial orientation reference (m).
+    phi_off : float
+        Offset of ``φ_d`` from the radial direction (rad).
+    k_phi : float
+        Orientation convergence gain ``k_φ`` (1/s).
+    orientation : str
+        ``radial``, ``tangent`` or ``constant`` (static).
+
+    Returns
+    -------
+    callable
+        ``V_c``: (3,) ``(x_o, φ)`` (m, rad) → (3,) ``(ẋ_o, φ̇)`` (m/s, rad/s).
     """
     if orientation != "radial":
 
@@ -280,6 +298,8 @@ def central_control(
         The flywheel's velocity.
     v_I : (N,) array
         Internal-force command per robot (N).
+    orientation : str
+        ``radial``, ``tangent`` or ``constant`` (static, :func:`reduced_field`).
 
     Returns
     -------

@@ -368,6 +368,28 @@ def control_all(
 
     ``v_I``: the internal-force command, one entry per robot (N,); ``orientation``: the
     reference of :func:`robot_control` (static).
+
+    Parameters
+    ----------
+    field : VelocityField
+        The velocity field ``V(x_o)`` (m/s).
+    center : (2,) array
+        Centre of the orientation reference (m).
+    ks : RobotController
+        Every robot's controller knowledge, stacked along a leading axis (N).
+    meas : Measurement
+        Every robot's measurement row, stacked (N).
+    qF : (N,) array
+        Each robot's flywheel velocity ``q̇_F,i``.
+    v_I : (N,) array
+        Internal-force command per robot (N).
+    orientation : str
+        ``radial``, ``tangent`` or ``constant`` (static).
+
+    Returns
+    -------
+    ControlOutput
+        :func:`robot_control`'s output, one leading row per robot.
     """
 
     def one(k, m, q, v):

@@ -86,7 +86,20 @@ class Superquadric:
         self._R = jnp.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
 
     def gamma(self, x: Array, inflated: bool = True) -> Array:
-        """``Γ(x)`` (1 on the boundary, degree-1 homogeneous about the centre)."""
+        """``Γ(x)`` (1 on the boundary, degree-1 homogeneous about the centre).
+
+        Parameters
+        ----------
+        x : (2,) array
+            Position (m).
+        inflated : bool
+            Use the inflated semi-axes ``(a, b) + inflate`` (default) or the real ones.
+
+        Returns
+        -------
+        scalar array
+            ``Γ(x)`` (dimensionless): < 1 inside, 1 on the boundary, > 1 outside.
+        """
         axes = self._axes if inflated else jnp.asarray(self.semi_axes)
         q = (self._R.T @ (jnp.asarray(x) - jnp.asarray(self.center))) / axes
         two_p = 2 * self.exponent
@@ -94,18 +107,55 @@ class Superquadric:
         return (jnp.sum(q**two_p) + 1e-30) ** (1.0 / two_p)
 
     def clearance(self, x: Array, inflated: bool = True) -> Array:
-        """Radial distance ``|x − c| (1 − 1/Γ)`` to the boundary (m; < 0 inside)."""
+        """Radial distance ``|x − c| (1 − 1/Γ)`` to the boundary (m; < 0 inside).
+
+        Parameters
+        ----------
+        x : (2,) array
+            Position (m).
+        inflated : bool
+            Distance to the inflated boundary (default) or to the real one.
+
+        Returns
+        -------
+        scalar array
+            ``d(x)`` (m), negative inside.
+        """
         p = jnp.asarray(x) - jnp.asarray(self.center)
         r = jnp.sqrt(vdot(p, p) + 1e-30)
         return r * (1.0 - 1.0 / self.gamma(x, inflated))
 
     def normal(self, x: Array) -> Array:
-        """Outward unit normal ``∇Γ/|∇Γ|``."""
+        """Outward unit normal ``∇Γ/|∇Γ|``.
+
+        Parameters
+        ----------
+        x : (2,) array
+            Position (m), not the centre.
+
+        Returns
+        -------
+        (2,) array
+            The unit normal ``n`` (dimensionless), of the inflated ``Γ``.
+        """
         g = jax.grad(self.gamma)(jnp.asarray(x))
         return g / jnp.sqrt(vdot(g, g) + 1e-30)
 
     def boundary(self, n: int = 64, inflated: bool = True) -> np.ndarray:
-        """``n`` points of the boundary (for checks and plots), (n, 2)."""
+        """``n`` points of the boundary (for checks and plots), (n, 2).
+
+        Parameters
+        ----------
+        n : int
+            Number of points, evenly spaced in angle about the centre.
+        inflated : bool
+            The inflated boundary (default) or the real one.
+
+        Returns
+        -------
+        (n, 2) ndarray
+            Boundary points (m), world frame, counter-clockwise.
+        """
         s = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
         d = np.stack([np.cos(s), np.sin(s)], axis=1)
         c = np.asarray(self.center)
@@ -116,7 +166,22 @@ class Superquadric:
 
 
 def circle_obstacle(center: Sequence[float], radius: float, inflate: float = 0.0) -> Superquadric:
-    """A round obstacle of ``radius`` (m) about ``center``."""
+    """A round obstacle of ``radius`` (m) about ``center``.
+
+    Parameters
+    ----------
+    center : (2,) sequence
+        Centre ``c`` (m).
+    radius : float
+        Radius (m), ``> 0``.
+    inflate : float
+        Added to the radius (m), ``>= 0``.
+
+    Returns
+    -------
+    Superquadric
+        With ``p = 1`` and equal semi-axes.
+    """
     return Superquadric(center, (radius, radius), 0.0, 1, inflate)
 
 
@@ -127,7 +192,25 @@ def box_obstacle(
     exponent: int = 6,
     inflate: float = 0.0,
 ) -> Superquadric:
-    """A box of ``half_sizes`` (m) as a superquadric of ``exponent`` (rounded corners)."""
+    """A box of ``half_sizes`` (m) as a superquadric of ``exponent`` (rounded corners).
+
+    Parameters
+    ----------
+    center : (2,) sequence
+        Centre ``c`` (m).
+    half_sizes : (2,) sequence
+        Half widths ``(a, b) > 0`` (m) along the box's own axes.
+    angle : float
+        Rotation ``α`` of the box (rad).
+    exponent : int
+        Superquadric exponent ``p >= 1`` (6 by default: nearly square corners).
+    inflate : float
+        Added to both half widths (m), ``>= 0``.
+
+    Returns
+    -------
+    Superquadric
+    """
     return Superquadric(center, half_sizes, angle, exponent, inflate)
 
 
@@ -172,7 +255,21 @@ class ObstacleField(FieldBase):
             self.center = base.center
 
     def modulation(self, x: Array, ob: Superquadric) -> Array:
-        """One obstacle's ``M(x)``."""
+        """One obstacle's ``M(x)``.
+
+        Parameters
+        ----------
+        x : (2,) array
+            Position (m).
+        ob : Superquadric
+            The obstacle.
+
+        Returns
+        -------
+        (2, 2) array
+            ``M(x) = (1 − w) n nᵀ + (1 + k_t w) t tᵀ`` (dimensionless); the identity beyond
+            the margin ``δ``.
+        """
         w = 1.0 - _smoothstep(ob.clearance(x) / self.margin)
         n = ob.normal(x)
         t = perp(n)
@@ -186,19 +283,66 @@ class ObstacleField(FieldBase):
         return V
 
     def clearance(self, x: Array, inflated: bool = False) -> Array:
-        """Smallest distance to an obstacle's boundary (m; real, uninflated, by default)."""
+        """Smallest distance to an obstacle's boundary (m; real, uninflated, by default).
+
+        Parameters
+        ----------
+        x : (2,) array
+            Position (m).
+        inflated : bool
+            Distances to the inflated boundaries instead of the real ones.
+
+        Returns
+        -------
+        scalar array
+            The minimum over the obstacles of :meth:`Superquadric.clearance` (m).
+        """
         return jnp.min(jnp.stack([ob.clearance(x, inflated) for ob in self.obstacles]))
 
     def inside(self, x: Array) -> Array:
-        """Whether ``x`` is inside an inflated obstacle (where the field is not used)."""
+        """Whether ``x`` is inside an inflated obstacle (where the field is not used).
+
+        Parameters
+        ----------
+        x : (2,) array
+            Position of the object's centre ``x_o`` (m).
+
+        Returns
+        -------
+        bool scalar array
+            ``True`` where some ``Γ(x) < 1`` (inflated).
+        """
         return jnp.any(jnp.stack([ob.gamma(x) < 1.0 for ob in self.obstacles]))
 
     def contour_distance(self, x: Array) -> Array:
-        """The base field's contour distance (m)."""
+        """The base field's contour distance (m).
+
+
+        Parameters
+        ----------
+        x : (2,) array
+            Position of the object's centre ``x_o`` (m).
+
+        Returns
+        -------
+        scalar array
+            ``base.contour_distance(x)`` (m).
+        """
         return self.base.contour_distance(x)
 
     def tangent(self, x: Array) -> Array:
-        """The unit direction of the modulated field."""
+        """The unit direction of the modulated field.
+
+        Parameters
+        ----------
+        x : (2,) array
+            Position of the object's centre ``x_o`` (m).
+
+        Returns
+        -------
+        (2,) array
+            ``V_mod / |V_mod|`` (dimensionless).
+        """
         V = self(x)
         return V / jnp.sqrt(vdot(V, V) + 1e-30)
 

@@ -86,11 +86,33 @@ class LineField(FieldBase):
         return _follow(self._t, self.contour_distance(x), self.speed, self.length)
 
     def contour_distance(self, x: Array) -> Array:
-        """Signed distance from the line, positive to the left of travel (m)."""
+        """Signed distance from the line, positive to the left of travel (m).
+
+        Parameters
+        ----------
+        x : (2,) array
+            Position of the object's centre ``x_o`` (m).
+
+        Returns
+        -------
+        scalar array
+            ``e = (x − point)·E t`` (m).
+        """
         return vdot(jnp.asarray(x) - jnp.asarray(self.point), perp(self._t))
 
     def tangent(self, x: Array) -> Array:
-        """The unit direction of travel (constant)."""
+        """The unit direction of travel (constant).
+
+        Parameters
+        ----------
+        x : (2,) array
+            Position of the object's centre ``x_o`` (m).
+
+        Returns
+        -------
+        (2,) array
+            ``t = (cos α, sin α)``, independent of ``x``.
+        """
         return self._t
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -133,7 +155,18 @@ class PointField(FieldBase):
         return -self.speed * d / jnp.sqrt(vdot(d, d) + self.radius**2)
 
     def contour_distance(self, x: Array) -> Array:
-        """Distance from the goal (m)."""
+        """Distance from the goal (m).
+
+        Parameters
+        ----------
+        x : (2,) array
+            Position of the object's centre ``x_o`` (m).
+
+        Returns
+        -------
+        scalar array
+            ``|x − goal|`` (m).
+        """
         d = jnp.asarray(x) - jnp.asarray(self.goal)
         return jnp.sqrt(vdot(d, d))
 
@@ -210,7 +243,18 @@ class PathField(FieldBase):
 
     # -- the curve -------------------------------------------------------------------
     def curve(self, u: Array) -> Array:
-        """``P(u)``; periodic when closed, linearly extended beyond the ends when open."""
+        """``P(u)``; periodic when closed, linearly extended beyond the ends when open.
+
+        Parameters
+        ----------
+        u : scalar array
+            Curve parameter (m, the spline's chord-length parameter; period ``L`` when closed).
+
+        Returns
+        -------
+        (2,) array
+            ``P(u)`` (m).
+        """
         return self._eval(u)[0]
 
     def _eval(self, u: Array) -> tuple[Array, Array, Array]:
@@ -236,7 +280,18 @@ class PathField(FieldBase):
         return P, dP, ddP
 
     def closest(self, x: Array) -> Array:
-        """The parameter ``u*`` of the closest point: nearest sample, then Newton."""
+        """The parameter ``u*`` of the closest point: nearest sample, then Newton.
+
+        Parameters
+        ----------
+        x : (2,) array
+            Position of the object's centre ``x_o`` (m).
+
+        Returns
+        -------
+        scalar array
+            ``u*`` (m of parameter), differentiable in ``x`` through Newton's iterations.
+        """
         x = jnp.asarray(x)
         d2 = jnp.sum((self._samples - x) ** 2, axis=1)
         # the initial guess is piecewise constant: it carries no derivative, Newton's
@@ -252,7 +307,20 @@ class PathField(FieldBase):
         return u
 
     def frame(self, x: Array) -> tuple[Array, Array]:
-        """``(t, e)``: the unit tangent at the closest point and the signed distance."""
+        """``(t, e)``: the unit tangent at the closest point and the signed distance.
+
+        Parameters
+        ----------
+        x : (2,) array
+            Position of the object's centre ``x_o`` (m).
+
+        Returns
+        -------
+        t : (2,) array
+            Unit tangent ``P'(u*)/|P'(u*)|``.
+        e : scalar array
+            Signed distance ``(x − P(u*))·E t`` (m), positive to the left of travel.
+        """
         x = jnp.asarray(x)
         P, dP, _ = self._eval(self.closest(x))
         t = dP / jnp.sqrt(vdot(dP, dP))
@@ -263,15 +331,48 @@ class PathField(FieldBase):
         return _follow(t, e, self.speed, self.length)
 
     def contour_distance(self, x: Array) -> Array:
-        """Signed distance from the path, positive to the left of travel (m)."""
+        """Signed distance from the path, positive to the left of travel (m).
+
+        Parameters
+        ----------
+        x : (2,) array
+            Position of the object's centre ``x_o`` (m).
+
+        Returns
+        -------
+        scalar array
+            ``e`` of :meth:`frame` (m).
+        """
         return self.frame(x)[1]
 
     def tangent(self, x: Array) -> Array:
-        """Unit tangent of the path at the closest point."""
+        """Unit tangent of the path at the closest point.
+
+        Parameters
+        ----------
+        x : (2,) array
+            Position of the object's centre ``x_o`` (m).
+
+        Returns
+        -------
+        (2,) array
+            ``t`` of :meth:`frame`.
+        """
         return self.frame(x)[0]
 
     def polyline(self, n: int = 400) -> np.ndarray:
-        """``n`` points of the path (closed: one lap; open: end to end), for plots."""
+        """``n`` points of the path (closed: one lap; open: end to end), for plots.
+
+        Parameters
+        ----------
+        n : int
+            Number of points, evenly spaced in the parameter over ``[0, L]``.
+
+        Returns
+        -------
+        (n, 2) ndarray
+            Points of the spline (m).
+        """
         u = np.linspace(0.0, self.period, n)
         return np.asarray(self._spline(u))
 

@@ -139,12 +139,34 @@ def build_payload(s: sc.Scenario):
 
 
 def build_field(s: sc.Scenario):
-    """The scenario's velocity field (:data:`FIELDS` by ``field.type``)."""
+    """The scenario's velocity field (:data:`FIELDS` by ``field.type``).
+
+    Parameters
+    ----------
+    s : Scenario
+        The validated scenario.
+
+    Returns
+    -------
+    VelocityField
+        ``V(x_o)`` (m/s), ready to be called on a (2,) position (m).
+    """
     return field_of(s.field)
 
 
 def field_of(f):
-    """The field of one field spec (obstacles wrap their inner field)."""
+    """The field of one field spec (obstacles wrap their inner field).
+
+    Parameters
+    ----------
+    f : field spec
+        One member of :data:`pvfc.scenarios.schema.FieldSpec` (``circle``, ``ellipse``,
+        ``path``, ``line``, ``point`` or ``obstacles``).
+
+    Returns
+    -------
+    VelocityField
+    """
     return FIELDS[f.type](f)
 
 
@@ -396,7 +418,17 @@ def _minimal_plant(s: sc.Scenario, model: Plant, timing: Timing):
 
 
 def mjcf_options(s: sc.Scenario) -> MjcfOptions:
-    """The :class:`~pvfc.plants.mjcf.MjcfOptions` of ``plant.mujoco``."""
+    """The :class:`~pvfc.plants.mjcf.MjcfOptions` of ``plant.mujoco``.
+
+    Parameters
+    ----------
+    s : Scenario
+        The validated scenario; its ``plant.mujoco`` section is used.
+
+    Returns
+    -------
+    MjcfOptions
+    """
     return MjcfOptions(**s.plant.mujoco.model_dump())
 
 

@@ -14,7 +14,20 @@ from pvfc.viz.style import new_figure, save
 def contour_xy(scenario, n: int = 400) -> np.ndarray:
     """Points of the field's target contour for plotting: circle, ellipse, path (the
     spline), line (±2 m about its point), point (the goal); obstacles: their field's
-    (:func:`obstacle_outlines` draws the obstacles)."""
+    (:func:`obstacle_outlines` draws the obstacles).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The validated scenario whose ``field`` is drawn.
+    n : int
+        Number of points (the point field gives one).
+
+    Returns
+    -------
+    (n, 2) ndarray
+        Points of the contour (m), world frame; (1, 2) for a point field.
+    """
     f = scenario.field
     if f.type == "obstacles":
         f = f.field
@@ -41,7 +54,20 @@ def _contour_of_spec(f, n: int) -> np.ndarray:
 
 
 def obstacle_outlines(scenario, n: int = 100) -> list[np.ndarray]:
-    """Each obstacle's real (uninflated) boundary, (n + 1, 2) closed polygons."""
+    """Each obstacle's real (uninflated) boundary, (n + 1, 2) closed polygons.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The validated scenario; only an ``obstacles`` field has outlines.
+    n : int
+        Points per outline before closing.
+
+    Returns
+    -------
+    list of (n + 1, 2) ndarray
+        One closed outline (m) per obstacle; empty without obstacles.
+    """
     f = scenario.field
     if f.type != "obstacles":
         return []
