@@ -317,7 +317,6 @@ class ObstacleField(FieldBase):
     def contour_distance(self, x: Array) -> Array:
         """The base field's contour distance (m).
 
-
         Parameters
         ----------
         x : (2,) array

@@ -217,7 +217,23 @@ class PathSpec(Model):
     """A path through ``points`` (waypoints, or samples of a parametric curve): a cubic
     spline, periodic when ``closed``, natural and extended by its end tangents when
     open; ``length`` (m) is the convergence length ``ℓ`` (keep it below the smallest
-    radius of curvature); ``samples`` per segment seed the closest-point search."""
+    radius of curvature); ``samples`` per segment seed the closest-point search.
+
+    Attributes
+    ----------
+    type : str
+        ``"path"``.
+    points : list of (float, float)
+        The spline's knots (m), at least 2 (3 when closed).
+    closed : bool
+        Periodic spline through the points back to the first (a loop).
+    speed : float
+        ``v0`` (m/s), > 0, the speed everywhere.
+    length : float
+        Convergence length ``ℓ`` (m), > 0: the approach angle is ``atan(e/ℓ)``.
+    samples : int
+        Samples per segment for the closest-point search's initial guess, >= 2.
+    """
 
     type: Literal["path"] = "path"
     points: list[Vec2] = Field(min_length=2)
@@ -234,7 +250,21 @@ class PathSpec(Model):
 
 
 class LineSpec(Model):
-    """The straight line through ``point`` travelled at ``angle`` (rad)."""
+    """The straight line through ``point`` travelled at ``angle`` (rad).
+
+    Attributes
+    ----------
+    type : str
+        ``"line"``.
+    point : (float, float)
+        A point of the line (m).
+    angle : float
+        Direction of travel (rad, CCW from the x axis; or ``angle_deg`` in degrees).
+    speed : float
+        ``v0`` (m/s), > 0, the speed everywhere.
+    length : float
+        Convergence length ``ℓ`` (m), > 0.
+    """
 
     ANGLES: ClassVar[tuple[str, ...]] = ("angle",)
     type: Literal["line"] = "line"
@@ -245,7 +275,19 @@ class LineSpec(Model):
 
 
 class PointSpec(Model):
-    """Point attractor to ``goal``, speed ``v0 d/sqrt(d² + r²)`` (``radius`` = r)."""
+    """Point attractor to ``goal``, speed ``v0 d/sqrt(d² + r²)`` (``radius`` = r).
+
+    Attributes
+    ----------
+    type : str
+        ``"point"``.
+    goal : (float, float)
+        The attractor ``g`` (m).
+    speed : float
+        ``v0`` (m/s), > 0, the speed far from the goal.
+    radius : float
+        ``r`` (m), > 0: the speed vanishes linearly (rate ``v0/r``) within about ``r``.
+    """
 
     type: Literal["point"] = "point"
     goal: Vec2 = (0.0, 0.0)
@@ -254,6 +296,20 @@ class PointSpec(Model):
 
 
 class CircleObstacleSpec(Model):
+    """A round obstacle (:func:`pvfc.fields.obstacles.circle_obstacle`).
+
+    Attributes
+    ----------
+    type : str
+        ``"circle"``.
+    center : (float, float)
+        Centre (m).
+    radius : float
+        Radius (m), > 0.
+    inflate : float
+        Added to the radius (m), >= 0 (e.g. the robots' footprint).
+    """
+
     type: Literal["circle"] = "circle"
     center: Vec2
     radius: PositiveFloat
@@ -261,7 +317,23 @@ class CircleObstacleSpec(Model):
 
 
 class BoxObstacleSpec(Model):
-    """A box (``half_sizes``, ``angle`` rad) as a superquadric of ``exponent``."""
+    """A box (``half_sizes``, ``angle`` rad) as a superquadric of ``exponent``.
+
+    Attributes
+    ----------
+    type : str
+        ``"box"``.
+    center : (float, float)
+        Centre (m).
+    half_sizes : (float, float)
+        Half widths along the box's axes (m), > 0.
+    angle : float
+        Rotation of the box (rad; or ``angle_deg`` in degrees).
+    exponent : int
+        Superquadric exponent ``p >= 1`` (6: nearly square corners).
+    inflate : float
+        Added to both half widths (m), >= 0.
+    """
 
     ANGLES: ClassVar[tuple[str, ...]] = ("angle",)
     type: Literal["box"] = "box"
@@ -273,6 +345,24 @@ class BoxObstacleSpec(Model):
 
 
 class SuperquadricObstacleSpec(Model):
+    """A superquadric obstacle ``Γ(x) ≤ 1`` (:class:`pvfc.fields.obstacles.Superquadric`).
+
+    Attributes
+    ----------
+    type : str
+        ``"superquadric"``.
+    center : (float, float)
+        Centre ``c`` (m).
+    semi_axes : (float, float)
+        Semi-axes ``(a, b)`` (m), > 0.
+    angle : float
+        Rotation ``α`` (rad; or ``angle_deg`` in degrees).
+    exponent : int
+        ``p >= 1``: 1 an ellipse, large a box with rounded corners (default 2).
+    inflate : float
+        Added to both semi-axes (m), >= 0.
+    """
+
     ANGLES: ClassVar[tuple[str, ...]] = ("angle",)
     type: Literal["superquadric"] = "superquadric"
     center: Vec2
@@ -294,7 +384,22 @@ BaseFieldSpec = Annotated[
 class ObstaclesSpec(Model):
     """``field`` modulated round ``obstacles`` (pvfc.fields.obstacles): ``margin`` (m),
     the influence beyond each inflated boundary; ``tangent_gain``, the tangential
-    speed-up ``1 + k_t w`` near it."""
+    speed-up ``1 + k_t w`` near it.
+
+    Attributes
+    ----------
+    type : str
+        ``"obstacles"``.
+    field : field spec
+        The base field (``circle``, ``ellipse``, ``path``, ``line`` or ``point``; a
+        mapping without ``type`` is a circle).
+    obstacles : list of obstacle specs
+        At least one circle, box or superquadric.
+    margin : float
+        Influence margin ``δ`` (m), > 0.
+    tangent_gain : float
+        ``k_t`` (dimensionless), >= 0.
+    """
 
     type: Literal["obstacles"] = "obstacles"
     field: BaseFieldSpec
@@ -739,7 +844,33 @@ class MujocoSpec(Model):
     wheel–ground contact softness; ``condim`` the contact dimensionality (3: sliding
     friction); ``impratio`` of the elliptic cone; ``noslip_iterations`` MuJoCo's no-slip
     post-solver; ``castor``: ``sphere`` (frictionless ball, as the minimal model's massless
-    castor) or ``swivel`` (steering hinge with a wheel, β measured)."""
+    castor) or ``swivel`` (steering hinge with a wheel, β measured).
+
+    Attributes
+    ----------
+    timestep : float
+        MuJoCo's integration step (s), > 0.
+    integrator : str
+        ``implicitfast``, ``implicit`` or ``Euler``.
+    iterations : int
+        Newton solver's iterations, >= 1.
+    tolerance : float
+        Newton solver's tolerance, > 0.
+    friction : float
+        Ground sliding friction coefficient μ (dimensionless), >= 0.
+    solref : (float, float)
+        Contact ``(timeconst (s), dampratio)``.
+    solimp : (float, float, float, float, float)
+        Contact impedance ``(dmin, dmax, width (m), midpoint, power)``.
+    condim : int
+        Contact dimensionality: 1, 3, 4 or 6.
+    impratio : float
+        Ratio of frictional to normal impedance of the elliptic cone, > 0.
+    noslip_iterations : int
+        Iterations of the no-slip post-solver, >= 0 (0: off).
+    castor : str
+        ``sphere`` or ``swivel``.
+    """
 
     timestep: PositiveFloat = 0.001
     integrator: Literal["implicitfast", "implicit", "Euler"] = "implicitfast"
