@@ -14,6 +14,16 @@ def atomic_path(path):
 
     On an exception the temporary file is removed and ``path`` is left untouched, so
     an interrupted write never leaves a partial file under the final name.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The final file; its parent folders are created.
+
+    Yields
+    ------
+    str
+        The temporary file's path (same folder, same extension) to write to.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -35,5 +45,14 @@ def atomic_path(path):
 
 
 def write_text(path, text: str) -> None:
+    """Write ``text`` to ``path`` as UTF-8, atomically (:func:`atomic_path`).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file to (over)write; its parent folders are created.
+    text : str
+        The whole content.
+    """
     with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as f:
         f.write(text)

@@ -34,6 +34,26 @@ def content_digest(time, data: dict, scenario_text: str, status: str, diverged_a
 
     NaN payload bits are normalised (one NaN), so that the digest does not depend on
     how a NaN was produced or stored.
+
+    Parameters
+    ----------
+    time : (T,) array
+        Sample instants (s).
+    data : dict of str to array
+        The recorded variables by name (hashed in sorted order, with dtype and shape).
+    scenario_text : str
+        The resolved scenario as YAML text.
+    status : str
+        The run's status (e.g. ``ok``, ``diverged``).
+    diverged_at : float or None
+        Time of divergence (s); ``None`` or NaN when the run did not diverge.
+    reason : str or None
+        Why the run stopped early, if it did.
+
+    Returns
+    -------
+    str
+        The hexadecimal SHA-256 digest (64 characters).
     """
     h = hashlib.sha256()
     h.update(b"pvfc-result-1\0")
@@ -91,6 +111,23 @@ def to_dataset(result):
 
 
 def save_result(result, path) -> Path:
+    """Write a :class:`pvfc.sim.result.Result` as NetCDF-4 (``h5netcdf``), atomically.
+
+    The file holds :func:`to_dataset`'s dataset: the variables with their units (SI, rad),
+    the resolved scenario and the :data:`DIGEST_ATTR` content digest.
+
+    Parameters
+    ----------
+    result : Result
+        The run.
+    path : str or os.PathLike
+        The file to write (usually ``result.nc``); replaced only once written in full.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
     path = Path(path)
     ds = to_dataset(result)
     with atomic_path(path) as tmp:
@@ -105,6 +142,11 @@ def load_result(path):
     cannot change it). ``result.extra`` holds ``scenario_text`` (the attribute as
     stored) and ``digest_ok``: ``True``/``False`` whether the file's
     ``content_sha256`` matches its content, ``None`` for a file without one.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A NetCDF file written by :func:`save_result`.
 
     Raises
     ------
@@ -228,6 +270,14 @@ def differences(old, new) -> list[str]:
     of any array, attribute of the status or the embedded scenario after writing),
     the status, ``diverged_at``, the time axis and every variable (names, dtype, shape
     and bytes, bit for bit).
+
+    Parameters
+    ----------
+    old : Result
+        The result read from a file (:func:`load_result`; its ``extra["digest_ok"]`` is
+        used).
+    new : Result
+        The re-run of ``old``'s scenario.
 
     Returns
     -------

@@ -128,6 +128,13 @@ def _writable_folder(p: Path) -> bool:
 def clean_stale(parent: Path, name: str) -> list[Path]:
     """Remove the abandoned staging folders of destination ``parent / name``.
 
+    Parameters
+    ----------
+    parent : Path
+        The folder that holds the destination and its staging siblings.
+    name : str
+        The destination folder's name.
+
     Returns
     -------
     list of Path
@@ -189,6 +196,19 @@ class OutputSet:
     Use :meth:`prepare` before the work, write into :attr:`staging`, then
     :meth:`commit`; :meth:`discard` (or leaving the ``with`` block by an exception)
     removes the staging folder and any parent folders :meth:`prepare` created.
+
+    Parameters
+    ----------
+    final : Path
+        The destination, symlinks resolved (where the set is put).
+    shown : Path
+        The destination as given (``--out``), for messages.
+    staging : Path
+        The temporary sibling folder the run writes into.
+    created : list of Path
+        Parent folders :meth:`prepare` created (removed again by :meth:`discard`).
+    subfolders : iterable of str
+        Sub-folder names the set itself writes (see :func:`foreign_entries`).
     """
 
     def __init__(self, final: Path, shown: Path, staging: Path, created: list[Path], subfolders):
@@ -342,7 +362,20 @@ def _remove_created(created: list[Path]) -> None:
 
 def finite_or_none(obj: Any) -> Any:
     """``obj`` with every NaN and ±inf replaced by ``None`` (recursively; NumPy scalars
-    and arrays become Python numbers and lists)."""
+    and arrays become Python numbers and lists).
+
+    Parameters
+    ----------
+    obj : Any
+        A float, dict, list, tuple, NumPy scalar or array, or anything else (returned
+        as is).
+
+    Returns
+    -------
+    Any
+        The same structure, JSON-safe: lists for sequences and arrays, ``None`` for
+        non-finite numbers.
+    """
     if isinstance(obj, float):
         return obj if math.isfinite(obj) else None
     if isinstance(obj, dict):
@@ -360,5 +393,15 @@ def summary_json(summary: dict) -> str:
     A metric is ``null`` where the run gives it no finite value: after a divergence the
     internal-force or orientation statistics can be infinite or NaN, and a drift is
     undefined for a zero initial energy.
+
+    Parameters
+    ----------
+    summary : dict
+        A run's summary metrics (SI units, rad), possibly holding NumPy values.
+
+    Returns
+    -------
+    str
+        Indented JSON text ending in a newline.
     """
     return json.dumps(finite_or_none(summary), indent=2, allow_nan=False) + "\n"

@@ -89,5 +89,17 @@ def quote(value: object, limit: int = LIMIT) -> str:
 
 
 def clip(text: str, limit: int = 4 * LIMIT) -> str:
-    """``text`` cut to ``limit`` characters (a message built from user data)."""
+    """``text`` cut to ``limit`` characters (a message built from user data).
+
+    Parameters
+    ----------
+    text : str
+        The message.
+    limit : int
+        Largest length in characters (the last one becomes ``…`` when cut).
+
+    Returns
+    -------
+    str
+    """
     return text if len(text) <= limit else text[: limit - 1] + "…"

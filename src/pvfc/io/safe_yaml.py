@@ -49,13 +49,32 @@ class AliasBombError(ComposerError):
 
 
 class StrictLoader(yaml.SafeLoader):
-    """``SafeLoader`` with the checks of this module (see the module docstring)."""
+    """``SafeLoader`` with the checks of this module (see the module docstring).
+
+    Parameters
+    ----------
+    stream : str, bytes or file
+        The YAML text, as for :class:`yaml.SafeLoader`.
+    """
 
     def __init__(self, stream: Any) -> None:
         super().__init__(stream)
         self._depth = 0
 
     def compose_node(self, parent: Node | None, index: Any) -> Node:
+        """Compose one node, refusing nesting deeper than :data:`MAX_DEPTH` levels.
+
+        Parameters
+        ----------
+        parent : Node or None
+            The enclosing node (``None`` at the document's root).
+        index : Any
+            The node's key or index within ``parent``.
+
+        Returns
+        -------
+        Node
+        """
         self._depth += 1
         try:
             if self._depth > MAX_DEPTH:
@@ -70,10 +89,43 @@ class StrictLoader(yaml.SafeLoader):
             self._depth -= 1
 
     def construct_document(self, node: Node) -> Any:
+        """Construct the document once its aliases are checked (:data:`MAX_NODES`, :data:`MAX_DEPTH`).
+
+        Shared (aliased) objects are copied, so that changing one place of the result never
+        changes another.
+
+        Parameters
+        ----------
+        node : Node
+            The document's root node.
+
+        Returns
+        -------
+        Any
+            The Python data.
+        """
         _expanded_size(node, {})
         return _unshare(super().construct_document(node))
 
     def construct_mapping(self, node: Node, deep: bool = False) -> dict:
+        """Construct a mapping whose keys are strings, each given once.
+
+        Parameters
+        ----------
+        node : MappingNode
+            The mapping's node.
+        deep : bool
+            Construct the values in full at once (as :class:`yaml.SafeLoader`).
+
+        Returns
+        -------
+        dict
+
+        Raises
+        ------
+        yaml.constructor.ConstructorError
+            A key that is not a string, or a duplicate key (both lines are named).
+        """
         if isinstance(node, MappingNode):
             seen: dict[Any, int] = {}
             for key_node, _ in node.value:
@@ -112,7 +164,18 @@ StrictDumper.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_12, list("-
 
 
 def dump(data: Any) -> str:
-    """``data`` as YAML text that :func:`load` reads back unchanged (keys in order)."""
+    """``data`` as YAML text that :func:`load` reads back unchanged (keys in order).
+
+    Parameters
+    ----------
+    data : Any
+        Plain data: dicts, lists, strings, numbers, booleans, ``None``.
+
+    Returns
+    -------
+    str
+        The YAML text.
+    """
     return yaml.dump(data, Dumper=StrictDumper, sort_keys=False, allow_unicode=False)
 
 
