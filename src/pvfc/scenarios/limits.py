@@ -35,7 +35,18 @@ _UNITS = {"": 1, "K": 1024, "M": 1024**2, "G": 1024**3, "T": 1024**4}
 
 
 def samples(scenario: Scenario) -> float:
-    """Number of logged samples of a run (a float: it may be astronomically large)."""
+    """Number of logged samples of a run (a float: it may be astronomically large).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The validated scenario (``duration`` (s), ``timing.period`` (s), ``log_every``).
+
+    Returns
+    -------
+    float
+        ``floor(duration / (period · log_every)) + 1``.
+    """
     t = scenario.timing
     return math.floor(scenario.duration / (t.period * t.log_every)) + 1.0
 
@@ -89,6 +100,11 @@ def _size(b: float) -> str:
 
 def check_limits(scenario: Scenario) -> None:
     """Refuse a scenario that cannot run on this machine (see the module docstring).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The validated scenario.
 
     Raises
     ------

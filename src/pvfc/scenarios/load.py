@@ -35,6 +35,15 @@ def preset_names() -> list[str]:
 def preset_text(name: str) -> str:
     """The YAML text of the packaged preset ``name``.
 
+    Parameters
+    ----------
+    name : str
+        A preset's name, without ``.yaml``.
+
+    Returns
+    -------
+    str
+
     Raises
     ------
     ScenarioError
@@ -114,7 +123,25 @@ def _check_tree(data: Any, where: str) -> None:
 
 
 def read_mapping(source: str | Path) -> dict:
-    """The raw mapping of a preset name or a ``.yaml``/``.yml``/``.toml`` file."""
+    """The raw mapping of a preset name or a ``.yaml``/``.yml``/``.toml`` file.
+
+    Parameters
+    ----------
+    source : str or Path
+        A preset name, or the path of a ``.yaml``/``.yml``/``.toml``/``.json`` file
+        (at most :data:`MAX_FILE_BYTES`).
+
+    Returns
+    -------
+    dict
+        The unvalidated data.
+
+    Raises
+    ------
+    ScenarioError
+        A missing or unreadable file, a file too large, text that does not parse, or a
+        top level that is not a mapping.
+    """
     try:
         path = Path(source)
         is_file = path.is_file()
@@ -184,6 +211,15 @@ def set_path(data: dict, dotted: str, value: Any) -> None:
     ``robots.each.1.I_b=1`` creates ``robots.each: [{}, {I_b: 1}]``. A value itself
     may go one past the end of a list (appended), not further.
 
+    Parameters
+    ----------
+    data : dict
+        The nested mapping, changed in place.
+    dotted : str
+        The key path, ``.``-separated (``controller.mu``, ``robots.each.1.I_b``).
+    value : Any
+        The value to set.
+
     Raises
     ------
     ScenarioError
@@ -221,7 +257,25 @@ def set_path(data: dict, dotted: str, value: Any) -> None:
 
 
 def parse_assignment(text: str) -> tuple[str, Any]:
-    """``"controller.mu=60"`` → ``("controller.mu", 60)`` (values parsed as YAML)."""
+    """``"controller.mu=60"`` → ``("controller.mu", 60)`` (values parsed as YAML).
+
+    Parameters
+    ----------
+    text : str
+        One ``--set`` argument, ``key.path=value``.
+
+    Returns
+    -------
+    key : str
+        The dotted key path, stripped.
+    value : Any
+        The value parsed as YAML, or the raw text where it is not YAML.
+
+    Raises
+    ------
+    ScenarioError
+        No ``=``, an empty key, or a value past this module's size or nesting limits.
+    """
     if "=" not in text:
         raise ScenarioError(f"--set expects key.path=value, got {quote(text)}")
     key, raw = text.split("=", 1)
@@ -243,6 +297,16 @@ def format_errors(err: ValidationError) -> str:
 
     Values are quoted by :func:`pvfc.io.render.quote` (bounded length and work: a
     value may be an alias bomb), and at most 20 errors are listed.
+
+    Parameters
+    ----------
+    err : pydantic.ValidationError
+        The validation's error.
+
+    Returns
+    -------
+    str
+        The lines, ``\n``-separated.
     """
     lines = []
     errors = err.errors(include_url=False)
@@ -321,6 +385,11 @@ def _is_union_tag(x) -> bool:
 
 def validate(data: dict) -> Scenario:
     """A :class:`Scenario` from plain data, or a :class:`ScenarioError` naming every key.
+
+    Parameters
+    ----------
+    data : dict
+        The scenario as plain data (mapping of a file, with ``--set`` applied).
 
     Raises
     ------
@@ -404,5 +473,16 @@ def _switch_controller(data: dict, old: str | None) -> None:
 
 
 def scenario_yaml(s: Scenario) -> str:
-    """The resolved scenario as YAML text (stored in every result)."""
+    """The resolved scenario as YAML text (stored in every result).
+
+    Parameters
+    ----------
+    s : Scenario
+        The validated scenario.
+
+    Returns
+    -------
+    str
+        YAML text that :func:`validate` reads back to an equal scenario.
+    """
     return safe_yaml.dump(s.model_dump(mode="json"))

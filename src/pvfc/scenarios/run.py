@@ -75,7 +75,19 @@ def result_of(run, built: Built, margins: dict, **kw) -> Result:
 
 def run_loop(built: Built, progress=None):
     """Run a built scenario's loop: compiled whole (:meth:`ClosedLoop.run`), or period by
-    period through :class:`pvfc.sim.driver.Driver` when its plant steps itself (MuJoCo)."""
+    period through :class:`pvfc.sim.driver.Driver` when its plant steps itself (MuJoCo).
+
+    Parameters
+    ----------
+    built : Built
+        The scenario's built loop (:func:`pvfc.scenarios.build.build`).
+    progress : callable, optional
+        ``progress(stage, done, total)``, as :meth:`pvfc.sim.loop.ClosedLoop.run`.
+
+    Returns
+    -------
+    RunOutput
+    """
     if steps_itself(built.loop.plant):
         return Driver(built.loop).run(progress)
     return built.loop.run(progress)
