@@ -450,7 +450,10 @@ def _writable_folder_or_fail(folder: Path, option: str = "--out") -> None:
 @app.command()
 def plot(
     result: Annotated[Path, typer.Argument(help="RESULT.nc")],
-    out_dir: Annotated[Path | None, typer.Option("--out", "-o")] = None,
+    out_dir: Annotated[
+        Path | None,
+        typer.Option("--out", "-o", help="Folder for the figures (default: the result's folder)."),
+    ] = None,
 ):
     """Draw the figures of a result file."""
     res = _load_result(result)

@@ -66,6 +66,21 @@ class SensorIndex(NamedTuple):
     (3), ``wheel_pos`` (2), ``wheel_vel`` (2), ``castor_pos``/``castor_vel`` (1, or
     empty without a swivel castor), ``force`` (3). The object: ``o_pos``, ``o_xaxis``,
     ``o_vel``, ``o_angvel``, ``o_acc``, ``o_angacc`` (3 each).
+
+    Attributes
+    ----------
+    Q_pos, xaxis, Q_vel, angvel : (N, 3) ndarray of int
+        Each robot's point ``Q`` position (m), body x axis (unit), velocity of ``Q``
+        (m/s) and angular velocity (rad/s), world frame.
+    wheel_pos, wheel_vel : (N, 2) ndarray of int
+        Right and left wheel angles (rad) and rates (rad/s).
+    castor_pos, castor_vel : (N, 1) or (N, 0) ndarray of int
+        Swivel castor angle (rad) and rate (rad/s); empty for a sphere castor.
+    force : (N, 3) ndarray of int
+        Force of the robot's attachment (N), robot frame.
+    o_pos, o_xaxis, o_vel, o_angvel, o_acc, o_angacc : (3,) ndarray of int
+        The object's position (m), x axis (unit), velocity (m/s), angular velocity
+        (rad/s), linear acceleration (m/s²) and angular acceleration (rad/s²).
     """
 
     Q_pos: np.ndarray
@@ -135,7 +150,34 @@ def sensor_index(model, n: int, swivel: bool) -> SensorIndex:
 
 
 class Kinematics(NamedTuple):
-    """The signals read from one ``sensordata`` row (world frame, angles wrapped)."""
+    """The signals read from one ``sensordata`` row (world frame, angles wrapped).
+
+    Attributes
+    ----------
+    Q : (N, 2) array
+        Each robot's point ``Q`` (m).
+    theta : (N,) array
+        Robot headings ``θ_i`` (rad, wrapped).
+    eta : (N, 2) array
+        Robot velocities ``η_i = (v_i, ω_i)``: forward speed of ``Q`` (m/s), yaw rate
+        (rad/s).
+    wheels, rates : (N, 2) array
+        Right and left wheel angles (rad) and rates (rad/s).
+    castor, castor_rate : (N,) array
+        Swivel castor angle ``β_i`` (rad) and rate (rad/s); zeros for a sphere castor.
+    force_body : (N, 2) array
+        The attachment force sensor's reading (N), robot frame.
+    xo : (2,) array
+        The object's centre ``x_o`` (m).
+    phi : array
+        The object's angle ``φ`` (rad, wrapped).
+    nu : (3,) array
+        The object's twist ``ν = (ẋ_o, φ̇)`` (m/s, rad/s).
+    accel : (3,) array
+        The object's acceleration ``ν̇`` (m/s², rad/s²).
+    side_slip : (N,) array
+        Lateral velocity of each ``Q`` along the axle (m/s); 0 without slip.
+    """
 
     Q: Array
     theta: Array
@@ -162,6 +204,27 @@ class MujocoState(NamedTuple):
     (environment, actuators) work since ``t = 0`` (J); ``force`` (N, 2), ``accel`` (3,):
     ``λ`` and ``ν̇`` at the start of the last period; ``u`` (N, 2), ``wrench`` (3,): the
     torques (after saturation) and the external wrench held over the current period.
+
+    Attributes
+    ----------
+    kin : Kinematics
+        The signals at ``t_k``.
+    theta : (N,) array
+        Robot headings (rad), continuous.
+    phi : array
+        The object's angle (rad), continuous.
+    beta : (N,) array
+        Castor angles (rad).
+    work : (2,) array
+        Work of the environment and of the actuators since ``t = 0`` (J).
+    force : (N, 2) array
+        Attachment forces ``λ`` (N) at the start of the last period.
+    accel : (3,) array
+        The object's ``ν̇`` (m/s², rad/s²) at the start of the last period.
+    u : (N, 2) array
+        Wheel torques (N·m), after saturation, held over the current period.
+    wrench : (3,) array
+        External wrench on the object (N, N, N·m) held over the current period.
     """
 
     kin: Kinematics
