@@ -36,7 +36,22 @@ _MAPS_SIZE = 8
 
 
 def structure_key(s: sc.Scenario, loop) -> str:
-    """What the compiled maps depend on besides the parameter values (JSON text)."""
+    """What the compiled maps depend on besides the parameter values (JSON text).
+
+    Parameters
+    ----------
+    s : Scenario
+        The validated scenario.
+    loop : ClosedLoop
+        Its built loop (number of robots, castor).
+
+    Returns
+    -------
+    str
+        Sorted-key JSON of the field, sensors, timing, plant, controller type and
+        ``v_I``, payload type, ``n`` and castor: scenarios with equal keys share the
+        compiled period maps.
+    """
     d = s.model_dump(mode="json")
     key = {k: d[k] for k in ("field", "sensors", "timing", "plant")}
     key["controller"] = [d["controller"]["type"], d["controller"]["v_I"]]
@@ -68,6 +83,16 @@ def check_analysable(s: sc.Scenario) -> None:
     about the field's centre: sampled timing, a circle field, no disturbances, a
     constant ``v_I``, a PVFC controller (the tracking baseline follows a timed
     reference) and exact encoders (quantisation has no linearisation).
+
+    Parameters
+    ----------
+    s : Scenario
+        The validated scenario.
+
+    Raises
+    ------
+    AnalysisError
+        Naming every requirement that ``s`` fails.
     """
     why = []
     if s.timing.mode != "sampled":
@@ -91,7 +116,20 @@ def check_analysable(s: sc.Scenario) -> None:
 
 
 def without_noise(s: sc.Scenario) -> tuple[sc.Scenario, list[str]]:
-    """The scenario with its sensor noise set to zero, and the keys that were nonzero."""
+    """The scenario with its sensor noise set to zero, and the keys that were nonzero.
+
+    Parameters
+    ----------
+    s : Scenario
+        The validated scenario.
+
+    Returns
+    -------
+    scenario : Scenario
+        ``s`` with every :data:`NOISE_KEYS` entry 0 (``s`` itself when none was set).
+    changed : list of str
+        ``key=value`` of the entries that were nonzero.
+    """
     d = s.model_dump(mode="json")
     changed = []
     for key in NOISE_KEYS:
@@ -108,7 +146,13 @@ def without_noise(s: sc.Scenario) -> tuple[sc.Scenario, list[str]]:
 def preset_start(s: sc.Scenario) -> sc.Scenario | None:
     """The scenario's structure with its preset's values (robots, controller gains,
     initial condition): a start for the continuation when the scenario itself does
-    not converge in a run. ``None`` when its name is not a preset."""
+    not converge in a run. ``None`` when its name is not a preset.
+
+    Parameters
+    ----------
+    s : Scenario
+        The validated scenario.
+    """
     if s.name not in preset_names():
         return None
     base = load_scenario(s.name)
@@ -155,6 +199,7 @@ class Analysis:
 
     @property
     def spectral_radius(self) -> float:
+        """``ρ``: the largest modulus of the non-symmetry Floquet multipliers (dimensionless)."""
         return self.multipliers.spectral_radius
 
     @property
@@ -163,7 +208,17 @@ class Analysis:
         return -float(np.log(self.spectral_radius)) / self.multipliers.period
 
     def to_dict(self, n_modes: int | None = 12) -> dict:
-        """Everything as plain JSON types (``n_modes``: how many modes to list)."""
+        """Everything as plain JSON types (``n_modes``: how many modes to list).
+
+        Parameters
+        ----------
+        n_modes : int or None
+            How many modes to list (slowest first); ``None`` lists all.
+
+        Returns
+        -------
+        dict
+        """
         ss = self.steady
         return {
             "scenario": self.scenario.name,
@@ -325,7 +380,20 @@ def contour_rate(time, distance, window=None) -> dict:
 
 
 def measured_rate(result, window=None) -> dict:
-    """:func:`contour_rate` of a :class:`~pvfc.sim.result.Result` of the circle field."""
+    """:func:`contour_rate` of a :class:`~pvfc.sim.result.Result` of the circle field.
+
+    Parameters
+    ----------
+    result : Result
+        A run of a circle-field scenario (``object_x``, ``object_y`` recorded, m).
+    window : (float, float) or None
+        ``(t0, t1)`` (s) of the fit, or ``None`` for :func:`contour_rate`'s default.
+
+    Returns
+    -------
+    dict
+        As :func:`contour_rate`, of the radial contour error ``|x_o − c| − R`` (m).
+    """
     d = result.data
     f = result.scenario.field
     r = np.hypot(d["object_x"] - f.center[0], d["object_y"] - f.center[1]) - f.radius
