@@ -65,12 +65,28 @@ class Mode:
     participation: dict
 
     def to_dict(self) -> dict:
+        """The mode as plain JSON types (``multiplier`` as ``[re, im]``).
+
+        Returns
+        -------
+        dict
+        """
         d = asdict(self)
         d["multiplier"] = [float(self.multiplier.real), float(self.multiplier.imag)]
         return d
 
     def lives_in(self, share: float = 0.1) -> list[str]:
-        """The state groups holding at least ``share`` of the mode, largest first."""
+        """The state groups holding at least ``share`` of the mode, largest first.
+
+        Parameters
+        ----------
+        share : float
+            The smallest participation (0 to 1) a group must hold.
+
+        Returns
+        -------
+        list of str
+        """
         items = sorted(self.participation.items(), key=lambda kv: -kv[1])
         return [k for k, v in items if v >= share]
 
@@ -93,6 +109,12 @@ class SymmetryGroup:
     deviation: float
 
     def to_dict(self) -> dict:
+        """The group as plain JSON types (complex numbers as ``[re, im]``, with their moduli).
+
+        Returns
+        -------
+        dict
+        """
         return {
             "label": self.label,
             "count": len(self.multipliers),
@@ -116,6 +138,7 @@ class Multipliers:
         distance of the eigenvalues from it: the identification's margin
     period : the control period ``T`` (s)
     size : the dimension of the linearised state
+    extras : further JSON entries merged into :meth:`to_dict`'s output (empty by default)
     """
 
     eigenvalues: np.ndarray
@@ -138,6 +161,7 @@ class Multipliers:
 
     @property
     def dominant(self) -> Mode:
+        """The slowest mode (largest modulus; symmetry directions excluded)."""
         return self.modes[0]
 
     @property
@@ -146,6 +170,17 @@ class Multipliers:
         return -self.period / float(np.log(self.spectral_radius))
 
     def to_dict(self, n_modes: int | None = 12) -> dict:
+        """Everything as plain JSON types (complex numbers as ``[re, im]``).
+
+        Parameters
+        ----------
+        n_modes : int or None
+            How many modes to list (slowest first); ``None`` lists all.
+
+        Returns
+        -------
+        dict
+        """
         modes = self.modes if n_modes is None else self.modes[:n_modes]
         return {
             "size": self.size,
@@ -206,7 +241,20 @@ def _orth(A: np.ndarray, tol: float = 1e-10) -> np.ndarray:
 
 
 def participation(vl: np.ndarray, vr: np.ndarray, labels: list[str]) -> dict:
-    """Participation factors of one mode summed by state group (sum 1)."""
+    """Participation factors of one mode summed by state group (sum 1).
+
+    Parameters
+    ----------
+    vl, vr : (n,) complex ndarray
+        The mode's left and right eigenvectors of ``J``.
+    labels : list of str
+        The state group of each of the ``n`` flat coordinates.
+
+    Returns
+    -------
+    dict of str to float
+        Group → share, largest first.
+    """
     p = np.abs(np.conj(vl) * vr)
     p = p / max(p.sum(), 1e-300)
     out: dict = {}

@@ -103,6 +103,13 @@ class StabilityMap:
         return out
 
     def to_dict(self) -> dict:
+        """The map as plain JSON types: its axes, run duration (s), cells, agreement of the
+        verdicts and timings (s).
+
+        Returns
+        -------
+        dict
+        """
         return {
             "axes": self.axes,
             "duration_s": self.duration,
@@ -112,7 +119,13 @@ class StabilityMap:
         }
 
     def write_json(self, path) -> None:
-        """Write :meth:`to_dict` as JSON, atomically."""
+        """Write :meth:`to_dict` as JSON, atomically.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The JSON file to (over)write.
+        """
         write_text(path, json.dumps(self.to_dict(), indent=2, default=float) + "\n")
 
 
@@ -146,7 +159,19 @@ def verdict(result) -> str:
 
 
 def steady_initial(ss) -> dict:
-    """The ``initial`` section that starts a run at the steady motion ``ss``."""
+    """The ``initial`` section that starts a run at the steady motion ``ss``.
+
+    Parameters
+    ----------
+    ss : SteadyState
+        A steady motion (:func:`pvfc.analysis.steady.newton`).
+
+    Returns
+    -------
+    dict
+        ``object`` (``x``, ``y`` in m, ``phi`` in rad), ``velocity`` (the object's twist,
+        m/s and rad/s), ``heading`` (rad, per robot) and ``castor`` (rad, per robot).
+    """
     q = ss.carry.plant.q
     return {
         "object": {"x": float(q.xo[0]), "y": float(q.xo[1]), "phi": float(q.phi)},
