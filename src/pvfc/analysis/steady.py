@@ -40,7 +40,17 @@ class SteadyStateError(RuntimeError):
 
 
 def observer_gains(loop: ClosedLoop) -> np.ndarray:
-    """The φ observer's ``L`` (zeros without an observer: its ``z`` is unused)."""
+    """The φ observer's ``L`` (zeros without an observer: its ``z`` is unused).
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+        The closed loop (sampled timing).
+
+    Returns
+    -------
+    (2,) ndarray
+    """
     obs = getattr(loop.sensors, "observer", None)
     return np.zeros(2) if obs is None else np.asarray(obs.gains, dtype=float)
 
@@ -48,7 +58,17 @@ def observer_gains(loop: ClosedLoop) -> np.ndarray:
 def neutral_on_slice(loop: ClosedLoop) -> int:
     """Dimensions of the families of fixed points on the slice (module notes): the
     flywheel energy when the controller has flywheels, and one heading-estimate error
-    per robot with dead reckoning."""
+    per robot with dead reckoning.
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+        The closed loop (sampled timing).
+
+    Returns
+    -------
+    int
+    """
     n = 1 if loop.controller.energy_levels(loop.params().controller) is not None else 0
     if getattr(loop.sensors, "dead_reckoning", False):
         n += loop.n
@@ -97,11 +117,39 @@ class PeriodMaps:
         self.error_jacobian = jax.jit(jax.jacfwd(self._errors, argnums=1))
 
     def step(self, p: LoopParams, c: Carry) -> Carry:
-        """One period (by the warm-up's compiled loop)."""
+        """One period (by the warm-up's compiled loop).
+
+        Parameters
+        ----------
+        p : LoopParams
+            The loop's parameters (traced: any value of the structure).
+        c : Carry
+            The carry at the start of the period.
+
+        Returns
+        -------
+        Carry
+            The carry one control period later.
+        """
         return self.advance(p, c, self.k, jnp.asarray(1))
 
     def reduced_and_jacobian(self, p: LoopParams, r) -> tuple[np.ndarray, np.ndarray]:
-        """``(∂g/∂r, g(r))`` of the reduced period map ``g = slice ∘ F ∘ lift``."""
+        """``(∂g/∂r, g(r))`` of the reduced period map ``g = slice ∘ F ∘ lift``.
+
+        Parameters
+        ----------
+        p : LoopParams
+            The loop's parameters (traced: any value of the structure).
+        r : (m,) array
+            Reduced coordinates (SI units and rad, entry by entry).
+
+        Returns
+        -------
+        jacobian : (m, m) ndarray
+            ``∂g/∂r``.
+        value : (m,) ndarray
+            ``g(r)``.
+        """
         v = self._fill.copy()
         v[self.keep] = np.asarray(r)
         JF, Fv = self.raw_and_jacobian(p, jnp.asarray(v))
@@ -110,12 +158,38 @@ class PeriodMaps:
         return D[self.keep] @ JF[:, self.keep], sv[self.keep]
 
     def reduced(self, p: LoopParams, r) -> np.ndarray:
-        """``g(r)``: the reduced period map."""
+        """``g(r)``: the reduced period map.
+
+        Parameters
+        ----------
+        p : LoopParams
+            The loop's parameters (traced: any value of the structure).
+        r : (m,) array
+            Reduced coordinates (SI units and rad, entry by entry).
+
+        Returns
+        -------
+        (m,) ndarray
+        """
         return self.reduced_and_jacobian(p, r)[1]
 
     def full_jacobian(self, p: LoopParams, v, dpsi) -> np.ndarray:
         """The Jacobian of the period map in the frame rotated back by ``dpsi`` (flat
-        coordinates; the shifts of the cyclic coordinates do not change it)."""
+        coordinates; the shifts of the cyclic coordinates do not change it).
+
+        Parameters
+        ----------
+        p : LoopParams
+            The loop's parameters (traced: any value of the structure).
+        v : (n,) array
+            Flat carry coordinates (:func:`pvfc.analysis.carry.flatten`).
+        dpsi : scalar array
+            The rotation about the centre per period ``Δψ`` (rad) to undo.
+
+        Returns
+        -------
+        (n, n) ndarray
+        """
         JF, Fv = self.raw_and_jacobian(p, jnp.asarray(v))
         return np.asarray(self.rotation_jacobian(Fv, jnp.asarray(dpsi))) @ np.asarray(JF)
 
@@ -140,13 +214,33 @@ class PeriodMaps:
         return cy.error_coordinates(c, lambda s: self.loop.plant.truth(p.plant, s), self.gains)
 
     def lift(self, r) -> Carry:
-        """The carry on the slice with reduced coordinates ``r``."""
+        """The carry on the slice with reduced coordinates ``r``.
+
+        Parameters
+        ----------
+        r : (m,) array
+            Reduced coordinates (SI units and rad, entry by entry).
+
+        Returns
+        -------
+        Carry
+        """
         v = self._fill.copy()
         v[self.keep] = np.asarray(r)
         return cy.unflatten(jnp.asarray(v), self.template)
 
     def reduce(self, c: Carry) -> np.ndarray:
-        """The reduced coordinates of any carry (moved to the slice first)."""
+        """The reduced coordinates of any carry (moved to the slice first).
+
+        Parameters
+        ----------
+        c : Carry
+            Any carry of the loop.
+
+        Returns
+        -------
+        (m,) ndarray
+        """
         return np.asarray(self._slice(cy.flatten(c)))[self.keep]
 
 
@@ -184,7 +278,19 @@ class SteadyState:
     wall_s: float = 0.0
 
     def summary(self, loop: ClosedLoop) -> dict:
-        """Physical description: radius, speed, ``φ − φ_d``, flywheels, energy."""
+        """Physical description: radius, speed, ``φ − φ_d``, flywheels, energy.
+
+        Parameters
+        ----------
+        loop : ClosedLoop
+            The loop the steady state belongs to (centre, period, controller).
+
+        Returns
+        -------
+        dict
+            ``radius_m``, ``speed_m_s``, ``angular_rate_rad_s``, ``phi_minus_phi_d_rad``,
+            ``flywheel_velocity`` and ``wheel_rates_rad_s``.
+        """
         q = self.carry.plant.q
         c = np.asarray(loop.center)
         r = np.asarray(q.xo) - c
@@ -212,6 +318,22 @@ def newton(
     Stops at ``max |g(r) − r| <= tol``, or when the residual no longer decreases
     (the floor of the digital energy leak or of rounding). Returns the best
     ``(r, residual, history)``.
+
+    Parameters
+    ----------
+    maps : PeriodMaps
+        The compiled maps of the loop's structure.
+    p : LoopParams
+        The parameters.
+    r0 : (m,) array
+        The initial guess of the reduced coordinates.
+    n_null : int
+        Number of neutral directions (:func:`neutral_on_slice`): the smallest singular
+        values of ``∂g/∂r − I`` left out of each step.
+    tol : float
+        Residual at which to stop (SI units of each state).
+    max_iter : int
+        Most Newton iterations.
     """
     r = np.asarray(r0, dtype=float)
     Jg, g = maps.reduced_and_jacobian(p, r)
@@ -275,7 +397,30 @@ def continuation(
 ) -> tuple[np.ndarray, float, int, int, list]:
     """Follow the fixed point from ``p_from`` to ``p_to`` along the straight line in
     parameter space, halving the step where Newton fails (any stability: Newton does
-    not care). Returns ``(r, residual, steps, iterations, history)``."""
+    not care). Returns ``(r, residual, steps, iterations, history)``.
+
+    Parameters
+    ----------
+    maps : PeriodMaps
+        The compiled maps of the loop's structure.
+    p_from : LoopParams
+        The parameters of the known fixed point.
+    r_from : (m,) array
+        The known fixed point's reduced coordinates.
+    p_to : LoopParams
+        The target parameters (same pytree structure as ``p_from``).
+    n_null : int
+        Number of neutral directions, as :func:`newton`.
+    tol : float
+        Newton's residual tolerance.
+    min_step : float
+        Smallest step, as a share of the way, before giving up.
+
+    Raises
+    ------
+    SteadyStateError
+        The step fell below ``min_step``.
+    """
     s, ds = 0.0, 1.0
     r = np.asarray(r_from)
     steps = iters = 0
