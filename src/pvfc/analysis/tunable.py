@@ -55,7 +55,24 @@ POLES = "sensors.observer.poles"
 
 
 def observer_matrices(poles: Array, period: float) -> tuple:
-    """``(L, Φ, Γ0, Γ1)`` of :mod:`pvfc.sensors.observer` for traced ``poles`` (2,)."""
+    """``(L, Φ, Γ0, Γ1)`` of :mod:`pvfc.sensors.observer` for traced ``poles`` (2,).
+
+    Parameters
+    ----------
+    poles : (2,) array
+        The observer's poles (1/s), traced.
+    period : float
+        The control period ``T`` (s).
+
+    Returns
+    -------
+    L : (2,) array
+        The observer gains.
+    Phi : (2, 2) array
+        The discrete transition matrix over one period.
+    Gamma0, Gamma1 : (2,) array
+        The discrete input vectors (as :mod:`pvfc.sensors.observer` builds them).
+    """
     p1, p2 = poles[0], poles[1]
     L = jnp.stack([-(p1 + p2), p1 * p2])
     F = jnp.array([[0.0, 1.0], [0.0, 0.0]]) - jnp.outer(L, jnp.array([1.0, 0.0]))
@@ -88,16 +105,25 @@ class TracedObserverSensors:
 
     @property
     def noisy(self) -> bool:
+        """Whether any sensor draws random numbers (the wrapped suite's)."""
         return self.suite.noisy
 
     @property
     def analog(self):
+        """The wrapped suite's force-filter rate function, or ``None`` (unfiltered)."""
         return self.suite.analog
 
     def margin_inputs(self) -> dict:
+        """The wrapped suite's ``{"force_bandwidth", "observer_poles"}`` for MODEL.md §7's margins.
+
+        Returns
+        -------
+        dict
+        """
         return self.suite.margin_inputs()
 
     def log_layout(self) -> dict:
+        """Implements :meth:`pvfc.parts.Sensors.log_layout`: the wrapped suite's."""
         return self.suite.log_layout()
 
     def _with(self, poles) -> SensorSuite:
@@ -106,6 +132,10 @@ class TracedObserverSensors:
         return s
 
     def init(self, params, truth):
+        """Implements :meth:`pvfc.parts.Sensors.init`, with ``params = (robots, poles)``.
+
+        The observer's ``z`` starts from the true angular rate and the gains of ``poles``.
+        """
         robots, poles = params
         state, y = self.suite.init(robots, truth)
         L = observer_matrices(poles, self.period)[0]
@@ -115,6 +145,9 @@ class TracedObserverSensors:
         return state._replace(observer=obs), y
 
     def step(self, params, state, truth, analog_y, key):
+        """Implements :meth:`pvfc.parts.Sensors.step`, with ``params = (robots, poles)``: the
+        suite's step with the observer matrices of the traced ``poles`` (1/s).
+        """
         robots, poles = params
         return SensorSuite.step(self._with(poles), robots, state, truth, analog_y, key)
 
@@ -133,7 +166,18 @@ class Tunable:
     value: float
 
     def assignment(self, x: float) -> str:
-        """The ``key=value`` override that puts ``x`` in the scenario."""
+        """The ``key=value`` override that puts ``x`` in the scenario.
+
+        Parameters
+        ----------
+        x : float
+            The value (SI units of the key; for the poles, 1/s, set as a double pole).
+
+        Returns
+        -------
+        str
+            ``key=value`` (the value as JSON), for :func:`pvfc.scenarios.load.set_path`.
+        """
         if self.key == POLES:
             return f"{POLES}={json.dumps([float(x), float(x)])}"
         return f"{self.key}={json.dumps(float(x))}"
@@ -141,6 +185,18 @@ class Tunable:
 
 def tunables(loop: ClosedLoop, keys) -> list[Tunable]:
     """The :class:`Tunable` s for ``keys`` with their current values.
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+        The scenario's loop (its current parameters are read).
+    keys : iterable of str
+        Scenario keys: ``sensors.observer.poles`` and ``controller.NAME`` (decentralized
+        controller only) for NAME in :data:`DIRECT` or :data:`DERIVED`.
+
+    Returns
+    -------
+    list of Tunable
 
     Raises
     ------
@@ -184,7 +240,21 @@ def tunables(loop: ClosedLoop, keys) -> list[Tunable]:
 
 
 def traced_loop(loop: ClosedLoop, keys) -> ClosedLoop:
-    """The loop with its sensors wrapped when the observer poles are tuned (else itself)."""
+    """The loop with its sensors wrapped when the observer poles are tuned (else itself).
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+        The scenario's loop.
+    keys : collection of str
+        The tuned keys (as :func:`tunables`).
+
+    Returns
+    -------
+    ClosedLoop
+        With :class:`TracedObserverSensors` and sensor parameters ``(robots, poles)``
+        when ``sensors.observer.poles`` is among ``keys``.
+    """
     if POLES not in keys:
         return loop
     p = loop.params()
