@@ -89,6 +89,8 @@ class TuneResult:
     holdout : the objective with another noise seed at the start and at the best values
     wall_s, compile_s : seconds in all and compiling
     settings : steps, learning rate, gradient mode, duration, window
+    _tunables : the :class:`~pvfc.analysis.tunable.Tunable` s of ``vary`` (internal:
+        what :meth:`overrides` writes)
     """
 
     scenario: str
@@ -106,7 +108,18 @@ class TuneResult:
     _tunables: list = field(default_factory=list, repr=False)
 
     def overrides(self, which: str = "best") -> list[str]:
-        """The ``key=value`` overrides that put the ``which`` values in the scenario."""
+        """The ``key=value`` overrides that put the ``which`` values in the scenario.
+
+        Parameters
+        ----------
+        which : str
+            ``"initial"``, ``"best"`` or ``"final"``.
+
+        Returns
+        -------
+        list of str
+            One ``key=value`` per tuned key, for ``--set``.
+        """
         vals = getattr(self, which)["values"]
         return [t.assignment(vals[t.key]) for t in self._tunables]
 
@@ -116,6 +129,13 @@ class TuneResult:
         return 1.0 - self.best["objective"] / self.initial["objective"]
 
     def to_dict(self) -> dict:
+        """Everything as plain JSON types, with the :attr:`improvement` and the best values'
+        :meth:`overrides`.
+
+        Returns
+        -------
+        dict
+        """
         return {
             "scenario": self.scenario,
             "vary": self.vary,
@@ -134,7 +154,13 @@ class TuneResult:
         }
 
     def write_json(self, path) -> None:
-        """Write :meth:`to_dict` as JSON, atomically."""
+        """Write :meth:`to_dict` as JSON, atomically.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The JSON file to (over)write.
+        """
         write_text(path, json.dumps(self.to_dict(), indent=2, default=float) + "\n")
 
 
@@ -177,7 +203,20 @@ def _box(lo: float, hi: float):
 
 def default_bounds(key: str, value: float) -> tuple[float, float]:
     """A factor of 4 either side on a log scale (``phi_off``: ±0.5 rad; ``feedforward``:
-    [0, 1]; a zero gain: [0, 10])."""
+    [0, 1]; a zero gain: [0, 10]).
+
+    Parameters
+    ----------
+    key : str
+        The scenario key (``controller.NAME`` or ``sensors.observer.poles``).
+    value : float
+        Its value in the scenario (SI units of the key).
+
+    Returns
+    -------
+    lo, hi : float
+        The bounds, ``lo < hi``.
+    """
     if key.endswith("phi_off"):
         return (value - 0.5, value + 0.5)
     if key.endswith("feedforward"):
