@@ -341,7 +341,7 @@ BAD_FILES = [
     ("a: " + "[" * 5000 + "]" * 5000 + "\n", "deeper"),
     ("1: 2\n", "key 1"),
     ("on: 2\n", "not a string"),
-    ("seed: 1e29\n", "seed"),
+    ("seed: 1.0e+29\n", "seed"),
     ("seed: 100000000000000000000000000000\n", "seed"),
     ("seed: " + "9" * 5000 + "\n", "digits"),
     ("timing: {physics_step: 5.0e-324}\n", "timing"),
@@ -372,7 +372,7 @@ def test_bad_files_exit_2(tmp_path, text, word):
         ("sensors.observer.poles.0.x=1", ["sensors.observer.poles.0"]),
         ("controller.[/]=1", ["controller.[/]", "unknown key"]),
         ("controller..mu=1", ["empty key"]),
-        ("seed=1e29", ["seed"]),
+        ("seed=100000000000000000000000000000", ["seed"]),
         ("payload={type: polygon, n: 100000};controller.rho=null", ["payload.n", "1000"]),
         ("disturbances.0.type=bogus", ["disturbances.0", "bogus"]),
     ],
@@ -550,14 +550,14 @@ def test_read_only_output_refused(tmp_path):
 
 # -- 8. a result folder is written as a set ------------------------------------------------------
 def _consistent(folder: Path) -> int:
-    """The set in ``folder`` comes from one run (seed 1 with figures, or seed 2 without):
-    its seed."""
+    """The set in ``folder`` comes from one run (seed 2 without figures, another seed
+    with them): its seed."""
     r = load_result(folder / "result.nc")
     s = json.loads((folder / "summary.json").read_text())
     assert s["seed"] == r.scenario.seed and s["simulated_s"] == pytest.approx(float(r.time[-1]))
     figs = {p.name for p in folder.glob("fig_*.png")}
     want = {"fig_trajectories.png", "fig_orientation.png", "fig_energy.png"}
-    assert figs == (want if r.scenario.seed == 1 else set())
+    assert figs == (set() if r.scenario.seed == 2 else want)
     return r.scenario.seed
 
 
@@ -566,9 +566,8 @@ FIRST = ["--seed", "1", *SHORT]
 SECOND = ["--seed", "2", *SHORT, "--no-figures"]
 
 
-def test_second_run_replaces_the_whole_set(tmp_path):
-    a = cli("run", "paper", *FIRST, "--out", "o", cwd=tmp_path)
-    assert a.returncode == 0, a.stderr
+def test_second_run_replaces_the_whole_set(base, tmp_path):
+    shutil.copytree(base, tmp_path / "o")  # a run with figures (seed 0)
     b = cli("run", "paper", *SECOND, "--out", "o", cwd=tmp_path)
     assert b.returncode == 0, b.stderr
     assert _consistent(tmp_path / "o") == 2

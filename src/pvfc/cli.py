@@ -26,6 +26,7 @@ keys, values, paths) are printed as text, never as Rich markup.
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import math
 import os
@@ -81,6 +82,7 @@ def _print_warnings(caught, prefix: str = "warning") -> None:
         _warn(text + (f" (×{n})" if n > 1 else ""), prefix)
 
 
+@functools.cache
 def _cache_usable() -> None:
     """Probe the persistent compilation cache once; if it cannot be written, say so once
     and run without it (JAX would warn for every program it compiles)."""

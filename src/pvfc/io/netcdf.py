@@ -231,10 +231,10 @@ def differences(old, new) -> list[str]:
         if a.dtype != b.dtype or a.shape != b.shape:
             out.append(f"{k}: {a.dtype}{list(a.shape)} → {b.dtype}{list(b.shape)}")
         elif a.tobytes() != b.tobytes():
-            n = (
-                int(np.sum(~((a == b) | (np.isnan(a) & np.isnan(b)))))
-                if a.dtype.kind == "f"
-                else -1
-            )
-            out.append(f"{k}: {n if n >= 0 else 'some'} of {a.size} values differ")
+            if a.dtype.kind == "f":
+                n = int(np.sum(~((a == b) | (np.isnan(a) & np.isnan(b)))))
+                what = f"{n} of {a.size} values differ" if n else "the bits of NaN values differ"
+            else:
+                what = "values differ"
+            out.append(f"{k}: {what}")
     return out
