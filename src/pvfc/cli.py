@@ -26,6 +26,7 @@ keys, values, paths) are printed as text, never as Rich markup.
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import math
 import os
@@ -83,6 +84,7 @@ def _print_warnings(caught, prefix: str = "warning") -> None:
         _warn(text + (f" (×{n})" if n > 1 else ""), prefix)
 
 
+@functools.cache
 def _cache_usable() -> None:
     """:func:`pvfc.configure` (float64, the compilation cache, XLA's threads) with its
     one warning, if the cache cannot be written, printed as the CLI prints warnings
