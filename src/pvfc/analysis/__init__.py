@@ -21,18 +21,8 @@ from pvfc.analysis.floquet import Mode, Multipliers, SymmetryGroup
 from pvfc.analysis.grid import StabilityMap, stability_map
 from pvfc.analysis.steady import SteadyState, SteadyStateError
 
-_LAZY = {"tune": "pvfc.analysis.tune", "Objective": "pvfc.analysis.tune",
-         "TuneResult": "pvfc.analysis.tune"}  # fmt: skip
-
-
-def __getattr__(name: str):
-    # tuning needs optax: imported on first use only (start-up time of the analysis)
-    if name in _LAZY:
-        import importlib
-
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'pvfc.analysis' has no attribute {name!r}")
-
+# after the submodules: the function ``tune`` shadows the module ``pvfc.analysis.tune``
+from pvfc.analysis.tune import Objective, TuneResult, tune
 
 __all__ = [
     "Analysis",

@@ -10,7 +10,7 @@ for a gain of 2 and a pole at −50.
 
 The objective (:class:`Objective`), over the metrics window of the run::
 
-    J = w_c · rms(d) + w_φ · rms(φ_d − φ) + w_E · mean_i(ΔE_i/E_i(0))²
+    J = w_c · rms(d) + w_φ · rms(φ_d − φ) + w_E · rms_i(ΔE_i/E_i(0))
         + w_ρ · max(0, ρ − ρ_max) / (1 − ρ_max)
 
 with ``d`` the contour error, ``ΔE_i`` robot ``i``'s energy drift over the run, and ``ρ``
@@ -56,17 +56,18 @@ class Objective:
 
     Attributes
     ----------
-    contour : weight per metre of rms contour error (default 1000: 1 per mm)
-    orientation : weight per radian of rms orientation error (default 100: 1 per 10 mrad)
-    energy : weight of the mean squared relative energy drift (default 100: 1 for 10 %)
+    contour : weight per metre of rms contour error (default 10⁴: 1 per 0.1 mm)
+    orientation : weight per radian of rms orientation error (default 10³: 1 per mrad)
+    energy : weight of the rms over robots of the relative energy drift over the run
+        (default 1: 1 for a drift of 100 %)
     multiplier : weight of the barrier on the largest non-symmetry multiplier (0: off)
     rho_max : where the barrier starts
     window : ``(t0, t1)`` (s) of the error terms; default the scenario's metrics window
     """
 
-    contour: float = 1000.0
-    orientation: float = 100.0
-    energy: float = 100.0
+    contour: float = 1.0e4
+    orientation: float = 1.0e3
+    energy: float = 1.0
     multiplier: float = 0.0
     rho_max: float = 0.9999
     window: tuple[float, float] | None = None
@@ -299,13 +300,13 @@ def make_objective(
         terms = {
             "contour_error_rms": rms_c,
             "orientation_error_rms": rms_o,
-            "energy_drift_ms": jnp.mean(drift**2),
+            "energy_drift_rms": jnp.sqrt(jnp.mean(drift**2)),
             "spectral_radius": rho,
         }
         J = (
             objective.contour * rms_c
             + objective.orientation * rms_o
-            + objective.energy * terms["energy_drift_ms"]
+            + objective.energy * terms["energy_drift_rms"]
         )
         if objective.multiplier:
             barrier = jnp.maximum(rho - objective.rho_max, 0.0) / (1.0 - objective.rho_max)
