@@ -101,34 +101,23 @@ def boundaries(ib: float = 1.0) -> dict:
     return out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--fine", type=int, default=20, help="analysis grid size per axis")
-    ap.add_argument(
-        "--coarse",
-        type=Path,
-        default=None,
-        help="reuse the coarse grid of an earlier stability_map.json",
-    )
-    ap.add_argument("--duration", type=float, default=30.0, help="simulated time per cell (s)")
-    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "figures" / "stability_map.png")
-    args = ap.parse_args()
-    pvfc.configure()
+def compute(fine_n: int, duration: float, coarse_file: Path | None) -> dict:
+    """Every number of the figure and the README, as one JSON-able record."""
     t0 = time.perf_counter()
-    if args.coarse is not None:
+    if coarse_file is not None:
         from pvfc.analysis.grid import StabilityMap
 
-        d = json.loads(args.coarse.read_text())["coarse"]
+        d = json.loads(coarse_file.read_text())["coarse"]
         coarse = StabilityMap(d["axes"], d["cells"], d["duration_s"], d["timings_s"])
     else:
-        coarse = stability_map("paper", DEFAULT_AXES, duration=args.duration)
+        coarse = stability_map("paper", DEFAULT_AXES, duration=duration)
     t1 = time.perf_counter()
     bounds = boundaries(1.0)
     tb = time.perf_counter()
     ib_c = np.asarray(DEFAULT_AXES["robots.overrides.I_b"])
     mu_c = np.asarray(DEFAULT_AXES["controller.mu"])
-    ib_f = np.geomspace(ib_c[0], ib_c[-1], args.fine)
-    mu_f = np.geomspace(mu_c[0], mu_c[-1], args.fine)
+    ib_f = np.geomspace(ib_c[0], ib_c[-1], fine_n)
+    mu_f = np.geomspace(mu_c[0], mu_c[-1], fine_n)
     fine = stability_map(
         "paper",
         {"robots.overrides.I_b": ib_f.tolist(), "controller.mu": mu_f.tolist()},
@@ -139,12 +128,7 @@ def main() -> None:
     for c in fine.cells:
         i, j = c["index"]
         rho[i, j] = c["analysis"].get("spectral_radius", np.nan)
-    ib_m = np.geomspace(ib_c[0], ib_c[-1], 120)
-    mu_m = np.geomspace(mu_c[0], mu_c[-1], 120)
-    marg = margins_grid(ib_m, mu_m)
-
-    ag = coarse.agreement()
-    record = {
+    return {
         "coarse": coarse.to_dict(),
         "fine_analysis": {
             "I_b": ib_f.tolist(),
@@ -159,18 +143,30 @@ def main() -> None:
         },
         "machine": f"{platform.processor() or platform.machine()}, {platform.system()}",
     }
-    (HERE / "stability_map.json").write_text(json.dumps(record, indent=1, default=float) + "\n")
 
+
+def plot(record: dict, out: Path) -> None:
+    """The figure of :func:`compute`'s record."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.colors import ListedColormap
     from matplotlib.lines import Line2D
 
-    fig, ax = plt.subplots(figsize=(7.6, 5.4))
+    fa = record["fine_analysis"]
+    ib_f, mu_f, rho = np.asarray(fa["I_b"]), np.asarray(fa["mu"]), np.asarray(fa["spectral_radius"])
+    axes = record["coarse"]["axes"]
+    ib_c, mu_c = np.asarray(axes["robots.overrides.I_b"]), np.asarray(axes["controller.mu"])
+    ib_m = np.geomspace(ib_c[0], ib_c[-1], 120)
+    mu_m = np.geomspace(mu_c[0], mu_c[-1], 120)
+    marg = margins_grid(ib_m, mu_m)
+    bounds = record["boundaries_at_I_b_1"]
+    fig, ax = plt.subplots(figsize=(9.6, 5.2))
     X, Y = np.meshgrid(mu_f, ib_f)
     unstable = (rho >= 1.0).astype(float)
-    ax.pcolormesh(X, Y, unstable, cmap="Reds", vmin=0, vmax=4, shading="nearest", alpha=0.6)
+    shade = ListedColormap([(1, 1, 1, 0), (0.85, 0.2, 0.2, 0.18)])
+    ax.pcolormesh(X, Y, unstable, cmap=shade, vmin=0, vmax=1, shading="nearest")
     ax.contour(X, Y, unstable, levels=[0.5], colors="k", linewidths=2.0)
     Xm, Ym = np.meshgrid(mu_m, ib_m)
     ax.contour(Xm, Ym, marg, levels=[0.5], colors="tab:blue", linewidths=1.6, linestyles="--")
@@ -179,7 +175,7 @@ def main() -> None:
         "unstable": ("^", "tab:orange"),
         "diverged": ("X", "tab:red"),
     }
-    for c in coarse.cells:
+    for c in record["coarse"]["cells"]:
         mu = c["values"]["controller.mu"]
         ib = c["values"]["robots.overrides.I_b"]
         m, col = style[c["simulation"]["from_steady"]["verdict"]]
@@ -188,63 +184,56 @@ def main() -> None:
         ax.plot(mu, ib, "o", mfc="none", mec=col, ms=17, mew=1.8, zorder=3)
     for name in ("analysis", "margins"):
         for k in ("force_loop_mu", "orientation_loop_mu"):
-            ax.plot(
-                bounds[name][k],
-                1.0,
-                "|",
-                color="k" if name == "analysis" else "tab:blue",
-                ms=14,
-                mew=2,
-            )
+            ax.plot(bounds[name][k], 1.0, "|", color="k" if name == "analysis" else "tab:blue",
+                    ms=14, mew=2)  # fmt: skip
     ax.set_xlim(mu_c[0] / 1.25, mu_c[-1] * 1.25)
     ax.set_ylim(ib_c[0] / 1.15, ib_c[-1] * 1.15)
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("virtual joint mass μ (kg)")
     ax.set_ylabel("robot body inertia $I_b$ (kg m²)")
-    ax.set_title("paper preset: exact multipliers vs §7 vs simulation")
+    ax.set_title("paper preset: exact multipliers vs MODEL.md §7 vs simulation")
+    n = len(ib_f)
     handles = [
-        Line2D(
-            [],
-            [],
-            color="k",
-            lw=2,
-            label=f"analysis ({args.fine}×{args.fine}): ρ = 1, shaded ρ > 1",
-        ),
+        Line2D([], [], color="k", lw=2, label=f"analysis ({n}×{n}): ρ = 1\n(shaded: ρ > 1)"),
         Line2D([], [], color="tab:blue", lw=1.6, ls="--", label="MODEL.md §7 margins"),
         *(
-            Line2D([], [], ls="", marker=m, color=c, mec="k", label=f"run from steady motion: {k}")
+            Line2D([], [], ls="", marker=m, color=c, mec="k", label=f"run from the steady\nmotion: {k}")
             for k, (m, c) in style.items()
         ),
-        Line2D(
-            [],
-            [],
-            ls="",
-            marker="o",
-            mfc="none",
-            mec="0.3",
-            ms=12,
-            label="ring: run from the preset's start (colour: verdict)",
-        ),
-        Line2D(
-            [],
-            [],
-            ls="",
-            marker="|",
-            color="k",
-            ms=12,
-            mew=2,
-            label="boundaries at $I_b$ = 1 by bisection (blue: §7)",
-        ),
-    ]
-    ax.legend(handles=handles, fontsize=7.5, loc="upper left", framealpha=0.9)
+        Line2D([], [], ls="", marker="o", mfc="none", mec="0.3", ms=12,
+               label="ring: run from the\npreset's start (colour:\nverdict)"),
+        Line2D([], [], ls="", marker="|", color="k", ms=12, mew=2,
+               label="boundary at $I_b$ = 1 by\nbisection (blue: §7)"),
+    ]  # fmt: skip
+    ax.legend(handles=handles, fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.out, dpi=130)
-    print(f"written: {args.out}, {HERE / 'stability_map.json'}")
-    for k, v in ag.items():
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=130)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--fine", type=int, default=20, help="analysis grid size per axis")
+    ap.add_argument("--duration", type=float, default=30.0, help="simulated time per cell (s)")
+    ap.add_argument("--coarse", type=Path, default=None,
+                    help="reuse the coarse grid of an earlier stability_map.json")  # fmt: skip
+    ap.add_argument("--plot-only", action="store_true",
+                    help="redraw the figure from benchmarks/stability_map.json")  # fmt: skip
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "figures" / "stability_map.png")
+    args = ap.parse_args()
+    pvfc.configure()
+    path = HERE / "stability_map.json"
+    if args.plot_only:
+        record = json.loads(path.read_text())
+    else:
+        record = compute(args.fine, args.duration, args.coarse)
+        path.write_text(json.dumps(record, indent=1, default=float) + "\n")
+    plot(record, args.out)
+    print(f"written: {args.out}, {path}")
+    for k, v in record["coarse"]["agreement"].items():
         print(f"{k}: {v['agree']:.1%} of {v['cells']} cells; differ: {v['differ']}")
-    print(f"boundaries at I_b = 1: {bounds}")
+    print(f"boundaries at I_b = 1: {record['boundaries_at_I_b_1']}")
     print(f"timings: {record['timings_s']}")
 
 

@@ -36,7 +36,15 @@ _MAPS_SIZE = 8
 
 
 def structure_key(s: sc.Scenario, loop) -> str:
-    """What the compiled maps depend on besides the parameter values (JSON text)."""
+    """What the compiled maps depend on besides the parameter values (JSON text).
+
+    Parameters
+    ----------
+    s
+        The scenario.
+    loop
+        Its closed loop (robot count, castor dynamics).
+    """
     d = s.model_dump(mode="json")
     key = {k: d[k] for k in ("field", "sensors", "timing", "plant")}
     key["controller"] = [d["controller"]["type"], d["controller"]["v_I"]]
@@ -155,6 +163,7 @@ class Analysis:
 
     @property
     def spectral_radius(self) -> float:
+        """The largest modulus among the modes (symmetry directions excluded)."""
         return self.multipliers.spectral_radius
 
     @property
@@ -325,7 +334,15 @@ def contour_rate(time, distance, window=None) -> dict:
 
 
 def measured_rate(result, window=None) -> dict:
-    """:func:`contour_rate` of a :class:`~pvfc.sim.result.Result` of the circle field."""
+    """:func:`contour_rate` of a :class:`~pvfc.sim.result.Result` of the circle field.
+
+    Parameters
+    ----------
+    result
+        The run.
+    window
+        ``(t0, t1)`` (s), or ``None`` for :func:`contour_rate`'s default.
+    """
     d = result.data
     f = result.scenario.field
     r = np.hypot(d["object_x"] - f.center[0], d["object_y"] - f.center[1]) - f.radius

@@ -111,6 +111,11 @@ def check_supported(c: Carry) -> None:
 
     The symmetry actions below are written for :class:`MinimalState`,
     :class:`SensorState` and a controller whose state is its flywheel velocities.
+
+    Parameters
+    ----------
+    c
+        The carry.
     """
     if not isinstance(c.plant, MinimalState):
         raise TypeError(
@@ -128,7 +133,13 @@ def check_supported(c: Carry) -> None:
 
 
 def layout_of(c: Carry) -> Layout:
-    """The :class:`Layout` of a carry (concrete or abstract)."""
+    """The :class:`Layout` of a carry (concrete or abstract).
+
+    Parameters
+    ----------
+    c
+        The carry.
+    """
     check_supported(c)
     slices, i = {}, 0
     for name, a in _pieces(c):
@@ -139,13 +150,27 @@ def layout_of(c: Carry) -> Layout:
 
 
 def flatten(c: Carry) -> Array:
-    """The carry's continuous states as one vector (:data:`GROUPS` order)."""
+    """The carry's continuous states as one vector (:data:`GROUPS` order).
+
+    Parameters
+    ----------
+    c
+        The carry.
+    """
     return jnp.concatenate([jnp.ravel(a) for _, a in _pieces(c)])
 
 
 def unflatten(v: Array, template: Carry) -> Carry:
     """The carry with the continuous states of ``v``; the discrete ones (health,
-    the observer's ``started``) and the environment's state from ``template``."""
+    the observer's ``started``) and the environment's state from ``template``.
+
+    Parameters
+    ----------
+    v
+        The flat vector (:func:`flatten`).
+    template
+        A carry of the same loop.
+    """
     lay = layout_of(template)
     N = lay.n
 
@@ -222,20 +247,44 @@ def rotate(c: Carry, psi, center, gains) -> Carry:
 
 def rotate_estimates(c: Carry, psi, center, gains) -> Carry:
     """Only the robots' estimates rotated by ``psi`` (the dead-reckoned poses and what
-    the heading estimate feeds: the observer); the true state unchanged."""
+    the heading estimate feeds: the observer); the true state unchanged.
+
+    Parameters
+    ----------
+    c, psi, center, gains
+        As for :func:`rotate`.
+    """
     full = rotate(c, psi, center, gains)
     return c._replace(sensors=full.sensors)
 
 
 def polar_angle(c: Carry, center) -> Array:
-    """The object's polar angle about ``center`` (rad)."""
+    """The object's polar angle about ``center`` (rad).
+
+    Parameters
+    ----------
+    c
+        The carry.
+    center
+        (2,) the field's centre.
+    """
     r = c.plant.q.xo - jnp.asarray(center)
     return jnp.arctan2(r[1], r[0])
 
 
 def to_slice(c: Carry, center, gains) -> Carry:
     """The carry on the slice: rotated so that the object lies on the ray ``ψ = 0`` from
-    the centre, wheel angles zero (their previous readings shifted with them), work zero."""
+    the centre, wheel angles zero (their previous readings shifted with them), work zero.
+
+    Parameters
+    ----------
+    c
+        The carry.
+    center
+        (2,) the field's centre.
+    gains
+        (2,) the observer's ``L``.
+    """
     c = rotate(c, -polar_angle(c, center), center, gains)
     w = c.plant.q.wheels
     plant = c.plant._replace(
@@ -247,7 +296,13 @@ def to_slice(c: Carry, center, gains) -> Carry:
 
 def reduced_indices(lay: Layout) -> np.ndarray:
     """Flat indices kept in the reduced vector: all but the object's ``y`` (zero on the
-    slice), the wheel angles and the work integrals (zero after the cyclic shift)."""
+    slice), the wheel angles and the work integrals (zero after the cyclic shift).
+
+    Parameters
+    ----------
+    lay
+        The carry's :class:`Layout`.
+    """
     drop = {lay.index("object position", 1)}
     for g in ("wheel angles", "work integrals"):
         drop |= set(range(lay.slices[g].start, lay.slices[g].stop))
@@ -257,7 +312,17 @@ def reduced_indices(lay: Layout) -> np.ndarray:
 def generators(c: Carry, center, gains) -> dict[str, np.ndarray]:
     """Tangent vectors of the exact symmetries at the carry ``c`` (flat coordinates):
     the rotation about the centre, each wheel-angle shift (with its previous reading)
-    and each work integral."""
+    and each work integral.
+
+    Parameters
+    ----------
+    c
+        The carry (the point the tangents are taken at).
+    center
+        (2,) the field's centre.
+    gains
+        (2,) the observer's ``L``.
+    """
     lay = layout_of(c)
     _, g = jax.jvp(lambda s: flatten(rotate(c, s, center, gains)), (0.0,), (1.0,))
     out = {"rotation along the circle": np.asarray(g)[:, None]}

@@ -138,6 +138,7 @@ class Multipliers:
 
     @property
     def dominant(self) -> Mode:
+        """The mode of largest modulus."""
         return self.modes[0]
 
     @property
@@ -146,6 +147,7 @@ class Multipliers:
         return -self.period / float(np.log(self.spectral_radius))
 
     def to_dict(self, n_modes: int | None = 12) -> dict:
+        """Plain JSON types; ``n_modes``: how many modes to list (``None``: all)."""
         modes = self.modes if n_modes is None else self.modes[:n_modes]
         return {
             "size": self.size,
@@ -206,7 +208,15 @@ def _orth(A: np.ndarray, tol: float = 1e-10) -> np.ndarray:
 
 
 def participation(vl: np.ndarray, vr: np.ndarray, labels: list[str]) -> dict:
-    """Participation factors of one mode summed by state group (sum 1)."""
+    """Participation factors of one mode summed by state group (sum 1).
+
+    Parameters
+    ----------
+    vl, vr
+        The mode's left and right eigenvectors.
+    labels
+        The state group of each entry.
+    """
     p = np.abs(np.conj(vl) * vr)
     p = p / max(p.sum(), 1e-300)
     out: dict = {}

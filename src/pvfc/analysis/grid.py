@@ -112,7 +112,7 @@ class StabilityMap:
         }
 
     def write_json(self, path) -> None:
-        """Write :meth:`to_dict` as JSON, atomically."""
+        """Write :meth:`to_dict` as JSON, atomically (``path``: the file)."""
         write_text(path, json.dumps(self.to_dict(), indent=2, default=float) + "\n")
 
 

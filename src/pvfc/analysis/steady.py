@@ -40,7 +40,13 @@ class SteadyStateError(RuntimeError):
 
 
 def observer_gains(loop: ClosedLoop) -> np.ndarray:
-    """The φ observer's ``L`` (zeros without an observer: its ``z`` is unused)."""
+    """The φ observer's ``L`` (zeros without an observer: its ``z`` is unused).
+
+    Parameters
+    ----------
+    loop
+        The closed loop.
+    """
     obs = getattr(loop.sensors, "observer", None)
     return np.zeros(2) if obs is None else np.asarray(obs.gains, dtype=float)
 
@@ -48,7 +54,13 @@ def observer_gains(loop: ClosedLoop) -> np.ndarray:
 def neutral_on_slice(loop: ClosedLoop) -> int:
     """Dimensions of the families of fixed points on the slice (module notes): the
     flywheel energy when the controller has flywheels, and one heading-estimate error
-    per robot with dead reckoning."""
+    per robot with dead reckoning.
+
+    Parameters
+    ----------
+    loop
+        The closed loop.
+    """
     n = 1 if loop.controller.energy_levels(loop.params().controller) is not None else 0
     if getattr(loop.sensors, "dead_reckoning", False):
         n += loop.n
@@ -115,7 +127,17 @@ class PeriodMaps:
 
     def full_jacobian(self, p: LoopParams, v, dpsi) -> np.ndarray:
         """The Jacobian of the period map in the frame rotated back by ``dpsi`` (flat
-        coordinates; the shifts of the cyclic coordinates do not change it)."""
+        coordinates; the shifts of the cyclic coordinates do not change it).
+
+        Parameters
+        ----------
+        p
+            The parameters.
+        v
+            The flat state (:func:`pvfc.analysis.carry.flatten`).
+        dpsi
+            The rotation per period.
+        """
         JF, Fv = self.raw_and_jacobian(p, jnp.asarray(v))
         return np.asarray(self.rotation_jacobian(Fv, jnp.asarray(dpsi))) @ np.asarray(JF)
 
@@ -184,7 +206,8 @@ class SteadyState:
     wall_s: float = 0.0
 
     def summary(self, loop: ClosedLoop) -> dict:
-        """Physical description: radius, speed, ``φ − φ_d``, flywheels, energy."""
+        """Physical description: radius, speed, ``φ − φ_d``, flywheels, wheel rates
+        (``loop``: the closed loop, for its centre, period and ``φ_off``)."""
         q = self.carry.plant.q
         c = np.asarray(loop.center)
         r = np.asarray(q.xo) - c
@@ -212,6 +235,21 @@ def newton(
     Stops at ``max |g(r) − r| <= tol``, or when the residual no longer decreases
     (the floor of the digital energy leak or of rounding). Returns the best
     ``(r, residual, history)``.
+
+    Parameters
+    ----------
+    maps
+        The compiled maps.
+    p
+        The parameters.
+    r0
+        The start (reduced coordinates).
+    n_null
+        Neutral directions to drop (:func:`neutral_on_slice`).
+    tol
+        Target residual.
+    max_iter
+        Most iterations.
     """
     r = np.asarray(r0, dtype=float)
     Jg, g = maps.reduced_and_jacobian(p, r)
@@ -275,7 +313,23 @@ def continuation(
 ) -> tuple[np.ndarray, float, int, int, list]:
     """Follow the fixed point from ``p_from`` to ``p_to`` along the straight line in
     parameter space, halving the step where Newton fails (any stability: Newton does
-    not care). Returns ``(r, residual, steps, iterations, history)``."""
+    not care). Returns ``(r, residual, steps, iterations, history)``.
+
+    Parameters
+    ----------
+    maps
+        The compiled maps.
+    p_from, r_from
+        A converged fixed point and its parameters.
+    p_to
+        The parameters to reach (same structure).
+    n_null
+        Neutral directions (:func:`neutral_on_slice`).
+    tol
+        Newton's target residual.
+    min_step
+        The smallest fraction of the way tried before giving up.
+    """
     s, ds = 0.0, 1.0
     r = np.asarray(r_from)
     steps = iters = 0

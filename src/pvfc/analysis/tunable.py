@@ -55,7 +55,15 @@ POLES = "sensors.observer.poles"
 
 
 def observer_matrices(poles: Array, period: float) -> tuple:
-    """``(L, Φ, Γ0, Γ1)`` of :mod:`pvfc.sensors.observer` for traced ``poles`` (2,)."""
+    """``(L, Φ, Γ0, Γ1)`` of :mod:`pvfc.sensors.observer` for traced poles.
+
+    Parameters
+    ----------
+    poles
+        (2,) the observer's poles (1/s).
+    period
+        The sampling period (s).
+    """
     p1, p2 = poles[0], poles[1]
     L = jnp.stack([-(p1 + p2), p1 * p2])
     F = jnp.array([[0.0, 1.0], [0.0, 0.0]]) - jnp.outer(L, jnp.array([1.0, 0.0]))
@@ -106,6 +114,15 @@ class TracedObserverSensors:
         return s
 
     def init(self, params, truth):
+        """:meth:`pvfc.parts.Sensors.init`, ``z(0)`` by the traced gains.
+
+        Parameters
+        ----------
+        params
+            ``(robots, poles)``.
+        truth
+            The plant's :class:`~pvfc.parts.Truth` at ``t = 0``.
+        """
         robots, poles = params
         state, y = self.suite.init(robots, truth)
         L = observer_matrices(poles, self.period)[0]
@@ -115,6 +132,15 @@ class TracedObserverSensors:
         return state._replace(observer=obs), y
 
     def step(self, params, state, truth, analog_y, key):
+        """:meth:`pvfc.parts.Sensors.step` with the observer's matrices of ``poles``.
+
+        Parameters
+        ----------
+        params
+            ``(robots, poles)``.
+        state, truth, analog_y, key
+            As for :meth:`pvfc.sensors.suite.SensorSuite.step`.
+        """
         robots, poles = params
         return SensorSuite.step(self._with(poles), robots, state, truth, analog_y, key)
 
@@ -141,6 +167,13 @@ class Tunable:
 
 def tunables(loop: ClosedLoop, keys) -> list[Tunable]:
     """The :class:`Tunable` s for ``keys`` with their current values.
+
+    Parameters
+    ----------
+    loop
+        The scenario's closed loop.
+    keys
+        Scenario keys.
 
     Raises
     ------
@@ -184,7 +217,15 @@ def tunables(loop: ClosedLoop, keys) -> list[Tunable]:
 
 
 def traced_loop(loop: ClosedLoop, keys) -> ClosedLoop:
-    """The loop with its sensors wrapped when the observer poles are tuned (else itself)."""
+    """The loop with its sensors wrapped when the observer poles are tuned (else itself).
+
+    Parameters
+    ----------
+    loop
+        The scenario's closed loop.
+    keys
+        The tuned keys.
+    """
     if POLES not in keys:
         return loop
     p = loop.params()

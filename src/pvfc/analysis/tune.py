@@ -135,7 +135,7 @@ class TuneResult:
         }
 
     def write_json(self, path) -> None:
-        """Write :meth:`to_dict` as JSON, atomically."""
+        """Write :meth:`to_dict` as JSON, atomically (``path``: the file)."""
         write_text(path, json.dumps(self.to_dict(), indent=2, default=float) + "\n")
 
 
@@ -178,7 +178,15 @@ def _box(lo: float, hi: float):
 
 def default_bounds(key: str, value: float) -> tuple[float, float]:
     """A factor of 4 either side on a log scale (``phi_off``: ±0.5 rad; ``feedforward``:
-    [0, 1]; a zero gain: [0, 10])."""
+    [0, 1]; a zero gain: [0, 10]).
+
+    Parameters
+    ----------
+    key
+        The scenario key.
+    value
+        Its value in the scenario.
+    """
     if key.endswith("phi_off"):
         return (value - 0.5, value + 0.5)
     if key.endswith("feedforward"):
