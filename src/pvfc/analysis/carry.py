@@ -81,19 +81,7 @@ class Layout:
         return out
 
     def index(self, group: str, offset: int = 0) -> int:
-        """The flat index of entry ``offset`` of ``group``.
-
-        Parameters
-        ----------
-        group : str
-            One of :data:`GROUPS` (e.g. ``"object position"``).
-        offset : int
-            The entry within the group (row-major).
-
-        Returns
-        -------
-        int
-        """
+        """The flat index of entry ``offset`` of ``group``."""
         return self.slices[group].start + offset
 
 
@@ -126,8 +114,8 @@ def check_supported(c: Carry) -> None:
 
     Parameters
     ----------
-    c : Carry
-        The closed loop's carry (plant, sensors, controller states).
+    c
+        The carry.
     """
     if not isinstance(c.plant, MinimalState):
         raise TypeError(
@@ -149,12 +137,8 @@ def layout_of(c: Carry) -> Layout:
 
     Parameters
     ----------
-    c : Carry
-        The closed loop's carry (plant, sensors, controller states).
-
-    Returns
-    -------
-    Layout
+    c
+        The carry.
     """
     check_supported(c)
     slices, i = {}, 0
@@ -170,13 +154,8 @@ def flatten(c: Carry) -> Array:
 
     Parameters
     ----------
-    c : Carry
-        The closed loop's carry (plant, sensors, controller states).
-
-    Returns
-    -------
-    (n,) array
-        ``n = layout_of(c).size`` (SI units and rad, entry by entry).
+    c
+        The carry.
     """
     return jnp.concatenate([jnp.ravel(a) for _, a in _pieces(c)])
 
@@ -187,14 +166,10 @@ def unflatten(v: Array, template: Carry) -> Carry:
 
     Parameters
     ----------
-    v : (n,) array
-        Flat continuous states, as :func:`flatten` returns.
-    template : Carry
-        The carry that supplies the layout, the discrete states and the environment's.
-
-    Returns
-    -------
-    Carry
+    v
+        The flat vector (:func:`flatten`).
+    template
+        A carry of the same loop.
     """
     lay = layout_of(template)
     N = lay.n
@@ -276,18 +251,8 @@ def rotate_estimates(c: Carry, psi, center, gains) -> Carry:
 
     Parameters
     ----------
-    c : Carry
-        The closed loop's carry (plant, sensors, controller states).
-    psi : scalar array
-        The rotation angle (rad).
-    center : (2,) array
-        The field's centre (m).
-    gains : (2,) array
-        The observer's gains ``L`` (zeros without an observer).
-
-    Returns
-    -------
-    Carry
+    c, psi, center, gains
+        As for :func:`rotate`.
     """
     full = rotate(c, psi, center, gains)
     return c._replace(sensors=full.sensors)
@@ -298,14 +263,10 @@ def polar_angle(c: Carry, center) -> Array:
 
     Parameters
     ----------
-    c : Carry
-        The closed loop's carry (plant, sensors, controller states).
-    center : (2,) array
-        The field's centre (m).
-
-    Returns
-    -------
-    scalar array
+    c
+        The carry.
+    center
+        (2,) the field's centre.
     """
     r = c.plant.q.xo - jnp.asarray(center)
     return jnp.arctan2(r[1], r[0])
@@ -317,16 +278,12 @@ def to_slice(c: Carry, center, gains) -> Carry:
 
     Parameters
     ----------
-    c : Carry
-        The closed loop's carry (plant, sensors, controller states).
-    center : (2,) array
-        The field's centre (m).
-    gains : (2,) array
-        The observer's gains ``L`` (zeros without an observer).
-
-    Returns
-    -------
-    Carry
+    c
+        The carry.
+    center
+        (2,) the field's centre.
+    gains
+        (2,) the observer's ``L``.
     """
     c = rotate(c, -polar_angle(c, center), center, gains)
     w = c.plant.q.wheels
@@ -343,13 +300,8 @@ def reduced_indices(lay: Layout) -> np.ndarray:
 
     Parameters
     ----------
-    lay : Layout
-        The carry's layout (:func:`layout_of`).
-
-    Returns
-    -------
-    ndarray of int
-        Increasing flat indices.
+    lay
+        The carry's :class:`Layout`.
     """
     drop = {lay.index("object position", 1)}
     for g in ("wheel angles", "work integrals"):
@@ -364,17 +316,12 @@ def generators(c: Carry, center, gains) -> dict[str, np.ndarray]:
 
     Parameters
     ----------
-    c : Carry
-        The closed loop's carry (plant, sensors, controller states).
-    center : (2,) array
-        The field's centre (m).
-    gains : (2,) array
-        The observer's gains ``L`` (zeros without an observer).
-
-    Returns
-    -------
-    dict of str to (n, k) ndarray
-        Each symmetry's name and its ``k`` tangent vectors as columns.
+    c
+        The carry (the point the tangents are taken at).
+    center
+        (2,) the field's centre.
+    gains
+        (2,) the observer's ``L``.
     """
     lay = layout_of(c)
     _, g = jax.jvp(lambda s: flatten(rotate(c, s, center, gains)), (0.0,), (1.0,))

@@ -44,12 +44,8 @@ def observer_gains(loop: ClosedLoop) -> np.ndarray:
 
     Parameters
     ----------
-    loop : ClosedLoop
-        The closed loop (sampled timing).
-
-    Returns
-    -------
-    (2,) ndarray
+    loop
+        The closed loop.
     """
     obs = getattr(loop.sensors, "observer", None)
     return np.zeros(2) if obs is None else np.asarray(obs.gains, dtype=float)
@@ -62,12 +58,8 @@ def neutral_on_slice(loop: ClosedLoop) -> int:
 
     Parameters
     ----------
-    loop : ClosedLoop
-        The closed loop (sampled timing).
-
-    Returns
-    -------
-    int
+    loop
+        The closed loop.
     """
     n = 1 if loop.controller.energy_levels(loop.params().controller) is not None else 0
     if getattr(loop.sensors, "dead_reckoning", False):
@@ -117,39 +109,11 @@ class PeriodMaps:
         self.error_jacobian = jax.jit(jax.jacfwd(self._errors, argnums=1))
 
     def step(self, p: LoopParams, c: Carry) -> Carry:
-        """One period (by the warm-up's compiled loop).
-
-        Parameters
-        ----------
-        p : LoopParams
-            The loop's parameters (traced: any value of the structure).
-        c : Carry
-            The carry at the start of the period.
-
-        Returns
-        -------
-        Carry
-            The carry one control period later.
-        """
+        """One period (by the warm-up's compiled loop)."""
         return self.advance(p, c, self.k, jnp.asarray(1))
 
     def reduced_and_jacobian(self, p: LoopParams, r) -> tuple[np.ndarray, np.ndarray]:
-        """``(∂g/∂r, g(r))`` of the reduced period map ``g = slice ∘ F ∘ lift``.
-
-        Parameters
-        ----------
-        p : LoopParams
-            The loop's parameters (traced: any value of the structure).
-        r : (m,) array
-            Reduced coordinates (SI units and rad, entry by entry).
-
-        Returns
-        -------
-        jacobian : (m, m) ndarray
-            ``∂g/∂r``.
-        value : (m,) ndarray
-            ``g(r)``.
-        """
+        """``(∂g/∂r, g(r))`` of the reduced period map ``g = slice ∘ F ∘ lift``."""
         v = self._fill.copy()
         v[self.keep] = np.asarray(r)
         JF, Fv = self.raw_and_jacobian(p, jnp.asarray(v))
@@ -158,19 +122,7 @@ class PeriodMaps:
         return D[self.keep] @ JF[:, self.keep], sv[self.keep]
 
     def reduced(self, p: LoopParams, r) -> np.ndarray:
-        """``g(r)``: the reduced period map.
-
-        Parameters
-        ----------
-        p : LoopParams
-            The loop's parameters (traced: any value of the structure).
-        r : (m,) array
-            Reduced coordinates (SI units and rad, entry by entry).
-
-        Returns
-        -------
-        (m,) ndarray
-        """
+        """``g(r)``: the reduced period map."""
         return self.reduced_and_jacobian(p, r)[1]
 
     def full_jacobian(self, p: LoopParams, v, dpsi) -> np.ndarray:
@@ -179,16 +131,12 @@ class PeriodMaps:
 
         Parameters
         ----------
-        p : LoopParams
-            The loop's parameters (traced: any value of the structure).
-        v : (n,) array
-            Flat carry coordinates (:func:`pvfc.analysis.carry.flatten`).
-        dpsi : scalar array
-            The rotation about the centre per period ``Δψ`` (rad) to undo.
-
-        Returns
-        -------
-        (n, n) ndarray
+        p
+            The parameters.
+        v
+            The flat state (:func:`pvfc.analysis.carry.flatten`).
+        dpsi
+            The rotation per period.
         """
         JF, Fv = self.raw_and_jacobian(p, jnp.asarray(v))
         return np.asarray(self.rotation_jacobian(Fv, jnp.asarray(dpsi))) @ np.asarray(JF)
@@ -214,33 +162,13 @@ class PeriodMaps:
         return cy.error_coordinates(c, lambda s: self.loop.plant.truth(p.plant, s), self.gains)
 
     def lift(self, r) -> Carry:
-        """The carry on the slice with reduced coordinates ``r``.
-
-        Parameters
-        ----------
-        r : (m,) array
-            Reduced coordinates (SI units and rad, entry by entry).
-
-        Returns
-        -------
-        Carry
-        """
+        """The carry on the slice with reduced coordinates ``r``."""
         v = self._fill.copy()
         v[self.keep] = np.asarray(r)
         return cy.unflatten(jnp.asarray(v), self.template)
 
     def reduce(self, c: Carry) -> np.ndarray:
-        """The reduced coordinates of any carry (moved to the slice first).
-
-        Parameters
-        ----------
-        c : Carry
-            Any carry of the loop.
-
-        Returns
-        -------
-        (m,) ndarray
-        """
+        """The reduced coordinates of any carry (moved to the slice first)."""
         return np.asarray(self._slice(cy.flatten(c)))[self.keep]
 
 
@@ -278,19 +206,8 @@ class SteadyState:
     wall_s: float = 0.0
 
     def summary(self, loop: ClosedLoop) -> dict:
-        """Physical description: radius, speed, ``φ − φ_d``, flywheels, energy.
-
-        Parameters
-        ----------
-        loop : ClosedLoop
-            The loop the steady state belongs to (centre, period, controller).
-
-        Returns
-        -------
-        dict
-            ``radius_m``, ``speed_m_s``, ``angular_rate_rad_s``, ``phi_minus_phi_d_rad``,
-            ``flywheel_velocity`` and ``wheel_rates_rad_s``.
-        """
+        """Physical description: radius, speed, ``φ − φ_d``, flywheels, wheel rates
+        (``loop``: the closed loop, for its centre, period and ``φ_off``)."""
         q = self.carry.plant.q
         c = np.asarray(loop.center)
         r = np.asarray(q.xo) - c
@@ -321,19 +238,18 @@ def newton(
 
     Parameters
     ----------
-    maps : PeriodMaps
-        The compiled maps of the loop's structure.
-    p : LoopParams
+    maps
+        The compiled maps.
+    p
         The parameters.
-    r0 : (m,) array
-        The initial guess of the reduced coordinates.
-    n_null : int
-        Number of neutral directions (:func:`neutral_on_slice`): the smallest singular
-        values of ``∂g/∂r − I`` left out of each step.
-    tol : float
-        Residual at which to stop (SI units of each state).
-    max_iter : int
-        Most Newton iterations.
+    r0
+        The start (reduced coordinates).
+    n_null
+        Neutral directions to drop (:func:`neutral_on_slice`).
+    tol
+        Target residual.
+    max_iter
+        Most iterations.
     """
     r = np.asarray(r0, dtype=float)
     Jg, g = maps.reduced_and_jacobian(p, r)
@@ -401,25 +317,18 @@ def continuation(
 
     Parameters
     ----------
-    maps : PeriodMaps
-        The compiled maps of the loop's structure.
-    p_from : LoopParams
-        The parameters of the known fixed point.
-    r_from : (m,) array
-        The known fixed point's reduced coordinates.
-    p_to : LoopParams
-        The target parameters (same pytree structure as ``p_from``).
-    n_null : int
-        Number of neutral directions, as :func:`newton`.
-    tol : float
-        Newton's residual tolerance.
-    min_step : float
-        Smallest step, as a share of the way, before giving up.
-
-    Raises
-    ------
-    SteadyStateError
-        The step fell below ``min_step``.
+    maps
+        The compiled maps.
+    p_from, r_from
+        A converged fixed point and its parameters.
+    p_to
+        The parameters to reach (same structure).
+    n_null
+        Neutral directions (:func:`neutral_on_slice`).
+    tol
+        Newton's target residual.
+    min_step
+        The smallest fraction of the way tried before giving up.
     """
     s, ds = 0.0, 1.0
     r = np.asarray(r_from)

@@ -55,23 +55,14 @@ POLES = "sensors.observer.poles"
 
 
 def observer_matrices(poles: Array, period: float) -> tuple:
-    """``(L, Φ, Γ0, Γ1)`` of :mod:`pvfc.sensors.observer` for traced ``poles`` (2,).
+    """``(L, Φ, Γ0, Γ1)`` of :mod:`pvfc.sensors.observer` for traced poles.
 
     Parameters
     ----------
-    poles : (2,) array
-        The observer's poles (1/s), traced.
-    period : float
-        The control period ``T`` (s).
-
-    Returns
-    -------
-    L : (2,) array
-        The observer gains.
-    Phi : (2, 2) array
-        The discrete transition matrix over one period.
-    Gamma0, Gamma1 : (2,) array
-        The discrete input vectors (as :mod:`pvfc.sensors.observer` builds them).
+    poles
+        (2,) the observer's poles (1/s).
+    period
+        The sampling period (s).
     """
     p1, p2 = poles[0], poles[1]
     L = jnp.stack([-(p1 + p2), p1 * p2])
@@ -105,25 +96,16 @@ class TracedObserverSensors:
 
     @property
     def noisy(self) -> bool:
-        """Whether any sensor draws random numbers (the wrapped suite's)."""
         return self.suite.noisy
 
     @property
     def analog(self):
-        """The wrapped suite's force-filter rate function, or ``None`` (unfiltered)."""
         return self.suite.analog
 
     def margin_inputs(self) -> dict:
-        """The wrapped suite's ``{"force_bandwidth", "observer_poles"}`` for MODEL.md §7's margins.
-
-        Returns
-        -------
-        dict
-        """
         return self.suite.margin_inputs()
 
     def log_layout(self) -> dict:
-        """Implements :meth:`pvfc.parts.Sensors.log_layout`: the wrapped suite's."""
         return self.suite.log_layout()
 
     def _with(self, poles) -> SensorSuite:
@@ -132,9 +114,14 @@ class TracedObserverSensors:
         return s
 
     def init(self, params, truth):
-        """Implements :meth:`pvfc.parts.Sensors.init`, with ``params = (robots, poles)``.
+        """:meth:`pvfc.parts.Sensors.init`, ``z(0)`` by the traced gains.
 
-        The observer's ``z`` starts from the true angular rate and the gains of ``poles``.
+        Parameters
+        ----------
+        params
+            ``(robots, poles)``.
+        truth
+            The plant's :class:`~pvfc.parts.Truth` at ``t = 0``.
         """
         robots, poles = params
         state, y = self.suite.init(robots, truth)
@@ -145,8 +132,14 @@ class TracedObserverSensors:
         return state._replace(observer=obs), y
 
     def step(self, params, state, truth, analog_y, key):
-        """Implements :meth:`pvfc.parts.Sensors.step`, with ``params = (robots, poles)``: the
-        suite's step with the observer matrices of the traced ``poles`` (1/s).
+        """:meth:`pvfc.parts.Sensors.step` with the observer's matrices of ``poles``.
+
+        Parameters
+        ----------
+        params
+            ``(robots, poles)``.
+        state, truth, analog_y, key
+            As for :meth:`pvfc.sensors.suite.SensorSuite.step`.
         """
         robots, poles = params
         return SensorSuite.step(self._with(poles), robots, state, truth, analog_y, key)
@@ -166,18 +159,7 @@ class Tunable:
     value: float
 
     def assignment(self, x: float) -> str:
-        """The ``key=value`` override that puts ``x`` in the scenario.
-
-        Parameters
-        ----------
-        x : float
-            The value (SI units of the key; for the poles, 1/s, set as a double pole).
-
-        Returns
-        -------
-        str
-            ``key=value`` (the value as JSON), for :func:`pvfc.scenarios.load.set_path`.
-        """
+        """The ``key=value`` override that puts ``x`` in the scenario."""
         if self.key == POLES:
             return f"{POLES}={json.dumps([float(x), float(x)])}"
         return f"{self.key}={json.dumps(float(x))}"
@@ -188,15 +170,10 @@ def tunables(loop: ClosedLoop, keys) -> list[Tunable]:
 
     Parameters
     ----------
-    loop : ClosedLoop
-        The scenario's loop (its current parameters are read).
-    keys : iterable of str
-        Scenario keys: ``sensors.observer.poles`` and ``controller.NAME`` (decentralized
-        controller only) for NAME in :data:`DIRECT` or :data:`DERIVED`.
-
-    Returns
-    -------
-    list of Tunable
+    loop
+        The scenario's closed loop.
+    keys
+        Scenario keys.
 
     Raises
     ------
@@ -244,16 +221,10 @@ def traced_loop(loop: ClosedLoop, keys) -> ClosedLoop:
 
     Parameters
     ----------
-    loop : ClosedLoop
-        The scenario's loop.
-    keys : collection of str
-        The tuned keys (as :func:`tunables`).
-
-    Returns
-    -------
-    ClosedLoop
-        With :class:`TracedObserverSensors` and sensor parameters ``(robots, poles)``
-        when ``sensors.observer.poles`` is among ``keys``.
+    loop
+        The scenario's closed loop.
+    keys
+        The tuned keys.
     """
     if POLES not in keys:
         return loop

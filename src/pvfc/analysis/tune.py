@@ -10,7 +10,7 @@ for a gain of 2 and a pole at −50.
 
 The objective (:class:`Objective`), over the metrics window of the run::
 
-    J = w_c · rms(d) + w_φ · rms(φ_d − φ) + w_E · mean_i(ΔE_i/E_i(0))²
+    J = w_c · rms(d) + w_φ · rms(φ_d − φ) + w_E · rms_i(ΔE_i/E_i(0))
         + w_ρ · max(0, ρ − ρ_max) / (1 − ρ_max)
 
 with ``d`` the contour error, ``ΔE_i`` robot ``i``'s energy drift over the run, and ``ρ``
@@ -56,17 +56,18 @@ class Objective:
 
     Attributes
     ----------
-    contour : weight per metre of rms contour error (default 1000: 1 per mm)
-    orientation : weight per radian of rms orientation error (default 100: 1 per 10 mrad)
-    energy : weight of the mean squared relative energy drift (default 100: 1 for 10 %)
+    contour : weight per metre of rms contour error (default 10⁴: 1 per 0.1 mm)
+    orientation : weight per radian of rms orientation error (default 10³: 1 per mrad)
+    energy : weight of the rms over robots of the relative energy drift over the run
+        (default 1: 1 for a drift of 100 %)
     multiplier : weight of the barrier on the largest non-symmetry multiplier (0: off)
     rho_max : where the barrier starts
     window : ``(t0, t1)`` (s) of the error terms; default the scenario's metrics window
     """
 
-    contour: float = 1000.0
-    orientation: float = 100.0
-    energy: float = 100.0
+    contour: float = 1.0e4
+    orientation: float = 1.0e3
+    energy: float = 1.0
     multiplier: float = 0.0
     rho_max: float = 0.9999
     window: tuple[float, float] | None = None
@@ -89,8 +90,6 @@ class TuneResult:
     holdout : the objective with another noise seed at the start and at the best values
     wall_s, compile_s : seconds in all and compiling
     settings : steps, learning rate, gradient mode, duration, window
-    _tunables : the :class:`~pvfc.analysis.tunable.Tunable` s of ``vary`` (internal:
-        what :meth:`overrides` writes)
     """
 
     scenario: str
@@ -108,18 +107,7 @@ class TuneResult:
     _tunables: list = field(default_factory=list, repr=False)
 
     def overrides(self, which: str = "best") -> list[str]:
-        """The ``key=value`` overrides that put the ``which`` values in the scenario.
-
-        Parameters
-        ----------
-        which : str
-            ``"initial"``, ``"best"`` or ``"final"``.
-
-        Returns
-        -------
-        list of str
-            One ``key=value`` per tuned key, for ``--set``.
-        """
+        """The ``key=value`` overrides that put the ``which`` values in the scenario."""
         vals = getattr(self, which)["values"]
         return [t.assignment(vals[t.key]) for t in self._tunables]
 
@@ -129,13 +117,6 @@ class TuneResult:
         return 1.0 - self.best["objective"] / self.initial["objective"]
 
     def to_dict(self) -> dict:
-        """Everything as plain JSON types, with the :attr:`improvement` and the best values'
-        :meth:`overrides`.
-
-        Returns
-        -------
-        dict
-        """
         return {
             "scenario": self.scenario,
             "vary": self.vary,
@@ -154,13 +135,7 @@ class TuneResult:
         }
 
     def write_json(self, path) -> None:
-        """Write :meth:`to_dict` as JSON, atomically.
-
-        Parameters
-        ----------
-        path : str or os.PathLike
-            The JSON file to (over)write.
-        """
+        """Write :meth:`to_dict` as JSON, atomically (``path``: the file)."""
         write_text(path, json.dumps(self.to_dict(), indent=2, default=float) + "\n")
 
 
@@ -207,15 +182,10 @@ def default_bounds(key: str, value: float) -> tuple[float, float]:
 
     Parameters
     ----------
-    key : str
-        The scenario key (``controller.NAME`` or ``sensors.observer.poles``).
-    value : float
-        Its value in the scenario (SI units of the key).
-
-    Returns
-    -------
-    lo, hi : float
-        The bounds, ``lo < hi``.
+    key
+        The scenario key.
+    value
+        Its value in the scenario.
     """
     if key.endswith("phi_off"):
         return (value - 0.5, value + 0.5)
@@ -338,13 +308,13 @@ def make_objective(
         terms = {
             "contour_error_rms": rms_c,
             "orientation_error_rms": rms_o,
-            "energy_drift_ms": jnp.mean(drift**2),
+            "energy_drift_rms": jnp.sqrt(jnp.mean(drift**2)),
             "spectral_radius": rho,
         }
         J = (
             objective.contour * rms_c
             + objective.orientation * rms_o
-            + objective.energy * terms["energy_drift_ms"]
+            + objective.energy * terms["energy_drift_rms"]
         )
         if objective.multiplier:
             barrier = jnp.maximum(rho - objective.rho_max, 0.0) / (1.0 - objective.rho_max)
