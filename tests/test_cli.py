@@ -1,6 +1,9 @@
 """The command line through Typer's runner, result files, scenario validation."""
 
 import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -262,3 +265,29 @@ def test_preset_name_beside_a_folder_of_that_name(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     r = runner.invoke(app, ["validate", "paper"])
     assert r.exit_code == 0, r.output
+
+
+def _imports_jax(*args: str) -> bool:
+    """Whether ``pvfc ARGS`` in a new process imports JAX (``-X importtime`` lists every
+    module imported, one per line, the name last)."""
+    proc = subprocess.run(
+        [sys.executable, "-X", "importtime", "-m", "pvfc.cli", *args],
+        capture_output=True, text=True, check=False,
+        env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)},
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    names = [ln.rsplit("|", 1)[-1].strip() for ln in proc.stderr.splitlines() if "|" in ln]
+    return any(n.split(".")[0] in ("jax", "jaxlib") for n in names)
+
+
+@pytest.mark.parametrize(
+    "args", [("--help",), ("presets",), ("schema",), ("validate", "paper")], ids=str
+)
+def test_quick_commands_import_no_jax(args):
+    """``--help``, ``presets``, ``schema`` and ``validate`` start without JAX (~2 s)."""
+    assert not _imports_jax(*args)
+
+
+def test_validate_result_file_imports_no_jax(paper_run):
+    """Validating a RESULT.nc reads its scenario, not the robots' geometry (JAX)."""
+    assert not _imports_jax("validate", str(paper_run / "result.nc"))

@@ -93,12 +93,12 @@ def _cache_usable() -> None:
     _print_warnings(caught, "warning")
 
 
-def _load_result(path):
+def _load_result(path, geometry: bool = True):
     from pvfc.io.netcdf import load_result
     from pvfc.scenarios.load import ScenarioError
 
     try:
-        return load_result(path)
+        return load_result(path, geometry=geometry)
     except ScenarioError as e:
         _fail(str(e))
 
@@ -108,13 +108,18 @@ def _is_result_path(source) -> bool:
 
 
 def _load(
-    source: str, sets: list[str] | None, duration: float | None = None, seed: int | None = None
+    source: str,
+    sets: list[str] | None,
+    duration: float | None = None,
+    seed: int | None = None,
+    geometry: bool = True,
 ):
     """The scenario of ``source`` with the overrides (and, for a ``RESULT.nc``, the
-    result it was read from: arrays and all, read before anything is written)."""
+    result it was read from: arrays and all, read before anything is written; without
+    its ``geometry``, which imports JAX, for ``validate``)."""
     from pvfc.scenarios.load import ScenarioError, load_scenario
 
-    old = _load_result(source) if _is_result_path(source) else None
+    old = _load_result(source, geometry) if _is_result_path(source) else None
     try:
         kw = {}
         if duration is not None:
@@ -368,7 +373,7 @@ def validate_cmd(
     scenario: Annotated[str, typer.Argument(help="Scenario file or preset.")], sets: Sets = None
 ):
     """Validate a scenario file against the schema (and the limits a run checks)."""
-    s, _ = _load(scenario, sets)
+    s, _ = _load(scenario, sets, geometry=False)
     _limits(s)
     out.print(
         f"[green]valid[/]: {_e(s.name)} ({_e(s.payload.type)}, {_e(s.field.type)} field, "

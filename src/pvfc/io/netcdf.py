@@ -18,7 +18,6 @@ import numpy as np
 
 from pvfc.io.atomic import atomic_path
 from pvfc.io.render import clip, quote
-from pvfc.scenarios.build import build_payload, build_robots
 from pvfc.scenarios.load import ScenarioError, parse_yaml, scenario_yaml, validate
 from pvfc.scenarios.schema import n_robots
 from pvfc.sim.result import Result
@@ -98,13 +97,26 @@ def save_result(result, path) -> Path:
     return path
 
 
-def load_result(path):
+def load_result(path, *, geometry: bool = True):
     """A :class:`pvfc.sim.result.Result` from a file written by :meth:`Result.save`.
 
     Everything is read into memory before this returns (a later write to the same path
     cannot change it). ``result.extra`` holds ``scenario_text`` (the attribute as
     stored) and ``digest_ok``: ``True``/``False`` whether the file's
     ``content_sha256`` matches its content, ``None`` for a file without one.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The ``RESULT.nc`` file.
+    geometry : bool
+        Rebuild the robots' parameters and the attachment points from the scenario
+        (``result.robots``, ``result.attachments``; the figures need them). ``False``
+        leaves them empty and imports no JAX (``pvfc validate RESULT.nc``).
+
+    Returns
+    -------
+    Result
 
     Raises
     ------
@@ -191,7 +203,7 @@ def load_result(path):
     da = float(da)
     reason = attrs.get("reason", "")
     reason = reason if isinstance(reason, str) else str(reason)
-    robots, attachments = _geometry(scenario)
+    robots, attachments = _geometry(scenario) if geometry else ([], None)
     digest = attrs.get(DIGEST_ATTR)
     ok = None
     if digest is not None:
@@ -213,6 +225,10 @@ def load_result(path):
 
 def _geometry(scenario):
     """The robots' parameters and the attachment points, rebuilt from the scenario."""
+    # start-up time: the builders import JAX (~2 s), which reading a file's scenario
+    # (`pvfc validate RESULT.nc`) does not need
+    from pvfc.scenarios.build import build_payload, build_robots
+
     try:
         robots = [dataclasses.asdict(r) for r in build_robots(scenario)]
         attachments = np.asarray(build_payload(scenario).attachments, dtype=float)

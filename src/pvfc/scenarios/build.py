@@ -7,6 +7,7 @@ its part: adding a controller is one class (``pvfc.control``), one spec
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 
 import jax.numpy as jnp
@@ -386,6 +387,29 @@ class Built:
     environment: Environment
 
 
+def structure_key(s: sc.Scenario, duration: float) -> str:
+    """What a scenario compiles into its loop: everything but the seed (a loop
+    parameter) and the words (name, description), with the simulated time.
+
+    Parameters
+    ----------
+    s : Scenario
+        A validated scenario.
+    duration : float
+        The simulated time of the run (s).
+
+    Returns
+    -------
+    str
+        Equal for two scenarios whose loops are the same compiled program.
+    """
+    d = s.model_dump(mode="json")
+    for k in ("name", "description", "seed"):
+        d.pop(k, None)
+    d["duration"] = duration
+    return json.dumps(d, sort_keys=True)
+
+
 def build(s: sc.Scenario, duration: float | None = None) -> Built:
     """Every part of a validated scenario and their :class:`ClosedLoop`.
 
@@ -456,5 +480,6 @@ def build(s: sc.Scenario, duration: float | None = None) -> Built:
         center=center,
         environment=environment,
         params=params,
+        structure=structure_key(s, timing.duration),
     )
     return Built(loop, s, robots, payload, believed_robots, believed, field, center, environment)

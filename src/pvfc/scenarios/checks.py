@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 
 import numpy as np
@@ -10,6 +11,24 @@ from pvfc.control.margins import Margins, compute_margins
 from pvfc.fields.check import check_field
 from pvfc.models import robot as rb
 from pvfc.scenarios.build import Built
+
+#: the field's top speed over a region, by (field section, region): the check samples a
+#: grid eagerly (~0.2 s a call), and a field is a pure function of its section
+_FIELD_SPEED: dict[tuple[str, tuple], float] = {}
+
+
+def _field_speed(built: Built, region) -> float:
+    """:func:`check_field`'s ``max_speed`` for the scenario's field, once per process
+    and field (its ``ValueError`` is raised again on every call: nothing failed is kept)."""
+    key = (
+        json.dumps(built.scenario.field.model_dump(mode="json"), sort_keys=True),
+        tuple(tuple(float(v) for v in r) for r in region),
+    )
+    if key not in _FIELD_SPEED:
+        if len(_FIELD_SPEED) >= 64:
+            _FIELD_SPEED.clear()
+        _FIELD_SPEED[key] = check_field(built.field, region, n=25).max_speed
+    return _FIELD_SPEED[key]
 
 
 @dataclass(frozen=True)
@@ -118,7 +137,7 @@ def run_checks(built: Built, field_speed: float | None = None) -> tuple[list[Fin
     vmax = field_speed
     if vmax is None:
         try:
-            vmax = check_field(built.field, region, n=25).max_speed
+            vmax = _field_speed(built, region)
         except ValueError as e:
             out.append(Finding("error", "field", str(e)))
     loop = built.loop

@@ -42,6 +42,13 @@ Array = jax.Array
 #: control periods per scan iteration (2 and 3 measured no faster with XLA's workers on one core)
 UNROLL = 1
 
+#: loops already compiled in this process, by structure key (:class:`ClosedLoop`'s
+#: ``structure``): a second run of one structure reuses the first one's traced and
+#: compiled chunk, initial carry and derive (tracing and lowering the loop again costs
+#: more than the run itself); the oldest is dropped beyond :data:`SHARED_MAX`
+_SHARED: dict[str, ClosedLoop] = {}
+SHARED_MAX = 8
+
 
 class LoopParams(NamedTuple):
     """The values a compiled run takes as arguments: one pytree per part, and the seed.
@@ -189,6 +196,10 @@ class ClosedLoop:
         The divergence check (default :class:`Divergence`).
     params
         Default :class:`LoopParams` (default: each part's own ``params()`` and seed 0).
+    structure
+        A key naming everything compiled into the loop (not its :class:`LoopParams`
+        values): loops with equal keys share one compilation in the process
+        (:meth:`run`). ``None`` (the default) shares nothing.
     """
 
     def __init__(
@@ -204,8 +215,10 @@ class ClosedLoop:
         environment: Environment | None = None,
         divergence: Divergence | None = None,
         params: LoopParams | None = None,
+        structure: str | None = None,
     ):
         require_x64()
+        self.structure = structure
         self.plant = plant
         self.sensors = sensors
         self.controller = controller
@@ -229,6 +242,7 @@ class ClosedLoop:
         self._layout = self._merge_layouts()
         self._carry_fn = None
         self._signals_fn = None
+        self._chunk_fn = None  # (logs per chunk, compiled chunk) once compiled
 
     def _merge_layouts(self) -> dict[str, tuple[int, ...]]:
         out: dict[str, tuple[int, ...]] = {}
@@ -623,14 +637,14 @@ class ClosedLoop:
         -------
         RunOutput
         """
+        donor = self._donor()
         _, per = self.chunking()
-        fn = jax.jit(self.build(per))
-        c = self.initial_carry()
         params = self.params()
+        c = donor.initial_carry(params, self.initial)
         t0 = _time.perf_counter()
         if progress:
             progress("compile", 0.0, 1.0)
-        compiled = fn.lower(params, c, jnp.asarray(0)).compile()
+        compiled = donor._compiled_chunk(per, params, c)
         t1 = _time.perf_counter()
         sample_s = self.timing.log_every * self.timing.period
 
@@ -641,5 +655,23 @@ class ClosedLoop:
         c, rows = self.run_chunks(compiled, params, c, on_chunk if progress else None)
         t2 = _time.perf_counter()
         times, logs, status = self.finish(self.unpack(rows), c)
-        data = self.derive(logs)
+        data = donor.derive(logs, params)
         return RunOutput(times, data, c, status, {"compile_s": t1 - t0, "run_s": t2 - t1})
+
+    def _donor(self) -> ClosedLoop:
+        """The loop of this structure compiled first in the process (or this one)."""
+        if self.structure is None:
+            return self
+        donor = _SHARED.get(self.structure)
+        if donor is None:
+            while len(_SHARED) >= SHARED_MAX:
+                _SHARED.pop(next(iter(_SHARED)))
+            donor = _SHARED[self.structure] = self
+        return donor
+
+    def _compiled_chunk(self, per: int, params: LoopParams, c: Carry):
+        """The chunk of :meth:`build` over ``per`` samples, compiled once per loop."""
+        if self._chunk_fn is None or self._chunk_fn[0] != per:
+            fn = jax.jit(self.build(per))
+            self._chunk_fn = (per, fn.lower(params, c, jnp.asarray(0)).compile())
+        return self._chunk_fn[1]

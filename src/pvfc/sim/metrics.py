@@ -2,11 +2,7 @@
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
 import numpy as np
-
-from pvfc.control.objectlevel import grasp_pinv_and_squeeze
 
 
 def window_mask(time: np.ndarray, duration: float, window=None, last=None) -> np.ndarray:
@@ -104,6 +100,12 @@ def compute_metrics(
         return {}
     m = window_mask(t, float(t[-1] + (t[1] - t[0] if len(t) > 1 else 0)), window, last)
     xo = np.stack([d["object_x"], d["object_y"]], axis=1)
+    # start-up time: reading a result (`pvfc validate RESULT.nc`) needs no JAX (~2 s)
+    import jax
+    import jax.numpy as jnp
+
+    from pvfc.control.objectlevel import grasp_pinv_and_squeeze
+
     dist = np.asarray(jax.vmap(field.contour_distance)(jnp.asarray(xo)))
     e_phi = np.angle(np.exp(1j * (d["phi_desired"] - d["object_phi"])))
     speed = np.hypot(d["object_vx"], d["object_vy"])

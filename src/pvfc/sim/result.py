@@ -13,7 +13,6 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import jax
 import numpy as np
 
 from pvfc.sim.metrics import compute_metrics, run_warnings
@@ -255,5 +254,7 @@ def make_result(run, scenario, *, field, margins: dict, metrics_window=None, met
         torque_limit=torque_limit,
     )  # fmt: skip
     res.warnings = run_warnings(res.metrics, passive=passive)
+    import jax  # start-up time: a result read from a file needs no JAX (~2 s to import)
+
     res.final_state = jax.tree.map(np.asarray, run.carry)
     return res
