@@ -138,3 +138,15 @@ def test_shared_compilation_cache_two_processes(tmp_path):
     cold = min(float(o.strip().splitlines()[-1]) for o in outs)
     warm = float(third.stdout.strip().splitlines()[-1])
     assert warm < cold  # compiled code came from the cache
+
+
+def test_batch_in_worker_processes_is_bit_identical():
+    """Chunks run in spawned workers (one core each) give the bits of one process."""
+    s = pvfc.load_scenario("paper", duration=0.5)
+    over = {"seed": [0, 1, 2], "controller.mu": [1.0, 1.1, 1.2]}
+    one = simulate_batch(s, over, chunk_size=2, workers=1)
+    two = simulate_batch(s, over, chunk_size=2, workers=2)
+    for a, b in zip(one.results, two.results, strict=True):
+        assert a.status == b.status and a.metrics == b.metrics
+        for k, v in a.data.items():
+            assert np.asarray(v).tobytes() == np.asarray(b.data[k]).tobytes(), k

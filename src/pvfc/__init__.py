@@ -85,7 +85,7 @@ def simulate(
 
 
 def simulate_batch(scenario, overrides, *, chunk_size: int = 64, check: bool = True,
-                   progress=None) -> BatchResult:
+                   progress=None, workers: int | None = 1) -> BatchResult:
     """Variants of one scenario as one ``vmap``-ed computation (calls :func:`configure`).
 
     Parameters
@@ -103,6 +103,9 @@ def simulate_batch(scenario, overrides, *, chunk_size: int = 64, check: bool = T
         Run the pre-run checks per variant: errors raise, warnings warn.
     progress : callable, optional
         ``(done_variants, total)`` callback.
+    workers : int, optional
+        Worker processes, one core each, at most one per chunk (``None``: one per core;
+        default 1: this process). Spawned: a script needs the ``__main__`` guard.
 
     Returns
     -------
@@ -111,7 +114,10 @@ def simulate_batch(scenario, overrides, *, chunk_size: int = 64, check: bool = T
     configure()
     from pvfc.scenarios.batch import simulate_batch as _batch
 
-    return _batch(scenario, overrides, chunk_size=chunk_size, check=check, progress=progress)
+    return _batch(
+        scenario, overrides, chunk_size=chunk_size, check=check, progress=progress,
+        workers=workers,
+    )
 
 
 def load_scenario(source, *assignments: str, **overrides) -> Scenario:

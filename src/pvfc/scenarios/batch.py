@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import multiprocessing
+import os
 import time as _time
 import warnings
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 
 import jax
@@ -111,8 +114,14 @@ def simulate_batch(
     chunk_size: int = DEFAULT_CHUNK,
     check: bool = True,
     progress=None,
+    workers: int | None = 1,
 ) -> BatchResult:
     """Run variants of one scenario as one ``vmap``-ed computation.
+
+    The chunks are spread over ``workers`` spawned processes, each with XLA's threads on
+    a core of its own (a pvfc loop runs on one core). Every chunk is the same vmapped
+    program of ``chunk_size`` variants wherever it runs, so the results are the same
+    bits with any number of workers.
 
     Parameters
     ----------
@@ -130,7 +139,15 @@ def simulate_batch(
     check
         Pre-run checks per variant (the field once): errors raise, warnings warn.
     progress
-        Optional ``(done_variants, total)`` callback.
+        Optional ``(done_variants, total)`` callback (after every chunk in this process;
+        once at the end with workers).
+    workers
+        Worker processes (at most one per chunk); ``None``: one per core this process
+        may use; ``1`` (the default) runs every chunk in this process. Workers are
+        spawned, so a script calling this with ``workers != 1`` needs the
+        ``if __name__ == "__main__":`` guard; each costs its start-up (importing JAX,
+        loading the compiled loop from the cache: a few seconds), so a batch of one
+        chunk always runs here.
 
     Returns
     -------
@@ -176,17 +193,66 @@ def simulate_batch(
                 )
             for f in findings:
                 warnings.warn(f"variant {i}: {f.check}: {f.message}", UserWarning, stacklevel=2)
-    e0 = loops[0]
+    B = min(chunk_size, len(loops))
+    created = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+    groups = [list(range(g0, min(g0 + B, len(loops)))) for g0 in range(0, len(loops), B)]
+    workers = _worker_count(workers, len(groups))
+    t_start = _time.perf_counter()
+    if workers == 1:
+        results, t_compile = _run_groups(builts, margins, groups, B, created, progress)
+    else:
+        results, t_compile = _in_workers(scenarios, margins, groups, B, created, workers)
+    wall = _time.perf_counter() - t_start - t_compile
+    if progress and workers > 1:
+        progress(len(loops), len(loops))
+    table = []
+    for i, res in enumerate(results):
+        # the batch's wall time is shared: simulated time of all variants per second
+        sim = float(res.time[-1]) if len(res.time) else 0.0
+        res.realtime_factor = sim * len(loops) / max(wall, 1e-12)
+        row = {"variant": i, **variants[i], "status": res.status, "diverged_at": res.diverged_at}
+        for k, v in res.metrics.items():
+            if k == "energy_drift":
+                row.update({f"energy_drift_{r}": d for r, d in enumerate(v)})
+            elif k != "window":
+                row[k] = v
+        table.append(row)
+    return BatchResult(results, variants, wall, t_compile, B, table)
+
+
+def _worker_count(workers: int | None, n_groups: int) -> int:
+    """Worker processes for ``n_groups`` chunks: ``workers``, else one per core of this
+    process's affinity, never more than the chunks."""
+    if workers is None:
+        try:
+            workers = len(os.sched_getaffinity(0))
+        except AttributeError:  # not Linux
+            workers = os.cpu_count() or 1
+    if not (isinstance(workers, int) and workers >= 1):
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    return max(1, min(workers, n_groups))
+
+
+def _run_groups(builts, margins, groups, B: int, created: str, progress=None):
+    """Run chunks of variants (``groups``: variant indices, each at most ``B`` long, the
+    last padded to ``B`` so one compilation serves them all) in this process.
+
+    Returns
+    -------
+    results : list of Result
+        One per variant of ``groups``, in their order.
+    t_compile : float
+        The compilation time (s).
+    """
+    e0 = builts[groups[0][0]].loop
     _, per = e0.chunking()
     fn = jax.jit(jax.vmap(e0.build(per), in_axes=(0, 0, None)))
-    B = min(chunk_size, len(loops))
     t_compile = 0.0
     compiled = None
-    rows_all: list[np.ndarray] = []
-    carries = []
+    done = []  # (variant, rows, final carry)
     t_start = _time.perf_counter()
-    for g0 in range(0, len(loops), B):
-        group = loops[g0 : g0 + B]
+    for idx in groups:
+        group = [builts[i].loop for i in idx]
         pad = B - len(group)
         group = group + [group[-1]] * pad
         # stacked in numpy: an eager jnp.stack compiles once per leaf shape (~0.5 s in all)
@@ -201,29 +267,54 @@ def simulate_batch(
             t_compile = _time.perf_counter() - t0
         c, rows = e0.run_chunks(compiled, params, c)
         c_host = jax.tree.map(np.asarray, c)
-        for j in range(B - pad):
-            rows_all.append(rows[j])
-            carries.append(jax.tree.map(lambda x, j=j: x[j], c_host))
+        for j, i in enumerate(idx):
+            done.append((i, rows[j], jax.tree.map(lambda x, j=j: x[j], c_host)))
         if progress:
-            progress(min(g0 + B, len(loops)), len(loops))
+            progress(len(done), sum(len(g) for g in groups))
     wall = _time.perf_counter() - t_start - t_compile
-    created = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
-    results, table = [], []
-    timings = {"compile_s": t_compile, "run_s": wall / len(loops)}
-    for i, (loop, b, rows, cK) in enumerate(zip(loops, builts, rows_all, carries, strict=True)):
+    timings = {"compile_s": t_compile, "run_s": wall / max(1, len(done))}
+    results = []
+    for i, rows, cK in done:
+        loop = builts[i].loop
         times, logs, status = loop.finish(loop.unpack(rows), cK)
         data = e0.derive(logs, loop.params())  # one compiled derive for the batch
-        res = result_of(
-            RunOutput(times, data, cK, status, timings), b, margins[i].to_dict(), created=created
-        )
-        # the batch's wall time is shared: simulated time of all variants per second
-        res.realtime_factor = (float(times[-1]) if len(times) else 0.0) * len(loops) / max(wall, 1e-12)
-        results.append(res)
-        row = {"variant": i, **variants[i], "status": res.status, "diverged_at": res.diverged_at}
-        for k, v in res.metrics.items():
-            if k == "energy_drift":
-                row.update({f"energy_drift_{r}": d for r, d in enumerate(v)})
-            elif k != "window":
-                row[k] = v
-        table.append(row)
-    return BatchResult(results, variants, wall, t_compile, B, table)
+        results.append(
+            result_of(
+                RunOutput(times, data, cK, status, timings), builts[i], margins[i].to_dict(),
+                created=created,
+            )
+        )  # fmt: skip
+    return results, t_compile
+
+
+def _worker(cpu: int, scenarios, margins, groups, B: int, created: str):
+    """One worker process: XLA's threads on core ``cpu``, its chunks run as in one
+    process (the same vmapped program of ``B`` variants, so the same bits)."""
+    # hand-off: a spawned worker configures its own JAX before anything else runs it
+    from pvfc.config import configure
+
+    configure(cpu=cpu)
+    builts = {i: build_checked(scenarios[i]) for idx in groups for i in idx}
+    return _run_groups(builts, margins, groups, B, created)
+
+
+def _in_workers(scenarios, margins, groups, B: int, created: str, workers: int):
+    """The chunks spread over ``workers`` spawned processes, one core each; results
+    in the variants' order. The compile time reported is the longest worker's."""
+    try:
+        cores = sorted(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = list(range(workers))
+    share = [groups[w::workers] for w in range(workers)]
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        futures = [
+            pool.submit(_worker, cores[w % len(cores)], scenarios, margins, share[w], B, created)
+            for w in range(workers)
+        ]
+        outs = [f.result() for f in futures]
+    by_variant = {}
+    for w, (results, _) in enumerate(outs):
+        for idx, res in zip([i for g in share[w] for i in g], results, strict=True):
+            by_variant[idx] = res
+    return [by_variant[i] for i in range(len(by_variant))], max(tc for _, tc in outs)

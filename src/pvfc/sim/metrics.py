@@ -104,7 +104,7 @@ def compute_metrics(
     import jax
     import jax.numpy as jnp
 
-    from pvfc.control.objectlevel import grasp_pinv_and_squeeze
+    from pvfc.control.objectlevel import grasp_pinv_and_squeeze  # start-up time: JAX
 
     dist = np.asarray(jax.vmap(field.contour_distance)(jnp.asarray(xo)))
     e_phi = np.angle(np.exp(1j * (d["phi_desired"] - d["object_phi"])))
