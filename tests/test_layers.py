@@ -24,7 +24,7 @@ LAYERS = {
     "pvfc.sensors": 4, "pvfc.control": 4, "pvfc.plants": 4,
     "pvfc.sim": 5,
     "pvfc.scenarios": 6,
-    "pvfc.io": 7, "pvfc.viz": 7,
+    "pvfc.io": 7, "pvfc.viz": 7, "pvfc.study": 7,
     "pvfc.cli": 8,
     "pvfc": 9,  # the package's own __init__: the public API over everything
 }  # fmt: skip

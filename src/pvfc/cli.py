@@ -596,5 +596,155 @@ def compare(
         out.print(f"written: {_e(out_dir / name)}", highlight=False)
 
 
+# -- studies (issue 17): appended here, the commands above unchanged -----------------------
+
+
+@app.command()
+def sweep(
+    study: Annotated[
+        str | None, typer.Argument(help="Study file (.yaml/.toml) or study preset.")
+    ] = None,
+    out_dir: Annotated[
+        Path | None,
+        typer.Option("--out", "-o", help="Output folder (resumed if it holds this study)."),
+    ] = None,
+    workers: Annotated[
+        int | None,
+        typer.Option(help="Local Dask worker processes (default: one per core; 0: no Dask)."),
+    ] = None,
+    scheduler: Annotated[
+        str | None, typer.Option(help="Address of a running Dask scheduler (tcp://host:8786).")
+    ] = None,
+    force: Annotated[
+        bool, typer.Option(help="Discard another study's results in --out and start again.")
+    ] = False,
+    report: Annotated[
+        Path | None, typer.Option("--report", help="Print the summary of the study in this folder.")
+    ] = None,
+    figures: Annotated[
+        bool, typer.Option(help="With --report: write the figures into the folder.")
+    ] = True,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")] = False,
+):
+    """Run a study (a grid and/or Monte Carlo samples of a scenario) on Dask, resumably.
+
+    Each finished chunk of variants is saved at once; the same command after a crash or
+    Ctrl-C goes on with the unfinished chunks. The results: DIR/metrics.parquet.
+    """
+    from pvfc.scenarios.load import ScenarioError
+
+    if report is not None:
+        if study is not None or out_dir is not None:
+            _fail("--report DIR: give no STUDY and no --out")
+        from pvfc.study.report import report_text, study_figures
+
+        try:
+            out.print(report_text(report), highlight=False, markup=False)
+            if figures:
+                for f in study_figures(report):
+                    out.print(f"written: {_e(f)}", highlight=False)
+        except ScenarioError as e:
+            _fail(str(e))
+        return
+    if study is None or out_dir is None:
+        _fail("sweep needs STUDY and --out DIR (or --report DIR)")
+    if workers is not None and scheduler is not None:
+        _fail("--workers and --scheduler: give one of them, not both")
+    if workers is not None and workers < 0:
+        _fail(f"--workers: expected an integer >= 0, got {workers}")
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    from pvfc.study import sweep as run_sweep
+
+    bar = Progress(
+        TextColumn("[bold]variants"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[rate]}"),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+        console=err,
+        disable=quiet,
+    )
+    state: dict = {}
+
+    def cb(done, total):
+        import time
+
+        now = time.perf_counter()
+        if "task" not in state:
+            state.update(
+                task=bar.add_task("", total=total, completed=done, rate=""), t0=now, d0=done
+            )
+            return
+        dt = now - state["t0"]
+        rate = f"{(done - state['d0']) / dt:.2f} variants/s" if dt > 0 else ""
+        bar.update(state["task"], completed=done, rate=rate)
+
+    def log(msg):
+        if not quiet:
+            err.print(_e(msg), highlight=False)
+
+    try:
+        with _terminate_cleanly(), bar:
+            res = run_sweep(study, out_dir, workers=workers, scheduler=scheduler, force=force,
+                            progress=cb, log=log)  # fmt: skip
+    except ScenarioError as e:
+        _fail(str(e))
+    except KeyboardInterrupt:
+        err.print(
+            f"[bold]interrupted[/]: the finished chunks are kept in {_e(out_dir)}; "
+            "the same command resumes",
+            highlight=False,
+        )
+        raise typer.Exit(130) from None
+    out.print(
+        f"{res.n_variants} variants ({len(res.computed_chunks)} of {res.n_chunks} chunks computed "
+        f"now) in {res.wall_time_s:.1f} s: {_e(res.table_path)}",
+        highlight=False,
+    )
+
+
+@app.command("sweep-rerun")
+def sweep_rerun(
+    study_dir: Annotated[Path, typer.Argument(help="A study's output folder.")],
+    variant: Annotated[int, typer.Argument(help="The variant's id (its row in metrics.parquet).")],
+    out_dir: Annotated[
+        Path, typer.Option("--out", "-o", help="Output folder, replaced as a whole.")
+    ],
+    figures: Annotated[bool, typer.Option(help="Write the figures.")] = True,
+):
+    """Re-run one variant of a study exactly, with all its arrays (result.nc, summary.json)."""
+    from pvfc.io.output import OutputError
+    from pvfc.scenarios.load import ScenarioError
+    from pvfc.study.run import rerun_variant
+
+    if _inside(study_dir / "manifest.json", out_dir):
+        _fail(f"--out {out_dir} would replace the study folder {study_dir}; choose another --out")
+    try:
+        res = rerun_variant(study_dir, variant, check_only=True)
+    except ScenarioError as e:
+        _fail(str(e))
+    with _terminate_cleanly(), _prepare_output(out_dir) as oset:
+        try:
+            res = rerun_variant(study_dir, variant)
+        except ScenarioError as e:
+            _fail(str(e))
+        _write_run(res, oset.staging, figures)
+        try:
+            oset.commit()
+        except (OutputError, OSError) as e:
+            _fail(str(e))
+    _print_summary(res, out_dir)
+
+
 if __name__ == "__main__":
     app()
