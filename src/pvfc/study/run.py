@@ -32,7 +32,9 @@ from pathlib import Path
 from pvfc.config import configure
 from pvfc.io.atomic import atomic_path, write_text
 from pvfc.io.output import summary_json
-from pvfc.scenarios.load import ScenarioError, validate
+from pvfc.scenarios.batch import simulate_batch
+from pvfc.scenarios.load import ScenarioError, load_scenario, validate
+from pvfc.scenarios.run import simulate_scenario
 from pvfc.study.spec import Plan, plan
 
 MANIFEST = "manifest.json"
@@ -160,7 +162,6 @@ def run_chunk(base: dict, variants: list, keep: str = "metrics", arrays: str | N
     # first call in this worker process: float64, the cache, XLA's threads on the
     # worker's own core (later calls return at once)
     configure(cpu=_worker_cpu())
-    from pvfc.scenarios.batch import simulate_batch  # after configure: JAX set up first
 
     scenario = validate(base)
     ids = [v[0] for v in variants]
@@ -329,9 +330,7 @@ def _assemble(out: Path, m: dict) -> Path:
 def _cluster_env() -> dict:
     """Environment for worker processes: they import this pvfc (its source folder on
     ``PYTHONPATH``), and JAX in each worker leaves its threads to ``configure``."""
-    import pvfc
-
-    src = str(Path(pvfc.__file__).resolve().parent.parent)
+    src = str(Path(__file__).resolve().parents[2])  # src/pvfc/study/run.py -> src
     old = os.environ.get("PYTHONPATH", "")
     return {"PYTHONPATH": src + (os.pathsep + old if old else "")}
 
@@ -498,9 +497,6 @@ def rerun_variant(
         The run as :func:`pvfc.simulate` gives it (its metrics equal the row's); the
         scenario with ``check_only``.
     """
-    from pvfc.scenarios.load import load_scenario
-    from pvfc.scenarios.run import simulate_scenario
-
     out = Path(out)
     m = _read_manifest(out)
     if m is None:

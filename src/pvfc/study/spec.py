@@ -24,10 +24,12 @@ from pydantic import Field, ValidationError
 
 from pvfc.scenarios.base import Model
 from pvfc.scenarios.batch import _structure
+from pvfc.scenarios.build import build
 from pvfc.scenarios.load import (
     ScenarioError,
     format_errors,
     load_scenario,
+    parse_yaml,
     read_mapping,
     validate,
 )
@@ -39,7 +41,17 @@ DEFAULT_CHUNK = 16
 
 
 class Uniform(Model):
-    """``low + (high - low) U(0, 1)``; with ``relative``, a factor on the base value."""
+    """``low + (high - low) U(0, 1)``; with ``relative``, a factor on the base value.
+
+    Attributes
+    ----------
+    type : str
+        ``uniform``.
+    low, high : float
+        The interval.
+    relative : bool
+        Draw a factor and multiply the base scenario's value at the key by it.
+    """
 
     type: Literal["uniform"]
     low: float
@@ -48,7 +60,17 @@ class Uniform(Model):
 
 
 class Normal(Model):
-    """``mean + std N(0, 1)``; with ``relative``, a factor on the base value."""
+    """``mean + std N(0, 1)``; with ``relative``, a factor on the base value.
+
+    Attributes
+    ----------
+    type : str
+        ``normal``.
+    mean, std : float
+        Mean and standard deviation.
+    relative : bool
+        Draw a factor and multiply the base scenario's value at the key by it.
+    """
 
     type: Literal["normal"]
     mean: float
@@ -57,7 +79,17 @@ class Normal(Model):
 
 
 class LogNormal(Model):
-    """``exp(mean + sigma N(0, 1))``; with ``relative``, a factor on the base value."""
+    """``exp(mean + sigma N(0, 1))``; with ``relative``, a factor on the base value.
+
+    Attributes
+    ----------
+    type : str
+        ``lognormal``.
+    mean, sigma : float
+        Mean and standard deviation of the logarithm.
+    relative : bool
+        Draw a factor and multiply the base scenario's value at the key by it.
+    """
 
     type: Literal["lognormal"]
     mean: float = 0.0
@@ -66,7 +98,15 @@ class LogNormal(Model):
 
 
 class Choice(Model):
-    """One of ``values``, each equally likely."""
+    """One of ``values``, each equally likely.
+
+    Attributes
+    ----------
+    type : str
+        ``choice``.
+    values : list
+        The values (numbers, strings, lists: anything a scenario key accepts).
+    """
 
     type: Literal["choice"]
     values: Annotated[list[Any], Field(min_length=1)]
@@ -148,6 +188,8 @@ class Plan:
         The varied keys (grid first, then random), the table's value columns.
     digest : str
         SHA-256 of the study and its resolved base: what ``--out`` is checked against.
+    groups : list of str
+        The structure groups (each compiled once per worker), as canonical JSON.
     """
 
     study: Study
@@ -184,8 +226,6 @@ def read_study(source: str | Path | dict | Study) -> tuple[Study, Path | None]:
         data = source
     elif str(source) in study_preset_names():
         text = (resources.files("pvfc.study") / "presets" / f"{source}.yaml").read_text("utf-8")
-        from pvfc.scenarios.load import parse_yaml
-
         data = parse_yaml(text, f"study preset {source!r}")
     else:
         p = Path(source)
@@ -242,8 +282,6 @@ def _base_value(base: Scenario, key: str) -> float:
         v = None
         parts = key.split(".")
         if parts[:2] == ["robots", "each"] and len(parts) == 4:
-            from pvfc.scenarios.build import build  # the robots as built: only when asked
-
             v = getattr(build(base).robots[int(parts[2])], parts[3], None)
     if not isinstance(v, int | float) or isinstance(v, bool):
         raise ScenarioError(

@@ -1,0 +1,183 @@
+"""Studies (issue 17): every row as a single run would give it, on a real Dask cluster;
+a study killed with SIGKILL resumes with the unfinished chunks only; a killed worker's
+chunk is computed again and the study completes."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+import warnings
+
+import pytest
+from typer.testing import CliRunner
+
+import pvfc
+from pvfc.cli import app
+from pvfc.scenarios.load import ScenarioError
+from pvfc.study import plan, read_table, sweep
+from pvfc.study.run import StudyChangedError, _cluster_env
+
+distributed = pytest.importorskip("distributed")
+
+#: 8 short variants of the paper, one per chunk: compiled once per process
+STUDY = {
+    "name": "tiny",
+    "base": "paper",
+    "set": {"duration": 0.5, "metrics.last": 0.5},
+    "grid": {"controller.mu": [1.0, 2.0], "robots.each.1.m_b": [23.0, 24.0, 25.0, 26.0]},
+    "chunk_size": 1,
+}
+
+
+def _same(a, b) -> bool:
+    if a is None or b is None:
+        return (a is None and b is None) or (
+            (isinstance(a, float) and math.isnan(a)) or (isinstance(b, float) and math.isnan(b))
+        )
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return a == b
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    c = distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+        env=_cluster_env(), silence_logs=40,
+    )  # fmt: skip
+    yield c
+    c.close()
+
+
+@pytest.fixture(scope="module")
+def reference(cluster, tmp_path_factory):
+    out = tmp_path_factory.mktemp("ref") / "study"
+    res = sweep(STUDY, out, scheduler=cluster.scheduler_address)
+    return out, res
+
+
+def test_study_validation_names_the_key(tmp_path):
+    with pytest.raises(ScenarioError, match="did you mean 'grid'"):
+        plan({**STUDY, "grids": {}})
+    with pytest.raises(ScenarioError, match=r"controller\.muu"):
+        plan({**STUDY, "grid": {"controller.muu": [1.0]}})
+    with pytest.raises(ScenarioError, match="samples"):
+        plan({**STUDY, "random": {"seed": {"type": "choice", "values": [1, 2]}}})
+    p = plan({**STUDY, "random": {"controller.Kp": {"type": "uniform", "low": 0.5,
+              "high": 1.5, "relative": True}}, "samples": 3})  # fmt: skip
+    assert len(p.variants) == 24 and all(1.0 <= v["controller.Kp"] <= 3.0 for v in p.variants)
+    # the structure decides the groups: two bandwidths, two groups, each compiled once
+    p = plan({**STUDY, "grid": {"sensors.force.bandwidth": [10.0, 20.0], "controller.mu": [1, 2]},
+              "chunk_size": 4})  # fmt: skip
+    assert len(p.groups) == 2 and sorted(len(c) for c in p.chunks.values()) == [2, 2]
+    f = tmp_path / "bad.yaml"
+    f.write_text("base: paper\ngrid: {controller.mu: [1.0, -1.0]}\n")
+    r = CliRunner().invoke(app, ["sweep", str(f), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "variant 1" in r.output and "mu" in r.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_rows_equal_single_runs_bit_for_bit(reference):
+    out, res = reference
+    assert res.n_variants == 8 and len(res.computed_chunks) == 8
+    df = read_table(out)
+    assert list(df["id"]) == list(range(8))
+    for _, row in df.iterrows():
+        s = pvfc.load_scenario(
+            "paper", f"controller.mu={row['controller.mu']}",
+            f"robots.each.1.m_b={row['robots.each.1.m_b']}", duration=0.5,
+        )  # fmt: skip
+        s = pvfc.load_scenario(s, "metrics.last=0.5")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the margins' findings: in the row as well
+            single = pvfc.simulate(s)
+        assert row["status"] == single.status
+        flat = {}
+        for k, v in single.metrics.items():
+            if k == "window":
+                continue
+            if isinstance(v, list):
+                flat.update({f"{k}_{i}": x for i, x in enumerate(v)})
+            else:
+                flat[k] = v
+        for k, v in flat.items():
+            assert _same(row[k], None if v is None else float(v)), (k, row[k], v)
+    # the CLI re-runs one variant exactly, with its arrays
+    r = CliRunner().invoke(app, ["sweep-rerun", str(out), "5", "--out",
+                                 str(out.parent / "v5"), "--no-figures"])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    summ = json.loads((out.parent / "v5" / "summary.json").read_text())
+    assert summ["metrics"]["contour_error_rms"] == df.loc[5, "contour_error_rms"]
+    r = CliRunner().invoke(app, ["sweep", "--report", str(out), "--no-figures"])
+    assert r.exit_code == 0 and "8 of 8 variants done" in r.output
+
+
+def test_sigkill_then_resume_computes_only_the_missing_chunks(cluster, reference, tmp_path):
+    out = tmp_path / "killed"
+    script = textwrap.dedent(f"""
+        import json, time
+        from pvfc.study import sweep
+        sweep(json.loads({json.dumps(json.dumps(STUDY))}), {str(out)!r},
+              scheduler={cluster.scheduler_address!r},
+              progress=lambda done, total: time.sleep(0.4))
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script], env={**os.environ, **_cluster_env()})
+    manifest = out / "manifest.json"
+    deadline = time.monotonic() + 120
+    done = {}
+    while time.monotonic() < deadline and proc.poll() is None:
+        try:
+            done = json.loads(manifest.read_text())["done"]
+        except (OSError, ValueError):
+            done = {}
+        if len(done) >= 2:
+            break
+        time.sleep(0.02)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert 2 <= len(done) < 8, done
+    kept = {f.name: f.stat().st_mtime_ns for f in (out / "chunks").glob("*.parquet")}
+    assert not (out / "metrics.parquet").exists()
+    # a changed study is refused for this folder
+    with pytest.raises(StudyChangedError, match="--force"):
+        sweep({**STUDY, "seed": 1}, out, scheduler=cluster.scheduler_address)
+    res = sweep(STUDY, out, scheduler=cluster.scheduler_address)
+    assert set(res.computed_chunks).isdisjoint(n[:-8] for n in kept)
+    assert len(res.computed_chunks) == 8 - len(kept)
+    for name, mtime in kept.items():
+        assert (out / "chunks" / name).stat().st_mtime_ns == mtime
+    assert read_table(out).equals(read_table(reference[0]))
+
+
+def test_a_killed_worker_is_retried_and_the_study_completes(cluster, reference, tmp_path):
+    out = tmp_path / "worker"
+    client = distributed.Client(cluster)
+    pids = list(client.run(os.getpid).values())
+    state = {"killed": False}
+    errors = []
+
+    def progress(done, total):
+        if done >= 1 and not state["killed"]:
+            os.kill(pids[0], signal.SIGKILL)  # the other worker may be mid-chunk too
+            state["killed"] = True
+
+    def go():
+        try:
+            state["res"] = sweep(STUDY, out, scheduler=cluster.scheduler_address,
+                                 progress=progress)  # fmt: skip
+        except BaseException as e:  # reported by the test below
+            errors.append(e)
+
+    t = threading.Thread(target=go)
+    t.start()
+    t.join(240)
+    client.close()
+    assert not errors and state["killed"]
+    assert read_table(out).equals(read_table(reference[0]))
