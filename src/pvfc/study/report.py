@@ -257,17 +257,22 @@ def study_figures(out: str | Path, metric: str = "contour_error_rms") -> list[Pa
         yy, xx = np.nonzero(div & have)
         ax.scatter(xx, yy, marker="x", s=80, c="red", label="diverged (simulated)")
         if np.isfinite(pred).any() and np.nanmin(pred) != np.nanmax(pred):
-            ax.contour(np.nan_to_num(pred, nan=0.5), levels=[0.5], colors="white",
+            ax.contour(np.nan_to_num(pred, nan=0.5), levels=[0.5], colors="black",
                        linewidths=2.0, linestyles="--")  # fmt: skip
-            ax.plot([], [], "w--", label="predicted boundary (MODEL.md §7)")
+            ax.plot([], [], "k--", label="predicted boundary (MODEL.md §7)")
         ax.set_xticks(range(len(xs)), [_fmt(x) for x in xs], rotation=45)
         ax.set_yticks(range(len(ys)), [_fmt(y) for y in ys])
         ax.set_xlabel(kx)
         ax.set_ylabel(ky)
         ax.set_facecolor("#dddddd")
-        ax.legend(loc="upper left", fontsize=8, framealpha=0.8)
+        dis = have & np.isfinite(pred) & ((pred > 0.5) == div)
+        yy, xx = np.nonzero(dis)
+        if len(xx):
+            ax.scatter(xx, yy, marker="o", s=260, facecolors="none", edgecolors="orange",
+                       linewidths=2, label="prediction ≠ simulation")  # fmt: skip
+        fig.legend(loc="lower center", ncol=3, fontsize=8, frameon=False)
         ax.set_title(f"{study.get('name')}: {metric}")
-        fig.tight_layout()
+        fig.tight_layout(rect=(0, 0.07, 1, 1))
         p = folder / "heatmap.png"
         fig.savefig(p, dpi=120)
         plt.close(fig)
