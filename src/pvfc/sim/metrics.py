@@ -151,6 +151,9 @@ def _obstacle_metrics(d, field) -> dict:
     robot's axle midpoint ``Q_i`` (m; negative: penetration)."""
     if not hasattr(field, "clearance") or not len(d["object_x"]):
         return {}
+    import jax  # start-up time: this module imports no JAX unless a field has obstacles
+    import jax.numpy as jnp
+
     clear = jax.jit(jax.vmap(field.clearance))
     xo = jnp.asarray(np.stack([d["object_x"], d["object_y"]], axis=1))
     robots = [
