@@ -76,6 +76,16 @@ def check_analysable(s: sc.Scenario) -> None:
     about the field's centre: sampled timing, a circle field, no disturbances, a
     constant ``v_I``, a PVFC controller (the tracking baseline follows a timed
     reference) and exact encoders (quantisation has no linearisation).
+
+    Parameters
+    ----------
+    s : Scenario
+        The validated scenario to check.
+
+    Raises
+    ------
+    AnalysisError
+        Listing every reason the scenario cannot be analysed.
     """
     why = []
     if s.timing.mode != "sampled":
@@ -99,7 +109,21 @@ def check_analysable(s: sc.Scenario) -> None:
 
 
 def without_noise(s: sc.Scenario) -> tuple[sc.Scenario, list[str]]:
-    """The scenario with its sensor noise set to zero, and the keys that were nonzero."""
+    """The scenario with its sensor noise set to zero, and the keys that were nonzero.
+
+    Parameters
+    ----------
+    s : Scenario
+        The scenario; it is not modified.
+
+    Returns
+    -------
+    scenario : Scenario
+        ``s`` with every :data:`NOISE_KEYS` entry set to 0 (``s`` itself when none was
+        nonzero).
+    changed : list of str
+        ``"key=value"`` for each noise setting that was nonzero, with its old value.
+    """
     d = s.model_dump(mode="json")
     changed = []
     for key in NOISE_KEYS:
@@ -116,7 +140,20 @@ def without_noise(s: sc.Scenario) -> tuple[sc.Scenario, list[str]]:
 def preset_start(s: sc.Scenario) -> sc.Scenario | None:
     """The scenario's structure with its preset's values (robots, controller gains,
     initial condition): a start for the continuation when the scenario itself does
-    not converge in a run. ``None`` when its name is not a preset."""
+    not converge in a run. ``None`` when its name is not a preset.
+
+    Parameters
+    ----------
+    s : Scenario
+        The scenario; its name selects the preset, and its ``controller.v_I`` is kept.
+
+    Returns
+    -------
+    Scenario or None
+        ``s`` with the preset's ``robots``, ``initial`` and controller values (``v_I``
+        kept); ``None`` when ``s.name`` is not a preset or the preset's controller or
+        payload type differs from ``s``'s.
+    """
     if s.name not in preset_names():
         return None
     base = load_scenario(s.name)
@@ -172,7 +209,20 @@ class Analysis:
         return -float(np.log(self.spectral_radius)) / self.multipliers.period
 
     def to_dict(self, n_modes: int | None = 12) -> dict:
-        """Everything as plain JSON types (``n_modes``: how many modes to list)."""
+        """Everything as plain JSON types.
+
+        Parameters
+        ----------
+        n_modes : int or None, default 12
+            How many modes (largest modulus first) to list; ``None``: all.
+
+        Returns
+        -------
+        dict
+            The verdict, spectral radius, predicted rate (1/s), steady state, multipliers
+            (:meth:`~pvfc.analysis.floquet.Multipliers.to_dict`), margins, removed noise
+            and timings (s).
+        """
         ss = self.steady
         return {
             "scenario": self.scenario.name,

@@ -81,7 +81,20 @@ class Layout:
         return out
 
     def index(self, group: str, offset: int = 0) -> int:
-        """The flat index of entry ``offset`` of ``group``."""
+        """The flat index of entry ``offset`` of ``group``.
+
+        Parameters
+        ----------
+        group : str
+            A state group's name (a key of :attr:`slices`; the names of :data:`GROUPS`).
+        offset : int, default 0
+            The entry's position within the group.
+
+        Returns
+        -------
+        int
+            Its index into the flat vector.
+        """
         return self.slices[group].start + offset
 
 

@@ -65,12 +65,24 @@ class Mode:
     participation: dict
 
     def to_dict(self) -> dict:
+        """The mode as plain JSON types (``multiplier`` as ``[re, im]``)."""
         d = asdict(self)
         d["multiplier"] = [float(self.multiplier.real), float(self.multiplier.imag)]
         return d
 
     def lives_in(self, share: float = 0.1) -> list[str]:
-        """The state groups holding at least ``share`` of the mode, largest first."""
+        """The state groups holding at least ``share`` of the mode, largest first.
+
+        Parameters
+        ----------
+        share : float, default 0.1
+            The smallest participation (a fraction of 1) a group must hold.
+
+        Returns
+        -------
+        list of str
+            The groups' names, by decreasing participation.
+        """
         items = sorted(self.participation.items(), key=lambda kv: -kv[1])
         return [k for k, v in items if v >= share]
 
@@ -93,6 +105,8 @@ class SymmetryGroup:
     deviation: float
 
     def to_dict(self) -> dict:
+        """The group as plain JSON types (complex numbers as ``[re, im]``, with
+        ``count`` and ``moduli``)."""
         return {
             "label": self.label,
             "count": len(self.multipliers),
@@ -116,6 +130,7 @@ class Multipliers:
         distance of the eigenvalues from it: the identification's margin
     period : the control period ``T`` (s)
     size : the dimension of the linearised state
+    extras : further entries merged into :meth:`to_dict`'s output (default none)
     """
 
     eigenvalues: np.ndarray
@@ -147,7 +162,20 @@ class Multipliers:
         return -self.period / float(np.log(self.spectral_radius))
 
     def to_dict(self, n_modes: int | None = 12) -> dict:
-        """Plain JSON types; ``n_modes``: how many modes to list (``None``: all)."""
+        """Everything as plain JSON types (complex numbers as ``[re, im]``).
+
+        Parameters
+        ----------
+        n_modes : int or None, default 12
+            How many modes (largest modulus first) to list; ``None``: all.
+
+        Returns
+        -------
+        dict
+            Size, spectral radius, stability, slowest time constant (s), the listed
+            modes, the symmetry groups, the identification gaps, every eigenvalue and
+            :attr:`extras`.
+        """
         modes = self.modes if n_modes is None else self.modes[:n_modes]
         return {
             "size": self.size,

@@ -103,6 +103,8 @@ class StabilityMap:
         return out
 
     def to_dict(self) -> dict:
+        """The map as plain JSON types: axes, duration (s), cells, :meth:`agreement`
+        and timings (s)."""
         return {
             "axes": self.axes,
             "duration_s": self.duration,
@@ -112,7 +114,13 @@ class StabilityMap:
         }
 
     def write_json(self, path) -> None:
-        """Write :meth:`to_dict` as JSON, atomically (``path``: the file)."""
+        """Write :meth:`to_dict` as JSON, atomically.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The file to (over)write; its parent folders are created.
+        """
         write_text(path, json.dumps(self.to_dict(), indent=2, default=float) + "\n")
 
 
@@ -146,7 +154,20 @@ def verdict(result) -> str:
 
 
 def steady_initial(ss) -> dict:
-    """The ``initial`` section that starts a run at the steady motion ``ss``."""
+    """The ``initial`` section that starts a run at the steady motion ``ss``.
+
+    Parameters
+    ----------
+    ss : SteadyState
+        The steady motion (:class:`~pvfc.analysis.steady.SteadyState`); its carry's
+        plant coordinates are used.
+
+    Returns
+    -------
+    dict
+        ``object`` (``x``, ``y`` in m, ``phi`` in rad), ``velocity`` (the object's twist,
+        m/s and rad/s), ``heading`` and ``castor`` (per robot, rad).
+    """
     q = ss.carry.plant.q
     return {
         "object": {"x": float(q.xo[0]), "y": float(q.xo[1]), "phi": float(q.phi)},

@@ -109,11 +109,39 @@ class PeriodMaps:
         self.error_jacobian = jax.jit(jax.jacfwd(self._errors, argnums=1))
 
     def step(self, p: LoopParams, c: Carry) -> Carry:
-        """One period (by the warm-up's compiled loop)."""
+        """One period (by the warm-up's compiled loop).
+
+        Parameters
+        ----------
+        p : LoopParams
+            The parameters.
+        c : Carry
+            The carry at the period's start.
+
+        Returns
+        -------
+        Carry
+            The carry one period later.
+        """
         return self.advance(p, c, self.k, jnp.asarray(1))
 
     def reduced_and_jacobian(self, p: LoopParams, r) -> tuple[np.ndarray, np.ndarray]:
-        """``(∂g/∂r, g(r))`` of the reduced period map ``g = slice ∘ F ∘ lift``."""
+        """``(∂g/∂r, g(r))`` of the reduced period map ``g = slice ∘ F ∘ lift``.
+
+        Parameters
+        ----------
+        p : LoopParams
+            The parameters.
+        r : (m,) array
+            Reduced coordinates (:meth:`reduce`).
+
+        Returns
+        -------
+        jacobian : (m, m) ndarray
+            ``∂g/∂r``.
+        value : (m,) ndarray
+            ``g(r)``.
+        """
         v = self._fill.copy()
         v[self.keep] = np.asarray(r)
         JF, Fv = self.raw_and_jacobian(p, jnp.asarray(v))
@@ -122,7 +150,20 @@ class PeriodMaps:
         return D[self.keep] @ JF[:, self.keep], sv[self.keep]
 
     def reduced(self, p: LoopParams, r) -> np.ndarray:
-        """``g(r)``: the reduced period map."""
+        """``g(r)``: the reduced period map.
+
+        Parameters
+        ----------
+        p : LoopParams
+            The parameters.
+        r : (m,) array
+            Reduced coordinates (:meth:`reduce`).
+
+        Returns
+        -------
+        (m,) ndarray
+            The reduced coordinates one period later, moved to the slice.
+        """
         return self.reduced_and_jacobian(p, r)[1]
 
     def full_jacobian(self, p: LoopParams, v, dpsi) -> np.ndarray:
@@ -162,13 +203,33 @@ class PeriodMaps:
         return cy.error_coordinates(c, lambda s: self.loop.plant.truth(p.plant, s), self.gains)
 
     def lift(self, r) -> Carry:
-        """The carry on the slice with reduced coordinates ``r``."""
+        """The carry on the slice with reduced coordinates ``r``.
+
+        Parameters
+        ----------
+        r : (m,) array
+            Reduced coordinates; the other flat entries are the template's, on the slice.
+
+        Returns
+        -------
+        Carry
+        """
         v = self._fill.copy()
         v[self.keep] = np.asarray(r)
         return cy.unflatten(jnp.asarray(v), self.template)
 
     def reduce(self, c: Carry) -> np.ndarray:
-        """The reduced coordinates of any carry (moved to the slice first)."""
+        """The reduced coordinates of any carry (moved to the slice first).
+
+        Parameters
+        ----------
+        c : Carry
+            A carry of the loop.
+
+        Returns
+        -------
+        (m,) ndarray
+        """
         return np.asarray(self._slice(cy.flatten(c)))[self.keep]
 
 
@@ -206,8 +267,20 @@ class SteadyState:
     wall_s: float = 0.0
 
     def summary(self, loop: ClosedLoop) -> dict:
-        """Physical description: radius, speed, ``φ − φ_d``, flywheels, wheel rates
-        (``loop``: the closed loop, for its centre, period and ``φ_off``)."""
+        """Physical description: radius, speed, ``φ − φ_d``, flywheels, wheel rates.
+
+        Parameters
+        ----------
+        loop : ClosedLoop
+            The closed loop, for its centre, period and ``φ_off``.
+
+        Returns
+        -------
+        dict
+            ``radius_m`` (m), ``speed_m_s`` (m/s), ``angular_rate_rad_s`` (rad/s),
+            ``phi_minus_phi_d_rad`` (rad), ``flywheel_velocity`` and
+            ``wheel_rates_rad_s`` ((N, 2), rad/s).
+        """
         q = self.carry.plant.q
         c = np.asarray(loop.center)
         r = np.asarray(q.xo) - c

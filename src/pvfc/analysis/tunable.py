@@ -96,16 +96,22 @@ class TracedObserverSensors:
 
     @property
     def noisy(self) -> bool:
+        """The suite's :attr:`~pvfc.sensors.suite.SensorSuite.noisy`."""
         return self.suite.noisy
 
     @property
     def analog(self):
+        """The suite's :attr:`~pvfc.sensors.suite.SensorSuite.analog` (filter rate or
+        ``None``)."""
         return self.suite.analog
 
     def margin_inputs(self) -> dict:
+        """The suite's :meth:`~pvfc.sensors.suite.SensorSuite.margin_inputs` (its own
+        observer poles, not the traced ones)."""
         return self.suite.margin_inputs()
 
     def log_layout(self) -> dict:
+        """Implements :meth:`pvfc.parts.Sensors.log_layout` (the suite's)."""
         return self.suite.log_layout()
 
     def _with(self, poles) -> SensorSuite:
@@ -159,7 +165,18 @@ class Tunable:
     value: float
 
     def assignment(self, x: float) -> str:
-        """The ``key=value`` override that puts ``x`` in the scenario."""
+        """The ``key=value`` override that puts ``x`` in the scenario.
+
+        Parameters
+        ----------
+        x : float
+            The value (for the observer poles: both poles, 1/s).
+
+        Returns
+        -------
+        str
+            ``key=json`` (``[x, x]`` for the observer poles).
+        """
         if self.key == POLES:
             return f"{POLES}={json.dumps([float(x), float(x)])}"
         return f"{self.key}={json.dumps(float(x))}"

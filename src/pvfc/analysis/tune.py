@@ -90,6 +90,8 @@ class TuneResult:
     holdout : the objective with another noise seed at the start and at the best values
     wall_s, compile_s : seconds in all and compiling
     settings : steps, learning rate, gradient mode, duration, window
+    _tunables : the :class:`~pvfc.analysis.tunable.Tunable` s of ``vary`` (for
+        :meth:`overrides`; not serialised)
     """
 
     scenario: str
@@ -107,7 +109,18 @@ class TuneResult:
     _tunables: list = field(default_factory=list, repr=False)
 
     def overrides(self, which: str = "best") -> list[str]:
-        """The ``key=value`` overrides that put the ``which`` values in the scenario."""
+        """The ``key=value`` overrides that put the ``which`` values in the scenario.
+
+        Parameters
+        ----------
+        which : {"best", "initial", "final"}, default "best"
+            Which of the results' values.
+
+        Returns
+        -------
+        list of str
+            One override per tuned key.
+        """
         vals = getattr(self, which)["values"]
         return [t.assignment(vals[t.key]) for t in self._tunables]
 
@@ -117,6 +130,8 @@ class TuneResult:
         return 1.0 - self.best["objective"] / self.initial["objective"]
 
     def to_dict(self) -> dict:
+        """Everything as plain JSON types, with :attr:`improvement` and the best
+        :meth:`overrides`."""
         return {
             "scenario": self.scenario,
             "vary": self.vary,
@@ -135,7 +150,13 @@ class TuneResult:
         }
 
     def write_json(self, path) -> None:
-        """Write :meth:`to_dict` as JSON, atomically (``path``: the file)."""
+        """Write :meth:`to_dict` as JSON, atomically.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The file to (over)write; its parent folders are created.
+        """
         write_text(path, json.dumps(self.to_dict(), indent=2, default=float) + "\n")
 
 
