@@ -311,7 +311,7 @@ def format_errors(err: ValidationError) -> str:
     lines = []
     errors = err.errors(include_url=False)
     for e in errors[:20]:
-        loc = [str(x) for x in e["loc"] if not _is_union_tag(x)]
+        loc = _strip_union_tags(e["loc"])
         ctx = e.get("ctx") or {}
         kind = e.get("type")
         msg = e["msg"]
@@ -375,6 +375,19 @@ def _discriminator_values(model, seen=None) -> set[str]:
 #: location parts pydantic adds for union members: the discriminator values of the
 #: schema's tagged unions, and the labels of plain members (``float``, ``list[float]``)
 _UNION_TAGS = frozenset(_discriminator_values(Scenario))
+
+
+def _strip_union_tags(loc) -> list[str]:
+    """The location without the parts pydantic adds for union members. A tag follows a
+    field or a list index, never another tag: a field named like a discriminator value
+    (``point``) right after a tag (``wall``) is a field."""
+    out, prev_tag = [], False
+    for x in loc:
+        tag = not prev_tag and _is_union_tag(x)
+        if not tag:
+            out.append(str(x))
+        prev_tag = tag
+    return out
 
 
 def _is_union_tag(x) -> bool:
