@@ -39,6 +39,8 @@ loop (``fold_in(PRNGKey(seed), k)``).
 from __future__ import annotations
 
 import gc
+import os
+import threading
 import time as _time
 
 import jax
@@ -62,6 +64,25 @@ def steps_itself(plant) -> bool:
         Any loop part.
     """
     return bool(getattr(plant, "steps_itself", False))
+
+
+def xla_core() -> int | None:
+    """The one core XLA:CPU's worker threads are pinned to (:func:`pvfc.configure`'s
+    ``threads="one"``), read from the process's threads' affinities; ``None`` when
+    they are not pinned to one core (or not on Linux)."""
+    if not hasattr(os, "sched_getaffinity"):
+        return None
+    try:
+        me = threading.get_native_id()
+        cores: set[int] = set()
+        for tid in os.listdir("/proc/self/task"):
+            if int(tid) != me:
+                aff = os.sched_getaffinity(int(tid))
+                if len(aff) == 1:
+                    cores |= aff
+    except (OSError, ValueError):
+        return None
+    return cores.pop() if len(cores) == 1 else None
 
 
 class Packer:
@@ -385,6 +406,13 @@ class Driver:
         # cycle collector's passes over the process's objects are pure overhead here
         gc_was = gc.isenabled()
         gc.disable()
+        # MuJoCo (this thread) and the compiled call (XLA's worker) take turns every
+        # period: on the worker's core they share its caches and the hand-off stays on
+        # one core (measured: 160 µs a period against 255 µs unpinned, 390 µs apart)
+        core, affinity = xla_core(), None
+        if core is not None and core in os.sched_getaffinity(0):
+            affinity = os.sched_getaffinity(0)
+            os.sched_setaffinity(0, {core})
         try:
             for k in range(K + 1):
                 inp[-2] = k
@@ -405,6 +433,8 @@ class Driver:
         finally:
             if gc_was:
                 gc.enable()
+            if affinity is not None:
+                os.sched_setaffinity(0, affinity)
         c = unpack(fc)
         jax.block_until_ready(c)
         t2 = _time.perf_counter()
