@@ -291,3 +291,17 @@ def test_quick_commands_import_no_jax(args):
 def test_validate_result_file_imports_no_jax(paper_run):
     """Validating a RESULT.nc reads its scenario, not the robots' geometry (JAX)."""
     assert not _imports_jax("validate", str(paper_run / "result.nc"))
+
+
+def test_run_prints_the_runs_warnings(tmp_path):
+    """A run that does not diverge but loses passivity says so (issue 12): the CLI prints
+    the summary's warnings, and summary.json carries the same list."""
+    r = CliRunner().invoke(
+        app,
+        ["run", "paper", "--set", "sensors.joint_encoder.noise_std=0.003", "--duration", "4",
+         "--no-figures", "-q", "--out", str(tmp_path / "o")],
+    )  # fmt: skip
+    assert r.exit_code == 0, r.output
+    warnings = json.loads((tmp_path / "o" / "summary.json").read_text())["warnings"]
+    assert any(w.startswith("passivity lost") for w in warnings)  # +160 % at 3 mrad
+    assert all(w[:30] in r.output for w in warnings)

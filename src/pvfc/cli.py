@@ -367,6 +367,9 @@ def _print_summary(res, out_dir):
     t.add_row("wall_time_s", f"{res.wall_time_s:.3f} (+ compile {res.compile_time_s:.2f})")
     t.add_row("realtime_factor", f"{res.realtime_factor:.0f}×")
     out.print(t)
+    # what the run breaks of the method's promises although it did not diverge
+    for w in getattr(res, "warnings", None) or []:
+        _warn(w, "warning (run)")
     out.print(f"written: {_e(out_dir)}/result.nc, summary.json", highlight=False)
 
 
