@@ -134,7 +134,8 @@ class TrackingController(ObjectLevelController):
 
         Implements :meth:`pvfc.parts.Controller.law`.
         """
-        return self._out(params, meas, t).u, None, self._log(self._out(params, meas, t), 0.0)
+        out = self._out(params, meas, t)
+        return out.u, None, self._log(out, 0.0)
 
     def energy_levels(self, params):
         """``None``: the reduced kinetic energy it reports is no virtual energy budget.

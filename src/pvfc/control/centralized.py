@@ -21,6 +21,7 @@ import numpy as np
 from pvfc.control.decentralized import (
     ControlOutput,
     DecentralizedGains,
+    FlywheelSteps,
     build_controllers,
     energy_guard,
     friction_compensation,
@@ -449,7 +450,7 @@ class ObjectLevelController:
         return params.phi_off
 
 
-class CentralizedController(ObjectLevelController):
+class CentralizedController(FlywheelSteps, ObjectLevelController):
     """:class:`pvfc.parts.Controller`: centralized PVFC (:func:`central_control`).
 
     The state is the one flywheel's velocity (a scalar); the log reports it for every
@@ -475,23 +476,9 @@ class CentralizedController(ObjectLevelController):
         out = central_control(self.field, self.center, K, meas, qF, self._v_I(t), self.orientation)
         return self._compensated(K, out, meas)
 
-    def step(self, params, qF, meas, t):
-        """One period: torques held, the flywheel advanced (after the guard, if on).
-
-        Implements :meth:`pvfc.parts.Controller.step`.
-        """
-        qF = self._guarded(params, qF, meas)
-        out = self._outputs(params, qF, meas, t)
-        qF_next = qF + self.period * out.tau_flywheel / params.total_flywheel
-        return qF_next, out.u, self._log(out, qF)
-
-    def law(self, params, qF, meas, t):
-        """The continuous-time law: torques and ``q̇̇_F = τ_F / M_F``.
-
-        Implements :meth:`pvfc.parts.Controller.law`.
-        """
-        out = self._outputs(params, qF, meas, t)
-        return out.u, out.tau_flywheel / params.total_flywheel, self._log(out, qF)
+    @staticmethod
+    def _inertia(params):
+        return params.total_flywheel
 
     def energy_levels(self, params):
         """Each robot's share ``(Ē/N, (Nμ + m)/N)`` of the one energy.

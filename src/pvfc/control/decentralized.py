@@ -471,7 +471,32 @@ def energy_guard(c, MF, energy, xo_dot, qF) -> Array:
     return jnp.where(over, jnp.sign(qF) * room, qF)
 
 
-class DecentralizedController:
+class FlywheelSteps:
+    """``step`` and ``law`` of a PVFC controller with virtual flywheels: the subclass
+    gives ``_guarded``, ``_outputs``, ``_log`` and ``_inertia(params)`` (``M_F``) and
+    the control period ``period``; the flywheels advance explicitly at the period,
+    ``q̇_F ← q̇_F + T_c τ_F / M_F`` (after the energy guard, if on)."""
+
+    def step(self, params, qF, meas, t):
+        """One period: torques held, flywheels advanced (after the guard, if on).
+
+        Implements :meth:`pvfc.parts.Controller.step`.
+        """
+        qF = self._guarded(params, qF, meas)
+        out = self._outputs(params, qF, meas, t)
+        qF_next = qF + self.period * out.tau_flywheel / self._inertia(params)
+        return qF_next, out.u, self._log(out, qF)
+
+    def law(self, params, qF, meas, t):
+        """The continuous-time law: torques and ``q̇̇_F = τ_F / M_F``.
+
+        Implements :meth:`pvfc.parts.Controller.law`.
+        """
+        out = self._outputs(params, qF, meas, t)
+        return out.u, out.tau_flywheel / self._inertia(params), self._log(out, qF)
+
+
+class DecentralizedController(FlywheelSteps):
     """:class:`pvfc.parts.Controller`: every robot's own PVFC (MODEL.md §5), side by side.
 
     Robot ``i``'s law (:func:`robot_control`) is applied to all robots with ``vmap``; it
@@ -568,23 +593,9 @@ class DecentralizedController:
             "nu_prime": out.nu_prime, "xo_hat": out.xo, "xo_dot_hat": out.xo_dot,
         }  # fmt: skip
 
-    def step(self, params, qF, meas, t):
-        """One period: torques held, flywheels advanced (after the guard, if on).
-
-        Implements :meth:`pvfc.parts.Controller.step`.
-        """
-        qF = self._guarded(params, qF, meas)
-        out = self._outputs(params, qF, meas, t)
-        qF_next = qF + self.period * out.tau_flywheel / params.flywheel
-        return qF_next, out.u, self._log(out, qF)
-
-    def law(self, params, qF, meas, t):
-        """The continuous-time law: torques and ``q̇̇_F = τ_F / M_F``.
-
-        Implements :meth:`pvfc.parts.Controller.law`.
-        """
-        out = self._outputs(params, qF, meas, t)
-        return out.u, out.tau_flywheel / params.flywheel, self._log(out, qF)
+    @staticmethod
+    def _inertia(params):
+        return params.flywheel
 
     def energy_levels(self, params):
         """``(Ē_i, c_i)``.

@@ -25,6 +25,12 @@ from pvfc.parts import Wrench
 Array = jax.Array
 
 
+def _within(tk, start, duration):
+    """Whether the period starting at ``tk`` lies in ``[start, start + duration)``
+    (with a 1e-12 s allowance for the rounding of ``k T_c``)."""
+    return (tk >= start - 1e-12) & (tk < start + duration - 1e-12)
+
+
 def _spring_contact(depth, vel_n, k, c):
     """Pushes along the normal when ``depth > 0``; a damper that never pulls."""
     f = jnp.maximum(k * depth - c * vel_n, 0.0)
@@ -86,7 +92,7 @@ class Push:
             x = (t - self.start) / self.duration
             return jnp.where((x >= 0.0) & (x < 1.0), jnp.sin(jnp.pi * x), 0.0) * F
         tk = env[3]
-        on = (tk >= self.start - 1e-12) & (tk < self.start + self.duration - 1e-12)
+        on = _within(tk, self.start, self.duration)
         return jnp.where(on, 1.0, 0.0) * F
 
 
@@ -241,7 +247,7 @@ class Hold:
         """
         anchor = env[:2] if self.point is None else jnp.asarray(self.point)
         tk = env[3]
-        on = (tk >= self.start - 1e-12) & (tk < self.start + self.duration - 1e-12)
+        on = _within(tk, self.start, self.duration)
         f = -self.stiffness * (xo - anchor) - self.damping * nu[:2]
         return jnp.where(on, 1.0, 0.0) * jnp.concatenate([f, jnp.zeros(1)])
 

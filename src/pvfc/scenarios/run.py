@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import warnings
 
-from pvfc.scenarios.build import Built, build
+from pvfc.scenarios.build import Built, build, build_environment, build_field, build_payload
 from pvfc.scenarios.checks import run_checks
 from pvfc.scenarios.load import ScenarioError, load_scenario
 from pvfc.sim.driver import Driver, steps_itself
@@ -106,11 +106,15 @@ def scenario_metrics(result: Result) -> dict:
     dict
         As :func:`pvfc.sim.metrics.compute_metrics`.
     """
-    built = build_checked(result.scenario)
-    m = result.scenario.metrics
+    s = result.scenario
+    m = s.metrics
+    try:  # what the metrics need only: not the controllers, the sensors or the plant
+        field, payload, env = build_field(s), build_payload(s), build_environment(s)
+    except ValueError as e:
+        raise ScenarioError(str(e)) from None
     return compute_metrics(
-        result, built.field, built.payload.attachments, m.window, m.last,
-        disturbance_end=built.environment.end(), recovery_tolerance=m.recovery_tolerance,
+        result, field, payload.attachments, m.window, m.last,
+        disturbance_end=env.end(), recovery_tolerance=m.recovery_tolerance,
         torque_limit=result.scenario.plant.torque_limit,
     )  # fmt: skip
 
