@@ -163,6 +163,27 @@ def test_import_pvfc_changes_no_jax_setting():
     assert out.stdout.strip() == "True"
 
 
+def test_importing_every_module_creates_no_jax_backend():
+    # configure() can place XLA's threads only before JAX creates its CPU client; a
+    # module that makes a jax.Array at import time (a constant) creates it
+    mods = sorted(
+        ".".join(p.relative_to(SRC.parent).with_suffix("").parts)
+        for p in SRC.rglob("*.py")
+        if p.name != "__main__.py"
+    )
+    mods = [m.removesuffix(".__init__") for m in mods]
+    code = (
+        "import importlib, sys\n"
+        f"for m in {mods!r}:\n"
+        "    importlib.import_module(m)\n"
+        "from jax._src import xla_bridge\n"
+        "print(xla_bridge.backends_are_initialized())\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().splitlines()[-1] == "False"
+
+
 def test_float32_gets_a_clear_error():
     code = (
         "import pvfc\n"

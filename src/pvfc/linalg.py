@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 Array = jax.Array
 
@@ -131,7 +132,9 @@ def solve3(A: Array, b: Array) -> Array:
     return jnp.stack([vdot(r0, b), vdot(r1, b), vdot(r2, b)]) / det
 
 
-E2 = jnp.array([[0.0, -1.0], [1.0, 0.0]])
+# A NumPy constant, not a jax.Array: a jax.Array made at import time would create
+# JAX's CPU client before pvfc.configure() can place its threads (and in float32).
+E2 = np.array([[0.0, -1.0], [1.0, 0.0]])
 
 
 def perp(v: Array) -> Array:

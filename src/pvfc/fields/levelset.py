@@ -8,9 +8,10 @@ import jax
 import jax.numpy as jnp
 
 from pvfc.fields.base import FieldBase
+from pvfc.linalg import E2
 
 Array = jax.Array
-_E = jnp.array([[0.0, -1.0], [1.0, 0.0]])
+_E = E2  # a NumPy constant: no jax.Array at import (see pvfc.linalg.E2)
 
 
 class LevelSetField(FieldBase):
