@@ -15,6 +15,7 @@ import threading
 import time
 import warnings
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -22,7 +23,8 @@ import pvfc
 from pvfc.cli import app
 from pvfc.scenarios.load import ScenarioError
 from pvfc.study import plan, read_table, sweep
-from pvfc.study.run import StudyChangedError, _cluster_env
+from pvfc.study.run import StudyChangedError, _cluster_env, rerun_variant
+from pvfc.study.spec import variant_scenario
 
 distributed = pytest.importorskip("distributed")
 
@@ -181,3 +183,42 @@ def test_a_killed_worker_is_retried_and_the_study_completes(cluster, reference, 
     client.close()
     assert not errors and state["killed"]
     assert read_table(out).equals(read_table(reference[0]))
+
+
+def test_padded_chunks_and_rerun_reproduce_each_row_bit_for_bit(tmp_path):
+    # 5 variants in chunks of 3: the second chunk (2 variants) runs padded to 3 lanes,
+    # so both chunks run one program; sweep-rerun runs that program again
+    st = {**STUDY, "grid": {"controller.mu": [1.0, 1.5, 2.0, 2.5, 3.0]}, "chunk_size": 3}
+    p = plan(st)
+    assert sorted(len(c) for c in p.chunks.values()) == [2, 3]
+    out = tmp_path / "padded"
+    sweep(st, out, workers=0)
+    df = read_table(out)
+    for vid in (1, 4):  # one variant of each chunk
+        again = rerun_variant(out, vid)
+        for k in ("contour_error_rms", "speed_ratio", "orientation_error_rms"):
+            assert df.loc[vid, k] == again.metrics[k], k
+        # the one-lane program rounds differently, by ~1e-15 (simulate_batch's `pad`)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            single = pvfc.simulate(variant_scenario(p, vid))
+        for name in ("object_phi", "energy", "torque_right"):
+            a, b = np.asarray(again[name]), np.asarray(single[name])
+            assert np.max(np.abs(a - b)) < 1e-10 * (1 + np.max(np.abs(b))), name
+
+
+def test_random_variants_draw_their_own_noise_seed():
+    rand = {"controller.Kp": {"type": "uniform", "low": 0.5, "high": 1.5, "relative": True}}
+    p = plan({**STUDY, "grid": {}, "random": rand, "samples": 50})
+    seeds = [v["seed"] for v in p.variants]
+    assert "seed" in p.keys and len(set(seeds)) == 50 and all(0 <= s < 2**31 for s in seeds)
+    # the seed column is a stream of its own: the key's draws are those of a shared study
+    q = plan({**STUDY, "grid": {}, "random": rand, "samples": 50, "noise_seed": "shared"})
+    assert "seed" not in q.keys and all("seed" not in v for v in q.variants)
+    assert [v["controller.Kp"] for v in p.variants] == [v["controller.Kp"] for v in q.variants]
+    # a seed the study gives itself is kept; grid-only studies share the base's seed
+    r = plan({**STUDY, "grid": {}, "random": rand, "samples": 4, "set": {"seed": 7}})
+    assert all("seed" not in v for v in r.variants) and r.base.seed == 7
+    assert all("seed" not in v for v in plan(STUDY).variants)
+    with pytest.raises(ScenarioError, match="noise_seed"):
+        plan({**STUDY, "noise_seed": "each"})

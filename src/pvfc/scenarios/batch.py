@@ -115,6 +115,7 @@ def simulate_batch(
     check: bool = True,
     progress=None,
     workers: int | None = 1,
+    pad: bool = False,
 ) -> BatchResult:
     """Run variants of one scenario as one ``vmap``-ed computation.
 
@@ -148,6 +149,13 @@ def simulate_batch(
         ``if __name__ == "__main__":`` guard; each costs its start-up (importing JAX,
         loading the compiled loop from the cache: a few seconds), so a batch of one
         chunk always runs here.
+    pad
+        Run even a batch of fewer than ``chunk_size`` variants at ``chunk_size`` lanes
+        (the last variant repeated), so that calls of any length run one compiled
+        program and give the same bits: XLA's vectorised program for ``B ≥ 2`` lanes
+        rounds differently from the one-lane program (≈1e-15 rad in φ, ≈1e-12 N m in
+        the torques over 0.5 s of the paper), so a variant is reproduced bit for bit
+        only at the lane count that computed it. Studies use this.
 
     Returns
     -------
@@ -193,7 +201,7 @@ def simulate_batch(
                 )
             for f in findings:
                 warnings.warn(f"variant {i}: {f.check}: {f.message}", UserWarning, stacklevel=2)
-    B = min(chunk_size, len(loops))
+    B = chunk_size if pad else min(chunk_size, len(loops))
     created = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     groups = [list(range(g0, min(g0 + B, len(loops)))) for g0 in range(0, len(loops), B)]
     workers = _worker_count(workers, len(groups))

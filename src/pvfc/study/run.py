@@ -138,7 +138,13 @@ def _row(vid: int, over: dict, res, keep: str, arrays: str | None) -> dict:
     return row
 
 
-def run_chunk(base: dict, variants: list, keep: str = "metrics", arrays: str | None = None):
+def run_chunk(
+    base: dict,
+    variants: list,
+    keep: str = "metrics",
+    arrays: str | None = None,
+    chunk_size: int | None = None,
+):
     """Run one chunk of variants (one ``vmap`` call) and return its table rows.
 
     This is the Dask task; it also runs in-process (``workers=0``).
@@ -153,6 +159,10 @@ def run_chunk(base: dict, variants: list, keep: str = "metrics", arrays: str | N
         ``metrics``, ``summary`` or ``arrays``.
     arrays : str, optional
         Folder for the variants' ``result.nc`` (``keep: arrays``).
+    chunk_size : int, optional
+        The study's chunk size: a shorter chunk (a group's last) is padded to it, so
+        every chunk of a group runs the one compiled program (default: the chunk's
+        length).
 
     Returns
     -------
@@ -166,10 +176,13 @@ def run_chunk(base: dict, variants: list, keep: str = "metrics", arrays: str | N
     scenario = validate(base)
     ids = [v[0] for v in variants]
     overs = [dict(v[1]) for v in variants]
+    # every chunk at the study's lane count: one program per group, and the bits that
+    # sweep-rerun reproduces (see simulate_batch's ``pad``)
+    B = max(chunk_size or len(overs), len(overs))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the findings are in each row (margins, warnings)
         try:
-            b = simulate_batch(scenario, overs, chunk_size=len(overs), check=False)
+            b = simulate_batch(scenario, overs, chunk_size=B, check=False, pad=True)
             return [
                 _row(i, o, r, keep, arrays) for i, o, r in zip(ids, overs, b.results, strict=True)
             ]
@@ -179,7 +192,7 @@ def run_chunk(base: dict, variants: list, keep: str = "metrics", arrays: str | N
         # one variant the batch refused (a build error): the others still run
         for i, o in zip(ids, overs, strict=True):
             try:
-                r = simulate_batch(scenario, [o], chunk_size=1, check=False).results[0]
+                r = simulate_batch(scenario, [o], chunk_size=B, check=False, pad=True).results[0]
                 rows.append(_row(i, o, r, keep, arrays))
             except ScenarioError as e:
                 rows.append({"id": i, **o, "status": "error", "reason": str(e), "warnings": ""})
@@ -426,7 +439,7 @@ def sweep(
     args = {cid: [(i, p.variants[i]) for i in p.chunks[cid]] for cid in todo}
     if todo and workers == 0:
         for cid in todo:
-            finished(cid, run_chunk(base, args[cid], p.study.keep, arrays))
+            finished(cid, run_chunk(base, args[cid], p.study.keep, arrays, p.study.chunk_size))
     elif todo:
         _run_dask(p, args, base, arrays, workers, scheduler, finished, say)
     path = _assemble(out, m)
@@ -464,6 +477,7 @@ def _run_dask(p, args, base, arrays, workers, scheduler, finished, say) -> None:
                 variants,
                 p.study.keep,
                 arrays,
+                p.study.chunk_size,
                 key=f"pvfc-{p.digest[:10]}-{cid}",
                 retries=p.study.retries,
                 pure=False,
@@ -494,8 +508,10 @@ def rerun_variant(
     Returns
     -------
     Result or Scenario
-        The run as :func:`pvfc.simulate` gives it (its metrics equal the row's); the
-        scenario with ``check_only``.
+        The variant's run, bit for bit its row's: the study's program of
+        ``chunk_size`` lanes runs it again (with ``chunk_size: 1``, and with a
+        ``duration`` override, :func:`pvfc.simulate` runs it); the scenario with
+        ``check_only``.
     """
     out = Path(out)
     m = _read_manifest(out)
@@ -509,6 +525,11 @@ def rerun_variant(
     if check_only:
         return s
     configure()
+    B = int(m["study"].get("chunk_size") or 1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return simulate_scenario(s, duration=duration)
+        if duration is not None or B == 1:
+            return simulate_scenario(s, duration=duration)
+        # the study ran this variant in a vmapped program of B lanes: the same program
+        # (the variant in every lane) gives its row's bits exactly
+        return simulate_batch(s, [{}], chunk_size=B, check=False, pad=True).results[0]

@@ -38,6 +38,8 @@ from pvfc.scenarios.schema import Scenario
 #: default variants per chunk: small enough that a lost chunk costs little, large
 #: enough that vmap amortises the per-step overhead (benchmarks/results.md)
 DEFAULT_CHUNK = 16
+# the stream of the per-variant noise seeds (the random keys use [seed, 0], [seed, 1], …)
+_SEED_STREAM = 0x5EED
 
 
 class Uniform(Model):
@@ -141,9 +143,17 @@ class Study(Model):
         ``summary.json`` content as a column) or ``arrays`` (and each variant's
         ``result.nc`` under ``arrays/``).
     chunk_size : int
-        Variants per task (one ``vmap`` call).
+        Variants per task (one ``vmap`` call). A group's last, shorter chunk is padded
+        to this size, so each group compiles one program per worker.
     retries : int
         Times Dask retries a chunk whose task failed.
+    noise_seed : str
+        ``per_variant`` (default): with ``random`` keys, each variant gets its own
+        sensor-noise seed (the scenario's ``seed``, drawn from ``seed`` in a stream of
+        its own and kept as the table's ``seed`` column), so a Monte Carlo study samples
+        the noise too. ``shared``: every variant keeps the base scenario's seed (common
+        random numbers, as grid-only studies always do). A study that gives ``seed``
+        itself in ``set``, ``grid`` or ``random`` keeps what it gives.
     """
 
     name: str = "study"
@@ -157,6 +167,7 @@ class Study(Model):
     keep: Literal["metrics", "summary", "arrays"] = "metrics"
     chunk_size: Annotated[int, Field(ge=1, le=4096)] = DEFAULT_CHUNK
     retries: Annotated[int, Field(ge=0, le=100)] = 2
+    noise_seed: Literal["per_variant", "shared"] = "per_variant"
 
 
 def study_preset_names() -> list[str]:
@@ -358,12 +369,21 @@ def plan(source) -> Plan:
         # one stream per key: adding a key leaves the others' draws unchanged
         rng = np.random.default_rng([study.seed, i])
         draws[key] = _draw(base, key, dist, n_total, rng)
+    seeds = None
+    given = "seed" in study.set or "seed" in study.grid or "seed" in study.random
+    if study.random and study.noise_seed == "per_variant" and not given:
+        # a stream apart from the keys' (which use [seed, key index]), so adding the
+        # seed column leaves every key's draws unchanged
+        rng = np.random.default_rng([study.seed, _SEED_STREAM])
+        seeds = [int(x) for x in rng.integers(0, 2**31 - 1, size=n_total)]
     variants = []
     for g, point in enumerate(grid_points):
         for r in range(n_rand):
             v = dict(point)
             for key in study.random:
                 v[key] = draws[key][g * n_rand + r]
+            if seeds is not None:
+                v["seed"] = seeds[g * n_rand + r]
             variants.append(v)
     groups: dict[str, list[int]] = {}
     for vid, v in enumerate(variants):
@@ -381,7 +401,7 @@ def plan(source) -> Plan:
             {"study": study.model_dump(mode="json"), "base": base.model_dump(mode="json")}
         ).encode()
     ).hexdigest()
-    keys = [*study.grid, *study.random]
+    keys = [*study.grid, *study.random, *(["seed"] if seeds is not None else [])]
     return Plan(study, base, variants, chunks, keys, digest, list(groups))
 
 
