@@ -150,3 +150,20 @@ def test_batch_in_worker_processes_is_bit_identical():
         assert a.status == b.status and a.metrics == b.metrics
         for k, v in a.data.items():
             assert np.asarray(v).tobytes() == np.asarray(b.data[k]).tobytes(), k
+
+
+def test_a_spinning_object_is_warned_of_and_the_margins_predicted_it():
+    # MODEL.md §7's φ loop (pvfc.control.margins): at μ = 6.4 with the paper's PD and
+    # observer, the orientation loop has a pole at Re s ≈ +0.11 1/s; the run stays
+    # finite (status ok) but the object turns away from its reference
+    import warnings
+
+    s = pvfc.load_scenario("paper", "controller.mu=6.4", "robots.overrides.I_b=0.05",
+                           "sensors.force.bandwidth=40", "metrics.last=10", duration=30.0)  # fmt: skip
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = pvfc.simulate(s)
+    assert r.status == "ok"
+    assert r.margins["phi_loop_max_real_pole"] > 0 and not r.margins["stable"]
+    assert r.metrics["orientation_error_max"] > np.pi / 4
+    assert any(w.startswith("orientation lost") for w in r.warnings)

@@ -69,6 +69,7 @@ WARN_SPEED_RATIO = 0.2  # |speed ratio − 1|
 WARN_DEAD_RECKONING = 0.1  # m, dead-reckoned position error at the end
 WARN_OBJECT_ESTIMATE = 0.05  # m, rms of a robot's object-centre estimate error
 WARN_SATURATION = 0.01  # fraction of samples with a wheel torque at its limit
+WARN_ORIENTATION = np.pi / 4  # rad, |φ − φ_d| in the metrics window: the task is lost
 
 
 def compute_metrics(
@@ -127,6 +128,7 @@ def compute_metrics(
         "contour_error_rms": rms(dist),
         "contour_error_max": float(np.max(np.abs(dist[m]))) if m.any() else float("nan"),
         "orientation_error_rms": rms(e_phi),
+        "orientation_error_max": float(np.max(np.abs(e_phi[m]))) if m.any() else float("nan"),
         "speed_ratio": float(np.mean(speed[m] / np.maximum(vfield[m], 1e-12)))
         if m.any()
         else float("nan"),
@@ -229,6 +231,14 @@ def run_warnings(metrics: dict, *, passive: bool = True) -> list[str]:
     e = metrics.get("object_estimate_error_rms")
     if e is not None and e > WARN_OBJECT_ESTIMATE:
         out.append(f"the robots' object-centre estimates are off by {e:.3f} m rms")
+    eo = metrics.get("orientation_error_max")
+    if eo is not None and np.isfinite(eo) and eo > WARN_ORIENTATION:
+        # the orientation loop can go unstable with bounded states (MODEL.md §7's φ loop;
+        # pvfc.control.margins): the object spins while the run stays finite
+        out.append(
+            f"orientation lost: |φ − φ_d| reaches {eo:.2f} rad in the metrics window "
+            f"(threshold π/4): the object turns away from its reference"
+        )
     st = metrics.get("saturation_time") or 0.0
     if st > WARN_SATURATION:
         out.append(f"wheel torques at their limit {st:.1%} of the time")

@@ -82,6 +82,30 @@ def rank_correlations(df, keys: list[str], metrics=HEADLINE) -> dict:
     return out
 
 
+def _lost(r) -> bool:
+    """The run stayed finite but its object spun away from the reference (the run's
+    ``orientation lost`` warning, pvfc.sim.metrics)."""
+    w = r.get("warnings") if hasattr(r, "get") else None
+    return isinstance(w, str) and "orientation lost" in w
+
+
+def simulated_outcome(r) -> str:
+    """``ok``, ``orientation lost`` or the run's status (``diverged``, …) of one row.
+
+    Parameters
+    ----------
+    r : pandas.Series
+        One row of the study table.
+
+    Returns
+    -------
+    str
+    """
+    if r["status"] != "ok":
+        return str(r["status"])
+    return "orientation lost" if _lost(r) else "ok"
+
+
 def disagreements(df) -> list[dict]:
     """Rows where the margins' prediction and the simulation disagree.
 
@@ -93,17 +117,20 @@ def disagreements(df) -> list[dict]:
     Returns
     -------
     list of dict
-        ``{"id", "predicted", "simulated"}`` per disagreeing row.
+        ``{"id", "predicted", "simulated"}`` per disagreeing row. A run counts as
+        stable when its status is ``ok`` and its orientation was not lost (MODEL.md
+        §7's margins include the orientation loop, whose instability keeps the states
+        bounded: the object spins).
     """
     if "predicted_stable" not in df:
         return []
     out = []
     for _, r in df.iterrows():
         pred = bool(r["predicted_stable"])
-        sim = r["status"] == "ok"
-        if pred != sim:
+        sim = simulated_outcome(r)
+        if pred != (sim == "ok"):
             out.append({"id": int(r["id"]), "predicted": "stable" if pred else "unstable",
-                        "simulated": r["status"]})  # fmt: skip
+                        "simulated": sim})  # fmt: skip
     return out
 
 
@@ -142,6 +169,7 @@ def summary(out: str | Path) -> dict:
         "done": len(df),
         "status": counts,
         "fraction_ok": float(ok.mean()) if len(df) else float("nan"),
+        "orientation_lost": int(sum(_lost(r) for _, r in df[ok].iterrows())),
         "quantiles": q,
         "disagreements": disagreements(df),
         "predicted_stable": int(df["predicted_stable"].sum()) if "predicted_stable" in df else None,
@@ -174,7 +202,9 @@ def report_text(out: str | Path) -> str:
     m = _manifest(out)
     lines = [f"study {s['name']}: {s['done']} of {s['variants']} variants done"]
     lines.append("status: " + ", ".join(f"{k} {v}" for k, v in sorted(s["status"].items())))
-    lines.append(f"fraction ok: {s['fraction_ok']:.3f}")
+    lines.append(f"fraction ok: {s['fraction_ok']:.3f}"
+                 + (f" (of them {s['orientation_lost']} with the orientation lost)"
+                    if s["orientation_lost"] else ""))  # fmt: skip
     if s["quantiles"]:
         lines.append("")
         lines.append(f"{'metric (ok runs)':28s} {'5 %':>11s} {'median':>11s} {'95 %':>11s}")
@@ -236,46 +266,8 @@ def study_figures(out: str | Path, metric: str = "contour_error_rms") -> list[Pa
     written = []
     grid = list(study.get("grid") or {})
     if len(grid) >= 2:
-        kx, ky = grid[1], grid[0]
-        xs, ys = study["grid"][kx], study["grid"][ky]
-        z = np.full((len(ys), len(xs)), np.nan)
-        div = np.zeros_like(z, dtype=bool)
-        pred = np.full_like(z, np.nan)
-        have = np.zeros_like(z, dtype=bool)
-        for _, r in df.iterrows():
-            i = ys.index(_py(r[ky]))
-            j = xs.index(_py(r[kx]))
-            have[i, j] = True
-            v = r.get(metric)
-            z[i, j] = v if r["status"] == "ok" and v is not None else np.nan
-            div[i, j] = r["status"] != "ok"
-            if "predicted_stable" in r and r["predicted_stable"] is not None:
-                pred[i, j] = float(bool(r["predicted_stable"]))
-        fig, ax = plt.subplots(figsize=(6.4, 5.0))
-        im = ax.imshow(z, origin="lower", cmap="viridis", aspect="auto")
-        fig.colorbar(im, ax=ax, label=f"{metric} (ok runs)")
-        yy, xx = np.nonzero(div & have)
-        ax.scatter(xx, yy, marker="x", s=80, c="red", label="diverged (simulated)")
-        if np.isfinite(pred).any() and np.nanmin(pred) != np.nanmax(pred):
-            ax.contour(np.nan_to_num(pred, nan=0.5), levels=[0.5], colors="black",
-                       linewidths=2.0, linestyles="--")  # fmt: skip
-            ax.plot([], [], "k--", label="predicted boundary (MODEL.md §7)")
-        ax.set_xticks(range(len(xs)), [_fmt(x) for x in xs], rotation=45)
-        ax.set_yticks(range(len(ys)), [_fmt(y) for y in ys])
-        ax.set_xlabel(kx)
-        ax.set_ylabel(ky)
-        ax.set_facecolor("#dddddd")
-        dis = have & np.isfinite(pred) & ((pred > 0.5) == div)
-        yy, xx = np.nonzero(dis)
-        if len(xx):
-            ax.scatter(xx, yy, marker="o", s=260, facecolors="none", edgecolors="orange",
-                       linewidths=2, label="prediction ≠ simulation")  # fmt: skip
-        fig.legend(loc="lower center", ncol=3, fontsize=8, frameon=False)
-        ax.set_title(f"{study.get('name')}: {metric}")
-        fig.tight_layout(rect=(0, 0.07, 1, 1))
         p = folder / "heatmap.png"
-        fig.savefig(p, dpi=120)
-        plt.close(fig)
+        _heatmaps(df, study, grid, metric, p)
         written.append(p)
     if study.get("random"):
         names = [k for k in HEADLINE if _numeric(df, k) is not None]
@@ -299,6 +291,76 @@ def study_figures(out: str | Path, metric: str = "contour_error_rms") -> list[Pa
     write_text(folder / "summary.json", json.dumps(summary(out), indent=1, default=str) + "\n")
     written.append(folder / "summary.json")
     return written
+
+
+def _heatmaps(df, study: dict, grid: list[str], metric: str, path: Path) -> None:
+    """Heat maps of ``metric`` over the first two grid keys: one panel per combination
+    of the other grid keys' values (a third key such as the force filter's bandwidth
+    gives a row of maps), the diverged cells marked, MODEL.md §7's predicted boundary
+    drawn and the cells where it disagrees with the simulation circled."""
+    import itertools
+
+    import matplotlib.pyplot as plt
+
+    kx, ky = grid[1], grid[0]
+    xs, ys = study["grid"][kx], study["grid"][ky]
+    rest = grid[2:]
+    panels = list(itertools.product(*(study["grid"][k] for k in rest)))
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.0 * len(panels) + 1.5, 5.4),
+                             squeeze=False, layout="constrained")  # fmt: skip
+    okv = _numeric(df, metric)
+    okv = okv[(df["status"] == "ok").to_numpy() & np.isfinite(okv)] if okv is not None else []
+    lims = (float(np.min(okv)), float(np.max(okv))) if len(okv) else (None, None)
+    im = None
+    for ax, values in zip(axes[0], panels, strict=True):
+        sel = np.ones(len(df), dtype=bool)
+        for k, v in zip(rest, values, strict=True):
+            sel &= np.array([_py(x) == v for x in df[k]])
+        z = np.full((len(ys), len(xs)), np.nan)
+        div = np.zeros_like(z, dtype=bool)
+        lost = np.zeros_like(z, dtype=bool)
+        pred = np.full_like(z, np.nan)
+        have = np.zeros_like(z, dtype=bool)
+        for _, r in df[sel].iterrows():
+            i = ys.index(_py(r[ky]))
+            j = xs.index(_py(r[kx]))
+            have[i, j] = True
+            v = r.get(metric)
+            z[i, j] = v if r["status"] == "ok" and v is not None else np.nan
+            div[i, j] = r["status"] != "ok"
+            lost[i, j] = r["status"] == "ok" and _lost(r)
+            if "predicted_stable" in r and r["predicted_stable"] is not None:
+                pred[i, j] = float(bool(r["predicted_stable"]))
+        z[lost] = np.nan  # a spinning object's contour error is not the map's colour
+        im = ax.imshow(z, origin="lower", cmap="viridis", aspect="auto",
+                       vmin=lims[0], vmax=lims[1])  # fmt: skip
+        yy, xx = np.nonzero(div & have)
+        ax.scatter(xx, yy, marker="x", s=80, c="red", label="diverged (simulated)")
+        yy, xx = np.nonzero(lost & have)
+        ax.scatter(xx, yy, marker="^", s=70, c="magenta", label="orientation lost (simulated)")
+        if np.isfinite(pred).any() and np.nanmin(pred) != np.nanmax(pred):
+            ax.contour(np.nan_to_num(pred, nan=0.5), levels=[0.5], colors="black",
+                       linewidths=2.0, linestyles="--")  # fmt: skip
+            ax.plot([], [], "k--", label="predicted boundary (MODEL.md §7)")
+        ax.set_xticks(range(len(xs)), [_fmt(x) for x in xs], rotation=45)
+        ax.set_yticks(range(len(ys)), [_fmt(y) for y in ys])
+        ax.set_xlabel(kx)
+        ax.set_ylabel(ky)
+        ax.set_facecolor("#dddddd")
+        dis = have & np.isfinite(pred) & ((pred > 0.5) == (div | lost))
+        yy, xx = np.nonzero(dis)
+        ax.scatter(xx, yy, marker="o", s=260, facecolors="none", edgecolors="orange",
+                   linewidths=2, label="prediction ≠ simulation")  # fmt: skip
+        n_dis, n_have = int(dis.sum()), int((have & np.isfinite(pred)).sum())
+        where = ", ".join(f"{k} = {_fmt(v)}" for k, v in zip(rest, values, strict=True))
+        ax.set_title((where + "\n" if where else "") + f"{n_dis} of {n_have} cells disagree",
+                     fontsize=9)  # fmt: skip
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.colorbar(im, ax=list(axes[0]), label=f"{metric} (ok runs)")
+    fig.legend(handles, labels, loc="outside lower center", ncol=4, fontsize=8, frameon=False)
+    fig.suptitle(f"{study.get('name')}: {metric}")
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def _py(v):
