@@ -52,6 +52,7 @@ def simulate(
     duration: float | None = None,
     progress=False,
     check: bool = True,
+    stream_to: str | Path | None = None,
 ) -> Result:
     """Run a cooperative scenario to its end (or to divergence).
 
@@ -70,6 +71,12 @@ def simulate(
     check
         Run the pre-run checks: errors raise
         :class:`~pvfc.scenarios.load.ScenarioError`, findings are issued as warnings.
+    stream_to
+        A result file (``result.nc``) that the log is written into as the run goes
+        (:mod:`pvfc.io.stream`): the memory stays that of a few chunks whatever the
+        duration, and the result's arrays are read from the file when asked for. The
+        file is complete, with its digest, when this returns; nothing is left under
+        its name if the run fails.
 
     Returns
     -------
@@ -79,9 +86,22 @@ def simulate(
     configure()
     from pvfc.scenarios.run import simulate_scenario
 
-    return simulate_scenario(
-        scenario, duration=duration, progress=progress or None, check=check
-    )
+    if stream_to is None:
+        return simulate_scenario(
+            scenario, duration=duration, progress=progress or None, check=check
+        )
+    from pvfc.io.stream import ResultStream
+
+    stream = ResultStream(stream_to)
+    try:
+        res = simulate_scenario(
+            scenario, duration=duration, progress=progress or None, check=check, sink=stream
+        )
+        stream.commit(res)
+    except BaseException:
+        stream.discard()
+        raise
+    return res
 
 
 def simulate_batch(scenario, overrides, *, chunk_size: int = 64, check: bool = True,

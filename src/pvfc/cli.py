@@ -134,13 +134,13 @@ def _load(
     return s, old
 
 
-def _limits(s) -> None:
+def _limits(s, streamed: bool = False) -> None:
     """Refuse, before anything is built, a run this machine cannot hold."""
     from pvfc.scenarios.limits import check_limits
     from pvfc.scenarios.load import ScenarioError
 
     try:
-        check_limits(s)
+        check_limits(s, streamed)
     except ScenarioError as e:
         _fail(str(e))
 
@@ -172,23 +172,36 @@ def _terminate_cleanly():
         signal.signal(signal.SIGTERM, previous)
 
 
-def _simulate(s, quiet: bool, prefix: str = "warning"):
+def _simulate(s, quiet: bool, prefix: str = "warning", stream_to: Path | None = None):
     from pvfc.scenarios.load import ScenarioError
     from pvfc.scenarios.run import simulate_scenario
 
     _cache_usable()
     bar, cb = _progress()
+    stream = None
+    if stream_to is not None:
+        from pvfc.io.stream import ResultStream
+
+        stream = ResultStream(stream_to)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
             if quiet:
-                res = simulate_scenario(s)
+                res = simulate_scenario(s, sink=stream)
             else:
                 with bar:
-                    res = simulate_scenario(s, progress=cb)
+                    res = simulate_scenario(s, progress=cb, sink=stream)
+            if stream is not None:
+                stream.commit(res)
         except ScenarioError as e:
+            if stream is not None:
+                stream.discard()
             _print_warnings(caught, prefix)
             _fail(str(e))
+        except BaseException:
+            if stream is not None:
+                stream.discard()
+            raise
     _print_warnings(caught, prefix)
     return res
 
@@ -267,6 +280,14 @@ def run(
         bool,
         typer.Option(help="Replace the RESULT.nc re-run even when the re-run differs from it."),
     ] = False,
+    stream: Annotated[
+        bool | None,
+        typer.Option(
+            "--stream/--no-stream",
+            help="Write the log into result.nc as the run goes (memory that does not grow "
+            "with the duration); default: when the log would exceed 64 MB.",
+        ),
+    ] = None,
 ):
     """Run a scenario; write result.nc, summary.json and the figures.
 
@@ -277,7 +298,11 @@ def run(
     from pvfc.io.output import OutputError, safe_component
 
     s, old = _load(scenario, sets, duration, seed)
-    _limits(s)
+    if stream is None:
+        from pvfc.scenarios.limits import STREAM_AUTO_BYTES, log_bytes
+
+        stream = log_bytes(s) > STREAM_AUTO_BYTES and s.plant.type == "minimal"
+    _limits(s, streamed=stream)
     if out_dir is None:
         # the name comes from the file: one harmless path component, under runs/
         out_dir = Path("runs") / safe_component(s.name)
@@ -289,7 +314,7 @@ def run(
             "choose another --out, or --force"
         )
     with _terminate_cleanly(), _prepare_output(out_dir) as oset:
-        res = _simulate(s, quiet)
+        res = _simulate(s, quiet, stream_to=oset.staging / "result.nc" if stream else None)
         diffs = differences(old, res) if rerun else []
         if diffs and replaces_source and not force:
             oset.discard()

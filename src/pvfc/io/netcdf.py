@@ -64,8 +64,9 @@ def content_digest(time, data: dict, scenario_text: str, status: str, diverged_a
     for text in (scenario_text, str(status), da, str(reason or "")):
         b = text.encode("utf-8", "surrogatepass")
         h.update(len(b).to_bytes(8, "little") + b)
-    for name, arr in [("time", time), *sorted(data.items())]:
-        a = np.ascontiguousarray(arr)
+    # one variable at a time: ``data`` may read each from a file (a streamed result)
+    for name in ["time", *sorted(data)]:
+        a = np.ascontiguousarray(time if name == "time" else data[name])
         if a.dtype.kind == "f":
             a = np.where(np.isnan(a), np.nan, a).astype(a.dtype)
         head = f"{name}|{a.dtype.str}|{a.shape}".encode()
@@ -93,8 +94,24 @@ def to_dataset(result):
     for name, arr in result.data.items():
         v = variable(name)  # an unknown name is an error, never an empty unit
         data_vars[name] = (v.dims, np.asarray(arr), {"units": v.units, "long_name": v.long_name})
+    return xr.Dataset(data_vars, coords=coords, attrs=result_attrs(result))
+
+
+def result_attrs(result) -> dict:
+    """The global attributes of a result file: the resolved scenario as YAML, the pvfc
+    version, seed, time stamp, status and the :data:`DIGEST_ATTR` content digest.
+
+    Parameters
+    ----------
+    result : Result
+        The run.
+
+    Returns
+    -------
+    dict
+    """
     text = scenario_yaml(result.scenario)
-    attrs = {
+    return {
         "scenario": text,
         "pvfc_version": __version__,
         "seed": int(getattr(result.scenario, "seed", 0)),
@@ -106,7 +123,6 @@ def to_dataset(result):
             result.time, result.data, text, result.status, result.diverged_at, result.reason
         ),
     }
-    return xr.Dataset(data_vars, coords=coords, attrs=attrs)
 
 
 def save_result(result, path) -> Path:
@@ -128,6 +144,16 @@ def save_result(result, path) -> Path:
         ``path``.
     """
     path = Path(path)
+    src = result.extra.get("file") if isinstance(result.extra, dict) else None
+    if src is not None and getattr(result.data, "path", None) == Path(src):
+        # streamed (pvfc.io.stream): the file is the result; a copy is that file
+        if Path(src).resolve() == path.resolve():
+            return path
+        import shutil
+
+        with atomic_path(path) as tmp:
+            shutil.copyfile(src, tmp)
+        return path
     ds = to_dataset(result)
     with atomic_path(path) as tmp:
         ds.to_netcdf(tmp, engine="h5netcdf")

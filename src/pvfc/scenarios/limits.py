@@ -30,6 +30,12 @@ MAX_ROBOTS = 1000
 PEAK_FACTOR = 3.0
 #: share of the physical memory a run may use when ``PVFC_MAX_MEMORY`` is not set
 MEMORY_SHARE = 0.5
+#: float64 values per sample and robot (and fixed) that a streamed run holds at once:
+#: the metrics read a few variables whole (measured: 1 h of the paper at full rate,
+#: 1.8 M samples, peaks 873 MB against 496 MB for 10 min)
+STREAMED_PER_SAMPLE = (16, 8)
+#: a log above this size (bytes) is streamed into its file by ``pvfc run`` by default
+STREAM_AUTO_BYTES = 64 * 1024**2
 
 _UNITS = {"": 1, "K": 1024, "M": 1024**2, "G": 1024**3, "T": 1024**4}
 
@@ -51,9 +57,8 @@ def samples(scenario: Scenario) -> float:
     return math.floor(scenario.duration / (t.period * t.log_every)) + 1.0
 
 
-def estimate_memory(scenario: Scenario) -> float:
-    """Estimated peak memory of a run of ``scenario`` (bytes) beyond the fixed cost of
-    JAX and the compiled program.
+def log_bytes(scenario: Scenario) -> float:
+    """Size of a run's log (bytes): ``samples · (11 + 10 N) · 8``.
 
     Parameters
     ----------
@@ -63,9 +68,33 @@ def estimate_memory(scenario: Scenario) -> float:
     Returns
     -------
     float
-        ``PEAK_FACTOR · samples · (11 + 10 N) · 8`` (a float: it may exceed any int).
     """
-    return PEAK_FACTOR * samples(scenario) * (11 + 10 * n_robots(scenario)) * 8.0
+    return samples(scenario) * (11 + 10 * n_robots(scenario)) * 8.0
+
+
+def estimate_memory(scenario: Scenario, streamed: bool = False) -> float:
+    """Estimated peak memory of a run of ``scenario`` (bytes) beyond the fixed cost of
+    JAX and the compiled program.
+
+    Parameters
+    ----------
+    scenario
+        A validated scenario.
+    streamed
+        The log is written into the result file as the run goes
+        (``pvfc.simulate(stream_to=…)``, ``pvfc run --stream``).
+
+    Returns
+    -------
+    float
+        ``PEAK_FACTOR · samples · (11 + 10 N) · 8`` in memory;
+        ``samples · (16 + 8 N) · 8`` streamed (the metrics' working set). A float: it
+        may exceed any int.
+    """
+    if streamed:
+        a, b = STREAMED_PER_SAMPLE
+        return samples(scenario) * (a + b * n_robots(scenario)) * 8.0
+    return PEAK_FACTOR * log_bytes(scenario)
 
 
 def memory_limit() -> float:
@@ -98,13 +127,15 @@ def _size(b: float) -> str:
     return f"{b / 1024:.3g} kB"
 
 
-def check_limits(scenario: Scenario) -> None:
+def check_limits(scenario: Scenario, streamed: bool = False) -> None:
     """Refuse a scenario that cannot run on this machine (see the module docstring).
 
     Parameters
     ----------
     scenario : Scenario
         The validated scenario.
+    streamed : bool
+        The log is streamed into the result file (:func:`estimate_memory`).
 
     Raises
     ------
@@ -115,7 +146,7 @@ def check_limits(scenario: Scenario) -> None:
     if n > MAX_ROBOTS:
         key = "payload.n" if isinstance(scenario.payload, PolygonSpec) else "payload.attachments"
         raise ScenarioError(f"{key}: {n} robots; at most {MAX_ROBOTS} are supported")
-    need, limit = estimate_memory(scenario), memory_limit()
+    need, limit = estimate_memory(scenario, streamed), memory_limit()
     if need > limit:
         t = scenario.timing
         raise ScenarioError(
@@ -124,4 +155,5 @@ def check_limits(scenario: Scenario) -> None:
             f"{t.log_every}) and needs about {_size(need)} of memory; the limit is "
             f"{_size(limit)} (half the machine's memory, or PVFC_MAX_MEMORY). "
             "Shorten the run or raise timing.log_every"
+            + ("" if streamed else ", or stream the log into its file (pvfc run --stream)")
         )

@@ -73,7 +73,7 @@ def result_of(run, built: Built, margins: dict, **kw) -> Result:
     )
 
 
-def run_loop(built: Built, progress=None):
+def run_loop(built: Built, progress=None, sink=None):
     """Run a built scenario's loop: compiled whole (:meth:`ClosedLoop.run`), or period by
     period through :class:`pvfc.sim.driver.Driver` when its plant steps itself (MuJoCo).
 
@@ -83,14 +83,22 @@ def run_loop(built: Built, progress=None):
         The scenario's built loop (:func:`pvfc.scenarios.build.build`).
     progress : callable, optional
         ``progress(stage, done, total)``, as :meth:`pvfc.sim.loop.ClosedLoop.run`.
+    sink : object, optional
+        Log sink (:meth:`pvfc.sim.loop.ClosedLoop.run`); not for a plant that steps
+        itself.
 
     Returns
     -------
     RunOutput
     """
     if steps_itself(built.loop.plant):
+        if sink is not None:
+            raise ScenarioError(
+                f"plant.type = {built.scenario.plant.type}: a streamed log (stream_to, "
+                "--stream) needs the compiled loop of plant.type = minimal"
+            )
         return Driver(built.loop).run(progress)
-    return built.loop.run(progress)
+    return built.loop.run(progress, sink)
 
 
 def scenario_metrics(result: Result) -> dict:
@@ -120,7 +128,7 @@ def scenario_metrics(result: Result) -> dict:
 
 
 def simulate_scenario(
-    scenario, *, duration: float | None = None, progress=None, check: bool = True
+    scenario, *, duration: float | None = None, progress=None, check: bool = True, sink=None
 ) -> Result:
     """Run a scenario to the end (or to divergence) and return its :class:`Result`.
 
@@ -135,6 +143,9 @@ def simulate_scenario(
     check
         Run the pre-run checks: errors raise :class:`ScenarioError`, warnings (the
         margins of MODEL.md §7, the heading branch) are issued as warnings.
+    sink
+        Where the log goes chunk by chunk instead of memory (the contract of
+        :meth:`pvfc.sim.loop.ClosedLoop.run`; :class:`pvfc.io.stream.ResultStream`).
 
     Returns
     -------
@@ -152,5 +163,5 @@ def simulate_scenario(
         for f in findings:
             cat = PredictedUnstableWarning if f.check == "margins" else UserWarning
             warnings.warn(f"{f.check}: {f.message}", cat, stacklevel=2)
-    run = run_loop(built, progress)
+    run = run_loop(built, progress, sink)
     return result_of(run, built, margins.to_dict())

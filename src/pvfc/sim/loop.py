@@ -48,6 +48,19 @@ UNROLL = 1
 #: more than the run itself); the oldest is dropped beyond :data:`SHARED_MAX`
 _SHARED: dict[str, ClosedLoop] = {}
 SHARED_MAX = 8
+#: samples per call of the derived signals' compiled map (:meth:`ClosedLoop.derive`)
+DERIVE_BLOCK = 4096
+#: samples per chunk of a run that streams its log (ClosedLoop.run with a sink): about
+#: 20 MB of rows and derived variables for two robots
+STREAM_CHUNK = 20_000
+
+
+def _pad_rows(a, n: int):
+    """``a`` (time first) padded to ``n`` rows by repeating its last row."""
+    a = np.asarray(a)
+    if a.shape[0] == n:
+        return a
+    return np.concatenate([a, np.repeat(a[-1:], n - a.shape[0], axis=0)])
 
 
 class LoopParams(NamedTuple):
@@ -622,28 +635,55 @@ class ClosedLoop:
         if self._signals_fn is None:
             self._signals_fn = jax.jit(jax.vmap(self._signals, in_axes=(None, 0)))
         if K:
-            derived = self._signals_fn(p, inputs)
+            # in blocks of DERIVE_BLOCK samples, the last padded: XLA compiles a
+            # pointwise map differently for different lengths (its vector loop and its
+            # remainder round differently, by an ulp), so one block length makes every
+            # sample's value independent of the run's length and of how a streamed run
+            # is chunked
+            parts = []
+            for s0 in range(0, K, DERIVE_BLOCK):
+                n = min(DERIVE_BLOCK, K - s0)
+                blk = {k: _pad_rows(v[s0 : s0 + n], DERIVE_BLOCK) for k, v in inputs.items()}
+                out = self._signals_fn(p, blk)
+                parts.append({k: np.asarray(v)[:n] for k, v in out.items()})
+            derived = {k: np.concatenate([q[k] for q in parts]) for k in parts[0]}
         else:
             shapes = jax.eval_shape(self._signals, p, jax.tree.map(lambda a: a[0], inputs))
             derived = {k: np.zeros((0, *s.shape)) for k, s in shapes.items()}
         signals = {**raw, **{k: np.asarray(v) for k, v in derived.items()}}
         return variables.from_signals(signals)
 
-    def run(self, progress=None) -> RunOutput:
+    def run(self, progress=None, sink=None) -> RunOutput:
         """Run to the end (or to divergence) in chunks of one compiled scan.
 
         ``progress(stage, done, total)`` is called with ``("compile", 0, 1)``, then
         ``("run", simulated_s, total_s)`` after every chunk.
 
+        With a ``sink`` the log is not kept: each chunk's rows are turned into the result
+        variables (:meth:`derive` is pointwise in time) and handed to the sink, so the
+        memory does not grow with the duration. The sink's contract:
+
+        * ``sink.write(start, data)``: samples ``start, start + 1, …`` of every result
+          variable (``data``: name → array, time first), in order, chunk by chunk;
+        * ``sink.truncate(n)``: keep the first ``n`` samples (a diverged run);
+        * ``sink.data()``: the variables as a read-only mapping (name → array), what
+          :attr:`RunOutput.data` then holds.
+
+        :class:`pvfc.io.stream.ResultStream` writes them into a result file as they come.
+
         Parameters
         ----------
         progress : callable, optional
             ``progress(stage, done, total)``.
+        sink : object, optional
+            Where the log goes chunk by chunk (see above); ``None`` keeps it in memory.
 
         Returns
         -------
         RunOutput
         """
+        if sink is not None:
+            return self._run_streamed(progress, sink)
         donor = self._donor()
         _, per = self.chunking()
         params = self.params()
@@ -664,6 +704,39 @@ class ClosedLoop:
         times, logs, status = self.finish(self.unpack(rows), c)
         data = donor.derive(logs, params)
         return RunOutput(times, data, c, status, {"compile_s": t1 - t0, "run_s": t2 - t1})
+
+    def _run_streamed(self, progress, sink) -> RunOutput:
+        """:meth:`run` with the log handed to ``sink`` chunk by chunk."""
+        donor = self._donor()
+        # chunks of STREAM_CHUNK samples and one shorter last chunk (its own compiled
+        # length): a chunk's rows and derived variables are all the log held at once
+        per = min(self.n_logs, STREAM_CHUNK)
+        n_full, rem = divmod(self.n_logs, per)
+        params = self.params()
+        c = donor.initial_carry(params, self.initial)
+        t0 = _time.perf_counter()
+        if progress:
+            progress("compile", 0.0, 1.0)
+        compiled = donor._compiled_chunk(per, params, c)
+        last = jax.jit(donor.build(rem)).lower(params, c, jnp.asarray(0)).compile() if rem else None
+        t1 = _time.perf_counter()
+        sample_s = self.timing.log_every * self.timing.period
+        plan = [(compiled, i * per, per) for i in range(n_full)]
+        if rem:
+            plan.append((last, n_full * per, rem))
+        for fn, start, n in plan:
+            c, rows = fn(params, c, jnp.asarray(start))
+            sink.write(start, donor.derive(self.unpack(np.asarray(rows)), params))
+            del rows
+            if progress:
+                progress("run", (start + n) * sample_s, self.n_logs * sample_s)
+            if not bool(np.asarray(c.health.alive)):
+                break
+        jax.block_until_ready(c)
+        t2 = _time.perf_counter()
+        times, _, status = self.finish({}, c)
+        sink.truncate(len(times))
+        return RunOutput(times, sink.data(), c, status, {"compile_s": t1 - t0, "run_s": t2 - t1})
 
     def _donor(self) -> ClosedLoop:
         """The loop of this structure compiled first in the process (or this one)."""
