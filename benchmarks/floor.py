@@ -26,7 +26,8 @@ poles −50, dead reckoning):
 * **MuJoCo**: the comparable two-robot model from pvfc's own generator
   (``plant.type=mujoco``, :mod:`pvfc.plants.mjcf`) at pvfc's physics step (1 ms),
   stepped with ``mujoco.mj_step`` through the same simulated 60 s, the floor's torques
-  replayed period by period (the physics alone, no controller, no sensors).
+  replayed period by period (the physics alone, no controller, no sensors; the open-loop
+  replay stays on pvfc's path, and how far from it it ends is printed).
 
 It prints the machine, the agreement, and a table of µs per control period with the
 ratios pvfc ÷ floor and pvfc ÷ MuJoCo (the issue's targets: pvfc ÷ floor ≤ 2.5, MuJoCo
@@ -186,14 +187,16 @@ def floor_inputs(loop) -> dict:
     }
 
 
-def run_floor(inputs: dict, reuse_k1: bool = True) -> tuple[np.ndarray, int, float]:
-    """``(log rows, first diverged period or −1, seconds)`` of one whole floor run."""
+def run_floor(inputs: dict, reuse_k1: bool = True) -> tuple[np.ndarray, int, float, np.ndarray]:
+    """``(log rows, first diverged period or −1, seconds, final plant state)`` of one whole
+    floor run."""
     a = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in inputs.items()}
     order = ("y", "pose", "enc", "z", "phip", "started", "qF", "R", "RS", "C", "K", "PA",
              "F", "O", "S", "vI", "rows")  # fmt: skip
     t0 = time.perf_counter()
     k_dead = fk.run(*(a[k] for k in order), reuse_k1)
-    return a["rows"], int(k_dead), time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    return a["rows"], int(k_dead), wall, a["y"]
 
 
 def compare(res, rows: np.ndarray, n: int) -> dict[str, float]:
@@ -232,10 +235,10 @@ def time_pvfc(repeats: int):
     return res, min(whole), min(loop)
 
 
-def time_mujoco(loop, torques: np.ndarray, repeats: int):
+def time_mujoco(loop, torques: np.ndarray, xo_end: np.ndarray, repeats: int):
     """MuJoCo on pvfc's generated model at pvfc's physics step, the torques ``(K, 2N)``
-    replayed per control period: ``(min s, steps per period, instability warnings)``, or
-    ``None`` without mujoco."""
+    replayed per control period: ``(min s, steps per period, instability warnings, final
+    distance of MuJoCo's object from ``xo_end``)``, or ``None`` without mujoco."""
     try:
         import mujoco
     except ImportError:
@@ -254,7 +257,8 @@ def time_mujoco(loop, torques: np.ndarray, repeats: int):
             mujoco.mj_step(m, d, sub)
         best = min(best, time.perf_counter() - t0)
         bad = max(bad, int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number))
-    return best, sub, bad
+    q = plant._qadr["object"][0]
+    return best, sub, bad, float(np.hypot(*(d.qpos[q : q + 2] - xo_end)))
 
 
 def main(argv=None) -> int:
@@ -276,7 +280,7 @@ def main(argv=None) -> int:
     res, whole_s, loop_s = time_pvfc(a.pvfc_repeats)
     if not res.success:
         raise SystemExit(f"pvfc's run failed: {res.message}")
-    rows, k_dead, _ = run_floor(inputs)
+    rows, k_dead, _, y_end = run_floor(inputs)
     if k_dead >= 0:
         raise SystemExit(f"the floor diverged at period {k_dead}")
     diff = compare(res, rows, n)
@@ -290,7 +294,9 @@ def main(argv=None) -> int:
     floor_s = min(run_floor(inputs)[2] for _ in range(a.repeats))
     floor9_s = min(run_floor(inputs, reuse_k1=False)[2] for _ in range(a.repeats))
     u = 11 + 18 * n
-    mj = time_mujoco(loop, np.ascontiguousarray(rows[:, u : u + 2 * n]), a.mujoco_repeats)
+    mj = time_mujoco(
+        loop, np.ascontiguousarray(rows[:, u : u + 2 * n]), y_end[:2], a.mujoco_repeats
+    )
 
     per = 1e6 / K  # s per run → µs per period
     sim_s = K * loop.timing.period
@@ -316,7 +322,8 @@ def main(argv=None) -> int:
     if mj is not None:
         print(
             f"pvfc ÷ MuJoCo = {loop_s / mj[0]:.2f}, i.e. pvfc {mj[0] / loop_s:.2f}× faster "
-            f"per simulated second (target ≥ 4×); MuJoCo instability warnings: {mj[2]}"
+            f"per simulated second (target ≥ 4×); MuJoCo instability warnings: {mj[2]}; "
+            f"the open-loop replay ends {mj[3] * 1e3:.1f} mm from the floor's object"
         )
     else:
         print("pvfc ÷ MuJoCo: mujoco is not installed (pip install mujoco)")
