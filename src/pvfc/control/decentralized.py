@@ -17,6 +17,7 @@ from pvfc.control.objectlevel import (
     desired_orientation,
     grasp_pinv_and_squeeze,
     orientation_rate_and_accel,
+    paced_point_mass_pvfc,
     point_mass_pvfc,
 )
 from pvfc.fields.base import VelocityField
@@ -123,6 +124,41 @@ class RobotController:
     comp_viscous: Array  # compensated viscous wheel friction (N m s/rad)
     comp_coulomb: Array  # compensated Coulomb wheel friction (N m)
     comp_smoothing: Array  # ω_s of its tanh (rad/s)
+
+
+@pytree_dataclass
+class PacedRobotController(RobotController):
+    """:class:`RobotController` with the pseudo-time of a self-paced path (docs/fields.md).
+
+    Attributes
+    ----------
+    pacing_inertia : scalar array
+        ``m_s,i = c_i m_s,ref`` (kg m²/rad²), the pseudo-time's inertia in robot ``i``'s
+        augmented virtual system (consistent scaling, as ``M_F,i`` and ``Ē_i``).
+    s0 : scalar array
+        The pseudo-time at ``t = 0`` (rad), the same for every robot.
+    """
+
+    pacing_inertia: Array  # m_s,i
+    s0: Array  # s(0)
+
+
+class PacedState(NamedTuple):
+    """Robot ``i``'s controller state on a self-paced path (leaves stacked over robots).
+
+    Attributes
+    ----------
+    flywheel : scalar array
+        ``q̇_F,i``.
+    s : scalar array
+        Its copy of the pseudo-time ``s_i`` (rad).
+    s_dot : scalar array
+        Its rate ``ṡ_i`` (rad/s).
+    """
+
+    flywheel: Array
+    s: Array
+    s_dot: Array
 
 
 class ControlOutput(NamedTuple):
@@ -249,8 +285,7 @@ def robot_control(
         :func:`pvfc.control.objectlevel.orientation_reference`): static knowledge.
     """
     p = k.robot
-    th = meas.pose[2]
-    phi, dphi, ddphi = meas.phi, meas.phi_dot, meas.phi_ddot
+    phi = meas.phi
     Rphi = rot(phi)
     Ra = mv(Rphi, k.attachment)
     ERa = perp(Ra)
@@ -279,6 +314,17 @@ def robot_control(
         phi_d, phi_d_dot, phi_d_ddot = orientation_rate_and_accel(
             orientation, field, xo, xo_dot, xo_ddot, phi, center, k.phi_off
         )
+    u, nu_prime = _object_and_minor_loop(
+        k, meas, Rphi, ERa, Ra, tau, phi_d, phi_d_dot, phi_d_ddot, v_I
+    )
+    energy = 0.5 * k.c * vdot(xo_dot, xo_dot) + 0.5 * k.flywheel * qF**2
+    return ControlOutput(u, tauF, energy, phi_d, nu_prime, xo, xo_dot)
+
+
+def _object_and_minor_loop(k, meas, Rphi, ERa, Ra, tau, phi_d, phi_d_dot, phi_d_ddot, v_I):
+    """Steps 3 (the PD torque), 4, 5 and 6 of MODEL.md §5 from the PVFC force ``tau``
+    and the orientation reference: ``(u, ν'_i)``."""
+    phi, dphi, ddphi = meas.phi, meas.phi_dot, meas.phi_ddot
     T_phi = (
         k.feedforward * k.inertia * phi_d_ddot
         + k.Kp * wrap(phi_d - phi)
@@ -290,9 +336,84 @@ def robot_control(
     # 5. eqs. 65–66
     nu = nu_prime + k.mu * (ddphi * ERa - dphi**2 * Ra)
     # 6. the joint behaves as the point mass μ: p̈_i = (ν_i − λ_i)/μ (eqs. 39, 56)
-    u = minor_loop(p, k.mu, th, meas.eta, meas.force, nu)
-    energy = 0.5 * k.c * vdot(xo_dot, xo_dot) + 0.5 * k.flywheel * qF**2
-    return ControlOutput(u, tauF, energy, phi_d, nu_prime, xo, xo_dot)
+    u = minor_loop(k.robot, k.mu, meas.pose[2], meas.eta, meas.force, nu)
+    return u, nu_prime
+
+
+def paced_robot_control(
+    field, k: PacedRobotController, meas: Measurement, state: PacedState, v_I: Array,
+    orientation: str = "tangent",
+) -> tuple[ControlOutput, Array]:  # fmt: skip
+    """Robot ``i``'s law on a self-paced path: MODEL.md §5 with step 2 on the augmented
+    virtual system ``(x_o, s)`` (paper §2.1, refs. (4)(5); docs/fields.md).
+
+    Step 2 runs PVFC (:func:`~pvfc.control.objectlevel.paced_point_mass_pvfc`) on
+    ``diag(c_i I₂, m_s,i)`` with robot ``i``'s own copy of the pseudo-time ``(s_i, ṡ_i)``
+    and its own flywheel: the field ``V̄(x_o, s_i)`` is time-invariant on the augmented
+    coordinates. Everything else is :func:`robot_control`'s. The orientation
+    reference ``tangent`` is the path's direction at the pseudo-time,
+    ``φ_d = atan2(q_d'(s_i)) + φ_off``, with ``φ̇_d = (dφ_d/ds) ṡ_i`` and
+    ``φ̈_d = (d²φ_d/ds²) ṡ_i² + (dφ_d/ds) s̈_i``; ``constant`` is ``φ_off``.
+
+    Parameters
+    ----------
+    field : SelfPacedPathField
+        The self-paced path (static knowledge shared by design).
+    k : PacedRobotController
+        Robot ``i``'s row of the stacked parameters.
+    meas : Measurement
+        Robot ``i``'s own measurement.
+    state : PacedState
+        Robot ``i``'s controller state: its flywheel and its pseudo-time copy.
+    v_I : scalar array
+        The internal-force command (N).
+    orientation : str
+        ``tangent`` or ``constant`` (static).
+
+    Returns
+    -------
+    out : ControlOutput
+        As :func:`robot_control`'s; ``energy`` includes ``½ m_s,i ṡ_i²``.
+    tau_s : scalar array
+        The torque on the pseudo-time, ``m_s,i s̈_i = τ_s``.
+    """
+    phi = meas.phi
+    Rphi = rot(phi)
+    Ra = mv(Rphi, k.attachment)
+    ERa = perp(Ra)
+    xo, xo_dot = object_from_robot(k.robot, k.attachment, meas)
+    qF, s, sdot = state.flywheel, state.s, state.s_dot
+    z = jnp.concatenate([xo, s[None]])
+    V, dV = field.value_and_jacobian(z)
+    tau, tau_s, tauF, _ = paced_point_mass_pvfc(
+        k.c, k.pacing_inertia, xo_dot, sdot, qF, V, dV, k.energy, k.flywheel, k.gamma
+    )
+    if orientation == "tangent":
+        sddot = tau_s / k.pacing_inertia
+
+        def angle_rate(s_, sd):
+            return jax.jvp(field.tangent_angle, (s_,), (sd,))
+
+        (raw, rate), (_, accel) = jax.jvp(angle_rate, (s, sdot), (sdot, sddot))
+        phi_d = phi + wrap(raw + k.phi_off - phi)
+        phi_d_dot, phi_d_ddot = rate, accel
+    elif orientation == "constant":
+        phi_d = phi + wrap(k.phi_off - phi)
+        phi_d_dot = phi_d_ddot = jnp.zeros_like(phi)
+    else:
+        raise ValueError(
+            f"controller.orientation = {orientation!r} on a self-paced path: use tangent or "
+            "constant"
+        )
+    u, nu_prime = _object_and_minor_loop(
+        k, meas, Rphi, ERa, Ra, tau, phi_d, phi_d_dot, phi_d_ddot, v_I
+    )
+    energy = (
+        0.5 * k.c * vdot(xo_dot, xo_dot)
+        + 0.5 * k.pacing_inertia * sdot**2
+        + 0.5 * k.flywheel * qF**2
+    )
+    return ControlOutput(u, tauF, energy, phi_d, nu_prime, xo, xo_dot), tau_s
 
 
 def object_from_robot(p: RobotParams, attachment, meas: Measurement) -> tuple[Array, Array]:
@@ -620,3 +741,175 @@ class DecentralizedController(FlywheelSteps):
             The controller's parameters.
         """
         return params.phi_off[0]
+
+
+def build_paced_controllers(base: RobotController, pacing_ref: float, s0: float):
+    """:class:`PacedRobotController` from :func:`build_controllers`'s output: robot ``i``'s
+    pseudo-time inertia ``m_s,i = c_i m_s,ref`` and the common ``s(0)``.
+
+    Parameters
+    ----------
+    base : RobotController
+        The stacked parameters of :func:`build_controllers`.
+    pacing_ref : float
+        ``m_s,ref > 0`` (m²/rad²): the pseudo-time's inertia per kg of ``c_i``.
+    s0 : float
+        The pseudo-time at ``t = 0`` (rad).
+
+    Returns
+    -------
+    PacedRobotController
+    """
+    if not pacing_ref > 0:
+        raise ValueError(f"field.pacing_inertia must be > 0 m²/rad², got {pacing_ref!r}")
+    fields = {f: getattr(base, f) for f in base.__dataclass_fields__}
+    return PacedRobotController(
+        **fields,
+        pacing_inertia=base.c * float(pacing_ref),
+        s0=jnp.full(base.c.shape, float(s0)),
+    )
+
+
+class PacedDecentralizedController(DecentralizedController):
+    """:class:`DecentralizedController` on a self-paced path (a field on ``(x_o, s)``).
+
+    Each robot runs :func:`paced_robot_control` with its own copy of the pseudo-time:
+    its state is :class:`PacedState` ``(q̇_F,i, s_i, ṡ_i)``, all integrated by the robot
+    itself from its own signals (``m_s,i s̈_i = τ_s,i``; at the control period in sampled
+    timing, ``ṡ ← ṡ + T s̈``, ``s ← s + T ṡ + ½ T² s̈``). No robot reads another's
+    pseudo-time: they start equal (``s0``, at rest) and, with consistent scaling, obey
+    the same equation driven by the same object motion (MODEL.md P5: robot ``i``'s
+    ``τ̄_i`` is ``c_i`` times one law), so with exact signals the copies agree to
+    rounding; with estimated signals each follows its own estimate of the object
+    (the ``pseudo_time`` result variable shows by how much).
+
+    Parameters
+    ----------
+    field : SelfPacedPathField
+        The self-paced path.
+    center, period, v_I, compensate, guard, orientation
+        As for :class:`DecentralizedController` (``orientation``: ``tangent`` or
+        ``constant``).
+    params : PacedRobotController
+        The concrete parameters (:func:`build_paced_controllers`).
+    """
+
+    def init(self, params: PacedRobotController, twist0) -> PacedState:
+        """Each robot's pseudo-time at ``s0`` and at rest, its flywheel holding the rest
+        of ``Ē_i``.
+
+        Implements :meth:`pvfc.parts.Controller.init`.
+
+        Parameters
+        ----------
+        params : PacedRobotController
+            The controller's parameters.
+        twist0 : (3,) array
+            The object's initial twist.
+        """
+        return PacedState(
+            initial_flywheel(params, twist0[:2]), params.s0, jnp.zeros_like(params.s0)
+        )
+
+    def _guarded(self, params, state, meas):
+        if not self.guard:
+            return state
+
+        def one(k, m, q, sd):
+            _, xo_dot = object_from_robot(k.robot, k.attachment, m)
+            v = jnp.concatenate([xo_dot, (jnp.sqrt(k.pacing_inertia / k.c) * sd)[None]])
+            return energy_guard(k.c, k.flywheel, k.energy, v, q)
+
+        qF = jax.vmap(one)(params, meas, state.flywheel, state.s_dot)
+        return state._replace(flywheel=qF)
+
+    def _paced_outputs(self, params, state, meas, t):
+        v = jnp.full(self.n, self.v_I(t))
+
+        def one(k, m, st, vi):
+            return paced_robot_control(self.field, k, m, st, vi, self.orientation)
+
+        out, tau_s = jax.vmap(one)(params, meas, state, v)
+        if self.compensate:
+            comp = jax.vmap(friction_compensation)(
+                params.robot, meas.eta, params.comp_viscous, params.comp_coulomb,
+                params.comp_smoothing,
+            )  # fmt: skip
+            out = out._replace(u=out.u + comp)
+        return out, tau_s
+
+    def step(self, params, state, meas, t):
+        """One period: torques held; flywheel and pseudo-time advanced.
+
+        Implements :meth:`pvfc.parts.Controller.step`.
+
+        Parameters
+        ----------
+        params : PacedRobotController
+            The controller's parameters.
+        state : PacedState
+            Its state at the period's start.
+        meas : Measurement
+            Every robot's own measurement.
+        t : scalar array
+            Time (s).
+        """
+        state = self._guarded(params, state, meas)
+        out, tau_s = self._paced_outputs(params, state, meas, t)
+        T = self.period
+        acc = tau_s / params.pacing_inertia
+        new = PacedState(
+            state.flywheel + T * out.tau_flywheel / params.flywheel,
+            state.s + T * state.s_dot + 0.5 * T * T * acc,
+            state.s_dot + T * acc,
+        )
+        return new, out.u, self._paced_log(out, state)
+
+    def law(self, params, state, meas, t):
+        """The continuous-time law: torques and ``(q̈_F, ṡ, s̈)``.
+
+        Implements :meth:`pvfc.parts.Controller.law`.
+
+        Parameters
+        ----------
+        params : PacedRobotController
+            The controller's parameters.
+        state : PacedState
+            Its state.
+        meas : Measurement
+            Every robot's own measurement.
+        t : scalar array
+            Time (s).
+        """
+        out, tau_s = self._paced_outputs(params, state, meas, t)
+        rate = PacedState(
+            out.tau_flywheel / params.flywheel, state.s_dot, tau_s / params.pacing_inertia
+        )
+        return out.u, rate, self._paced_log(out, state)
+
+    def log_layout(self) -> dict[str, tuple[int, ...]]:
+        """The decentralized controller's entries and each robot's pseudo-time.
+
+        Implements :meth:`pvfc.parts.Controller.log_layout`.
+        """
+        N = self.n
+        return {**super().log_layout(), "pseudo_time": (N,), "pseudo_time_rate": (N,)}
+
+    def _paced_log(self, out: ControlOutput, state: PacedState) -> dict:
+        return {
+            **self._log(out, state.flywheel),
+            "pseudo_time": state.s, "pseudo_time_rate": state.s_dot,
+        }  # fmt: skip
+
+    def energy_levels(self, params):
+        """``(Ē_i − ½ m_s,i ω², c_i)``: the energy left for the object at the nominal pace
+        (the pre-run check asks it to exceed ``½ c_i sup|V|²``).
+
+        Implements :meth:`pvfc.parts.Controller.energy_levels`.
+
+        Parameters
+        ----------
+        params : PacedRobotController
+            The controller's parameters.
+        """
+        return params.energy - 0.5 * params.pacing_inertia * self.field.rate**2, params.c

@@ -119,6 +119,64 @@ def point_mass_pvfc(c, xdot, qF, V, dV, energy, MF, gamma):
     return tau[:2], tau[2], VF
 
 
+def paced_point_mass_pvfc(c, ms, xdot, sdot, qF, V, dV, energy, MF, gamma):
+    """PVFC on the virtual point mass ``c I₂`` with the pseudo-time ``s`` of inertia
+    ``m_s`` and its flywheel: the augmented system of self-pacing (paper §2.1 and its
+    refs. (4)(5); MODEL.md §1 "Self-pacing", §5 step 2).
+
+    The augmented coordinates are ``q̄ = (x, s, q_F)``, ``M̄ = diag(c, c, m_s, M_F)``
+    (constant, so ``C̄ = 0``), the field ``V̄ = (V(x, s), V_s, V_F)`` with
+    ``V_F = sqrt((2/M_F)(Ē − ½ c |V|² − ½ m_s V_s²))`` and
+    ``∂V_F/∂z = −(∂Ṽ/∂z)ᵀ M Ṽ / (M_F V_F)`` on ``z = (x, s)``. Then ``w = M̄ (∂V̄/∂q̄) q̄̇``
+    and the law of MODEL.md §1 (eq. 3) gives ``τ̄``, with ``q̄̇ᵀ τ̄ = 0`` (P1): the energy
+    ``½ c |ẋ|² + ½ m_s ṡ² + ½ M_F q̇_F²`` is conserved by the law itself.
+
+    Parameters
+    ----------
+    c : scalar array
+        Mass of the virtual system ``c_i = μ + ρ_i m`` (kg).
+    ms : scalar array
+        Inertia of the pseudo-time ``m_s,i`` (kg m²/rad²).
+    xdot : (2,) array
+        Velocity ``ẋ_o`` (m/s).
+    sdot : scalar array
+        Pseudo-time rate ``ṡ`` (rad/s).
+    qF : scalar array
+        Flywheel velocity ``q̇_F``.
+    V : (3,) array
+        The augmented field ``(V(x, s), V_s)`` at ``(x, s)``.
+    dV : (3, 3) array
+        Its Jacobian on ``(x, s)``.
+    energy : scalar array
+        ``Ē`` (J).
+    MF : scalar array
+        Flywheel inertia ``M_F``.
+    gamma : scalar array
+        Convergence gain ``γ``.
+
+    Returns
+    -------
+    tau : (2,) array
+        ``ν'_pvfc`` (N): the PVFC force on the virtual point mass.
+    tau_s : scalar array
+        Torque on the pseudo-time (``m_s s̈ = τ_s``).
+    tau_F : scalar array
+        Torque on the flywheel.
+    V_F : scalar array
+        The flywheel's field component.
+    """
+    m = jnp.stack([c, c, ms])
+    zdot = jnp.concatenate([xdot, sdot[None]])
+    VF = jnp.sqrt((2.0 / MF) * (energy - 0.5 * vdot(V, m * V)))
+    dVF = -mtv(dV, m * V) / (MF * VF)
+    qbar = jnp.concatenate([zdot, qF[None]])
+    w = jnp.concatenate([m * mv(dV, zdot), (MF * vdot(dVF, zdot))[None]])
+    P = jnp.concatenate([m * V, (MF * VF)[None]])
+    p = jnp.concatenate([m * zdot, (MF * qF)[None]])
+    tau = pvfc_law(w, P, p, qbar, energy, gamma)
+    return tau[:2], tau[2], tau[3], VF
+
+
 def desired_orientation(xo, xo_dot, phi, center, phi_off):
     """``φ_d`` and ``φ̇_d`` (eqs. 78–79 as corrected in MODEL.md §8).
 

@@ -16,9 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pvfc.fields.check import check_field
 from pvfc.io.atomic import write_text
-from pvfc.scenarios.checks import field_region, run_checks
+from pvfc.scenarios.checks import field_speed, run_checks
 from pvfc.scenarios.load import ScenarioError, load_scenario
 from pvfc.scenarios.run import build_checked, result_of
 from pvfc.sim.loop import RunOutput
@@ -180,7 +179,7 @@ def simulate_batch(
     if len(n_rob) > 1 or len(castor) > 1:
         raise ScenarioError("variants differ in the number of robots or in castor dynamics")
     loops = [b.loop for b in builts]
-    vmax = check_field(builts[0].field, field_region(builts[0]), n=25).max_speed
+    vmax = field_speed(builts[0])
     margins = []
     for i, b in enumerate(builts):
         findings, m = run_checks(b, field_speed=vmax)

@@ -18,7 +18,9 @@ from pvfc.control.centralized import CentralizedController, build_central
 from pvfc.control.decentralized import (
     DecentralizedController,
     DecentralizedGains,
+    PacedDecentralizedController,
     build_controllers,
+    build_paced_controllers,
 )
 from pvfc.fields import (
     CircleField,
@@ -29,6 +31,7 @@ from pvfc.fields import (
     Superquadric,
     ellipse_field,
 )
+from pvfc.fields.selfpaced import figure_eight_field
 from pvfc.models import (
     Payload,
     Plant,
@@ -190,7 +193,49 @@ FIELDS = {
     "obstacles": lambda f: ObstacleField(
         field_of(f.field), [_obstacle(o) for o in f.obstacles], f.margin, f.tangent_gain
     ),
+    "figure_eight": lambda f: figure_eight_field(
+        f.center, f.semi_axes, f.angle, f.speed, f.gain, f.length, f.s0
+    ),
 }
+
+
+def initial_velocity(field, xo) -> np.ndarray:
+    """The field's velocity at the start (m/s): ``V(x_o)``, or for a self-paced path
+    ``V(x_o, s0)`` at the initial pseudo-time.
+
+    Parameters
+    ----------
+    field : VelocityField
+        The task's field.
+    xo : (2,) array_like
+        The object's initial centre (m).
+
+    Returns
+    -------
+    (2,) ndarray
+    """
+    if getattr(field, "paced", False):
+        return np.asarray(field.velocity(jnp.asarray(xo), field.s0))
+    return np.asarray(field(jnp.asarray(xo)))
+
+
+def pacing_inertia(f, field) -> float:
+    """``m_s,ref`` of a self-paced field spec: given, or ``(L/2π)²`` (m²/rad²).
+
+    Parameters
+    ----------
+    f : FigureEightSpec
+        The field spec.
+    field : SelfPacedPathField
+        Its field (the perimeter ``L``).
+
+    Returns
+    -------
+    float
+    """
+    if f.pacing_inertia is not None:
+        return float(f.pacing_inertia)
+    return float((field.perimeter / (2.0 * np.pi)) ** 2)
 
 
 def build_signal(sig):
@@ -309,7 +354,10 @@ def build_initial(s: sc.Scenario, plant: Plant, field, center):
     xo = np.array([ini.object.x, ini.object.y])
     phi_off = getattr(s.controller, "phi_off", 0.0)
     kind = getattr(s.controller, "orientation", "radial")
-    if ini.object.phi == "desired" and kind == "tangent":
+    paced = getattr(field, "paced", False)
+    if ini.object.phi == "desired" and kind == "tangent" and paced:
+        phi = float(field.tangent_angle(field.s0) + phi_off)
+    elif ini.object.phi == "desired" and kind == "tangent":
         v0 = np.asarray(field(jnp.asarray(xo)))
         phi = float(np.arctan2(v0[1], v0[0]) + phi_off)
     elif ini.object.phi == "desired" and kind == "constant":
@@ -320,7 +368,7 @@ def build_initial(s: sc.Scenario, plant: Plant, field, center):
     else:
         phi = float(ini.object.phi)
     nu = jnp.asarray(ini.velocity, dtype=float)
-    v = np.asarray(field(jnp.asarray(xo)))
+    v = initial_velocity(field, xo) if paced else np.asarray(field(jnp.asarray(xo)))
     travel = np.asarray(nu[:2]) if float(jnp.linalg.norm(nu[:2])) > 1e-9 else v
     vhat = travel / max(np.linalg.norm(travel), 1e-12)
     n = plant.n
@@ -368,6 +416,13 @@ def _decentralized(s, ctx):
     rho = c.rho if c.rho is not None else [1.0 / n] * n
     friction, on = _friction(s, ctx)
     params = build_controllers(ctx["robots"], ctx["believed_payload"], rho, _gains(c), friction)
+    field = ctx["field"]
+    if getattr(field, "paced", False):
+        params = build_paced_controllers(params, pacing_inertia(s.field, field), field.s0)
+        return PacedDecentralizedController(
+            field, ctx["center"], params, s.timing.period, ctx["v_I"],
+            compensate=on, guard=c.energy_guard, orientation=c.orientation,
+        )  # fmt: skip
     return DecentralizedController(
         ctx["field"], ctx["center"], params, s.timing.period, ctx["v_I"],
         compensate=on, guard=c.energy_guard, orientation=c.orientation,

@@ -10,7 +10,7 @@ import numpy as np
 from pvfc.control.margins import Margins, compute_margins
 from pvfc.fields.check import check_field
 from pvfc.models import robot as rb
-from pvfc.scenarios.build import Built
+from pvfc.scenarios.build import Built, initial_velocity
 
 #: the field's top speed over a region, by (field section, region): the check samples a
 #: grid eagerly (~0.2 s a call), and a field is a pure function of its section
@@ -27,8 +27,37 @@ def _field_speed(built: Built, region) -> float:
     if key not in _FIELD_SPEED:
         if len(_FIELD_SPEED) >= 64:
             _FIELD_SPEED.clear()
-        _FIELD_SPEED[key] = check_field(built.field, region, n=25).max_speed
+        f = built.field
+        if getattr(f, "paced", False):
+            # a field on (x_o, s): checked over the region × one lap of s (finite,
+            # smooth, Jacobian); its spatial speed has the closed-form bound
+            check_field(f, [*region, (f.s0, f.s0 + 2.0 * np.pi)], n=25)
+            _FIELD_SPEED[key] = f.speed_bound()
+        else:
+            _FIELD_SPEED[key] = check_field(f, region, n=25).max_speed
     return _FIELD_SPEED[key]
+
+
+def field_speed(built: Built) -> float:
+    """``sup |V|`` (m/s) of the scenario's field over :func:`field_region` (checked by
+    :func:`pvfc.fields.check_field`; for a self-paced path the bound ``ω sup|q_d'| + Kℓ``
+    of the object's part, after checking the field on ``(x_o, s)``).
+
+    Parameters
+    ----------
+    built : Built
+        The built scenario.
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    ValueError
+        From :func:`~pvfc.fields.check_field`, naming the failed check.
+    """
+    return _field_speed(built, field_region(built))
 
 
 @dataclass(frozen=True)
@@ -186,7 +215,7 @@ def run_checks(built: Built, field_speed: float | None = None) -> tuple[list[Fin
         out.append(Finding("warning", "margins", m.message()))
     # heading zero dynamics: stable only when the joint leads the axle (h ζ1 < 0)
     s0 = loop.initial.plant
-    v = np.asarray(built.field(s0.xo))
+    v = initial_velocity(built.field, s0.xo)
     if np.linalg.norm(np.asarray(s0.nu[:2])) > 1e-9:
         v = np.asarray(s0.nu[:2])
     vhat = v / max(np.linalg.norm(v), 1e-12)

@@ -416,8 +416,56 @@ class ObstaclesSpec(Model):
         return data
 
 
+class FigureEightSpec(Model):
+    """A self-paced figure eight (lemniscate of Gerono) for the object's centre:
+    ``q_d(s) = c + R(α) (a sin s, b sin 2s)``, which crosses itself at ``c``, followed
+    with a pseudo-time ``s`` (paper §2.1 and refs. (4)(5); docs/fields.md, "Self-paced
+    paths"; :func:`pvfc.fields.selfpaced.figure_eight_field`). Needs
+    ``controller.type = decentralized`` and ``orientation`` ``tangent`` or ``constant``.
+
+    Attributes
+    ----------
+    type : str
+        ``"figure_eight"``.
+    center : (float, float)
+        The crossing point ``c`` (m).
+    semi_axes : (float, float)
+        Half-width ``a`` and half-height ``b`` (m), > 0.
+    angle : float
+        Rotation ``α`` (rad; or ``angle_deg`` in degrees).
+    speed : float
+        Mean speed along the path at the nominal pace (m/s), > 0: the pseudo-time's rate
+        is ``ω = 2π speed / L`` (``L`` the perimeter).
+    gain : float
+        ``K`` (1/s), > 0: attraction of the object to the path point ``q_d(s)``.
+    length : float
+        ``ℓ`` (m), > 0: the attraction saturates at ``K ℓ`` (m/s).
+    s0 : float
+        The pseudo-time at ``t = 0`` (rad): the path point ``q_d(s0)`` the object is
+        first drawn to (``0``: the crossing).
+    pacing_inertia : float
+        ``m_s,ref`` (m²/rad²), > 0: the pseudo-time's inertia per kg of each robot's
+        virtual mass (``m_s,i = c_i m_s,ref``); default ``(L/2π)²``, so that at the
+        nominal pace the pseudo-time holds about as much kinetic energy as the object.
+    """
+
+    ANGLES: ClassVar[tuple[str, ...]] = ("angle",)
+    type: Literal["figure_eight"] = "figure_eight"
+    center: Vec2 = (0.0, 0.0)
+    semi_axes: tuple[PositiveFloat, PositiveFloat] = (2.0, 1.0)
+    angle: float = 0.0
+    speed: PositiveFloat = 0.2
+    gain: PositiveFloat = 1.0
+    length: PositiveFloat = 0.3
+    s0: float = 0.0
+    pacing_inertia: PositiveFloat | None = None
+
+
+#: field types on ``(x_o, s)``: self-paced paths (the pseudo-time is part of the task)
+PACED_FIELDS = ("figure_eight",)
+
 FieldSpec = Annotated[
-    CircleSpec | EllipseSpec | PathSpec | LineSpec | PointSpec | ObstaclesSpec,
+    CircleSpec | EllipseSpec | PathSpec | LineSpec | PointSpec | ObstaclesSpec | FigureEightSpec,
     Field(discriminator="type"),
 ]
 
@@ -1123,8 +1171,9 @@ class Scenario(Model):
         The robots.
     payload : RodSpec or RigidBodySpec or PolygonSpec
         The carried object (its attachment count is the robot count).
-    field : CircleSpec or EllipseSpec
-        The task's velocity field.
+    field : field spec
+        The task's velocity field (``circle``, ``ellipse``, ``path``, ``line``,
+        ``point``, ``obstacles`` or the self-paced ``figure_eight``).
     controller : DecentralizedSpec or CentralizedSpec or TrackingSpec
         The control law and its gains.
     sensors : SensorsSpec
@@ -1202,6 +1251,18 @@ class Scenario(Model):
             raise ValueError(
                 "disturbances: at most one hold may anchor where the object is (point: null)"
             )
+        if self.field.type in PACED_FIELDS:
+            c = self.controller
+            if c.type != "decentralized":
+                raise ValueError(
+                    f"field.type = {self.field.type} (a self-paced path) needs "
+                    f"controller.type = decentralized, got {c.type!r}"
+                )
+            if c.orientation == "radial":
+                raise ValueError(
+                    f"field.type = {self.field.type}: controller.orientation = radial is "
+                    "singular where the path crosses its centre; allowed: tangent, constant"
+                )
         if self.controller.type == "tracking" and self.field.type != "circle":
             raise ValueError(
                 "controller.type = tracking needs a circle field (it tracks a timed circle)"

@@ -30,6 +30,7 @@ import numpy as np
 from pvfc.config import require_x64
 from pvfc.control.objectlevel import desired_orientation, orientation_reference
 from pvfc.integrators import RK4
+from pvfc.linalg import wrap
 from pvfc.models.environment import Environment
 from pvfc.parts import Analog
 from pvfc.sensors.suite import ideal_measurement
@@ -586,6 +587,8 @@ class ClosedLoop:
         phi_offset = getattr(self.controller, "phi_offset", None)
         off = 0.0 if phi_offset is None else phi_offset(p.controller)
         kind = getattr(self.controller, "orientation", "radial")
+        if getattr(self.field, "paced", False):
+            return {**sig, **self._paced_signals(row, kind, off)}
         if kind == "radial":
             sig["phi_desired"], _ = desired_orientation(
                 row["xo"], row["nu"][:2], row["phi"], jnp.asarray(self.center), off
@@ -597,6 +600,18 @@ class ClosedLoop:
             )  # fmt: skip
         sig["field"] = self.field(row["xo"])
         return sig
+
+    def _paced_signals(self, row: dict, kind: str, off) -> dict:
+        """``phi_desired`` and ``field`` on a self-paced path, at robot 0's pseudo-time
+        (the logged ``pseudo_time``): ``φ_d = atan2(q_d'(s)) + φ_off`` (``tangent``) or
+        ``φ_off``, and ``V(x_o, s)``."""
+        s = row["pseudo_time"][0]
+        raw = self.field.tangent_angle(s) + off if kind == "tangent" else off
+        phi = row["phi"]
+        return {
+            "phi_desired": phi + wrap(raw - phi),
+            "field": self.field.velocity(row["xo"], s),
+        }
 
     def derive(self, raw: dict, params: LoopParams | None = None) -> dict:
         """The public result variables (:mod:`pvfc.sim.variables`) from the raw log.
@@ -618,6 +633,8 @@ class ClosedLoop:
         """
         p = self.params() if params is None else params
         inputs = {k: raw[k] for k in self.plant.log_layout()}
+        if getattr(self.field, "paced", False):
+            inputs["pseudo_time"] = raw["pseudo_time"]
         K = raw["xo"].shape[0]
         if self._signals_fn is None:
             self._signals_fn = jax.jit(jax.vmap(self._signals, in_axes=(None, 0)))

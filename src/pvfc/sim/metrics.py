@@ -106,7 +106,10 @@ def compute_metrics(
 
     from pvfc.control.objectlevel import grasp_pinv_and_squeeze  # start-up time: JAX
 
-    dist = np.asarray(jax.vmap(field.contour_distance)(jnp.asarray(xo)))
+    if hasattr(field, "contour_distances"):
+        dist = field.contour_distances(xo)  # a batch method (a self-paced path's)
+    else:
+        dist = np.asarray(jax.vmap(field.contour_distance)(jnp.asarray(xo)))
     e_phi = np.angle(np.exp(1j * (d["phi_desired"] - d["object_phi"])))
     speed = np.hypot(d["object_vx"], d["object_vy"])
     vfield = np.hypot(d["field_vx"], d["field_vy"])

@@ -89,6 +89,11 @@ REGISTRY: tuple[Variable, ...] = (
              "xo_dot_hat", 0, True),
     Variable("object_vy_est", TR, "m s-1", "the robot's estimate of the object velocity y",
              "xo_dot_hat", 1, True),
+    # self-paced paths (docs/fields.md): each robot's own copy of the pseudo-time
+    Variable("pseudo_time", TR, "rad", "the robot's pseudo-time s_i (self-paced path)",
+             "pseudo_time", None, True),
+    Variable("pseudo_time_rate", TR, "rad s-1", "the rate of the robot's pseudo-time",
+             "pseudo_time_rate", None, True),
 )  # fmt: skip
 
 BY_NAME: dict[str, Variable] = {v.name: v for v in REGISTRY}

@@ -13,7 +13,8 @@ from pvfc.viz.style import new_figure, save
 
 def contour_xy(scenario, n: int = 400) -> np.ndarray:
     """Points of the field's target contour for plotting: circle, ellipse, path (the
-    spline), line (±2 m about its point), point (the goal); obstacles: their field's
+    spline), line (±2 m about its point), point (the goal), figure eight (the curve
+    ``q_d(s)``); obstacles: their field's
     (:func:`obstacle_outlines` draws the obstacles).
 
     Parameters
@@ -33,6 +34,12 @@ def contour_xy(scenario, n: int = 400) -> np.ndarray:
         f = f.field
     if f.type in ("path", "line", "point"):
         return _contour_of_spec(f, n)
+    if f.type == "figure_eight":
+        s = np.linspace(0, 2 * np.pi, n)
+        a, b = f.semi_axes
+        u, v = a * np.sin(s), b * np.sin(2 * s)
+        ca, sa = np.cos(f.angle), np.sin(f.angle)
+        return np.asarray(f.center) + np.stack([ca * u - sa * v, sa * u + ca * v], axis=1)
     s = np.linspace(0, 2 * np.pi, n)
     c = np.asarray(f.center)
     if f.type == "circle":
