@@ -145,6 +145,26 @@ def compute_metrics(
         **_estimate_metrics(d, m),
         **_contact_metrics(result, t, dist, disturbance_end, recovery_tolerance),
         **_obstacle_metrics(d, field),
+        **_paced_metrics(d, m, field),
+    }
+
+
+def _paced_metrics(d, m, field) -> dict:
+    """On a self-paced path (the ``pseudo_time`` variables): the laps in the window (by
+    robot 0's pseudo-time), the mean pace ``ṡ/ω`` there (``β``, MODEL.md P4) and the
+    largest difference between the robots' pseudo-time copies over the run (rad)."""
+    if "pseudo_time" not in d or not len(d["pseudo_time"]):
+        return {}
+    s, sd = d["pseudo_time"], d["pseudo_time_rate"]
+    spread = float(np.max(s.max(axis=1) - s.min(axis=1)))
+    if not m.any():
+        return {"pseudo_time_spread": spread}
+    sw = s[m, 0]
+    rate = getattr(field, "rate", None)
+    return {
+        "laps": float((sw[-1] - sw[0]) / (2.0 * np.pi)),
+        "pace_ratio": float(np.mean(sd[m]) / rate) if rate else None,
+        "pseudo_time_spread": spread,
     }
 
 
