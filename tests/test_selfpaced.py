@@ -268,3 +268,30 @@ def test_figure_eight_validation_messages():
         pvfc.load_scenario("figure_eight", "controller.type=centralized")
     with pytest.raises(ValueError, match="semi_axes"):
         pvfc.load_scenario("figure_eight", "field.semi_axes=[2.0, -1.0]")
+
+
+def test_pseudo_time_copies_synchronize_through_the_object():
+    """Robots started with different pseudo-times (0.05 rad apart) are pulled together
+    by the object alone (no communication): a robot whose s_i runs ahead sees the object
+    lag its path point and slows. Energy moves between the robots; the sum is constant
+    (MODEL.md §5) with a common orientation torque — here ``constant``: with ``tangent``
+    each robot's T_φ,i follows its own s_i, Σ ν'_I,i ≠ 0 while they disagree and its
+    work on the object changes the sum (measured −2e-4 relative; docs/fields.md)."""
+    s = pvfc.load_scenario(
+        "figure_eight", *IDEAL, "duration=12", "initial.object.y=0.0",
+        "controller.orientation=constant",
+    )  # fmt: skip
+    loop = build(s).loop
+    pc = loop.params().controller
+    loop._params = loop.params()._replace(
+        controller=dataclasses.replace(pc, s0=jnp.array([0.0, 0.05]))
+    )
+    out = loop.run()
+    assert out.status["status"] == "ok"
+    d, t = out.data, out.time
+    gap = np.abs(d["pseudo_time"][:, 1] - d["pseudo_time"][:, 0])
+    assert gap[0] == pytest.approx(0.05)
+    assert gap[t >= 10.0].max() < 0.01  # measured 5.8e-3 rad after 10 s
+    E = d["energy"]
+    assert np.max(np.abs(E[:, 0] - 1.0)) > 0.1  # it moved between the robots (0.23 J)
+    np.testing.assert_allclose(E.sum(1), E[0].sum(), rtol=1e-9)  # measured 3.0e-11
