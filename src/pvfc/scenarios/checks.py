@@ -180,13 +180,15 @@ def run_checks(built: Built, field_speed: float | None = None) -> tuple[list[Fin
     if vmax is not None and levels is not None:
         have, c = (np.asarray(x) for x in levels)
         need = 0.5 * c * vmax**2
+        # a self-paced path: energy_levels gives Ē_i less the pseudo-time's ½ m_s,i ω²
+        paced = " (less the pseudo-time's ½ m_s,i ω²)" if getattr(built.field, "paced", False) else ""
         for i, (h_, n_) in enumerate(zip(have, need, strict=True)):
             if not h_ > n_:
                 out.append(
                     Finding(
                         "error",
                         "energy",
-                        f"controller.energy_ref: robot {i} has Ē_i = {h_:.4g} J but the field needs "
+                        f"controller.energy_ref: robot {i} has Ē_i = {h_:.4g} J{paced} but the field needs "
                         f"½ c_i sup|V|² = {n_:.4g} J over x ∈ {region[0]}, y ∈ {region[1]}; "
                         f"raise energy_ref above {n_ / c[i]:.4g} J/kg (with a margin)",
                     )
@@ -196,7 +198,7 @@ def run_checks(built: Built, field_speed: float | None = None) -> tuple[list[Fin
                     Finding(
                         "warning",
                         "energy",
-                        f"controller.energy_ref: robot {i}'s Ē_i = {h_:.4g} J is within 50 % of "
+                        f"controller.energy_ref: robot {i}'s Ē_i = {h_:.4g} J{paced} is within 50 % of "
                         f"½ c_i sup|V|² = {n_:.4g} J: V_F → 0 makes ∂V_F/∂x large",
                     )
                 )
