@@ -107,7 +107,10 @@ def compute_metrics(
 
     from pvfc.control.objectlevel import grasp_pinv_and_squeeze  # start-up time: JAX
 
-    dist = np.asarray(jax.vmap(field.contour_distance)(jnp.asarray(xo)))
+    if hasattr(field, "contour_distances"):
+        dist = field.contour_distances(xo)  # a batch method (a self-paced path's)
+    else:
+        dist = np.asarray(jax.vmap(field.contour_distance)(jnp.asarray(xo)))
     e_phi = np.angle(np.exp(1j * (d["phi_desired"] - d["object_phi"])))
     speed = np.hypot(d["object_vx"], d["object_vy"])
     vfield = np.hypot(d["field_vx"], d["field_vy"])
@@ -144,6 +147,26 @@ def compute_metrics(
         **_estimate_metrics(d, m),
         **_contact_metrics(result, t, dist, disturbance_end, recovery_tolerance),
         **_obstacle_metrics(d, field),
+        **_paced_metrics(d, m, field),
+    }
+
+
+def _paced_metrics(d, m, field) -> dict:
+    """On a self-paced path (the ``pseudo_time`` variables): the laps in the window (by
+    robot 0's pseudo-time), the mean pace ``ṡ/ω`` there (``β``, MODEL.md P4) and the
+    largest difference between the robots' pseudo-time copies over the run (rad)."""
+    if "pseudo_time" not in d or not len(d["pseudo_time"]):
+        return {}
+    s, sd = d["pseudo_time"], d["pseudo_time_rate"]
+    spread = float(np.max(s.max(axis=1) - s.min(axis=1)))
+    if not m.any():
+        return {"pseudo_time_spread": spread}
+    sw = s[m, 0]
+    rate = getattr(field, "rate", None)
+    return {
+        "laps": float((sw[-1] - sw[0]) / (2.0 * np.pi)),
+        "pace_ratio": float(np.mean(sd[m]) / rate) if rate else None,
+        "pseudo_time_spread": spread,
     }
 
 
