@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 
 import pvfc
 from pvfc.cli import app
+from pvfc.io.netcdf import load_result
 from pvfc.models import robot as rb
 from pvfc.plants.minimal import MinimalPlant
 from pvfc.plants.mjcf import MjcfOptions, generate_mjcf
@@ -298,3 +299,70 @@ def test_divergence_is_reported_and_stops():
     assert 0.005 < r.diverged_at < 0.1
     assert len(r.time) == round(r.diverged_at / T_C)
     assert all(np.all(np.isfinite(v)) for v in r.data.values())
+
+
+# -- rendering (pvfc animate --renderer mujoco) -----------------------------------------
+
+
+@pytest.fixture(scope="module")
+def short_result(tmp_path_factory):
+    import warnings as _w
+
+    with _w.catch_warnings():
+        _w.simplefilter("ignore")
+        r = pvfc.simulate(pvfc.load_scenario("paper", duration=1.0))
+    path = tmp_path_factory.mktemp("render") / "result.nc"
+    r.save(path)
+    return r, path
+
+
+def test_the_rendered_pose_puts_the_mjcf_bodies_where_pvfc_logged_them(short_result):
+    # the MJCF's kinematic chain (object free joint, pins at a_i, Q at h along the
+    # heading) against pvfc's logged axle midpoints: two independent kinematics
+    from pvfc.viz.mujoco_render import _model, pose
+
+    r, _ = short_result
+    m = mujoco.MjModel.from_xml_string(_model(r))
+    d = mujoco.MjData(m)
+    err = 0.0
+    for k in (0, len(r.time) // 2, len(r.time) - 1):
+        pose(m, d, r.data, k)
+        for i in range(2):
+            Q = d.site(f"robot{i + 1}_Q").xpos[:2]
+            err = max(err, float(np.abs(Q - [r["robot_x"][k, i], r["robot_y"][k, i]]).max()))
+        xo = d.site("object_com").xpos[:2]
+        err = max(err, float(np.abs(xo - [r["object_x"][k], r["object_y"][k]]).max()))
+    assert err < 1e-12, err
+
+
+def test_animate_with_mujocos_renderer_or_a_clear_fallback(short_result, tmp_path, monkeypatch):
+    from PIL import Image
+
+    import pvfc.viz.mujoco_render as mr
+
+    _, path = short_result
+    out = tmp_path / "a.gif"
+    try:
+        mr.render_mujoco(load_result(path), out, fps=10, speedup=0.2,
+                         max_frames=3)  # fmt: skip
+    except mr.RendererUnavailableError:
+        pass  # no EGL/OSMesa on this machine: the fallback below is what users get
+    else:
+        im = Image.open(out)
+        assert im.n_frames == 3 and im.size == (640, 480)
+        first = np.asarray(im.convert("RGB")).astype(int)
+        im.seek(2)
+        assert np.abs(np.asarray(im.convert("RGB")).astype(int) - first).sum() > 0  # it moved
+
+    def unavailable(*a, **k):
+        raise mr.RendererUnavailableError("no OpenGL platform (test)")
+
+    monkeypatch.setattr(mr, "render_mujoco", unavailable)
+    out2 = tmp_path / "b.gif"
+    res = CliRunner().invoke(app, ["animate", str(path), "--out", str(out2), "--renderer",
+                                   "mujoco", "--max-frames", "2"])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "no OpenGL platform (test)" in res.output and "matplotlib" in res.output
+    assert Image.open(out2).n_frames == 2
+    res = CliRunner().invoke(app, ["animate", str(path), "--out", str(out2), "--renderer", "vtk"])
+    assert res.exit_code == 2 and "--renderer" in res.output

@@ -511,8 +511,18 @@ def animate(
     fps: Annotated[int, typer.Option(help="Frames per second (1 to 120).")] = 20,
     speedup: Annotated[float, typer.Option(help="Simulated seconds per video second.")] = 4.0,
     max_frames: Annotated[int | None, typer.Option(help="Cap the frame count (≥ 1).")] = None,
+    renderer: Annotated[
+        str,
+        typer.Option(
+            help="matplotlib (the default: robots, castors, payload, joint forces, contour, "
+            "clock) or mujoco (MuJoCo's offscreen renderer, EGL or OSMesa; falls back to "
+            "matplotlib with a message where it cannot start)."
+        ),
+    ] = "matplotlib",
 ):
     """Animate a result (robots, castors, payload, joint forces, contour, clock)."""
+    if renderer not in ("matplotlib", "mujoco"):
+        _fail(f"--renderer must be matplotlib or mujoco, got {renderer!r}")
     if not 1 <= fps <= 120:
         _fail(f"--fps must be an integer from 1 to 120, got {fps}")
     if not (math.isfinite(speedup) and speedup > 0):
@@ -528,6 +538,17 @@ def animate(
         _fail(f"{result}: one sample only; nothing to animate")
     _writable_folder_or_fail(out_file.parent)
     try:
+        if renderer == "mujoco":
+            from pvfc.viz.mujoco_render import RendererUnavailableError, render_mujoco
+
+            try:
+                configure()
+                render_mujoco(res, out_file, fps=fps, speedup=speedup, max_frames=max_frames)
+                out.print(f"written: {_e(out_file)}", highlight=False)
+                return
+            except RendererUnavailableError as e:
+                err.print(f"[yellow]note:[/] {_e(str(e))}; drawing the matplotlib animation "
+                          "instead", highlight=False)  # fmt: skip
         res.animate(out_file, fps=fps, speedup=speedup, max_frames=max_frames)
     except OSError as e:
         _fail(f"--out {out_file}: cannot write it ({e.strerror or e})")
