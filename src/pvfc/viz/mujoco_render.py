@@ -30,13 +30,12 @@ class RendererUnavailableError(RuntimeError):
 def _model(result):
     # start-up time: the model's build imports JAX, needed only when rendering
     from pvfc.plants.mjcf import generate_mjcf
-    from pvfc.scenarios.build import build as build_scenario
-    from pvfc.scenarios.build import build_payload, mjcf_options
+    from pvfc.scenarios import build as sb  # start-up time, as above
 
     s = result.scenario
-    built = build_scenario(s)
+    built = sb.build(s)
     xml = generate_mjcf(
-        built.robots, build_payload(s), options=mjcf_options(s),
+        built.robots, sb.build_payload(s), options=sb.mjcf_options(s),
         plant_options=built.loop.plant.model.options, shape=s.payload.type, name=s.name,
     )  # fmt: skip
     return xml
