@@ -167,3 +167,25 @@ def test_a_spinning_object_is_warned_of_and_the_margins_predicted_it():
     assert r.margins["phi_loop_max_real_pole"] > 0 and not r.margins["stable"]
     assert r.metrics["orientation_error_max"] > np.pi / 4
     assert any(w.startswith("orientation lost") for w in r.warnings)
+
+
+def test_a_batch_of_one_is_the_single_run_and_a_second_batch_reuses_the_program():
+    import warnings
+
+    import pvfc.scenarios.batch as batch_module
+
+    s = pvfc.load_scenario("paper", duration=0.5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        single = pvfc.simulate(pvfc.load_scenario(s, "controller.mu=1.5"))
+        one = simulate_batch(s, [{"controller.mu": 1.5}], check=False).results[0]
+        over = {"controller.mu": [1.5, 2.0, 2.5]}
+        first = simulate_batch(s, over, chunk_size=3, check=False)
+        n = len(batch_module._COMPILED)
+        again = simulate_batch(s, {"controller.mu": [1.5, 2.0, 2.5]}, chunk_size=3, check=False)
+    # one lane runs the single-run program: the same bits
+    assert all(np.array_equal(single[k], one[k]) for k in single.data)
+    # the second batch of that structure runs the cached program: nothing compiled
+    assert len(batch_module._COMPILED) == n and again.compile_time_s == 0.0
+    for a, b in zip(first.results, again.results, strict=True):
+        assert all(np.array_equal(a[k], b[k]) for k in a.data)

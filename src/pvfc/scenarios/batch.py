@@ -107,6 +107,13 @@ def _structure(s) -> dict:
     return out
 
 
+#: vmapped chunks compiled in this process, by (structure key, samples per chunk, lanes):
+#: a second batch of one structure skips tracing and lowering (≈ 1 s); the oldest is
+#: dropped beyond COMPILED_MAX
+_COMPILED: dict = {}
+COMPILED_MAX = 8
+
+
 def simulate_batch(
     scenario,
     overrides,
@@ -252,10 +259,22 @@ def _run_groups(builts, margins, groups, B: int, created: str, progress=None):
         The compilation time (s).
     """
     e0 = builts[groups[0][0]].loop
+    if B == 1:
+        return _run_one_lane(builts, margins, groups, created, progress)
     _, per = e0.chunking()
-    fn = jax.jit(jax.vmap(e0.build(per), in_axes=(0, 0, None)))
+    # what the vmapped program depends on: the batch's structure (every variant shares
+    # it, and each runs this one program with its own parameters), the run's length
+    s0 = builts[groups[0][0]].scenario
+    p0 = e0.params()
+    shapes = tuple(np.shape(x) for x in jax.tree.leaves(p0))
+    key = (json.dumps(_structure(s0), sort_keys=True, default=str), s0.duration, per, B,
+           e0.n, e0.plant.model.castor, str(jax.tree.structure(p0)), shapes)  # fmt: skip
+    cached = _COMPILED.get(key)
+    if cached is not None:
+        e0 = cached[0]  # its derive is compiled too
+    fn = None if cached is not None else jax.jit(jax.vmap(e0.build(per), in_axes=(0, 0, None)))
     t_compile = 0.0
-    compiled = None
+    compiled = None if cached is None else cached[1]
     done = []  # (variant, rows, final carry)
     t_start = _time.perf_counter()
     for idx in groups:
@@ -272,6 +291,9 @@ def _run_groups(builts, margins, groups, B: int, created: str, progress=None):
             t0 = _time.perf_counter()
             compiled = fn.lower(params, c, jnp.asarray(0)).compile()
             t_compile = _time.perf_counter() - t0
+            while len(_COMPILED) >= COMPILED_MAX:
+                _COMPILED.pop(next(iter(_COMPILED)))
+            _COMPILED[key] = (e0, compiled)
         c, rows = e0.run_chunks(compiled, params, c)
         c_host = jax.tree.map(np.asarray, c)
         for j, i in enumerate(idx):
@@ -291,6 +313,22 @@ def _run_groups(builts, margins, groups, B: int, created: str, progress=None):
                 created=created,
             )
         )  # fmt: skip
+    return results, t_compile
+
+
+def _run_one_lane(builts, margins, groups, created: str, progress=None):
+    """Chunks of one variant: each runs the single-run program (:meth:`ClosedLoop.run`,
+    compiled once per structure and process), which is faster than a vmapped program
+    of one lane and gives the same bits (tests/test_sweep.py)."""
+    results, t_compile = [], 0.0
+    n = sum(len(g) for g in groups)
+    for idx in groups:
+        for i in idx:
+            run = builts[i].loop.run()
+            t_compile = max(t_compile, run.timings["compile_s"])
+            results.append(result_of(run, builts[i], margins[i].to_dict(), created=created))
+            if progress:
+                progress(len(results), n)
     return results, t_compile
 
 
