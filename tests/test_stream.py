@@ -128,3 +128,30 @@ def test_streaming_needs_the_compiled_loop(tmp_path):
     with pytest.raises(ScenarioError, match=r"plant\.type = mujoco"):
         _run("plant.type=mujoco", duration=0.1, stream_to=tmp_path / "r.nc")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_pvfc_run_streams_by_itself_above_the_threshold(tmp_path, monkeypatch):
+    import pvfc.io.stream as stream_module
+    import pvfc.scenarios.limits as limits
+
+    made = []
+
+    class Spy(stream_module.ResultStream):
+        def __init__(self, path):
+            made.append(path)
+            super().__init__(path)
+
+    monkeypatch.setattr(stream_module, "ResultStream", Spy)
+    # a 1 s paper log is 50 kB: below the default threshold it stays in memory ...
+    args = ["run", "paper", "--duration", "1", "--no-figures", "-q"]
+    assert CliRunner().invoke(app, [*args, "--out", str(tmp_path / "a")]).exit_code == 0
+    assert made == []
+    # ... above it (here 1 kB) it is streamed into the staging folder's result.nc
+    monkeypatch.setattr(limits, "STREAM_AUTO_BYTES", 1024)
+    r = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "b")])
+    assert r.exit_code == 0, r.output
+    assert len(made) == 1 and made[0].name == "result.nc"
+    assert load_result(tmp_path / "b" / "result.nc").extra["digest_ok"] is True
+    # --no-stream wins over the threshold
+    assert CliRunner().invoke(app, [*args, "--no-stream", "--out", str(tmp_path / "c")]).exit_code == 0
+    assert len(made) == 1
