@@ -222,3 +222,23 @@ def test_random_variants_draw_their_own_noise_seed():
     assert all("seed" not in v for v in plan(STUDY).variants)
     with pytest.raises(ScenarioError, match="noise_seed"):
         plan({**STUDY, "noise_seed": "each"})
+
+
+def test_a_second_sweep_on_the_same_folder_is_refused(tmp_path):
+    import fcntl
+
+    out = tmp_path / "locked"
+    out.mkdir()
+    fd = os.open(out, os.O_RDONLY)
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # as a running sweep holds it
+    try:
+        with pytest.raises(ScenarioError, match="another pvfc sweep is running"):
+            sweep(STUDY, out, workers=0)
+        r = CliRunner().invoke(app, ["sweep", "stability_map", "--out", str(out)])
+        assert r.exit_code == 2 and "another pvfc sweep" in r.output
+        assert list(out.iterdir()) == []  # nothing written
+    finally:
+        os.close(fd)
+    # the lock goes with its holder: the folder is usable at once
+    res = sweep({**STUDY, "grid": {"controller.mu": [1.0]}}, out, workers=0)
+    assert res.n_variants == 1

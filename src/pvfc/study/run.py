@@ -408,6 +408,39 @@ def sweep(
     say = log or (lambda _msg: None)
     out = Path(out)
     p = plan(study)
+    with _exclusive(out):
+        return _sweep(p, out, workers, scheduler, force, progress, say, t0)
+
+
+@contextlib.contextmanager
+def _exclusive(out: Path):
+    """Hold an exclusive lock on the folder ``out`` (created if missing) for the study's
+    run: a second ``pvfc sweep`` on it is refused instead of computing the same chunks
+    and racing on the manifest. The kernel drops the lock with the process, so a study
+    killed with ``kill -9`` resumes at once."""
+    if out.exists() and not out.is_dir():
+        raise ScenarioError(f"--out {out}: exists and is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no lock
+        yield
+        return
+    fd = os.open(out, os.O_RDONLY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ScenarioError(
+                f"--out {out}: another pvfc sweep is running on this folder; wait for it "
+                "(or stop it: the study resumes from its finished chunks)"
+            ) from None
+        yield
+    finally:
+        os.close(fd)
+
+
+def _sweep(p: Plan, out: Path, workers, scheduler, force, progress, say, t0) -> SweepResult:
     m = _prepare(p, out, force)
     arrays = None
     if p.study.keep == "arrays":
