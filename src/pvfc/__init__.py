@@ -92,15 +92,11 @@ def simulate(
         )
     from pvfc.io.stream import ResultStream
 
-    stream = ResultStream(stream_to)
-    try:
+    with ResultStream(stream_to) as stream:
         res = simulate_scenario(
             scenario, duration=duration, progress=progress or None, check=check, sink=stream
         )
         stream.commit(res)
-    except BaseException:
-        stream.discard()
-        raise
     return res
 
 

@@ -178,30 +178,24 @@ def _simulate(s, quiet: bool, prefix: str = "warning", stream_to: Path | None = 
 
     _cache_usable()
     bar, cb = _progress()
-    stream = None
+    stream = contextlib.nullcontext()
     if stream_to is not None:
         from pvfc.io.stream import ResultStream
 
-        stream = ResultStream(stream_to)
-    with warnings.catch_warnings(record=True) as caught:
+        stream = ResultStream(stream_to)  # discarded unless committed (an error, Ctrl-C)
+    with stream as sink, warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
             if quiet:
-                res = simulate_scenario(s, sink=stream)
+                res = simulate_scenario(s, sink=sink)
             else:
                 with bar:
-                    res = simulate_scenario(s, progress=cb, sink=stream)
-            if stream is not None:
-                stream.commit(res)
+                    res = simulate_scenario(s, progress=cb, sink=sink)
+            if sink is not None:
+                sink.commit(res)
         except ScenarioError as e:
-            if stream is not None:
-                stream.discard()
             _print_warnings(caught, prefix)
             _fail(str(e))
-        except BaseException:
-            if stream is not None:
-                stream.discard()
-            raise
     _print_warnings(caught, prefix)
     return res
 

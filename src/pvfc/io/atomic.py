@@ -8,6 +8,34 @@ import tempfile
 from pathlib import Path
 
 
+def temp_beside(path: Path, tag: str = "tmp") -> str:
+    """A new empty file beside ``path`` (``.STEM.XXXX.TAG.EXT``), with the permissions
+    of an ordinary file: the temporary name that :func:`atomic_path` (and a result file
+    streamed over a whole run, :mod:`pvfc.io.stream`) renames onto ``path``.
+
+    Parameters
+    ----------
+    path : Path
+        The final file; its folder must exist.
+    tag : str
+        Marks the temporary name (before the real extension).
+
+    Returns
+    -------
+    str
+        The temporary file's path.
+    """
+    # keep the real extension last: writers such as ffmpeg choose the format by it
+    fd, tmp = tempfile.mkstemp(
+        prefix=f".{path.stem}.", suffix=f".{tag}{path.suffix}", dir=path.parent
+    )
+    os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file ordinary permissions
+    return tmp
+
+
 @contextlib.contextmanager
 def atomic_path(path):
     """Yield a temporary path beside ``path``; rename it onto ``path`` on success.
@@ -27,14 +55,7 @@ def atomic_path(path):
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    # keep the real extension last: writers such as ffmpeg choose the format by it
-    fd, tmp = tempfile.mkstemp(
-        prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent
-    )
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file ordinary permissions
+    tmp = temp_beside(path)
     try:
         yield tmp
         os.replace(tmp, path)

@@ -19,12 +19,12 @@ from __future__ import annotations
 
 import contextlib
 import os
-import tempfile
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 import numpy as np
 
+from pvfc.io.atomic import temp_beside
 from pvfc.sim.variables import variable
 
 #: samples per HDF5 chunk along ``time`` (compression off: the arrays are float64 noise)
@@ -94,7 +94,8 @@ class ResultStream:
 
     Implements the sink contract of :meth:`pvfc.sim.loop.ClosedLoop.run`
     (``write``, ``truncate``, ``data``), then :meth:`commit` once the run's
-    :class:`~pvfc.sim.result.Result` exists.
+    :class:`~pvfc.sim.result.Result` exists. As a context manager it discards the
+    temporary file when the block ends without a commit.
 
     Parameters
     ----------
@@ -107,14 +108,7 @@ class ResultStream:
         import h5netcdf  # start-up time: h5netcdf is imported by the writers only
 
         self.path = Path(path)
-        fd, tmp = tempfile.mkstemp(
-            prefix=f".{self.path.stem}.", suffix=f".stream{self.path.suffix}", dir=self.path.parent
-        )
-        os.close(fd)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        self.tmp = Path(tmp)
+        self.tmp = Path(temp_beside(self.path, "stream"))
         self._f = h5netcdf.File(self.tmp, "w")
         self._f.dimensions["time"] = None
         self._names: list[str] = []
@@ -208,6 +202,16 @@ class ResultStream:
         result.data = FileData(self.path, self._names)
         result.extra["file"] = str(self.path)
         return self.path
+
+    def __enter__(self) -> ResultStream:
+        """The stream itself; leaving the block by an exception before :meth:`commit`
+        discards the temporary file."""
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        """Discard the file unless committed (an exception, or no :meth:`commit`)."""
+        if not self._committed:
+            self.discard()
 
     def discard(self) -> None:
         """Close and delete the temporary file (the run failed)."""
