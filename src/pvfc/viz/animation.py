@@ -8,8 +8,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from pvfc.io.atomic import atomic_path
 from pvfc.viz.figures import contour_xy
+from pvfc.viz.frames import frame_indices, write_video
 from pvfc.viz.style import new_figure, plt
 
 
@@ -70,8 +70,6 @@ def animate(
     Path
         The file written.
     """
-    import imageio.v2 as imageio  # start-up time: only an animation needs it
-
     path = Path(path)
     ext = path.suffix.lower()
     if ext not in (".gif", ".mp4"):
@@ -79,11 +77,7 @@ def animate(
     d, t = result.data, result.time
     if len(t) < 2:
         raise ValueError("the result has fewer than 2 samples: nothing to animate")
-    dt = float(t[1] - t[0])
-    stride = max(1, round(speedup / (fps * dt)))
-    idx = np.arange(0, len(t), stride)
-    if max_frames is not None:
-        idx = idx[:max_frames]
+    idx = frame_indices(t, fps, speedup, max_frames)
     if force_scale is None:
         fmax = np.nanmax(np.hypot(d["force_x"], d["force_y"]))
         force_scale = 0.3 / fmax if np.isfinite(fmax) and fmax > 0 else 0.0
@@ -152,13 +146,4 @@ def animate(
         buf = np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy()
         frames.append(buf)
     plt.close(fig)
-    with atomic_path(path) as tmp:
-        if ext == ".gif":
-            imageio.mimsave(tmp, frames, format="GIF", duration=1.0 / fps, loop=0)
-        else:
-            h, w = frames[0].shape[:2]
-            frames = [f[: h - h % 2, : w - w % 2] for f in frames]
-            imageio.mimsave(
-                tmp, frames, format="FFMPEG", fps=fps, codec="libx264", macro_block_size=1
-            )
-    return path
+    return write_video(path, frames, fps)

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pvfc.io.atomic import atomic_path
+from pvfc.viz.frames import frame_indices, write_video
 
 
 class RendererUnavailableError(RuntimeError):
@@ -73,29 +73,6 @@ def pose(m, data, d, k: int) -> None:
         if f"{r}_castor" in adr:
             data.qpos[adr[f"{r}_castor"]] = d["robot_beta"][k, i]
     mujoco.mj_kinematics(m, data)
-
-
-def frame_indices(time: np.ndarray, fps: int, speedup: float, max_frames: int | None):
-    """Sample indices of the frames: one every ``speedup / fps`` simulated seconds.
-
-    Parameters
-    ----------
-    time : (T,) ndarray
-        The result's sample times (s), uniform.
-    fps : int
-        Frames per second of the video.
-    speedup : float
-        Simulated seconds per video second.
-    max_frames : int, optional
-        Cap on the number of frames.
-
-    Returns
-    -------
-    ndarray of int
-    """
-    dt = float(time[1] - time[0])
-    idx = np.arange(0, len(time), max(1, round(speedup / (fps * dt))))
-    return idx if max_frames is None else idx[:max_frames]
 
 
 def render_mujoco(
@@ -156,8 +133,6 @@ def render_mujoco(
             f"MuJoCo's offscreen renderer does not start (MUJOCO_GL="
             f"{os.environ.get('MUJOCO_GL')}): {type(e).__name__}: {e}"
         ) from None
-    import imageio.v2 as imageio  # start-up time: only an animation needs it
-
     data = mujoco.MjData(m)
     xs = np.concatenate([d["object_x"], d["robot_x"].ravel()])
     ys = np.concatenate([d["object_y"], d["robot_y"].ravel()])
@@ -182,11 +157,4 @@ def render_mujoco(
         renderer.close()
     if not frames:
         raise ValueError("the result has no finite sample to draw")
-    with atomic_path(path) as tmp:
-        if ext == ".gif":
-            imageio.mimsave(tmp, frames, format="GIF", duration=1.0 / fps, loop=0)
-        else:
-            imageio.mimsave(
-                tmp, frames, format="FFMPEG", fps=fps, codec="libx264", macro_block_size=1
-            )
-    return path
+    return write_video(path, frames, fps)
