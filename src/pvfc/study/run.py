@@ -261,11 +261,10 @@ def _new_manifest(p: Plan) -> dict:
 
 
 def _prepare(p: Plan, out: Path, force: bool) -> dict:
-    """The manifest to continue from: a new one, or the folder's own for this study."""
-    m = _read_manifest(out) if out.exists() else None
-    if out.exists() and not out.is_dir():
-        raise ScenarioError(f"--out {out}: exists and is not a folder")
-    if m is None and out.exists() and any(out.iterdir()):
+    """The manifest to continue from: a new one, or the folder's own for this study
+    (``out`` exists: :func:`_exclusive` made it and holds its lock)."""
+    m = _read_manifest(out)
+    if m is None and any(out.iterdir()):
         raise ScenarioError(
             f"--out {out}: the folder is not empty and holds no study ({MANIFEST}); "
             "choose a new or empty folder"
@@ -285,7 +284,6 @@ def _prepare(p: Plan, out: Path, force: bool) -> dict:
         m = None
     if m is None:
         m = _new_manifest(p)
-    out.mkdir(parents=True, exist_ok=True)
     (out / "chunks").mkdir(exist_ok=True)
     # a chunk file written before the manifest could record it (killed in between) is
     # complete (written atomically): adopt it
