@@ -256,7 +256,7 @@ class ClosedLoop:
         self._layout = self._merge_layouts()
         self._carry_fn = None
         self._signals_fn = None
-        self._chunk_fn = None  # (logs per chunk, compiled chunk) once compiled
+        self._chunk_fn: dict = {}  # logs per chunk -> compiled chunk
 
     def _merge_layouts(self) -> dict[str, tuple[int, ...]]:
         out: dict[str, tuple[int, ...]] = {}
@@ -734,13 +734,12 @@ class ClosedLoop:
         t0 = _time.perf_counter()
         if progress:
             progress("compile", 0.0, 1.0)
-        compiled = donor._compiled_chunk(per, params, c)
-        last = jax.jit(donor.build(rem)).lower(params, c, jnp.asarray(0)).compile() if rem else None
+        full = donor._compiled_chunk(per, params, c)
+        plan = [(full, i * per, per) for i in range(n_full)]
+        if rem:
+            plan.append((donor._compiled_chunk(rem, params, c), n_full * per, rem))
         t1 = _time.perf_counter()
         sample_s = self.timing.log_every * self.timing.period
-        plan = [(compiled, i * per, per) for i in range(n_full)]
-        if rem:
-            plan.append((last, n_full * per, rem))
         for fn, start, n in plan:
             c, rows = fn(params, c, jnp.asarray(start))
             sink.write(start, donor.derive(self.unpack(np.asarray(rows)), params))
@@ -768,7 +767,7 @@ class ClosedLoop:
 
     def _compiled_chunk(self, per: int, params: LoopParams, c: Carry):
         """The chunk of :meth:`build` over ``per`` samples, compiled once per loop."""
-        if self._chunk_fn is None or self._chunk_fn[0] != per:
+        if per not in self._chunk_fn:
             fn = jax.jit(self.build(per))
-            self._chunk_fn = (per, fn.lower(params, c, jnp.asarray(0)).compile())
-        return self._chunk_fn[1]
+            self._chunk_fn[per] = fn.lower(params, c, jnp.asarray(0)).compile()
+        return self._chunk_fn[per]
