@@ -1,7 +1,7 @@
 """JAX configuration for pvfc, made by one explicit call: :func:`configure`.
 
 ``import pvfc`` changes nothing in JAX. :func:`configure` (which the CLI,
-:func:`pvfc.simulate` and :func:`pvfc.simulate_batch` call for you) does three things:
+:func:`pvfc.simulate` and :func:`pvfc.simulate_batch` call for you) does four things:
 
 * **float64** (``jax_enable_x64``): pvfc's identities hold to ~1e-10 and its runs are
   bit-reproducible only in double precision (ARCHITECTURE.md). Code that builds pvfc's
@@ -25,6 +25,13 @@
   keeps JAX's default. Placement can only be chosen before JAX creates its CPU client:
   if something in the process already ran JAX, the threads stay where they are and
   :func:`configure` says so in its return value (``"threads": "unchanged"``).
+* **Synchronous dispatch** (``jax_cpu_enable_async_dispatch`` off, ``"sync": True``):
+  a compiled call runs on the calling thread instead of being handed to an XLA worker
+  and waited for. pvfc waits for every result at once, so asynchrony buys nothing,
+  and the hand-off between threads costs ~100 µs a call here: the MuJoCo driver makes
+  one small call per control period (measured on 2 cores: 160 → 57 µs a period for
+  the call and its output). Like the placement, it must be chosen before the CPU
+  client exists; afterwards ``"sync"`` reports the process's setting.
 """
 
 from __future__ import annotations
@@ -113,6 +120,14 @@ def _pin_xla_threads(jax, cpu: int | None) -> str:
     return f"core {cpu}"
 
 
+def _sync_dispatch(jax) -> bool:
+    """Run compiled calls on the calling thread (``jax_cpu_enable_async_dispatch`` off)."""
+    if _backends_initialized(jax):
+        return not bool(jax.config.jax_cpu_enable_async_dispatch)
+    jax.config.update("jax_cpu_enable_async_dispatch", False)
+    return True
+
+
 def configure(
     *, x64: bool = True, cache: bool = True, threads: str | None = None, cpu: int | None = None
 ) -> dict:
@@ -133,7 +148,7 @@ def configure(
     Returns
     -------
     dict
-        ``{"x64": bool, "cache": folder or None, "threads": placement}``.
+        ``{"x64": bool, "cache": folder or None, "sync": bool, "threads": placement}``.
     """
     if _STATE:
         return dict(_STATE)
@@ -147,6 +162,7 @@ def configure(
         jax.config.update("jax_enable_x64", True)
     _STATE["x64"] = bool(jax.config.jax_enable_x64)
     _STATE["cache"] = _enable_cache(jax) if cache else None
+    _STATE["sync"] = _sync_dispatch(jax)
     _STATE["threads"] = _pin_xla_threads(jax, cpu) if threads == "one" else "default"
     return dict(_STATE)
 
