@@ -1,10 +1,13 @@
-"""Speed of the paper run (60 s simulated) on the MuJoCo plant.
+"""Speed of the paper run (60 s simulated) on the MuJoCo plant, both drivers.
 
 Run: ``python benchmarks/mujoco_speed.py [--repeats 3] [--timestep 0.001 0.002]``.
-For each MuJoCo timestep: the compilation (first run), then ``repeats`` full runs
-reusing the driver's compiled period map (wall and CPU time, min and median), and the
-cost of one control period split into its parts: the engine (``advance``: MuJoCo's
-substeps) and the compiled Sensors ∘ Controller call. The machine's load average is
+For each MuJoCo timestep and each driver — ``compiled`` (:class:`CompiledDriver`: the
+whole run one XLA program, MuJoCo's period an FFI call; what ``pvfc run`` uses) and
+``python`` (:class:`Driver`: one compiled call per period from Python) — the
+compilation (first run), then ``repeats`` full runs reusing the compiled programs (wall
+and CPU time, min and median), the whole ``pvfc.simulate`` call after compilation, and
+for the Python driver the cost of one control period split into its parts: the engine
+(``advance``: MuJoCo's substeps) and the compiled Sensors ∘ Controller call. The machine's load average is
 printed with the numbers: the wall times are only comparable at the same load; the
 CPU time of the process is the steadier figure on a shared machine.
 """
@@ -22,7 +25,7 @@ import numpy as np
 
 import pvfc
 from pvfc.scenarios.build import build
-from pvfc.sim.driver import PIECE, Driver
+from pvfc.sim.driver import PIECE, CompiledDriver, Driver
 
 pvfc.configure()
 
@@ -62,12 +65,12 @@ def main():
         f"{platform.python_version()}, load average {os.getloadavg()[0]:.1f} at the start.\n"
     )
     print(
-        "| MuJoCo timestep | compile (s) | 60 s run, wall min / median (s) | CPU (s) "
-        "| engine per period (µs) | compiled call per period (µs) |\n|---|---|---|---|---|---|"
+        "| MuJoCo timestep | driver | compile (s) | 60 s run, wall min / median (s) | CPU (s) "
+        "| engine per period (µs) | compiled call per period (µs) |\n|---|---|---|---|---|---|---|"
     )
-    for dt in a.timestep:
+    for dt, kind in [(dt, kind) for dt in a.timestep for kind in ("compiled", "python")]:
         s = pvfc.load_scenario("paper", "plant.type=mujoco", f"plant.mujoco.timestep={dt}")
-        driver = Driver(build(s).loop)
+        driver = (CompiledDriver if kind == "compiled" else Driver)(build(s).loop)
         first = driver.run()
         walls, cpus = [], []
         for _ in range(a.repeats):
@@ -76,12 +79,24 @@ def main():
             cpus.append(time.process_time() - c0)
             walls.append(r.timings["run_s"])
             assert r.status["status"] == "ok", r.status
-        engine, call = per_period(driver)
+        parts = "| |"
+        if kind == "python":
+            engine, call = per_period(driver)
+            parts = f"| {engine:.0f} | {call:.0f} |"
         print(
-            f"| {dt * 1e3:g} ms | {first.timings['compile_s']:.2f} | {min(walls):.2f} / "
-            f"{statistics.median(walls):.2f} | {min(cpus):.2f} | {engine:.0f} | {call:.0f} |",
+            f"| {dt * 1e3:g} ms | {kind} | {first.timings['compile_s']:.2f} | {min(walls):.2f} / "
+            f"{statistics.median(walls):.2f} | {min(cpus):.2f} {parts}",
             flush=True,
         )
+    whole = []
+    for _ in range(a.repeats + 1):
+        t = time.perf_counter()
+        r = pvfc.simulate(pvfc.load_scenario("paper", "plant.type=mujoco"))
+        whole.append(time.perf_counter() - t)
+    print(
+        f"\n`pvfc.simulate(paper, plant.type=mujoco)` (default timestep, compiled driver), "
+        f"whole call after compilation: min {min(whole[1:]):.2f} s, loop {r.wall_time_s:.2f} s."
+    )
     print(f"\nLoad average {os.getloadavg()[0]:.1f} at the end.")
 
 

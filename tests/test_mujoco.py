@@ -14,11 +14,12 @@ import pvfc
 from pvfc.cli import app
 from pvfc.io.netcdf import load_result
 from pvfc.models import robot as rb
+from pvfc.plants import native
 from pvfc.plants.minimal import MinimalPlant
 from pvfc.plants.mjcf import MjcfOptions, generate_mjcf
 from pvfc.scenarios.build import build
 from pvfc.scenarios.load import ScenarioError
-from pvfc.sim.driver import Driver, Packer, RowView
+from pvfc.sim.driver import CompiledDriver, Driver, Packer, RowView, make_driver
 from pvfc.sim.loop import ClosedLoop
 
 T_C = 0.002
@@ -219,12 +220,73 @@ def test_paper_acceptance_on_mujoco():
 
 
 # -- the driver ---------------------------------------------------------------------------
-def test_same_seed_same_bits():
+DRIVERS = [Driver, CompiledDriver]
+
+
+@pytest.mark.parametrize(
+    "sets",
+    [
+        # a push (the external wrench through xfrc_applied), log_every 2 (the late
+        # entries from a period's second step), MuJoCo at 1 ms (two steps a period)
+        ["timing.log_every=2", "plant.mujoco.timestep=0.001", "duration=0.6",
+         "disturbances=[{type: push, start: 0.1, duration: 0.3, force: [-4.0, 3.0]}]"],
+        # diverges (MODEL.md §7): the rows up to divergence, status, reason
+        ["sensors.force.filter=ideal", "duration=1.0"],
+    ],
+)  # fmt: skip
+def test_compiled_driver_is_the_python_driver_bit_for_bit(sets):
+    """The whole run in one XLA program with MuJoCo's period as an FFI call gives the
+    very bits of the driver that steps MuJoCo from Python each period: the same period
+    map, the same MuJoCo calls in the same order on the same ``MjData``."""
+    loop = build(pvfc.load_scenario("paper", "plant.type=mujoco", *sets)).loop
+    a, b = Driver(loop).run(), CompiledDriver(loop).run()
+    assert a.status == b.status
+    assert a.time.tobytes() == b.time.tobytes()
+    assert a.data.keys() == b.data.keys()
+    for k, v in a.data.items():
+        assert v.tobytes() == b.data[k].tobytes(), k
+    for x, y in zip(jax.tree.leaves(a.carry), jax.tree.leaves(b.carry), strict=True):
+        assert np.asarray(x).tobytes() == np.asarray(y).tobytes()
+
+
+def test_without_a_compiler_the_python_driver_runs_and_says_why(monkeypatch):
+    monkeypatch.setattr(native, "_STATE", {})
+    monkeypatch.setattr(native, "_compiler", lambda: None)
+    monkeypatch.setattr("pvfc.sim.driver._FALLBACK_SAID", set())
+    loop = build(pvfc.load_scenario("paper", "plant.type=mujoco", duration=0.1)).loop
+    with pytest.warns(RuntimeWarning, match=r"no C\+\+ compiler found"):
+        driver = make_driver(loop)
+    assert type(driver) is Driver
+    with pytest.raises(RuntimeError, match=r"no compiled period call here: no C\+\+ compiler"):
+        CompiledDriver(loop)
+    monkeypatch.setattr(native, "_STATE", {})
+    monkeypatch.setenv("PVFC_MUJOCO_DRIVER", "python")
+    monkeypatch.setattr(native, "_compiler", lambda: "c++")
+    with pytest.warns(RuntimeWarning, match="PVFC_MUJOCO_DRIVER=python"):
+        assert type(make_driver(loop)) is Driver
+
+
+def test_a_failed_build_is_reported_with_the_compilers_message(monkeypatch, tmp_path):
+    bad = tmp_path / "bad.cc"
+    bad.write_text("this is not C++\n")
+    monkeypatch.setattr(native, "SOURCE", bad)
+    monkeypatch.setattr(native, "_folder", lambda: tmp_path / "lib")
+    with pytest.raises(RuntimeError, match=r"building bad\.cc failed"):
+        native.build()
+    assert list((tmp_path / "lib").iterdir()) == []  # no library, no temporary left
+
+
+@pytest.mark.parametrize("drv", DRIVERS, ids=["python", "compiled"])
+def test_same_seed_same_bits(drv):
     """With sensor noise on, the same seed gives bit-identical results, another seed not
     (one driver: the later runs reuse its compiled period map)."""
-    noisy = ["plant.type=mujoco", "sensors.force.noise_std=0.3", "sensors.joint_encoder.noise_std=1e-4"]
+    noisy = [
+        "plant.type=mujoco",
+        "sensors.force.noise_std=0.3",
+        "sensors.joint_encoder.noise_std=1e-4",
+    ]
     loop = build(pvfc.load_scenario("paper", *noisy, "seed=3", duration=0.4)).loop
-    driver = Driver(loop)
+    driver = drv(loop)
     p = loop.params()
     runs = [driver.run(params=p._replace(seed=jnp.asarray(sd))) for sd in (3, 3, 4)]
     for k, v in runs[0].data.items():
@@ -261,13 +323,14 @@ class ForcePerturbed:
         return self.inner.margin_inputs()
 
 
-@pytest.mark.parametrize("plant", ["minimal", "mujoco"])
+@pytest.mark.parametrize("plant", ["minimal", "mujoco", "mujoco-compiled"])
 def test_structural_decentralization(plant):
     """Robot 2's force sensor goes wrong at k0 (t = 0.5 s): robot 2's torques change at
     k0, robot 1's stay bit-identical up to k0 and change at k0 + 1, when the physics of
     period k0 has carried robot 2's new torques to robot 1's own sensors."""
     k0 = 250
-    loop = build(pvfc.load_scenario("paper", f"plant.type={plant}", duration=0.7)).loop
+    kind = plant.split("-")[0]
+    loop = build(pvfc.load_scenario("paper", f"plant.type={kind}", duration=0.7)).loop
     p = loop.params()
     perturbed = ClosedLoop(
         loop.plant, ForcePerturbed(loop.sensors, k0), loop.controller, loop.timing,
@@ -275,8 +338,8 @@ def test_structural_decentralization(plant):
         params=p._replace(sensors=(p.sensors, jnp.zeros(2))),
     )  # fmt: skip
     variants = [p._replace(sensors=(p.sensors, jnp.array([d, -d]))) for d in (0.0, 0.4)]
-    if plant == "mujoco":
-        driver = Driver(perturbed)
+    if kind == "mujoco":
+        driver = (CompiledDriver if plant == "mujoco-compiled" else Driver)(perturbed)
         logs = [driver.run(params=v).data for v in variants]
         torques = [np.stack([g["torque_right"], g["torque_left"]], -1) for g in logs]
     else:  # one compiled scan for both variants

@@ -421,6 +421,49 @@ class MujocoPlant:
             self.reason = "MuJoCo reported an unstable simulation (bad qacc/qpos/qvel)"
         return out
 
+    def ffi_target(self) -> str | None:
+        """The name of the compiled period call (:mod:`pvfc.plants.native`, built on
+        first use), or ``None`` where it cannot be built (:meth:`ffi_unavailable`)."""
+        from pvfc.plants import native
+
+        return native.TARGET if native.load() else None
+
+    def ffi_unavailable(self) -> str | None:
+        """Why :meth:`ffi_target` is ``None`` (``None`` if it is not)."""
+        from pvfc.plants import native
+
+        return None if native.load() else native.unavailable_reason()
+
+    def ffi_handle(self) -> np.ndarray:
+        """``(mjModel*, mjData*)`` of this plant as ``uint64[2]``, for the compiled period
+        (:mod:`pvfc.plants.native`): an argument of the compiled run, not a constant in it,
+        so that the compiled program does not depend on where the model lives."""
+        return np.array([self.mj_model._address, self.mj_data._address], dtype=np.uint64)
+
+    def ffi_attrs(self, wrench: bool) -> dict:
+        """The static attributes of the compiled period call.
+
+        Parameters
+        ----------
+        wrench
+            Whether the period's external wrench is applied (the loop has an
+            environment), as ``advance`` with a wrench or ``None``.
+        """
+        return {
+            "substeps": np.int64(self.substeps),
+            "object_body": np.int64(self._object_body),
+            "has_wrench": bool(wrench),
+        }
+
+    def check_stability(self) -> None:
+        """After a compiled run: set :attr:`reason` if MuJoCo reported an unstable step
+        (its bad-qacc/qpos/qvel warning counters, which survive its reset)."""
+        w = self.mj_data.warning
+        bad = [self._mj.mjtWarning.mjWARN_BADQACC, self._mj.mjtWarning.mjWARN_BADQPOS,
+               self._mj.mjtWarning.mjWARN_BADQVEL]  # fmt: skip
+        if any(int(w[int(i)].number) > 0 for i in bad):
+            self.reason = "MuJoCo reported an unstable simulation (bad qacc/qpos/qvel)"
+
     def open_loop(self, initial: PlantState, torques: np.ndarray) -> dict[str, np.ndarray]:
         """Play a torque sequence open loop from ``initial`` (no sensors, no controller).
 

@@ -8,7 +8,7 @@ import warnings
 from pvfc.scenarios.build import Built, build, build_environment, build_field, build_payload
 from pvfc.scenarios.checks import run_checks
 from pvfc.scenarios.load import ScenarioError, load_scenario
-from pvfc.sim.driver import Driver, steps_itself
+from pvfc.sim.driver import make_driver, steps_itself
 from pvfc.sim.metrics import compute_metrics
 from pvfc.sim.result import Result, make_result
 
@@ -75,7 +75,7 @@ def result_of(run, built: Built, margins: dict, **kw) -> Result:
 
 def run_loop(built: Built, progress=None, sink=None):
     """Run a built scenario's loop: compiled whole (:meth:`ClosedLoop.run`), or period by
-    period through :class:`pvfc.sim.driver.Driver` when its plant steps itself (MuJoCo).
+    period through :func:`pvfc.sim.driver.make_driver` when its plant steps itself (MuJoCo).
 
     Parameters
     ----------
@@ -97,7 +97,7 @@ def run_loop(built: Built, progress=None, sink=None):
                 f"plant.type = {built.scenario.plant.type}: a streamed log (stream_to, "
                 "--stream) needs the compiled loop of plant.type = minimal"
             )
-        return Driver(built.loop).run(progress)
+        return make_driver(built.loop).run(progress)
     return built.loop.run(progress, sink)
 
 

@@ -445,3 +445,193 @@ class Driver:
             status["reason"] = f"{status['reason']} ({plant.reason})"
         data = loop.derive(logs, p)
         return RunOutput(times, data, c, status, {"compile_s": t1 - t0, "run_s": t2 - t1})
+
+
+def _pieces(flat) -> tuple:
+    """``flat`` cut into :data:`PIECE`-value slices (for :class:`RowView`)."""
+    return tuple(flat[i : i + PIECE] for i in range(0, flat.shape[0], PIECE))
+
+
+class CompiledDriver(Driver):
+    """A :class:`Driver` whose whole run is one XLA program (MuJoCo inside it).
+
+    The same period map as :class:`Driver` (:meth:`Driver.period`), scanned by XLA; the
+    engine's period is an FFI call (:mod:`pvfc.plants.native`: the steps of
+    ``MujocoPlant.advance`` in C++ on the plant's own ``MjData``), declared with side
+    effects so XLA neither drops nor reorders it. The run is cut into about ten calls of
+    one compiled chunk, for the progress report and to stop after divergence. Results
+    match :class:`Driver` up to the rounding of the period map compiled inside a loop
+    rather than on its own (tested).
+
+    Parameters
+    ----------
+    loop
+        As for :class:`Driver`; the plant must provide ``ffi_target()`` (the name of
+        its registered FFI call, or ``None`` where it cannot be built),
+        ``ffi_handle()`` (the call's first argument) and ``ffi_attrs(wrench)``
+        (:class:`pvfc.plants.mujoco.MujocoPlant` does).
+    """
+
+    #: the number of compiled calls a run is cut into (progress, early stop)
+    CHUNKS = 10
+
+    def __init__(self, loop: ClosedLoop):
+        super().__init__(loop)
+        target = getattr(self.plant, "ffi_target", lambda: None)()
+        if target is None:
+            raise RuntimeError(
+                f"{type(self.plant).__name__} has no compiled period call here: "
+                f"{getattr(self.plant, 'ffi_unavailable', lambda: 'not provided')()}"
+            )
+        self._target = target
+        self._runs: dict = {}
+
+    def _period_step(self, p, handle, state, k):
+        """One period: the period map, then the engine (only while the run is live)."""
+        plant, timing = self.plant, self.loop.timing
+        S = plant.substeps
+        c, buf, done = state
+        pieces = _pieces(buf.reshape(-1))
+        n_obs = buf.shape[1]
+        rec = [RowView(pieces, j * n_obs) for j in range(S)]
+        obs = RowView(pieces, S * n_obs)
+        h = jnp.where(k == 0, 0.0, timing.period / S)
+        c2, log, late, (u, w, alive) = self.period(p, c, obs, rec, k, h)
+        K = timing.n_logs * timing.log_every
+        live = jnp.logical_and(jnp.logical_not(done), k <= K)
+        stop = jnp.logical_or(alive < 0.5, k == K)
+        done2 = jnp.logical_or(done, jnp.logical_and(live, stop))
+        go = jnp.logical_and(live, jnp.logical_not(done2))
+        clock = jnp.stack([jnp.asarray(k, jnp.float64), go.astype(jnp.float64)])
+        new = jax.ffi.ffi_call(
+            self._target, jax.ShapeDtypeStruct(buf.shape, jnp.float64), has_side_effect=True
+        )(handle, jnp.ravel(u), w, clock, **plant.ffi_attrs(bool(self.loop.environment)))
+        buf2 = jnp.where(go, new, buf)
+        c = jax.tree.map(lambda a, b: jnp.where(live, a, b), c2, c)
+        row = jnp.concatenate([jnp.ravel(log[name]) for name in self._names])
+        lrow = jnp.concatenate([jnp.ravel(late[name]) for name in plant.late_entries])
+        return (c, buf2, done2), row, lrow, live
+
+    def _chunk(self, length: int):
+        every = self.loop.timing.log_every
+
+        def run(p, handle, state, j0):
+            def sample(st, j):
+                k0 = j * every
+                st, row, lrow, live = self._period_step(p, handle, st, k0)
+                if every > 1:  # row j's late entries come from its second period
+                    st, _, lrow, live = self._period_step(p, handle, st, k0 + 1)
+                    st = jax.lax.fori_loop(
+                        2, every, lambda i, s: self._period_step(p, handle, s, k0 + i)[0], st
+                    )
+                return st, (row, lrow, live)
+
+            return jax.lax.scan(sample, state, j0 + jnp.arange(length))
+
+        return jax.jit(run)
+
+    def run(self, progress=None, params=None) -> RunOutput:
+        """As :meth:`Driver.run`, with the periods run by XLA.
+
+        Parameters
+        ----------
+        progress, params
+            As for :meth:`Driver.run`.
+        """
+        loop, plant = self.loop, self.plant
+        p = loop.params() if params is None else params
+        timing = loop.timing
+        every, n_logs = timing.log_every, timing.n_logs
+        t0 = _time.perf_counter()
+        if progress:
+            progress("compile", 0.0, 1.0)
+        obs = plant.reset(loop.initial.plant)
+        S, n_obs = plant.substeps, obs.shape[0]
+        buf = np.zeros((S + 1, n_obs))
+        buf[S] = obs
+        samples = n_logs + 1  # the last one runs period K alone (its late entries, the carry)
+        length = -(-samples // self.CHUNKS)
+        handle = plant.ffi_handle()
+        if length not in self._runs:
+            init = jax.jit(lambda p, b: self._initial(p, loop.initial, RowView(_pieces(b), 0)))
+            c = init(p, jnp.asarray(obs))
+            state = (c, jnp.asarray(buf), jnp.asarray(False))
+            chunk = self._chunk(length).lower(p, handle, state, jnp.asarray(0)).compile()
+            self._runs[length] = (init, chunk)
+        init, chunk = self._runs[length]
+        c = init(p, jnp.asarray(obs))
+        state = (c, jnp.asarray(buf), jnp.asarray(False))
+        jax.block_until_ready(state)
+        t1 = _time.perf_counter()
+        rows, lrows, lives = [], [], []
+        total = n_logs * every * timing.period
+        for j0 in range(0, samples, length):
+            state, (r, lr, lv) = chunk(p, handle, state, jnp.asarray(j0))
+            rows.append(np.asarray(r))
+            lrows.append(np.asarray(lr))
+            lives.append(np.asarray(lv))
+            if progress:
+                progress("run", min(j0 + length, n_logs) * every * timing.period, total)
+            if bool(state[2]):
+                break
+        c = state[0]
+        jax.block_until_ready(c)
+        t2 = _time.perf_counter()
+        rows = np.concatenate(rows)
+        lrows = np.concatenate(lrows)
+        lives = np.concatenate(lives)
+        full = np.full((n_logs, self.width), np.nan)
+        m = min(n_logs, rows.shape[0])
+        ok = lives[:m]
+        full[:m][ok] = rows[:m][ok]
+        # the late entries of row j: from sample j (its second period) when every > 1,
+        # else from sample j + 1 (the next period)
+        src = 0 if every > 1 else 1
+        lr, lv = lrows[src : src + n_logs], lives[src : src + n_logs]
+        offsets = np.cumsum([0, *(int(np.prod(loop._layout[n])) for n in self._names)])
+        where = {n: (int(offsets[i]), int(offsets[i + 1])) for i, n in enumerate(self._names)}
+        j = 0
+        for name in plant.late_entries:
+            i0, i1 = where[name]
+            cols = full[: lr.shape[0], i0:i1]
+            cols[lv] = lr[lv, j : j + i1 - i0]
+            full[: lr.shape[0], i0:i1] = cols
+            j += i1 - i0
+        plant.check_stability()
+        logs = loop.unpack(full)
+        self.raw = logs
+        times, logs, status = loop.finish(logs, c)
+        if status["status"] == "diverged" and getattr(plant, "reason", None):
+            status["reason"] = f"{status['reason']} ({plant.reason})"
+        data = loop.derive(logs, p)
+        return RunOutput(times, data, c, status, {"compile_s": t1 - t0, "run_s": t2 - t1})
+
+
+_FALLBACK_SAID: set = set()
+
+
+def make_driver(loop: ClosedLoop) -> Driver:
+    """The driver of a loop whose plant steps itself: :class:`CompiledDriver` where the
+    plant's compiled period call is available, else :class:`Driver` (the same results,
+    slower; a warning says why, once per process).
+
+    Parameters
+    ----------
+    loop
+        The closed loop (its plant steps itself).
+    """
+    plant = loop.plant
+    if getattr(plant, "ffi_target", lambda: None)() is not None:
+        return CompiledDriver(loop)
+    why = getattr(plant, "ffi_unavailable", lambda: None)()
+    if why and why not in _FALLBACK_SAID:
+        _FALLBACK_SAID.add(why)
+        import warnings
+
+        warnings.warn(
+            f"{type(plant).__name__}: running the engine from Python each period (about 4x "
+            f"slower; the results are the same): {why}",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+    return Driver(loop)
