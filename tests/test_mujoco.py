@@ -220,9 +220,6 @@ def test_paper_acceptance_on_mujoco():
 
 
 # -- the driver ---------------------------------------------------------------------------
-DRIVERS = [Driver, CompiledDriver]
-
-
 @pytest.mark.parametrize(
     "sets",
     [
@@ -276,17 +273,17 @@ def test_a_failed_build_is_reported_with_the_compilers_message(monkeypatch, tmp_
     assert list((tmp_path / "lib").iterdir()) == []  # no library, no temporary left
 
 
-@pytest.mark.parametrize("drv", DRIVERS, ids=["python", "compiled"])
-def test_same_seed_same_bits(drv):
+def test_same_seed_same_bits():
     """With sensor noise on, the same seed gives bit-identical results, another seed not
-    (one driver: the later runs reuse its compiled period map)."""
+    (one driver: the later runs reuse its compiled program). The Python driver gives the
+    compiled driver's bits (``test_compiled_driver_is_the_python_driver_bit_for_bit``)."""
     noisy = [
         "plant.type=mujoco",
         "sensors.force.noise_std=0.3",
         "sensors.joint_encoder.noise_std=1e-4",
     ]
     loop = build(pvfc.load_scenario("paper", *noisy, "seed=3", duration=0.4)).loop
-    driver = drv(loop)
+    driver = CompiledDriver(loop)
     p = loop.params()
     runs = [driver.run(params=p._replace(seed=jnp.asarray(sd))) for sd in (3, 3, 4)]
     for k, v in runs[0].data.items():
@@ -323,7 +320,7 @@ class ForcePerturbed:
         return self.inner.margin_inputs()
 
 
-@pytest.mark.parametrize("plant", ["minimal", "mujoco", "mujoco-compiled"])
+@pytest.mark.parametrize("plant", ["minimal", "mujoco-compiled"])
 def test_structural_decentralization(plant):
     """Robot 2's force sensor goes wrong at k0 (t = 0.5 s): robot 2's torques change at
     k0, robot 1's stay bit-identical up to k0 and change at k0 + 1, when the physics of

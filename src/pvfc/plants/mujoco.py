@@ -49,6 +49,7 @@ from pvfc.models import robot as rb
 from pvfc.models.payload import Payload
 from pvfc.models.plant import Plant, PlantOptions, PlantState
 from pvfc.parts import Truth
+from pvfc.plants import native
 from pvfc.plants.minimal import PlantParams
 from pvfc.plants.mjcf import MjcfOptions, generate_mjcf
 
@@ -424,14 +425,10 @@ class MujocoPlant:
     def ffi_target(self) -> str | None:
         """The name of the compiled period call (:mod:`pvfc.plants.native`, built on
         first use), or ``None`` where it cannot be built (:meth:`ffi_unavailable`)."""
-        from pvfc.plants import native
-
         return native.TARGET if native.load() else None
 
     def ffi_unavailable(self) -> str | None:
         """Why :meth:`ffi_target` is ``None`` (``None`` if it is not)."""
-        from pvfc.plants import native
-
         return None if native.load() else native.unavailable_reason()
 
     def ffi_handle(self) -> np.ndarray:

@@ -12,7 +12,9 @@ The C++ source is compiled on first use with the system's C++ compiler (``$CXX``
 linked to the wheel's ``libmujoco``, the same library the Python bindings use, so the
 call steps the very ``MjData`` of the plant. The library is kept in pvfc's cache folder
 under a name that hashes the source, the compiler command and the two wheels' versions;
-it is written to a temporary name and renamed, so concurrent first runs are safe. Where
+it is written to a temporary name and renamed, so concurrent first runs are safe. The
+folder is the compilation cache's with ``-native`` appended (``~/.cache/pvfc/jax-native``
+by default; a temporary folder per process with ``PVFC_NO_CACHE=1``). Where
 no compiler is found or the build fails, :func:`load` returns ``None`` with the reason
 in :func:`unavailable_reason`, and the run falls back to the Python driver (same
 results, slower). ``PVFC_MUJOCO_DRIVER=python`` forces that fallback.
@@ -26,6 +28,8 @@ import shutil
 import subprocess
 import tempfile
 from pathlib import Path
+
+from pvfc.config import cache_dir
 
 #: the XLA FFI target name of the period call
 TARGET = "pvfc_mujoco_advance"
@@ -42,12 +46,10 @@ def _compiler() -> str | None:
 
 
 def _folder() -> Path:
-    from pvfc.config import cache_dir
-
     base = cache_dir()
     if base is None:  # caching switched off: build per process in a temporary folder
         return Path(tempfile.mkdtemp(prefix="pvfc-native-"))
-    return base.parent / "native"
+    return base.with_name(base.name + "-native")
 
 
 def _command(cxx: str, out: Path) -> list[str]:

@@ -1,5 +1,10 @@
 """Driving a plant that steps itself (an external engine such as MuJoCo) period by period.
 
+Two drivers: :class:`Driver` steps the engine from Python between one compiled call per
+period (described below); :class:`CompiledDriver` runs the same period map inside one
+XLA program, the engine's period an FFI call, with the same bits and about a quarter of
+the time (:func:`make_driver` picks it where the call is available).
+
 :class:`pvfc.sim.loop.ClosedLoop` composes a traceable plant with the sensors and the
 controller into one scanned function. A plant that cannot be traced (MuJoCo) is driven
 from Python instead; everything else is the loop's own: its sensors, controller,
