@@ -615,16 +615,31 @@ def test_killed_run_leaves_nothing_finished_and_is_cleaned(tmp_path):
     assert tree(tmp_path) == {"o", "o/result.nc", "o/summary.json"}  # the stale one is gone
 
 
-def test_interrupted_figures_leave_nothing(tmp_path, monkeypatch):
+@pytest.mark.parametrize("where", ["figure process", "this process"])
+def test_interrupted_figures_leave_nothing(tmp_path, monkeypatch, where):
+    """Ctrl-C while the figures are drawn: by the figures' process (while the command
+    waits for it) or, when that process failed, by the command itself."""
     from pvfc.sim.result import Result
+    from pvfc.viz.painter import Painter
 
     def interrupted(self, out_dir=None):
         (Path(out_dir) / "fig_trajectories.png").write_bytes(b"half")
         raise KeyboardInterrupt  # as Ctrl-C while the figures are drawn
 
     monkeypatch.setattr(Result, "plot", interrupted)
+    if where == "figure process":
+
+        def waiting(self):
+            (tmp_path / "o").parent.joinpath("seen").write_text("")
+            raise KeyboardInterrupt
+
+        monkeypatch.setattr(Painter, "finish", waiting)
+    else:
+        monkeypatch.setattr(Painter, "finish", lambda self: "the figure process exited with 1")
     r = runner.invoke(app, ["run", "paper", *SHORT, "--out", str(tmp_path / "o")])
     assert r.exit_code != 0
+    if where == "figure process":
+        (tmp_path / "seen").unlink()
     assert tree(tmp_path) == set()
 
 

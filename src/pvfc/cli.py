@@ -27,10 +27,12 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import importlib
 import json
 import math
 import os
 import signal
+import threading
 import warnings
 from pathlib import Path
 from typing import Annotated
@@ -172,10 +174,37 @@ def _terminate_cleanly():
         signal.signal(signal.SIGTERM, previous)
 
 
+@contextlib.contextmanager
+def _closing(painter):
+    """Stop the figure process on every way out (an error, Ctrl-C, a re-run refused)."""
+    try:
+        yield painter
+    finally:
+        if painter is not None:
+            painter.close()
+
+
+def _preload_writers() -> None:
+    """Import the NetCDF writer's modules (xarray, h5netcdf, and the dask.array that
+    xarray imports on its first Dataset to recognise duck arrays: ≈ 0.9 s in all) in a
+    thread while the run simulates: the compiled loop runs without the GIL, so the
+    imports are off the command's critical path."""
+
+    def work():
+        for name in ("xarray", "h5netcdf", "dask.array"):
+            try:
+                importlib.import_module(name)
+            except Exception:
+                return
+
+    threading.Thread(target=work, name="pvfc-preload", daemon=True).start()
+
+
 def _simulate(s, quiet: bool, prefix: str = "warning", stream_to: Path | None = None):
     from pvfc.scenarios.load import ScenarioError
     from pvfc.scenarios.run import simulate_scenario
 
+    _preload_writers()
     _cache_usable()
     bar, cb = _progress()
     stream = contextlib.nullcontext()
@@ -200,16 +229,25 @@ def _simulate(s, quiet: bool, prefix: str = "warning", stream_to: Path | None = 
     return res
 
 
-def _write_run(res, folder: Path, figures: bool) -> None:
-    """A run's files into ``folder`` (the staging folder of its set)."""
+def _write_run(res, folder: Path, figures: bool, painter=None) -> None:
+    """A run's files into ``folder`` (the staging folder of its set); the figures by
+    ``painter`` (:class:`pvfc.viz.painter.Painter`) while this process writes the rest,
+    or here."""
     from pvfc.io.atomic import write_text
     from pvfc.io.output import summary_json
 
+    figures = figures and len(res.time) > 1
+    if figures and painter is not None:
+        painter.draw(res, folder)
     try:
         res.save(folder / "result.nc")
         write_text(folder / "summary.json", summary_json(res.summary()))
-        if figures and len(res.time) > 1:
-            res.plot(folder)
+        if figures:
+            why = "no figure process" if painter is None else painter.finish()
+            if why is not None:
+                if painter is not None:
+                    err.print(f"[dim]figures drawn in this process ({_e(why[-300:])})[/]")
+                res.plot(folder)
     except OSError as e:  # a full disk, say: the checks up front cannot foresee it
         _fail(f"cannot write the results ({e.strerror or e}); nothing was written")
 
@@ -307,7 +345,12 @@ def run(
             f"--out {out_dir} holds {scenario}, which this changed run would replace; "
             "choose another --out, or --force"
         )
-    with _terminate_cleanly(), _prepare_output(out_dir) as oset:
+    painter = None
+    if figures:
+        from pvfc.viz.painter import Painter  # start-up: the figures' process starts now
+
+        painter = Painter()
+    with _terminate_cleanly(), _prepare_output(out_dir) as oset, _closing(painter):
         res = _simulate(s, quiet, stream_to=oset.staging / "result.nc" if stream else None)
         diffs = differences(old, res) if rerun else []
         if diffs and replaces_source and not force:
@@ -319,7 +362,7 @@ def run(
                 highlight=False,
             )
             raise typer.Exit(EXIT_DIFFERS)
-        _write_run(res, oset.staging, figures)
+        _write_run(res, oset.staging, figures, painter)
         try:
             oset.commit()
         except (OutputError, OSError) as e:

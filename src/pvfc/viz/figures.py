@@ -6,8 +6,6 @@ from pathlib import Path
 
 import numpy as np
 
-from pvfc.fields.obstacles import Superquadric
-from pvfc.fields.paths import PathField
 from pvfc.viz.style import new_figure, save
 
 
@@ -53,6 +51,8 @@ def contour_xy(scenario, n: int = 400) -> np.ndarray:
 def _contour_of_spec(f, n: int) -> np.ndarray:
     """The path's spline, a stretch of the line, or the goal, (n, 2) or (1, 2)."""
     if f.type == "path":
+        from pvfc.fields.paths import PathField  # start-up: JAX only for a path field
+
         return PathField(f.points, f.closed).polyline(n)
     if f.type == "line":
         t = np.array([np.cos(f.angle), np.sin(f.angle)])
@@ -82,6 +82,8 @@ def obstacle_outlines(scenario, n: int = 100) -> list[np.ndarray]:
     for o in f.obstacles:
         axes = (o.radius, o.radius) if o.type == "circle" else getattr(
             o, "half_sizes", getattr(o, "semi_axes", None))  # fmt: skip
+        from pvfc.fields.obstacles import Superquadric  # start-up: JAX only for obstacles
+
         q = Superquadric(o.center, axes, getattr(o, "angle", 0.0),
                          getattr(o, "exponent", 1))  # fmt: skip
         b = q.boundary(n, inflated=False)
@@ -158,6 +160,46 @@ def _differs(xe, x, ye, y, tol: float = 1e-3) -> bool:
     return bool(np.nanmax(np.hypot(xe - x, ye - y)) > tol) if len(x) else False
 
 
+def envelope(t: np.ndarray, y: np.ndarray, bins: int = 2000) -> tuple[np.ndarray, np.ndarray]:
+    """The M4 reduction of a time series for drawing: in each of ``bins`` equal time
+    intervals keep the first, last, smallest and largest sample, in time order.
+
+    A line through these points covers the same pixels as the whole series in any plot
+    at most ``bins`` pixels wide (Jugel et al., "M4: a visualization-oriented time
+    series data aggregation", VLDB 2014). Noisy estimation errors of 30 000 samples are
+    drawn from ~8 000 points this way: 0.58 → 0.1 s for the estimates figure.
+
+    Parameters
+    ----------
+    t : (K,) ndarray
+        Sample times, non-decreasing.
+    y : (K,) ndarray
+        Values; NaN samples are dropped.
+    bins : int
+        Time intervals (≥ the plot's width in pixels).
+
+    Returns
+    -------
+    (t, y) : ndarrays
+        A subsequence of the finite samples (the whole of them when short).
+    """
+    t, y = np.asarray(t, float), np.asarray(y, float)
+    ok = np.isfinite(y)
+    t, y = t[ok], y[ok]
+    if len(t) <= 4 * bins or t[-1] <= t[0]:
+        return t, y
+    b = np.minimum(((t - t[0]) / (t[-1] - t[0]) * bins).astype(np.int64), bins - 1)
+    starts = np.flatnonzero(np.r_[True, b[1:] != b[:-1]])
+    ends = np.r_[starts[1:], len(t)] - 1
+    order = np.argsort(y, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(y))
+    lo = np.minimum.reduceat(rank, starts)
+    hi = np.maximum.reduceat(rank, starts)
+    keep = np.unique(np.concatenate([starts, ends, order[lo], order[hi]]))
+    return t[keep], y[keep]
+
+
 def fig_estimates(result, ax=None):
     """Estimation errors against time: each robot's dead-reckoned position and heading,
     its estimate of the object centre, and the observer's ``φ̂̇`` error.
@@ -174,13 +216,16 @@ def fig_estimates(result, ax=None):
     (a, b), (c, e) = axes
     for i in range(result.n_robots):
         lab = f"robot {i + 1}"
-        a.plot(t, np.hypot(d["robot_x_est"][:, i] - d["robot_x"][:, i],
-                           d["robot_y_est"][:, i] - d["robot_y"][:, i]), lw=1, label=lab)  # fmt: skip
+        dr = np.hypot(d["robot_x_est"][:, i] - d["robot_x"][:, i],
+                      d["robot_y_est"][:, i] - d["robot_y"][:, i])  # fmt: skip
+        a.plot(*envelope(t, dr), lw=1, label=lab)
         dth = np.angle(np.exp(1j * (d["robot_theta_est"][:, i] - d["robot_theta"][:, i])))
-        b.plot(t, dth, lw=1, label=lab)
-        c.plot(t, np.hypot(d["object_x_est"][:, i] - d["object_x"],
-                           d["object_y_est"][:, i] - d["object_y"]), lw=1, label=lab)  # fmt: skip
-        e.plot(t, d["phi_dot_est"][:, i] - d["object_omega"], lw=0.6, alpha=0.8, label=lab)
+        b.plot(*envelope(t, dth), lw=1, label=lab)
+        do = np.hypot(d["object_x_est"][:, i] - d["object_x"],
+                      d["object_y_est"][:, i] - d["object_y"])  # fmt: skip
+        c.plot(*envelope(t, do), lw=1, label=lab)
+        err = d["phi_dot_est"][:, i] - d["object_omega"]
+        e.plot(*envelope(t, err), lw=0.6, alpha=0.8, label=lab)
     for ax_, yl, title in (
         (a, "m", "dead-reckoned position error"), (b, "rad", "dead-reckoned heading error"),
         (c, "m", "object-centre estimate error"), (e, "rad/s", "observer φ̂̇ − φ̇"),

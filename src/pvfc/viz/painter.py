@@ -1,0 +1,133 @@
+"""The paper's figures drawn in a second process, beside the one that writes the result.
+
+``pvfc run`` starts a :class:`Painter` before it simulates: the child imports Matplotlib
+and the figure code on the other core while the run imports JAX and simulates, then
+waits for the result on its standard input; the parent sends it when the run is done
+and writes ``result.nc`` while the child draws. On the 2-core machine this takes the
+figures (≈ 1 s with their imports) off the command's critical path (README, "Speed").
+
+The child writes only into the folder it is given (the run's staging folder), and dies
+with its parent (Linux: ``PR_SET_PDEATHSIG``), so a killed run leaves nothing behind;
+without a result (the parent exits first) it exits at end of input. If the child
+fails, :meth:`Painter.finish` says so and the caller draws in its own process.
+
+Run as ``python -m pvfc.viz.painter``: reads one pickled ``(Result, folder)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import pickle
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+
+def _die_with_parent() -> None:  # pragma: no cover - runs in the child before exec
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+class Painter:
+    """A child process that draws one result's figures.
+
+    Parameters
+    ----------
+    env
+        Extra environment variables for the child.
+    """
+
+    def __init__(self, env: dict | None = None):
+        kw = {"preexec_fn": _die_with_parent} if sys.platform.startswith("linux") else {}
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "pvfc.viz.painter"],
+            stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+            env={**os.environ, **(env or {})}, **kw,
+        )  # fmt: skip
+        self.sent = False
+        self.done = False
+
+    def draw(self, result, folder: Path) -> None:
+        """Send the result; the child writes its figures into ``folder``.
+
+        Parameters
+        ----------
+        result : Result
+            The run.
+        folder : Path
+            Where the PNG files go.
+        """
+        # the final carry holds JAX arrays (unpickling them imports JAX); no figure uses it
+        light = dataclasses.replace(result, final_state=None)
+        try:
+            pickle.dump((light, str(folder)), self.proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+            self.proc.stdin.close()
+            self.proc.stdin = None  # closed: communicate() must not flush it
+            self.sent = True
+        except (BrokenPipeError, OSError):
+            self.sent = False
+
+    def finish(self) -> str | None:
+        """Wait for the child; ``None`` when it drew the figures, else why not.
+
+        Returns
+        -------
+        str or None
+        """
+        if not self.sent:
+            self.close()
+            return "the figure process was not running"
+        _, errs = self.proc.communicate()
+        self.done = True
+        if self.proc.returncode != 0:
+            return (errs or b"").decode(errors="replace").strip()[-2000:] or (
+                f"the figure process exited with {self.proc.returncode}"
+            )
+        return None
+
+    def close(self) -> None:
+        """Stop the child if it still runs (no figures wanted, or an error)."""
+        if self.done:
+            return
+        self.done = True
+        if self.proc.poll() is None:
+            self.proc.kill()
+        for f in (self.proc.stdin, self.proc.stderr):
+            try:
+                if f is not None:
+                    f.close()
+            except OSError:
+                pass
+        self.proc.wait()
+
+
+def main() -> int:
+    """The child: import the figure code, read ``(Result, folder)``, draw, exit."""
+    # start-up: the figure code, and what unpickling the result needs, are imported
+    # before the result arrives (the point of this process); none of it imports JAX
+    import pvfc.scenarios.schema  # start-up (unpickling needs it)
+    import pvfc.sim.result  # noqa: F401 - start-up (unpickling needs it)
+    from pvfc.viz.figures import paper_figures  # start-up
+
+    try:
+        result, folder = pickle.load(sys.stdin.buffer)
+    except EOFError:
+        return 0  # the parent needed no figures, or is gone
+    f = result.scenario.field
+    if "path" in (f.type, getattr(getattr(f, "field", None), "type", None)) or f.type == "obstacles":
+        from pvfc.config import configure  # start-up: JAX only for these fields' outlines
+
+        configure(threads="all")
+    paper_figures(result, folder)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
