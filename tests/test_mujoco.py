@@ -24,6 +24,12 @@ from pvfc.sim.loop import ClosedLoop
 
 T_C = 0.002
 
+#: the compiled driver's period is C++ built on first use: a machine without any C++
+#: compiler runs the Python driver (tested below); with one, a failed build fails here
+needs_cxx = pytest.mark.skipif(
+    native._compiler() is None, reason="no C++ compiler: the compiled MuJoCo driver cannot be built"
+)
+
 
 def _wrap(a):
     return (a + np.pi) % (2 * np.pi) - np.pi
@@ -231,6 +237,7 @@ def test_paper_acceptance_on_mujoco():
         ["sensors.force.filter=ideal", "duration=1.0"],
     ],
 )  # fmt: skip
+@needs_cxx
 def test_compiled_driver_is_the_python_driver_bit_for_bit(sets):
     """The whole run in one XLA program with MuJoCo's period as an FFI call gives the
     very bits of the driver that steps MuJoCo from Python each period: the same period
@@ -273,6 +280,7 @@ def test_a_failed_build_is_reported_with_the_compilers_message(monkeypatch, tmp_
     assert list((tmp_path / "lib").iterdir()) == []  # no library, no temporary left
 
 
+@needs_cxx
 def test_same_seed_same_bits():
     """With sensor noise on, the same seed gives bit-identical results, another seed not
     (one driver: the later runs reuse its compiled program). The Python driver gives the
@@ -320,7 +328,7 @@ class ForcePerturbed:
         return self.inner.margin_inputs()
 
 
-@pytest.mark.parametrize("plant", ["minimal", "mujoco-compiled"])
+@pytest.mark.parametrize("plant", ["minimal", pytest.param("mujoco-compiled", marks=needs_cxx)])
 def test_structural_decentralization(plant):
     """Robot 2's force sensor goes wrong at k0 (t = 0.5 s): robot 2's torques change at
     k0, robot 1's stay bit-identical up to k0 and change at k0 + 1, when the physics of

@@ -27,12 +27,10 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import importlib
 import json
 import math
 import os
 import signal
-import threading
 import warnings
 from pathlib import Path
 from typing import Annotated
@@ -184,27 +182,10 @@ def _closing(painter):
             painter.close()
 
 
-def _preload_writers() -> None:
-    """Import the NetCDF writer's modules (xarray, h5netcdf, and the dask.array that
-    xarray imports on its first Dataset to recognise duck arrays: ≈ 0.9 s in all) in a
-    thread while the run simulates: the compiled loop runs without the GIL, so the
-    imports are off the command's critical path."""
-
-    def work():
-        for name in ("xarray", "h5netcdf", "dask.array"):
-            try:
-                importlib.import_module(name)
-            except Exception:
-                return
-
-    threading.Thread(target=work, name="pvfc-preload", daemon=True).start()
-
-
 def _simulate(s, quiet: bool, prefix: str = "warning", stream_to: Path | None = None):
     from pvfc.scenarios.load import ScenarioError
     from pvfc.scenarios.run import simulate_scenario
 
-    _preload_writers()
     _cache_usable()
     bar, cb = _progress()
     stream = contextlib.nullcontext()

@@ -6,7 +6,9 @@ waits for the result on its standard input; the parent sends it when the run is 
 and writes ``result.nc`` while the child draws. On the 2-core machine this takes the
 figures (≈ 1 s with their imports) off the command's critical path (README, "Speed").
 
-The child writes only into the folder it is given (the run's staging folder), and dies
+The child runs at the lowest priority (Linux: ``nice 19``), so that on a busy machine
+it takes no time from simulations. It writes only into the folder it is given (the
+run's staging folder), and dies
 with its parent (Linux: ``PR_SET_PDEATHSIG``), so a killed run leaves nothing behind;
 without a result (the parent exits first) it exits at end of input. If the child
 fails, :meth:`Painter.finish` says so and the caller draws in its own process.
@@ -16,6 +18,7 @@ Run as ``python -m pvfc.viz.painter``: reads one pickled ``(Result, folder)``.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import pickle
@@ -26,6 +29,8 @@ from pathlib import Path
 
 
 def _die_with_parent() -> None:  # pragma: no cover - runs in the child before exec
+    with contextlib.suppress(OSError):
+        os.nice(19)  # only a core nothing else needs (another run's loop, say)
     try:
         import ctypes
 
