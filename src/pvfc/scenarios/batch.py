@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json
 import multiprocessing
@@ -332,34 +333,50 @@ def _run_one_lane(builts, margins, groups, created: str, progress=None):
     return results, t_compile
 
 
-def _worker(cpu: int, scenarios, margins, groups, B: int, created: str):
-    """One worker process: XLA's threads on core ``cpu``, its chunks run as in one
-    process (the same vmapped program of ``B`` variants, so the same bits)."""
+def _init_worker(cores) -> None:
+    """A worker process's start: XLA's threads, and the thread that runs the compiled
+    loop, on a core of its own (taken from the shared queue ``cores``)."""
     # hand-off: a spawned worker configures its own JAX before anything else runs it
     from pvfc.config import configure
 
+    cpu = cores.get()
     configure(cpu=cpu)
-    builts = {i: build_checked(scenarios[i]) for idx in groups for i in idx}
-    return _run_groups(builts, margins, groups, B, created)
+    # with synchronous dispatch the compiled loop runs on this (the main) thread
+    if hasattr(os, "sched_setaffinity"):
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, {cpu})
+
+
+def _worker(scenarios, margins, group, B: int, created: str):
+    """One chunk in a worker process (the same vmapped program of ``B`` variants as in
+    one process, so the same bits); the process and its compiled program serve the
+    next chunk too."""
+    builts = {i: build_checked(scenarios[i]) for i in group}
+    return _run_groups(builts, margins, [group], B, created)
 
 
 def _in_workers(scenarios, margins, groups, B: int, created: str, workers: int):
-    """The chunks spread over ``workers`` spawned processes, one core each; results
-    in the variants' order. The compile time reported is the longest worker's."""
+    """The chunks spread over ``workers`` spawned processes, one core each, one task a
+    chunk: each chunk's results come back while the others run (a worker's whole share
+    at once was gigabytes in one pickle). Results in the variants' order; the compile
+    time reported is the longest."""
     try:
         cores = sorted(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
         cores = list(range(workers))
-    share = [groups[w::workers] for w in range(workers)]
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    queue = ctx.Queue()
+    for w in range(workers):
+        queue.put(cores[w % len(cores)])
+    by_variant, t_compile = {}, 0.0
+    with ProcessPoolExecutor(
+        max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(queue,)
+    ) as pool:
         futures = [
-            pool.submit(_worker, cores[w % len(cores)], scenarios, margins, share[w], B, created)
-            for w in range(workers)
+            (g, pool.submit(_worker, scenarios, margins, g, B, created)) for g in groups
         ]
-        outs = [f.result() for f in futures]
-    by_variant = {}
-    for w, (results, _) in enumerate(outs):
-        for idx, res in zip([i for g in share[w] for i in g], results, strict=True):
-            by_variant[idx] = res
-    return [by_variant[i] for i in range(len(by_variant))], max(tc for _, tc in outs)
+        for g, f in futures:
+            results, tc = f.result()
+            t_compile = max(t_compile, tc)
+            by_variant.update(zip(g, results, strict=True))
+    return [by_variant[i] for i in range(len(by_variant))], t_compile
