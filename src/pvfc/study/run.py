@@ -171,7 +171,13 @@ def run_chunk(
     """
     # first call in this worker process: float64, the cache, XLA's threads on the
     # worker's own core (later calls return at once)
-    configure(cpu=_worker_cpu())
+    cpu = _worker_cpu()
+    configure(cpu=cpu)
+    if cpu is not None and hasattr(os, "sched_setaffinity"):
+        # dispatch is synchronous: the compiled loop runs on this (the task's) thread,
+        # which must stay on the worker's core too
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, {cpu})
 
     scenario = validate(base)
     ids = [v[0] for v in variants]
