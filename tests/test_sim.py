@@ -145,7 +145,9 @@ def test_batch_in_worker_processes_is_bit_identical():
     s = pvfc.load_scenario("paper", duration=0.5)
     over = {"seed": [0, 1, 2], "controller.mu": [1.0, 1.1, 1.2]}
     one = simulate_batch(s, over, chunk_size=2, workers=1)
-    two = simulate_batch(s, over, chunk_size=2, workers=2)
+    seen = []
+    two = simulate_batch(s, over, chunk_size=2, workers=2, progress=lambda d, n: seen.append((d, n)))
+    assert seen == [(2, 3), (3, 3)]  # each chunk's results as they arrive
     for a, b in zip(one.results, two.results, strict=True):
         assert a.status == b.status and a.metrics == b.metrics
         for k, v in a.data.items():

@@ -147,8 +147,8 @@ def simulate_batch(
     check
         Pre-run checks per variant (the field once): errors raise, warnings warn.
     progress
-        Optional ``(done_variants, total)`` callback (after every chunk in this process;
-        once at the end with workers).
+        Optional ``(done_variants, total)`` callback, after every chunk (with workers:
+        as each chunk's results arrive, in the chunks' order).
     workers
         Worker processes (at most one per chunk); ``None``: one per core this process
         may use; ``1`` (the default) runs every chunk in this process. Workers are
@@ -216,10 +216,10 @@ def simulate_batch(
     if workers == 1:
         results, t_compile = _run_groups(builts, margins, groups, B, created, progress)
     else:
-        results, t_compile = _in_workers(scenarios, margins, groups, B, created, workers)
+        results, t_compile = _in_workers(
+            scenarios, margins, groups, B, created, workers, progress
+        )
     wall = _time.perf_counter() - t_start - t_compile
-    if progress and workers > 1:
-        progress(len(loops), len(loops))
     table = []
     for i, res in enumerate(results):
         # the batch's wall time is shared: simulated time of all variants per second
@@ -355,7 +355,7 @@ def _worker(scenarios, margins, group, B: int, created: str):
     return _run_groups(builts, margins, [group], B, created)
 
 
-def _in_workers(scenarios, margins, groups, B: int, created: str, workers: int):
+def _in_workers(scenarios, margins, groups, B: int, created: str, workers: int, progress=None):
     """The chunks spread over ``workers`` spawned processes, one core each, one task a
     chunk: each chunk's results come back while the others run (a worker's whole share
     at once was gigabytes in one pickle). Results in the variants' order; the compile
@@ -379,4 +379,6 @@ def _in_workers(scenarios, margins, groups, B: int, created: str, workers: int):
             results, tc = f.result()
             t_compile = max(t_compile, tc)
             by_variant.update(zip(g, results, strict=True))
+            if progress:
+                progress(len(by_variant), len(scenarios))
     return [by_variant[i] for i in range(len(by_variant))], t_compile
