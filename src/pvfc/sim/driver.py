@@ -443,13 +443,17 @@ class Driver:
         c = unpack(fc)
         jax.block_until_ready(c)
         t2 = _time.perf_counter()
+        return self._output(rows, c, p, {"compile_s": t1 - t0, "run_s": t2 - t1})
+
+    def _output(self, rows: np.ndarray, c: Carry, p, timings: dict) -> RunOutput:
+        """The :class:`RunOutput` of the raw log ``rows`` and the final carry ``c``."""
+        loop, plant = self.loop, self.plant
         logs = loop.unpack(rows)
         self.raw = logs
         times, logs, status = loop.finish(logs, c)
         if status["status"] == "diverged" and getattr(plant, "reason", None):
             status["reason"] = f"{status['reason']} ({plant.reason})"
-        data = loop.derive(logs, p)
-        return RunOutput(times, data, c, status, {"compile_s": t1 - t0, "run_s": t2 - t1})
+        return RunOutput(times, loop.derive(logs, p), c, status, timings)
 
 
 def _pieces(flat) -> tuple:
@@ -593,23 +597,12 @@ class CompiledDriver(Driver):
         # else from sample j + 1 (the next period)
         src = 0 if every > 1 else 1
         lr, lv = lrows[src : src + n_logs], lives[src : src + n_logs]
-        offsets = np.cumsum([0, *(int(np.prod(loop._layout[n])) for n in self._names)])
-        where = {n: (int(offsets[i]), int(offsets[i + 1])) for i, n in enumerate(self._names)}
-        j = 0
-        for name in plant.late_entries:
-            i0, i1 = where[name]
+        for (i0, i1), (j0, j1) in self._late_slots(0):
             cols = full[: lr.shape[0], i0:i1]
-            cols[lv] = lr[lv, j : j + i1 - i0]
+            cols[lv] = lr[lv, j0:j1]
             full[: lr.shape[0], i0:i1] = cols
-            j += i1 - i0
         plant.check_stability()
-        logs = loop.unpack(full)
-        self.raw = logs
-        times, logs, status = loop.finish(logs, c)
-        if status["status"] == "diverged" and getattr(plant, "reason", None):
-            status["reason"] = f"{status['reason']} ({plant.reason})"
-        data = loop.derive(logs, p)
-        return RunOutput(times, data, c, status, {"compile_s": t1 - t0, "run_s": t2 - t1})
+        return self._output(full, c, p, {"compile_s": t1 - t0, "run_s": t2 - t1})
 
 
 _FALLBACK_SAID: set = set()
