@@ -36,6 +36,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import warnings
 from pathlib import Path
@@ -118,6 +119,23 @@ def _pin_xla_threads(jax, cpu: int | None) -> str:
     except (OSError, RuntimeError, ValueError):
         return "default"
     return f"core {cpu}"
+
+
+def pin_thread(cpu: int | None) -> None:
+    """Keep the calling thread on core ``cpu`` (``None``, or not Linux: nothing).
+
+    With synchronous dispatch a compiled loop runs on the thread that calls it, so a
+    worker process whose XLA threads :func:`configure` placed on its own core pins the
+    thread that runs its tasks there too.
+
+    Parameters
+    ----------
+    cpu
+        The core.
+    """
+    if cpu is not None and hasattr(os, "sched_setaffinity"):
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, {cpu})
 
 
 def _sync_dispatch(jax) -> bool:

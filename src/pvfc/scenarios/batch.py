@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import datetime as _dt
 import json
 import multiprocessing
@@ -337,14 +336,11 @@ def _init_worker(cores) -> None:
     """A worker process's start: XLA's threads, and the thread that runs the compiled
     loop, on a core of its own (taken from the shared queue ``cores``)."""
     # hand-off: a spawned worker configures its own JAX before anything else runs it
-    from pvfc.config import configure
+    from pvfc.config import configure, pin_thread
 
     cpu = cores.get()
     configure(cpu=cpu)
-    # with synchronous dispatch the compiled loop runs on this (the main) thread
-    if hasattr(os, "sched_setaffinity"):
-        with contextlib.suppress(OSError):
-            os.sched_setaffinity(0, {cpu})
+    pin_thread(cpu)
 
 
 def _worker(scenarios, margins, group, B: int, created: str):

@@ -29,7 +29,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from pvfc.config import configure
+from pvfc.config import configure, pin_thread
 from pvfc.io.atomic import atomic_path, write_text
 from pvfc.io.output import summary_json
 from pvfc.scenarios.batch import simulate_batch
@@ -173,11 +173,7 @@ def run_chunk(
     # worker's own core (later calls return at once)
     cpu = _worker_cpu()
     configure(cpu=cpu)
-    if cpu is not None and hasattr(os, "sched_setaffinity"):
-        # dispatch is synchronous: the compiled loop runs on this (the task's) thread,
-        # which must stay on the worker's core too
-        with contextlib.suppress(OSError):
-            os.sched_setaffinity(0, {cpu})
+    pin_thread(cpu)  # the compiled loop runs on this (the task's) thread
 
     scenario = validate(base)
     ids = [v[0] for v in variants]
