@@ -61,14 +61,16 @@ def short_run():
     return pvfc.simulate(pvfc.load_scenario("paper", duration=0.5))
 
 
-def test_the_painter_draws_what_the_process_itself_draws(short_run, tmp_path):
+@pytest.mark.parametrize("preset", ["paper", "corridor"])  # corridor: JAX-drawn outlines
+def test_the_painter_draws_what_the_process_itself_draws(short_run, tmp_path, preset):
+    run = short_run if preset == "paper" else pvfc.simulate(pvfc.load_scenario(preset, duration=0.5))
     a, b = tmp_path / "child", tmp_path / "here"
     a.mkdir()
     p = Painter()
-    p.draw(short_run, a)
+    p.draw(run, a)
     assert p.finish() is None
     p.close()
-    short_run.plot(b)
+    run.plot(b)
     names = sorted(x.name for x in b.iterdir())
     assert names == sorted(x.name for x in a.iterdir()) and len(names) == 4
     for n in names:  # the same figures, byte for byte

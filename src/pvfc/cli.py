@@ -172,16 +172,6 @@ def _terminate_cleanly():
         signal.signal(signal.SIGTERM, previous)
 
 
-@contextlib.contextmanager
-def _closing(painter):
-    """Stop the figure process on every way out (an error, Ctrl-C, a re-run refused)."""
-    try:
-        yield painter
-    finally:
-        if painter is not None:
-            painter.close()
-
-
 def _simulate(s, quiet: bool, prefix: str = "warning", stream_to: Path | None = None):
     from pvfc.scenarios.load import ScenarioError
     from pvfc.scenarios.run import simulate_scenario
@@ -223,12 +213,11 @@ def _write_run(res, folder: Path, figures: bool, painter=None) -> None:
     try:
         res.save(folder / "result.nc")
         write_text(folder / "summary.json", summary_json(res.summary()))
-        if figures:
-            why = "no figure process" if painter is None else painter.finish()
-            if why is not None:
-                if painter is not None:
-                    err.print(f"[dim]figures drawn in this process ({_e(why[-300:])})[/]")
-                res.plot(folder)
+        why = painter.finish() if figures and painter is not None else None
+        if why is not None:
+            err.print(f"[dim]figures drawn in this process ({_e(why[-300:])})[/]")
+        if figures and (painter is None or why is not None):
+            res.plot(folder)
     except OSError as e:  # a full disk, say: the checks up front cannot foresee it
         _fail(f"cannot write the results ({e.strerror or e}); nothing was written")
 
@@ -326,12 +315,14 @@ def run(
             f"--out {out_dir} holds {scenario}, which this changed run would replace; "
             "choose another --out, or --force"
         )
-    painter = None
+    painter, stop = None, contextlib.nullcontext()
     if figures:
         from pvfc.viz.painter import Painter  # start-up: the figures' process starts now
 
+        # stopped on every way out (an error, Ctrl-C, a re-run refused)
         painter = Painter()
-    with _terminate_cleanly(), _prepare_output(out_dir) as oset, _closing(painter):
+        stop = contextlib.closing(painter)
+    with _terminate_cleanly(), _prepare_output(out_dir) as oset, stop:
         res = _simulate(s, quiet, stream_to=oset.staging / "result.nc" if stream else None)
         diffs = differences(old, res) if rerun else []
         if diffs and replaces_source and not force:

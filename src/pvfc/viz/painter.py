@@ -8,10 +8,11 @@ figures (≈ 1 s with their imports) off the command's critical path (README, "S
 
 The child runs at the lowest priority (Linux: ``nice 19``), so that on a busy machine
 it takes no time from simulations. It writes only into the folder it is given (the
-run's staging folder), and dies
-with its parent (Linux: ``PR_SET_PDEATHSIG``), so a killed run leaves nothing behind;
-without a result (the parent exits first) it exits at end of input. If the child
-fails, :meth:`Painter.finish` says so and the caller draws in its own process.
+run's staging folder), and dies with its parent (Linux: ``PR_SET_PDEATHSIG``), so a
+killed run leaves nothing behind; without a result (the parent exits first) it exits at
+end of input. If the child fails, :meth:`Painter.finish` says so and the caller draws in
+its own process. It imports no JAX unless a figure needs it (a path's or obstacles'
+outline), and then in float64 as the parent (``JAX_ENABLE_X64=1``).
 
 Run as ``python -m pvfc.viz.painter``: reads one pickled ``(Result, folder)``.
 """
@@ -41,20 +42,14 @@ def _die_with_parent() -> None:  # pragma: no cover - runs in the child before e
 
 
 class Painter:
-    """A child process that draws one result's figures.
+    """A child process that draws one result's figures."""
 
-    Parameters
-    ----------
-    env
-        Extra environment variables for the child.
-    """
-
-    def __init__(self, env: dict | None = None):
+    def __init__(self):
         kw = {"preexec_fn": _die_with_parent} if sys.platform.startswith("linux") else {}
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "pvfc.viz.painter"],
             stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-            env={**os.environ, **(env or {})}, **kw,
+            env={**os.environ, "JAX_ENABLE_X64": "1"}, **kw,
         )  # fmt: skip
         self.sent = False
         self.done = False
@@ -125,11 +120,6 @@ def main() -> int:
         result, folder = pickle.load(sys.stdin.buffer)
     except EOFError:
         return 0  # the parent needed no figures, or is gone
-    f = result.scenario.field
-    if "path" in (f.type, getattr(getattr(f, "field", None), "type", None)) or f.type == "obstacles":
-        from pvfc.config import configure  # start-up: JAX only for these fields' outlines
-
-        configure(threads="all")
     paper_figures(result, folder)
     return 0
 
