@@ -55,6 +55,9 @@ from pvfc.plants.mjcf import MjcfOptions, generate_mjcf
 
 Array = jax.Array
 
+#: the divergence reason's note when MuJoCo reset an unstable step
+_UNSTABLE = "MuJoCo reported an unstable simulation (bad qacc/qpos/qvel)"
+
 
 def _wrap(a):
     return jnp.mod(a + jnp.pi, 2.0 * jnp.pi) - jnp.pi
@@ -419,7 +422,7 @@ class MujocoPlant:
         # (one float to compare: cheaper per period than reading its warning counters)
         if d.time < (self._clock - 0.5) * m.opt.timestep:
             out[S] = np.nan
-            self.reason = "MuJoCo reported an unstable simulation (bad qacc/qpos/qvel)"
+            self.reason = _UNSTABLE
         return out
 
     def ffi_target(self) -> str | None:
@@ -459,7 +462,7 @@ class MujocoPlant:
         bad = [self._mj.mjtWarning.mjWARN_BADQACC, self._mj.mjtWarning.mjWARN_BADQPOS,
                self._mj.mjtWarning.mjWARN_BADQVEL]  # fmt: skip
         if any(int(w[int(i)].number) > 0 for i in bad):
-            self.reason = "MuJoCo reported an unstable simulation (bad qacc/qpos/qvel)"
+            self.reason = _UNSTABLE
 
     def open_loop(self, initial: PlantState, torques: np.ndarray) -> dict[str, np.ndarray]:
         """Play a torque sequence open loop from ``initial`` (no sensors, no controller).

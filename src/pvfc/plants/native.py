@@ -14,7 +14,8 @@ call steps the very ``MjData`` of the plant. The library is kept in pvfc's cache
 under a name that hashes the source, the compiler command and the two wheels' versions;
 it is written to a temporary name and renamed, so concurrent first runs are safe. The
 folder is the compilation cache's with ``-native`` appended (``~/.cache/pvfc/jax-native``
-by default; a temporary folder per process with ``PVFC_NO_CACHE=1``). Where
+by default; with ``PVFC_NO_CACHE=1`` a temporary folder per process, removed once the
+library is loaded). Where
 no compiler is found or the build fails, :func:`load` returns ``None`` with the reason
 in :func:`unavailable_reason`, and the run falls back to the Python driver (same
 results, slower). ``PVFC_MUJOCO_DRIVER=python`` forces that fallback.
@@ -130,7 +131,10 @@ def load() -> bool:
 
         import jax
 
-        lib = ctypes.cdll.LoadLibrary(str(build()))
+        path = build()
+        lib = ctypes.cdll.LoadLibrary(str(path))
+        if cache_dir() is None:  # built in a temporary folder: it stays mapped once loaded
+            shutil.rmtree(path.parent, ignore_errors=True)
         jax.ffi.register_ffi_target(
             TARGET, jax.ffi.pycapsule(lib.PvfcMujocoAdvance), platform="cpu"
         )

@@ -47,6 +47,7 @@ import gc
 import os
 import threading
 import time as _time
+import warnings as _warnings
 
 import jax
 import jax.numpy as jnp
@@ -468,9 +469,8 @@ class CompiledDriver(Driver):
     engine's period is an FFI call (:mod:`pvfc.plants.native`: the steps of
     ``MujocoPlant.advance`` in C++ on the plant's own ``MjData``), declared with side
     effects so XLA neither drops nor reorders it. The run is cut into about ten calls of
-    one compiled chunk, for the progress report and to stop after divergence. Results
-    match :class:`Driver` up to the rounding of the period map compiled inside a loop
-    rather than on its own (tested).
+    one compiled chunk, for the progress report and to stop after divergence. The
+    results are :class:`Driver`'s bit for bit (tested).
 
     Parameters
     ----------
@@ -493,6 +493,8 @@ class CompiledDriver(Driver):
                 f"{getattr(self.plant, 'ffi_unavailable', lambda: 'not provided')()}"
             )
         self._target = target
+        self._start = jax.jit(lambda p, b: self._initial(p, loop.initial, RowView(_pieces(b), 0)))
+        #: the compiled chunk of each length
         self._runs: dict = {}
 
     def _period_step(self, p, handle, state, k):
@@ -561,15 +563,12 @@ class CompiledDriver(Driver):
         samples = n_logs + 1  # the last one runs period K alone (its late entries, the carry)
         length = -(-samples // self.CHUNKS)
         handle = plant.ffi_handle()
+        state = (self._start(p, jnp.asarray(obs)), jnp.asarray(buf), jnp.asarray(False))
         if length not in self._runs:
-            init = jax.jit(lambda p, b: self._initial(p, loop.initial, RowView(_pieces(b), 0)))
-            c = init(p, jnp.asarray(obs))
-            state = (c, jnp.asarray(buf), jnp.asarray(False))
-            chunk = self._chunk(length).lower(p, handle, state, jnp.asarray(0)).compile()
-            self._runs[length] = (init, chunk)
-        init, chunk = self._runs[length]
-        c = init(p, jnp.asarray(obs))
-        state = (c, jnp.asarray(buf), jnp.asarray(False))
+            self._runs[length] = (
+                self._chunk(length).lower(p, handle, state, jnp.asarray(0)).compile()
+            )
+        chunk = self._runs[length]
         jax.block_until_ready(state)
         t1 = _time.perf_counter()
         rows, lrows, lives = [], [], []
@@ -624,9 +623,7 @@ def make_driver(loop: ClosedLoop) -> Driver:
     why = getattr(plant, "ffi_unavailable", lambda: None)()
     if why and why not in _FALLBACK_SAID:
         _FALLBACK_SAID.add(why)
-        import warnings
-
-        warnings.warn(
+        _warnings.warn(
             f"{type(plant).__name__}: running the engine from Python each period (about 4x "
             f"slower; the results are the same): {why}",
             RuntimeWarning,

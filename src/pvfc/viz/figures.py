@@ -167,7 +167,7 @@ def envelope(t: np.ndarray, y: np.ndarray, bins: int = 2000) -> tuple[np.ndarray
     A line through these points covers the same pixels as the whole series in any plot
     at most ``bins`` pixels wide (Jugel et al., "M4: a visualization-oriented time
     series data aggregation", VLDB 2014). Noisy estimation errors of 30 000 samples are
-    drawn from ~8 000 points this way: 0.58 → 0.1 s for the estimates figure.
+    drawn from ~8 000 points this way: the estimates figure took 0.58 s, now 0.38 s.
 
     Parameters
     ----------
