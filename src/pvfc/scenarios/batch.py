@@ -20,7 +20,7 @@ from pvfc.io.atomic import write_text
 from pvfc.scenarios.checks import field_speed, run_checks
 from pvfc.scenarios.load import ScenarioError, load_scenario
 from pvfc.scenarios.run import build_checked, result_of
-from pvfc.sim.loop import RunOutput
+from pvfc.sim.loop import RunOutput, remember
 from pvfc.sim.result import Result
 
 #: variants per vmap call: per-run cost flattens out by 64 (benchmarks/results.md), and
@@ -291,9 +291,7 @@ def _run_groups(builts, margins, groups, B: int, created: str, progress=None):
             t0 = _time.perf_counter()
             compiled = fn.lower(params, c, jnp.asarray(0)).compile()
             t_compile = _time.perf_counter() - t0
-            while len(_COMPILED) >= COMPILED_MAX:
-                _COMPILED.pop(next(iter(_COMPILED)))
-            _COMPILED[key] = (e0, compiled)
+            remember(_COMPILED, key, (e0, compiled), COMPILED_MAX)
         c, rows = e0.run_chunks(compiled, params, c)
         c_host = jax.tree.map(np.asarray, c)
         for j, i in enumerate(idx):

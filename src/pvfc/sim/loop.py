@@ -56,6 +56,25 @@ DERIVE_BLOCK = 4096
 STREAM_CHUNK = 20_000
 
 
+def remember(cache: dict, key, value, limit: int):
+    """``cache[key] = value``, first dropping the oldest entries beyond ``limit - 1``
+    (a bounded, insertion-ordered cache of compiled programs); returns ``value``.
+
+    Parameters
+    ----------
+    cache : dict
+        The cache.
+    key, value
+        The entry.
+    limit : int
+        The most entries kept.
+    """
+    while len(cache) >= limit:
+        cache.pop(next(iter(cache)))
+    cache[key] = value
+    return value
+
+
 def _pad_rows(a, n: int):
     """``a`` (time first) padded to ``n`` rows by repeating its last row."""
     a = np.asarray(a)
@@ -760,9 +779,7 @@ class ClosedLoop:
             return self
         donor = _SHARED.get(self.structure)
         if donor is None:
-            while len(_SHARED) >= SHARED_MAX:
-                _SHARED.pop(next(iter(_SHARED)))
-            donor = _SHARED[self.structure] = self
+            donor = remember(_SHARED, self.structure, self, SHARED_MAX)
         return donor
 
     def _compiled_chunk(self, per: int, params: LoopParams, c: Carry):
