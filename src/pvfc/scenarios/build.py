@@ -358,7 +358,7 @@ def build_initial(s: sc.Scenario, plant: Plant, field, center):
     if ini.object.phi == "desired" and kind == "tangent" and paced:
         phi = float(field.tangent_angle(field.s0) + phi_off)
     elif ini.object.phi == "desired" and kind == "tangent":
-        v0 = np.asarray(field(jnp.asarray(xo)))
+        v0 = initial_velocity(field, xo)
         phi = float(np.arctan2(v0[1], v0[0]) + phi_off)
     elif ini.object.phi == "desired" and kind == "constant":
         phi = float(phi_off)
@@ -368,7 +368,7 @@ def build_initial(s: sc.Scenario, plant: Plant, field, center):
     else:
         phi = float(ini.object.phi)
     nu = jnp.asarray(ini.velocity, dtype=float)
-    v = initial_velocity(field, xo) if paced else np.asarray(field(jnp.asarray(xo)))
+    v = initial_velocity(field, xo)
     travel = np.asarray(nu[:2]) if float(jnp.linalg.norm(nu[:2])) > 1e-9 else v
     vhat = travel / max(np.linalg.norm(travel), 1e-12)
     n = plant.n
