@@ -32,18 +32,15 @@ def contour_xy(scenario, n: int = 400) -> np.ndarray:
         f = f.field
     if f.type in ("path", "line", "point"):
         return _contour_of_spec(f, n)
-    if f.type == "figure_eight":
-        s = np.linspace(0, 2 * np.pi, n)
-        a, b = f.semi_axes
-        u, v = a * np.sin(s), b * np.sin(2 * s)
-        ca, sa = np.cos(f.angle), np.sin(f.angle)
-        return np.asarray(f.center) + np.stack([ca * u - sa * v, sa * u + ca * v], axis=1)
     s = np.linspace(0, 2 * np.pi, n)
     c = np.asarray(f.center)
     if f.type == "circle":
         return c + f.radius * np.stack([np.cos(s), np.sin(s)], axis=1)
     a, b = f.semi_axes
-    u, v = a * np.cos(s), b * np.sin(s)
+    if f.type == "figure_eight":  # the lemniscate of Gerono in its own frame
+        u, v = a * np.sin(s), b * np.sin(2 * s)
+    else:  # the ellipse
+        u, v = a * np.cos(s), b * np.sin(s)
     ca, sa = np.cos(f.angle), np.sin(f.angle)
     return c + np.stack([ca * u - sa * v, sa * u + ca * v], axis=1)
 
