@@ -190,6 +190,21 @@ def _payload_geom(payload: Payload, shape: str) -> list[str]:
     return out
 
 
+def yaw_quat(a: float) -> np.ndarray:
+    """MuJoCo's quaternion ``(w, x, y, z)`` of a rotation by ``a`` (rad) about ``z``.
+
+    Parameters
+    ----------
+    a : float
+        The yaw angle.
+
+    Returns
+    -------
+    (4,) ndarray
+    """
+    return np.array([np.cos(a / 2), 0.0, 0.0, np.sin(a / 2)])
+
+
 def generate_mjcf(
     robots: list[RobotParams],
     payload: Payload,

@@ -51,7 +51,7 @@ from pvfc.models.plant import Plant, PlantOptions, PlantState
 from pvfc.parts import Truth
 from pvfc.plants import native
 from pvfc.plants.minimal import PlantParams
-from pvfc.plants.mjcf import MjcfOptions, generate_mjcf
+from pvfc.plants.mjcf import MjcfOptions, generate_mjcf, yaw_quat
 
 Array = jax.Array
 
@@ -345,16 +345,13 @@ class MujocoPlant:
         rates = np.asarray(jax.vmap(rb.wheel_rates)(P.robots, jnp.asarray(eta)))
         z0 = float(m.body_pos[self._object_body][2])
 
-        def yaw(a):
-            return np.array([np.cos(a / 2), 0.0, 0.0, np.sin(a / 2)])
-
         q, v = self._qadr["object"]
-        d.qpos[q : q + 7] = [*s.xo, z0, *yaw(float(s.phi))]
+        d.qpos[q : q + 7] = [*s.xo, z0, *yaw_quat(float(s.phi))]
         d.qvel[v : v + 6] = [s.nu[0], s.nu[1], 0.0, 0.0, 0.0, s.nu[2]]
         for i in range(self.n):
             r = f"robot{i + 1}"
             q, v = self._qadr[f"{r}_pin"]
-            d.qpos[q : q + 4] = yaw(float(s.theta[i] - s.phi))
+            d.qpos[q : q + 4] = yaw_quat(float(s.theta[i] - s.phi))
             d.qvel[v : v + 3] = [0.0, 0.0, eta[i, 1] - s.nu[2]]
             for j, side in enumerate("RL"):
                 q, v = self._qadr[f"{r}_wheel_{side}"]

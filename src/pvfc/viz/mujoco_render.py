@@ -41,10 +41,6 @@ def _model(result):
     return xml
 
 
-def _yaw(a: float) -> np.ndarray:
-    return np.array([np.cos(a / 2), 0.0, 0.0, np.sin(a / 2)])
-
-
 def pose(m, data, d, k: int) -> None:
     """Put MuJoCo's model into sample ``k`` of a result and place its bodies.
 
@@ -61,15 +57,17 @@ def pose(m, data, d, k: int) -> None:
     """
     import mujoco  # start-up time: only rendering needs it
 
+    from pvfc.plants.mjcf import yaw_quat  # start-up time, as above
+
     adr = {m.joint(j).name: int(m.jnt_qposadr[j]) for j in range(m.njnt)}
     z0 = float(m.body_pos[m.body("object").id][2])
     phi = float(d["object_phi"][k])
     q = adr["object"]
-    data.qpos[q : q + 7] = [d["object_x"][k], d["object_y"][k], z0, *_yaw(phi)]
+    data.qpos[q : q + 7] = [d["object_x"][k], d["object_y"][k], z0, *yaw_quat(phi)]
     for i in range(d["robot_x"].shape[1]):
         r = f"robot{i + 1}"
         q = adr[f"{r}_pin"]
-        data.qpos[q : q + 4] = _yaw(float(d["robot_theta"][k, i]) - phi)
+        data.qpos[q : q + 4] = yaw_quat(float(d["robot_theta"][k, i]) - phi)
         if f"{r}_castor" in adr:
             data.qpos[adr[f"{r}_castor"]] = d["robot_beta"][k, i]
     mujoco.mj_kinematics(m, data)
