@@ -125,11 +125,85 @@ def result_attrs(result) -> dict:
     }
 
 
+def define_variables(f, data: dict, *, chunks: int | None = None) -> list[str]:
+    """Create one NetCDF variable per result variable in an open ``h5netcdf.File``, with
+    the registry's dimensions, units and long name (an unknown name is an error).
+
+    Dimensions other than ``time`` are created at the size of the first array that has
+    them; an array whose size disagrees with an existing dimension is an error that
+    names both. The writers of :func:`save_result` and :class:`pvfc.io.stream.ResultStream`
+    share this, so both files hold the same variables with the same metadata.
+
+    Parameters
+    ----------
+    f : h5netcdf.File
+        Open for writing; its ``time`` dimension must exist.
+    data : dict of str to array
+        Name → ``(T, …)`` array (its dtype and trailing shape define the variable; with
+        ``chunks=None`` the values are written too).
+    chunks : int, optional
+        Samples per HDF5 chunk along ``time``: the variables are created empty and
+        resizable with ``time`` (a stream). ``None``: contiguous, written at once.
+
+    Returns
+    -------
+    list of str
+        The variable names, in the order created.
+    """
+    names = []
+    for name, arr in data.items():
+        v = variable(name)  # an unknown name is an error, never an empty unit
+        a = np.asarray(arr)
+        if a.ndim != len(v.dims):
+            raise ValueError(f"variable {name!r}: {a.ndim}-D array, expected dims {v.dims}")
+        for dim, size in zip(v.dims[1:], a.shape[1:], strict=True):
+            if dim not in f.dimensions:
+                f.dimensions[dim] = size
+            elif f.dimensions[dim].size != size:
+                raise ValueError(
+                    f"variable {name!r}: dimension {dim!r} has size {size}, "
+                    f"but {f.dimensions[dim].size} in an earlier variable"
+                )
+        if chunks is None:
+            var = f.create_variable(name, v.dims, data=a)
+        else:
+            var = f.create_variable(name, v.dims, dtype=a.dtype, chunks=(chunks, *a.shape[1:]))
+        var.attrs["units"] = v.units
+        var.attrs["long_name"] = v.long_name
+        names.append(name)
+    return names
+
+
+def write_coordinates(f, result) -> None:
+    """Write the ``time`` and ``robot`` coordinates and :func:`result_attrs`' global
+    attributes into an open ``h5netcdf.File`` (the last step of both writers).
+
+    Parameters
+    ----------
+    f : h5netcdf.File
+        Open for writing, its variables written.
+    result : Result
+        The run.
+    """
+    t = f.create_variable("time", ("time",), data=np.asarray(result.time, dtype=float))
+    t.attrs["units"] = "s"
+    t.attrs["long_name"] = "sample instant"
+    if "robot" not in f.dimensions:
+        f.dimensions["robot"] = result.n_robots
+    r = f.create_variable("robot", ("robot",), data=np.arange(result.n_robots))
+    r.attrs["long_name"] = "robot index"
+    for k, v in result_attrs(result).items():
+        f.attrs[k] = v
+
+
 def save_result(result, path) -> Path:
     """Write a :class:`pvfc.sim.result.Result` as NetCDF-4 (``h5netcdf``), atomically.
 
-    The file holds :func:`to_dataset`'s dataset: the variables with their units (SI, rad),
-    the resolved scenario and the :data:`DIGEST_ATTR` content digest.
+    The file holds the variables with their units (SI, rad) and long names, the
+    ``time`` and ``robot`` coordinates, the resolved scenario and the
+    :data:`DIGEST_ATTR` content digest: what :func:`to_dataset` holds, written through
+    h5netcdf directly (xarray's import and first dataset cost ~1 s of a
+    ``pvfc run``; issue 15). ``xarray.open_dataset`` and :func:`load_result` read it.
 
     Parameters
     ----------
@@ -143,6 +217,8 @@ def save_result(result, path) -> Path:
     Path
         ``path``.
     """
+    import h5netcdf  # start-up time: imported by the writers only
+
     path = Path(path)
     src = result.extra.get("file") if isinstance(result.extra, dict) else None
     if src is not None and getattr(result.data, "path", None) == Path(src):
@@ -154,9 +230,10 @@ def save_result(result, path) -> Path:
         with atomic_path(path) as tmp:
             shutil.copyfile(src, tmp)
         return path
-    ds = to_dataset(result)
-    with atomic_path(path) as tmp:
-        ds.to_netcdf(tmp, engine="h5netcdf")
+    with atomic_path(path) as tmp, h5netcdf.File(tmp, "w") as f:
+        f.dimensions["time"] = len(result.time)
+        define_variables(f, result.data)
+        write_coordinates(f, result)
     return path
 
 

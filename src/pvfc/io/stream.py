@@ -25,7 +25,6 @@ from pathlib import Path
 import numpy as np
 
 from pvfc.io.atomic import temp_beside
-from pvfc.sim.variables import variable
 
 #: samples per HDF5 chunk along ``time`` (compression off: the arrays are float64 noise)
 H5_CHUNK = 4096
@@ -129,17 +128,9 @@ class ResultStream:
             raise ValueError(f"chunks out of order: sample {start} after {self._n}")
         n = next(iter(data.values())).shape[0] if data else 0
         if not self._names:
-            for name, a in data.items():
-                v = variable(name)  # an unknown name is an error, never an empty unit
-                for dim, size in zip(v.dims[1:], a.shape[1:], strict=True):
-                    if dim not in self._f.dimensions:
-                        self._f.dimensions[dim] = size
-                var = self._f.create_variable(
-                    name, v.dims, dtype=a.dtype, chunks=(H5_CHUNK, *a.shape[1:])
-                )
-                var.attrs["units"] = v.units
-                var.attrs["long_name"] = v.long_name
-                self._names.append(name)
+            from pvfc.io.netcdf import define_variables  # start-up time: the scenario text, lazily
+
+            self._names = define_variables(self._f, data, chunks=H5_CHUNK)
         self._f.resize_dimension("time", start + n)
         for name in self._names:
             self._f.variables[name][start : start + n] = np.asarray(data[name])
@@ -183,19 +174,11 @@ class ResultStream:
         Path
             The final file.
         """
-        from pvfc.io.netcdf import result_attrs  # start-up time: xarray via netcdf, lazily
+        from pvfc.io.netcdf import write_coordinates  # start-up time: the scenario text, lazily
 
         f = self._f
         result.data = FileData(self.tmp, self._names, self)  # the digest reads the log
-        t = f.create_variable("time", ("time",), data=np.asarray(result.time, dtype=float))
-        t.attrs["units"] = "s"
-        t.attrs["long_name"] = "sample instant"
-        if "robot" not in f.dimensions:
-            f.dimensions["robot"] = result.n_robots
-        r = f.create_variable("robot", ("robot",), data=np.arange(result.n_robots))
-        r.attrs["long_name"] = "robot index"
-        for k, v in result_attrs(result).items():
-            f.attrs[k] = v
+        write_coordinates(f, result)
         f.close()
         os.replace(self.tmp, self.path)
         self._committed = True
