@@ -1,6 +1,6 @@
 """``python -m pvfc``: the command line, as the ``pvfc`` script."""
 
-from pvfc.cli import app
+from pvfc.cli import main
 
 if __name__ == "__main__":
-    app(prog_name="pvfc")
+    main()

@@ -1026,5 +1026,39 @@ def sweep_rerun(
     _print_summary(res, out_dir)
 
 
+def main() -> None:
+    """The ``pvfc`` script (and ``python -m pvfc``): :data:`app`, then a prompt exit.
+
+    Once a command has returned, the interpreter's own teardown (freeing every module,
+    JAX's compiled programs, MLIR contexts and thread pools) took 0.5–0.9 s of a
+    ``pvfc run`` and writes nothing (issue 15; ``benchmarks/results.md``). So when the
+    command is done and no other thread is running, the ``atexit`` handlers run (the
+    logging, multiprocessing and JAX ones), the standard streams are flushed, and the
+    process ends with :func:`os._exit` and the command's exit code. With another thread
+    still running, the interpreter exits normally (it waits for the thread). An
+    exception other than ``SystemExit`` propagates as usual.
+    """
+    import atexit
+    import sys
+    import threading
+
+    try:
+        app(prog_name="pvfc")
+        code = 0
+    except SystemExit as e:
+        if e.code is None or isinstance(e.code, int):
+            code = e.code or 0
+        else:  # sys.exit("message"): printed, exit status 1 (as the interpreter does)
+            print(e.code, file=sys.stderr)
+            code = 1
+    if threading.active_count() > 1:
+        sys.exit(code)
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):  # a closed pipe: nothing left to flush into
+            stream.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    app()
+    main()

@@ -32,7 +32,6 @@ from collections.abc import Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from pvfc.fields.base import FieldBase
 from pvfc.linalg import perp, vdot
@@ -226,6 +225,8 @@ class PathField(FieldBase):
         # chord-length knots: the spline parameter is close to arc length
         knots = np.concatenate([[0.0], np.cumsum(steps)])
         data = np.vstack([P, P[:1]]) if closed else P
+        from scipy.interpolate import CubicSpline  # start-up time: ~0.4 s, spline paths only
+
         spline = CubicSpline(knots, data, bc_type="periodic" if closed else "natural")
         self._spline = spline
         self._knots = jnp.asarray(knots)
