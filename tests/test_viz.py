@@ -132,3 +132,25 @@ def test_the_painter_dies_with_its_parent(tmp_path, how):
         parent.send_signal(signal.SIGKILL)
     parent.wait(timeout=30)
     assert _gone(child), f"figure process {child} still runs after its parent {how}"
+
+
+@given(
+    st.lists(st.sampled_from(["fig_trajectories.png", "fig_orientation.png", "fig_energy.png",
+                              "fig_estimates.png", "fig_other.png"]), unique=True),
+    st.integers(1, 5),
+)  # fmt: skip
+def test_figure_shares_partition_the_figures_and_balance_their_cost(names, n):
+    """Every figure is drawn by exactly one process, in the given order, and the shares'
+    costs differ by at most one figure's cost (greedy to the least loaded share)."""
+    from pvfc.viz.figures import FIGURE_COST, share_figures
+
+    shares = [share_figures(names, k, n) for k in range(n)]
+    flat = [m for sh in shares for m in sh]
+    assert sorted(flat) == sorted(names) and len(flat) == len(set(flat))
+    for sh in shares:
+        assert sh == [m for m in names if m in sh]
+    load = [sum(FIGURE_COST.get(m, 1.0) for m in sh) for sh in shares]
+    if names:
+        assert max(load) - min(load) <= max(FIGURE_COST.get(m, 1.0) for m in names) + 1e-12
+    with pytest.raises(ValueError, match="share k = 5 of n = 5"):
+        share_figures(names, 5, 5)

@@ -284,7 +284,59 @@ def fig_energy(result, ax=None, label: str | None = None):
     return _finish(ax, "t (s)", "E_i (J)", f"{result.scenario.name}: virtual energy", fig)
 
 
-def paper_figures(result, out_dir=None) -> dict:
+#: the paper figures' drawing times relative to one another (measured: the estimates
+#: 0.42 s, each of the others 0.13-0.24 s), for :func:`share_figures`
+FIGURE_COST = {"fig_estimates.png": 3.0}
+
+
+def paper_figure_names(result) -> list[str]:
+    """The file names :func:`paper_figures` draws for ``result``, in its order.
+
+    Parameters
+    ----------
+    result : Result
+        The run.
+
+    Returns
+    -------
+    list of str
+    """
+    names = ["fig_trajectories.png", "fig_orientation.png", "fig_energy.png"]
+    if "robot_x_est" in result.data and "object_x_est" in result.data:
+        names.append("fig_estimates.png")
+    return names
+
+
+def share_figures(names, k: int, n: int) -> list[str]:
+    """Share ``k`` of ``n`` (``0 <= k < n``): the figures split into ``n`` shares of about
+    equal drawing time (:data:`FIGURE_COST`; the costliest first, each to the share with
+    the least so far), so that ``n`` processes draw them side by side. The shares are a
+    partition of ``names``, the same in every process.
+
+    Parameters
+    ----------
+    names : sequence of str
+        Figure file names.
+    k, n : int
+        Which share, of how many.
+
+    Returns
+    -------
+    list of str
+        Share ``k``, in the order of ``names``.
+    """
+    if not 0 <= k < n:
+        raise ValueError(f"share k = {k} of n = {n}: need 0 <= k < n")
+    load = [0.0] * n
+    owner = {}
+    for name in sorted(names, key=lambda m: -FIGURE_COST.get(m, 1.0)):  # stable: ties keep order
+        j = min(range(n), key=lambda i: load[i])
+        owner[name] = j
+        load[j] += FIGURE_COST.get(name, 1.0)
+    return [m for m in names if owner[m] == k]
+
+
+def paper_figures(result, out_dir=None, only=None) -> dict:
     """The paper's three figures, and the estimation errors where the result has the
     estimates; saved as PNG under ``out_dir`` when given.
 
@@ -294,19 +346,28 @@ def paper_figures(result, out_dir=None) -> dict:
         The run.
     out_dir : path or None
         Folder for the PNG files; ``None``: return the figures.
+    only : collection of str, optional
+        Draw only these of :func:`paper_figure_names` (a process's share,
+        :func:`share_figures`); ``None``: all.
 
     Returns
     -------
     dict
         File name → path (saved) or figure (not saved).
     """
-    figs = {
-        "fig_trajectories.png": fig_trajectories(result),
-        "fig_orientation.png": fig_orientation(result),
-        "fig_energy.png": fig_energy(result),
+    draw = {
+        "fig_trajectories.png": fig_trajectories,
+        "fig_orientation.png": fig_orientation,
+        "fig_energy.png": fig_energy,
+        "fig_estimates.png": fig_estimates,
     }
-    if "robot_x_est" in result.data and "object_x_est" in result.data:
-        figs["fig_estimates.png"] = fig_estimates(result)
+    names = paper_figure_names(result)
+    if only is not None:
+        unknown = sorted(set(only) - set(draw))
+        if unknown:
+            raise ValueError(f"only: unknown figures {unknown}; the paper's are {sorted(draw)}")
+        names = [m for m in names if m in set(only)]
+    figs = {name: draw[name](result) for name in names}
     if out_dir is not None:
         out = Path(out_dir)
         paths = {}

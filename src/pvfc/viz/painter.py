@@ -6,6 +6,12 @@ waits for the result on its standard input; the parent sends it when the run is 
 and writes ``result.nc`` while the child draws. On the 2-core machine this takes the
 figures (≈ 1 s with their imports) off the command's critical path (README, "Speed").
 
+Once the result has arrived, the child forks (:data:`PROCESSES` in all, on POSIX), and
+each process draws its share of the figures (:func:`pvfc.viz.figures.share_figures`):
+the run is over, so both cores are free, and the fork costs no second import. (Two
+children importing Matplotlib during the run took the run's own core: its loop took
+0.8 s instead of 0.45 s to load, benchmarks/results.md.)
+
 The child runs at the lowest priority (Linux: ``nice 19``), so that on a busy machine
 it takes no time from simulations. It writes only into the folder it is given (the
 run's staging folder), and dies with its parent (Linux: ``PR_SET_PDEATHSIG``), so a
@@ -14,7 +20,8 @@ end of input. If the child fails, :meth:`Painter.finish` says so and the caller 
 its own process. It imports no JAX unless a figure needs it (a path's or obstacles'
 outline), and then in float64 as the parent (``JAX_ENABLE_X64=1``).
 
-Run as ``python -m pvfc.viz.painter``: reads one pickled ``(Result, folder)``.
+Run as ``python -m pvfc.viz.painter [N]``: reads one pickled ``(Result, folder)`` and
+draws its figures in ``N`` processes (default 1).
 """
 
 from __future__ import annotations
@@ -41,13 +48,28 @@ def _die_with_parent() -> None:  # pragma: no cover - runs in the child before e
         pass
 
 
-class Painter:
-    """A child process that draws one result's figures."""
+#: processes that draw one result's figures side by side (the child and its forks)
+PROCESSES = 2
 
-    def __init__(self):
+
+class Painter:
+    """A child process that draws one result's figures (in ``processes`` processes).
+
+    Parameters
+    ----------
+    processes : int
+        The child and its forks, each drawing a share (:data:`PROCESSES`; 1 where
+        ``os.fork`` is missing).
+    """
+
+    def __init__(self, processes: int = PROCESSES):
+        if processes < 1:
+            raise ValueError(f"processes must be >= 1, got {processes}")
+        if not hasattr(os, "fork"):
+            processes = 1
         kw = {"preexec_fn": _die_with_parent} if sys.platform.startswith("linux") else {}
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "pvfc.viz.painter"],
+            [sys.executable, "-m", "pvfc.viz.painter", str(processes)],
             stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
             env={**os.environ, "JAX_ENABLE_X64": "1"}, **kw,
         )  # fmt: skip
@@ -108,20 +130,59 @@ class Painter:
         self.proc.wait()
 
 
-def main() -> int:
-    """The child: import the figure code, read ``(Result, folder)``, draw, exit."""
+def _draw_share(result, folder, k: int, n: int) -> None:
+    from pvfc.viz.figures import paper_figure_names, paper_figures, share_figures  # start-up
+
+    paper_figures(result, folder, only=share_figures(paper_figure_names(result), k, n))
+
+
+def main(argv=None) -> int:
+    """The child: import the figure code, read ``(Result, folder)``, draw in ``N``
+    processes (``argv[0]``, default 1: this one and ``N - 1`` forks), exit.
+
+    A fork dies with this process (``PR_SET_PDEATHSIG``); this process waits for every
+    fork and exits with 1 when one failed (its traceback is on the shared stderr).
+    """
     # start-up: the figure code, and what unpickling the result needs, are imported
     # before the result arrives (the point of this process); none of it imports JAX
     import pvfc.scenarios.schema  # start-up (unpickling needs it)
-    import pvfc.sim.result  # noqa: F401 - start-up (unpickling needs it)
-    from pvfc.viz.figures import paper_figures  # start-up
+    import pvfc.sim.result  # start-up (unpickling needs it)
+    import pvfc.viz.figures  # noqa: F401 - start-up
 
+    argv = sys.argv[1:] if argv is None else argv
+    n = int(argv[0]) if argv else 1
     try:
         result, folder = pickle.load(sys.stdin.buffer)
     except EOFError:
         return 0  # the parent needed no figures, or is gone
-    paper_figures(result, folder)
-    return 0
+    forks = []
+    for k in range(1, n):
+        sys.stderr.flush()
+        pid = os.fork()
+        if pid == 0:  # pragma: no cover - runs in the fork, which exits through os._exit
+            code = 1
+            try:
+                ppid = os.getppid()
+                _die_with_parent()
+                if os.getppid() == ppid:  # the parent did not die before the signal was set
+                    _draw_share(result, folder, k, n)
+                    code = 0
+            except BaseException:
+                import traceback
+
+                traceback.print_exc()
+            finally:
+                sys.stderr.flush()
+                os._exit(code)
+        forks.append(pid)
+    failed = False
+    try:
+        _draw_share(result, folder, 0, n)
+    finally:
+        for pid in forks:
+            _, status = os.waitpid(pid, 0)
+            failed = failed or os.waitstatus_to_exitcode(status) != 0
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":
