@@ -1026,6 +1026,10 @@ def sweep_rerun(
     _print_summary(res, out_dir)
 
 
+#: middle-generation collections per full collection in the ``pvfc`` script (:func:`main`)
+GC_FULL_EVERY = 1000
+
+
 def main() -> None:
     """The ``pvfc`` script (and ``python -m pvfc``): :data:`app`, then a prompt exit.
 
@@ -1037,10 +1041,20 @@ def main() -> None:
     process ends with :func:`os._exit` and the command's exit code. With another thread
     still running, the interpreter exits normally (it waits for the thread). An
     exception other than ``SystemExit`` propagates as usual.
+
+    The garbage collector's full collections are made rare (the third threshold 10 →
+    :data:`GC_FULL_EVERY`): each walks every object of the imported modules (JAX,
+    NumPy, Matplotlib) and took 67 ms; the three a ``pvfc run paper`` made cost 0.2 s
+    and found 183 objects. The young generations are collected as before, and the
+    simulation itself allocates no Python objects per period.
     """
     import atexit
+    import gc
     import sys
     import threading
+
+    young, middle, _ = gc.get_threshold()
+    gc.set_threshold(young, middle, GC_FULL_EVERY)
 
     try:
         app(prog_name="pvfc")
