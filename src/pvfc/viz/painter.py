@@ -186,4 +186,8 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    # the figures are written and closed: skip the interpreter's teardown of Matplotlib
+    # and the result (0.2 s, for which the parent waits)
+    sys.stderr.flush()
+    os._exit(code)
