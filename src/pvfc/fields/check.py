@@ -127,7 +127,7 @@ def check_field(
 
     obstacles = getattr(field, "obstacles", None) or []
     if obstacles and hasattr(field, "inside"):
-        keep = ~np.asarray(jax.vmap(field.inside)(pts_j))
+        keep = ~np.asarray(jax.jit(jax.vmap(field.inside))(pts_j))  # one compilation, not one a step
     else:
         keep = np.ones(len(pts), bool)
 
@@ -137,10 +137,13 @@ def check_field(
     V = np.asarray(values(pts_j))
     J = np.asarray(jacobians(pts_j))
 
-    # central differences through the same compiled function (one compilation)
+    # central differences through the same compiled function (one compilation); the
+    # shifted points in NumPy: each eager JAX operation is a compilation of its own
+    # (~5 ms), and IEEE addition and multiplication round alike in both
     J_fd = np.stack(
-        [(np.asarray(values(pts_j + step * e)) - np.asarray(values(pts_j - step * e)))
-         / (2.0 * step) for e in jnp.eye(dim)],
+        [(np.asarray(values(jnp.asarray(pts + step * e)))
+          - np.asarray(values(jnp.asarray(pts - step * e)))) / (2.0 * step)
+         for e in np.eye(dim)],
         axis=-1,
     )  # fmt: skip
     bad = keep & (~np.isfinite(V).all(-1) | ~np.isfinite(J).all((-1, -2)))
@@ -170,7 +173,8 @@ def check_field(
         inflow = -np.inf
         for k, ob in enumerate(obstacles):
             b = jnp.asarray(ob.boundary(65))  # the refinement's shape: no new compilation
-            vn = np.einsum("ki,ki->k", np.asarray(values(b)), np.asarray(jax.vmap(ob.normal)(b)))
+            normal = np.asarray(jax.jit(jax.vmap(ob.normal))(b))
+            vn = np.einsum("ki,ki->k", np.asarray(values(b)), normal)
             if -vn.min() > inflow:
                 inflow = float(-vn.min())
             if -vn.min() > inflow_tol:
@@ -234,20 +238,23 @@ def _jumps(values, jacobians, grid, V, J, keep, vscale, tol, refine=64, n_refine
         return 0.0, None
     cand.sort(key=lambda c: -c[0])
     worst, at = 0.0, None
-    s = jnp.linspace(0.0, 1.0, refine + 1)
+    # the sub-steps in NumPy, the field through its compiled functions: eager JAX
+    # operations would each be compiled (~5 ms apiece, most of this check's time)
+    s = np.linspace(0.0, 1.0, refine + 1)
     for _, xa, xb in cand[:n_refine]:
         # zoom into the worst sub-step `levels` times (64⁻¹ each): a steep but smooth
         # feature (a level set's critical point) is resolved on the way and its residual
         # vanishes; a jump keeps its size at every level
         for _level in range(levels):
-            xs = jnp.asarray(xa)[None] + s[:, None] * jnp.asarray(xb - xa)[None]
-            Vs = np.asarray(values(xs))
-            Js = np.asarray(jacobians(xs))
-            dx = np.asarray(xs[1:] - xs[:-1])
+            xs = np.asarray(xa)[None] + s[:, None] * np.asarray(xb - xa)[None]
+            xs_j = jnp.asarray(xs)
+            Vs = np.asarray(values(xs_j))
+            Js = np.asarray(jacobians(xs_j))
+            dx = xs[1:] - xs[:-1]
             pred = 0.5 * np.einsum("kij,kj->ki", Js[1:] + Js[:-1], dx)
             res = np.linalg.norm(Vs[1:] - Vs[:-1] - pred, axis=-1) / vscale
             i = int(np.argmax(res))
-            xa, xb = np.asarray(xs[i]), np.asarray(xs[i + 1])
+            xa, xb = xs[i], xs[i + 1]
             if res[i] < tol:
                 break
         if res[i] > worst:

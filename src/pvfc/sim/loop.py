@@ -34,7 +34,7 @@ from pvfc.linalg import wrap
 from pvfc.models.environment import Environment
 from pvfc.parts import Analog
 from pvfc.sensors.suite import ideal_measurement
-from pvfc.sim import variables
+from pvfc.sim import aot, variables
 from pvfc.sim.divergence import REASONS, Divergence, Health
 from pvfc.sim.timing import Timing
 
@@ -783,8 +783,15 @@ class ClosedLoop:
         return donor
 
     def _compiled_chunk(self, per: int, params: LoopParams, c: Carry):
-        """The chunk of :meth:`build` over ``per`` samples, compiled once per loop."""
+        """The chunk of :meth:`build` over ``per`` samples, compiled once per loop; a
+        loop with a ``structure`` loads it from :mod:`pvfc.sim.aot` when another process
+        compiled it before (no tracing, no lowering) and stores it there otherwise."""
         if per not in self._chunk_fn:
-            fn = jax.jit(self.build(per))
-            self._chunk_fn[per] = fn.lower(params, c, jnp.asarray(0)).compile()
+            start = jnp.asarray(0)
+            self._chunk_fn[per] = aot.compiled_chunk(
+                self.structure,
+                per,
+                (params, c, start),
+                lambda: jax.jit(self.build(per)).lower(params, c, start),
+            )
         return self._chunk_fn[per]

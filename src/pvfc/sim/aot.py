@@ -1,0 +1,260 @@
+"""Compiled loop chunks kept on disk, so that a new process neither traces nor lowers a
+loop it ran before (issue 15: the start-up of ``pvfc run``).
+
+JAX's persistent compilation cache (:func:`pvfc.config.configure`) saves the XLA
+compilation, but finds its entry by the lowered program: every new process still
+traces the loop and lowers it to StableHLO first, 0.4-0.5 s of a warm ``pvfc run
+paper`` on the 2-core machine. This module keeps the compiled chunk itself
+(:func:`jax.experimental.serialize_executable.serialize`, ~0.85 MB; loading it takes
+~0.12 s) in two levels:
+
+* ``PROGRAM.bin``, the executable, named by the lowered program (its StableHLO text
+  without locations) and what else its compilation depends on (:func:`_machine`: the
+  versions of Python, JAX, jaxlib, NumPy, SciPy and ml_dtypes, the XLA backend and the
+  host CPU's features, ``XLA_FLAGS`` and JAX's configuration);
+* ``LOOP.ref``, naming the program of a loop chunk by what is known without tracing
+  (:func:`key`): the loop's ``structure`` (the whole scenario but its seed and words,
+  with the duration: what :class:`~pvfc.sim.loop.ClosedLoop` already shares
+  compilations by in a process), the chunk length, the arguments' tree, shapes and
+  dtypes, and a digest of pvfc's own source besides the above.
+
+A loop seen before loads its program without tracing; a new loop (another gain, say:
+a parameter, not part of the program) is traced and lowered and finds the program of
+an earlier loop. Only a freshly compiled executable is stored, compiled with JAX's
+persistent cache switched off for that call: one that JAX loaded from its own cache
+serializes without the kernels XLA:CPU compiled at load time and fails when run in
+another process (``NOT_FOUND: Function … not found``, jaxlib 0.10.2). XLA's
+compilation is deterministic, so a stored program computes the bits of one compiled
+in the process (tested).
+
+The folder is the compilation cache's with ``-aot`` appended (``~/.cache/pvfc/jax-aot``),
+used only when :func:`pvfc.config.configure` switched that cache on; files are written
+atomically, and the least recently used programs beyond :data:`MAX_PROGRAMS` are removed.
+"""
+
+import contextlib
+import hashlib
+import json
+import os
+import pickle
+import platform
+import sys
+import tempfile
+import threading
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from pvfc.config import cache_dir
+
+#: programs kept (~0.85 MB each); the least recently used beyond are removed
+MAX_PROGRAMS = 64
+_FORMAT = b"pvfc-aot-1"
+_ENV: dict = {}
+_LOCK = threading.Lock()
+
+
+def folder() -> Path | None:
+    """Where chunks are kept, or ``None`` when the compilation cache is off (JAX's cache
+    folder is not pvfc's: ``PVFC_NO_CACHE``, ``configure(cache=False)``, or none set)."""
+    base = cache_dir()
+    if base is None or jax.config.jax_compilation_cache_dir != str(base):
+        return None
+    return base.with_name(base.name + "-aot")
+
+
+def _source_digest() -> str:
+    import pvfc  # start-up: its folder, for the digest of its source
+
+    root = Path(pvfc.__file__).parent
+    h = hashlib.sha256()
+    for p in sorted(root.rglob("*")):
+        if p.suffix in (".py", ".cc") and "__pycache__" not in p.parts:
+            h.update(str(p.relative_to(root)).encode() + b"\0" + p.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def _cpu_flags() -> str:
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as f:
+            for line in f:
+                if line.startswith(("flags", "Features")):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def _machine() -> str:
+    """What a compilation depends on besides its program: the versions, the backend and
+    host CPU, ``XLA_FLAGS`` and JAX's configuration, as JSON text (the fixed part
+    computed once per process; JAX's configuration read on every call)."""
+    if "fixed" not in _ENV:
+        import importlib.metadata as md
+
+        dev = jax.devices()[0]
+        versions = {}
+        for dist in ("jax", "jaxlib", "numpy", "scipy", "ml_dtypes"):
+            try:
+                versions[dist] = md.version(dist)
+            except md.PackageNotFoundError:
+                versions[dist] = None
+        _ENV["fixed"] = {
+            "python": sys.version,
+            "versions": versions,
+            "backend": [dev.platform, dev.device_kind, dev.client.platform_version],
+            "devices": len(jax.devices()),
+            "cpu": _cpu_flags(),
+            "machine": platform.machine(),
+        }
+    conf = {k: repr(v) for k, v in jax.config.values.items()}
+    return json.dumps([_ENV["fixed"], os.environ.get("XLA_FLAGS", ""), conf], sort_keys=True)
+
+
+def _digest(*parts: str) -> str:
+    h = hashlib.sha256(_FORMAT)
+    for part in parts:
+        b = part.encode()
+        h.update(len(b).to_bytes(8, "little") + b)
+    return h.hexdigest()
+
+
+def key(structure: str, length: int, args) -> str:
+    """The name of a loop chunk known without tracing it (``LOOP`` of ``LOOP.ref``).
+
+    Parameters
+    ----------
+    structure : str
+        The loop's structure key (:class:`~pvfc.sim.loop.ClosedLoop`).
+    length : int
+        Logged samples per chunk.
+    args : pytree
+        The chunk's arguments (their tree, shapes and dtypes enter the key).
+
+    Returns
+    -------
+    str
+    """
+    if "source" not in _ENV:
+        _ENV["source"] = _source_digest()
+    leaves, tree = jax.tree.flatten(args)
+    types = [(np.shape(x), str(getattr(x, "dtype", type(x).__name__))) for x in leaves]
+    return _digest(structure, str(length), str(tree), repr(types), _ENV["source"], _machine())
+
+
+def program_name(lowered) -> str:
+    """The name of a lowered program's executable (``PROGRAM`` of ``PROGRAM.bin``).
+
+    Parameters
+    ----------
+    lowered : jax.stages.Lowered
+
+    Returns
+    -------
+    str
+    """
+    return _digest(lowered.as_text(), _machine())
+
+
+def _load(path: Path):
+    try:
+        blob = path.read_bytes()
+    except OSError:
+        return None
+    from jax.experimental import serialize_executable  # start-up: only with an entry
+
+    try:
+        payload, in_tree, out_tree = pickle.loads(blob)
+        compiled = serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
+    except Exception:  # a truncated or foreign file: compile instead, and drop it
+        with contextlib.suppress(OSError):
+            path.unlink()
+        return None
+    with contextlib.suppress(OSError):
+        os.utime(path)  # recently used: kept by the pruning
+    return compiled
+
+
+def _write(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def _compile_fresh(lowered):
+    """``lowered.compile()`` with JAX's persistent cache off for the call."""
+    from jax.experimental.compilation_cache import compilation_cache as cc  # start-up
+
+    with _LOCK:
+        was = bool(jax.config.jax_enable_compilation_cache)
+        jax.config.update("jax_enable_compilation_cache", False)
+        cc.reset_cache()
+        try:
+            return lowered.compile()
+        finally:
+            jax.config.update("jax_enable_compilation_cache", was)
+            cc.reset_cache()
+
+
+def compiled_chunk(structure: str | None, length: int, args, lower):
+    """A loop chunk compiled: loaded from the folder, or lowered, compiled and stored.
+
+    Parameters
+    ----------
+    structure : str or None
+        The loop's structure key; ``None``: compiled in the process, nothing stored.
+    length : int
+        Logged samples per chunk.
+    args : tuple
+        The chunk's arguments (for :func:`key`).
+    lower : callable
+        ``lower() -> jax.stages.Lowered``: the chunk, traced and lowered.
+
+    Returns
+    -------
+    jax.stages.Compiled
+    """
+    d = folder() if structure is not None else None
+    if d is None:
+        return lower().compile()
+    ref = d / f"{key(structure, length, args)}.ref"
+    with contextlib.suppress(OSError, UnicodeDecodeError):
+        name = ref.read_text(encoding="ascii").strip()
+        if name.isalnum():
+            compiled = _load(d / f"{name}.bin")
+            if compiled is not None:
+                return compiled
+    lowered = lower()
+    name = program_name(lowered)
+    compiled = _load(d / f"{name}.bin")
+    fresh = compiled is None
+    if fresh:
+        compiled = _compile_fresh(lowered)
+    from jax.experimental import serialize_executable  # start-up: only when storing
+
+    try:
+        if fresh:
+            blob = pickle.dumps(serialize_executable.serialize(compiled))
+            _write(d / f"{name}.bin", blob)
+            _prune(d)
+        _write(ref, name.encode("ascii"))
+    except (ValueError, NotImplementedError, TypeError, pickle.PicklingError, OSError):
+        pass  # not serializable (closed-over constants) or not writable: compiled here
+    return compiled
+
+
+def _prune(d: Path) -> None:
+    programs = sorted(d.glob("*.bin"), key=lambda p: p.stat().st_mtime)
+    for old in programs[: max(0, len(programs) - MAX_PROGRAMS)]:
+        old.unlink(missing_ok=True)
+    refs = sorted(d.glob("*.ref"), key=lambda p: p.stat().st_mtime)
+    for old in refs[: max(0, len(refs) - 8 * MAX_PROGRAMS)]:
+        old.unlink(missing_ok=True)

@@ -1,0 +1,94 @@
+"""Compiled loop chunks on disk (pvfc.sim.aot): a stored program computes the bits of
+one compiled in the process, a new loop of the same program finds it after lowering, and
+a damaged file is compiled again, never trusted."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pvfc
+from pvfc.scenarios.build import build
+from pvfc.sim import aot
+
+
+def _chunk_args(built):
+    loop = built.loop
+    _, per = loop.chunking()
+    p = loop.params()
+    c = loop.initial_carry(p, loop.initial)
+    start = jnp.asarray(0)
+    return loop, per, (p, c, start)
+
+
+def _get(loop, per, args):
+    return aot.compiled_chunk(
+        loop.structure, per, args, lambda: jax.jit(loop.build(per)).lower(*args)
+    )
+
+
+def _bits(out):
+    return [np.asarray(x).tobytes() for x in jax.tree.leaves(out)]
+
+
+@pytest.fixture
+def store(tmp_path, monkeypatch):
+    d = tmp_path / "aot"
+    monkeypatch.setattr(aot, "folder", lambda: d)
+    return d
+
+
+def test_a_stored_chunk_computes_the_bits_of_one_compiled_here(store):
+    built = build(pvfc.load_scenario("paper", duration=0.4))
+    loop, per, args = _chunk_args(built)
+    here = jax.jit(loop.build(per)).lower(*args).compile()  # the process's own
+    first = _get(loop, per, args)  # compiled (JAX's cache off) and stored
+    bins, refs = sorted(store.glob("*.bin")), sorted(store.glob("*.ref"))
+    assert len(bins) == 1 and len(refs) == 1
+    assert refs[0].read_text() == bins[0].stem
+    loaded = _get(loop, per, args)  # from the file: no tracing
+    assert loaded is not first
+    want = _bits(here(*args))
+    assert _bits(first(*args)) == want
+    assert _bits(loaded(*args)) == want
+
+
+def test_a_new_loop_of_the_same_program_finds_it_and_a_damaged_file_is_compiled_again(store):
+    a = build(pvfc.load_scenario("paper", duration=0.4))
+    loop_a, per, args_a = _chunk_args(a)
+    _get(loop_a, per, args_a)
+    (program,) = store.glob("*.bin")
+    # another gain: another structure (a new .ref), the same program (a parameter)
+    b = build(pvfc.load_scenario("paper", duration=0.4, controller__Kp=3.0))
+    assert b.loop.structure != a.loop.structure
+    loop_b, per_b, args_b = _chunk_args(b)
+    got = _get(loop_b, per_b, args_b)
+    assert sorted(store.glob("*.bin")) == [program]
+    assert len(list(store.glob("*.ref"))) == 2
+    want = _bits(jax.jit(loop_b.build(per_b)).lower(*args_b).compile()(*args_b))
+    assert _bits(got(*args_b)) == want
+    # a truncated program is dropped and compiled again, with the same bits
+    program.write_bytes(program.read_bytes()[:1000])
+    again = _get(loop_b, per_b, args_b)
+    assert _bits(again(*args_b)) == want
+    assert program.stat().st_size > 1000
+
+
+def test_the_key_names_what_the_program_depends_on(store):
+    built = build(pvfc.load_scenario("paper", duration=0.4))
+    loop, per, args = _chunk_args(built)
+    k = aot.key(loop.structure, per, args)
+    assert k == aot.key(loop.structure, per, args)
+    assert k != aot.key(loop.structure, per + 1, args)
+    assert k != aot.key(loop.structure + " ", per, args)
+    p, c, _ = args
+    assert k != aot.key(loop.structure, per, (p, c, jnp.asarray(0, dtype=jnp.int32)))
+    with jax.log_compiles(True):  # any JAX setting enters the key
+        assert aot.key(loop.structure, per, args) != k
+
+
+def test_no_folder_without_pvfc_s_compilation_cache(monkeypatch):
+    monkeypatch.setenv("PVFC_NO_CACHE", "1")
+    assert aot.folder() is None
