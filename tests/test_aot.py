@@ -92,3 +92,43 @@ def test_the_key_names_what_the_program_depends_on(store):
 def test_no_folder_without_pvfc_s_compilation_cache(monkeypatch):
     monkeypatch.setenv("PVFC_NO_CACHE", "1")
     assert aot.folder() is None
+
+
+_CHILD = """
+import sys, numpy as np, jax, jax.numpy as jnp
+import pvfc
+pvfc.configure()
+from pvfc.scenarios.build import build
+from pvfc.sim import aot
+loop = build(pvfc.load_scenario("paper", *sys.argv[2:], duration=0.4)).loop
+_, per = loop.chunking()
+p = loop.params(); c = loop.initial_carry(p, loop.initial); start = jnp.asarray(0)
+lowered = []
+def lower():
+    lowered.append(1)
+    return jax.jit(loop.build(per)).lower(p, c, start)
+out = aot.compiled_chunk(loop.structure, per, (p, c, start), lower)(p, c, start)
+np.savez(sys.argv[1], lowered=len(lowered), *[np.asarray(x) for x in jax.tree.leaves(out)])
+"""
+
+
+@pytest.mark.parametrize("sets", [[], ["timing.mode=continuous", "sensors.observer.type=exact",
+                                       "sensors.force.filter=ideal",
+                                       "sensors.dead_reckoning=false"]])  # fmt: skip
+def test_a_new_process_runs_the_stored_program_with_the_bits_of_this_one(tmp_path, sets):
+    """Across processes, in pvfc's own folder: the discrete loop's chunk is loaded without
+    lowering; the continuous loop's (LAPACK's solve: a custom call) is never stored, as
+    a process that has not lowered it lacks its registration and would crash in it."""
+    import subprocess
+    import sys
+
+    if aot.folder() is None:
+        pytest.skip("pvfc's compilation cache is off in this process")
+    loop, per, args = _chunk_args(build(pvfc.load_scenario("paper", *sets, duration=0.4)))
+    _get(loop, per, args)  # stored here when it was not yet (and may be stored)
+    want = _bits(jax.jit(loop.build(per)).lower(*args).compile()(*args))
+    out = tmp_path / "child.npz"
+    subprocess.run([sys.executable, "-c", _CHILD, str(out), *sets], check=True, timeout=300)
+    got = np.load(out)
+    assert int(got["lowered"]) == (1 if sets else 0)
+    assert [got[f"arr_{i}"].tobytes() for i in range(len(want))] == want

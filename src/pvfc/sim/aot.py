@@ -18,6 +18,10 @@ paper`` on the 2-core machine. This module keeps the compiled chunk itself
   compilations by in a process), the chunk length, the arguments' tree, shapes and
   dtypes, and a digest of pvfc's own source besides the above.
 
+A program with a custom call (LAPACK's solvers in the continuous-timing loop, a host
+callback) is never stored: XLA registers the call's target when JAX lowers it, so a
+process that loads the program without lowering it would call a null pointer.
+
 A loop seen before loads its program without tracing; a new loop (another gain, say:
 a parameter, not part of the program) is traced and lowered and finds the program of
 an earlier loop. Only a freshly compiled executable is stored, compiled with JAX's
@@ -50,7 +54,7 @@ from pvfc.config import cache_dir
 
 #: programs kept (~0.85 MB each); the least recently used beyond are removed
 MAX_PROGRAMS = 64
-_FORMAT = b"pvfc-aot-1"
+_FORMAT = b"pvfc-aot-2"
 _ENV: dict = {}
 _LOCK = threading.Lock()
 
@@ -143,20 +147,6 @@ def key(structure: str, length: int, args) -> str:
     return _digest(structure, str(length), str(tree), repr(types), _ENV["source"], _machine())
 
 
-def program_name(lowered) -> str:
-    """The name of a lowered program's executable (``PROGRAM`` of ``PROGRAM.bin``).
-
-    Parameters
-    ----------
-    lowered : jax.stages.Lowered
-
-    Returns
-    -------
-    str
-    """
-    return _digest(lowered.as_text(), _machine())
-
-
 def _load(path: Path):
     try:
         blob = path.read_bytes()
@@ -233,7 +223,13 @@ def compiled_chunk(structure: str | None, length: int, args, lower):
             if compiled is not None:
                 return compiled
     lowered = lower()
-    name = program_name(lowered)
+    text = lowered.as_text()
+    if "custom_call" in text:
+        # a custom call (LAPACK's solvers, a host callback) is registered with XLA when
+        # JAX lowers it: a process that loads the program without lowering it lacks the
+        # registration and crashes in it (the continuous-timing loop's solve: SIGSEGV)
+        return lowered.compile()
+    name = _digest(text, _machine())
     compiled = _load(d / f"{name}.bin")
     fresh = compiled is None
     if fresh:
