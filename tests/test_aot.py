@@ -76,6 +76,21 @@ def test_a_new_loop_of_the_same_program_finds_it_and_a_damaged_file_is_compiled_
     assert program.stat().st_size > 1000
 
 
+def test_a_program_with_a_custom_call_is_not_stored(store):
+    """The continuous loop solves with LAPACK (a custom call): its ``.ref`` says so, and
+    each process compiles it (a loaded copy would crash in a new process, below)."""
+    s = pvfc.load_scenario(
+        "paper", "timing.mode=continuous", "sensors.observer.type=exact",
+        "sensors.force.filter=ideal", "sensors.dead_reckoning=false", duration=0.4,
+    )  # fmt: skip
+    loop, per, args = _chunk_args(build(s))
+    first = _get(loop, per, args)
+    assert not list(store.glob("*.bin"))
+    (ref,) = store.glob("*.ref")
+    assert ref.read_text() == aot.UNSTORABLE
+    assert _bits(_get(loop, per, args)(*args)) == _bits(first(*args))
+
+
 def test_the_key_names_what_the_program_depends_on(store):
     built = build(pvfc.load_scenario("paper", duration=0.4))
     loop, per, args = _chunk_args(built)

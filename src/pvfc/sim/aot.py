@@ -20,7 +20,9 @@ paper`` on the 2-core machine. This module keeps the compiled chunk itself
 
 A program with a custom call (LAPACK's solvers in the continuous-timing loop, a host
 callback) is never stored: XLA registers the call's target when JAX lowers it, so a
-process that loads the program without lowering it would call a null pointer.
+process that loads the program without lowering it would call a null pointer. Its
+``.ref`` holds :data:`UNSTORABLE` (as for a program that cannot be serialized), and
+every process compiles it through JAX's cache as before.
 
 A loop seen before loads its program without tracing; a new loop (another gain, say:
 a parameter, not part of the program) is traced and lowered and finds the program of
@@ -55,6 +57,8 @@ from pvfc.config import cache_dir
 #: programs kept (~0.85 MB each); the least recently used beyond are removed
 MAX_PROGRAMS = 64
 _FORMAT = b"pvfc-aot-2"
+#: the ``.ref`` of a loop whose program is not stored (a custom call; not serializable)
+UNSTORABLE = "none"
 _ENV: dict = {}
 _LOCK = threading.Lock()
 
@@ -216,35 +220,49 @@ def compiled_chunk(structure: str | None, length: int, args, lower):
     if d is None:
         return lower().compile()
     ref = d / f"{key(structure, length, args)}.ref"
-    with contextlib.suppress(OSError, UnicodeDecodeError):
+    try:
         name = ref.read_text(encoding="ascii").strip()
-        if name.isalnum():
-            compiled = _load(d / f"{name}.bin")
-            if compiled is not None:
-                return compiled
+    except (OSError, UnicodeDecodeError):
+        name = ""
+    if name == UNSTORABLE:  # compiled in each process, through JAX's cache as before
+        return lower().compile()
+    if name.isalnum():
+        compiled = _load(d / f"{name}.bin")
+        if compiled is not None:
+            return compiled
     lowered = lower()
     text = lowered.as_text()
     if "custom_call" in text:
         # a custom call (LAPACK's solvers, a host callback) is registered with XLA when
         # JAX lowers it: a process that loads the program without lowering it lacks the
         # registration and crashes in it (the continuous-timing loop's solve: SIGSEGV)
+        _try_write(ref, UNSTORABLE)
         return lowered.compile()
     name = _digest(text, _machine())
     compiled = _load(d / f"{name}.bin")
-    fresh = compiled is None
-    if fresh:
-        compiled = _compile_fresh(lowered)
+    if compiled is not None:
+        _try_write(ref, name)
+        return compiled
+    compiled = _compile_fresh(lowered)
     from jax.experimental import serialize_executable  # start-up: only when storing
 
     try:
-        if fresh:
-            blob = pickle.dumps(serialize_executable.serialize(compiled))
-            _write(d / f"{name}.bin", blob)
-            _prune(d)
+        blob = pickle.dumps(serialize_executable.serialize(compiled))
+    except (ValueError, NotImplementedError, TypeError, pickle.PicklingError):
+        _try_write(ref, UNSTORABLE)  # closed-over constants, say
+        return compiled
+    try:
+        _write(d / f"{name}.bin", blob)
+        _prune(d)
         _write(ref, name.encode("ascii"))
-    except (ValueError, NotImplementedError, TypeError, pickle.PicklingError, OSError):
-        pass  # not serializable (closed-over constants) or not writable: compiled here
+    except OSError:
+        pass  # not writable: compiled here
     return compiled
+
+
+def _try_write(path: Path, text: str) -> None:
+    with contextlib.suppress(OSError):
+        _write(path, text.encode("ascii"))
 
 
 def _prune(d: Path) -> None:
