@@ -142,6 +142,16 @@ def main(argv=None) -> int:
 
     A fork dies with this process (``PR_SET_PDEATHSIG``); this process waits for every
     fork and exits with 1 when one failed (its traceback is on the shared stderr).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        ``[N]``; default ``sys.argv[1:]``.
+
+    Returns
+    -------
+    int
+        The exit status.
     """
     # start-up: the figure code, and what unpickling the result needs, are imported
     # before the result arrives (the point of this process); none of it imports JAX
