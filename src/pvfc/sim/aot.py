@@ -73,9 +73,7 @@ def folder() -> Path | None:
 
 
 def _source_digest() -> str:
-    import pvfc  # start-up: its folder, for the digest of its source
-
-    root = Path(pvfc.__file__).parent
+    root = Path(__file__).resolve().parents[1]  # the pvfc package
     h = hashlib.sha256()
     for p in sorted(root.rglob("*")):
         if p.suffix in (".py", ".cc") and "__pycache__" not in p.parts:
