@@ -172,11 +172,27 @@ def _terminate_cleanly():
         signal.signal(signal.SIGTERM, previous)
 
 
+def _one_core() -> None:
+    """The command's own thread on the core of XLA's threads (:func:`pvfc.configure`).
+
+    With synchronous dispatch the loop runs on this thread. Left free to move, it
+    shared a core with the start-up of another ``pvfc run`` (whose XLA threads compile
+    on one core while its main thread runs on the other): two runs at once were up to
+    +50 % slower each. Called after the figure process started, which keeps every core.
+    """
+    from pvfc.config import pin_thread
+
+    placed = configure()["threads"]
+    if placed.startswith("core "):
+        pin_thread(int(placed.split()[1]))
+
+
 def _simulate(s, quiet: bool, prefix: str = "warning", stream_to: Path | None = None):
     from pvfc.scenarios.load import ScenarioError
     from pvfc.scenarios.run import simulate_scenario
 
     _cache_usable()
+    _one_core()
     bar, cb = _progress()
     stream = contextlib.nullcontext()
     if stream_to is not None:
