@@ -1,5 +1,7 @@
 """Engine, integrators, batches and long runs."""
 
+import os
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -150,8 +152,24 @@ def test_batch_in_worker_processes_is_bit_identical():
     assert seen == [(2, 3), (3, 3)]  # each chunk's results as they arrive
     for a, b in zip(one.results, two.results, strict=True):
         assert a.status == b.status and a.metrics == b.metrics
+        assert list(a.data) == list(b.data)  # the variables in their order
         for k, v in a.data.items():
             assert np.asarray(v).tobytes() == np.asarray(b.data[k]).tobytes(), k
+    # the arrays came back through one shared file per chunk, removed once mapped; they
+    # are the parent's own (copy-on-write): writable, and no file is left behind
+    from pvfc.scenarios import batch
+
+    if os.path.isdir(batch.SHARED_FOLDER):
+        import mmap
+
+        x = two.results[0].data["object_x"]
+        root = x
+        while getattr(root, "base", None) is not None:
+            root = root.base
+        assert isinstance(getattr(root, "obj", root), mmap.mmap) and x.flags.writeable
+        x[0] += 0.0
+        mine = [f for f in os.listdir(batch.SHARED_FOLDER) if f.startswith("pvfc-batch-")]
+        assert mine == []
 
 
 def test_a_spinning_object_is_warned_of_and_the_margins_predicted_it():

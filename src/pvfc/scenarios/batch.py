@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import math
+import mmap
 import multiprocessing
 import os
+import tempfile
 import time as _time
 import warnings
 from collections.abc import Mapping, Sequence
@@ -188,17 +191,35 @@ def simulate_batch(
                     f"variant {i}: {k} differs from variant 0 ({st[k]!r} vs {ref[k]!r}); "
                     "a batch varies values, not structure: run such variants separately"
                 )
-    builts = [build_checked(s) for s in scenarios]
-    n_rob = {b.loop.n for b in builts}
-    castor = {b.loop.plant.model.castor for b in builts}
-    if len(n_rob) > 1 or len(castor) > 1:
-        raise ScenarioError("variants differ in the number of robots or in castor dynamics")
-    loops = [b.loop for b in builts]
-    vmax = field_speed(builts[0])
-    margins = []
-    for i, b in enumerate(builts):
+    B = chunk_size if pad else min(chunk_size, len(scenarios))
+    groups = [list(range(g0, min(g0 + B, len(scenarios)))) for g0 in range(0, len(scenarios), B)]
+    workers = _worker_count(workers, len(groups))
+    # the workers start (importing JAX, ~2 s) while this process builds and checks
+    pool = _start_pool(workers) if workers > 1 else None
+    try:
+        out = _checked_batch(scenarios, variants, check, B, groups, pool, progress)
+    except BaseException:
+        if pool is not None:  # a variant's error is reported now, not after the start-up
+            pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    if pool is not None:
+        pool.shutdown(wait=True)
+    return out
+
+
+def _checked(scenarios, check: bool):
+    """Build and check the variants in order: yields ``(i, built, margins)``, warns each
+    warning as it is found, raises :class:`ScenarioError` for the first variant with an
+    error (or whose robot count or castor dynamics differ from variant 0's)."""
+    ref, vmax = None, None
+    for i, s in enumerate(scenarios):
+        b = build_checked(s)
+        shape = (b.loop.n, b.loop.plant.model.castor)
+        if ref is None:
+            ref, vmax = shape, field_speed(b)
+        elif shape != ref:
+            raise ScenarioError("variants differ in the number of robots or in castor dynamics")
         findings, m = run_checks(b, field_speed=vmax)
-        margins.append(m)
         if check:
             errors = [f for f in findings if f.level == "error"]
             if errors:
@@ -206,24 +227,38 @@ def simulate_batch(
                     f"variant {i}: " + "; ".join(f"{f.check}: {f.message}" for f in errors)
                 )
             for f in findings:
-                warnings.warn(f"variant {i}: {f.check}: {f.message}", UserWarning, stacklevel=2)
-    B = chunk_size if pad else min(chunk_size, len(loops))
+                warnings.warn(f"variant {i}: {f.check}: {f.message}", UserWarning, stacklevel=4)
+        yield i, b, m
+
+
+def _checked_batch(scenarios, variants, check: bool, B: int, groups, pool, progress):
+    """:func:`simulate_batch` once the variants are loaded and the workers started:
+    build and check every variant, run the chunks here, or in ``pool`` each as soon as
+    its variants are checked (the checks of the next chunks run beside it)."""
     created = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
-    groups = [list(range(g0, min(g0 + B, len(loops)))) for g0 in range(0, len(loops), B)]
-    workers = _worker_count(workers, len(groups))
+    checked = _checked(scenarios, check)
     t_start = _time.perf_counter()
-    if workers == 1:
+    if pool is None:
+        builts, margins = [], []
+        for _, b, m in checked:
+            builts.append(b)
+            margins.append(m)
+        t_start = _time.perf_counter()
         results, t_compile = _run_groups(builts, margins, groups, B, created, progress)
     else:
-        results, t_compile = _in_workers(
-            scenarios, margins, groups, B, created, workers, progress
-        )
+        margins = [None] * len(scenarios)
+        futures = []
+        for g in groups:
+            for i in g:
+                _, _, margins[i] = next(checked)
+            futures.append((g, pool.submit(_worker, scenarios, margins, g, B, created)))
+        results, t_compile = _collect(futures, len(scenarios), progress)
     wall = _time.perf_counter() - t_start - t_compile
     table = []
     for i, res in enumerate(results):
         # the batch's wall time is shared: simulated time of all variants per second
         sim = float(res.time[-1]) if len(res.time) else 0.0
-        res.realtime_factor = sim * len(loops) / max(wall, 1e-12)
+        res.realtime_factor = sim * len(scenarios) / max(wall, 1e-12)
         row = {"variant": i, **variants[i], "status": res.status, "diverged_at": res.diverged_at}
         for k, v in res.metrics.items():
             if k == "energy_drift":
@@ -341,19 +376,71 @@ def _init_worker(cores) -> None:
     pin_thread(cpu)
 
 
+#: where a worker leaves a chunk's arrays for the parent (tmpfs: memory, not a disk)
+SHARED_FOLDER = "/dev/shm"
+
+
+def _pack(results) -> tuple[str, list] | None:
+    """Move the results' ``data`` arrays into one file in :data:`SHARED_FOLDER` for the
+    parent (:func:`_unpack`), leaving the results without them; ``None`` (nothing
+    moved) where that folder is missing or not writable.
+
+    A chunk of 64 paper runs holds ~1 GB of arrays: pickled through the pool's pipe it
+    took the parent ~4 s a chunk, with the GIL, while the workers waited."""
+    folder = SHARED_FOLDER
+    if not (os.path.isdir(folder) and os.access(folder, os.W_OK)):
+        return None
+    layout, arrays, end = [], [], 0
+    for j, r in enumerate(results):
+        for name, a in r.data.items():
+            a = np.ascontiguousarray(a)
+            off = -(-end // 64) * 64  # 64-byte aligned
+            layout.append((j, name, a.dtype.str, a.shape, off))
+            arrays.append(a)
+            end = off + a.nbytes
+    fd, path = tempfile.mkstemp(prefix="pvfc-batch-", dir=folder)
+    try:
+        size = max(end, 1)
+        os.ftruncate(fd, size)
+        with mmap.mmap(fd, size) as mm:
+            for (_, _, _, _, off), a in zip(layout, arrays, strict=True):
+                mm[off : off + a.nbytes] = memoryview(a).cast("B") if a.nbytes else b""
+    except BaseException:
+        os.unlink(path)
+        raise
+    finally:
+        os.close(fd)
+    for r in results:
+        r.data = {}
+    return path, layout
+
+
+def _unpack(results, path: str, layout) -> None:
+    """The arrays :func:`_pack` moved, back into ``results`` as views of one private
+    (copy-on-write) mapping of the file; the file is removed at once (the mapping
+    stays while an array uses it)."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        mm = mmap.mmap(fd, os.fstat(fd).st_size, access=mmap.ACCESS_COPY)
+    finally:
+        os.close(fd)
+        os.unlink(path)
+    for j, name, dtype, shape, off in layout:
+        n = math.prod(shape)
+        results[j].data[name] = np.frombuffer(mm, dtype=dtype, count=n, offset=off).reshape(shape)
+
+
 def _worker(scenarios, margins, group, B: int, created: str):
     """One chunk in a worker process (the same vmapped program of ``B`` variants as in
     one process, so the same bits); the process and its compiled program serve the
-    next chunk too."""
+    next chunk too. The arrays go back through :func:`_pack`."""
     builts = {i: build_checked(scenarios[i]) for i in group}
-    return _run_groups(builts, margins, [group], B, created)
+    results, t_compile = _run_groups(builts, margins, [group], B, created)
+    return results, t_compile, _pack(results)
 
 
-def _in_workers(scenarios, margins, groups, B: int, created: str, workers: int, progress=None):
-    """The chunks spread over ``workers`` spawned processes, one core each, one task a
-    chunk: each chunk's results come back while the others run (a worker's whole share
-    at once was gigabytes in one pickle). Results in the variants' order; the compile
-    time reported is the longest."""
+def _start_pool(workers: int) -> ProcessPoolExecutor:
+    """``workers`` spawned processes, one core each (:func:`_init_worker`), started now."""
     try:
         cores = sorted(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
@@ -362,17 +449,26 @@ def _in_workers(scenarios, margins, groups, B: int, created: str, workers: int, 
     queue = ctx.Queue()
     for w in range(workers):
         queue.put(cores[w % len(cores)])
-    by_variant, t_compile = {}, 0.0
-    with ProcessPoolExecutor(
+    pool = ProcessPoolExecutor(
         max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(queue,)
-    ) as pool:
-        futures = [
-            (g, pool.submit(_worker, scenarios, margins, g, B, created)) for g in groups
-        ]
-        for g, f in futures:
-            results, tc = f.result()
-            t_compile = max(t_compile, tc)
-            by_variant.update(zip(g, results, strict=True))
-            if progress:
-                progress(len(by_variant), len(scenarios))
+    )
+    for _ in range(workers):
+        pool.submit(int)  # a process is spawned per task while none is idle
+    return pool
+
+
+def _collect(futures, n: int, progress=None):
+    """The chunks' results from the pool (``futures``: (variant indices, future)), in the
+    variants' order, their arrays through :func:`_unpack`; each chunk's results come
+    back while the others run (a worker's whole share at once was gigabytes in one
+    pickle). The compile time reported is the longest."""
+    by_variant, t_compile = {}, 0.0
+    for g, f in futures:
+        results, tc, packed = f.result()
+        if packed is not None:
+            _unpack(results, *packed)
+        t_compile = max(t_compile, tc)
+        by_variant.update(zip(g, results, strict=True))
+        if progress:
+            progress(len(by_variant), n)
     return [by_variant[i] for i in range(len(by_variant))], t_compile
