@@ -54,8 +54,9 @@ import numpy as np
 
 from pvfc.config import cache_dir
 
-#: programs kept (~0.85 MB each); the least recently used beyond are removed
-MAX_PROGRAMS = 64
+#: programs kept (~0.85 MB each, ~220 MB in all; a test suite run compiles ~60); the least
+#: recently used beyond are removed
+MAX_PROGRAMS = 256
 _FORMAT = b"pvfc-aot-2"
 #: the ``.ref`` of a loop whose program is not stored (a custom call; not serializable)
 UNSTORABLE = "none"
