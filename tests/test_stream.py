@@ -155,3 +155,25 @@ def test_pvfc_run_streams_by_itself_above_the_threshold(tmp_path, monkeypatch):
     # --no-stream wins over the threshold
     assert CliRunner().invoke(app, [*args, "--no-stream", "--out", str(tmp_path / "c")]).exit_code == 0
     assert len(made) == 1
+
+
+def test_the_h5netcdf_writer_writes_what_xarray_writes(tmp_path):
+    """``Result.save`` (h5netcdf directly, issue 15) against xarray's writer of
+    ``to_dataset``: the same variables, dimensions, values, units and attributes."""
+    import xarray as xr
+
+    from pvfc.io.netcdf import to_dataset
+
+    r = _run(duration=0.5)
+    r.save(tmp_path / "h5.nc")
+    to_dataset(r).to_netcdf(tmp_path / "xr.nc", engine="h5netcdf")
+    with (
+        xr.open_dataset(tmp_path / "h5.nc", engine="h5netcdf") as a,
+        xr.open_dataset(tmp_path / "xr.nc", engine="h5netcdf") as b,
+    ):
+        assert a.identical(b.load())
+        assert list(a.data_vars) == list(r.data)
+    back = load_result(tmp_path / "h5.nc")
+    assert back.extra["digest_ok"] is True
+    for k, v in r.data.items():
+        assert np.asarray(v).tobytes() == back.data[k].tobytes(), k
