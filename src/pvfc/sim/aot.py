@@ -45,7 +45,6 @@ import os
 import pickle
 import platform
 import sys
-import tempfile
 import threading
 from pathlib import Path
 
@@ -53,6 +52,7 @@ import jax
 import numpy as np
 
 from pvfc.config import cache_dir
+from pvfc.io.atomic import atomic_path
 
 #: programs kept (~0.85 MB each, ~220 MB in all; a test suite run compiles ~60); the least
 #: recently used beyond are removed
@@ -170,16 +170,8 @@ def _load(path: Path):
 
 
 def _write(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp:  # concurrent writers: the last complete file wins
+        Path(tmp).write_bytes(data)
 
 
 def _compile_fresh(lowered):
@@ -265,9 +257,9 @@ def _try_write(path: Path, text: str) -> None:
 
 
 def _prune(d: Path) -> None:
-    programs = sorted(d.glob("*.bin"), key=lambda p: p.stat().st_mtime)
-    for old in programs[: max(0, len(programs) - MAX_PROGRAMS)]:
-        old.unlink(missing_ok=True)
-    refs = sorted(d.glob("*.ref"), key=lambda p: p.stat().st_mtime)
-    for old in refs[: max(0, len(refs) - 8 * MAX_PROGRAMS)]:
-        old.unlink(missing_ok=True)
+    for suffix, keep in ((".bin", MAX_PROGRAMS), (".ref", 8 * MAX_PROGRAMS)):
+        # not the temporary files of writers at work (.NAME.XXXX.tmp.bin)
+        files = [p for p in d.glob(f"*{suffix}") if not p.name.startswith(".")]
+        files.sort(key=lambda p: p.stat().st_mtime)
+        for old in files[: max(0, len(files) - keep)]:
+            old.unlink(missing_ok=True)
