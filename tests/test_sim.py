@@ -209,3 +209,23 @@ def test_a_batch_of_one_is_the_single_run_and_a_second_batch_reuses_the_program(
     assert len(batch_module._COMPILED) == n and again.compile_time_s == 0.0
     for a, b in zip(first.results, again.results, strict=True):
         assert all(np.array_equal(a[k], b[k]) for k in a.data)
+
+
+def test_a_dead_parents_shared_files_are_removed_and_a_live_ones_kept(tmp_path, monkeypatch):
+    """The files a worker leaves for its parent (scenarios.batch._pack) are named by the
+    parent's pid: the next batch removes those of parents that no longer run."""
+    import subprocess
+    import sys
+
+    from pvfc.scenarios import batch
+
+    monkeypatch.setattr(batch, "SHARED_FOLDER", str(tmp_path))
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    stale = tmp_path / f"pvfc-batch-{dead.pid}-abc123"
+    mine = tmp_path / f"pvfc-batch-{os.getpid()}-def456"
+    other = tmp_path / "pvfc-batch-notapid"
+    for f in (stale, mine, other):
+        f.write_bytes(b"x")
+    assert batch._clean_shared() == [stale.name]
+    assert not stale.exists() and mine.exists() and other.exists()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json
 import math
@@ -398,7 +399,9 @@ def _pack(results) -> tuple[str, list] | None:
             layout.append((j, name, a.dtype.str, a.shape, off))
             arrays.append(a)
             end = off + a.nbytes
-    fd, path = tempfile.mkstemp(prefix="pvfc-batch-", dir=folder)
+    # named by the parent, so that a parent killed before it took the file lets the next
+    # batch remove it (_clean_shared)
+    fd, path = tempfile.mkstemp(prefix=f"pvfc-batch-{os.getppid()}-", dir=folder)
     try:
         size = max(end, 1)
         os.ftruncate(fd, size)
@@ -439,8 +442,35 @@ def _worker(scenarios, margins, group, B: int, created: str):
     return results, t_compile, _pack(results)
 
 
+def _clean_shared() -> list[str]:
+    """Remove the files :func:`_pack` left for a parent that no longer runs (killed
+    between a worker's write and its own read); returns them."""
+    gone = []
+    try:
+        names = os.listdir(SHARED_FOLDER)
+    except OSError:
+        return gone
+    for name in names:
+        parts = name.split("-")
+        if len(parts) < 4 or parts[:2] != ["pvfc", "batch"] or not parts[2].isdigit():
+            continue
+        try:
+            os.kill(int(parts[2]), 0)
+            continue  # its parent runs (this process, or another batch's)
+        except ProcessLookupError:
+            pass
+        except PermissionError:
+            continue  # another user's running process
+        with contextlib.suppress(OSError):
+            os.unlink(os.path.join(SHARED_FOLDER, name))
+            gone.append(name)
+    return gone
+
+
 def _start_pool(workers: int) -> ProcessPoolExecutor:
-    """``workers`` spawned processes, one core each (:func:`_init_worker`), started now."""
+    """``workers`` spawned processes, one core each (:func:`_init_worker`), started now
+    (after :func:`_clean_shared`)."""
+    _clean_shared()
     try:
         cores = sorted(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
