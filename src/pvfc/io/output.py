@@ -38,6 +38,8 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+from pvfc.io.atomic import pid_alive
+
 #: age after which a staging folder of another host counts as abandoned (s)
 STALE_AGE_S = 24 * 3600
 #: file names a result folder may hold (anything else is the user's and is kept)
@@ -53,16 +55,6 @@ def _host() -> str:
     return (
         "".join(c if c.isalnum() or c == "-" else "_" for c in socket.gethostname())[:40] or "host"
     )
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except (PermissionError, OSError):
-        return True  # exists, owned by someone else
-    return True
 
 
 def safe_component(name: str, default: str = "scenario", limit: int = 80) -> str:
@@ -157,7 +149,7 @@ def clean_stale(parent: Path, name: str) -> list[Path]:
                 age = now - e.stat(follow_symlinks=False).st_mtime
             except (IndexError, ValueError, OSError):
                 continue
-            dead = (e_host == host and not _pid_alive(pid)) or (
+            dead = (e_host == host and not pid_alive(pid)) or (
                 e_host != host and age > STALE_AGE_S
             )
             if not (dead and e.is_dir(follow_symlinks=False)):

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pvfc.io.atomic import write_text
+from pvfc.io.atomic import pid_alive, write_text
 from pvfc.scenarios.checks import field_speed, run_checks
 from pvfc.scenarios.load import ScenarioError, load_scenario
 from pvfc.scenarios.run import build_checked, result_of
@@ -454,13 +454,8 @@ def _clean_shared() -> list[str]:
         parts = name.split("-")
         if len(parts) < 4 or parts[:2] != ["pvfc", "batch"] or not parts[2].isdigit():
             continue
-        try:
-            os.kill(int(parts[2]), 0)
-            continue  # its parent runs (this process, or another batch's)
-        except ProcessLookupError:
-            pass
-        except PermissionError:
-            continue  # another user's running process
+        if pid_alive(int(parts[2])):
+            continue  # its parent runs (this process, another batch, another user's)
         with contextlib.suppress(OSError):
             os.unlink(os.path.join(SHARED_FOLDER, name))
             gone.append(name)
