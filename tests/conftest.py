@@ -25,3 +25,19 @@ IDEAL = (
     "sensors.observer.type=exact",
     "sensors.dead_reckoning=false",
 )
+
+
+def rk4_step(rate, dt):
+    """One classical RK4 step of ``ẏ = rate(y)`` as a ``lax.scan`` body, written out
+    here: an oracle independent of :mod:`pvfc.integrators` (test_selfpaced.py,
+    test_tasks.py: `from conftest import rk4_step`)."""
+
+    def step(y, _):
+        k1 = rate(y)
+        k2 = rate(y + 0.5 * dt * k1)
+        k3 = rate(y + 0.5 * dt * k2)
+        k4 = rate(y + dt * k3)
+        yn = y + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return yn, yn
+
+    return step

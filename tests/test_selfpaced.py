@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from scipy.spatial import cKDTree
 
 import pvfc
-from conftest import IDEAL
+from conftest import IDEAL, rk4_step
 from pvfc.control.objectlevel import paced_point_mass_pvfc
 from pvfc.fields.selfpaced import figure_eight_field
 from pvfc.scenarios.build import build
@@ -24,21 +24,6 @@ A, B = 2.0, 1.0  # the preset's semi-axes (m)
 FIELD = figure_eight_field(semi_axes=(A, B), speed=0.2, gain=1.0, length=0.3)
 VALUE, JAC = jax.jit(FIELD.__call__), jax.jit(FIELD.jacobian)  # compiled once
 
-
-
-def _rk4_step(rate, dt):
-    """One classical RK4 step of ``ẏ = rate(y)`` as a ``lax.scan`` body, written out
-    here (independent of :mod:`pvfc.integrators`)."""
-
-    def step(y, _):
-        k1 = rate(y)
-        k2 = rate(y + 0.5 * dt * k1)
-        k3 = rate(y + 0.5 * dt * k2)
-        k4 = rate(y + dt * k3)
-        yn = y + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-        return yn, yn
-
-    return step
 
 def _qd(s):
     """The lemniscate of Gerono, written here again: ``(a sin s, b sin 2s)``."""
@@ -101,7 +86,7 @@ def test_field_streamline_closed_form():
     G(r) = u + ½ ln((u − 1)/(u + 1)), u = sqrt(1 + r²/ℓ²)."""
     f, dt, n = FIELD, 0.01, 600
 
-    step = _rk4_step(f, dt)
+    step = rk4_step(f, dt)
     z0 = jnp.asarray([0.5, -0.4, 0.3])
     _, zs = jax.jit(lambda z: jax.lax.scan(step, z, None, length=n))(z0)
     zs = np.vstack([np.asarray(z0)[None], np.asarray(zs)])
@@ -130,7 +115,7 @@ def _rigid_body_run(gamma=2.5, T=6.0, dt=1e-3):
         tau, tau_s, tau_F, _ = paced_point_mass_pvfc(c, ms, v, sd, qF, V, dV, Ebar, MF, gamma)
         return jnp.concatenate([v, sd[None], tau / c, (tau_s / ms)[None], (tau_F / MF)[None]])
 
-    step = _rk4_step(rate, dt)
+    step = rk4_step(rate, dt)
 
     v0 = np.array([0.05, -0.1])  # moving, not along the field
     qF0 = np.sqrt(2.0 * (Ebar - 0.5 * c * v0 @ v0) / MF)  # total energy Ē: β = 1

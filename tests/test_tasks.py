@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import pvfc
+from conftest import rk4_step
 from pvfc.control.objectlevel import orientation_reference
 from pvfc.fields import (
     CircleField,
@@ -29,15 +30,8 @@ pvfc.configure()
 def _streamline(field, x0, T, dt=0.01):
     """RK4 streamline ``ẋ = V(x)`` (compiled), all samples (K + 1, 2)."""
 
-    def step(x, _):
-        k1 = field(x)
-        k2 = field(x + 0.5 * dt * k1)
-        k3 = field(x + 0.5 * dt * k2)
-        k4 = field(x + dt * k3)
-        xn = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-        return xn, xn
-
     n = round(T / dt)
+    step = rk4_step(field, dt)
     _, xs = jax.jit(lambda x: jax.lax.scan(step, x, None, length=n))(jnp.asarray(x0, float))
     return np.vstack([np.asarray(x0, float)[None], np.asarray(xs)])
 
