@@ -26,6 +26,11 @@ from pvfc.version import __version__
 
 #: NetCDF attribute holding :func:`content_digest`
 DIGEST_ATTR = "content_sha256"
+#: the coordinates' attributes, in both writers (:func:`to_dataset`, :func:`write_coordinates`)
+COORD_ATTRS = {
+    "time": {"units": "s", "long_name": "sample instant"},
+    "robot": {"long_name": "robot index"},
+}
 
 
 def content_digest(time, data: dict, scenario_text: str, status: str, diverged_at, reason) -> str:
@@ -87,8 +92,8 @@ def to_dataset(result):
     import xarray as xr  # start-up time: xarray costs ~0.4 s to import
 
     coords = {
-        "time": ("time", result.time, {"units": "s", "long_name": "sample instant"}),
-        "robot": ("robot", np.arange(result.n_robots), {"long_name": "robot index"}),
+        "time": ("time", result.time, dict(COORD_ATTRS["time"])),
+        "robot": ("robot", np.arange(result.n_robots), dict(COORD_ATTRS["robot"])),
     }
     data_vars = {}
     for name, arr in result.data.items():
@@ -185,13 +190,13 @@ def write_coordinates(f, result) -> None:
     result : Result
         The run.
     """
-    t = f.create_variable("time", ("time",), data=np.asarray(result.time, dtype=float))
-    t.attrs["units"] = "s"
-    t.attrs["long_name"] = "sample instant"
     if "robot" not in f.dimensions:
         f.dimensions["robot"] = result.n_robots
-    r = f.create_variable("robot", ("robot",), data=np.arange(result.n_robots))
-    r.attrs["long_name"] = "robot index"
+    coords = {"time": np.asarray(result.time, dtype=float), "robot": np.arange(result.n_robots)}
+    for name, values in coords.items():
+        var = f.create_variable(name, (name,), data=values)
+        for k, v in COORD_ATTRS[name].items():
+            var.attrs[k] = v
     for k, v in result_attrs(result).items():
         f.attrs[k] = v
 
