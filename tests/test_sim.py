@@ -86,6 +86,35 @@ def test_batch_keeps_diverged_variants_apart():
     assert np.all(np.isfinite(b[1]["object_x"]))
 
 
+def test_rows_copied_into_out_are_the_joined_chunks_bit_for_bit():
+    """ClosedLoop.run_chunks(out=...) (a batch's rows, written where the caller chose):
+    the same bits as joining the chunks, the chunks not run after a divergence NaN (over
+    whatever ``out`` held), and of a vmapped chunk only the first lanes."""
+    import jax
+    import jax.numpy as jnp
+
+    from pvfc.scenarios.run import build_checked
+
+    loop = build_checked(
+        pvfc.load_scenario("paper", "robots.overrides.I_b=1.0", duration=3.0)
+    ).loop  # diverges at ~1 s: chunks are left unrun
+    _, per = loop.chunking()
+    p, c = loop.params(), loop.initial_carry()
+    one = jax.jit(loop.build(per))
+    c1, joined = loop.run_chunks(one, p, c)
+    out = np.full((loop.n_logs, loop.row_width), 7.0)
+    c2, got = loop.run_chunks(one, p, c, out=out)
+    assert got is out and out.tobytes() == joined.tobytes()
+    assert np.isnan(out[-per:]).all() and not np.isnan(out[0]).any()
+    assert np.asarray(c1.health.alive) == np.asarray(c2.health.alive) == False  # noqa: E712
+    lanes = jax.tree.map(lambda x: jnp.stack([x, x]), (p, c))
+    two = jax.jit(jax.vmap(loop.build(per), in_axes=(0, 0, None)))
+    _, both = loop.run_chunks(two, *lanes)
+    first = np.empty((1, loop.n_logs, loop.row_width))
+    loop.run_chunks(two, *lanes, out=first)
+    assert both.shape[0] == 2 and first.tobytes() == both[:1].tobytes()
+
+
 def test_log_every_subsamples_exactly():
     full = pvfc.simulate(pvfc.load_scenario("paper", duration=1.0))
     sub = pvfc.simulate(pvfc.load_scenario("paper", "timing.log_every=10", duration=1.0))
@@ -154,12 +183,17 @@ def test_batch_in_worker_processes_is_bit_identical():
     seen = []
     two = simulate_batch(s, over, chunk_size=2, workers=2, progress=lambda d, n: seen.append((d, n)))
     assert seen == [(2, 3), (3, 3)]  # each chunk's results as they arrive
-    for a, b in zip(one.results, two.results, strict=True):
+    # chunks of one variant run the single-run program, in the workers too
+    lone = simulate_batch(s, over, chunk_size=1, workers=2)
+    singles = [pvfc.simulate(pvfc.load_scenario(s, f"seed={i}", f"controller.mu={m}"))
+               for i, m in zip(over["seed"], over["controller.mu"], strict=True)]  # fmt: skip
+    for a, b in [*zip(one.results, two.results, strict=True),
+                 *zip(singles, lone.results, strict=True)]:  # fmt: skip
         assert a.status == b.status and a.metrics == b.metrics
         assert list(a.data) == list(b.data)  # the variables in their order
         for k, v in a.data.items():
             assert np.asarray(v).tobytes() == np.asarray(b.data[k]).tobytes(), k
-    # the arrays came back through one shared file per chunk, removed once mapped; they
+    # the rows came back through one shared file per chunk, removed once mapped; they
     # are the parent's own (copy-on-write): writable, and no file is left behind
     from pvfc.scenarios import batch
 
@@ -216,7 +250,7 @@ def test_a_batch_of_one_is_the_single_run_and_a_second_batch_reuses_the_program(
 
 
 def test_a_dead_parents_shared_files_are_removed_and_a_live_ones_kept(tmp_path, monkeypatch):
-    """The files a worker leaves for its parent (scenarios.batch._pack) are named by the
+    """The files a worker leaves for its parent (scenarios.batch._shared_rows) are named by the
     parent's pid: the next batch removes those of parents that no longer run."""
     from conftest import dead_pid
     from pvfc.scenarios import batch

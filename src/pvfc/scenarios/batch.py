@@ -238,22 +238,27 @@ def _checked_batch(scenarios, variants, check: bool, B: int, groups, pool, progr
     its variants are checked (the checks of the next chunks run beside it)."""
     created = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     checked = _checked(scenarios, check)
+    builts, margins = [None] * len(scenarios), [None] * len(scenarios)
     t_start = _time.perf_counter()
     if pool is None:
-        builts, margins = [], []
-        for _, b, m in checked:
-            builts.append(b)
-            margins.append(m)
+        for i, b, m in checked:
+            builts[i], margins[i] = b, m
         t_start = _time.perf_counter()
         results, t_compile = _run_groups(builts, margins, groups, B, created, progress)
     else:
-        margins = [None] * len(scenarios)
-        futures = []
+        futures, plan = [], None
         for g in groups:
             for i in g:
-                _, _, margins[i] = next(checked)
-            futures.append((g, pool.submit(_worker, scenarios, margins, g, B, created)))
-        results, t_compile = _collect(futures, len(scenarios), progress)
+                _, builts[i], margins[i] = next(checked)
+            if B == 1:  # the single-run program, as in one process (_run_one_lane)
+                futures.append((g, pool.submit(_worker_one, scenarios[g[0]])))
+                continue
+            if plan is None:
+                plan = _Plan(builts, groups[0][0], B)
+            params, c = plan.lanes([builts[i].loop for i in g])
+            task = (plan.key, scenarios[groups[0][0]], plan.trees, params, c, len(g))
+            futures.append((g, pool.submit(_worker, *task)))
+        results, t_compile = _collect(futures, plan, builts, margins, created, progress)
     wall = _time.perf_counter() - t_start - t_compile
     table = []
     for i, res in enumerate(results):
@@ -283,6 +288,88 @@ def _worker_count(workers: int | None, n_groups: int) -> int:
     return max(1, min(workers, n_groups))
 
 
+class _Plan:
+    """What the chunks of one batch share: the first variant's loop (``e0``), which
+    traces the vmapped program, stacks the variants' initial carries, unpacks their rows
+    and derives their variables, and the key of that program in :data:`_COMPILED`.
+
+    Parameters
+    ----------
+    builts
+        The built variants (indexable).
+    first
+        The index of the batch's first variant.
+    B
+        Lanes per chunk.
+    """
+
+    def __init__(self, builts, first: int, B: int):
+        e0 = builts[first].loop
+        _, per = e0.chunking()
+        # what the vmapped program depends on: the batch's structure (every variant
+        # shares it, and each runs this one program with its own parameters), the run's
+        # length
+        s0 = builts[first].scenario
+        p0 = e0.params()
+        shapes = tuple(np.shape(x) for x in jax.tree.leaves(p0))
+        self.key = (json.dumps(_structure(s0), sort_keys=True, default=str), s0.duration, per,
+                    B, e0.n, e0.plant.model.castor, str(jax.tree.structure(p0)), shapes)  # fmt: skip
+        cached = _COMPILED.get(self.key)
+        self.e0 = e0 if cached is None else cached[0]  # its derive is compiled too
+        self.B = B
+
+    def lanes(self, loops) -> tuple[list, list]:
+        """The leaves (NumPy, stacked) of the parameters and of the initial carries of
+        ``loops``, the last repeated to fill the ``B`` lanes; their tree structures are
+        :attr:`trees`."""
+        group = loops + [loops[-1]] * (self.B - len(loops))
+        ps = [e.params() for e in group]
+        cs = [self.e0.initial_carry(p, e.initial) for p, e in zip(ps, group, strict=True)]
+        self.trees = (jax.tree.structure(ps[0]), jax.tree.structure(cs[0]))
+        # stacked in numpy: an eager jnp.stack compiles once per leaf shape (~0.5 s in all)
+        return [[np.stack(xs) for xs in zip(*map(jax.tree.leaves, t), strict=True)]
+                for t in (ps, cs)]  # fmt: skip
+
+    def results(self, builts, margins, idx, rows, c_host, timings: dict, created: str):
+        """The :class:`Result` of each variant of ``idx`` from its lane of ``rows``
+        ``(lanes, samples, width)`` and of the final carry ``c_host`` (NumPy, stacked)."""
+        out = []
+        for j, i in enumerate(idx):
+            loop = builts[i].loop
+            cK = jax.tree.map(lambda x, j=j: x[j], c_host)
+            # e0's layouts: every variant's loop has them, e0 knows them already
+            times, logs, status = loop.finish(self.e0.unpack(rows[j]), cK)
+            data = self.e0.derive(logs, loop.params())  # one compiled derive for the batch
+            run = RunOutput(times, data, cK, status, timings)
+            out.append(result_of(run, builts[i], margins[i].to_dict(), created=created))
+        return out
+
+
+def _program(key, e0, params, c):
+    """``(e0, compiled vmapped chunk, compile time)`` of ``key``: from :data:`_COMPILED`,
+    else traced from ``e0`` and compiled now (and kept)."""
+    cached = _COMPILED.get(key)
+    if cached is not None:
+        return cached[0], cached[1], 0.0
+    fn = jax.jit(jax.vmap(e0.build(key[2]), in_axes=(0, 0, None)))
+    t0 = _time.perf_counter()
+    compiled = fn.lower(params, c, jnp.asarray(0)).compile()
+    t_compile = _time.perf_counter() - t0
+    remember(_COMPILED, key, (e0, compiled), COMPILED_MAX)
+    return e0, compiled, t_compile
+
+
+def _run_lanes(key, e0, trees, params, c, out):
+    """Run one chunk's lanes (the leaves of :meth:`_Plan.lanes` and their ``trees``) over
+    the whole run, their rows into ``out`` ``(lanes, samples, width)``, by the program of
+    ``key`` (:func:`_program`). Returns ``(final carry (NumPy), e0, compile time)``."""
+    params = jax.tree.unflatten(trees[0], [jnp.asarray(x) for x in params])
+    c = jax.tree.unflatten(trees[1], [jnp.asarray(x) for x in c])
+    e0, compiled, t_compile = _program(key, e0, params, c)
+    c, _ = e0.run_chunks(compiled, params, c, out=out)
+    return jax.tree.map(np.asarray, c), e0, t_compile
+
+
 def _run_groups(builts, margins, groups, B: int, created: str, progress=None):
     """Run chunks of variants (``groups``: variant indices, each at most ``B`` long, the
     last padded to ``B`` so one compilation serves them all) in this process.
@@ -294,60 +381,26 @@ def _run_groups(builts, margins, groups, B: int, created: str, progress=None):
     t_compile : float
         The compilation time (s).
     """
-    e0 = builts[groups[0][0]].loop
     if B == 1:
         return _run_one_lane(builts, margins, groups, created, progress)
-    _, per = e0.chunking()
-    # what the vmapped program depends on: the batch's structure (every variant shares
-    # it, and each runs this one program with its own parameters), the run's length
-    s0 = builts[groups[0][0]].scenario
-    p0 = e0.params()
-    shapes = tuple(np.shape(x) for x in jax.tree.leaves(p0))
-    key = (json.dumps(_structure(s0), sort_keys=True, default=str), s0.duration, per, B,
-           e0.n, e0.plant.model.castor, str(jax.tree.structure(p0)), shapes)  # fmt: skip
-    cached = _COMPILED.get(key)
-    if cached is not None:
-        e0 = cached[0]  # its derive is compiled too
-    fn = None if cached is not None else jax.jit(jax.vmap(e0.build(per), in_axes=(0, 0, None)))
-    t_compile = 0.0
-    compiled = None if cached is None else cached[1]
-    done = []  # (variant, rows, final carry)
+    plan = _Plan(builts, groups[0][0], B)
+    e0, t_compile = plan.e0, 0.0
+    done = []  # (variant indices, rows, final carry)
+    n = sum(len(g) for g in groups)
     t_start = _time.perf_counter()
     for idx in groups:
-        group = [builts[i].loop for i in idx]
-        pad = B - len(group)
-        group = group + [group[-1]] * pad
-        # stacked in numpy: an eager jnp.stack compiles once per leaf shape (~0.5 s in all)
-        params = jax.tree.map(lambda *xs: jnp.asarray(np.stack(xs)), *[e.params() for e in group])
-        c = jax.tree.map(
-            lambda *xs: jnp.asarray(np.stack(xs)),
-            *[e0.initial_carry(e.params(), e.initial) for e in group],
-        )
-        if compiled is None:
-            t0 = _time.perf_counter()
-            compiled = fn.lower(params, c, jnp.asarray(0)).compile()
-            t_compile = _time.perf_counter() - t0
-            remember(_COMPILED, key, (e0, compiled), COMPILED_MAX)
-        c, rows = e0.run_chunks(compiled, params, c)
-        c_host = jax.tree.map(np.asarray, c)
-        for j, i in enumerate(idx):
-            done.append((i, rows[j], jax.tree.map(lambda x, j=j: x[j], c_host)))
+        params, c = plan.lanes([builts[i].loop for i in idx])
+        rows = np.empty((len(idx), e0.n_logs, e0.row_width))
+        c_host, e0, tc = _run_lanes(plan.key, e0, plan.trees, params, c, rows)
+        t_compile += tc
+        done.append((idx, rows, c_host))
         if progress:
-            progress(len(done), sum(len(g) for g in groups))
+            progress(sum(len(g) for g, _, _ in done), n)
     wall = _time.perf_counter() - t_start - t_compile
-    timings = {"compile_s": t_compile, "run_s": wall / max(1, len(done))}
+    timings = {"compile_s": t_compile, "run_s": wall / max(1, n)}
     results = []
-    for i, rows, cK in done:
-        loop = builts[i].loop
-        # e0's layouts: every variant's loop has them, e0 knows them already
-        times, logs, status = loop.finish(e0.unpack(rows), cK)
-        data = e0.derive(logs, loop.params())  # one compiled derive for the batch
-        results.append(
-            result_of(
-                RunOutput(times, data, cK, status, timings), builts[i], margins[i].to_dict(),
-                created=created,
-            )
-        )  # fmt: skip
+    for idx, rows, c_host in done:
+        results += plan.results(builts, margins, idx, rows, c_host, timings, created)
     return results, t_compile
 
 
@@ -378,69 +431,85 @@ def _init_worker(cores) -> None:
     pin_thread(cpu)
 
 
-#: where a worker leaves a chunk's arrays for the parent (tmpfs: memory, not a disk)
+#: where a worker leaves a chunk's rows for the parent (tmpfs: memory, not a disk)
 SHARED_FOLDER = "/dev/shm"
 
 
-def _pack(results) -> tuple[str, list] | None:
-    """Move the results' ``data`` arrays into one file in :data:`SHARED_FOLDER` for the
-    parent (:func:`_unpack`), leaving the results without them; ``None`` (nothing
-    moved) where that folder is missing or not writable.
+def _shared_rows(shape: tuple) -> tuple[str, mmap.mmap, np.ndarray] | None:
+    """A new file in :data:`SHARED_FOLDER` of ``shape`` float64 values, mapped:
+    ``(path, mapping, array)``; ``None`` where that folder is missing or not writable.
 
-    A chunk of 64 paper runs holds ~1 GB of arrays: pickled through the pool's pipe it
-    took the parent ~4 s a chunk, with the GIL, while the workers waited."""
+    A worker's chunk writes its rows there as they come (:meth:`ClosedLoop.run_chunks`'s
+    ``out``), and the parent maps the file (:func:`_map_rows`): the chunk's ~1 GB of
+    rows is copied once, not pickled through the pool's pipe (~4 s a chunk, with the
+    parent's GIL) nor packed again after the run (~2 s)."""
     folder = SHARED_FOLDER
     if not (os.path.isdir(folder) and os.access(folder, os.W_OK)):
         return None
-    layout, arrays, end = [], [], 0
-    for j, r in enumerate(results):
-        for name, a in r.data.items():
-            a = np.ascontiguousarray(a)
-            off = -(-end // 64) * 64  # 64-byte aligned
-            layout.append((j, name, a.dtype.str, a.shape, off))
-            arrays.append(a)
-            end = off + a.nbytes
     # named by the parent, so that a parent killed before it took the file lets the next
     # batch remove it (_clean_shared)
     fd, path = tempfile.mkstemp(prefix=f"pvfc-batch-{os.getppid()}-", dir=folder)
     try:
-        size = max(end, 1)
+        size = max(8 * math.prod(shape), 1)
         os.ftruncate(fd, size)
-        with mmap.mmap(fd, size) as mm:
-            for (_, _, _, _, off), a in zip(layout, arrays, strict=True):
-                mm[off : off + a.nbytes] = memoryview(a).cast("B") if a.nbytes else b""
+        mm = mmap.mmap(fd, size)
     except BaseException:
         os.unlink(path)
         raise
     finally:
         os.close(fd)
-    for r in results:
-        r.data = {}
-    return path, layout
+    return path, mm, np.frombuffer(mm, dtype=np.float64, count=math.prod(shape)).reshape(shape)
 
 
-def _unpack(results, path: str, layout) -> None:
-    """The arrays :func:`_pack` moved, back into ``results`` as views of one private
-    (copy-on-write) mapping of the file; the file is removed at once (the mapping
-    stays while an array uses it)."""
+def _map_rows(path: str, shape: tuple) -> np.ndarray:
+    """The rows a worker left in ``path`` (:func:`_shared_rows`), as one private
+    (copy-on-write) mapping of the file; the file is removed at once (the mapping stays
+    while an array uses it)."""
     fd = os.open(path, os.O_RDONLY)
     try:
         mm = mmap.mmap(fd, os.fstat(fd).st_size, access=mmap.ACCESS_COPY)
     finally:
         os.close(fd)
         os.unlink(path)
-    for j, name, dtype, shape, off in layout:
-        n = math.prod(shape)
-        results[j].data[name] = np.frombuffer(mm, dtype=dtype, count=n, offset=off).reshape(shape)
+    return np.frombuffer(mm, dtype=np.float64, count=math.prod(shape)).reshape(shape)
 
 
-def _worker(scenarios, margins, group, B: int, created: str):
-    """One chunk in a worker process (the same vmapped program of ``B`` variants as in
-    one process, so the same bits); the process and its compiled program serve the
-    next chunk too. The arrays go back through :func:`_pack`."""
-    builts = {i: build_checked(scenarios[i]) for i in group}
-    results, t_compile = _run_groups(builts, margins, [group], B, created)
-    return results, t_compile, _pack(results)
+def _worker_one(s) -> RunOutput:
+    """One variant in a worker process, by the single-run program (a batch of
+    ``chunk_size = 1``, as :func:`_run_one_lane`); the final carry as NumPy."""
+    run = build_checked(s).loop.run()
+    return run._replace(carry=jax.tree.map(np.asarray, run.carry))
+
+
+def _worker(key, s0, trees, params, c, n: int):
+    """One chunk in a worker process: the same vmapped program of ``B`` lanes as in one
+    process (so the same bits), on the lanes the parent stacked (:meth:`_Plan.lanes`),
+    ``n`` of them real. The process keeps its compiled program (and the loop ``s0``
+    built to trace it) for the next chunks.
+
+    Returns
+    -------
+    (path, rows, carry, compile_s, run_s)
+        The rows in the shared file ``path`` (:func:`_map_rows`) and ``rows`` ``None``,
+        or ``path`` ``None`` and the rows themselves; the final carry (NumPy).
+    """
+    cached = _COMPILED.get(key)
+    e0 = cached[0] if cached is not None else build_checked(s0).loop
+    shape = (n, e0.n_logs, e0.row_width)
+    path, mm, rows = _shared_rows(shape) or (None, None, np.empty(shape))
+    t0 = _time.perf_counter()
+    try:
+        cK, _, t_compile = _run_lanes(key, e0, trees, params, c, rows)
+    except BaseException:
+        if path is not None:
+            os.unlink(path)
+        raise
+    run_s = _time.perf_counter() - t0 - t_compile
+    if path is None:
+        return None, rows, cK, t_compile, run_s
+    del rows  # the mapping closes only once no array uses it
+    mm.close()
+    return path, None, cK, t_compile, run_s
 
 
 def _clean_shared() -> list[str]:
@@ -483,18 +552,30 @@ def _start_pool(workers: int) -> ProcessPoolExecutor:
     return pool
 
 
-def _collect(futures, n: int, progress=None):
+def _collect(futures, plan: _Plan, builts, margins, created: str, progress=None):
     """The chunks' results from the pool (``futures``: (variant indices, future)), in the
-    variants' order, their arrays through :func:`_unpack`; each chunk's results come
-    back while the others run (a worker's whole share at once was gigabytes in one
-    pickle). The compile time reported is the longest."""
+    variants' order: each chunk's rows through :func:`_map_rows`, and its variables and
+    metrics computed here while the workers run the next chunks. The compile time
+    reported is the longest."""
     by_variant, t_compile = {}, 0.0
+    n = sum(len(g) for g, _ in futures)
     for g, f in futures:
-        results, tc, packed = f.result()
-        if packed is not None:
-            _unpack(results, *packed)
+        if plan is None:  # chunks of one variant (_worker_one)
+            run = f.result()
+            t_compile = max(t_compile, run.timings["compile_s"])
+            by_variant[g[0]] = result_of(run, builts[g[0]], margins[g[0]].to_dict(),
+                                         created=created)  # fmt: skip
+            if progress:
+                progress(len(by_variant), n)
+            continue
+        path, rows, cK, tc, run_s = f.result()
+        if path is not None:
+            rows = _map_rows(path, (len(g), plan.e0.n_logs, plan.e0.row_width))
         t_compile = max(t_compile, tc)
-        by_variant.update(zip(g, results, strict=True))
+        timings = {"compile_s": tc, "run_s": run_s / len(g)}
+        by_variant.update(
+            zip(g, plan.results(builts, margins, g, rows, cK, timings, created), strict=True)
+        )
         if progress:
             progress(len(by_variant), n)
     return [by_variant[i] for i in range(len(by_variant))], t_compile

@@ -545,7 +545,7 @@ class ClosedLoop:
             i += n
         return out
 
-    def run_chunks(self, compiled, params: LoopParams, c: Carry, on_chunk=None):
+    def run_chunks(self, compiled, params: LoopParams, c: Carry, on_chunk=None, out=None):
         """Run a compiled chunk of :meth:`build` over the whole run, from carry ``c``.
 
         Stops after the first chunk in which every run has diverged (one run, or every
@@ -564,22 +564,37 @@ class ClosedLoop:
             The initial carry.
         on_chunk : callable, optional
             ``on_chunk(i, carry)`` after chunk ``i``.
+        out : ndarray, optional
+            Where the rows go, ``(samples, width)``, or for a batch ``(lanes, samples,
+            width)`` with ``lanes`` at most the compiled lanes (the others, padding,
+            are dropped). Each chunk's rows are copied there as they come, instead of
+            being joined at the end: one copy of the log, into memory of the caller's
+            choosing (a batch worker's shared file).
 
         Returns
         -------
         carry : Carry
         rows : ndarray
+            ``out`` when given.
         """
         n_chunks, per = self.chunking()
-        parts = []
+        parts, ran = [], 0
         for i in range(n_chunks):
             c, rows = compiled(params, c, jnp.asarray(i * per))
-            parts.append(rows)
+            if out is None:
+                parts.append(rows)
+            else:
+                r = np.asarray(rows)
+                out[..., i * per : (i + 1) * per, :] = r[: out.shape[0]] if out.ndim == 3 else r
+            ran = i + 1
             if on_chunk:
                 on_chunk(i, c)
             if not np.any(np.asarray(c.health.alive)):
                 break
         jax.block_until_ready(c)
+        if out is not None:
+            out[..., ran * per :, :] = np.nan
+            return c, out
         rows = np.concatenate([np.asarray(p) for p in parts], axis=-2)
         if len(parts) < n_chunks:
             shape = list(rows.shape)
@@ -675,6 +690,12 @@ class ClosedLoop:
             shapes = jax.eval_shape(self._signals, self.params(), one)
             donor._signal_shapes = {k: tuple(v.shape) for k, v in shapes.items()}
         return donor._signal_shapes
+
+    @property
+    def row_width(self) -> int:
+        """Values in one row of :meth:`build`: the parts' log, then :attr:`signal_layout`."""
+        shapes = (*self._layout.values(), *self.signal_layout.values())
+        return int(sum(int(np.prod(s)) for s in shapes))
 
     def derive(self, raw: dict, params: LoopParams | None = None) -> dict:
         """The public result variables (:mod:`pvfc.sim.variables`) from the raw log.
