@@ -24,6 +24,7 @@ from pvfc.io.atomic import pid_alive, write_text
 from pvfc.scenarios.checks import field_speed, run_checks
 from pvfc.scenarios.load import ScenarioError, load_scenario
 from pvfc.scenarios.run import build_checked, result_of
+from pvfc.sim import aot
 from pvfc.sim.loop import RunOutput, remember
 from pvfc.sim.result import Result
 
@@ -288,6 +289,19 @@ def _worker_count(workers: int | None, n_groups: int) -> int:
     return max(1, min(workers, n_groups))
 
 
+#: the most bytes of rows one compiled call of a batch returns: below glibc's largest
+#: mmap threshold (32 MiB), so that XLA's output buffer of one call is reused by the next
+#: instead of being mapped afresh, page by page (a chunk of 64 paper runs in 40 calls
+#: rather than 10: 0.7-1.3 s of system time against 1.6-1.9 s)
+CALL_BYTES = 24 * 2**20
+
+
+def _chunk_target(e0, B: int) -> int:
+    """The :meth:`ClosedLoop.chunking` target of a batch of ``B`` lanes of ``e0``: at
+    least 10 calls, and calls of at most :data:`CALL_BYTES` of rows."""
+    return max(10, -(-B * e0.n_logs * e0.row_width * 8 // CALL_BYTES))
+
+
 class _Plan:
     """What the chunks of one batch share: the first variant's loop (``e0``), which
     traces the vmapped program, stacks the variants' initial carries, unpacks their rows
@@ -305,7 +319,7 @@ class _Plan:
 
     def __init__(self, builts, first: int, B: int):
         e0 = builts[first].loop
-        _, per = e0.chunking()
+        _, per = e0.chunking(_chunk_target(e0, B))
         # what the vmapped program depends on: the batch's structure (every variant
         # shares it, and each runs this one program with its own parameters), the run's
         # length
@@ -347,13 +361,19 @@ class _Plan:
 
 def _program(key, e0, params, c):
     """``(e0, compiled vmapped chunk, compile time)`` of ``key``: from :data:`_COMPILED`,
-    else traced from ``e0`` and compiled now (and kept)."""
+    else from :mod:`pvfc.sim.aot` (stored by an earlier process), else traced from
+    ``e0`` and compiled now (and kept in both)."""
     cached = _COMPILED.get(key)
     if cached is not None:
         return cached[0], cached[1], 0.0
     fn = jax.jit(jax.vmap(e0.build(key[2]), in_axes=(0, 0, None)))
+    start = jnp.asarray(0)
     t0 = _time.perf_counter()
-    compiled = fn.lower(params, c, jnp.asarray(0)).compile()
+    # kept on disk like a single run's chunk: a worker, or the next process, loads it
+    # without tracing and lowering the vmapped loop (~1.3 s a process)
+    structure = None if e0.structure is None else f"{e0.structure}\0vmap"
+    args = (params, c, start)
+    compiled = aot.compiled_chunk(structure, key[2], args, lambda: fn.lower(*args))
     t_compile = _time.perf_counter() - t0
     remember(_COMPILED, key, (e0, compiled), COMPILED_MAX)
     return e0, compiled, t_compile
@@ -366,8 +386,20 @@ def _run_lanes(key, e0, trees, params, c, out):
     params = jax.tree.unflatten(trees[0], [jnp.asarray(x) for x in params])
     c = jax.tree.unflatten(trees[1], [jnp.asarray(x) for x in c])
     e0, compiled, t_compile = _program(key, e0, params, c)
-    c, _ = e0.run_chunks(compiled, params, c, out=out)
+    c, _ = e0.run_chunks(compiled, params, c, out=out, target=_chunk_target(e0, key[3]))
     return jax.tree.map(np.asarray, c), e0, t_compile
+
+
+def _private_rows(shape: tuple) -> np.ndarray:
+    """An array of ``shape`` float64 values (zeros) in anonymous memory of its own.
+
+    Not ``np.empty``: NumPy asks the kernel for transparent huge pages for an array this
+    large, and where free memory is fragmented the kernel compacts it for each huge page
+    (THP ``defrag = madvise``, a common default). A chunk's ~1 GB of rows took 0.5-1.5 s
+    more of system time that way than in small pages (64 paper runs on the 2-core
+    machine: 7.4-8.7 s against 7.0-7.1 s in all)."""
+    n = math.prod(shape)
+    return np.frombuffer(mmap.mmap(-1, max(8 * n, 1)), np.float64, count=n).reshape(shape)
 
 
 def _run_groups(builts, margins, groups, B: int, created: str, progress=None):
@@ -390,7 +422,7 @@ def _run_groups(builts, margins, groups, B: int, created: str, progress=None):
     t_start = _time.perf_counter()
     for idx in groups:
         params, c = plan.lanes([builts[i].loop for i in idx])
-        rows = np.empty((len(idx), e0.n_logs, e0.row_width))
+        rows = _private_rows((len(idx), e0.n_logs, e0.row_width))
         c_host, e0, tc = _run_lanes(plan.key, e0, plan.trees, params, c, rows)
         t_compile += tc
         done.append((idx, rows, c_host))

@@ -545,7 +545,9 @@ class ClosedLoop:
             i += n
         return out
 
-    def run_chunks(self, compiled, params: LoopParams, c: Carry, on_chunk=None, out=None):
+    def run_chunks(
+        self, compiled, params: LoopParams, c: Carry, on_chunk=None, out=None, target: int = 10
+    ):
         """Run a compiled chunk of :meth:`build` over the whole run, from carry ``c``.
 
         Stops after the first chunk in which every run has diverged (one run, or every
@@ -570,6 +572,8 @@ class ClosedLoop:
             are dropped). Each chunk's rows are copied there as they come, instead of
             being joined at the end: one copy of the log, into memory of the caller's
             choosing (a batch worker's shared file).
+        target : int
+            The :meth:`chunking` target the chunk was compiled for.
 
         Returns
         -------
@@ -577,7 +581,7 @@ class ClosedLoop:
         rows : ndarray
             ``out`` when given.
         """
-        n_chunks, per = self.chunking()
+        n_chunks, per = self.chunking(target)
         parts, ran = [], 0
         for i in range(n_chunks):
             c, rows = compiled(params, c, jnp.asarray(i * per))
