@@ -95,3 +95,54 @@ def test_too_late_once_jax_has_its_cpu_client():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split() == ["unchanged", "None"]
+
+
+_HOLDER = r"""
+import fcntl, os, sys
+fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT, 0o600)
+fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+print("held", flush=True)
+sys.stdin.readline()
+"""
+
+
+def test_each_process_claims_a_core_no_other_holds_and_a_dead_ones_is_free(tmp_path, monkeypatch):
+    """pvfc.config.claim_core: a core another process holds is passed over; a process's
+    own claim is kept; with every core held there is none; a process that ended (here
+    killed) holds nothing."""
+    monkeypatch.setattr(config, "core_lock_folder", lambda: tmp_path)
+    monkeypatch.setattr(config, "_HELD", {})
+    other = subprocess.Popen([sys.executable, "-c", _HOLDER, str(tmp_path / "core0.lock")],
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        assert other.stdout.readline().strip() == "held"
+        assert config.claim_core({0, 1}, first=0) == 1  # core 0 is the other's
+        assert config.claim_core({0, 1}, first=0) == 1  # this process's own claim
+        assert config.claim_core({0}, first=0) is None  # every core held
+        other.kill()
+        other.wait(timeout=30)
+        assert config.claim_core({0}, first=0) == 0  # the killed process let it go
+        assert sorted(config._HELD) == [0, 1]
+    finally:
+        if other.poll() is None:
+            other.kill()
+        for fd in config._HELD.values():
+            os.close(fd)
+
+
+def test_two_processes_configured_at_once_get_two_cores(tmp_path):
+    if not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("needs two cores")
+    code = ("import sys, pvfc; print(pvfc.configure(cache=False)['threads'], flush=True); "
+            "sys.stdin.readline()")  # fmt: skip
+    env = {k: v for k, v in os.environ.items() if k not in ("PVFC_CPU", "PVFC_XLA_THREADS")}
+    env["TMPDIR"] = str(tmp_path)  # the lock folder of these two alone
+    procs = [subprocess.Popen([sys.executable, "-c", code], env=env, text=True,
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+             for _ in range(2)]  # fmt: skip
+    try:
+        got = [p.stdout.readline().strip() for p in procs]
+    finally:
+        for p in procs:
+            p.communicate("\n", timeout=60)
+    assert all(g.startswith("core ") for g in got) and got[0] != got[1], got

@@ -105,3 +105,22 @@ def test_quantize():
     step = 2 * np.pi / 360
     assert np.all(np.abs(q - a) < step) and np.all(q <= a)
     np.testing.assert_allclose(q / step, np.round(q / step), atol=1e-9)
+
+
+def test_observer_matrix_exponential_is_scipys_once_and_a_copy():
+    import scipy.linalg
+
+    from pvfc.sensors import observer as ob
+
+    o = ob.PhiObserver((-40.0, -55.0), 0.002)
+    Phi, G0, G1 = o.discretisation
+    M = np.zeros((4, 4))
+    M[:2, :2] = o.F
+    M[:2, 2] = o.F @ o.gains
+    M[2, 3] = 1.0 / o.period
+    X = scipy.linalg.expm(M * o.period)
+    assert Phi.tobytes() == X[:2, :2].tobytes() and G1.tobytes() == X[:2, 3].tobytes()
+    assert G0.tobytes() == X[:2, 2].tobytes()
+    assert o.Phi.tobytes() == scipy.linalg.expm(o.F * o.period).tobytes()
+    Phi[0, 0] = 7.0  # the caller's copy: the next call is unchanged
+    assert o.discretisation[0].tobytes() == X[:2, :2].tobytes()

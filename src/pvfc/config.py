@@ -20,8 +20,13 @@
   ``threads="one"`` the CPU client is created while the process is pinned to one core,
   so its threads inherit that affinity; the affinity is then restored, so the caller's
   own threads keep every core. The core is ``cpu`` if given, else ``$PVFC_CPU``, else
-  the core the process is running on now (so that two pvfc processes started at once
-  do not both take the lowest core). ``threads="all"`` (or ``PVFC_XLA_THREADS=all``)
+  a core that no other pvfc process of this user holds, starting from the one the
+  process runs on now (:func:`claim_core`: a lock on one file per core in
+  ``$TMPDIR/pvfc-cores-UID``, held until the process ends, even when it is killed);
+  when every core is held, the current one. Two pvfc processes started at once so get
+  a core each: taking the current core alone, both often took the same one, and their
+  loops, overlapping for 6 s, ran 1.70× slower than a lone one's (benchmarks/
+  two_at_once.py). ``threads="all"`` (or ``PVFC_XLA_THREADS=all``)
   keeps JAX's default. Placement can only be chosen before JAX creates its CPU client:
   if something in the process already ran JAX, the threads stay where they are and
   :func:`configure` says so in its return value (``"threads": "unchanged"``).
@@ -112,6 +117,65 @@ def _current_cpu() -> int | None:
         return None
 
 
+#: the core locks this process holds (open files: a lock lasts while its file is open)
+_HELD: dict[int, int] = {}
+
+
+def core_lock_folder() -> Path:
+    """Where the per-core locks of :func:`claim_core` live: ``$TMPDIR/pvfc-cores-UID``."""
+    import tempfile  # start-up: only when placing threads
+
+    uid = os.getuid() if hasattr(os, "getuid") else 0
+    return Path(tempfile.gettempdir()) / f"pvfc-cores-{uid}"
+
+
+def _lock(cpu: int) -> bool:
+    """Take core ``cpu``'s lock (without waiting); True if this process holds it now."""
+    import fcntl  # start-up: only when placing threads
+
+    if cpu in _HELD:
+        return True
+    d = core_lock_folder()
+    try:
+        d.mkdir(mode=0o700, exist_ok=True)
+        fd = os.open(d / f"core{cpu}.lock", os.O_RDWR | os.O_CREAT, 0o600)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        return False
+    _HELD[cpu] = fd
+    return True
+
+
+def claim_core(cores, first: int | None = None) -> int | None:
+    """A core of ``cores`` that no other pvfc process of this user holds, now held by
+    this process until it ends; ``None`` when every one is held (or no lock can be
+    made). ``first`` is tried first, then the others in order.
+
+    The lock is ``flock`` on one file per core in :func:`core_lock_folder`: the kernel
+    drops it when the process ends, however it ends, so a killed run leaves no stale
+    claim.
+
+    Parameters
+    ----------
+    cores
+        The cores this process may use.
+    first
+        The core to try first (the current one).
+
+    Returns
+    -------
+    int or None
+    """
+    for cpu in sorted(cores, key=lambda c: (c != first, c)):
+        if _lock(cpu):
+            return cpu
+    return None
+
+
 def _backends_initialized(jax) -> bool:
     try:
         from jax._src import xla_bridge
@@ -133,7 +197,12 @@ def _pin_xla_threads(jax, cpu: int | None) -> str:
         if cpu is None and os.environ.get("PVFC_CPU", "").strip():
             cpu = int(os.environ["PVFC_CPU"])
         if cpu is None:
-            cpu = _current_cpu()
+            here = _current_cpu()
+            cpu = claim_core(cores, here)
+            if cpu is None:  # every core is held: share the one this process is on
+                cpu = here
+        else:
+            _lock(cpu)  # so that a pvfc process started later takes another core
         if cpu not in cores:
             cpu = min(cores)
         os.sched_setaffinity(0, {cpu})
@@ -214,7 +283,8 @@ def configure(
         ``"one"`` (XLA's worker threads on one core), ``"all"`` (JAX's default) or
         ``None``: ``$PVFC_XLA_THREADS`` if set, else ``"one"``.
     cpu
-        The core for ``threads="one"`` (default: ``$PVFC_CPU``, else the current core).
+        The core for ``threads="one"`` (default: ``$PVFC_CPU``, else a core no other pvfc
+        process holds, :func:`claim_core`).
     loop_kernel
         Compile each loop into one kernel (module docstring); ``None``: on unless
         ``$PVFC_LOOP_KERNEL`` is ``0``.

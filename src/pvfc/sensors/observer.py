@@ -29,6 +29,26 @@ import scipy.linalg
 
 from pvfc.linalg import mv
 
+#: matrix exponentials already computed, by their argument's bytes (see :func:`_expm`)
+_EXPM: dict[bytes, np.ndarray] = {}
+
+
+def _expm(M: np.ndarray) -> np.ndarray:
+    """``scipy.linalg.expm(M)``, computed once per process and argument (a copy each call).
+
+    SciPy's ``expm`` wakes its OpenBLAS worker threads even for a 4 × 4 matrix, and
+    they then spin for ~0.1 s of a core's time: on a 2-core machine that is the core of
+    a second pvfc process's loop (two processes each running the paper preset over and
+    over: each loop 1.7× slower than alone). A batch or a study builds the same
+    observer again for every variant; the same argument gives the same bits."""
+    M = np.ascontiguousarray(M, dtype=float)
+    key = M.shape.__repr__().encode() + M.tobytes()
+    if key not in _EXPM:
+        if len(_EXPM) >= 256:
+            _EXPM.clear()
+        _EXPM[key] = scipy.linalg.expm(M)
+    return _EXPM[key].copy()
+
 
 @dataclass(frozen=True)
 class PhiObserver:
@@ -68,7 +88,7 @@ class PhiObserver:
     @property
     def Phi(self) -> np.ndarray:
         """``Φ = exp(F T_c)``, the transition matrix over one period."""
-        return scipy.linalg.expm(self.F * self.period)
+        return _expm(self.F * self.period)
 
     @property
     def discretisation(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -79,7 +99,7 @@ class PhiObserver:
         M[:2, :2] = self.F
         M[:2, 2] = self.F @ self.gains
         M[2, 3] = 1.0 / T
-        X = scipy.linalg.expm(M * T)
+        X = _expm(M * T)
         return X[:2, :2], X[:2, 2], X[:2, 3]
 
     def initial_state(self, phi0: float, phi_dot0: float = 0.0, phi_ddot0: float = 0.0):
