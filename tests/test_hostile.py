@@ -387,12 +387,24 @@ def test_memory_limit_refused_with_the_figure(monkeypatch, tmp_path):
     monkeypatch.chdir(tmp_path)
     s = load_scenario("paper")
     need = limits.estimate_memory(s)
-    assert need == pytest.approx(3 * (60 / 0.002) * (11 + 20) * 8, rel=1e-3)
+    assert need == pytest.approx(limits.PEAK_FACTOR * (60 / 0.002) * (14 + 50) * 8, rel=1e-3)
     monkeypatch.setenv("PVFC_MAX_MEMORY", "1M")
     input_error(runner.invoke(app, ["run", "paper", "-q"]), "memory", "MB", "PVFC_MAX_MEMORY")
     monkeypatch.setenv("PVFC_MAX_MEMORY", "lots")
     input_error(runner.invoke(app, ["validate", "paper"]), "PVFC_MAX_MEMORY")
     assert tree(tmp_path) == set()
+
+
+@pytest.mark.parametrize("sets", [[], ["payload={type: polygon, n: 3, radius: 0.5, mass: 3.0}",
+                                         "controller.rho=null"]])  # fmt: skip
+def test_the_log_size_estimate_is_the_built_loops_row(sets):
+    """limits.ROW, known before anything is built, against the row the loop then logs."""
+    import pvfc
+    from pvfc.scenarios.build import build
+
+    pvfc.configure()
+    s = load_scenario("paper", *sets, duration=1.0)
+    assert limits.log_bytes(s) == limits.samples(s) * build(s).loop.row_width * 8
 
 
 def _write(ds: xr.Dataset, path: Path) -> Path:

@@ -6,9 +6,9 @@ compiler or of the machine, not a message. :func:`check_limits` refuses such a
 scenario up front, naming the figure and the limit.
 
 * Memory. The compiled loop keeps its whole log: ``duration / (period · log_every)``
-  samples of ``11 + 10 N`` float64 values (``N`` robots); the derived variables, the
-  result's arrays and the file written from them bring the peak to about
-  :data:`PEAK_FACTOR` times that. The limit is half of the machine's physical memory,
+  samples of ``14 + 25 N`` float64 values (``N`` robots, :data:`ROW`); the chunks'
+  outputs joined into one log, the result's arrays and the file written from them
+  bring the peak to about :data:`PEAK_FACTOR` times that. The limit is half of the machine's physical memory,
   or ``PVFC_MAX_MEMORY`` (bytes, or with a suffix ``K``, ``M``, ``G``, ``T``: binary
   multiples).
 * Robots. The set-up and the pre-run checks work robot by robot; :data:`MAX_ROBOTS`
@@ -26,8 +26,14 @@ from pvfc.scenarios.schema import PolygonSpec, Scenario, n_robots
 
 #: most robots a scenario may have
 MAX_ROBOTS = 1000
-#: peak memory of a run over the size of its log (derived variables, result, file)
-PEAK_FACTOR = 3.0
+#: float64 values of one log row: fixed, and per robot. The paper's loop logs
+#: ``11 + 20 N`` values and the derived signals computed in the loop ``3 + 5 N``; a plant
+#: with more state logs more (``slippery``: 80 values for two robots, against 64)
+ROW = (14, 25)
+#: peak memory of a run over the size of its log (the chunks' outputs and their join,
+#: the result, the file); measured: the paper over 600 s peaks 297 MB above a 1 s run,
+#: its log 154 MB
+PEAK_FACTOR = 2.5
 #: share of the physical memory a run may use when ``PVFC_MAX_MEMORY`` is not set
 MEMORY_SHARE = 0.5
 #: float64 values per sample and robot (and fixed) that a streamed run holds at once:
@@ -58,7 +64,7 @@ def samples(scenario: Scenario) -> float:
 
 
 def log_bytes(scenario: Scenario) -> float:
-    """Size of a run's log (bytes): ``samples · (11 + 10 N) · 8``.
+    """Size of a run's log (bytes): ``samples · (14 + 25 N) · 8`` (:data:`ROW`).
 
     Parameters
     ----------
@@ -69,7 +75,8 @@ def log_bytes(scenario: Scenario) -> float:
     -------
     float
     """
-    return samples(scenario) * (11 + 10 * n_robots(scenario)) * 8.0
+    a, b = ROW
+    return samples(scenario) * (a + b * n_robots(scenario)) * 8.0
 
 
 def estimate_memory(scenario: Scenario, streamed: bool = False) -> float:
@@ -87,7 +94,7 @@ def estimate_memory(scenario: Scenario, streamed: bool = False) -> float:
     Returns
     -------
     float
-        ``PEAK_FACTOR · samples · (11 + 10 N) · 8`` in memory;
+        ``PEAK_FACTOR · samples · (14 + 25 N) · 8`` in memory;
         ``samples · (16 + 8 N) · 8`` streamed (the metrics' working set). A float: it
         may exceed any int.
     """
