@@ -131,8 +131,15 @@ def test_each_process_claims_a_core_no_other_holds_and_a_dead_ones_is_free(tmp_p
 
 
 def test_two_processes_configured_at_once_get_two_cores(tmp_path):
-    if not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2:
+    if not hasattr(os, "sched_getaffinity") or (os.cpu_count() or 1) < 2:
         pytest.skip("needs two cores")
+    # the children inherit this thread's affinity, which an in-process `pvfc run` of an
+    # earlier test pinned to one core (the command pins its own thread: pvfc.cli)
+    was = os.sched_getaffinity(0)
+    try:
+        os.sched_setaffinity(0, set(range(os.cpu_count())))
+    except OSError:
+        pytest.skip("this process may not use two cores")
     code = ("import sys, pvfc; print(pvfc.configure(cache=False)['threads'], flush=True); "
             "sys.stdin.readline()")  # fmt: skip
     env = {k: v for k, v in os.environ.items() if k not in ("PVFC_CPU", "PVFC_XLA_THREADS")}
@@ -145,4 +152,5 @@ def test_two_processes_configured_at_once_get_two_cores(tmp_path):
     finally:
         for p in procs:
             p.communicate("\n", timeout=60)
+        os.sched_setaffinity(0, was)
     assert all(g.startswith("core ") for g in got) and got[0] != got[1], got
