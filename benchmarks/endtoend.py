@@ -4,8 +4,10 @@
 
 * ``pvfc run paper --out DIR``: with an empty compilation cache (a fresh
   ``PVFC_CACHE_DIR``), then warm (min of ``repeats``), with and without figures;
-* two ``pvfc run paper`` started at once (warm cache): each one's loop time
-  (``summary.json``'s ``wall_time_s``) against a lone run's;
+* two ``pvfc run paper`` started at once (warm cache), ``repeats`` pairs: the slower
+  loop's time (``summary.json``'s ``wall_time_s``), median over the pairs, against the
+  median of ``repeats`` lone runs' (``two_at_once.py`` keeps two loops overlapping for
+  seconds; here they overlap only as the start-ups line up);
 * ``pvfc.simulate_batch`` of ``--batch`` paper-length variants in chunks of 64, in this
   process and over 2 worker processes (``workers=2``): seconds per run.
 
@@ -18,6 +20,7 @@ import argparse
 import json
 import os
 import platform
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -56,23 +59,30 @@ def main() -> None:
                                                   ("--no-figures",))):  # fmt: skip
             ws = [pvfc_run(d / f"w{i}", cold_env, *extra)[0] for i in range(a.repeats)]
             rows.append((f"`pvfc run paper`, {label} (min of {a.repeats})", min(ws)))
-        lone = min(pvfc_run(d / f"l{i}", cold_env, "--no-figures")[1]["wall_time_s"]
-                   for i in range(a.repeats))  # fmt: skip
-        procs = [subprocess.Popen([sys.executable, "-m", "pvfc", "run", "paper", "--out",
-                                   str(d / f"c{i}"), "-q", "--no-figures"], env=cold_env,
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-                 for i in range(2)]  # fmt: skip
-        for p in procs:
-            p.wait()
-        both = [json.loads((d / f"c{i}" / "summary.json").read_text())["wall_time_s"]
-                for i in range(2)]  # fmt: skip
+        lones = [pvfc_run(d / f"l{i}", cold_env, "--no-figures")[1]["wall_time_s"]
+                 for i in range(a.repeats)]  # fmt: skip
+        pairs = []  # each pair's two loop times
+        for r in range(a.repeats):
+            procs = [subprocess.Popen([sys.executable, "-m", "pvfc", "run", "paper", "--out",
+                                       str(d / f"c{r}{i}"), "-q", "--no-figures"], env=cold_env,
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                     for i in range(2)]  # fmt: skip
+            for p in procs:
+                p.wait()
+            pairs.append([json.loads((d / f"c{r}{i}" / "summary.json").read_text())["wall_time_s"]
+                          for i in range(2)])  # fmt: skip
     print("| command | wall (s) |")
     print("|---|---|")
     for name, t in rows:
         print(f"| {name} | {t:.2f} |")
     print()
-    print(f"loop time: lone run {lone:.3f} s; two at once {both[0]:.3f} s and {both[1]:.3f} s "
-          f"({max(both) / lone - 1:+.0%} for the slower)")  # fmt: skip
+    lone = statistics.median(lones)
+    slower = statistics.median(max(p) for p in pairs)
+    print(f"loop time: lone runs {', '.join(f'{t:.3f}' for t in lones)} s (median {lone:.3f}); "
+          f"two at once, {a.repeats} pairs: "
+          f"{'; '.join(f'{p[0]:.3f} and {p[1]:.3f}' for p in pairs)} s (the slower's median "
+          f"{slower:.3f} s, {slower / lone - 1:+.0%})")  # fmt: skip
+    print()
 
     import pvfc
 

@@ -263,6 +263,33 @@ def _loop_kernel(jax, on: bool) -> str:
     return "one kernel"
 
 
+@contextlib.contextmanager
+def on_xla_core():
+    """Within the block, the calling thread runs on the core of XLA's threads
+    (``configure()["threads"]`` ``"core N"``); its affinity is restored on leaving.
+    Elsewhere (threads not placed, not Linux) it changes nothing.
+
+    With synchronous dispatch a compiled loop runs on the thread that calls it. Left
+    free to move, the loops of two processes (each with its own core, :func:`claim_core`)
+    could still be put on one core by the scheduler (two processes running the paper
+    over and over: one of them 1.5× slower in one sitting of three)."""
+    placed = _STATE.get("threads", "")
+    if not (placed.startswith("core ") and hasattr(os, "sched_setaffinity")):
+        yield
+        return
+    try:
+        was = os.sched_getaffinity(0)
+        os.sched_setaffinity(0, {int(placed.split()[1])})
+    except (OSError, ValueError):
+        yield
+        return
+    try:
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, was)
+
+
 def configure(
     *,
     x64: bool = True,

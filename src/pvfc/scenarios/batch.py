@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pvfc.config import on_xla_core
 from pvfc.io.atomic import pid_alive, write_text
 from pvfc.scenarios.checks import field_speed, run_checks
 from pvfc.scenarios.load import ScenarioError, load_scenario
@@ -386,7 +387,8 @@ def _run_lanes(key, e0, trees, params, c, out):
     params = jax.tree.unflatten(trees[0], [jnp.asarray(x) for x in params])
     c = jax.tree.unflatten(trees[1], [jnp.asarray(x) for x in c])
     e0, compiled, t_compile = _program(key, e0, params, c)
-    c, _ = e0.run_chunks(compiled, params, c, out=out, target=_chunk_target(e0, key[3]))
+    with on_xla_core():
+        c, _ = e0.run_chunks(compiled, params, c, out=out, target=_chunk_target(e0, key[3]))
     return jax.tree.map(np.asarray, c), e0, t_compile
 
 

@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pvfc.config import require_x64
+from pvfc.config import on_xla_core, require_x64
 from pvfc.control.objectlevel import desired_orientation, orientation_reference
 from pvfc.integrators import RK4
 from pvfc.linalg import wrap
@@ -791,7 +791,8 @@ class ClosedLoop:
             jax.block_until_ready(c)
             progress("run", (i + 1) * per * sample_s, self.n_logs * sample_s)
 
-        c, rows = self.run_chunks(compiled, params, c, on_chunk if progress else None)
+        with on_xla_core():
+            c, rows = self.run_chunks(compiled, params, c, on_chunk if progress else None)
         t2 = _time.perf_counter()
         times, logs, status = self.finish(self.unpack(rows), c)
         data = donor.derive(logs, params)
@@ -816,7 +817,8 @@ class ClosedLoop:
         t1 = _time.perf_counter()
         sample_s = self.timing.log_every * self.timing.period
         for fn, start, n in plan:
-            c, rows = fn(params, c, jnp.asarray(start))
+            with on_xla_core():
+                c, rows = fn(params, c, jnp.asarray(start))
             sink.write(start, donor.derive(self.unpack(np.asarray(rows)), params))
             del rows
             if progress:
