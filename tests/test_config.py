@@ -154,3 +154,17 @@ def test_two_processes_configured_at_once_get_two_cores(tmp_path):
             p.communicate("\n", timeout=60)
         os.sched_setaffinity(0, was)
     assert all(g.startswith("core ") for g in got) and got[0] != got[1], got
+
+
+def test_on_xla_core_pins_the_thread_for_the_block_and_restores_it(monkeypatch):
+    if not hasattr(os, "sched_getaffinity"):
+        pytest.skip("Linux only")
+    was = os.sched_getaffinity(0)
+    core = max(was)
+    monkeypatch.setitem(config._STATE, "threads", f"core {core}")
+    with config.on_xla_core():
+        assert os.sched_getaffinity(0) == {core}
+    assert os.sched_getaffinity(0) == was
+    monkeypatch.setitem(config._STATE, "threads", "default")
+    with config.on_xla_core():  # threads not placed: nothing changes
+        assert os.sched_getaffinity(0) == was
