@@ -547,7 +547,7 @@ def _worker(key, s0, trees, params, c, n: int):
 
 
 def _clean_shared() -> list[str]:
-    """Remove the files :func:`_pack` left for a parent that no longer runs (killed
+    """Remove the files :func:`_shared_rows` left for a parent that no longer runs (killed
     between a worker's write and its own read); returns them."""
     gone = []
     try:
