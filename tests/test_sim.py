@@ -263,3 +263,24 @@ def test_a_dead_parents_shared_files_are_removed_and_a_live_ones_kept(tmp_path, 
         f.write_bytes(b"x")
     assert batch._clean_shared() == [stale.name]
     assert not stale.exists() and mine.exists() and other.exists()
+
+
+def test_a_full_shared_folder_sends_the_rows_another_way(tmp_path, monkeypatch):
+    """scenarios.batch._shared_rows takes the file's space first: without the room it
+    returns None (the worker returns the rows through the pipe) and leaves no file."""
+    import errno
+
+    from pvfc.scenarios import batch
+
+    monkeypatch.setattr(batch, "SHARED_FOLDER", str(tmp_path))
+    path, mm, rows = batch._shared_rows((2, 3, 4))
+    assert rows.shape == (2, 3, 4) and os.path.getsize(path) == 8 * 24
+    del rows
+    mm.close()
+    os.unlink(path)
+
+    def full(fd, offset, length):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(os, "posix_fallocate", full, raising=False)
+    assert batch._shared_rows((2, 3, 4)) is None and list(tmp_path.iterdir()) == []

@@ -471,7 +471,8 @@ SHARED_FOLDER = "/dev/shm"
 
 def _shared_rows(shape: tuple) -> tuple[str, mmap.mmap, np.ndarray] | None:
     """A new file in :data:`SHARED_FOLDER` of ``shape`` float64 values, mapped:
-    ``(path, mapping, array)``; ``None`` where that folder is missing or not writable.
+    ``(path, mapping, array)``; ``None`` where that folder is missing, not writable or
+    without the room.
 
     A worker's chunk writes its rows there as they come (:meth:`ClosedLoop.run_chunks`'s
     ``out``), and the parent maps the file (:func:`_map_rows`): the chunk's ~1 GB of
@@ -486,7 +487,15 @@ def _shared_rows(shape: tuple) -> tuple[str, mmap.mmap, np.ndarray] | None:
     try:
         size = max(8 * math.prod(shape), 1)
         os.ftruncate(fd, size)
+        # the space taken now: a full tmpfs is then an error here, which sends the rows
+        # through the pipe, not a SIGBUS in the middle of the run (the parent's results
+        # keep their chunks' pages: a batch of ~1000 paper runs holds ~15 GB)
+        if hasattr(os, "posix_fallocate"):
+            os.posix_fallocate(fd, 0, size)
         mm = mmap.mmap(fd, size)
+    except OSError:
+        os.unlink(path)
+        return None
     except BaseException:
         os.unlink(path)
         raise
