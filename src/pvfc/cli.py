@@ -180,11 +180,10 @@ def _one_core() -> None:
     on one core while its main thread runs on the other): two runs at once were up to
     +50 % slower each. Called after the figure process started, which keeps every core.
     """
-    from pvfc.config import pin_thread
+    from pvfc.config import pin_thread, placed_core
 
-    placed = configure()["threads"]
-    if placed.startswith("core "):
-        pin_thread(int(placed.split()[1]))
+    configure()
+    pin_thread(placed_core())
 
 
 def _simulate(s, quiet: bool, prefix: str = "warning", stream_to: Path | None = None):

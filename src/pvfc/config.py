@@ -263,6 +263,13 @@ def _loop_kernel(jax, on: bool) -> str:
     return "one kernel"
 
 
+def placed_core() -> int | None:
+    """The core :func:`configure` put XLA's threads on (``"threads": "core N"``), or
+    ``None`` (not configured yet, or the threads not placed)."""
+    placed = _STATE.get("threads", "")
+    return int(placed.split()[1]) if placed.startswith("core ") else None
+
+
 @contextlib.contextmanager
 def on_xla_core():
     """Within the block, the calling thread runs on the core of XLA's threads
@@ -273,14 +280,14 @@ def on_xla_core():
     free to move, the loops of two processes (each with its own core, :func:`claim_core`)
     could still be put on one core by the scheduler (two processes running the paper
     over and over: one of them 1.5× slower in one sitting of three)."""
-    placed = _STATE.get("threads", "")
-    if not (placed.startswith("core ") and hasattr(os, "sched_setaffinity")):
+    core = placed_core()
+    if core is None or not hasattr(os, "sched_setaffinity"):
         yield
         return
     try:
         was = os.sched_getaffinity(0)
-        os.sched_setaffinity(0, {int(placed.split()[1])})
-    except (OSError, ValueError):
+        os.sched_setaffinity(0, {core})
+    except OSError:
         yield
         return
     try:

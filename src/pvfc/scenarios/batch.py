@@ -392,6 +392,11 @@ def _run_lanes(key, e0, trees, params, c, out):
     return jax.tree.map(np.asarray, c), e0, t_compile
 
 
+def _rows_in(buffer, shape: tuple) -> np.ndarray:
+    """``buffer`` (a mapping) seen as float64 rows of ``shape`` (no copy)."""
+    return np.frombuffer(buffer, np.float64, count=math.prod(shape)).reshape(shape)
+
+
 def _private_rows(shape: tuple) -> np.ndarray:
     """An array of ``shape`` float64 values (zeros) in anonymous memory of its own.
 
@@ -400,8 +405,7 @@ def _private_rows(shape: tuple) -> np.ndarray:
     (THP ``defrag = madvise``, a common default). A chunk's ~1 GB of rows took 0.5-1.5 s
     more of system time that way than in small pages (64 paper runs on the 2-core
     machine: 7.4-8.7 s against 7.0-7.1 s in all)."""
-    n = math.prod(shape)
-    return np.frombuffer(mmap.mmap(-1, max(8 * n, 1)), np.float64, count=n).reshape(shape)
+    return _rows_in(mmap.mmap(-1, max(8 * math.prod(shape), 1)), shape)
 
 
 def _run_groups(builts, margins, groups, B: int, created: str, progress=None):
@@ -501,7 +505,7 @@ def _shared_rows(shape: tuple) -> tuple[str, mmap.mmap, np.ndarray] | None:
         raise
     finally:
         os.close(fd)
-    return path, mm, np.frombuffer(mm, dtype=np.float64, count=math.prod(shape)).reshape(shape)
+    return path, mm, _rows_in(mm, shape)
 
 
 def _map_rows(path: str, shape: tuple) -> np.ndarray:
@@ -514,7 +518,7 @@ def _map_rows(path: str, shape: tuple) -> np.ndarray:
     finally:
         os.close(fd)
         os.unlink(path)
-    return np.frombuffer(mm, dtype=np.float64, count=math.prod(shape)).reshape(shape)
+    return _rows_in(mm, shape)
 
 
 def _worker_one(s) -> RunOutput:
@@ -539,7 +543,7 @@ def _worker(key, s0, trees, params, c, n: int):
     cached = _COMPILED.get(key)
     e0 = cached[0] if cached is not None else build_checked(s0).loop
     shape = (n, e0.n_logs, e0.row_width)
-    path, mm, rows = _shared_rows(shape) or (None, None, np.empty(shape))
+    path, mm, rows = _shared_rows(shape) or (None, None, _private_rows(shape))
     t0 = _time.perf_counter()
     try:
         cK, _, t_compile = _run_lanes(key, e0, trees, params, c, rows)

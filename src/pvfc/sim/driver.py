@@ -44,8 +44,6 @@ loop (``fold_in(PRNGKey(seed), k)``).
 from __future__ import annotations
 
 import gc
-import os
-import threading
 import time as _time
 import warnings as _warnings
 
@@ -53,6 +51,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pvfc.config import on_xla_core
 from pvfc.parts import Analog
 from pvfc.sim.loop import Carry, ClosedLoop, RunOutput
 
@@ -70,25 +69,6 @@ def steps_itself(plant) -> bool:
         Any loop part.
     """
     return bool(getattr(plant, "steps_itself", False))
-
-
-def xla_core() -> int | None:
-    """The one core XLA:CPU's worker threads are pinned to (:func:`pvfc.configure`'s
-    ``threads="one"``), read from the process's threads' affinities; ``None`` when
-    they are not pinned to one core (or not on Linux)."""
-    if not hasattr(os, "sched_getaffinity"):
-        return None
-    try:
-        me = threading.get_native_id()
-        cores: set[int] = set()
-        for tid in os.listdir("/proc/self/task"):
-            if int(tid) != me:
-                aff = os.sched_getaffinity(int(tid))
-                if len(aff) == 1:
-                    cores |= aff
-    except (OSError, ValueError):
-        return None
-    return cores.pop() if len(cores) == 1 else None
 
 
 class Packer:
@@ -415,32 +395,27 @@ class Driver:
         # MuJoCo (this thread) and the compiled call (XLA's worker) take turns every
         # period: on the worker's core they share its caches and the hand-off stays on
         # one core (measured: 160 µs a period against 255 µs unpinned, 390 µs apart)
-        core, affinity = xla_core(), None
-        if core is not None and core in os.sched_getaffinity(0):
-            affinity = os.sched_getaffinity(0)
-            os.sched_setaffinity(0, {core})
         try:
-            for k in range(K + 1):
-                inp[-2] = k
-                fc, out = step(fp, fc, views)
-                out = np.concatenate([np.asarray(o) for o in out])
-                if k % every == 0 and k < K:
-                    rows[k // every] = out[N2 + 4 : N2 + 4 + self.width]
-                if k >= 1 and (k - 1) % every == 0:  # the late entries of period k − 1
-                    row = rows[(k - 1) // every]
-                    for (i0, i1), (j0, j1) in late_slots:
-                        row[i0:i1] = out[j0:j1]
-                if out[N2 + 3] < 0.5 or k == K:
-                    break  # diverged in period k − 1 (or the run is complete)
-                plant.advance(out[:N2], out[N2 : N2 + 3] if env else None, out=buf)
-                inp[-1] = h
-                if progress and (k + 1) % report == 0:
-                    progress("run", (k + 1) * T, K * T)
+            with on_xla_core():
+                for k in range(K + 1):
+                    inp[-2] = k
+                    fc, out = step(fp, fc, views)
+                    out = np.concatenate([np.asarray(o) for o in out])
+                    if k % every == 0 and k < K:
+                        rows[k // every] = out[N2 + 4 : N2 + 4 + self.width]
+                    if k >= 1 and (k - 1) % every == 0:  # the late entries of period k − 1
+                        row = rows[(k - 1) // every]
+                        for (i0, i1), (j0, j1) in late_slots:
+                            row[i0:i1] = out[j0:j1]
+                    if out[N2 + 3] < 0.5 or k == K:
+                        break  # diverged in period k − 1 (or the run is complete)
+                    plant.advance(out[:N2], out[N2 : N2 + 3] if env else None, out=buf)
+                    inp[-1] = h
+                    if progress and (k + 1) % report == 0:
+                        progress("run", (k + 1) * T, K * T)
         finally:
             if gc_was:
                 gc.enable()
-            if affinity is not None:
-                os.sched_setaffinity(0, affinity)
         c = unpack(fc)
         jax.block_until_ready(c)
         t2 = _time.perf_counter()
