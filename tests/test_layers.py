@@ -15,7 +15,7 @@ ROOT = SRC.parent.parent
 
 #: module prefix → layer (the longest matching prefix wins); docs/extending.md
 LAYERS = {
-    "pvfc.linalg": 0, "pvfc.params": 0, "pvfc.integrators": 0, "pvfc.config": 0,
+    "pvfc.linalg": 0, "pvfc.params": 0, "pvfc.integrators": 0, "pvfc.runtime": 0,
     "pvfc.parts": 0, "pvfc.version": 0, "pvfc.io.atomic": 0, "pvfc.io.render": 0,
     "pvfc.io.safe_yaml": 0,
     "pvfc.fields": 1,

@@ -121,7 +121,7 @@ def test_log_every_subsamples_exactly():
     assert len(sub.time) == 50
     np.testing.assert_allclose(sub.time, full.time[::10], atol=1e-15)
     # two programs (a logged period, nine unlogged ones between) that LLVM rounds
-    # differently, each compiled into one kernel (pvfc.config): measured 4.4e-16 m,
+    # differently, each compiled into one kernel (pvfc.runtime): measured 4.4e-16 m,
     # 9.3e-15 rad, 1.7e-14 J, and 1.3e-12 N m in the torques (the minor loop's gain)
     tol = {"object_x": 1e-13, "robot_theta": 1e-13, "energy": 1e-13, "torque_left": 1e-11}
     for k, atol in tol.items():

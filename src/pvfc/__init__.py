@@ -2,7 +2,7 @@
 
 Importing the package changes no global state: JAX's float64, the compilation cache and
 the placement of XLA's threads are set by :func:`configure`, which :func:`simulate`,
-:func:`simulate_batch` and the CLI call (see :mod:`pvfc.config`).
+:func:`simulate_batch` and the CLI call (see :mod:`pvfc.runtime`).
 
 Quick tour::
 
@@ -17,7 +17,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from pvfc.config import configure
+from pvfc.runtime import configure
 from pvfc.version import __version__
 
 if TYPE_CHECKING:  # the heavy modules load on first use (start-up time of the CLI)

@@ -30,7 +30,6 @@ import functools
 import json
 import math
 import os
-import signal
 import warnings
 from pathlib import Path
 from typing import Annotated
@@ -40,7 +39,14 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from pvfc.config import configure
+from pvfc.runtime import (
+    configure,
+    distinct_warnings,
+    pin_to_xla_core,
+    recorded_warnings,
+    run_script,
+    terminate_cleanly,
+)
 
 app = typer.Typer(
     name="pvfc",
@@ -70,18 +76,9 @@ def _warn(message: str, prefix: str = "warning") -> None:
 
 
 def _print_warnings(caught, prefix: str = "warning") -> None:
-    """Each distinct warning once (with its count): a run can repeat one hundreds of
-    times, e.g. a compilation-cache error for every compiled program."""
-    counts: dict[str, int] = {}
-    for w in caught:
-        text = str(w.message)
-        if text.startswith(
-            ("Error reading persistent compilation cache", "Error writing persistent")
-        ):
-            text = "the compilation cache cannot be used: " + text.split(": ", 1)[-1]
-        counts[text] = counts.get(text, 0) + 1
-    for text, n in counts.items():
-        _warn(text + (f" (×{n})" if n > 1 else ""), prefix)
+    """Each distinct warning once, with its count (:func:`pvfc.runtime.distinct_warnings`)."""
+    for text in distinct_warnings(caught):
+        _warn(text, prefix)
 
 
 @functools.cache
@@ -89,8 +86,7 @@ def _cache_usable() -> None:
     """:func:`pvfc.configure` (float64, the compilation cache, XLA's threads) with its
     one warning, if the cache cannot be written, printed as the CLI prints warnings
     (JAX would otherwise warn for every program it compiles)."""
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
+    with recorded_warnings() as caught:
         configure()
     _print_warnings(caught, "warning")
 
@@ -154,36 +150,6 @@ def _prepare_output(destination: Path, subfolders=()):
         _fail(str(e))
 
 
-@contextlib.contextmanager
-def _terminate_cleanly():
-    """SIGTERM as an exception, so that a killed run removes its staging folder."""
-
-    def handler(signum, frame):
-        raise SystemExit(128 + signum)
-
-    try:
-        previous = signal.signal(signal.SIGTERM, handler)
-    except ValueError:  # not the main thread
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
-def _one_core() -> None:
-    """The command's own thread on the core of XLA's threads (:func:`pvfc.configure`).
-
-    With synchronous dispatch the loop runs on this thread. Left free to move, it
-    shared a core with the start-up of another ``pvfc run`` (whose XLA threads compile
-    on one core while its main thread runs on the other): two runs at once were up to
-    +50 % slower each. Called after the figure process started, which keeps every core.
-    """
-    from pvfc.config import pin_thread, placed_core
-
-    configure()
-    pin_thread(placed_core())
 
 
 def _simulate(s, quiet: bool, prefix: str = "warning", stream_to: Path | None = None):
@@ -191,15 +157,14 @@ def _simulate(s, quiet: bool, prefix: str = "warning", stream_to: Path | None = 
     from pvfc.scenarios.run import simulate_scenario
 
     _cache_usable()
-    _one_core()
+    pin_to_xla_core()  # after the figure process started, which keeps every core
     bar, cb = _progress()
     stream = contextlib.nullcontext()
     if stream_to is not None:
         from pvfc.io.stream import ResultStream
 
         stream = ResultStream(stream_to)  # discarded unless committed (an error, Ctrl-C)
-    with stream as sink, warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
+    with stream as sink, recorded_warnings() as caught:
         try:
             if quiet:
                 res = simulate_scenario(s, sink=sink)
@@ -337,7 +302,7 @@ def run(
         # stopped on every way out (an error, Ctrl-C, a re-run refused)
         painter = Painter()
         stop = contextlib.closing(painter)
-    with _terminate_cleanly(), _prepare_output(out_dir) as oset, stop:
+    with terminate_cleanly(), _prepare_output(out_dir) as oset, stop:
         res = _simulate(s, quiet, stream_to=oset.staging / "result.nc" if stream else None)
         diffs = differences(old, res) if rerun else []
         if diffs and replaces_source and not force:
@@ -631,7 +596,7 @@ def compare(
             r.metrics = scenario_metrics(r)
         except ValueError as e:
             _fail(f"{p}: {e}")
-    with _terminate_cleanly(), _prepare_output(out_dir, [c for c, _ in planned]) as oset:
+    with terminate_cleanly(), _prepare_output(out_dir, [c for c, _ in planned]) as oset:
         for ctype, s in planned:
             res = _simulate(s, quiet=True, prefix=f"warning ({ctype})")
             _write_run(res, oset.staging / ctype, figures=False)
@@ -989,7 +954,7 @@ def sweep(
             err.print(_e(msg), highlight=False)
 
     try:
-        with _terminate_cleanly(), bar:
+        with terminate_cleanly(), bar:
             res = run_sweep(study, out_dir, workers=workers, scheduler=scheduler, force=force,
                             progress=cb, log=log)  # fmt: skip
     except ScenarioError as e:
@@ -1028,7 +993,7 @@ def sweep_rerun(
         res = rerun_variant(study_dir, variant, check_only=True)
     except ScenarioError as e:
         _fail(str(e))
-    with _terminate_cleanly(), _prepare_output(out_dir) as oset:
+    with terminate_cleanly(), _prepare_output(out_dir) as oset:
         try:
             res = rerun_variant(study_dir, variant)
         except ScenarioError as e:
@@ -1041,52 +1006,12 @@ def sweep_rerun(
     _print_summary(res, out_dir)
 
 
-#: middle-generation collections per full collection in the ``pvfc`` script (:func:`main`)
-GC_FULL_EVERY = 1000
-
-
 def main() -> None:
-    """The ``pvfc`` script (and ``python -m pvfc``): :data:`app`, then a prompt exit.
-
-    Once a command has returned, the interpreter's own teardown (freeing every module,
-    JAX's compiled programs, MLIR contexts and thread pools) took 0.5–0.9 s of a
-    ``pvfc run`` and writes nothing (issue 15; ``benchmarks/results.md``). So when the
-    command is done and no other thread is running, the ``atexit`` handlers run (the
-    logging, multiprocessing and JAX ones), the standard streams are flushed, and the
-    process ends with :func:`os._exit` and the command's exit code. With another thread
-    still running, the interpreter exits normally (it waits for the thread). An
-    exception other than ``SystemExit`` propagates as usual.
-
-    The garbage collector's full collections are made rare (the third threshold 10 →
-    :data:`GC_FULL_EVERY`): each walks every object of the imported modules (JAX,
-    NumPy, Matplotlib) and took 67 ms; the three a ``pvfc run paper`` made cost 0.2 s
-    and found 183 objects. The young generations are collected as before, and the
-    simulation itself allocates no Python objects per period.
-    """
-    import atexit
-    import gc
-    import sys
-    import threading
-
-    young, middle, _ = gc.get_threshold()
-    gc.set_threshold(young, middle, GC_FULL_EVERY)
-
-    try:
-        app(prog_name="pvfc")
-        code = 0
-    except SystemExit as e:
-        if e.code is None or isinstance(e.code, int):
-            code = e.code or 0
-        else:  # sys.exit("message"): printed, exit status 1 (as the interpreter does)
-            print(e.code, file=sys.stderr)
-            code = 1
-    if threading.active_count() > 1:
-        sys.exit(code)
-    atexit._run_exitfuncs()
-    for stream in (sys.stdout, sys.stderr):
-        with contextlib.suppress(Exception):  # a closed pipe: nothing left to flush into
-            stream.flush()
-    os._exit(code)
+    """The ``pvfc`` script (and ``python -m pvfc``): :data:`app` run by
+    :func:`pvfc.runtime.run_script` (rare full collections; once the command is done
+    and no other thread runs, a prompt exit without the interpreter's teardown, with
+    the command's exit code)."""
+    run_script(lambda: app(prog_name="pvfc"))
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ fusion counts real sines and cosines as cheap (``CpuInstructionFusion::IsExpensi
 so it computes them again inside every fused kernel that reads them, once per element
 of that kernel's output: the paper's period evaluated up to 528 sines and cosines for
 about 50 angles, a third of the loop's time once the loop is one kernel
-(:mod:`pvfc.config`). Divided by a one that XLA cannot fold, they are ``divide``
+(:mod:`pvfc.runtime`). Divided by a one that XLA cannot fold, they are ``divide``
 results, which XLA counts as expensive and so computes once (at most 104 a period).
 ``x / 1.0`` is ``x`` exactly in IEEE arithmetic, so no value changes (tested); 3.4 →
 2.3 µs a paper control period (benchmarks/results.md, "Session 7").

@@ -15,7 +15,7 @@ from pvfc.analysis.steady import (
     SteadyStateError,
     find_steady_state,
 )
-from pvfc.config import configure
+from pvfc.runtime import configure
 from pvfc.scenarios import schema as sc
 from pvfc.scenarios.checks import margins_of
 from pvfc.scenarios.load import load_scenario, preset_names, validate

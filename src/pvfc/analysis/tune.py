@@ -41,7 +41,7 @@ from pvfc.analysis import tunable as tn
 from pvfc.analysis.analyze import check_analysable
 from pvfc.analysis.floquet import symmetry_counts
 from pvfc.analysis.steady import neutral_on_slice
-from pvfc.config import configure
+from pvfc.runtime import configure
 from pvfc.control.objectlevel import desired_orientation
 from pvfc.io.atomic import write_text
 from pvfc.scenarios import schema as sc

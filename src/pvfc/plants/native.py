@@ -30,7 +30,7 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-from pvfc.config import cache_dir
+from pvfc.runtime import cache_dir
 
 #: the XLA FFI target name of the period call
 TARGET = "pvfc_mujoco_advance"

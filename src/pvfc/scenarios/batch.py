@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pvfc.config import on_xla_core
+from pvfc.runtime import on_xla_core
 from pvfc.io.atomic import pid_alive, write_text
 from pvfc.scenarios.checks import field_speed, run_checks
 from pvfc.scenarios.load import ScenarioError, load_scenario
@@ -462,7 +462,7 @@ def _init_worker(cores) -> None:
     """A worker process's start: XLA's threads, and the thread that runs the compiled
     loop, on a core of its own (taken from the shared queue ``cores``)."""
     # hand-off: a spawned worker configures its own JAX before anything else runs it
-    from pvfc.config import configure, pin_thread
+    from pvfc.runtime import configure, pin_thread
 
     cpu = cores.get()
     configure(cpu=cpu)

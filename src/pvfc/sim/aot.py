@@ -1,7 +1,7 @@
 """Compiled loop chunks kept on disk, so that a new process neither traces nor lowers a
 loop it ran before (issue 15: the start-up of ``pvfc run``).
 
-JAX's persistent compilation cache (:func:`pvfc.config.configure`) saves the XLA
+JAX's persistent compilation cache (:func:`pvfc.runtime.configure`) saves the XLA
 compilation, but finds its entry by the lowered program: every new process still
 traces the loop and lowers it to StableHLO first, 0.4-0.5 s of a warm ``pvfc run
 paper`` on the 2-core machine. This module keeps the compiled chunk itself
@@ -34,7 +34,7 @@ compilation is deterministic, so a stored program computes the bits of one compi
 in the process (tested).
 
 The folder is the compilation cache's with ``-aot`` appended (``~/.cache/pvfc/jax-aot``),
-used only when :func:`pvfc.config.configure` switched that cache on; files are written
+used only when :func:`pvfc.runtime.configure` switched that cache on; files are written
 atomically, and the least recently used programs beyond :data:`MAX_PROGRAMS` are removed.
 """
 
@@ -51,7 +51,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from pvfc.config import cache_dir
+from pvfc.runtime import cache_dir
 from pvfc.io.atomic import atomic_path
 
 #: programs kept (~0.85 MB each, ~220 MB in all; a test suite run compiles ~60); the least

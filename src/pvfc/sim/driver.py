@@ -51,7 +51,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pvfc.config import on_xla_core
+from pvfc.runtime import on_xla_core
 from pvfc.parts import Analog
 from pvfc.sim.loop import Carry, ClosedLoop, RunOutput
 

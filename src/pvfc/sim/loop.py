@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pvfc.config import on_xla_core, require_x64
+from pvfc.runtime import on_xla_core, require_x64
 from pvfc.control.objectlevel import desired_orientation, orientation_reference
 from pvfc.integrators import RK4
 from pvfc.linalg import wrap
@@ -507,7 +507,7 @@ class ClosedLoop:
             if every > 1:
                 c = jax.lax.fori_loop(1, every, lambda i, cc: self.step(p, cc, k0 + i, False)[0], c)
             # the derived signals of the sample too: inside the loop's one kernel they cost
-            # a fraction of a separate pass over the log (pvfc.config)
+            # a fraction of a separate pass over the log (pvfc.runtime)
             sig = self._signals(p, self._signal_inputs(log))
             # one flat row per sample: one write per period instead of one per variable
             return c, jnp.concatenate(

@@ -29,7 +29,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from pvfc.config import configure, pin_thread
+from pvfc.runtime import configure, pin_thread
 from pvfc.io.atomic import atomic_path, write_text
 from pvfc.io.output import summary_json
 from pvfc.scenarios.batch import simulate_batch

@@ -1,4 +1,4 @@
-"""pvfc.configure()'s one-kernel loops (pvfc.config): what it sets, what it leaves alone,
+"""pvfc.configure()'s one-kernel loops (pvfc.runtime): what it sets, what it leaves alone,
 and that the loop it compiles computes the run of XLA's default build to rounding."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import sys
 import numpy as np
 import pytest
 
-from pvfc import config
+from pvfc import runtime as config
 
 _CHILD = r"""
 import json, sys
@@ -107,7 +107,7 @@ sys.stdin.readline()
 
 
 def test_each_process_claims_a_core_no_other_holds_and_a_dead_ones_is_free(tmp_path, monkeypatch):
-    """pvfc.config.claim_core: a core another process holds is passed over; a process's
+    """pvfc.runtime.claim_core: a core another process holds is passed over; a process's
     own claim is kept; with every core held there is none; a process that ended (here
     killed) holds nothing."""
     monkeypatch.setattr(config, "core_lock_folder", lambda: tmp_path)

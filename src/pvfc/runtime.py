@@ -1,4 +1,10 @@
-"""JAX configuration for pvfc, made by one explicit call: :func:`configure`.
+"""pvfc's process runtime: JAX's configuration (:func:`configure`), thread placement,
+signal handling, the garbage collector, warnings, the ``pvfc`` script's ending and one
+bounded cache type (:class:`Cache`) for every module-level cache.
+
+JAX configuration
+-----------------
+
 
 ``import pvfc`` changes nothing in JAX. :func:`configure` (which the CLI,
 :func:`pvfc.simulate` and :func:`pvfc.simulate_batch` call for you) does five things:
@@ -56,16 +62,154 @@
   ``XLA_FLAGS`` that sets the threshold itself is left alone.
   Like the placement, it takes effect only before JAX creates its CPU client:
   afterwards ``"loop_kernel"`` says ``"unchanged"``.
+
+Process runtime
+---------------
+
+What a script (``pvfc``, ``python -m pvfc``) or a long-running caller needs of the
+process: :func:`pin_to_xla_core` (the calling thread on XLA's core),
+:func:`terminate_cleanly` (SIGTERM as ``SystemExit``, so a killed run cleans up),
+:func:`recorded_warnings` and :func:`distinct_warnings` (each warning once, with its
+count), :func:`rare_full_collections` (garbage-collector tuning) and
+:func:`run_script` / :func:`exit_promptly` (a prompt ending without the interpreter's
+teardown).
+
+Caches
+------
+
+Every module-level cache of pvfc is a :class:`Cache`: bounded (its ``limit``),
+insertion- or LRU-ordered, with a ``clear()``; :func:`clear_caches` empties them all.
 """
 
 from __future__ import annotations
 
 import contextlib
+import gc
 import os
+import signal
+import sys
+import threading
 import warnings
+from collections import OrderedDict
+from collections.abc import Callable, MutableMapping
 from pathlib import Path
+from typing import NoReturn
 
-_STATE: dict = {}
+
+class Cache(MutableMapping):
+    """A bounded mapping: pvfc's one type for a module-level cache.
+
+    At most :attr:`limit` entries are kept; storing one more first drops the oldest
+    (insertion order, or least recently used with ``lru=True``). :meth:`clear` empties
+    it; :func:`clear_caches` empties every cache of the package. Each module's caches
+    are ``Cache`` objects, never a bare ``dict``, so that none can grow without bound
+    (tests/test_runtime.py checks every module of ``src/pvfc``). Reads and writes take
+    a lock: the batch's threads and the AOT cache share some of them.
+
+    Parameters
+    ----------
+    limit
+        The most entries kept (≥ 1).
+    lru
+        Order by last use (a read counts) instead of by insertion.
+    on_evict
+        Called with ``(key, value)`` for each entry dropped by the bound, :meth:`pop`
+        or :meth:`clear` (e.g. to close a file the entry holds).
+    """
+
+    def __init__(self, limit: int, *, lru: bool = False, on_evict=None) -> None:
+        if int(limit) < 1:
+            raise ValueError(f"a Cache holds at least one entry, got limit={limit!r}")
+        self.limit = int(limit)
+        self.lru = bool(lru)
+        self._on_evict = on_evict
+        self._data: OrderedDict = OrderedDict()
+        self._lock = threading.RLock()
+
+    def __getitem__(self, key):
+        with self._lock:
+            value = self._data[key]
+            if self.lru:
+                self._data.move_to_end(key)
+            return value
+
+    def __setitem__(self, key, value) -> None:
+        with self._lock:
+            if key in self._data:
+                self._data.move_to_end(key)
+            else:
+                while len(self._data) >= self.limit:
+                    self._drop(*self._data.popitem(last=False))
+            self._data[key] = value
+
+    def __delitem__(self, key) -> None:
+        with self._lock:
+            self._drop(key, self._data.pop(key))
+
+    def __contains__(self, key) -> bool:
+        with self._lock:
+            return key in self._data
+
+    def __iter__(self):
+        with self._lock:
+            return iter(list(self._data))
+
+    def __len__(self) -> int:
+        return len(self._data)
+
+    def __repr__(self) -> str:
+        return f"Cache(limit={self.limit}, lru={self.lru}, entries={len(self._data)})"
+
+    def _drop(self, key, value) -> None:
+        if self._on_evict is not None:
+            self._on_evict(key, value)
+
+    def put(self, key, value):
+        """``self[key] = value`` (dropping the oldest entry at the bound); returns ``value``.
+
+        Parameters
+        ----------
+        key, value
+            The entry.
+        """
+        self[key] = value
+        return value
+
+    def clear(self) -> None:
+        """Drop every entry (each through ``on_evict``)."""
+        with self._lock:
+            while self._data:
+                self._drop(*self._data.popitem(last=False))
+
+
+def clear_caches() -> int:
+    """Empty every :class:`Cache` of the modules of pvfc imported so far.
+
+    The compiled programs, parsed scenarios, matrix exponentials and period maps are
+    computed again when next needed; the core locks this process holds are released
+    (:func:`claim_core`), and :func:`configure` applies its settings again on its next
+    call, reporting what it finds (``"threads": "unchanged"`` once JAX runs). Results
+    do not change: every cache holds only what is computed again bit for bit.
+
+    Returns
+    -------
+    int
+        The number of caches emptied.
+    """
+    n = 0
+    for name, module in list(sys.modules.items()):
+        if module is None or not (name == "pvfc" or name.startswith("pvfc.")):
+            continue
+        for value in list(vars(module).values()):
+            if isinstance(value, Cache):
+                value.clear()
+                n += 1
+    return n
+
+
+#: :func:`configure`'s outcome (its five keys), kept for the process's later calls
+_STATE = Cache(8)
+
 
 #: XLA:CPU's option for the largest loop (bytes of its buffers) compiled as one kernel
 LOOP_KERNEL_OPTION = "xla_cpu_small_while_loop_byte_threshold"
@@ -118,7 +262,13 @@ def _current_cpu() -> int | None:
 
 
 #: the core locks this process holds (open files: a lock lasts while its file is open)
-_HELD: dict[int, int] = {}
+_HELD = Cache(max(os.cpu_count() or 1, 1), on_evict=lambda cpu, fd: _close(fd))
+
+
+def _close(fd: int) -> None:
+    """Close a core lock's file (which releases the lock)."""
+    with contextlib.suppress(OSError):
+        os.close(fd)
 
 
 def core_lock_folder() -> Path:
@@ -364,3 +514,157 @@ def require_x64() -> None:
             "pvfc needs float64 in JAX (jax_enable_x64 is off in this process): call "
             "pvfc.configure() first (or jax.config.update('jax_enable_x64', True))"
         )
+
+
+def pin_to_xla_core() -> None:
+    """Keep the calling thread on the core of XLA's threads (after :func:`configure`).
+
+    With synchronous dispatch the loop runs on the calling thread. Left free to move,
+    the ``pvfc run`` command's thread shared a core with the start-up of another
+    ``pvfc run`` (whose XLA threads compile on one core while its main thread runs on
+    the other): two runs at once were up to +50 % slower each. The CLI calls it after
+    the figure process started, which keeps every core.
+    """
+    configure()
+    pin_thread(placed_core())
+
+
+@contextlib.contextmanager
+def terminate_cleanly():
+    """Within the block, SIGTERM raises ``SystemExit(128 + SIGTERM)``, so that the
+    ``finally`` clauses of a killed run run (its staging folder is removed); the previous
+    handler is restored on leaving. Outside the main thread it changes nothing (Python
+    handles signals there only).
+    """
+
+    def handler(signum, frame):
+        raise SystemExit(128 + signum)
+
+    try:
+        previous = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+@contextlib.contextmanager
+def recorded_warnings():
+    """Within the block every warning is recorded (none printed, repeats included) into
+    the list the block receives; :func:`distinct_warnings` then sums it up."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        yield caught
+
+
+#: JAX's messages of a compilation cache it cannot use, by their beginnings
+_CACHE_ERRORS = ("Error reading persistent compilation cache", "Error writing persistent")
+
+
+def distinct_warnings(caught) -> list[str]:
+    """Each distinct message of ``caught`` once, with its count (``" (×n)"``) when
+    repeated: a run can repeat one hundreds of times, e.g. a compilation-cache error for
+    every compiled program (said once, as "the compilation cache cannot be used").
+
+    Parameters
+    ----------
+    caught
+        Recorded warnings (:func:`recorded_warnings`, ``warnings.catch_warnings``).
+
+    Returns
+    -------
+    list of str
+        The messages, in the order of their first occurrence.
+    """
+    counts: dict[str, int] = {}
+    for w in caught:
+        text = str(w.message)
+        if text.startswith(_CACHE_ERRORS):
+            text = "the compilation cache cannot be used: " + text.split(": ", 1)[-1]
+        counts[text] = counts.get(text, 0) + 1
+    return [text + (f" (×{n})" if n > 1 else "") for text, n in counts.items()]
+
+
+#: middle-generation collections per full collection in a script (:func:`rare_full_collections`)
+GC_FULL_EVERY = 1000
+
+
+def rare_full_collections() -> None:
+    """Make the garbage collector's full collections rare (its third threshold 10 →
+    :data:`GC_FULL_EVERY`).
+
+    Each full collection walks every object of the imported modules (JAX, NumPy,
+    Matplotlib) and took 67 ms; the three a ``pvfc run paper`` made cost 0.2 s and
+    found 183 objects. The young generations are collected as before, and the
+    simulation itself allocates no Python objects per period.
+    """
+    young, middle, _ = gc.get_threshold()
+    gc.set_threshold(young, middle, GC_FULL_EVERY)
+
+
+def exit_code(e: SystemExit) -> int:
+    """The exit status of ``e``, as the interpreter gives it (``sys.exit("message")``:
+    the message printed on stderr, status 1).
+
+    Parameters
+    ----------
+    e
+        The exception that ended a command.
+
+    Returns
+    -------
+    int
+    """
+    if e.code is None or isinstance(e.code, int):
+        return e.code or 0
+    print(e.code, file=sys.stderr)
+    return 1
+
+
+def exit_promptly(code: int) -> NoReturn:
+    """End the process now with ``code``, skipping the interpreter's teardown.
+
+    The teardown (freeing every module, JAX's compiled programs, MLIR contexts and
+    thread pools) took 0.5–0.9 s of a ``pvfc run`` and writes nothing (issue 15;
+    ``benchmarks/results.md``). So, when no other thread is running, the ``atexit``
+    handlers run (the logging, multiprocessing and JAX ones), the standard streams are
+    flushed, and the process ends with :func:`os._exit`. With another thread still
+    running, the interpreter exits normally (``sys.exit``: it waits for the thread).
+
+    Parameters
+    ----------
+    code
+        The exit status.
+    """
+    import atexit
+
+    if threading.active_count() > 1:
+        sys.exit(code)
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):  # a closed pipe: nothing left to flush into
+            stream.flush()
+    os._exit(code)
+
+
+def run_script(command: Callable[[], object]) -> NoReturn:
+    """Run a script's ``command`` as the ``pvfc`` script does: rare full collections
+    (:func:`rare_full_collections`), then the command, then :func:`exit_promptly` with
+    its exit status (:func:`exit_code`). An exception other than ``SystemExit``
+    propagates as usual.
+
+    Parameters
+    ----------
+    command
+        The script's body (e.g. the Typer application called with its program name).
+    """
+    rare_full_collections()
+    try:
+        command()
+        code = 0
+    except SystemExit as e:
+        code = exit_code(e)
+    exit_promptly(code)
