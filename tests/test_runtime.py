@@ -1,17 +1,25 @@
-"""pvfc.configure()'s one-kernel loops (pvfc.runtime): what it sets, what it leaves alone,
-and that the loop it compiles computes the run of XLA's default build to rounding."""
+"""pvfc.runtime: configure()'s one-kernel loops (what it sets, what it leaves alone, and
+that the loop it compiles computes the run of XLA's default build to rounding), the core
+claims, the process runtime (SIGTERM, warnings, the script's ending) and the one bounded
+cache type that every module-level cache of the package is (an AST scan)."""
 
 from __future__ import annotations
 
+import ast
+import importlib
 import json
 import os
+import signal
 import subprocess
 import sys
+import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from pvfc import runtime as config
+from pvfc.runtime import Cache
 
 _CHILD = r"""
 import json, sys
@@ -168,3 +176,197 @@ def test_on_xla_core_pins_the_thread_for_the_block_and_restores_it(monkeypatch):
     monkeypatch.setitem(config._STATE, "threads", "default")
     with config.on_xla_core():  # threads not placed: nothing changes
         assert os.sched_getaffinity(0) == was
+
+
+def test_a_cache_keeps_its_limit_dropping_the_oldest_or_the_least_recently_used():
+    fifo, lru, dropped = Cache(3), Cache(3, lru=True), []
+    for c in (fifo, lru):
+        for k in "abc":
+            c[k] = k.upper()
+        assert c["a"] == "A"  # a read: the most recently used in ``lru`` alone
+        c["d"] = "D"
+        assert len(c) == c.limit == 3
+    assert list(fifo) == ["b", "c", "d"] and list(lru) == ["c", "a", "d"]
+    fifo["b"] = "B2"  # storing a key again makes it the newest
+    fifo.put("e", "E")
+    assert list(fifo) == ["d", "b", "e"] and fifo.put("f", 1) == 1
+    closing = Cache(2, on_evict=lambda k, v: dropped.append(k))
+    for k in range(5):
+        closing[k] = k
+    del closing[3]
+    closing.clear()
+    assert dropped == [0, 1, 2, 3, 4] and len(closing) == 0
+    with pytest.raises(ValueError, match="at least one"):
+        Cache(0)
+
+
+#: methods that change a container in place
+_MUTATORS = {"append", "add", "update", "pop", "popitem", "clear", "setdefault", "extend",
+             "insert", "remove", "discard", "__setitem__", "__delitem__"}  # fmt: skip
+_CONTAINERS = {"dict", "list", "set", "bytearray", "OrderedDict", "defaultdict", "deque",
+               "Counter", "WeakSet", "WeakValueDictionary", "WeakKeyDictionary"}  # fmt: skip
+
+
+def _called(node) -> str | None:
+    f = node.func
+    return f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else None
+
+
+def module_caches(path: Path) -> tuple[dict, list]:
+    """A module's state, read from its source: ``({name: is a Cache}, offenders)``.
+
+    A name bound at module level is state when a function of the module changes it (a
+    subscript stored or deleted, a mutating method called, a ``global``) or when it is
+    bound to an empty container (which only a function can fill, e.g. through an
+    argument). Each must be bound to ``Cache(...)``. Constant tables (a non-empty
+    literal nothing changes) are not state. A function cached by ``functools.cache`` or
+    an unbounded ``lru_cache`` must take no argument (one entry)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
+    bound = {}
+    for node in tree.body:
+        if isinstance(node, ast.Assign):
+            bound.update({t.id: node.value for t in node.targets if isinstance(t, ast.Name)})
+        elif isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name) and node.value:
+            bound[node.target.id] = node.value
+    changed, offenders = set(), []
+    for fn in ast.walk(tree):
+        if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+            continue
+        for node in ast.walk(fn):
+            if isinstance(node, ast.Global):
+                changed.update(node.names)
+            elif isinstance(node, ast.Subscript) and isinstance(node.ctx, (ast.Store, ast.Del)):
+                if isinstance(node.value, ast.Name):
+                    changed.add(node.value.id)
+            elif (
+                isinstance(node, ast.Call)
+                and isinstance(node.func, ast.Attribute)
+                and node.func.attr in _MUTATORS
+                and isinstance(node.func.value, ast.Name)
+            ):
+                changed.add(node.func.value.id)
+        for dec in getattr(fn, "decorator_list", []):
+            plain = getattr(dec, "attr", None) or getattr(dec, "id", None)
+            name = _called(dec) if isinstance(dec, ast.Call) else plain
+            unbounded = name == "cache" or (
+                name == "lru_cache" and isinstance(dec, ast.Call)
+                and any(k.arg == "maxsize" and getattr(k.value, "value", 0) is None for k in dec.keywords)
+            )  # fmt: skip
+            if unbounded and (fn.args.args or fn.args.posonlyargs or fn.args.kwonlyargs
+                              or fn.args.vararg or fn.args.kwarg):  # fmt: skip
+                offenders.append(f"{fn.name} (an unbounded functools cache with arguments)")
+    state = {}
+    for name, value in bound.items():
+        is_call = isinstance(value, ast.Call)
+        empty = (
+            (isinstance(value, ast.Dict) and not value.keys)
+            or (isinstance(value, (ast.List, ast.Set)) and not value.elts)
+            or (is_call and _called(value) in _CONTAINERS and not value.args and not value.keywords)
+        )
+        if name in changed or empty or (is_call and _called(value) == "Cache"):
+            state[name] = is_call and _called(value) == "Cache"
+            if not state[name]:
+                offenders.append(name)
+    return state, offenders
+
+
+_SRC = Path(__file__).resolve().parents[1] / "src" / "pvfc"
+
+
+def test_every_module_level_cache_of_the_package_is_a_bounded_cache(tmp_path):
+    """The scan over every module of src/pvfc finds no state but :class:`Cache`; and it
+    does find what it must: the caches issue 27 names, and (in a module written here) a
+    dict filled through an argument, a set a function adds to, a ``global``."""
+    found, bad = {}, {}
+    for path in sorted(_SRC.rglob("*.py")):
+        state, offenders = module_caches(path)
+        mod = ".".join(path.relative_to(_SRC.parent).with_suffix("").parts)
+        found.update({f"{mod}.{k}": v for k, v in state.items()})
+        if offenders:
+            bad[mod] = offenders
+    assert not bad, bad
+    named = {"pvfc.sim.loop._SHARED", "pvfc.scenarios.batch._COMPILED",
+             "pvfc.analysis.analyze._MAPS", "pvfc.scenarios.load._PARSED",
+             "pvfc.scenarios.checks._FIELD_SPEED", "pvfc.sim.aot._ENV", "pvfc.runtime._STATE",
+             "pvfc.runtime._HELD", "pvfc.plants.native._STATE", "pvfc.sim.driver._FALLBACK_SAID"}  # fmt: skip
+    assert named <= set(found), named - set(found)
+    probe = tmp_path / "probe.py"
+    probe.write_text(
+        "import functools\n_A = {}\n_B: set = set()\n_C = None\nTABLE = {'x': 1}\n"
+        "_D = Cache(4)\n\ndef f(k):\n    remember(_A, k)\n    _B.add(k)\n    global _C\n"
+        "    _C = k\n    _D[k] = TABLE['x']\n\n@functools.cache\ndef g(x):\n    return x\n"
+    )
+    state, offenders = module_caches(probe)
+    assert state == {"_A": False, "_B": False, "_C": False, "_D": True}
+    assert offenders == ["g (an unbounded functools cache with arguments)", "_A", "_B", "_C"]
+
+
+#: the modules that hold caches, imported so that clear_caches finds them
+_CACHED = ("pvfc.runtime", "pvfc.sim.loop", "pvfc.sim.aot", "pvfc.sim.driver",
+           "pvfc.scenarios.batch", "pvfc.scenarios.load", "pvfc.scenarios.checks",
+           "pvfc.analysis.analyze", "pvfc.plants.native")  # fmt: skip
+
+
+def test_clear_caches_empties_every_cache_and_releases_the_core_locks(monkeypatch, tmp_path):
+    """Each cache replaced here by one with an entry (the process's own stay as they
+    are): clear_caches() empties every one, and a core lock's file is closed."""
+    fd = os.open(tmp_path / "core0.lock", os.O_RDWR | os.O_CREAT, 0o600)
+    n = 0
+    for name in _CACHED:
+        module = importlib.import_module(name)
+        for attr, value in list(vars(module).items()):
+            if isinstance(value, Cache):
+                fresh = Cache(value.limit, on_evict=value._on_evict)
+                fresh[0] = fd if (name, attr) == ("pvfc.runtime", "_HELD") else "entry"
+                monkeypatch.setattr(module, attr, fresh)
+                n += 1
+    assert n >= 10
+    assert config.clear_caches() >= n
+    for name in _CACHED:
+        module = sys.modules[name]
+        assert all(len(v) == 0 for v in vars(module).values() if isinstance(v, Cache))
+    with pytest.raises(OSError):
+        os.fstat(fd)  # closed: the lock is released
+
+
+def test_sigterm_in_the_block_is_system_exit_and_the_handler_comes_back():
+    before = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(SystemExit) as e, config.terminate_cleanly():
+        os.kill(os.getpid(), signal.SIGTERM)
+    assert e.value.code == 128 + signal.SIGTERM
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_each_distinct_warning_once_with_its_count():
+    with config.recorded_warnings() as caught:
+        for _ in range(3):
+            warnings.warn(
+                "Error writing persistent compilation cache entry: disk full", stacklevel=1
+            )
+        warnings.warn("other", stacklevel=1)
+        warnings.warn("other", stacklevel=1)
+        warnings.warn("once", stacklevel=1)
+    assert config.distinct_warnings(caught) == [
+        "the compilation cache cannot be used: disk full (×3)",
+        "other (×2)",
+        "once",
+    ]
+
+
+@pytest.mark.parametrize("body, code, stderr", [
+    ("pass", 0, ""), ("raise SystemExit(3)", 3, ""), ("sys.exit('bad input')", 1, "bad input"),
+])  # fmt: skip
+def test_a_script_ends_promptly_with_its_commands_exit_code(body, code, stderr):
+    """run_script: the command's exit status, its atexit handlers run and its output
+    flushed (the os._exit ending), full collections made rare while it ran."""
+    src = (
+        "import atexit, gc, sys\nfrom pvfc.runtime import GC_FULL_EVERY, run_script\n"
+        "atexit.register(lambda: print('atexit ran'))\n"
+        "def command():\n    print('gc', gc.get_threshold()[2] == GC_FULL_EVERY, end=' ')\n"
+        f"    {body}\n"
+        "run_script(command)\nprint('not reached')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", src], capture_output=True, text=True, timeout=120)
+    assert out.returncode == code, out.stderr
+    assert out.stdout.split() == ["gc", "True", "atexit", "ran"]
+    assert out.stderr.strip() == stderr

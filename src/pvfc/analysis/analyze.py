@@ -15,7 +15,7 @@ from pvfc.analysis.steady import (
     SteadyStateError,
     find_steady_state,
 )
-from pvfc.runtime import configure
+from pvfc.runtime import Cache, configure
 from pvfc.scenarios import schema as sc
 from pvfc.scenarios.checks import margins_of
 from pvfc.scenarios.load import load_scenario, preset_names, validate
@@ -31,8 +31,8 @@ NOISE_KEYS = (
 
 #: compiled maps by loop structure, so that analyses of one structure (a grid, the
 #: start and the target of a continuation, repeated calls) trace and compile once
-_MAPS: dict = {}
 _MAPS_SIZE = 8
+_MAPS = Cache(_MAPS_SIZE)
 
 
 def structure_key(s: sc.Scenario, loop) -> str:
@@ -57,8 +57,6 @@ def structure_key(s: sc.Scenario, loop) -> str:
 def _maps_for(s: sc.Scenario, loop) -> PeriodMaps:
     key = structure_key(s, loop)
     if key not in _MAPS:
-        if len(_MAPS) >= _MAPS_SIZE:
-            _MAPS.pop(next(iter(_MAPS)))
         _MAPS[key] = PeriodMaps(
             loop, loop.initial_carry(), round(loop.timing.duration / loop.timing.period)
         )

@@ -41,8 +41,8 @@ from pvfc.analysis import tunable as tn
 from pvfc.analysis.analyze import check_analysable
 from pvfc.analysis.floquet import symmetry_counts
 from pvfc.analysis.steady import neutral_on_slice
-from pvfc.runtime import configure
 from pvfc.control.objectlevel import desired_orientation
+from pvfc.runtime import configure
 from pvfc.io.atomic import write_text
 from pvfc.scenarios import schema as sc
 from pvfc.scenarios.load import load_scenario

@@ -30,13 +30,14 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-from pvfc.runtime import cache_dir
+from pvfc.runtime import Cache, cache_dir
 
 #: the XLA FFI target name of the period call
 TARGET = "pvfc_mujoco_advance"
 SOURCE = Path(__file__).with_name("mujoco_step.cc")
 
-_STATE: dict = {}
+#: the outcome of building the library, once per process: ok, reason, lib
+_STATE = Cache(3)
 
 
 def _compiler() -> str | None:

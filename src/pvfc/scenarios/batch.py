@@ -20,13 +20,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pvfc.runtime import on_xla_core
+from pvfc.runtime import Cache, on_xla_core
 from pvfc.io.atomic import pid_alive, write_text
 from pvfc.scenarios.checks import field_speed, run_checks
 from pvfc.scenarios.load import ScenarioError, load_scenario
 from pvfc.scenarios.run import build_checked, result_of
 from pvfc.sim import aot
-from pvfc.sim.loop import RunOutput, remember
+from pvfc.sim.loop import RunOutput
 from pvfc.sim.result import Result
 
 #: variants per vmap call: per-run cost flattens out by 64 (benchmarks/results.md), and
@@ -116,8 +116,8 @@ def _structure(s) -> dict:
 #: vmapped chunks compiled in this process, by (structure key, samples per chunk, lanes):
 #: a second batch of one structure skips tracing and lowering (≈ 1 s); the oldest is
 #: dropped beyond COMPILED_MAX
-_COMPILED: dict = {}
 COMPILED_MAX = 8
+_COMPILED = Cache(COMPILED_MAX)
 
 
 def simulate_batch(
@@ -376,7 +376,7 @@ def _program(key, e0, params, c):
     args = (params, c, start)
     compiled = aot.compiled_chunk(structure, key[2], args, lambda: fn.lower(*args))
     t_compile = _time.perf_counter() - t0
-    remember(_COMPILED, key, (e0, compiled), COMPILED_MAX)
+    _COMPILED[key] = (e0, compiled)
     return e0, compiled, t_compile
 
 

@@ -10,11 +10,12 @@ import numpy as np
 from pvfc.control.margins import Margins, compute_margins
 from pvfc.fields.check import check_field
 from pvfc.models import robot as rb
+from pvfc.runtime import Cache
 from pvfc.scenarios.build import Built, initial_velocity
 
 #: the field's top speed over a region, by (field section, region): the check samples a
 #: grid eagerly (~0.2 s a call), and a field is a pure function of its section
-_FIELD_SPEED: dict[tuple[str, tuple], float] = {}
+_FIELD_SPEED = Cache(64)
 
 
 def _field_speed(built: Built, region) -> float:
@@ -25,8 +26,6 @@ def _field_speed(built: Built, region) -> float:
         tuple(tuple(float(v) for v in r) for r in region),
     )
     if key not in _FIELD_SPEED:
-        if len(_FIELD_SPEED) >= 64:
-            _FIELD_SPEED.clear()
         f = built.field
         if getattr(f, "paced", False):
             # a field on (x_o, s): checked over the region × one lap of s (finite,

@@ -16,6 +16,7 @@ from pydantic import BaseModel, ValidationError
 
 from pvfc.io import safe_yaml
 from pvfc.io.render import clip, quote
+from pvfc.runtime import Cache
 from pvfc.scenarios.schema import CONTROLLER_SPECS, Scenario
 
 #: largest scenario file read (bytes); a scenario is a few kilobytes
@@ -23,8 +24,8 @@ MAX_FILE_BYTES = 10 * 1024**2
 #: documents already parsed in this process, by their text: pvfc's safe YAML reader is
 #: pure Python (11 ms for a preset, a tenth of a paper run's loop); bounded in number
 #: and in size (a preset is ~2 kB)
-_PARSED: dict[str, Any] = {}
 _PARSED_MAX = 32
+_PARSED = Cache(_PARSED_MAX)
 _PARSED_TEXT_MAX = 64 * 1024
 
 
@@ -85,8 +86,6 @@ def parse_yaml(text: str, where: str) -> Any:
     except RecursionError:
         raise ScenarioError(f"{where}: cannot parse: nested too deeply") from None
     if len(text) <= _PARSED_TEXT_MAX:
-        while len(_PARSED) >= _PARSED_MAX:
-            _PARSED.pop(next(iter(_PARSED)))
         _PARSED[text] = copy.deepcopy(data)
     return data
 

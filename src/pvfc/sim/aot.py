@@ -51,7 +51,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from pvfc.runtime import cache_dir
+from pvfc.runtime import Cache, cache_dir
 from pvfc.io.atomic import atomic_path
 
 #: programs kept (~0.85 MB each, ~220 MB in all; a test suite run compiles ~60); the least
@@ -60,7 +60,8 @@ MAX_PROGRAMS = 256
 _FORMAT = b"pvfc-aot-2"
 #: the ``.ref`` of a loop whose program is not stored (a custom call; not serializable)
 UNSTORABLE = "none"
-_ENV: dict = {}
+#: what a process computes once for its keys: the fixed environment, the source digest
+_ENV = Cache(2)
 _LOCK = threading.Lock()
 
 

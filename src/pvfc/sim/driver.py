@@ -51,8 +51,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pvfc.runtime import on_xla_core
 from pvfc.parts import Analog
+from pvfc.runtime import Cache, on_xla_core
 from pvfc.sim.loop import Carry, ClosedLoop, RunOutput
 
 #: the most float64 values in one array of the compiled period (512 bytes: XLA:CPU's
@@ -579,7 +579,8 @@ class CompiledDriver(Driver):
         return self._output(full, c, p, {"compile_s": t1 - t0, "run_s": t2 - t1})
 
 
-_FALLBACK_SAID: set = set()
+#: the reasons a warning already gave for falling back to the Python driver
+_FALLBACK_SAID = Cache(16)
 
 
 def make_driver(loop: ClosedLoop) -> Driver:
@@ -597,7 +598,7 @@ def make_driver(loop: ClosedLoop) -> Driver:
         return CompiledDriver(loop)
     why = getattr(plant, "ffi_unavailable", lambda: None)()
     if why and why not in _FALLBACK_SAID:
-        _FALLBACK_SAID.add(why)
+        _FALLBACK_SAID[why] = True
         _warnings.warn(
             f"{type(plant).__name__}: running the engine from Python each period (about 4x "
             f"slower; the results are the same): {why}",

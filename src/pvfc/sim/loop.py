@@ -27,12 +27,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pvfc.runtime import on_xla_core, require_x64
 from pvfc.control.objectlevel import desired_orientation, orientation_reference
 from pvfc.integrators import RK4
 from pvfc.linalg import wrap
 from pvfc.models.environment import Environment
 from pvfc.parts import Analog
+from pvfc.runtime import Cache, on_xla_core, require_x64
 from pvfc.sensors.suite import ideal_measurement
 from pvfc.sim import aot, variables
 from pvfc.sim.divergence import REASONS, Divergence, Health
@@ -47,32 +47,13 @@ UNROLL = 1
 #: ``structure``): a second run of one structure reuses the first one's traced and
 #: compiled chunk, initial carry and derive (tracing and lowering the loop again costs
 #: more than the run itself); the oldest is dropped beyond :data:`SHARED_MAX`
-_SHARED: dict[str, ClosedLoop] = {}
 SHARED_MAX = 8
+_SHARED = Cache(SHARED_MAX)
 #: samples per call of the derived signals' compiled map (:meth:`ClosedLoop.derive`)
 DERIVE_BLOCK = 4096
 #: samples per chunk of a run that streams its log (ClosedLoop.run with a sink): about
 #: 20 MB of rows and derived variables for two robots
 STREAM_CHUNK = 20_000
-
-
-def remember(cache: dict, key, value, limit: int):
-    """``cache[key] = value``, first dropping the oldest entries beyond ``limit - 1``
-    (a bounded, insertion-ordered cache of compiled programs); returns ``value``.
-
-    Parameters
-    ----------
-    cache : dict
-        The cache.
-    key, value
-        The entry.
-    limit : int
-        The most entries kept.
-    """
-    while len(cache) >= limit:
-        cache.pop(next(iter(cache)))
-    cache[key] = value
-    return value
 
 
 def _pad_rows(a, n: int):
@@ -837,7 +818,7 @@ class ClosedLoop:
             return self
         donor = _SHARED.get(self.structure)
         if donor is None:
-            donor = remember(_SHARED, self.structure, self, SHARED_MAX)
+            donor = _SHARED.put(self.structure, self)
         return donor
 
     def _compiled_chunk(self, per: int, params: LoopParams, c: Carry):
