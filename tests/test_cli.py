@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 import pvfc
 from pvfc.cli import app
-from pvfc.io.atomic import atomic_path
+from pvfc.safeio.atomic import atomic_path
 from pvfc.scenarios.load import ScenarioError
 
 runner = CliRunner()

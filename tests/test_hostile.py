@@ -32,9 +32,10 @@ from typer.testing import CliRunner
 import pvfc
 from conftest import dead_pid
 from pvfc.cli import app
-from pvfc.io import output, safe_yaml
+from pvfc.io import output
 from pvfc.io.netcdf import load_result
-from pvfc.io.render import quote
+from pvfc.safeio import safe_yaml
+from pvfc.safeio.render import quote
 from pvfc.scenarios import limits
 from pvfc.scenarios.load import (
     ScenarioError,

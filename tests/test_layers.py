@@ -16,8 +16,8 @@ ROOT = SRC.parent.parent
 #: module prefix → layer (the longest matching prefix wins); docs/extending.md
 LAYERS = {
     "pvfc.linalg": 0, "pvfc.params": 0, "pvfc.integrators": 0, "pvfc.runtime": 0,
-    "pvfc.parts": 0, "pvfc.version": 0, "pvfc.io.atomic": 0, "pvfc.io.render": 0,
-    "pvfc.io.safe_yaml": 0,
+    "pvfc.parts": 0, "pvfc.version": 0, "pvfc.safeio.atomic": 0, "pvfc.safeio.render": 0,
+    "pvfc.safeio.safe_yaml": 0,
     "pvfc.fields": 1,
     "pvfc.core": 2,
     "pvfc.models": 3,
@@ -106,7 +106,7 @@ def test_no_module_imports_a_higher_layer():
 def test_the_layer_check_can_fail():
     """The check sees an upward import (a control module importing the loop)."""
     assert layer("pvfc.control.decentralized") < layer("pvfc.sim.loop")
-    assert layer("pvfc.io.atomic") == 0 and layer("pvfc.io.netcdf") == 7
+    assert layer("pvfc.safeio.atomic") == 0 and layer("pvfc.io.netcdf") == 7
 
 
 def test_no_import_cycles():

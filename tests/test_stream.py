@@ -162,7 +162,7 @@ def test_the_h5netcdf_writer_writes_what_xarray_writes(tmp_path):
     ``to_dataset``: the same variables, dimensions, values, units and attributes."""
     import xarray as xr
 
-    from pvfc.io.netcdf import to_dataset
+    from pvfc.sim.result_file import to_dataset
 
     r = _run(duration=0.5)
     r.save(tmp_path / "h5.nc")

@@ -184,8 +184,8 @@ def _write_run(res, folder: Path, figures: bool, painter=None) -> None:
     """A run's files into ``folder`` (the staging folder of its set); the figures by
     ``painter`` (:class:`pvfc.viz.painter.Painter`) while this process writes the rest,
     or here."""
-    from pvfc.io.atomic import write_text
     from pvfc.io.output import summary_json
+    from pvfc.safeio.atomic import write_text
 
     figures = figures and len(res.time) > 1
     if figures and painter is not None:
@@ -560,8 +560,8 @@ def compare(
 ):
     """Metrics table and overlaid figures of several results (or of one scenario run
     with each controller: ``pvfc compare --run hold``)."""
-    from pvfc.io.atomic import write_text
     from pvfc.io.output import OutputError, finite_or_none
+    from pvfc.safeio.atomic import write_text
     from pvfc.scenarios.run import scenario_metrics
     from pvfc.scenarios.schema import n_robots
     from pvfc.viz.figures import compare_figures
@@ -665,7 +665,7 @@ def analyze_cmd(
     small-signal stability (exit 1 when a mode lies outside the unit circle)."""
     from pvfc.analysis.analyze import AnalysisError, analyze
     from pvfc.analysis.steady import SteadyStateError
-    from pvfc.io.atomic import write_text
+    from pvfc.safeio.atomic import write_text
 
     configure()
     s, _ = _load(scenario, sets)
@@ -834,8 +834,8 @@ def export_mjcf(
     the settings are those of ``plant.mujoco``)."""
     import mujoco
 
-    from pvfc.io.atomic import write_text
     from pvfc.plants.mjcf import generate_mjcf
+    from pvfc.safeio.atomic import write_text
     from pvfc.scenarios.build import mjcf_options
     from pvfc.scenarios.load import ScenarioError
     from pvfc.scenarios.run import build_checked

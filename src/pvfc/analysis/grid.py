@@ -41,7 +41,7 @@ from pvfc.analysis.steady import (
     neutral_on_slice,
     steady_from,
 )
-from pvfc.io.atomic import write_text
+from pvfc.safeio.atomic import write_text
 from pvfc.scenarios.batch import simulate_batch
 from pvfc.scenarios.checks import margins_of
 from pvfc.scenarios.load import load_scenario

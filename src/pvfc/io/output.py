@@ -38,13 +38,13 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from pvfc.io.atomic import pid_alive
+from pvfc.safeio.atomic import pid_alive
 
 #: age after which a staging folder of another host counts as abandoned (s)
 STALE_AGE_S = 24 * 3600
 #: file names a result folder may hold (anything else is the user's and is kept)
 SET_FILES = ("result.nc", "summary.json", "compare.json", "fig_*.png", "compare_*.png")
-_TMP_FILE = ".*.tmp*"  # io.atomic's temporary files
+_TMP_FILE = ".*.tmp*"  # safeio.atomic's temporary files
 
 
 class OutputError(ValueError):

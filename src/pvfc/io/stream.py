@@ -5,7 +5,7 @@ not grow with the duration).
 of samples is written into a NetCDF-4 file (h5netcdf, an unlimited ``time`` dimension)
 under a temporary name beside the final one; :meth:`ResultStream.commit` adds the
 coordinates, the embedded scenario, the status and the content digest (the same
-attributes and digest as :func:`pvfc.io.netcdf.save_result`) and renames the file onto
+attributes and digest as :func:`pvfc.sim.result_file.save_result`) and renames the file onto
 its name. A crash leaves no file under the final name.
 
 The run's :class:`~pvfc.sim.result.Result` then reads its arrays from the file, one
@@ -24,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pvfc.io.atomic import temp_beside
+from pvfc.safeio.atomic import temp_beside
+from pvfc.sim.result_file import define_variables, write_coordinates
 
 #: samples per HDF5 chunk along ``time`` (compression off: the arrays are float64 noise)
 H5_CHUNK = 4096
@@ -128,8 +129,6 @@ class ResultStream:
             raise ValueError(f"chunks out of order: sample {start} after {self._n}")
         n = next(iter(data.values())).shape[0] if data else 0
         if not self._names:
-            from pvfc.io.netcdf import define_variables  # start-up time: the scenario text, lazily
-
             self._names = define_variables(self._f, data, chunks=H5_CHUNK)
         self._f.resize_dimension("time", start + n)
         for name in self._names:
@@ -174,8 +173,6 @@ class ResultStream:
         Path
             The final file.
         """
-        from pvfc.io.netcdf import write_coordinates  # start-up time: the scenario text, lazily
-
         f = self._f
         result.data = FileData(self.tmp, self._names, self)  # the digest reads the log
         write_coordinates(f, result)

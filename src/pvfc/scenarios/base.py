@@ -29,7 +29,7 @@ from typing import Any, ClassVar, Literal, Union
 from pydantic import BaseModel, ConfigDict, model_validator
 from pydantic_core import PydanticCustomError
 
-from pvfc.io.render import quote
+from pvfc.safeio.render import quote
 
 #: the range of every integer of a scenario (signed 64 bit)
 INT_MIN, INT_MAX = -(2**63), 2**63 - 1

@@ -1,9 +1,12 @@
 """The result of a run: arrays with names from ARCHITECTURE.md, parameters, metrics.
 
-:meth:`Result.plot`, :meth:`Result.save`, :meth:`Result.to_xarray` and
-:meth:`Result.animate` hand off to :mod:`pvfc.viz` and :mod:`pvfc.io` (as
+:meth:`Result.save` and :meth:`Result.to_xarray` write through
+:mod:`pvfc.sim.result_file`, this layer's own encoder (reading a file back is
+:func:`pvfc.io.netcdf.load_result`, one layer up, which imports this one: no circle).
+:meth:`Result.plot` and :meth:`Result.animate` hand off to :mod:`pvfc.viz` (as
 python-control's ``TimeResponseData.plot`` does): those are the only imports from this
-layer upwards, made inside the methods, and the layering test lists them.
+layer upwards, made inside the methods, and the layering test lists them
+(``tests/test_layers.py::HANDOFFS``).
 """
 
 from __future__ import annotations
@@ -15,10 +18,13 @@ from pathlib import Path
 
 import numpy as np
 
+from pvfc.safeio.atomic import write_text
 from pvfc.sim.metrics import compute_metrics, run_warnings
+from pvfc.sim.result_file import save_result, to_dataset
 from pvfc.sim.variables import VARIABLES
 
 __all__ = ["VARIABLES", "Result", "make_result"]
+
 
 @dataclass
 class Result:
@@ -89,8 +95,6 @@ class Result:
     # -- export -----------------------------------------------------------------------
     def to_xarray(self):
         """An ``xarray.Dataset`` with units and long names as attributes."""
-        from pvfc.io.netcdf import to_dataset  # hand-off to the io layer
-
         return to_dataset(self)
 
     def save(self, path) -> Path:
@@ -104,10 +108,8 @@ class Result:
         Returns
         -------
         Path
-            The file written (see :func:`pvfc.io.netcdf.save_result`).
+            The file written (see :func:`pvfc.sim.result_file.save_result`).
         """
-        from pvfc.io.netcdf import save_result  # hand-off to the io layer
-
         return save_result(self, path)
 
     def summary(self) -> dict:
@@ -148,8 +150,6 @@ class Result:
         -------
         Path
         """
-        from pvfc.io.atomic import write_text  # hand-off to the io layer
-
         write_text(path, json.dumps(self.summary(), indent=2, default=_json_default) + "\n")
         return Path(path)
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pvfc.io.atomic import write_text
+from pvfc.safeio.atomic import write_text
 from pvfc.scenarios.load import ScenarioError
 from pvfc.study.run import MANIFEST, _read_manifest, read_table
 

@@ -29,9 +29,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from pvfc.runtime import configure, pin_thread
-from pvfc.io.atomic import atomic_path, write_text
 from pvfc.io.output import summary_json
+from pvfc.runtime import configure, pin_thread
+from pvfc.safeio.atomic import atomic_path, write_text
 from pvfc.scenarios.batch import simulate_batch
 from pvfc.scenarios.load import ScenarioError, load_scenario, validate
 from pvfc.scenarios.run import simulate_scenario

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pvfc.io.atomic import atomic_path
+from pvfc.safeio.atomic import atomic_path
 
 
 def frame_indices(time: np.ndarray, fps: int, speedup: float, max_frames: int | None):

@@ -8,7 +8,7 @@ matplotlib.use("Agg", force=False)
 
 import matplotlib.pyplot as plt
 
-from pvfc.io.atomic import atomic_path
+from pvfc.safeio.atomic import atomic_path
 
 
 def new_figure(nrows: int = 1, ncols: int = 1, **kw):

@@ -29,7 +29,7 @@ from yaml.composer import ComposerError
 from yaml.constructor import ConstructorError
 from yaml.nodes import MappingNode, Node, SequenceNode
 
-from pvfc.io.render import quote
+from pvfc.safeio.render import quote
 
 #: deepest nesting of mappings and lists accepted (a scenario nests about 4 levels)
 MAX_DEPTH = 50
