@@ -43,7 +43,7 @@ from pvfc.analysis.floquet import symmetry_counts
 from pvfc.analysis.steady import neutral_on_slice
 from pvfc.control.objectlevel import desired_orientation
 from pvfc.runtime import configure
-from pvfc.io.atomic import write_text
+from pvfc.safeio.atomic import write_text
 from pvfc.scenarios import schema as sc
 from pvfc.scenarios.load import load_scenario
 from pvfc.scenarios.run import build_checked

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pvfc.runtime import Cache, on_xla_core
-from pvfc.io.atomic import pid_alive, write_text
+from pvfc.safeio.atomic import pid_alive, write_text
 from pvfc.scenarios.checks import field_speed, run_checks
 from pvfc.scenarios.load import ScenarioError, load_scenario
 from pvfc.scenarios.run import build_checked, result_of

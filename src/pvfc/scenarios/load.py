@@ -14,9 +14,9 @@ from typing import Any
 import yaml
 from pydantic import BaseModel, ValidationError
 
-from pvfc.io import safe_yaml
-from pvfc.io.render import clip, quote
 from pvfc.runtime import Cache
+from pvfc.safeio import safe_yaml
+from pvfc.safeio.render import clip, quote
 from pvfc.scenarios.schema import CONTROLLER_SPECS, Scenario
 
 #: largest scenario file read (bytes); a scenario is a few kilobytes
@@ -66,7 +66,7 @@ def preset_text(name: str) -> str:
 
 
 def parse_yaml(text: str, where: str) -> Any:
-    """``text`` parsed by :func:`pvfc.io.safe_yaml.load`; every refusal a :class:`ScenarioError`.
+    """``text`` parsed by :func:`pvfc.safeio.safe_yaml.load`; every refusal a :class:`ScenarioError`.
 
     Parameters
     ----------
@@ -307,7 +307,7 @@ def parse_assignment(text: str) -> tuple[str, Any]:
 def format_errors(err: ValidationError) -> str:
     """One line per error: full dotted path, what was wrong, the value given.
 
-    Values are quoted by :func:`pvfc.io.render.quote` (bounded length and work: a
+    Values are quoted by :func:`pvfc.safeio.render.quote` (bounded length and work: a
     value may be an alias bomb), and at most 20 errors are listed.
 
     Parameters

@@ -52,7 +52,7 @@ import jax
 import numpy as np
 
 from pvfc.runtime import Cache, cache_dir
-from pvfc.io.atomic import atomic_path
+from pvfc.safeio.atomic import atomic_path
 
 #: programs kept (~0.85 MB each, ~220 MB in all; a test suite run compiles ~60); the least
 #: recently used beyond are removed
