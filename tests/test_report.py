@@ -1,0 +1,251 @@
+"""The HTML reports (pvfc.viz.report, pvfc.study.html) opened in a real browser:
+Debian's headless Chromium, with every host name unresolvable, loads each page with
+no console error and no request, every plot holds the traces it should (read from the
+DOM), the page is loaded within 5 s, a screenshot is not blank, and the display
+reduction keeps every trace's extremes.
+
+``PVFC_DOCS_FIGURES=1`` also copies the screenshot into docs/figures/report.png
+(README, "Results in Foxglove and the browser")."""
+
+from __future__ import annotations
+
+import dataclasses
+import html
+import json
+import os
+import re
+import shutil
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import pvfc
+from pvfc.cli import app
+from pvfc.study import sweep
+from pvfc.viz.report import BINS, html_report, run_figures
+
+CHROMIUM = shutil.which("chromium")
+needs_browser = pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed")
+DOCS = Path(__file__).resolve().parent.parent / "docs" / "figures"
+
+FLAGS = [
+    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+    "--host-resolver-rules=MAP * ~NOTFOUND", "--hide-scrollbars",
+]  # fmt: skip
+
+# before any other script: collect uncaught errors, rejected promises and console.error
+_CATCH = (
+    "<script>window.__errors=[];"
+    "window.addEventListener('error',function(e){__errors.push(String(e.message))});"
+    "window.addEventListener('unhandledrejection',function(e){__errors.push(String(e.reason))});"
+    "(function(){var o=console.error;console.error=function(){"
+    "__errors.push(Array.prototype.join.call(arguments,' '));o.apply(console,arguments)}})();"
+    "</script>"
+)
+# at the load event: what the page holds, written into the DOM for --dump-dom
+_PROBE = """<script>window.addEventListener('load', function(){
+  var r = {errors: __errors, plots: {}, load_ms: performance.now(),
+           resources: performance.getEntriesByType('resource').length};
+  document.querySelectorAll('.js-plotly-plot').forEach(function(p){
+    r.plots[p.id] = p.data.map(function(d, i){
+      return [d.name, d.type || 'scatter', p.calcdata[i].length]; });
+  });
+  var t = document.querySelector('table.sortable');
+  if (t) {
+    r.rows = t.tBodies[0].rows.length;
+    var th = t.tHead.rows[0].cells[0]; th.click(); th.click();
+    r.first_after_sort = t.tBodies[0].rows[0].cells[0].textContent;
+    r.commands = Array.prototype.map.call(t.querySelectorAll('code'),
+                                          function(c){ return c.textContent; });
+  }
+  r.pwned = window.__pwned === 1;
+  var el = document.createElement('pre'); el.id = 'pvfc-probe';
+  el.textContent = JSON.stringify(r); document.body.appendChild(el);
+});</script>"""
+
+
+def _chromium(args, tmp: Path, timeout=120):
+    profile = tmp / f"profile-{time.monotonic_ns()}"
+    profile.mkdir()
+    return subprocess.run([CHROMIUM, *FLAGS, f"--user-data-dir={profile}", *args],
+                          capture_output=True, text=True, timeout=timeout)  # fmt: skip
+
+
+def probe(page: Path, tmp: Path) -> dict:
+    """What the page holds at its load event in headless Chromium (see ``_PROBE``)."""
+    text = page.read_text(encoding="utf-8")
+    head = '<meta charset="utf-8">'
+    assert text.count(head) == 1 and text.count("</body>") == 1
+    probed = tmp / f"probed-{page.name}"
+    probed.write_text(text.replace(head, head + _CATCH).replace("</body>", _PROBE + "</body>"),
+                      encoding="utf-8")  # fmt: skip
+    p = _chromium(["--dump-dom", probed.as_uri()], tmp)
+    m = re.search(r'<pre id="pvfc-probe">(.*?)</pre>', p.stdout, re.S)
+    assert m, f"no probe result; chromium said: {p.stderr[-2000:]}"
+    return json.loads(html.unescape(m.group(1)))
+
+
+def screenshot(page: Path, png: Path, tmp: Path, size=(1280, 2600)) -> np.ndarray:
+    """A screenshot of the page (RGB array)."""
+    from PIL import Image
+
+    _chromium([f"--window-size={size[0]},{size[1]}", "--virtual-time-budget=8000",
+               f"--screenshot={png}", page.as_uri()], tmp)  # fmt: skip
+    assert png.is_file(), "chromium wrote no screenshot"
+    return np.asarray(Image.open(png).convert("RGB"), dtype=float)
+
+
+def _not_blank(img: np.ndarray) -> None:
+    grey = img.mean(axis=2)
+    assert grey.std() > 10.0, grey.std()  # a blank or one-colour page: ~0
+    inked = (grey < 200).mean()
+    assert 0.005 < inked < 0.5, inked  # lines and text, not a dark or empty page
+
+
+def _expected_traces(res) -> dict:
+    """The traces each plot of a 2-robot run with estimates holds, by its meaning."""
+    n = res.n_robots
+    return {
+        "plot-trajectories": 1 + 1 + 2 * n,  # contour, object, each robot true + estimate
+        "plot-orientation": 2 + n,  # φ, φ_d, φ measured by each robot
+        "plot-energy": n + 2,  # each robot's energy, two works
+        "plot-errors": 2,  # contour, orientation
+        "plot-forces": 4 * n,  # x, y, true and measured, per robot
+        "plot-torques": 2 * n,  # right, left per robot
+        "plot-estimates": 2 * n,  # x, y estimation errors per robot
+    }
+
+
+@pytest.fixture(scope="module")
+def run10(tmp_path_factory):
+    """A 10 s paper run (5000 samples: more than the reduction keeps) read from its file."""
+    folder = tmp_path_factory.mktemp("report")
+    run = pvfc.simulate(pvfc.load_scenario("paper", duration=10.0))
+    run.save(folder / "result.nc")
+    run.write_summary(folder / "summary.json")
+    return run, pvfc.load_result(folder / "result.nc"), folder
+
+
+def test_the_reduction_keeps_each_traces_extremes_and_ends(run10):
+    _, res, _ = run10
+    d, t = res.data, res.time
+    figs = run_figures(res)
+    source = {
+        ("forces", "λ_x, robot 0 (true)"): d["force_x"][:, 0],
+        ("forces", "λ_y, robot 1 (measured, filtered)"): d["force_meas_y"][:, 1],
+        ("torques", "τ_R, robot 0"): d["torque_right"][:, 0],
+        ("energy", "energy, robot 1"): d["energy"][:, 1],
+        ("orientation", "φ (object)"): d["object_phi"],
+    }
+    for (fig, name), y in source.items():
+        (tr,) = [tr for tr in figs[fig].data if tr.name == name]
+        ty, tx = np.asarray(tr.y), np.asarray(tr.x)
+        assert len(t) > 4 * BINS >= len(ty)
+        assert ty.min() == y.min() and ty.max() == y.max(), name
+        idx = np.searchsorted(t, tx)  # a subsequence of the samples, at their own times
+        assert np.array_equal(t[idx], tx) and np.array_equal(y[idx], ty), name
+        assert idx[0] == 0 and idx[-1] == len(t) - 1
+
+
+@needs_browser
+def test_the_run_report_in_a_real_browser(run10, tmp_path):
+    run, res, _ = run10
+    page = html_report(res, tmp_path / "report.html", summary=run.summary())
+    text = page.read_text(encoding="utf-8")
+    # offline: no script, style or frame is fetched from anywhere
+    assert not re.search(r"<(script|link|iframe|img)[^>]+(src|href)=", text)
+    assert text.count("Plotly.newPlot(") == len(run_figures(res))
+    r = probe(page, tmp_path)
+    assert r["errors"] == [] and r["resources"] == 0
+    figs = run_figures(res)
+    assert {k: len(v) for k, v in r["plots"].items()} == _expected_traces(res)
+    for k, traces in r["plots"].items():
+        want = [tr.name for tr in figs[k.removeprefix("plot-")].data]
+        assert [name for name, _, _ in traces] == want
+        assert all(n_points > 0 for _, _, n_points in traces), k
+    assert r["load_ms"] <= 5000, r["load_ms"]
+    img = screenshot(page, tmp_path / "report.png", tmp_path)
+    _not_blank(img)
+    if os.environ.get("PVFC_DOCS_FIGURES") == "1":
+        shutil.copy(tmp_path / "report.png", DOCS / "report.png")
+
+
+@needs_browser
+def test_user_text_is_escaped(run10, tmp_path):
+    """A scenario text with markup is shown as text: no element, no script runs."""
+    run, res, _ = run10
+    evil = "name: x\ndescription: '</pre><script>window.__pwned=1</script><b>&amp;'\n"
+    res2 = dataclasses.replace(res, extra={**res.extra, "scenario_text": evil})
+    summary = {**run.summary(), "warnings": ["<img src=x onerror='window.__pwned=1'>"]}
+    page = html_report(res2, tmp_path / "evil.html", summary=summary)
+    text = page.read_text(encoding="utf-8")
+    assert "<script>window.__pwned" not in text and "<img src=x" not in text
+    assert html.escape(evil, quote=True) in text
+    r = probe(page, tmp_path)
+    assert r["pwned"] is False and r["errors"] == []
+
+
+def test_cli_report(run10, tmp_path):
+    _, _, folder = run10
+    runner = CliRunner()
+    out = tmp_path / "r.html"
+    r = runner.invoke(app, ["report", str(folder / "result.nc"), "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    text = out.read_text(encoding="utf-8")
+    assert "Margins (MODEL.md §7)" in text and "mu_suggested" in text  # from summary.json
+    r = runner.invoke(app, ["report", str(tmp_path / "missing.nc")])
+    assert r.exit_code == 2
+    r = runner.invoke(app, ["report", str(folder / "result.nc"), "--out", str(tmp_path)])
+    assert r.exit_code == 2 and "folder" in r.output
+
+
+#: 2 × 2 grid points × 2 random draws of the paper, 0.5 s each
+STUDY = {
+    "name": "tiny_html",
+    "base": "paper",
+    "set": {"duration": 0.5, "metrics.last": 0.5},
+    "grid": {"controller.mu": [0.5, 2.0], "robots.each.1.m_b": [23.0, 25.0]},
+    "random": {"payload.mass": {"type": "uniform", "low": 0.9, "high": 1.1, "relative": True}},
+    "samples": 2,
+    "chunk_size": 8,
+}
+
+
+@needs_browser
+def test_the_study_report_in_a_real_browser(tmp_path):
+    out = tmp_path / "study"
+    sweep(STUDY, out, workers=0)
+    r = CliRunner().invoke(app, ["sweep", "--report", str(out), "--html", "--no-figures"])
+    assert r.exit_code == 0, r.output
+    page = out / "report.html"
+    assert page.is_file()
+    p = probe(page, tmp_path)
+    assert p["errors"] == [] and p["resources"] == 0
+    # one heat map (two grid keys, no third): the metric and the failed cells; histograms
+    # of the headline metrics that are columns of the table
+    assert [t[1] for t in p["plots"]["plot-heatmap_0"]] == ["heatmap", "scatter"]
+    assert {t[1] for t in p["plots"]["plot-histograms"]} == {"histogram"}
+    assert len(p["plots"]) == 2
+    assert p["rows"] == 8 and p["first_after_sort"] == "7"  # sorted by id, descending
+    assert sorted(p["commands"]) == sorted(f"pvfc sweep-rerun {out} {i} --out rerun-{i}"
+                                           for i in range(8))  # fmt: skip
+    assert p["load_ms"] <= 5000
+    _not_blank(screenshot(page, tmp_path / "study.png", tmp_path, size=(1280, 1600)))
+
+
+@pytest.mark.slow
+@needs_browser
+def test_a_600_s_run_report_is_small_and_opens_quickly(tmp_path):
+    run = pvfc.simulate(pvfc.load_scenario("paper", duration=600.0))
+    page = html_report(run, tmp_path / "long.html")
+    size = page.stat().st_size
+    assert size <= 15e6, size
+    r = probe(page, tmp_path)
+    assert r["errors"] == [] and r["load_ms"] <= 5000, r["load_ms"]
+    assert {k: len(v) for k, v in r["plots"].items()} == _expected_traces(run)
+    assert max(n for v in r["plots"].values() for _, _, n in v) <= 4 * BINS
