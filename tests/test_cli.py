@@ -305,3 +305,172 @@ def test_run_prints_the_runs_warnings(tmp_path):
     warnings = json.loads((tmp_path / "o" / "summary.json").read_text())["warnings"]
     assert any(w.startswith("passivity lost") for w in warnings)  # +160 % at 3 mrad
     assert all(w[:30] in r.output for w in warnings)
+
+
+# -- a thin CLI: each command one library function, the same result from Python (issue 27)
+def test_cli_is_thin():
+    """cli.py ≤ 450 lines, and each command's code (after its signature of options and
+    its docstring) ≤ 35 lines: the work is the library's (AST)."""
+    import ast
+    import pathlib
+
+    import pvfc.cli
+
+    src = pathlib.Path(pvfc.cli.__file__).read_text(encoding="utf-8")
+    assert len(src.splitlines()) <= 450
+    commands = {}
+    for node in ast.parse(src).body:
+        if isinstance(node, ast.FunctionDef) and any(
+            "app.command" in ast.unparse(d) for d in node.decorator_list
+        ):
+            body = node.body[1:] if ast.get_docstring(node) else node.body
+            commands[node.name] = body[-1].end_lineno - body[0].lineno + 1
+    assert len(commands) >= 13 and {"run", "compare", "sweep", "tune_cmd"} <= set(commands)
+    assert max(commands.values()) <= 35, commands
+
+
+def _arrays_equal(a, b) -> None:
+    assert a.time.tobytes() == b.time.tobytes()
+    assert set(a.data) == set(b.data)
+    for k in a.data:
+        assert a.data[k].tobytes() == b.data[k].tobytes(), k
+
+
+def test_run_to_folder_is_pvfc_run(paper_run, tmp_path):
+    """``pvfc.run_to_folder`` writes the arrays ``pvfc run`` wrote, bit for bit, with the
+    same metrics; from the result file it is a re-run that reproduces it."""
+    out = pvfc.run_to_folder("paper", tmp_path / "lib", duration=1.0, figures=False)
+    assert out.written and not out.rerun and out.out == tmp_path / "lib"
+    cli_res, lib_res = (pvfc.load_result(p / "result.nc") for p in (paper_run, tmp_path / "lib"))
+    _arrays_equal(cli_res, lib_res)
+    _arrays_equal(cli_res, out.result)
+    summaries = [json.loads((p / "summary.json").read_text()) for p in (paper_run, out.out)]
+    assert summaries[0]["metrics"] == summaries[1]["metrics"]
+    again = pvfc.run_to_folder(paper_run / "result.nc", tmp_path / "again", figures=False)
+    assert again.rerun and again.differences == [] and again.written
+    with pytest.raises(ScenarioError, match="which this changed run would replace"):
+        pvfc.run_to_folder(paper_run / "result.nc", paper_run, duration=0.5)
+
+
+def test_compare_is_pvfc_compare(paper_run, tmp_path):
+    """``pvfc.compare`` writes the compare.json (and the figures) of ``pvfc compare``;
+    its rows are the file's."""
+    nc = paper_run / "result.nc"
+    r = runner.invoke(app, ["compare", str(nc), str(nc), "--out", str(tmp_path / "cli")])
+    assert r.exit_code == 0, r.output
+    c = pvfc.compare([nc, nc], tmp_path / "lib")
+    text = (tmp_path / "cli" / "compare.json").read_text()
+    assert (tmp_path / "lib" / "compare.json").read_text() == text
+    labels = ["paper (decentralized)", "paper (decentralized) [2]"]
+    assert [row["label"] for row in c.rows] == labels
+    assert json.loads(text) == json.loads(json.dumps(c.rows))  # all finite: nothing nulled
+    assert sorted(p.name for p in c.figures) == sorted(
+        p.name for p in (tmp_path / "cli").glob("compare_*.png")
+    )
+    with pytest.raises(ScenarioError, match="more than once"):
+        pvfc.compare(run="paper", controllers="tracking,tracking", out=tmp_path / "x")
+    assert not (tmp_path / "x").exists()
+
+
+def test_plot_and_animate_files_are_the_commands(paper_run, tmp_path):
+    """``plot_file`` and ``animate_file`` write the bytes ``pvfc plot`` and ``pvfc animate``
+    write."""
+    from pvfc.viz.files import animate_file, plot_file
+
+    nc = paper_run / "result.nc"
+    r = runner.invoke(app, ["plot", str(nc), "--out", str(tmp_path / "cli")])
+    assert r.exit_code == 0, r.output
+    paths = plot_file(nc, tmp_path / "lib")
+    assert len(paths) >= 3
+    for p in paths:
+        assert p.read_bytes() == (tmp_path / "cli" / p.name).read_bytes(), p.name
+    gif = tmp_path / "cli.gif"
+    r = runner.invoke(app, ["animate", str(nc), "--out", str(gif), "--max-frames", "2"])
+    assert r.exit_code == 0, r.output
+    path, fallback = animate_file(nc, tmp_path / "lib.gif", max_frames=2)
+    assert fallback is None and path.read_bytes() == gif.read_bytes()
+    with pytest.raises(ScenarioError, match="--fps must be an integer from 1 to 120, got 0"):
+        animate_file(nc, tmp_path / "x.gif", fps=0)
+
+
+def test_export_mjcf_is_the_command(tmp_path):
+    pytest.importorskip("mujoco")
+    from pvfc.scenarios.export import scenario_mjcf
+
+    f = tmp_path / "m.xml"
+    r = runner.invoke(app, ["export-mjcf", "paper", "--out", str(f)])
+    assert r.exit_code == 0, r.output
+    assert f.read_text() == scenario_mjcf(pvfc.load_scenario("paper"))
+
+
+TINY_STUDY = """\
+name: tiny
+base: paper
+set: {duration: 0.2, metrics.last: 0.2}
+grid: {controller.mu: [1.0, 2.0]}
+chunk_size: 1
+"""
+
+
+def test_sweep_and_rerun_are_the_commands(tmp_path):
+    """``pvfc.study.sweep`` gives ``pvfc sweep``'s table, ``rerun_to_folder`` the arrays of
+    ``pvfc sweep-rerun`` (both in this process: ``--workers 0``)."""
+    from pvfc.study import read_table, rerun_to_folder, sweep
+
+    f = tmp_path / "study.yaml"
+    f.write_text(TINY_STUDY)
+    r = runner.invoke(app, ["sweep", str(f), "-o", str(tmp_path / "cli"), "--workers", "0", "-q"])
+    assert r.exit_code == 0, r.output
+    res = sweep(f, tmp_path / "lib", workers=0)
+    assert res.n_variants == 2 and len(res.computed_chunks) == 2
+    a, b = (read_table(tmp_path / d) for d in ("cli", "lib"))
+    a, b = (t.drop(columns=["summary"], errors="ignore") for t in (a, b))
+    assert a.equals(b)
+    r = runner.invoke(app, ["sweep-rerun", str(tmp_path / "cli"), "1", "--out",
+                            str(tmp_path / "v1"), "--no-figures"])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    lib = rerun_to_folder(tmp_path / "lib", 1, tmp_path / "w1", figures=False)
+    _arrays_equal(pvfc.load_result(tmp_path / "v1" / "result.nc"), lib)
+    assert lib.metrics["contour_error_rms"] == b.loc[1, "contour_error_rms"]
+    with pytest.raises(ScenarioError, match="would replace the study folder"):
+        rerun_to_folder(tmp_path / "lib", 0, tmp_path)
+
+
+def test_tune_options_are_read_by_the_library(tmp_path):
+    """``--bound``, ``--weight`` and ``--window`` are read by ``parse_bounds`` and
+    ``Objective.parse``: the CLI's refusals are the library's messages (exit 2)."""
+    from pvfc.analysis.tune import Objective, parse_bounds, parse_keys
+
+    assert parse_bounds(["controller.Kp = 1:3"]) == {"controller.Kp": (1.0, 3.0)}
+    o = Objective.parse(["energy=2", "contour=5"], "0.5:1.5")
+    assert (o.energy, o.contour, o.window, o.orientation) == (2.0, 5.0, (0.5, 1.5), 1.0e3)
+    assert parse_keys(" a, b,,") == ["a", "b"] and parse_keys(["a"]) == ["a"]
+    for opts, words in (
+        (["--bound", "controller.Kd"], "--bound expects key=lo:hi"),
+        (["--weight", "window=1"], "--weight expects one of contour, orientation"),
+        (["--window", "1"], "--window expects t0:t1, got '1'"),
+    ):
+        r = runner.invoke(app, ["tune", "paper", "--vary", "controller.Kd", *opts,
+                                "--out", str(tmp_path / "t.json"), "-q"])  # fmt: skip
+        assert r.exit_code == 2 and words in r.output, r.output
+    assert not (tmp_path / "t.json").exists()
+
+
+@pytest.mark.slow
+def test_tune_is_pvfc_tune(tmp_path):
+    """``pvfc.analysis.tune`` with the parsed options gives ``pvfc tune``'s steps."""
+    from pvfc.analysis.tune import Objective, parse_bounds, tune
+
+    r = runner.invoke(app, [
+        "tune", "paper", "--vary", "controller.Kd", "--steps", "2", "--duration", "0.5",
+        "--bound", "controller.Kd=0.5:20", "--weight", "energy=2", "--window", "0.2:0.5",
+        "-q", "--out", str(tmp_path / "cli.json"),
+    ])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    res = tune("paper", "controller.Kd", duration=0.5, steps=2,
+               bounds=parse_bounds(["controller.Kd=0.5:20"]),
+               objective=Objective.parse(["energy=2"], "0.2:0.5"), out=tmp_path / "lib.json")  # fmt: skip
+    cli = json.loads((tmp_path / "cli.json").read_text())
+    for key in ("initial", "best", "final", "bounds", "objective", "overrides"):
+        assert cli[key] == json.loads(json.dumps(res.to_dict()[key])), key
+    assert [h["values"] for h in cli["history"]] == [h["values"] for h in res.history]

@@ -25,7 +25,7 @@ LAYERS = {
     "pvfc.sim": 5,
     "pvfc.scenarios": 6, "pvfc.analysis": 6,
     "pvfc.io": 7, "pvfc.viz": 7, "pvfc.study": 7,
-    "pvfc.cli": 8,
+    "pvfc.cli": 8, "pvfc.cli_render": 8,
     "pvfc": 9,  # the package's own __init__: the public API over everything
 }  # fmt: skip
 

@@ -121,7 +121,7 @@ def test_toy_plant_and_controller_closed_form():
     loop = ClosedLoop(
         plant, _sensors(2, T), ConstantTorque(2, tau), timing, Initial((x0, v0), jnp.zeros(3)),
         field=FIELD, center=(0.0, 0.0),
-        params=LoopParams(plant.params(), stack_robots([nomad_scout()] * 2),
+        params=LoopParams(plant.params(), _sensors(2, T).params(stack_robots([nomad_scout()] * 2)),
                           {"tau": jnp.asarray(tau)}, jnp.asarray(0)),
     )  # fmt: skip
     run = loop.run()
@@ -234,8 +234,8 @@ class BiasFrom:
     def log_layout(self):
         return self.inner.log_layout()
 
-    def margin_inputs(self):
-        return self.inner.margin_inputs()
+    def margin_inputs(self, params):
+        return self.inner.margin_inputs(params)
 
 
 def test_decentralization_in_the_loop():

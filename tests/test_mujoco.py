@@ -307,9 +307,8 @@ class ForcePerturbed:
         self.inner, self.k0 = inner, k0
         self.noisy = inner.noisy
 
-    @property
-    def analog(self):
-        return self.inner.analog
+    def analog(self, params):
+        return self.inner.analog(params[0])
 
     def init(self, params, truth):
         s, y = self.inner.init(params[0], truth)
@@ -324,8 +323,8 @@ class ForcePerturbed:
     def log_layout(self):
         return self.inner.log_layout()
 
-    def margin_inputs(self):
-        return self.inner.margin_inputs()
+    def margin_inputs(self, params):
+        return self.inner.margin_inputs(params[0])
 
 
 @pytest.mark.parametrize("plant", ["minimal", pytest.param("mujoco-compiled", marks=needs_cxx)])

@@ -38,7 +38,7 @@ def dead_reckon(true_robot, believed_robot, ds, dth, n, counts=0.0):
     dR, dL = (ds + b * dth) / r, (ds - b * dth) / r
     steps = jnp.arange(n + 1, dtype=float)[:, None, None] * jnp.array([[dR, dL]])
     suite = SensorSuite(n=1, period=0.002, force_bandwidth=None, counts_per_rev=counts)
-    params = stack_robots([believed_robot])
+    params = suite.params(stack_robots([believed_robot]))
     st, _ = suite.init(params, _truth(steps[0], jnp.zeros((1, 3))))
 
     def body(st, w):

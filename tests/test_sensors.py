@@ -27,7 +27,7 @@ def run_observer(obs, phi_fn, T, n):
     """The observer through the sensor suite's step, the code the loop runs (the first
     sample keeps z(0) = −L φ(0), i.e. φ̇(0) = φ̈(0) = 0): ``ŵ`` after ``n`` samples."""
     suite = SensorSuite(n=1, period=T, force_bandwidth=None, observer=obs, dead_reckoning=False)
-    params = stack_robots([nomad_scout()])
+    params = suite.params(stack_robots([nomad_scout()]))
     phis = jnp.asarray([phi_fn(k * T) for k in range(n)])
     state, _ = suite.init(params, _truth(phis[0]))
 
@@ -107,20 +107,77 @@ def test_quantize():
     np.testing.assert_allclose(q / step, np.round(q / step), atol=1e-9)
 
 
-def test_observer_matrix_exponential_is_scipys_once_and_a_copy():
+@pytest.mark.parametrize(
+    "poles", [(-50.0, -50.0), (-40.0, -55.0), (-20.0, -80.0), (-50.0, -50.0 - 1e-9), (-5.0, -300.0)]
+)
+def test_observer_discretisation_is_the_augmented_exponential(poles):
+    """The closed form (Sylvester's formula, a double pole included) against SciPy's
+    matrix exponential of the system augmented with the input and its slope."""
     import scipy.linalg
 
     from pvfc.sensors import observer as ob
 
-    o = ob.PhiObserver((-40.0, -55.0), 0.002)
-    Phi, G0, G1 = o.discretisation
+    T = 0.002
+    o = ob.PhiObserver(poles, T)
     M = np.zeros((4, 4))
     M[:2, :2] = o.F
     M[:2, 2] = o.F @ o.gains
-    M[2, 3] = 1.0 / o.period
-    X = scipy.linalg.expm(M * o.period)
-    assert Phi.tobytes() == X[:2, :2].tobytes() and G1.tobytes() == X[:2, 3].tobytes()
-    assert G0.tobytes() == X[:2, 2].tobytes()
-    assert o.Phi.tobytes() == scipy.linalg.expm(o.F * o.period).tobytes()
-    Phi[0, 0] = 7.0  # the caller's copy: the next call is unchanged
-    assert o.discretisation[0].tobytes() == X[:2, :2].tobytes()
+    M[2, 3] = 1.0 / T
+    X = scipy.linalg.expm(M * T)
+    Phi, G0, G1 = o.discretisation
+    np.testing.assert_allclose(Phi, X[:2, :2], rtol=0, atol=2e-15 * np.abs(X[:2, :2]).max())
+    np.testing.assert_allclose(G0, X[:2, 2], rtol=0, atol=1e-15 * np.abs(X[:2, 2]).max())
+    # Γ1 = F⁻¹(Φ − I)L/T − L cancels ~1.5 digits (|p T| = 0.1)
+    np.testing.assert_allclose(G1, X[:2, 3], rtol=0, atol=5e-14 * np.abs(X[:2, 3]).max())
+    eig = np.sort(np.linalg.eigvals(Phi).real)
+    np.testing.assert_allclose(eig, np.sort(np.exp(np.array(poles) * T)), rtol=1e-7)
+
+
+def test_observer_discretisation_gradient():
+    """The discretisation is differentiable in the poles, through the double pole:
+    ``d Φ/d p`` (both poles moved together) equals a central finite difference."""
+    from pvfc.sensors import observer as ob
+
+    T = 0.002
+
+    def f(p):
+        Phi, G0, G1 = ob.discretisation(jnp.stack([p, p]), T)
+        return jnp.concatenate([Phi.ravel(), G0, G1])
+
+    g = jax.jacfwd(f)(-50.0)
+    h = 1e-4
+    fd = (f(-50.0 + h) - f(-50.0 - h)) / (2 * h)
+    np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-12)
+    assert np.all(np.isfinite(np.asarray(jax.grad(lambda p: f(p).sum())(-50.0))))
+
+
+def test_sensor_values_are_traced_leaves():
+    """Every number of the suite is a leaf of its params: one compiled step serves two
+    bandwidths, biases, noise levels and poles, and each equals the suite built with
+    those values as defaults."""
+    base = dict(n=1, period=0.002, force_noise=0.1, phi_noise=1e-3, counts_per_rev=1000.0)
+    robots = stack_robots([nomad_scout()])
+    y0 = jnp.array([[0.3, -0.2]])
+    tr = _truth(jnp.asarray(0.1))._replace(joint_force=jnp.array([[1.0, 2.0]]))
+    key = jax.random.PRNGKey(3)
+    traces = []
+
+    @jax.jit
+    def run(params):
+        traces.append(1)
+        s = SensorSuite(observer=PhiObserver(), **base)
+        st, _ = s.init(params, tr)
+        st, meas, _ = s.step(params, st, tr._replace(joint_angle=jnp.array([0.12])), y0, key)
+        return s.analog(params)(y0, tr), meas
+
+    for bw, poles, noise in ((10.0, (-50.0, -50.0), 0.1), (3.0, (-20.0, -70.0), 0.4)):
+        ref = SensorSuite(**{**base, "force_noise": noise}, force_bandwidth=bw,
+                          observer=PhiObserver(poles))  # fmt: skip
+        p = ref.params(robots)
+        rate, meas = run(p)
+        st, _ = ref.init(p, tr)
+        st, m2, _ = ref.step(p, st, tr._replace(joint_angle=jnp.array([0.12])), y0, key)
+        np.testing.assert_allclose(rate, ref.analog(p)(y0, tr), rtol=1e-15)
+        for a, b in zip(meas, m2, strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-14, atol=1e-15)
+    assert len(traces) == 1

@@ -14,7 +14,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import pvfc
-from pvfc.cli import _write_run
+from pvfc.io.folder import write_run
 from pvfc.viz.figures import envelope
 from pvfc.viz.painter import Painter
 
@@ -92,7 +92,7 @@ def test_a_failing_painter_says_why_and_the_figures_are_drawn_here(short_run, tm
         def finish(self):
             return "the figure process exited with 1"
 
-    _write_run(short_run, out, True, Broken())
+    assert write_run(short_run, out, True, Broken()) == "the figure process exited with 1"
     assert {x.name for x in out.iterdir()} >= {"result.nc", "summary.json", "fig_energy.png"}
 
 

@@ -35,6 +35,9 @@ _LAZY = {
     "LevelSetField": "pvfc.fields",
     "check_field": "pvfc.fields",
     "ellipse_field": "pvfc.fields",
+    # the CLI's commands as library functions (pvfc.cli is a thin layer over them)
+    "compare": "pvfc.study.compare",
+    "run_to_folder": "pvfc.io.folder",
 }
 
 
@@ -188,10 +191,12 @@ __all__ = [
     "MechanicalSystem",
     "__version__",
     "check_field",
+    "compare",
     "configure",
     "ellipse_field",
     "load_result",
     "load_scenario",
+    "run_to_folder",
     "self_paced",
     "simulate",
     "simulate_batch",

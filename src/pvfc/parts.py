@@ -188,13 +188,15 @@ class Plant(Protocol):
 @runtime_checkable
 class Sensors(Protocol):
     """Every robot's sensors: encoders, dead reckoning, force sensor, joint encoder,
-    φ observer, noise. ``analog`` is an :class:`Analog` rate function or ``None``.
+    φ observer, noise. ``analog(params)`` is the :class:`Analog` rate function of the
+    analog filters (its numbers from ``params``), or ``None`` without them.
 
     Parameters
     ----------
     params : pytree
-        (of every method) The robots' parameters as the robots know them (stacked
-        :class:`~pvfc.models.RobotParams`).
+        (of every method) The sensors' parameter values, traced: every number
+        (bandwidths, noise levels, observer poles, resolutions) and the robots as the
+        robots know them (e.g. :class:`~pvfc.sensors.suite.SensorParams`).
     truth : Truth
         The plant's true signals at the sample.
     state : pytree

@@ -29,7 +29,8 @@ from __future__ import annotations
 
 import json
 import time as _time
-from dataclasses import asdict, dataclass, field
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass, field, fields
 
 import jax
 import jax.numpy as jnp
@@ -71,6 +72,47 @@ class Objective:
     multiplier: float = 0.0
     rho_max: float = 0.9999
     window: tuple[float, float] | None = None
+
+    @classmethod
+    def parse(cls, weights: Iterable[str] = (), window: str | None = None) -> Objective:
+        """The objective of ``pvfc tune``'s ``--weight name=value`` and ``--window t0:t1``.
+
+        Parameters
+        ----------
+        weights : iterable of str
+            ``name=value`` for the weights (``contour``, ``orientation``, ``energy``,
+            ``multiplier``, ``rho_max``); the others keep their defaults.
+        window : str, optional
+            ``t0:t1`` (s), the error terms' window.
+
+        Returns
+        -------
+        Objective
+
+        Raises
+        ------
+        ValueError
+            A malformed weight or window, or an unknown weight.
+        """
+        kw: dict = {}
+        names = [f.name for f in fields(cls) if f.name != "window"]
+        for w in weights:
+            k, _, v = w.partition("=")
+            try:
+                if k.strip() not in names:
+                    raise ValueError(k)
+                kw[k.strip()] = float(v)
+            except ValueError:
+                raise ValueError(
+                    f"--weight expects one of {', '.join(names)}=value; got {w!r}"
+                ) from None
+        if window is not None:
+            try:
+                t0, t1 = (float(x) for x in window.split(":"))
+            except ValueError:
+                raise ValueError(f"--window expects t0:t1, got {window!r}") from None
+            kw["window"] = (t0, t1)
+        return cls(**kw)
 
 
 @dataclass
@@ -158,6 +200,51 @@ class TuneResult:
             The file to (over)write; its parent folders are created.
         """
         write_text(path, json.dumps(self.to_dict(), indent=2, default=float) + "\n")
+
+
+def parse_bounds(specs: Iterable[str]) -> dict[str, tuple[float, float]]:
+    """The bounds of ``pvfc tune``'s ``--bound key=lo:hi`` (repeatable).
+
+    Parameters
+    ----------
+    specs : iterable of str
+        ``key=lo:hi`` each.
+
+    Returns
+    -------
+    dict
+        ``key → (lo, hi)`` (checked against the tuned values by :func:`tune`).
+
+    Raises
+    ------
+    ValueError
+        A malformed bound.
+    """
+    bounds = {}
+    for b in specs:
+        try:
+            k, rng = b.split("=", 1)
+            lo, hi = (float(x) for x in rng.split(":"))
+        except ValueError:
+            raise ValueError(f"--bound expects key=lo:hi, got {b!r}") from None
+        bounds[k.strip()] = (lo, hi)
+    return bounds
+
+
+def parse_keys(vary: str | Iterable[str]) -> list[str]:
+    """The keys to tune: ``"controller.Kp,controller.Kd"`` or a sequence, blanks dropped.
+
+    Parameters
+    ----------
+    vary : str or iterable of str
+        Comma-separated keys, or the keys.
+
+    Returns
+    -------
+    list of str
+    """
+    parts = vary.split(",") if isinstance(vary, str) else vary
+    return [k.strip() for k in parts if k.strip()]
 
 
 # -- the box transform ------------------------------------------------------------------
@@ -367,13 +454,16 @@ def tune(
         A :class:`~pvfc.scenarios.schema.Scenario`, a preset name or a file.
     vary
         Scenario keys to tune (:mod:`pvfc.analysis.tunable`), e.g.
-        ``["controller.Kp", "controller.Kd", "sensors.observer.poles"]``.
+        ``["controller.Kp", "controller.Kd", "sensors.observer.poles"]``, or one
+        comma-separated string of them (:func:`parse_keys`).
     *sets
         ``key.path=value`` overrides of the scenario.
     objective
         The :class:`Objective` (default weights).
     bounds
-        ``key → (lo, hi)``; default :func:`default_bounds`.
+        ``key → (lo, hi)``; default :func:`default_bounds`. ``--bound key=lo:hi``
+        strings are read by :func:`parse_bounds`, ``--weight``/``--window`` by
+        :meth:`Objective.parse`.
     steps
         Adam steps.
     learning_rate
@@ -405,7 +495,7 @@ def tune(
     check_analysable(s)
     if mode not in ("forward", "reverse"):
         raise ValueError(f"mode must be 'forward' or 'reverse', got {mode!r}")
-    vary = list(vary)
+    vary = parse_keys(vary)
     if not vary:
         raise ValueError("vary: give at least one key to tune")
     built = build_checked(s)

@@ -26,7 +26,7 @@ from pvfc.models import robot as rb
 from pvfc.models.payload import Payload
 from pvfc.models.plant import stack_robots
 from pvfc.models.robot import RobotParams
-from pvfc.params import pytree_dataclass, require
+from pvfc.params import is_concrete, pytree_dataclass, require
 from pvfc.parts import Measurement
 
 Array = jax.Array
@@ -213,26 +213,36 @@ def build_controllers(
     Raises
     ------
     ValueError
-        If ``ρ`` has the wrong length or does not sum to 1.
+        If ``ρ`` has the wrong length or does not sum to 1 (when concrete).
+
+    Every value but the robots' stacking and the attachment geometry may be traced
+    (the gains, ``ρ``, the payload's mass and inertia, the friction): the derived
+    ``c_i = μ + ρ_i m``, ``Ē_i``, ``M_F,i``, ``γ_i`` are then functions of them
+    (``pvfc tune``, :mod:`pvfc.analysis.tunable`).
     """
     a = np.asarray(payload.attachments, dtype=float)
     N = a.shape[0]
     if isinstance(robots, RobotParams):
         robots = [robots] * N
-    rho = np.asarray(rho, dtype=float)
-    if rho.shape != (N,):
-        raise ValueError(
-            f"controller.rho must have {N} entries (one per robot), got {rho.tolist()}"
-        )
-    if abs(rho.sum() - 1.0) > 1e-9:
-        raise ValueError(f"controller.rho must sum to 1, got sum {rho.sum():.12g} ({rho.tolist()})")
-    if np.any(rho < 0):
-        raise ValueError(f"controller.rho must be >= 0, got {rho.tolist()}")
+    if is_concrete(rho) or isinstance(rho, list | tuple):
+        rho = np.asarray(rho, dtype=float)
+        if rho.shape != (N,):
+            raise ValueError(
+                f"controller.rho must have {N} entries (one per robot), got {rho.tolist()}"
+            )
+        if abs(rho.sum() - 1.0) > 1e-9:
+            raise ValueError(
+                f"controller.rho must sum to 1, got sum {rho.sum():.12g} ({rho.tolist()})"
+            )
+        if np.any(rho < 0):
+            raise ValueError(f"controller.rho must be >= 0, got {rho.tolist()}")
     torque_rows, squeeze = grasp_pinv_and_squeeze(a)
-    c = gains.mu + rho * payload.mass
+    # jnp on concrete values rounds as NumPy did; on traced gains (tuning) it is the
+    # same algebra, differentiable
+    c = gains.mu + jnp.asarray(rho, dtype=float) * payload.mass
 
     def full(v):
-        return jnp.full(N, float(v))
+        return jnp.broadcast_to(jnp.asarray(v, dtype=float), (N,))
 
     return RobotController(
         robot=stack_robots(robots),

@@ -22,6 +22,7 @@ import numpy as np
 
 from pvfc.runtime import Cache, on_xla_core
 from pvfc.safeio.atomic import pid_alive, write_text
+from pvfc.scenarios.build import structure_of
 from pvfc.scenarios.checks import field_speed, run_checks
 from pvfc.scenarios.load import ScenarioError, load_scenario
 from pvfc.scenarios.run import build_checked, result_of
@@ -32,10 +33,6 @@ from pvfc.sim.result import Result
 #: variants per vmap call: per-run cost flattens out by 64 (benchmarks/results.md), and
 #: a chunk of 64 paper-length runs keeps its logs under ~0.7 GB
 DEFAULT_CHUNK = 64
-
-#: scenario sections that are structure (compiled in), not values (passed as arguments)
-STRUCTURE = ("field", "sensors", "timing", "plant", "duration", "metrics")
-
 
 @dataclass
 class BatchResult:
@@ -105,12 +102,9 @@ def _variants(overrides) -> list[dict]:
 
 
 def _structure(s) -> dict:
-    d = s.model_dump(mode="json")
-    out = {k: d[k] for k in STRUCTURE}
-    out["controller.type"] = d["controller"]["type"]
-    out["controller.v_I"] = d["controller"]["v_I"]
-    out["payload.type"] = d["payload"]["type"]
-    return out
+    """What the variants must share (:func:`pvfc.scenarios.build.structure_of`) and the
+    simulated time."""
+    return {**structure_of(s), "duration": s.duration}
 
 
 #: vmapped chunks compiled in this process, by (structure key, samples per chunk, lanes):
@@ -142,10 +136,14 @@ def simulate_batch(
         Base scenario (preset name, file or :class:`Scenario`).
     overrides
         Either a list of ``{"key.path": value}`` (one mapping per variant) or a mapping
-        ``{"key.path": [values…]}`` of equal-length lists. Any value may vary
-        (robots, payload mass/inertia/size, gains, ``rho``, initial state, seed), but
-        not the structure: ``field``, ``sensors``, ``timing``, ``plant``,
-        ``duration``, the controller type and ``v_I``.
+        ``{"key.path": [values…]}`` of equal-length lists. Any number may vary
+        (robots, payload mass/inertia/size, gains, ``rho``, initial state, seed, the
+        sensors' bandwidth, noise levels, observer poles, resolutions, bias, range),
+        but not the structure (:func:`~pvfc.scenarios.build.structure_of`): ``field``,
+        ``timing``, ``plant``, ``metrics``, ``duration``, the controller's type,
+        ``v_I`` and switches, the payload's type, the robot count, castor dynamics,
+        and the sensors' branches (a filter or observer type, a noise or resolution
+        switched between zero and non-zero).
     chunk_size
         Variants per ``vmap`` call (the last chunk is padded, so one compilation
         serves them all).

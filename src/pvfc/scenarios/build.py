@@ -526,9 +526,65 @@ class Built:
     environment: Environment
 
 
+#: the sensors' static switches (:attr:`SensorSuite.branches`) by the scenario key that
+#: sets each (a value switches a branch on when non-zero, or set)
+SENSOR_BRANCHES = {
+    "filter": "sensors.force.filter",
+    "observer": "sensors.observer.type",
+    "dead_reckoning": "sensors.dead_reckoning",
+    "wheel_velocity": "sensors.encoders.velocity",
+    "force_noise": "sensors.force.noise_std != 0",
+    "phi_noise": "sensors.joint_encoder.noise_std != 0",
+    "rate_noise": "sensors.encoders.noise_std != 0",
+    "angle_noise": "sensors.encoders.angle_noise_std != 0",
+    "slip": "sensors.encoders.slip_std != 0",
+    "counts_per_rev": "sensors.encoders.counts_per_rev != 0",
+    "joint_counts": "sensors.joint_encoder.counts_per_rev != 0",
+    "force_saturation": "sensors.force.saturation set",
+}
+
+
+def structure_of(s: sc.Scenario) -> dict:
+    """What a scenario compiles into its loop (shapes and branches), by scenario key;
+    every other number is a traced leaf of the loop's :class:`LoopParams`.
+
+    The sections compiled in as a whole (``field``, ``timing``, ``plant``, ``metrics``),
+    the controller's type, ``v_I`` and switches (``energy_guard``, ``orientation``,
+    friction compensation on or off), the payload's type, the robot count and whether
+    any robot has castor dynamics, and the sensors' branches (:data:`SENSOR_BRANCHES`):
+    the sensors' values (bandwidth, noise levels, poles, resolutions, bias, range) are
+    parameters.
+
+    Parameters
+    ----------
+    s : Scenario
+        A validated scenario.
+
+    Returns
+    -------
+    dict
+        JSON-serialisable; equal for two scenarios that one compiled loop runs.
+    """
+    d = s.model_dump(mode="json")
+    c = d["controller"]
+    out = {k: d[k] for k in ("field", "timing", "plant", "metrics")}
+    out["controller.type"] = c["type"]
+    out["controller.v_I"] = c["v_I"]
+    for k in ("energy_guard", "orientation"):
+        out[f"controller.{k}"] = c.get(k)
+    out["controller.compensation on"] = _friction(s, None)[1]
+    out["payload.type"] = d["payload"]["type"]
+    robots = build_robots(s)
+    out["robots"] = len(robots)
+    out["castor dynamics"] = any(r.castor_mass > 0 or r.castor_inertia > 0 for r in robots)
+    branches = build_sensors(s, len(robots)).branches
+    out.update({SENSOR_BRANCHES[k]: v for k, v in branches.items()})
+    return out
+
+
 def structure_key(s: sc.Scenario, duration: float) -> str:
-    """What a scenario compiles into its loop: everything but the seed (a loop
-    parameter) and the words (name, description), with the simulated time.
+    """:func:`structure_of` with the simulated time, as canonical JSON: loops with equal
+    keys are one compiled program (they share it in the process and on disk).
 
     Parameters
     ----------
@@ -542,11 +598,7 @@ def structure_key(s: sc.Scenario, duration: float) -> str:
     str
         Equal for two scenarios whose loops are the same compiled program.
     """
-    d = s.model_dump(mode="json")
-    for k in ("name", "description", "seed"):
-        d.pop(k, None)
-    d["duration"] = duration
-    return json.dumps(d, sort_keys=True)
+    return json.dumps({**structure_of(s), "duration": duration}, sort_keys=True)
 
 
 def build(s: sc.Scenario, duration: float | None = None) -> Built:
@@ -604,15 +656,16 @@ def build(s: sc.Scenario, duration: float | None = None) -> Built:
     )
     plant = PLANTS[po.type](s, model, timing)
     environment = build_environment(s)
+    sensors = build_sensors(s, model.n)
     params = LoopParams(
         plant=plant.params(),
-        sensors=stack_robots(believed_robots),
+        sensors=sensors.params(stack_robots(believed_robots)),
         controller=controller.params(),
         seed=jnp.asarray(s.seed),
     )
     loop = ClosedLoop(
         plant,
-        build_sensors(s, model.n),
+        sensors,
         controller,
         timing,
         Initial(initial, initial.nu),

@@ -128,7 +128,7 @@ def margins_of(built: Built) -> Margins:
     """
     loop = built.loop
     k = loop.controller.margin_inputs(loop.params().controller)
-    sens = loop.sensors.margin_inputs()
+    sens = loop.sensors.margin_inputs(loop.params().sensors)
     # the designer's margins: what the controller believes of the robots and payload
     return compute_margins(
         built.believed_robots,

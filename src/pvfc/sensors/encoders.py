@@ -18,15 +18,16 @@ def quantize(angles: Array, counts_per_rev: float) -> Array:
     ----------
     angles : array
         True wheel angles (rad), any shape.
-    counts_per_rev : float
-        Encoder resolution (counts per revolution); 0 for an ideal encoder.
+    counts_per_rev : float or scalar array
+        Encoder resolution (counts per revolution); 0 for an ideal encoder. A traced
+        resolution is applied as given (the caller decides whether to quantise).
 
     Returns
     -------
     array
         ``floor(angle/q) q`` with ``q = 2π/counts_per_rev`` (rad), same shape.
     """
-    if not counts_per_rev:
+    if not isinstance(counts_per_rev, jax.Array) and not counts_per_rev:
         return angles
     q = 2.0 * jnp.pi / counts_per_rev
     return jnp.floor(angles / q) * q

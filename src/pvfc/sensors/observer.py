@@ -14,6 +14,10 @@ The digital controller runs it at the control period. Holding the sampled ``φ``
 linear between samples (first-order hold), ``z_k = Φ z_{k−1} + Γ0 φ_{k−1} +
 Γ1 (φ_k − φ_{k−1})`` with ``ż = F z + F L φ``, ``F = A22 − L A12``, so the estimate is
 exact for ramps and the loop sees the continuous observer's ``l2/(s + 50)²``.
+
+The poles are parameters (traced leaves of the sensors' parameters), so the
+discretisation is a JAX function of them (:func:`discretisation`): in closed form, since
+``F`` is 2 × 2 with the known eigenvalues ``p1``, ``p2``.
 """
 
 from __future__ import annotations
@@ -25,34 +29,105 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.linalg
 
 from pvfc.linalg import mv
 
-#: matrix exponentials already computed, by their argument's bytes (see :func:`_expm`)
-_EXPM: dict[bytes, np.ndarray] = {}
+Array = jax.Array
+
+#: below this ``|x|``, ``(eˣ − 1)/x`` by its series (the quotient loses digits there)
+_SERIES = 1e-5
 
 
-def _expm(M: np.ndarray) -> np.ndarray:
-    """``scipy.linalg.expm(M)``, computed once per process and argument (a copy each call).
+def _expm1_over(x: Array) -> Array:
+    """``(eˣ − 1)/x``, 1 at ``x = 0``; smooth (and differentiable) through 0."""
+    small = jnp.abs(x) < _SERIES
+    xs = jnp.where(small, 1.0, x)  # the quotient's branch never sees 0 (nor its gradient)
+    return jnp.where(small, 1.0 + x / 2.0 + x * x / 6.0, jnp.expm1(xs) / xs)
 
-    SciPy's ``expm`` wakes its OpenBLAS worker threads even for a 4 × 4 matrix, and
-    they then spin for ~0.1 s of a core's time: on a 2-core machine that is the core of
-    a second pvfc process's loop (two processes each running the paper preset over and
-    over: each loop 1.7× slower than alone). A batch or a study builds the same
-    observer again for every variant; the same argument gives the same bits."""
-    M = np.ascontiguousarray(M, dtype=float)
-    key = M.shape.__repr__().encode() + M.tobytes()
-    if key not in _EXPM:
-        if len(_EXPM) >= 256:
-            _EXPM.clear()
-        _EXPM[key] = scipy.linalg.expm(M)
-    return _EXPM[key].copy()
+
+def gains(poles: Array) -> Array:
+    """``L = (l1, l2)`` with ``s² + l1 s + l2 = (s − p1)(s − p2)``.
+
+    Parameters
+    ----------
+    poles : (2,) array
+        The observer's poles ``(p1, p2)`` (1/s), both < 0; may be traced.
+
+    Returns
+    -------
+    (2,) array
+        ``(−(p1 + p2), p1 p2)``.
+    """
+    p = jnp.asarray(poles, dtype=float)
+    return jnp.stack([-(p[0] + p[1]), p[0] * p[1]])
+
+
+def error_matrix(poles: Array) -> Array:
+    """``F = A22 − L A12 = [[−l1, 1], [−l2, 0]]``, the error dynamics' matrix.
+
+    Parameters
+    ----------
+    poles : (2,) array
+        The observer's poles (1/s).
+
+    Returns
+    -------
+    (2, 2) array
+        ``F``, whose eigenvalues are the poles.
+    """
+    l1, l2 = gains(poles)
+    return jnp.stack([jnp.stack([-l1, jnp.ones_like(l1)]), jnp.stack([-l2, jnp.zeros_like(l2)])])
+
+
+def discretisation(poles: Array, period: float) -> tuple[Array, Array, Array]:
+    """``(Φ, Γ0, Γ1)`` of the first-order-hold discretisation (module docstring).
+
+    With ``F``'s eigenvalues ``a = p1``, ``b = p2`` (Sylvester's formula for a 2 × 2
+    matrix, written with the divided difference so that it holds for a double pole)::
+
+        Φ  = exp(F T) = e^{bT} I + T e^{bT} E((a − b) T) (F − b I),  E(x) = (eˣ − 1)/x
+        Γ0 = ∫₀ᵀ e^{Fs} ds F L = (Φ − I) L
+        Γ1 = (1/T) ∫₀ᵀ e^{F(T−s)} s ds F L = F⁻¹ (Φ − I) L / T − L
+
+    These are the blocks ``X[:2, :2]``, ``X[:2, 2]``, ``X[:2, 3]`` of ``X = exp(M T)``
+    for ``M = [[F, F L, 0], [0, 0, 1/T], [0, 0, 0]]`` (the system augmented with the
+    input and its slope), to rounding (tests/test_sensors.py).
+
+    Parameters
+    ----------
+    poles : (2,) array
+        The observer's poles (1/s), both < 0; may be traced.
+    period : float
+        The sampling period ``T`` (s).
+
+    Returns
+    -------
+    Phi : (2, 2) array
+    Gamma0 : (2,) array
+    Gamma1 : (2,) array
+    """
+    p = jnp.asarray(poles, dtype=float)
+    T = period
+    L = gains(p)
+    F = error_matrix(p)
+    a, b = p[0], p[1]
+    eye = jnp.eye(2)
+    eb = jnp.exp(b * T)
+    Phi = eb * eye + (T * eb * _expm1_over((a - b) * T)) * (F - b * eye)
+    G0 = mv(Phi - eye, L)
+    # F⁻¹ = [[0, −1/l2], [1, −l1/l2]] (det F = l2 = p1 p2 > 0)
+    l1, l2 = L[0], L[1]
+    Finv = jnp.stack(
+        [jnp.stack([jnp.zeros_like(l2), -1.0 / l2]), jnp.stack([jnp.ones_like(l2), -l1 / l2])]
+    )
+    G1 = mv(Finv, G0) / T - L
+    return Phi, G0, G1
 
 
 @dataclass(frozen=True)
 class PhiObserver:
-    """Gains and discretisation of the minimal-order observer.
+    """The minimal-order observer's default poles and its period (the sensors' branch
+    "observer on"; the poles a run uses are the sensors' parameters).
 
     Parameters
     ----------
@@ -67,60 +142,40 @@ class PhiObserver:
 
     def __post_init__(self):
         poles = tuple(float(p) for p in self.poles)
-        if len(poles) != 2 or not all(p < 0 for p in poles):
-            raise ValueError(f"sensors.observer.poles must be two negative numbers, got {poles}")
+        check_poles(poles)
         if not self.period > 0:
             raise ValueError(f"observer period must be > 0 s, got {self.period!r}")
         object.__setattr__(self, "poles", poles)
 
     @property
     def gains(self) -> np.ndarray:
-        """``L = (l1, l2)`` with ``s² + l1 s + l2 = (s − p1)(s − p2)``."""
-        p1, p2 = self.poles
-        return np.array([-(p1 + p2), p1 * p2])
+        """``L = (l1, l2)`` of the default poles (:func:`gains`)."""
+        return np.asarray(gains(jnp.asarray(self.poles)))
 
     @property
     def F(self) -> np.ndarray:
-        """``F = A22 − L A12 = [[−l1, 1], [−l2, 0]]``, the error dynamics' matrix."""
-        l1, l2 = self.gains
-        return np.array([[-l1, 1.0], [-l2, 0.0]])
-
-    @property
-    def Phi(self) -> np.ndarray:
-        """``Φ = exp(F T_c)``, the transition matrix over one period."""
-        return _expm(self.F * self.period)
+        """``F`` of the default poles (:func:`error_matrix`)."""
+        return np.asarray(error_matrix(jnp.asarray(self.poles)))
 
     @property
     def discretisation(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(Φ, Γ0, Γ1)`` of the first-order-hold discretisation, by one matrix
-        exponential of the system augmented with the input and its slope."""
-        T = self.period
-        M = np.zeros((4, 4))
-        M[:2, :2] = self.F
-        M[:2, 2] = self.F @ self.gains
-        M[2, 3] = 1.0 / T
-        X = _expm(M * T)
-        return X[:2, :2], X[:2, 2], X[:2, 3]
+        """``(Φ, Γ0, Γ1)`` of the default poles (:func:`discretisation`)."""
+        return tuple(np.asarray(m) for m in discretisation(jnp.asarray(self.poles), self.period))
 
-    def initial_state(self, phi0: float, phi_dot0: float = 0.0, phi_ddot0: float = 0.0):
-        """``z(0) = w(0) − L φ(0)`` so that the estimate starts exact (arrays may be traced).
 
-        Parameters
-        ----------
-        phi0 : float or scalar array
-            ``φ(0)`` (rad).
-        phi_dot0 : float or scalar array
-            ``φ̇(0)`` (rad/s).
-        phi_ddot0 : float or scalar array
-            ``φ̈(0)`` (rad/s²).
+def check_poles(poles) -> None:
+    """Raise ``ValueError`` unless ``poles`` are two negative numbers (when concrete).
 
-        Returns
-        -------
-        (2,) array
-            The observer state ``z(0)``.
-        """
-        w0 = jnp.stack([jnp.asarray(phi_dot0, dtype=float), jnp.asarray(phi_ddot0, dtype=float)])
-        return w0 - jnp.asarray(self.gains) * phi0
+    Parameters
+    ----------
+    poles : sequence of float or array
+        The observer's poles (1/s); a traced array is not checked.
+    """
+    if isinstance(poles, jax.core.Tracer):
+        return
+    arr = np.asarray(poles, dtype=float)
+    if arr.shape != (2,) or not np.all(arr < 0):
+        raise ValueError(f"sensors.observer.poles must be two negative numbers, got {tuple(arr)}")
 
 
 class ObserverState(NamedTuple):
@@ -142,42 +197,45 @@ class ObserverState(NamedTuple):
     started: jax.Array
 
 
-def observer_arrays(obs: PhiObserver) -> tuple:
-    """``(L, Φ, Γ0, Γ1)`` as JAX arrays (computed once, in numpy, per observer).
+def observer_arrays(poles: Array, period: float) -> tuple:
+    """``(L, Φ, Γ0, Γ1)``, the argument ``arrays`` of :func:`observer_update`.
 
     Parameters
     ----------
-    obs : PhiObserver
-        The observer's poles and period.
+    poles : (2,) array
+        The observer's poles (1/s); may be traced.
+    period : float
+        The sampling period (s).
 
     Returns
     -------
     tuple of arrays
-        ``L`` (2,), ``Φ`` (2, 2), ``Γ0`` (2,), ``Γ1`` (2,): the argument ``arrays`` of
-        :func:`observer_update`.
+        ``L`` (2,), ``Φ`` (2, 2), ``Γ0`` (2,), ``Γ1`` (2,).
     """
-    return (jnp.asarray(obs.gains), *(jnp.asarray(m) for m in obs.discretisation))
+    return (gains(poles), *discretisation(poles, period))
 
 
-def observer_init(obs: PhiObserver, n: int, phi0, phi_dot0) -> ObserverState:
-    """Every robot's observer starting exact at the true ``φ(0)``, ``φ̇(0)``.
+def observer_init(poles: Array, n: int, phi0, phi_dot0) -> ObserverState:
+    """Every robot's observer starting exact at the true ``φ(0)``, ``φ̇(0)``:
+    ``z(0) = w(0) − L φ(0)`` with ``φ̈(0) = 0``.
 
     Parameters
     ----------
-    obs : PhiObserver
-        The observer.
+    poles : (2,) array
+        The observer's poles (1/s); may be traced.
     n : int
         Number of robots ``N``.
     phi0 : float or scalar array
         ``φ(0)`` (rad).
     phi_dot0 : float or scalar array
-        ``φ̇(0)`` (rad/s); ``φ̈(0)`` is taken as 0.
+        ``φ̇(0)`` (rad/s).
 
     Returns
     -------
     ObserverState
     """
-    z0 = jnp.tile(obs.initial_state(phi0, phi_dot0), (n, 1))
+    w0 = jnp.stack([jnp.asarray(phi_dot0, dtype=float), jnp.zeros(())])
+    z0 = jnp.tile(w0 - gains(poles) * phi0, (n, 1))
     return ObserverState(z0, jnp.full(n, phi0), jnp.array(False))
 
 

@@ -20,12 +20,15 @@ truth, its own parameters and its own noise.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from functools import partial
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from pvfc.models import robot as rb
+from pvfc.params import pytree_dataclass
 from pvfc.parts import Measurement, Truth
 from pvfc.sensors.encoders import dead_reckoning, quantize
 from pvfc.sensors.force import to_robot_frame, to_world_frame
@@ -58,9 +61,63 @@ class SensorState(NamedTuple):
     observer: ObserverState
 
 
+@pytree_dataclass
+class SensorParams:
+    """The sensors' parameter values: every number of the ``sensors`` section is a leaf
+    (traced: a batch or a tuning varies it without recompiling).
+
+    Attributes
+    ----------
+    robots : RobotParams
+        The robots as the robots themselves know them (stacked, leaves ``(N,)``, the
+        believed model): ``r_w`` and ``b`` for dead reckoning, ``η`` from wheel rates.
+    force_bandwidth : scalar array
+        ``ω_f`` of the force filter ``ω_f/(s+ω_f)`` (rad/s).
+    force_bias : (2,) array
+        Constant force bias (N, robot frame).
+    force_noise, phi_noise, rate_noise, angle_noise, slip : scalar arrays
+        Noise standard deviations: force (N), ``φ`` (rad), wheel rates (rad/s), wheel
+        angles (rad), the odometry's relative slip.
+    force_saturation : scalar array
+        The force sensor's range (N, per axis; ``inf``: unlimited).
+    counts_per_rev, joint_counts : scalar arrays
+        Wheel and joint encoder resolutions (counts per revolution).
+    observer_poles : (2,) array
+        The φ observer's poles (1/s).
+
+    A value whose branch is off in the :class:`SensorSuite` (the filter of an
+    ``ideal`` force sensor, the noise of a noiseless one, the poles without an
+    observer) is carried but not read.
+    """
+
+    robots: Any
+    force_bandwidth: Any
+    force_bias: Any
+    force_noise: Any
+    phi_noise: Any
+    rate_noise: Any
+    angle_noise: Any
+    slip: Any
+    force_saturation: Any
+    counts_per_rev: Any
+    joint_counts: Any
+    observer_poles: Any
+
+
+#: SensorParams' scalar leaves a noise branch reads, by the suite's field that switches it
+NOISES = ("force_noise", "phi_noise", "rate_noise", "angle_noise", "slip")
+
+
 @dataclass(frozen=True)
 class SensorSuite:
     """:class:`pvfc.parts.Sensors` of every robot.
+
+    The suite is the structure (shapes and branches, compiled in); its numeric fields
+    are the default values of :meth:`params` (a :class:`SensorParams`, the loop's
+    traced argument) and decide the branches: the filter is on when
+    ``force_bandwidth`` is not ``None``, the observer when ``observer`` is not
+    ``None``, each noise when its default is non-zero, quantisation when a count is
+    non-zero, saturation when ``force_saturation`` is not ``None`` (:attr:`branches`).
 
     Parameters
     ----------
@@ -72,7 +129,8 @@ class SensorSuite:
         ``ω_f`` of ``ω_f/(s+ω_f)`` (rad/s), or ``None`` for an unfiltered sampled force
         (one period old).
     observer
-        The φ observer, or ``None`` for the exact ``φ̇`` and the previous ``φ̈``.
+        The φ observer (its default poles), or ``None`` for the exact ``φ̇`` and the
+        previous ``φ̈``.
     dead_reckoning
         Pose from the wheel encoders (else the true pose).
     counts_per_rev
@@ -93,11 +151,6 @@ class SensorSuite:
         plant).
     joint_counts
         The joint encoder's counts per revolution (0: exact ``φ − θ_i``).
-
-    The sensors' parameters (``params`` of :meth:`step`) are the robots' parameters as
-    the robots themselves know them (stacked :class:`~pvfc.models.RobotParams`, the
-    believed model): a wheel radius or track that differs from the plant's is an
-    odometry calibration error.
     """
 
     n: int
@@ -127,36 +180,93 @@ class SensorSuite:
                 f"the observer's period {self.observer.period!r} s differs from the "
                 f"sampling period {self.period!r} s"
             )
-        object.__setattr__(
-            self, "_obs", None if self.observer is None else observer_arrays(self.observer)
-        )
+
+    @property
+    def branches(self) -> dict:
+        """The static switches the compiled loop depends on (with :attr:`n` and
+        :attr:`period`), by field: the filter, the observer, dead reckoning, the wheel
+        velocity's source, each noise, each encoder's quantisation, the saturation."""
+        return {
+            "filter": self.force_bandwidth is not None,
+            "observer": self.observer is not None,
+            "dead_reckoning": self.dead_reckoning,
+            "wheel_velocity": self.wheel_velocity,
+            **{k: bool(getattr(self, k)) for k in NOISES},
+            "counts_per_rev": bool(self.counts_per_rev),
+            "joint_counts": bool(self.joint_counts),
+            "force_saturation": self.force_saturation is not None,
+        }
+
+    def params(self, robots) -> SensorParams:
+        """The default :class:`SensorParams` (this suite's values) for ``robots``.
+
+        Parameters
+        ----------
+        robots : RobotParams
+            The robots as they know themselves (stacked, leaves ``(N,)``).
+
+        Returns
+        -------
+        SensorParams
+        """
+        sat = self.force_saturation
+        poles = (-50.0, -50.0) if self.observer is None else self.observer.poles
+        f = partial(jnp.asarray, dtype=float)
+        return SensorParams(
+            robots=robots,
+            force_bandwidth=f(0.0 if self.force_bandwidth is None else self.force_bandwidth),
+            force_bias=f(self.force_bias),
+            force_noise=f(self.force_noise), phi_noise=f(self.phi_noise),
+            rate_noise=f(self.rate_noise), angle_noise=f(self.angle_noise), slip=f(self.slip),
+            force_saturation=f(np.inf if sat is None else sat),
+            counts_per_rev=f(self.counts_per_rev), joint_counts=f(self.joint_counts),
+            observer_poles=f(poles),
+        )  # fmt: skip
 
     @property
     def noisy(self) -> bool:
         """Whether any sensor draws random numbers (the loop then passes a key)."""
-        return bool(
-            self.force_noise or self.phi_noise or self.rate_noise or self.angle_noise
-            or self.slip
-        )  # fmt: skip
+        return any(getattr(self, k) for k in NOISES)
 
-    @property
-    def analog(self):
-        """The force filters' rate ``ẏ = ω_f (R(θ)ᵀλ − y)``, or ``None`` (unfiltered)."""
-        bw = self.force_bandwidth
-        if bw is None:
+    def analog(self, params: SensorParams):
+        """The force filters' rate ``ẏ = ω_f (R(θ)ᵀλ − y)`` with ``ω_f`` of ``params``,
+        or ``None`` (unfiltered).
+
+        Parameters
+        ----------
+        params : SensorParams
+            The sensors' parameters (``force_bandwidth``).
+
+        Returns
+        -------
+        callable or None
+            ``rate(y, truth) -> ẏ`` (the rate of :class:`~pvfc.parts.Analog`).
+        """
+        if self.force_bandwidth is None:
             return None
+        bw = params.force_bandwidth
 
         def rate(y, truth: Truth):
             return bw * (jax.vmap(to_robot_frame)(truth.robot_pose[:, 2], truth.joint_force) - y)
 
         return rate
 
-    def margin_inputs(self) -> dict:
-        """``{"force_bandwidth", "observer_poles"}`` for MODEL.md §7's margins."""
-        obs = self.observer
+    def margin_inputs(self, params: SensorParams) -> dict:
+        """``{"force_bandwidth", "observer_poles"}`` for MODEL.md §7's margins (``None``
+        where the branch is off).
+
+        Parameters
+        ----------
+        params : SensorParams
+            Concrete parameter values.
+        """
         return {
-            "force_bandwidth": self.force_bandwidth,
-            "observer_poles": None if obs is None else obs.poles,
+            "force_bandwidth": None
+            if self.force_bandwidth is None
+            else float(params.force_bandwidth),
+            "observer_poles": None
+            if self.observer is None
+            else tuple(float(x) for x in np.asarray(params.observer_poles)),
         }
 
     def init(self, params, truth: Truth):
@@ -164,8 +274,8 @@ class SensorSuite:
 
         Parameters
         ----------
-        params : RobotParams
-            The robots as they know themselves (stacked, leaves ``(N,)``); unused here.
+        params : SensorParams
+            The sensors' parameters (the observer's poles, the encoder resolution).
         truth : Truth
             The plant's true signals at ``t = 0``.
 
@@ -181,12 +291,12 @@ class SensorSuite:
         N = self.n
         phi0, phid0 = truth.object_pose[2], truth.object_twist[2]
         if self.observer is not None:
-            obs = observer_init(self.observer, N, phi0, phid0)
+            obs = observer_init(params.observer_poles, N, phi0, phid0)
         else:
             obs = ObserverState(jnp.zeros((N, 2)), jnp.full(N, phi0), jnp.array(False))
         state = SensorState(
             pose_hat=truth.robot_pose,
-            enc_prev=quantize(truth.wheel_angles, self.counts_per_rev),
+            enc_prev=self._quantize(truth.wheel_angles, self.counts_per_rev, params.counts_per_rev),
             observer=obs,
         )
         return state, (None if self.force_bandwidth is None else jnp.zeros((N, 2)))
@@ -232,9 +342,9 @@ class SensorSuite:
 
         Parameters
         ----------
-        params : RobotParams
-            The robots as they know themselves (stacked, leaves ``(N,)``): ``r_w`` and
-            ``b`` for dead reckoning and ``η`` from wheel rates.
+        params : SensorParams
+            The sensors' parameters; its ``robots`` (the robots as they know themselves)
+            give ``r_w`` and ``b`` for dead reckoning and ``η`` from wheel rates.
         state : SensorState
             State after the previous sample.
         truth : Truth
@@ -262,8 +372,8 @@ class SensorSuite:
         else:
             keys = {}
         pose_hat, enc, eta_m = self._odometry(params, state, truth, keys)
-        force_w = self._force(truth, analog_y, pose_hat, keys)
-        obs, phi_m, phi_dot, phi_ddot = self._orientation(state, truth, pose_hat, keys)
+        force_w = self._force(params, truth, analog_y, pose_hat, keys)
+        obs, phi_m, phi_dot, phi_ddot = self._orientation(params, state, truth, pose_hat, keys)
         meas = Measurement(
             pose=pose_hat, eta=eta_m, force=force_w, phi=phi_m, phi_dot=phi_dot, phi_ddot=phi_ddot
         )
@@ -273,17 +383,23 @@ class SensorSuite:
         }  # fmt: skip
         return SensorState(pose_hat, enc, obs), meas, log
 
-    def _odometry(self, params, state: SensorState, truth: Truth, keys):
+    @staticmethod
+    def _quantize(angles, counts, traced):
+        """:func:`quantize` by the traced resolution where the static one switches it on."""
+        return quantize(angles, traced) if counts else angles
+
+    def _odometry(self, params: SensorParams, state: SensorState, truth: Truth, keys):
         """Wheel encoders → dead-reckoned poses and ``η`` (steps 1–2)."""
+        robots = params.robots
         angles = truth.wheel_angles
         if self.angle_noise:
-            angles = angles + self.angle_noise * jax.random.normal(keys["a"], angles.shape)
-        enc = quantize(angles, self.counts_per_rev)
+            angles = angles + params.angle_noise * jax.random.normal(keys["a"], angles.shape)
+        enc = self._quantize(angles, self.counts_per_rev, params.counts_per_rev)
         delta = enc - state.enc_prev
         if self.slip:
-            delta = delta * (1.0 + self.slip * jax.random.normal(keys["s"], delta.shape))
+            delta = delta * (1.0 + params.slip * jax.random.normal(keys["s"], delta.shape))
         if self.dead_reckoning:
-            pose_hat = jax.vmap(dead_reckoning)(params, state.pose_hat, delta)
+            pose_hat = jax.vmap(dead_reckoning)(robots, state.pose_hat, delta)
         else:
             pose_hat = truth.robot_pose
         if self.wheel_velocity == "difference":
@@ -291,31 +407,33 @@ class SensorSuite:
         else:
             rates = truth.wheel_rates
         if self.rate_noise:
-            rates = rates + self.rate_noise * jax.random.normal(keys["r"], rates.shape)
-        return pose_hat, enc, jax.vmap(rb.eta_from_wheel_rates)(params, rates)
+            rates = rates + params.rate_noise * jax.random.normal(keys["r"], rates.shape)
+        return pose_hat, enc, jax.vmap(rb.eta_from_wheel_rates)(robots, rates)
 
-    def _force(self, truth: Truth, analog_y, pose_hat, keys):
+    def _force(self, params: SensorParams, truth: Truth, analog_y, pose_hat, keys):
         """The force sensor (robot frame), reported in the world frame by the robot's
         own heading estimate (step 3)."""
         if self.force_bandwidth is not None:
             f_body = analog_y
         else:
             f_body = jax.vmap(to_robot_frame)(truth.robot_pose[:, 2], truth.joint_force)
-        f_body = f_body + jnp.asarray(self.force_bias)
+        f_body = f_body + params.force_bias
         if self.force_noise:
-            f_body = f_body + self.force_noise * jax.random.normal(keys["f"], f_body.shape)
+            f_body = f_body + params.force_noise * jax.random.normal(keys["f"], f_body.shape)
         if self.force_saturation is not None:
-            f_body = jnp.clip(f_body, -self.force_saturation, self.force_saturation)
+            f_body = jnp.clip(f_body, -params.force_saturation, params.force_saturation)
         return jax.vmap(to_world_frame)(pose_hat[:, 2], f_body)
 
-    def _orientation(self, state: SensorState, truth: Truth, pose_hat, keys):
+    def _orientation(self, params: SensorParams, state: SensorState, truth: Truth, pose_hat, keys):
         """The joint encoder plus the own heading, then the observer (step 4)."""
         N = self.n
-        phi_m = quantize(truth.joint_angle, self.joint_counts) + pose_hat[:, 2]
+        phi_m = self._quantize(truth.joint_angle, self.joint_counts, params.joint_counts)
+        phi_m = phi_m + pose_hat[:, 2]
         if self.phi_noise:
-            phi_m = phi_m + self.phi_noise * jax.random.normal(keys["p"], phi_m.shape)
-        if self._obs is not None:
-            obs, w_hat = observer_update(self._obs, state.observer, phi_m)
+            phi_m = phi_m + params.phi_noise * jax.random.normal(keys["p"], phi_m.shape)
+        if self.observer is not None:
+            arrays = observer_arrays(params.observer_poles, self.period)
+            obs, w_hat = observer_update(arrays, state.observer, phi_m)
             return obs, phi_m, w_hat[:, 0], w_hat[:, 1]
         obs = state.observer._replace(phi_prev=phi_m, started=jnp.array(True))
         return obs, phi_m, jnp.full(N, truth.object_twist[2]), jnp.full(N, truth.object_accel[2])

@@ -235,7 +235,7 @@ class Driver:
         """
         loop, plant = self.loop, self.plant
         t = k * loop.timing.period
-        rate = loop.sensors.analog
+        rate = loop.sensors.analog(p.sensors)
         analog = None if rate is None else Analog(rate, c.analog)
         ps, y, late = plant.absorb(p.plant, c.plant, obs, rec, h, analog)
         truth = plant.truth(p.plant, ps)

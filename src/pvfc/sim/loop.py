@@ -245,7 +245,8 @@ class ClosedLoop:
         self.n = plant.n
         if params is None:
             params = LoopParams(
-                plant.params(), plant.params().robots, controller.params(), jnp.asarray(0)
+                plant.params(), sensors.params(plant.params().robots), controller.params(),
+                jnp.asarray(0),
             )
         self._params = params
         if timing.mode == "continuous" and not hasattr(plant, "derivative"):
@@ -288,7 +289,7 @@ class ClosedLoop:
         sens, meas, slog = self.sensors.step(p.sensors, c.sensors, truth, c.analog, key)
         ctrl, u, clog = self.controller.step(p.controller, c.controller, meas, t)
         env = self.environment.step(c.env, t, truth.object_pose[:2])
-        rate = self.sensors.analog
+        rate = self.sensors.analog(p.sensors)
         analog = None if rate is None else Analog(rate, c.analog)
         wrench = self.environment.wrench(env)
         ps, y, plog = self.plant.step(p.plant, c.plant, u, t, T, wrench, analog)

@@ -29,7 +29,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from pvfc.io.output import summary_json
+from pvfc.io.folder import inside, write_run
+from pvfc.io.output import OutputError, OutputSet, summary_json
 from pvfc.runtime import configure, pin_thread
 from pvfc.safeio.atomic import atomic_path, write_text
 from pvfc.scenarios.batch import simulate_batch
@@ -566,3 +567,46 @@ def rerun_variant(
         # the study ran this variant in a vmapped program of B lanes: the same program
         # (the variant in every lane) gives its row's bits exactly
         return simulate_batch(s, [{}], chunk_size=B, check=False, pad=True).results[0]
+
+
+def rerun_to_folder(out: str | Path, vid: int, folder: str | Path, *, figures: bool = True):
+    """Re-run one variant of a study into a result folder: ``pvfc sweep-rerun``.
+
+    Parameters
+    ----------
+    out : str or path-like
+        The study's output folder.
+    vid : int
+        The variant's ``id`` (its row in ``metrics.parquet``).
+    folder : str or path-like
+        The result folder (``result.nc``, ``summary.json``, the figures), written as a
+        set (:class:`~pvfc.io.output.OutputSet`) and replaced as a whole.
+    figures : bool
+        Draw the figures.
+
+    Returns
+    -------
+    Result
+        The variant's run (:func:`rerun_variant`), bit for bit its row's.
+
+    Raises
+    ------
+    ScenarioError
+        Not a study folder, no such variant, or ``folder`` would replace the study's.
+    OutputError
+        ``folder`` cannot be prepared or written.
+    """
+    out, folder = Path(out), Path(folder)
+    if inside(out / MANIFEST, folder):
+        raise ScenarioError(
+            f"--out {folder} would replace the study folder {out}; choose another --out"
+        )
+    rerun_variant(out, vid, check_only=True)  # a wrong folder or id: before --out is touched
+    with OutputSet.prepare(folder) as oset:
+        res = rerun_variant(out, vid)
+        write_run(res, oset.staging, figures)
+        try:
+            oset.commit()
+        except OSError as e:
+            raise OutputError(str(e)) from None
+    return res

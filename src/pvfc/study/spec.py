@@ -3,8 +3,10 @@
 A study is validated like a scenario (:class:`pvfc.scenarios.base.Model`: unknown keys
 are refused with a did-you-mean) and expanded into variants, each a mapping
 ``{"key.path": value}`` applied to the base scenario by :func:`load_scenario`'s dotted
-assignments. Variants whose compiled structure differs (robots, timing, sensors,
-plant, duration) are put in separate groups; each group is cut into chunks, and each
+assignments. Variants whose compiled structure differs
+(:func:`pvfc.scenarios.build.structure_of`: the robot count, timing, plant, field, the
+sensors' branches, duration; not the numbers, which are traced parameters) are put in
+separate groups; each group is cut into chunks, and each
 chunk is one :func:`pvfc.scenarios.batch.simulate_batch` call (one compilation per
 group and worker, thanks to the persistent compilation cache).
 """
@@ -23,8 +25,7 @@ import numpy as np
 from pydantic import Field, ValidationError
 
 from pvfc.scenarios.base import Model
-from pvfc.scenarios.batch import _structure
-from pvfc.scenarios.build import build
+from pvfc.scenarios.build import build, structure_key
 from pvfc.scenarios.load import (
     ScenarioError,
     format_errors,
@@ -391,7 +392,7 @@ def plan(source) -> Plan:
             s = load_scenario(base, *(f"{k}={json.dumps(x)}" for k, x in v.items()))
         except ScenarioError as e:
             raise ScenarioError(f"study: variant {vid} ({_canonical(v)}): {e}") from None
-        groups.setdefault(_canonical(_structure(s)), []).append(vid)
+        groups.setdefault(structure_key(s, s.duration), []).append(vid)
     chunks: dict[str, list[int]] = {}
     for gi, ids in enumerate(groups.values()):
         for ci in range(0, len(ids), study.chunk_size):

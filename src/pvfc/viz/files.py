@@ -1,0 +1,160 @@
+"""A result file's figures and animation written to files: ``pvfc plot`` and
+``pvfc animate`` as library functions.
+
+Both read the ``RESULT.nc`` first, check every option and the target folder before
+drawing, and raise :class:`~pvfc.scenarios.load.ScenarioError` (the input: a file, an
+option) or :class:`~pvfc.io.output.OutputError` (the target), naming the option, the
+value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from pvfc.io.folder import writable_folder
+from pvfc.io.netcdf import load_result
+from pvfc.io.output import OutputError
+from pvfc.runtime import configure
+from pvfc.scenarios.load import ScenarioError
+
+#: the renderers of :func:`animate_file`
+RENDERERS = ("matplotlib", "mujoco")
+
+__all__ = ["RENDERERS", "animate_file", "check_animation", "plot_file"]
+
+
+def plot_file(result, out=None) -> list[Path]:
+    """Draw the paper's figures of a result file (:meth:`pvfc.sim.result.Result.plot`).
+
+    Parameters
+    ----------
+    result : str or path-like
+        The ``RESULT.nc``.
+    out : str or path-like, optional
+        The folder for the figures (created if missing; default: the result's folder).
+
+    Returns
+    -------
+    list of Path
+        The figures written.
+
+    Raises
+    ------
+    ScenarioError
+        An unreadable result file, or one with a single sample.
+    OutputError
+        The folder cannot be created or written.
+    """
+    result = Path(result)
+    res = load_result(result)
+    folder = Path(out) if out is not None else result.parent
+    writable_folder(folder)
+    if len(res.time) < 2:
+        raise ScenarioError(f"{result}: one sample only; nothing to draw")
+    try:
+        paths = res.plot(folder)
+    except OSError as e:
+        raise OutputError(f"--out {folder}: cannot write the figures ({e.strerror or e})") from None
+    return [Path(p) for p in paths.values()]
+
+
+def check_animation(
+    out, fps: int = 20, speedup: float = 4.0, max_frames: int | None = None,
+    renderer: str = "matplotlib",
+) -> None:  # fmt: skip
+    """Refuse, before anything is read, the options of an animation that cannot be made.
+
+    Parameters
+    ----------
+    out : str or path-like
+        The target ``.gif`` or ``.mp4``.
+    fps : int
+        Frames per second (1 to 120).
+    speedup : float
+        Simulated seconds per video second (finite, > 0).
+    max_frames : int, optional
+        A cap on the frame count (≥ 1).
+    renderer : str
+        One of :data:`RENDERERS`.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the option, the value and what is allowed.
+    """
+    out = Path(out)
+    if renderer not in RENDERERS:
+        raise ScenarioError(f"--renderer must be matplotlib or mujoco, got {renderer!r}")
+    if not 1 <= fps <= 120:
+        raise ScenarioError(f"--fps must be an integer from 1 to 120, got {fps}")
+    if not (math.isfinite(speedup) and speedup > 0):
+        raise ScenarioError(f"--speedup must be a finite number > 0, got {speedup}")
+    if max_frames is not None and max_frames < 1:
+        raise ScenarioError(f"--max-frames must be ≥ 1, got {max_frames}")
+    if out.suffix.lower() not in (".gif", ".mp4"):
+        raise ScenarioError(f"--out must end in .gif or .mp4, got {out.name!r}")
+    if out.is_dir():
+        raise ScenarioError(f"--out {out} is a folder; give a file name ending in .gif or .mp4")
+
+
+def animate_file(
+    result, out, *, fps: int = 20, speedup: float = 4.0, max_frames: int | None = None,
+    renderer: str = "matplotlib",
+) -> tuple[Path, str | None]:  # fmt: skip
+    """Animate a result file (robots, castors, payload, joint forces, contour, clock).
+
+    Parameters
+    ----------
+    result : str or path-like
+        The ``RESULT.nc``.
+    out : str or path-like
+        The target ``.gif`` or ``.mp4`` (written atomically; its folder created).
+    fps : int
+        Frames per second (1 to 120).
+    speedup : float
+        Simulated seconds per video second.
+    max_frames : int, optional
+        A cap on the frame count.
+    renderer : str
+        ``"matplotlib"`` (:func:`pvfc.viz.animation.animate`) or ``"mujoco"``
+        (:func:`pvfc.viz.mujoco_render.render_mujoco`, MuJoCo's offscreen renderer;
+        where it cannot start, the matplotlib animation is drawn instead).
+
+    Returns
+    -------
+    (Path, str or None)
+        The file written, and why MuJoCo's renderer could not be used (``None`` when
+        the renderer asked for drew it).
+
+    Raises
+    ------
+    ScenarioError
+        An invalid option (:func:`check_animation`), an unreadable result file, or one
+        with a single sample.
+    OutputError
+        The target cannot be written.
+    """
+    out = Path(out)
+    check_animation(out, fps, speedup, max_frames, renderer)
+    res = load_result(result)
+    if len(res.time) < 2:
+        raise ScenarioError(f"{result}: one sample only; nothing to animate")
+    writable_folder(out.parent)
+    kw = dict(fps=fps, speedup=speedup, max_frames=max_frames)
+    fallback = None
+    try:
+        if renderer == "mujoco":
+            # start-up: MuJoCo's renderer loads only when asked for
+            from pvfc.viz.mujoco_render import RendererUnavailableError, render_mujoco
+
+            try:
+                configure()
+                render_mujoco(res, out, **kw)
+                return out, None
+            except RendererUnavailableError as e:
+                fallback = str(e)
+        res.animate(out, **kw)
+    except OSError as e:
+        raise OutputError(f"--out {out}: cannot write it ({e.strerror or e})") from None
+    return out, fallback
