@@ -325,6 +325,8 @@ def sweep(
         "--report", help="Print the summary of the study in this folder.")] = None,
     figures: Annotated[bool, typer.Option(
         help="With --report: write the figures into the folder.")] = True,
+    html: Annotated[bool, typer.Option(
+        "--html", help="With --report: write DIR/report.html (interactive, offline).")] = False,
     quiet: Quiet = False,
 ):  # fmt: skip
     """Run a study (a grid and/or Monte Carlo samples of a scenario) on Dask, resumably.
@@ -341,6 +343,11 @@ def sweep(
             out.print(report_text(report), highlight=False, markup=False)
             for f in study_figures(report) if figures else ():
                 out.print(f"written: {_e(f)}", highlight=False)
+            if html:
+                from pvfc.study.html import study_html_report
+
+                page = study_html_report(report, report / "report.html")
+                out.print(f"written: {_e(page)}", highlight=False)
         return
     if study is None or out_dir is None:
         _fail("sweep needs STUDY and --out DIR (or --report DIR)")
@@ -376,6 +383,53 @@ def sweep_rerun(
     with _input_errors(), runtime.terminate_cleanly():
         res = rerun_to_folder(study_dir, variant, out_dir, figures=figures)
     print_summary(res, out_dir)
+
+
+def _output_file(result: Path, out_file: Path | None, suffix: str) -> Path:
+    """``--out FILE`` (default: the result's name with ``suffix``), its folder writable."""
+    target = out_file or result.with_suffix(suffix)
+    if target.is_dir():
+        _fail(f"--out {target} is a folder; give a file name ending in {suffix}")
+    _writable_folder_or_fail(target.parent)
+    return target
+
+
+@app.command("export")
+def export_cmd(
+    result: Annotated[Path, typer.Argument(help="RESULT.nc")],
+    fmt: Annotated[str, typer.Option("--format", help="mcap (ROS 2 messages; docs/export.md).")] = "mcap",
+    out_file: Annotated[Path | None, typer.Option("--out", "-o", help="FILE.mcap")] = None,
+):
+    """Export a result for Foxglove and ROS 2 tools (MCAP of ROS 2 messages)."""
+    from pvfc.io.ros2_mcap import export_mcap, summary_beside
+
+    if fmt != "mcap":
+        _fail(f"--format must be mcap, got {fmt!r}")
+    res = _load_result(result)
+    target = _output_file(result, out_file, ".mcap")
+    try:
+        export_mcap(res, target, summary=summary_beside(result))
+    except OSError as e:
+        _fail(f"--out {target}: cannot write it ({e.strerror or e})")
+    out.print(f"written: {_e(target)}", highlight=False)
+
+
+@app.command("report")
+def report_cmd(
+    result: Annotated[Path, typer.Argument(help="RESULT.nc")],
+    out_file: Annotated[Path | None, typer.Option("--out", "-o", help="FILE.html")] = None,
+):
+    """One self-contained interactive HTML report of a result (works offline)."""
+    from pvfc.io.ros2_mcap import summary_beside
+    from pvfc.viz.report import html_report
+
+    res = _load_result(result)
+    target = _output_file(result, out_file, ".html")
+    try:
+        html_report(res, target, summary=summary_beside(result))
+    except OSError as e:
+        _fail(f"--out {target}: cannot write it ({e.strerror or e})")
+    out.print(f"written: {_e(target)}", highlight=False)
 
 
 def main() -> None:
