@@ -1,5 +1,6 @@
 """Engine, integrators, batches and long runs."""
 
+import json
 import os
 
 import jax.numpy as jnp
@@ -64,6 +65,33 @@ def test_batch_matches_single_runs():
         for k in ("object_x", "object_phi", "torque_right", "energy", "force_meas_x"):
             np.testing.assert_allclose(b[i][k], r[k], atol=1e-8, rtol=0)
         assert df["contour_error_rms"][i] == pytest.approx(r.metrics["contour_error_rms"], rel=1e-6)
+
+
+def test_batch_varies_the_sensors_numbers():
+    """Every number of the sensors is a traced parameter (issue 27): one batch varies the
+    filter's bandwidth, the observer's poles, a noise level, the encoder's resolution and
+    the force bias; with ``chunk_size = 1`` each variant is its single run bit for bit,
+    vmapped (3 lanes) within rounding; a branch (a noise switched on) is refused."""
+    base = pvfc.load_scenario("paper", "sensors.force.noise_std=0.05", duration=1.0)
+    over = {
+        "sensors.force.bandwidth": [10.0, 4.0, 25.0],
+        "sensors.observer.poles": [[-50.0, -50.0], [-30.0, -70.0], [-80.0, -80.0]],
+        "sensors.force.noise_std": [0.05, 0.2, 0.1],
+        "sensors.encoders.counts_per_rev": [0.0, 0.0, 0.0],
+        "sensors.force.bias": [[0.0, 0.0], [0.3, -0.1], [0.0, 0.2]],
+    }
+    one = simulate_batch(base, over, chunk_size=1, check=False)
+    lanes = simulate_batch(base, over, chunk_size=3, check=False)
+    for i in range(3):
+        sets = [f"{k}={json.dumps(v[i])}" for k, v in over.items()]
+        r = pvfc.simulate(pvfc.load_scenario(base, *sets), check=False)
+        for k in ("object_phi", "force_meas_x", "phi_ddot_est", "torque_right"):
+            assert one[i][k].tobytes() == r[k].tobytes(), (i, k)
+            a, b = np.asarray(lanes[i][k]), np.asarray(r[k])
+            assert np.max(np.abs(a - b)) <= 1e-10 * (1 + np.max(np.abs(b))), (i, k)
+    assert not np.array_equal(one[0]["force_meas_x"], one[1]["force_meas_x"])
+    with pytest.raises(ScenarioError, match=r"sensors\.encoders\.noise_std != 0 differs"):
+        simulate_batch(base, {"sensors.encoders.noise_std": [0.0, 0.1]})
 
 
 def test_batch_refuses_structure_changes():
@@ -181,7 +209,9 @@ def test_batch_in_worker_processes_is_bit_identical():
     over = {"seed": [0, 1, 2], "controller.mu": [1.0, 1.1, 1.2]}
     one = simulate_batch(s, over, chunk_size=2, workers=1)
     seen = []
-    two = simulate_batch(s, over, chunk_size=2, workers=2, progress=lambda d, n: seen.append((d, n)))
+    two = simulate_batch(
+        s, over, chunk_size=2, workers=2, progress=lambda d, n: seen.append((d, n))
+    )
     assert seen == [(2, 3), (3, 3)]  # each chunk's results as they arrive
     # chunks of one variant run the single-run program, in the workers too
     lone = simulate_batch(s, over, chunk_size=1, workers=2)

@@ -242,3 +242,37 @@ def test_a_second_sweep_on_the_same_folder_is_refused(tmp_path):
     # the lock goes with its holder: the folder is usable at once
     res = sweep({**STUDY, "grid": {"controller.mu": [1.0]}}, out, workers=0)
     assert res.n_variants == 1
+
+
+def test_a_study_over_the_force_bandwidth_compiles_one_program(tmp_path, monkeypatch):
+    """The filter's bandwidth is a traced parameter (issue 27): a study over 6 values is
+    one structure group, and its chunks (one worker: this process) obtain one compiled
+    loop (counted at the compile cache, pvfc.sim.aot.compiled_chunk); each row is the
+    single run of its value, and the values do reach the program (the rows differ)."""
+    from pvfc.scenarios import batch
+    from pvfc.sim import aot
+
+    values = [4.0, 6.0, 8.0, 10.0, 12.0, 16.0]
+    st = {**STUDY, "grid": {"sensors.force.bandwidth": values}, "chunk_size": 3}
+    p = plan(st)
+    assert len(p.groups) == 1 and len(p.chunks) == 2
+    calls = []
+    inner = aot.compiled_chunk
+
+    def counted(structure, length, args, lower):
+        calls.append(structure)
+        return inner(structure, length, args, lower)
+
+    monkeypatch.setattr(aot, "compiled_chunk", counted)
+    batch._COMPILED.clear()
+    sweep(st, tmp_path / "bw", workers=0)
+    assert len(calls) == 1
+    df = read_table(tmp_path / "bw")
+    assert len(set(df["contour_error_rms"])) == len(values)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for vid in (0, 4):
+            single = pvfc.simulate(variant_scenario(p, vid))
+            for k in ("contour_error_rms", "orientation_error_rms"):
+                a, b = df.loc[vid, k], single.metrics[k]
+                assert abs(a - b) <= 1e-9 * abs(b), (vid, k)
