@@ -1,5 +1,9 @@
-"""The package's shape: layers that run one way (docs/extending.md), no global state
-changed by ``import pvfc``, and a README table generated from the variable registry."""
+"""The package's shape: layers that run one way, no import cycle at module or package
+level, no global state changed by ``import pvfc``, and a README table generated from
+the variable registry.
+
+:data:`LAYERS` is the house's one layer table: ARCHITECTURE.md and docs/extending.md
+cite it, they do not restate it."""
 
 import ast
 import os
@@ -13,26 +17,27 @@ from pvfc.sim import variables
 SRC = pathlib.Path(pvfc.__file__).parent
 ROOT = SRC.parent.parent
 
-#: module prefix → layer (the longest matching prefix wins); docs/extending.md
+#: module prefix → layer (the longest matching prefix wins). An import goes to the same
+#: layer or down, never up (but for :data:`HANDOFFS`). Every module has a prefix here
+#: (a new package or top-level module is given its layer when it is added).
 LAYERS = {
+    # the bottom floor: pure helpers and the parts' contracts, importing no layer above
     "pvfc.linalg": 0, "pvfc.params": 0, "pvfc.integrators": 0, "pvfc.runtime": 0,
-    "pvfc.parts": 0, "pvfc.version": 0, "pvfc.safeio.atomic": 0, "pvfc.safeio.render": 0,
-    "pvfc.safeio.safe_yaml": 0,
-    "pvfc.fields": 1,
-    "pvfc.core": 2,
-    "pvfc.models": 3,
-    "pvfc.sensors": 4, "pvfc.control": 4, "pvfc.plants": 4,
-    "pvfc.sim": 5,
-    "pvfc.scenarios": 6, "pvfc.analysis": 6,
-    "pvfc.io": 7, "pvfc.viz": 7, "pvfc.study": 7,
-    "pvfc.cli": 8, "pvfc.cli_render": 8,
+    "pvfc.parts": 0, "pvfc.version": 0, "pvfc.safeio": 0, "pvfc.registry": 0,
+    "pvfc.fields": 1,  # velocity fields and the task's reference
+    "pvfc.core": 2,  # general PVFC for any mechanical system
+    "pvfc.models": 3,  # robots, payload, the cooperative plant's equations, environment
+    "pvfc.sensors": 4, "pvfc.control": 4, "pvfc.plants": 4,  # the parts
+    "pvfc.sim": 5,  # the closed loop, timing, metrics, variables, Result and its writer
+    "pvfc.scenarios": 6, "pvfc.analysis": 6,  # schema, loading, building, checks, batch
+    "pvfc.io": 7, "pvfc.viz": 7, "pvfc.study": 7,  # result files read back, figures, studies
+    "pvfc.cli": 8, "pvfc.cli_render": 8, "pvfc.__main__": 8,  # the command line
     "pvfc": 9,  # the package's own __init__: the public API over everything
 }  # fmt: skip
 
-#: upward imports allowed: a result's hand-off to its writers and plotters (inside the
-#: method, as python-control's .plot() does)
+#: upward imports allowed: a result's hand-off to its plotters (inside the method, as
+#: python-control's .plot() does)
 HANDOFFS = {
-    ("pvfc.sim.result", "pvfc.io.netcdf"),
     ("pvfc.sim.result", "pvfc.viz.figures"),
     ("pvfc.sim.result", "pvfc.viz.animation"),
     ("pvfc.core.simulate", "pvfc.viz.core_plots"),
@@ -92,6 +97,85 @@ def _resolve(name: str) -> str:
     return name
 
 
+def package(module: str) -> str:
+    """The package-level node of a module: ``pvfc.X`` (a subpackage or a top-level
+    module), or ``pvfc`` itself."""
+    return ".".join(module.split(".")[:2])
+
+
+def import_graph(level: str) -> dict[str, set[str]]:
+    """Who imports whom at run time (module- and function-level imports; annotations
+    only and the documented :data:`HANDOFFS` left out), between modules or packages.
+
+    Parameters
+    ----------
+    level : {"module", "package"}
+        The nodes: modules, or :func:`package` of each.
+    """
+    node = (lambda m: m) if level == "module" else package
+    graph: dict[str, set[str]] = {}
+    for mod, path in modules():
+        for name, _, _ in imports(path, mod):
+            target = _resolve(name)
+            if (mod, target) in HANDOFFS:
+                continue
+            a, b = node(mod), node(target)
+            graph.setdefault(a, set())
+            if a != b:
+                graph[a].add(b)
+    return graph
+
+
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one node (Tarjan's algorithm,
+    iterative): each is a set of nodes that import each other round a circle."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    out = []
+    for root in sorted(graph):
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph.get(root, ()))))]
+        index[root] = low[root] = len(index)
+        stack.append(root)
+        on_stack.add(root)
+        while work:
+            v, children = work[-1]
+            w = next(children, None)
+            if w is not None:
+                if w not in index:
+                    index[w] = low[w] = len(index)
+                    stack.append(w)
+                    on_stack.add(w)
+                    work.append((w, iter(sorted(graph.get(w, ())))))
+                elif w in on_stack:
+                    low[v] = min(low[v], index[w])
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[v])
+            if low[v] == index[v]:
+                comp = []
+                while True:
+                    w = stack.pop()
+                    on_stack.discard(w)
+                    comp.append(w)
+                    if w == v:
+                        break
+                if len(comp) > 1:
+                    out.append(sorted(comp))
+    return out
+
+
+def test_every_module_has_a_layer():
+    """Only the package's ``__init__`` falls to the catch-all ``pvfc``: a new package
+    or top-level module is given its layer in :data:`LAYERS`."""
+    bare = [m for m, _ in modules() if m != "pvfc" and layer(m) == LAYERS["pvfc"]]
+    assert not bare, f"modules without a layer in LAYERS: {bare}"
+
+
 def test_no_module_imports_a_higher_layer():
     bad = []
     for mod, path in modules():
@@ -104,30 +188,38 @@ def test_no_module_imports_a_higher_layer():
 
 
 def test_the_layer_check_can_fail():
-    """The check sees an upward import (a control module importing the loop)."""
+    """The check sees an upward import (a control module importing the loop), and the
+    bottom-floor helpers sit below every layer that uses them."""
     assert layer("pvfc.control.decentralized") < layer("pvfc.sim.loop")
     assert layer("pvfc.safeio.atomic") == 0 and layer("pvfc.io.netcdf") == 7
+    assert layer("pvfc.sim.result_file") == layer("pvfc.sim.result") < layer("pvfc.io.netcdf")
 
 
-def test_no_import_cycles():
-    """Module-level imports form a DAG (function-level ones are deferred by design)."""
-    graph = {}
-    for mod, path in modules():
-        graph[mod] = {_resolve(n) for n, _, f in imports(path, mod) if not f} - {mod}
-    state: dict = {}
+def test_no_import_cycles_between_modules_or_packages():
+    """No circle of imports at run time, between modules nor between packages (the
+    strongly connected components of both graphs are single nodes): the result's writer
+    is the sim layer's own (``sim.result_file``), io only reads files back, and the
+    bottom floor (``safeio``) imports nothing above it."""
+    for level in ("module", "package"):
+        found = cycles(import_graph(level))
+        assert not found, f"{level}-level import cycles: {found}"
 
-    def visit(m, stack):
-        state[m] = 1
-        for n in graph.get(m, ()):
-            if state.get(n) == 1:
-                raise AssertionError("import cycle: " + " -> ".join([*stack, m, n]))
-            if n not in state:
-                visit(n, [*stack, m])
-        state[m] = 2
 
-    for m in graph:
-        if m not in state:
-            visit(m, [])
+def test_the_cycle_check_can_fail():
+    """Tarjan's components on graphs with known circles: a 2-cycle, a 3-cycle beside a
+    chain, a self-contained DAG; and the package graph of the tree before this round's
+    change (io.netcdf ↔ sim.result through Result and save_result, with io ↔ scenarios
+    ↔ sim through the bottom-floor helpers then in io)."""
+    assert cycles({"a": {"b"}, "b": {"a"}}) == [["a", "b"]]
+    g = {"a": {"b"}, "b": {"c"}, "c": {"a", "d"}, "d": {"e"}, "e": set()}
+    assert cycles(g) == [["a", "b", "c"]]
+    assert cycles({"a": {"b", "c"}, "b": {"c"}, "c": set()}) == []
+    before = {
+        "pvfc.io": {"pvfc.sim", "pvfc.scenarios"},  # io.netcdf: Result, validate
+        "pvfc.sim": {"pvfc.io"},  # sim.result: save_result; sim.aot: io.atomic
+        "pvfc.scenarios": {"pvfc.io", "pvfc.sim"},  # load: io.safe_yaml; base: io.render
+    }
+    assert cycles(before) == [["pvfc.io", "pvfc.scenarios", "pvfc.sim"]]
 
 
 def test_function_level_imports_say_why():

@@ -14,10 +14,11 @@ from typing import Any
 import yaml
 from pydantic import BaseModel, ValidationError
 
+from pvfc.registry import PARTS
 from pvfc.runtime import Cache
 from pvfc.safeio import safe_yaml
 from pvfc.safeio.render import clip, quote
-from pvfc.scenarios.schema import CONTROLLER_SPECS, Scenario
+from pvfc.scenarios.schema import Scenario
 
 #: largest scenario file read (bytes); a scenario is a few kilobytes
 MAX_FILE_BYTES = 10 * 1024**2
@@ -411,6 +412,9 @@ def _is_union_tag(x) -> bool:
 def validate(data: dict) -> Scenario:
     """A :class:`Scenario` from plain data, or a :class:`ScenarioError` naming every key.
 
+    The part types of ``$PVFC_PLUGINS`` and of the ``pvfc.parts`` entry points are
+    registered first (:meth:`pvfc.registry.Registry.load_plugins`, once per process).
+
     Parameters
     ----------
     data : dict
@@ -419,12 +423,17 @@ def validate(data: dict) -> Scenario:
     Raises
     ------
     ScenarioError
-        Invalid data; also (a safety net) when a validator meets arithmetic it cannot
-        do, or nesting Python cannot follow, instead of a traceback.
+        Invalid data, or a plugin module that cannot be imported; also (a safety
+        net) when a validator meets arithmetic it cannot do, or nesting Python cannot
+        follow, instead of a traceback.
     """
     # the limits of a file for data from anywhere: pydantic reports a RecursionError of
     # its own on 5000 levels as an "Exception ignored" on stderr
     _check_tree(data, "scenario")
+    try:  # the part types of $PVFC_PLUGINS and the entry points, before the first scenario
+        PARTS.load_plugins()
+    except ImportError as e:
+        raise ScenarioError(str(e)) from None
     try:
         return Scenario.model_validate(data)
     except ValidationError as e:
@@ -489,10 +498,11 @@ def _switch_controller(data: dict, old: str | None) -> None:
     new = _controller_type(data)
     if old is None or new == old:
         return
-    if old not in CONTROLLER_SPECS or new not in CONTROLLER_SPECS:
+    known = PARTS.names("controller")
+    if old not in known or new not in known:
         return
-    keep = set(CONTROLLER_SPECS[new].model_fields)
-    own = set(CONTROLLER_SPECS[old].model_fields) - keep
+    keep = set(PARTS.part("controller", new).config.model_fields)
+    own = set(PARTS.part("controller", old).config.model_fields) - keep
     for key in own:
         data["controller"].pop(key, None)
 

@@ -1,12 +1,32 @@
-"""The scenario schema: pydantic v2 models, SI units and radians (ARCHITECTURE.md)."""
+"""The scenario schema: pydantic v2 models, SI units and radians (ARCHITECTURE.md).
+
+The four sections that name a part, ``controller``, ``sensors``, ``plant`` and
+``field`` (the reference), are discriminated unions on ``type`` of the part types
+registered in :data:`pvfc.registry.PARTS`; the built-in types register themselves at
+the end of this module through the public functions, and a type registered later (a
+plugin) rebuilds the unions (:func:`_rebuild`), so that its section is validated like a
+built-in one. Each section's model derives from its kind's base
+(:class:`ControllerSpecBase`, :class:`SensorsSpecBase`, :class:`PlantSpecBase`,
+:class:`FieldSpecBase`) and states what it needs of the other sections in
+:meth:`Section.consistent`, which :class:`Scenario` calls: no branch on a type's name.
+"""
 
 from __future__ import annotations
 
 import math
-from typing import Annotated, ClassVar, Literal
+from typing import Annotated, ClassVar, Literal, Union
 
 from pydantic import Field, field_validator, model_validator
+from pydantic.fields import FieldInfo
 
+from pvfc.registry import (
+    PARTS,
+    PartType,
+    register_controller,
+    register_plant,
+    register_reference,
+    register_sensor,
+)
 from pvfc.scenarios.base import Model
 
 PositiveFloat = Annotated[float, Field(gt=0)]
@@ -154,8 +174,32 @@ class PolygonSpec(Model):
 PayloadSpec = Annotated[RodSpec | RigidBodySpec | PolygonSpec, Field(discriminator="type")]
 
 
+class Section(Model):
+    """A section that names a part type (``type``): what it needs of the others."""
+
+    def consistent(self, scenario: Scenario) -> None:
+        """Check what this type needs of the other sections (the schema of each section
+        alone cannot); the default needs nothing.
+
+        Parameters
+        ----------
+        scenario : Scenario
+            The whole scenario, every section validated.
+
+        Raises
+        ------
+        ValueError
+            Naming the keys that disagree.
+        """
+
+
 # -- fields ---------------------------------------------------------------------------
-class CircleSpec(Model):
+class FieldSpecBase(Section):
+    """The base of a ``field`` section: the task's velocity field
+    (:func:`pvfc.registry.register_reference`)."""
+
+
+class CircleSpec(FieldSpecBase):
     """The regularised Lyapunov circle field (MODEL.md §2, :class:`pvfc.fields.CircleField`).
 
     Attributes
@@ -182,7 +226,7 @@ class CircleSpec(Model):
     clockwise: bool = False
 
 
-class EllipseSpec(Model):
+class EllipseSpec(FieldSpecBase):
     """An ellipse as a level-set field (:func:`pvfc.fields.ellipse_field`).
 
     Attributes
@@ -213,7 +257,7 @@ class EllipseSpec(Model):
     clockwise: bool = False
 
 
-class PathSpec(Model):
+class PathSpec(FieldSpecBase):
     """A path through ``points`` (waypoints, or samples of a parametric curve): a cubic
     spline, periodic when ``closed``, natural and extended by its end tangents when
     open; ``length`` (m) is the convergence length ``ℓ`` (keep it below the smallest
@@ -249,7 +293,7 @@ class PathSpec(Model):
         return self
 
 
-class LineSpec(Model):
+class LineSpec(FieldSpecBase):
     """The straight line through ``point`` travelled at ``angle`` (rad).
 
     Attributes
@@ -274,7 +318,7 @@ class LineSpec(Model):
     length: PositiveFloat = 0.5
 
 
-class PointSpec(Model):
+class PointSpec(FieldSpecBase):
     """Point attractor to ``goal``, speed ``v0 d/sqrt(d² + r²)`` (``radius`` = r).
 
     Attributes
@@ -372,51 +416,7 @@ class SuperquadricObstacleSpec(Model):
     inflate: NonNegFloat = 0.0
 
 
-ObstacleSpec = Annotated[
-    CircleObstacleSpec | BoxObstacleSpec | SuperquadricObstacleSpec, Field(discriminator="type")
-]
-
-BaseFieldSpec = Annotated[
-    CircleSpec | EllipseSpec | PathSpec | LineSpec | PointSpec, Field(discriminator="type")
-]
-
-
-class ObstaclesSpec(Model):
-    """``field`` modulated round ``obstacles`` (pvfc.fields.obstacles): ``margin`` (m),
-    the influence beyond each inflated boundary; ``tangent_gain``, the tangential
-    speed-up ``1 + k_t w`` near it.
-
-    Attributes
-    ----------
-    type : str
-        ``"obstacles"``.
-    field : field spec
-        The base field (``circle``, ``ellipse``, ``path``, ``line`` or ``point``; a
-        mapping without ``type`` is a circle).
-    obstacles : list of obstacle specs
-        At least one circle, box or superquadric.
-    margin : float
-        Influence margin ``δ`` (m), > 0.
-    tangent_gain : float
-        ``k_t`` (dimensionless), >= 0.
-    """
-
-    type: Literal["obstacles"] = "obstacles"
-    field: BaseFieldSpec
-    obstacles: list[ObstacleSpec] = Field(min_length=1)
-    margin: PositiveFloat = 0.3
-    tangent_gain: NonNegFloat = 1.0
-
-    @model_validator(mode="before")
-    @classmethod
-    def _inner_type(cls, data):
-        inner = data.get("field") if isinstance(data, dict) else None
-        if isinstance(inner, dict) and "type" not in inner:
-            data = {**data, "field": {"type": "circle", **inner}}
-        return data
-
-
-class FigureEightSpec(Model):
+class FigureEightSpec(FieldSpecBase):
     """A self-paced figure eight (lemniscate of Gerono) for the object's centre:
     ``q_d(s) = c + R(α) (a sin s, b sin 2s)``, which crosses itself at ``c``, followed
     with a pseudo-time ``s`` (paper §2.1 and refs. (4)(5); docs/fields.md, "Self-paced
@@ -460,9 +460,85 @@ class FigureEightSpec(Model):
     s0: float = 0.0
     pacing_inertia: PositiveFloat | None = None
 
+    def consistent(self, scenario: Scenario) -> None:
+        """A controller that drives the pseudo-time (registered ``paced``), and an
+        orientation reference other than ``radial`` (:meth:`Section.consistent`).
 
-#: field types on ``(x_o, s)``: self-paced paths (the pseudo-time is part of the task)
-PACED_FIELDS = ("figure_eight",)
+        Parameters
+        ----------
+        scenario : Scenario
+            The whole scenario.
+        """
+        c = scenario.controller
+        if not PARTS.part("controller", c.type).paced:
+            paced = [p.name for p in PARTS.types("controller") if p.paced]
+            raise ValueError(
+                f"field.type = {self.type} (a self-paced path) needs "
+                f"controller.type = {' or '.join(paced)} (a controller that drives its "
+                f"pseudo-time), got {c.type!r}"
+            )
+        if c.orientation == "radial":
+            raise ValueError(
+                f"field.type = {self.type}: controller.orientation = radial is "
+                "singular where the path crosses its centre; allowed: tangent, constant"
+            )
+
+
+ObstacleSpec = Annotated[
+    CircleObstacleSpec | BoxObstacleSpec | SuperquadricObstacleSpec, Field(discriminator="type")
+]
+
+#: the fields obstacles may wrap (``field.field``): every field type but ``obstacles``
+BaseFieldSpec = Annotated[
+    CircleSpec | EllipseSpec | PathSpec | LineSpec | PointSpec | FigureEightSpec,
+    Field(discriminator="type"),
+]
+
+
+class ObstaclesSpec(FieldSpecBase):
+    """``field`` modulated round ``obstacles`` (pvfc.fields.obstacles): ``margin`` (m),
+    the influence beyond each inflated boundary; ``tangent_gain``, the tangential
+    speed-up ``1 + k_t w`` near it.
+
+    Attributes
+    ----------
+    type : str
+        ``"obstacles"``.
+    field : field spec
+        The base field (``circle``, ``ellipse``, ``path``, ``line`` or ``point``; a
+        mapping without ``type`` is a circle).
+    obstacles : list of obstacle specs
+        At least one circle, box or superquadric.
+    margin : float
+        Influence margin ``δ`` (m), > 0.
+    tangent_gain : float
+        ``k_t`` (dimensionless), >= 0.
+    """
+
+    type: Literal["obstacles"] = "obstacles"
+    field: BaseFieldSpec
+    obstacles: list[ObstacleSpec] = Field(min_length=1)
+    margin: PositiveFloat = 0.3
+    tangent_gain: NonNegFloat = 1.0
+
+    @model_validator(mode="before")
+    @classmethod
+    def _inner_type(cls, data):
+        inner = data.get("field") if isinstance(data, dict) else None
+        if isinstance(inner, dict) and "type" not in inner:
+            data = {**data, "field": {"type": "circle", **inner}}
+        return data
+
+    def consistent(self, scenario: Scenario) -> None:
+        """What the wrapped field needs (:meth:`Section.consistent`).
+
+        Parameters
+        ----------
+        scenario : Scenario
+            The whole scenario.
+        """
+        self.field.consistent(scenario)
+
 
 FieldSpec = Annotated[
     CircleSpec | EllipseSpec | PathSpec | LineSpec | PointSpec | ObstaclesSpec | FigureEightSpec,
@@ -605,8 +681,9 @@ class ModelSpec(Model):
     friction: BelievedFriction = BelievedFriction()
 
 
-class _ControllerBase(Model):
-    """What every controller shares: the minor loop (``mu``), the energy design
+class ControllerSpecBase(Section):
+    """The base of a ``controller`` section (:func:`pvfc.registry.register_controller`):
+    what every controller shares, the minor loop (``mu``), the energy design
     (``energy_ref``, ``flywheel_ref``, ``gamma_ref``), the orientation PD and reference
     (``orientation``: ``radial`` ``φ_d = atan2(x_o − c) + φ_off``, the paper's;
     ``tangent`` ``φ_d = atan2(V(x_o)) + φ_off``, along the field; ``constant``
@@ -616,7 +693,31 @@ class _ControllerBase(Model):
     ``energy_guard`` (docs/passivity.md: each period the flywheel gives up the virtual
     energy above ``Ē_i``; not used by the tracking baseline, which has no flywheel).
 
-    ``assumed_payload`` (deprecated) is read as ``model.payload``."""
+    ``assumed_payload`` (deprecated) is read as ``model.payload``.
+
+    Attributes
+    ----------
+    mu : float
+        ``μ`` (kg), > 0: the minor loop's apparent mass.
+    energy_ref, flywheel_ref, gamma_ref : float
+        The energy design ``Ē_ref`` (J), ``q̇_F,ref`` (rad/s) and ``γ_ref`` (1/s), > 0.
+    Kp, Kd : float
+        The orientation PD's gains, >= 0.
+    phi_off : float
+        ``φ_off`` (rad; or ``phi_off_deg``).
+    orientation : {"radial", "tangent", "constant"}
+        The orientation reference.
+    feedforward : bool
+        Add the ``I_o φ̈_d`` feed-forward to the orientation PD.
+    v_I : float or signal
+        The internal-force command (N).
+    model : ModelSpec
+        The robots, payload and friction as the controller believes them.
+    compensation : float
+        Fraction (0–1) of the believed wheel friction added to the torques.
+    energy_guard : bool
+        The flywheel gives up the virtual energy above ``Ē_i`` each period.
+    """
 
     ANGLES: ClassVar[tuple[str, ...]] = ("phi_off",)
     mu: PositiveFloat = 1.0
@@ -655,7 +756,7 @@ class _ControllerBase(Model):
         return data
 
 
-class DecentralizedSpec(_ControllerBase):
+class DecentralizedSpec(ControllerSpecBase):
     """Each robot's own PVFC with consistent scaling ``c_i = μ + ρ_i m`` (MODEL.md §5);
     ``rho``: the load shares ``ρ_i`` (default equal).
 
@@ -670,8 +771,25 @@ class DecentralizedSpec(_ControllerBase):
     type: Literal["decentralized"] = "decentralized"
     rho: list[NonNegFloat] | None = None
 
+    def consistent(self, scenario: Scenario) -> None:
+        """One load share per robot, summing to 1 (:meth:`Section.consistent`).
 
-class CentralizedSpec(_ControllerBase):
+        Parameters
+        ----------
+        scenario : Scenario
+            The whole scenario.
+        """
+        n = n_robots(scenario)
+        if self.rho is not None:
+            if len(self.rho) != n:
+                raise ValueError(f"controller.rho has {len(self.rho)} entries for {n} robots")
+            if abs(sum(self.rho) - 1.0) > 1e-9:
+                raise ValueError(
+                    f"controller.rho must sum to 1, got {sum(self.rho):.12g} ({self.rho})"
+                )
+
+
+class CentralizedSpec(ControllerSpecBase):
     """One PVFC on the reduced system ``(x_o, φ)`` (the paper's ref. 7; MODEL.md §5, end);
     ``k_phi`` (1/s): the rate of the orientation part of its field.
 
@@ -687,7 +805,7 @@ class CentralizedSpec(_ControllerBase):
     k_phi: PositiveFloat = 2.0
 
 
-class TrackingSpec(_ControllerBase):
+class TrackingSpec(ControllerSpecBase):
     """Computed-torque PD on a timed circle at the field's speed, bandwidth ``bandwidth``
     (rad/s; default ``2 γ_ref Ē_ref``, the PVFC's convergence rate).
 
@@ -702,10 +820,19 @@ class TrackingSpec(_ControllerBase):
     type: Literal["tracking"] = "tracking"
     bandwidth: PositiveFloat | None = None
 
+    def consistent(self, scenario: Scenario) -> None:
+        """A circle field: it tracks a timed circle (:meth:`Section.consistent`).
 
-#: controller type → its spec (the registry of scenarios/build.py has the builders)
-CONTROLLER_SPECS = {"decentralized": DecentralizedSpec, "centralized": CentralizedSpec,
-                    "tracking": TrackingSpec}  # fmt: skip
+        Parameters
+        ----------
+        scenario : Scenario
+            The whole scenario.
+        """
+        if scenario.field.type != "circle":
+            raise ValueError(
+                "controller.type = tracking needs a circle field (it tracks a timed circle)"
+            )
+
 
 ControllerSpec = Annotated[
     DecentralizedSpec | CentralizedSpec | TrackingSpec, Field(discriminator="type")
@@ -806,11 +933,18 @@ class JointEncoderSpec(Model):
     counts_per_rev: NonNegFloat = 0.0
 
 
-class SensorsSpec(Model):
-    """Every robot's sensors (MODEL.md §6).
+class SensorsSpecBase(Section):
+    """The base of a ``sensors`` section: every robot's sensors
+    (:func:`pvfc.registry.register_sensor`)."""
+
+
+class SensorsSpec(SensorsSpecBase):
+    """Every robot's sensors (MODEL.md §6): the suite of :class:`pvfc.sensors.suite.SensorSuite`.
 
     Attributes
     ----------
+    type : str
+        ``"suite"``.
     force : ForceSensorSpec
         The joint force sensor.
     observer : ObserverSpec
@@ -823,11 +957,28 @@ class SensorsSpec(Model):
         Pose from the wheel encoders (else the true pose).
     """
 
+    type: Literal["suite"] = "suite"
     force: ForceSensorSpec = ForceSensorSpec()
     observer: ObserverSpec = ObserverSpec()
     encoders: EncoderSpec = EncoderSpec()
     joint_encoder: JointEncoderSpec = JointEncoderSpec()
     dead_reckoning: bool = True
+
+    def consistent(self, scenario: Scenario) -> None:
+        """Ideal sensing under continuous timing (:meth:`Section.consistent`).
+
+        Parameters
+        ----------
+        scenario : Scenario
+            The whole scenario.
+        """
+        if scenario.timing.mode == "continuous" and (
+            self.force.filter != "ideal" or self.observer.type != "exact" or self.dead_reckoning
+        ):
+            raise ValueError(
+                "timing.mode = continuous needs ideal sensing: sensors.force.filter = ideal, "
+                "sensors.observer.type = exact, sensors.dead_reckoning = false"
+            )
 
 
 # -- timing, plant, initial state -------------------------------------------------------
@@ -943,7 +1094,30 @@ class MujocoSpec(Model):
         return v
 
 
-class PlantSpec(Model):
+class PlantSpecBase(Section):
+    """The base of a ``plant`` section (:func:`pvfc.registry.register_plant`): the
+    wheel friction and torque limit every plant has
+    (:class:`pvfc.models.PlantOptions`).
+
+    Attributes
+    ----------
+    viscous : float
+        Wheel viscous friction (N m s/rad), >= 0.
+    coulomb : float
+        Wheel Coulomb friction (N m), >= 0.
+    coulomb_smoothing : float
+        ``ω_s`` of its ``tanh(ϕ̇/ω_s)`` smoothing (rad/s), > 0.
+    torque_limit : float, optional
+        Wheel torque saturation (N m); ``None``: none.
+    """
+
+    viscous: NonNegFloat = 0.0
+    coulomb: NonNegFloat = 0.0
+    coulomb_smoothing: PositiveFloat = 0.05
+    torque_limit: PositiveFloat | None = None
+
+
+class PlantSpec(PlantSpecBase):
     """The plant: ``type`` ``minimal`` (minimal coordinates, RK4) or ``mujoco`` (MuJoCo's
     contact physics, settings under ``mujoco``); wheel friction and torque limit for both
     (:class:`pvfc.models.PlantOptions`).
@@ -1219,6 +1393,8 @@ class Scenario(Model):
                 ("payload", "rod"),
                 ("field", "circle"),
                 ("controller", "decentralized"),
+                ("sensors", "suite"),
+                ("plant", "minimal"),
             ):
                 if isinstance(data.get(key), dict) and "type" not in data[key]:
                     data[key] = {"type": default, **data[key]}
@@ -1227,46 +1403,21 @@ class Scenario(Model):
     @model_validator(mode="after")
     def _consistent(self):
         n = n_robots(self)
-        c = self.controller
-        if getattr(c, "rho", None) is not None:
-            if len(c.rho) != n:
-                raise ValueError(f"controller.rho has {len(c.rho)} entries for {n} robots")
-            if abs(sum(c.rho) - 1.0) > 1e-9:
-                raise ValueError(f"controller.rho must sum to 1, got {sum(c.rho):.12g} ({c.rho})")
+        self.controller.consistent(self)
         if self.robots.each is not None and len(self.robots.each) != n:
             raise ValueError(f"robots.each has {len(self.robots.each)} entries for {n} robots")
         for key in ("heading", "castor"):
             v = getattr(self.initial, key)
             if isinstance(v, list) and len(v) != n:
                 raise ValueError(f"initial.{key} has {len(v)} entries for {n} robots")
-        if self.timing.mode == "continuous":
-            s = self.sensors
-            if s.force.filter != "ideal" or s.observer.type != "exact" or s.dead_reckoning:
-                raise ValueError(
-                    "timing.mode = continuous needs ideal sensing: sensors.force.filter = ideal, "
-                    "sensors.observer.type = exact, sensors.dead_reckoning = false"
-                )
+        self.sensors.consistent(self)
+        self.plant.consistent(self)
         holds = [d for d in self.disturbances if d.type == "hold" and d.point is None]
         if len(holds) > 1:
             raise ValueError(
                 "disturbances: at most one hold may anchor where the object is (point: null)"
             )
-        if self.field.type in PACED_FIELDS:
-            c = self.controller
-            if c.type != "decentralized":
-                raise ValueError(
-                    f"field.type = {self.field.type} (a self-paced path) needs "
-                    f"controller.type = decentralized, got {c.type!r}"
-                )
-            if c.orientation == "radial":
-                raise ValueError(
-                    f"field.type = {self.field.type}: controller.orientation = radial is "
-                    "singular where the path crosses its centre; allowed: tangent, constant"
-                )
-        if self.controller.type == "tracking" and self.field.type != "circle":
-            raise ValueError(
-                "controller.type = tracking needs a circle field (it tracks a timed circle)"
-            )
+        self.field.consistent(self)
         if self.duration < self.timing.period * self.timing.log_every:
             raise ValueError(
                 f"duration = {self.duration:g} s is shorter than one logged period "
@@ -1293,3 +1444,70 @@ def n_robots(s: Scenario) -> int:
     if isinstance(p, PolygonSpec):
         return p.n
     return len(p.attachments)
+
+
+# -- the built-in part types, registered as a plugin's are -----------------------------
+# The builders are named, not imported: they need JAX, which validating a scenario
+# (`pvfc validate`) does not (start-up time); the registry imports them on first build.
+_BUILD = "pvfc.scenarios.build"
+register_controller("decentralized", DecentralizedSpec, f"{_BUILD}:_decentralized",
+                    passive=True, paced=True)  # fmt: skip
+register_controller("centralized", CentralizedSpec, f"{_BUILD}:_centralized", passive=True)
+register_controller("tracking", TrackingSpec, f"{_BUILD}:_tracking")
+register_sensor("suite", SensorsSpec, f"{_BUILD}:build_sensor_suite")
+register_plant("minimal", PlantSpec, f"{_BUILD}:_minimal_plant")
+register_plant("mujoco", PlantSpec, f"{_BUILD}:_mujoco_plant")
+for _spec in (CircleSpec, EllipseSpec, PathSpec, LineSpec, PointSpec, FigureEightSpec):
+    register_reference(_spec.model_fields["type"].default, _spec, f"{_BUILD}:builtin_field")
+register_reference("obstacles", ObstaclesSpec, f"{_BUILD}:builtin_field", modulable=False)
+
+#: part kind → the base model of its section
+SECTION_BASES = {"controller": ControllerSpecBase, "sensors": SensorsSpecBase,
+                 "plant": PlantSpecBase, "reference": FieldSpecBase}  # fmt: skip
+
+
+def section_union(kind: str, *, modulable: bool = False):
+    """The annotation of a section: the discriminated union on ``type`` of the
+    registered configs of ``kind`` (one config: the config itself).
+
+    Parameters
+    ----------
+    kind : str
+        A part kind (:data:`pvfc.registry.KINDS`).
+    modulable : bool
+        Only the references obstacles may wrap (``field.field``).
+
+    Returns
+    -------
+    type or typing.Annotated
+    """
+    parts = [p for p in PARTS.types(kind) if p.modulable or not modulable]
+    configs = tuple(dict.fromkeys(p.config for p in parts))
+    if len(configs) == 1:
+        return configs[0]
+    return Annotated[Union[configs], Field(discriminator="type")]  # noqa: UP007
+
+
+def _rebuild(part: PartType) -> None:
+    """Refuse a config that does not derive from its section's base, else rebuild the
+    section unions of :class:`ObstaclesSpec` and :class:`Scenario` from the registry."""
+    base = SECTION_BASES[part.kind]
+    if not issubclass(part.config, base):
+        raise TypeError(
+            f"{part.kind} {part.name!r}: {part.config.__name__} must derive from "
+            f"pvfc.scenarios.schema.{base.__name__}"
+        )
+    fields = ObstaclesSpec.model_fields
+    fields["field"] = FieldInfo.from_annotated_attribute(
+        section_union("reference", modulable=True), fields["field"].default
+    )
+    ObstaclesSpec.model_rebuild(force=True)
+    fields = Scenario.model_fields
+    for kind, key in (("controller", "controller"), ("sensors", "sensors"),
+                      ("plant", "plant"), ("reference", "field")):  # fmt: skip
+        fields[key] = FieldInfo.from_annotated_attribute(section_union(kind), fields[key].default)
+    Scenario.model_rebuild(force=True)
+
+
+# the unions above are the built-ins'; a type registered from now on rebuilds them
+PARTS.subscribe(_rebuild)
