@@ -5,13 +5,17 @@ bounded cache type (:class:`Cache`) for every module-level cache.
 JAX configuration
 -----------------
 
-
-``import pvfc`` changes nothing in JAX. :func:`configure` (which the CLI,
-:func:`pvfc.simulate` and :func:`pvfc.simulate_batch` call for you) does five things:
+``import pvfc`` changes nothing in JAX. :func:`configure` (which the CLI and every public
+entry point call for you, :func:`ensure_x64`) does five things:
 
 * **float64** (``jax_enable_x64``): pvfc's identities hold to ~1e-10 and its runs are
-  bit-reproducible only in double precision (ARCHITECTURE.md). Code that builds pvfc's
-  compiled parts without the call gets a clear error from :func:`require_x64`.
+  bit-reproducible only in double precision (ARCHITECTURE.md). Every public entry point
+  (the fields, :mod:`pvfc.core`, :func:`pvfc.simulate`, :func:`pvfc.simulate_batch`, the
+  analysis, the study) calls :func:`ensure_x64` on first use: :func:`configure` unless
+  it was called already, so nothing needs calling first; a process that turned float64
+  off gets a clear error from :func:`require_x64` instead of a float32 result. Arrays
+  handed in as float32 (or integers) are promoted to float64: a float32 value is exact
+  in float64, so the computation runs from exactly the values given, in double precision.
 * **A persistent compilation cache** in the user's cache folder, so a second run of the
   same scenario structure does not compile again: ``$PVFC_CACHE_DIR``, else
   ``$XDG_CACHE_HOME/pvfc/jax``, else ``~/.cache/pvfc/jax``; ``PVFC_NO_CACHE=1`` or
@@ -497,6 +501,29 @@ def configure(
     _STATE["sync"] = _sync_dispatch(jax)
     _STATE["threads"] = _pin_xla_threads(jax, cpu) if threads == "one" else "default"
     return dict(_STATE)
+
+
+def ensure_x64() -> None:
+    """What every public entry point of pvfc calls first: :func:`configure` with its
+    defaults unless it was called already, then :func:`require_x64`.
+
+    The fields, :class:`pvfc.core.MechanicalSystem`, :class:`pvfc.core.PVFC`,
+    :func:`pvfc.core.simulate`, :func:`pvfc.simulate`, :func:`pvfc.simulate_batch`, the
+    analysis and the study call it when an object is constructed or a function is
+    called, so that a user's first call computes in float64 without a prior
+    :func:`configure` (``import pvfc`` itself still changes nothing). A process that
+    switched float64 off (``configure(x64=False)``, or ``jax_enable_x64`` set back to
+    False) gets :func:`require_x64`'s error instead of a float32 result. After the first
+    call it costs a length test and one read of JAX's flag.
+
+    Raises
+    ------
+    RuntimeError
+        If ``jax_enable_x64`` is off after the call.
+    """
+    if not _STATE:
+        configure()
+    require_x64()
 
 
 def require_x64() -> None:

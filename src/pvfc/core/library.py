@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 
 from pvfc.core.system import MechanicalSystem
-from pvfc.fields.base import FieldBase, VelocityField, as_field
+from pvfc.fields.base import FieldBase, VelocityField, as_field, as_float64
 
 Array = jax.Array
 
@@ -60,7 +60,7 @@ def two_link_arm(
         ``M(q)`` of the arm (``q1`` from the base's ``x`` axis, ``q2`` relative to
         link 1, rad, CCW).
     forward_kinematics : callable
-        ``q -> (x, y)`` of the end point (m).
+        ``q -> (x, y)`` of the end point (m), in float64 (a float32 ``q`` is promoted).
     """
     for name, v in (("m1", m1), ("m2", m2), ("l1", l1), ("l2", l2), ("I1", I1), ("I2", I2)):
         if not v > 0:
@@ -75,6 +75,7 @@ def two_link_arm(
         return jnp.array([[m11, m12], [m12, m22]])
 
     def fk(q):
+        q = as_float64(q)
         return jnp.stack(
             [
                 l1 * jnp.cos(q[0]) + l2 * jnp.cos(q[0] + q[1]),

@@ -1,4 +1,10 @@
-"""Passive Velocity Field Control of Li & Horowitz (paper §2, eqs. 2–6; MODEL.md §1)."""
+"""Passive Velocity Field Control of Li & Horowitz (paper §2, eqs. 2–6; MODEL.md §1).
+
+:class:`PVFC` computes in float64 without a prior :func:`pvfc.configure`: constructing
+it calls :func:`pvfc.runtime.ensure_x64`, and each method takes its arrays through
+:func:`pvfc.fields.base.as_float64` (a float32 ``q``, ``q̇`` or ``q̇_F`` is promoted; a
+float64 one passes unchanged).
+"""
 
 from __future__ import annotations
 
@@ -6,8 +12,9 @@ import jax
 import jax.numpy as jnp
 
 from pvfc.core.system import MechanicalSystem
-from pvfc.fields.base import VelocityField, as_field
+from pvfc.fields.base import VelocityField, as_field, as_float64
 from pvfc.linalg import vdot
+from pvfc.runtime import ensure_x64
 
 Array = jax.Array
 
@@ -105,6 +112,7 @@ class PVFC:
     ):
         if not isinstance(system, MechanicalSystem):
             raise TypeError(f"system must be a MechanicalSystem, got {type(system)!r}")
+        ensure_x64()
         for name, value in (
             ("energy", energy),
             ("flywheel_inertia", flywheel_inertia),
@@ -132,6 +140,7 @@ class PVFC:
         scalar array
             Kinetic energy of the plant moving at the field's velocity (J).
         """
+        q = as_float64(q)
         V = self.field(q)
         return 0.5 * V @ self.system.mass_matrix(q) @ V
 
@@ -148,6 +157,7 @@ class PVFC:
         scalar array
             The flywheel component of the augmented field ``V̄``.
         """
+        q = as_float64(q)
         return jnp.sqrt((2.0 / self.flywheel_inertia) * (self.energy - self.field_energy(q)))
 
     def augmented_field(self, q: Array) -> Array:
@@ -169,7 +179,7 @@ class PVFC:
             When called with a concrete ``q`` where ``Ē <= ½ VᵀMV`` (under ``jit``
             the flywheel component is NaN instead).
         """
-        q = jnp.asarray(q, dtype=jnp.float64)
+        q = as_float64(q)
         self._check_energy(q)
         return jnp.concatenate([self.field(q), self.flywheel_field(q)[None]])
 
@@ -197,7 +207,7 @@ class PVFC:
         (n + 1, n + 1) array
             The augmented mass matrix of eq. 2.
         """
-        M = self.system.mass_matrix(q)
+        M = self.system.mass_matrix(as_float64(q))
         n = M.shape[0]
         Mbar = jnp.zeros((n + 1, n + 1)).at[:n, :n].set(M)
         return Mbar.at[n, n].set(self.flywheel_inertia)
@@ -225,11 +235,10 @@ class PVFC:
         ValueError
             When ``Ē <= ½ VᵀMV`` at a concrete ``q``.
         """
-        q = jnp.asarray(q, dtype=jnp.float64)
-        qdot = jnp.asarray(qdot, dtype=jnp.float64)
+        q, qdot = as_float64(q), as_float64(qdot)
         self._check_energy(q)
         tau_bar = self.augmented_torque(
-            q, jnp.concatenate([qdot, jnp.reshape(flywheel_velocity, (1,))])
+            q, jnp.concatenate([qdot, jnp.reshape(as_float64(flywheel_velocity), (1,))])
         )
         return tau_bar[:-1], tau_bar[-1]
 
@@ -248,6 +257,7 @@ class PVFC:
         (n + 1,) array
             ``τ̄ = (τ, τ_F)`` of eq. 3.
         """
+        q, qbar_dot = as_float64(q), as_float64(qbar_dot)
         w, P, p = self.augmented_terms(q, qbar_dot)
         return pvfc_law(w, P, p, qbar_dot, self.energy, self.gamma)
 
@@ -268,6 +278,7 @@ class PVFC:
         (n + 1,) array
             :func:`coupling_term` with this controller's ``Ē``.
         """
+        w, P, qbar_dot = as_float64(w), as_float64(P), as_float64(qbar_dot)
         return coupling_term(w, P, qbar_dot, self.energy)
 
     def augmented_terms(self, q: Array, qbar_dot: Array) -> tuple[Array, Array, Array]:
@@ -290,6 +301,7 @@ class PVFC:
         p : (n + 1,) array
             Momentum ``M̄ q̄̇``.
         """
+        q, qbar_dot = as_float64(q), as_float64(qbar_dot)
         n = q.shape[0]
         qdot = qbar_dot[:n]
         M = self.system.mass_matrix(q)
@@ -326,8 +338,7 @@ class PVFC:
         ValueError
             When the plant's kinetic energy already exceeds ``Ē``.
         """
-        q = jnp.asarray(q, dtype=jnp.float64)
-        qdot = jnp.asarray(qdot, dtype=jnp.float64)
+        q, qdot = as_float64(q), as_float64(qdot)
         ke = self.system.kinetic_energy(q, qdot)
         if not isinstance(ke, jax.core.Tracer) and float(ke) > self.energy:
             raise ValueError(
@@ -352,9 +363,8 @@ class PVFC:
         scalar array
             Plant plus flywheel kinetic energy (J); constant without external force (P2).
         """
-        return (
-            self.system.kinetic_energy(q, qdot) + 0.5 * self.flywheel_inertia * flywheel_velocity**2
-        )
+        q, qdot, qF = as_float64(q), as_float64(qdot), as_float64(flywheel_velocity)
+        return self.system.kinetic_energy(q, qdot) + 0.5 * self.flywheel_inertia * qF**2
 
     def alpha(self, q: Array, qdot: Array, flywheel_velocity: Array) -> Array:
         """Angle ``α`` between ``q̄̇`` and ``V̄`` in the ``M̄`` metric (MODEL.md P4).
@@ -373,7 +383,8 @@ class PVFC:
         scalar array
             ``α ∈ [0, π]`` (rad); ``tan(α/2)`` decays as ``exp(−2γ sqrt(kĒ) t)``.
         """
-        qbar_dot = jnp.concatenate([qdot, jnp.reshape(flywheel_velocity, (1,))])
+        q, qdot, qF = as_float64(q), as_float64(qdot), as_float64(flywheel_velocity)
+        qbar_dot = jnp.concatenate([qdot, jnp.reshape(qF, (1,))])
         Mbar = self.augmented_mass(q)
         Vbar = jnp.concatenate([self.field(q), self.flywheel_field(q)[None]])
         # atan2 of the M̄-orthogonal and parallel parts: accurate for α near 0 and π

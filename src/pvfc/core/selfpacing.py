@@ -8,7 +8,8 @@ import jax
 import jax.numpy as jnp
 
 from pvfc.core.system import MechanicalSystem
-from pvfc.fields.base import FieldBase
+from pvfc.fields.base import FieldBase, as_float64
+from pvfc.runtime import ensure_x64
 
 Array = jax.Array
 
@@ -54,6 +55,7 @@ class SelfPacedField(FieldBase):
         scalar array
             Euclidean distance from ``q`` to the path point ``q_d(s)``.
         """
+        x = as_float64(x)
         return jnp.linalg.norm(x[:-1] - self.path(x[-1]))
 
 
@@ -109,10 +111,13 @@ def figure_eight(scale: float = 1.0) -> Callable[[Array], Array]:
     Returns
     -------
     callable
-        ``s -> q_d(s)`` of shape ``(2,)``, ``2π``-periodic.
+        ``s -> q_d(s)`` of shape ``(2,)``, ``2π``-periodic, in float64 (a float32 ``s``
+        is promoted).
     """
+    ensure_x64()
 
     def path(s):
+        s = as_float64(s)
         return scale * jnp.stack([jnp.sin(s), jnp.sin(s) * jnp.cos(s)])
 
     return path

@@ -1,4 +1,9 @@
-"""Closed-loop simulation of a general PVFC system (MODEL.md §1)."""
+"""Closed-loop simulation of a general PVFC system (MODEL.md §1).
+
+:func:`simulate` computes in float64 without a prior :func:`pvfc.configure`
+(:func:`pvfc.runtime.ensure_x64`); a float32 ``q0``, ``qdot0`` or external force is
+promoted to float64, and every array of the result is float64.
+"""
 
 from __future__ import annotations
 
@@ -10,7 +15,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from pvfc.core.pvfc import PVFC
+from pvfc.fields.base import as_float64
 from pvfc.integrators import RK4, ExplicitRungeKutta
+from pvfc.runtime import ensure_x64
 
 Array = jax.Array
 
@@ -90,14 +97,19 @@ def simulate(
     Returns
     -------
     PVFCResult
-        The trajectory at ``t = 0, dt, …, steps·dt``.
+        The trajectory at ``t = 0, dt, …, steps·dt`` (float64 arrays).
+
+    Raises
+    ------
+    RuntimeError
+        When the process switched float64 off (:func:`pvfc.runtime.require_x64`).
     """
+    ensure_x64()
     if not dt > 0:
         raise ValueError(f"dt must be > 0 s, got {dt!r}")
     if not duration > 0:
         raise ValueError(f"duration must be > 0 s, got {duration!r}")
-    q0 = jnp.asarray(q0, dtype=jnp.float64)
-    qdot0 = jnp.asarray(qdot0, dtype=jnp.float64)
+    q0, qdot0 = as_float64(q0), as_float64(qdot0)
     if q0.shape != qdot0.shape or q0.ndim != 1:
         raise ValueError(f"q0 and qdot0 must be 1-D of equal shape, got {q0.shape}, {qdot0.shape}")
     controller.augmented_field(q0)  # raises if the energy is short at the start
@@ -106,7 +118,7 @@ def simulate(
     qF0 = (
         controller.initial_flywheel_velocity(q0, qdot0)
         if flywheel_velocity0 is None
-        else jnp.asarray(flywheel_velocity0, dtype=jnp.float64)
+        else as_float64(flywheel_velocity0)
     )
     system = controller.system
     MF = controller.flywheel_inertia
@@ -114,7 +126,7 @@ def simulate(
     def force(t, q, qd):
         if external_force is None:
             return jnp.zeros(n)
-        return jnp.asarray(external_force(t, q, qd), dtype=jnp.float64)
+        return as_float64(external_force(t, q, qd))
 
     def rhs(t, y):
         q, qd, qF, _ = y[:n], y[n : 2 * n], y[2 * n], y[2 * n + 1]

@@ -1,14 +1,60 @@
-"""The velocity-field protocol and plain user functions as fields (MODEL.md §2)."""
+"""The velocity-field protocol and plain user functions as fields (MODEL.md §2).
+
+Every field computes in float64 without a prior :func:`pvfc.configure`: constructing a
+:class:`FieldBase` (any of pvfc's fields, or a user's subclass) calls
+:func:`pvfc.runtime.ensure_x64`, and its ``__call__``, ``jacobian`` and
+``value_and_jacobian`` take their configuration through :func:`as_float64` (a float32
+or integer ``x`` is promoted; a float64 one passes unchanged, so compiled loops are
+the same bit for bit).
+"""
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
 
+from pvfc.runtime import ensure_x64
+
 Array = jax.Array
+
+#: the methods of a field whose first argument is the configuration ``x``
+_EVALUATIONS = ("__call__", "jacobian", "value_and_jacobian")
+
+
+def as_float64(x) -> Array:
+    """``x`` as a float64 array; a float64 array (traced or not) is returned as it is.
+
+    A float32 value is exact in float64, so a float32 input is evaluated at exactly the
+    point given, in double precision; the result is float64 either way.
+
+    Parameters
+    ----------
+    x : array_like
+        A configuration, velocity, … (any real dtype).
+
+    Returns
+    -------
+    array
+        float64 (requires ``jax_enable_x64``: :func:`pvfc.runtime.ensure_x64`).
+    """
+    if getattr(x, "dtype", None) == jnp.float64:
+        return x
+    return jnp.asarray(x, dtype=jnp.float64)
+
+
+def _in_float64(method):
+    """``method(self, x, ...)`` with ``x`` through :func:`as_float64`."""
+
+    @functools.wraps(method)
+    def evaluate(self, x, *args, **kwargs):
+        return method(self, as_float64(x), *args, **kwargs)
+
+    evaluate._float64 = True
+    return evaluate
 
 
 @runtime_checkable
@@ -41,8 +87,21 @@ class FieldBase:
     """Base class: the Jacobian by forward-mode automatic differentiation.
 
     Subclasses implement ``__call__`` and may override ``jacobian`` with an analytic
-    form; ``check_field`` compares either against central differences.
+    form; ``check_field`` compares either against central differences. Constructing
+    one calls :func:`pvfc.runtime.ensure_x64`, and each subclass's ``__call__``,
+    ``jacobian`` and ``value_and_jacobian`` receive ``x`` in float64 (module docstring).
     """
+
+    def __new__(cls, *args, **kwargs):
+        ensure_x64()  # a field may build arrays at construction: float64 ones
+        return super().__new__(cls)
+
+    def __init_subclass__(cls, **kwargs) -> None:
+        super().__init_subclass__(**kwargs)
+        for name in _EVALUATIONS:
+            method = cls.__dict__.get(name)
+            if callable(method) and not getattr(method, "_float64", False):
+                setattr(cls, name, _in_float64(method))
 
     def __call__(self, x: Array) -> Array:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -60,7 +119,7 @@ class FieldBase:
         (n, n) array
             ``J[i, j] = ∂V_i/∂x_j``.
         """
-        return jax.jacfwd(self.__call__)(jnp.asarray(x, dtype=jnp.float64))
+        return jax.jacfwd(self.__call__)(as_float64(x))
 
     def value_and_jacobian(self, x: Array) -> tuple[Array, Array]:
         """``(V(x), ∂V/∂x)`` in one pass (used once per control period).
@@ -77,6 +136,7 @@ class FieldBase:
         J : (n, n) array
             Its Jacobian ``∂V/∂x``.
         """
+        x = as_float64(x)
         return self(x), self.jacobian(x)
 
 

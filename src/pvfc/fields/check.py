@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pvfc.fields.base import VelocityField, as_field
+from pvfc.runtime import ensure_x64
 
 
 @dataclass(frozen=True)
@@ -113,6 +114,7 @@ def check_field(
     ValueError
         Naming the failed check, the offending point and the values.
     """
+    ensure_x64()  # float64 without a prior pvfc.configure()
     field = as_field(field)
     region = [(float(lo), float(hi)) for lo, hi in region]
     for k, (lo, hi) in enumerate(region):

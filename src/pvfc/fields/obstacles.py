@@ -38,6 +38,7 @@ import numpy as np
 
 from pvfc.fields.base import FieldBase, VelocityField
 from pvfc.linalg import perp, vdot
+from pvfc.runtime import ensure_x64
 
 Array = jax.Array
 
@@ -77,6 +78,7 @@ class Superquadric:
             raise ValueError(f"obstacle exponent must be an integer >= 1, got {exponent!r}")
         if not inflate >= 0:
             raise ValueError(f"obstacle inflate must be >= 0 m, got {inflate!r}")
+        ensure_x64()  # its arrays below in float64 without a prior pvfc.configure()
         self.center = center
         self.semi_axes = (a, b)
         self.angle = float(angle)
