@@ -278,8 +278,11 @@ def test_importing_every_module_creates_no_jax_backend():
 
 
 def test_float32_gets_a_clear_error():
+    # without a configure() call every entry point configures on first use
+    # (tests/test_float64.py); a process that switched float64 off gets the error
     code = (
         "import pvfc\n"
+        "pvfc.configure(x64=False, cache=False)\n"
         "from pvfc.scenarios.build import build\n"
         "try:\n"
         "    build(pvfc.load_scenario('paper'))\n"

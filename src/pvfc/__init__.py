@@ -1,8 +1,9 @@
 """pvfc: Passive Velocity Field Control of cooperative mobile robots.
 
 Importing the package changes no global state: JAX's float64, the compilation cache and
-the placement of XLA's threads are set by :func:`configure`, which :func:`simulate`,
-:func:`simulate_batch` and the CLI call (see :mod:`pvfc.runtime`).
+the placement of XLA's threads are set by :func:`configure`, which the CLI and every
+public entry point call on first use (:func:`simulate`, :func:`simulate_batch`, the
+fields, :mod:`pvfc.core`, the analysis, the study: :func:`pvfc.runtime.ensure_x64`).
 
 Quick tour::
 
