@@ -375,7 +375,7 @@ def test_compare_is_pvfc_compare(paper_run, tmp_path):
 def test_plot_and_animate_files_are_the_commands(paper_run, tmp_path):
     """``plot_file`` and ``animate_file`` write the bytes ``pvfc plot`` and ``pvfc animate``
     write."""
-    from pvfc.viz.files import animate_file, plot_file
+    from pvfc.io.figure_files import animate_file, plot_file
 
     nc = paper_run / "result.nc"
     r = runner.invoke(app, ["plot", str(nc), "--out", str(tmp_path / "cli")])

@@ -164,7 +164,7 @@ def plot(
         "--out", "-o", help="Folder for the figures (default: the result's folder).")] = None,
 ):  # fmt: skip
     """Draw the figures of a result file."""
-    from pvfc.viz.files import plot_file
+    from pvfc.io.figure_files import plot_file
 
     with _input_errors():
         paths = plot_file(result, out_dir)
@@ -185,7 +185,7 @@ def animate(
         "message where it cannot start)."))] = "matplotlib",
 ):  # fmt: skip
     """Animate a result (robots, castors, payload, joint forces, contour, clock)."""
-    from pvfc.viz.files import animate_file
+    from pvfc.io.figure_files import animate_file
 
     with _input_errors():
         path, fallback = animate_file(result, out_file, fps=fps, speedup=speedup,
@@ -202,8 +202,8 @@ def compare(
     out_dir: OutFolder = Path("compare"),
     run_preset: Annotated[str | None, typer.Option(
         "--run", help="Run this scenario with each controller first.")] = None,
-    controllers: Annotated[str, typer.Option(
-        help="Comma-separated controller types for --run.")] = "decentralized,centralized,tracking",
+    controllers: Annotated[str | None, typer.Option(help="Comma-separated controller types "
+                                               "for --run (default: every registered).")] = None,
     sets: Sets = None,
 ):  # fmt: skip
     """Metrics table and overlaid figures of several results (or of one scenario run
