@@ -210,6 +210,34 @@ def test_the_scene_and_the_frames(exported, decoded):
     assert json.loads(meta["pvfc"]["metrics"])["max_torque"] > 0
 
 
+def _in_world(tf, pts):
+    """Points of a frame placed by the transform ``tf`` (x–y) in ``world``."""
+    yaw = _yaw(tf.transform.rotation)
+    c, s = np.cos(yaw), np.sin(yaw)
+    x0, y0 = tf.transform.translation.x, tf.transform.translation.y
+    return np.array([[x0 + c * x - s * y, y0 + s * x + c * y] for x, y in pts])
+
+
+def test_the_file_alone_closes_the_kinematic_chain(exported, decoded):
+    """From the MCAP file alone: the payload's end i placed by ``object``'s transform is
+    robot i's joint marker placed by its ``base_link`` (MODEL.md §4:
+    ``x_o + R(φ) a_i = Q_i − h f(θ_i)``), at every sample."""
+    _, res, _ = exported
+    (_, scene), = decoded["/markers"]
+    payload = next(mk for mk in scene.markers if mk.ns == "payload")
+    ends = [(p.x, p.y) for p in payload.points]
+    joints = {mk.ns: np.mean([(p.x, p.y) for p in mk.points], axis=0)
+              for mk in scene.markers if mk.ns.startswith("robot_") and mk.id == 2}  # fmt: skip
+    worst = 0.0
+    for _, msg in decoded["/tf"][::50]:
+        tf = {t.child_frame_id: t for t in msg.transforms}
+        world_ends = _in_world(tf["object"], ends)
+        for i in range(res.n_robots):
+            j = _in_world(tf[f"robot_{i}/base_link"], [joints[f"robot_{i}"]])[0]
+            worst = max(worst, float(np.max(np.abs(j - world_ends[i]))))
+    assert worst < 1e-12, worst
+
+
 def test_the_embedded_definitions_decode_every_schema(exported):
     """mcap-ros2-support's decoder, from the file alone, reads one message of each type
     and agrees with rosbags'."""

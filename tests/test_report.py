@@ -26,6 +26,7 @@ from typer.testing import CliRunner
 import pvfc
 from pvfc.cli import app
 from pvfc.study import sweep
+from pvfc.study.html import study_html_report
 from pvfc.viz.report import BINS, html_report, run_figures
 
 CHROMIUM = shutil.which("chromium")
@@ -103,8 +104,11 @@ def screenshot(page: Path, png: Path, tmp: Path, size=(1280, 2600)) -> np.ndarra
 def _not_blank(img: np.ndarray) -> None:
     grey = img.mean(axis=2)
     assert grey.std() > 10.0, grey.std()  # a blank or one-colour page: ~0
-    inked = (grey < 200).mean()
-    assert 0.005 < inked < 0.5, inked  # lines and text, not a dark or empty page
+    # lines and text on a background: neither nothing nor everything differs from the
+    # page's most common colour
+    colours, counts = np.unique(img.reshape(-1, 3), axis=0, return_counts=True)
+    drawn = np.any(img != colours[np.argmax(counts)], axis=2).mean()
+    assert 0.005 < drawn < 0.9, drawn
 
 
 def _expected_traces(res) -> dict:
@@ -249,3 +253,129 @@ def test_a_600_s_run_report_is_small_and_opens_quickly(tmp_path):
     assert r["errors"] == [] and r["load_ms"] <= 5000, r["load_ms"]
     assert {k: len(v) for k, v in r["plots"].items()} == _expected_traces(run)
     assert max(n for v in r["plots"].values() for _, _, n in v) <= 4 * BINS
+
+
+def _foxglove_style_page(mcap_path: Path, page: Path) -> dict:
+    """A Foxglove-style view built from the MCAP file alone (mcap-ros2-support's
+    decoder with the embedded definitions): the topic list, a top view of the scene at
+    the last sample (the markers placed by /tf, the frames' trails) and a plot panel."""
+    import plotly.graph_objects as go
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from plotly.subplots import make_subplots
+
+    series, counts, types = {}, {}, {}
+    with open(mcap_path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        for cid, n in summary.statistics.channel_message_counts.items():
+            channel = summary.channels[cid]
+            counts[channel.topic] = n
+            types[channel.topic] = summary.schemas[channel.schema_id].name
+        shown = ["/tf", "/markers", "/robot_0/energy", "/robot_1/energy", "/errors/contour"]
+        for _, channel, message, msg in reader.iter_decoded_messages(topics=shown):
+            series.setdefault(channel.topic, []).append((message.log_time * 1e-9, msg))
+
+    def place(tf, pts):
+        yaw = 2 * np.arctan2(tf.transform.rotation.z, tf.transform.rotation.w)
+        c, s = np.cos(yaw), np.sin(yaw)
+        x0, y0 = tf.transform.translation.x, tf.transform.translation.y
+        return np.array([[x0 + c * x - s * y, y0 + s * x + c * y] for x, y in pts])
+
+    fig = make_subplots(rows=1, cols=2, column_widths=[0.55, 0.45],
+                        subplot_titles=("3D panel (top view, fixed frame world)",
+                                        "Plot panel"))  # fmt: skip
+    last = {t.child_frame_id: t for t in series["/tf"][-1][1].transforms}
+    for child in last:
+        trail = np.array([[t.transform.translation.x, t.transform.translation.y]
+                          for _, m in series["/tf"] for t in m.transforms
+                          if t.child_frame_id == child])  # fmt: skip
+        fig.add_trace(go.Scatter(x=trail[::10, 0], y=trail[::10, 1], mode="lines",
+                                 name=f"{child} (trail)", line={"width": 1}), row=1, col=1)  # fmt: skip
+    for mk in series["/markers"][0][1].markers:
+        pts = [(p.x, p.y) for p in mk.points]
+        if not pts:
+            continue
+        frame = mk.header.frame_id
+        xy = np.array(pts) if frame == "world" else place(last[frame], pts)
+        if mk.type == 5:  # LINE_LIST: pairs of points, drawn as separate segments
+            xy = np.insert(xy, range(2, len(xy), 2), np.nan, axis=0)
+        color = f"rgb({mk.color.r * 255:.0f},{mk.color.g * 255:.0f},{mk.color.b * 255:.0f})"
+        fig.add_trace(go.Scatter(x=xy[:, 0], y=xy[:, 1], mode="lines", name=f"{mk.ns}/{mk.id}",
+                                 line={"color": color, "width": 1 + 40 * mk.scale.x}),
+                      row=1, col=1)  # fmt: skip
+    for topic in ("/robot_0/energy", "/robot_1/energy", "/errors/contour"):
+        t = [x for x, _ in series[topic]]
+        fig.add_trace(go.Scatter(x=t, y=[m.data for _, m in series[topic]], name=f"{topic}.data"),
+                      row=1, col=2)  # fmt: skip
+    fig.update_yaxes(scaleanchor="x", scaleratio=1, row=1, col=1)
+    fig.update_layout(height=620, template="plotly_dark", margin={"t": 40, "l": 40, "r": 10})
+    rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{html.escape(types[k])}</td>"
+                   f"<td>{counts[k]}</td></tr>" for k in sorted(counts))  # fmt: skip
+    page.write_text(
+        "<!DOCTYPE html><html><head><meta charset=\"utf-8\"><style>body{background:#111;"
+        "color:#ddd;font:11px sans-serif;display:flex;margin:0}#topics{width:560px;"
+        "padding:8px}td{padding:0 5px}</style></head><body><div id=\"topics\"><b>"
+        f"{html.escape(mcap_path.name)}: {len(counts)} topics</b><table>{rows}</table></div>"
+        f"<div style=\"flex:1\">{fig.to_html(full_html=False, include_plotlyjs=True)}</div>"
+        "</body></html>", encoding="utf-8")  # fmt: skip
+    return {"counts": counts, "traces": len(fig.data)}
+
+
+@needs_browser
+def test_a_foxglove_style_view_of_the_mcap_file(run10, tmp_path):
+    from pvfc.io.ros2_mcap import export_mcap
+
+    run, res, _ = run10
+    # the first 4 s: the view needs no more, and the export costs ~1 ms per sample
+    res = dataclasses.replace(res, time=res.time[:2000],
+                              data={k: v[:2000] for k, v in res.data.items()})  # fmt: skip
+    mcap = export_mcap(res, tmp_path / "result.mcap", summary=run.summary())
+    page = tmp_path / "mcap_view.html"
+    view = _foxglove_style_page(mcap, page)
+    assert view["counts"]["/tf"] == len(res.time) and view["counts"]["/markers"] == 1
+    r = probe(page, tmp_path)
+    assert r["errors"] == [] and r["resources"] == 0
+    (traces,) = r["plots"].values()
+    assert len(traces) == view["traces"]
+    img = screenshot(page, tmp_path / "mcap_view.png", tmp_path, size=(1600, 640))
+    _not_blank(img)
+    if os.environ.get("PVFC_DOCS_FIGURES") == "1":
+        shutil.copy(tmp_path / "mcap_view.png", DOCS / "mcap_view.png")
+
+
+@pytest.mark.slow
+@needs_browser
+def test_a_1000_variant_study_report_is_small_and_opens_quickly(tmp_path):
+    """The page's size and opening time depend on the study's table only. The table is
+    laid out by the study's own plan and writers (5 × 5 grid × 40 random draws); its
+    metric values are made up, since the real sweep takes ~150 s on two cores, over the
+    slow suite's budget (measured once on the real one: 5.3 MB, load event at 3.0 s)."""
+    from pvfc.study import plan
+    from pvfc.study.run import METRICS, _new_manifest, _write_manifest, _write_parquet
+
+    p = plan({**STUDY, "grid": {"controller.mu": [0.25, 0.5, 1.0, 2.0, 4.0],
+                                "robots.overrides.I_b": [0.1, 0.2, 0.4, 0.8, 1.6]},
+              "samples": 40, "chunk_size": 250})  # fmt: skip
+    assert len(p.variants) == 1000
+    rng = np.random.default_rng(0)
+    rows = []
+    for vid, over in enumerate(p.variants):
+        ok = over["controller.mu"] >= over["robots.overrides.I_b"]
+        rows.append({"id": vid, **over, "status": "ok" if ok else "diverged",
+                     "diverged_at": None if ok else 0.1, "reason": "", "warnings": "",
+                     "predicted_stable": bool(ok or rng.uniform() < 0.1),
+                     "contour_error_rms": rng.uniform(0.29, 0.3),
+                     "orientation_error_rms": rng.uniform(0.004, 0.009),
+                     "energy_drift_0": rng.normal(0, 0.002),
+                     "energy_drift_1": rng.normal(0, 0.002)})  # fmt: skip
+    out = tmp_path / "study"
+    out.mkdir()
+    _write_manifest(out, _new_manifest(p))
+    _write_parquet(out / METRICS, rows, p.keys)
+    page = study_html_report(out, out / "report.html")
+    assert page.stat().st_size <= 15e6
+    r = probe(page, tmp_path)
+    assert r["errors"] == [] and r["resources"] == 0 and r["rows"] == 1000
+    assert r["first_after_sort"] == "999" and r["load_ms"] <= 5000, r["load_ms"]
+    assert [t[1] for t in r["plots"]["plot-heatmap_0"]] == ["heatmap", "scatter"]

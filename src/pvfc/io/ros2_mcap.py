@@ -276,7 +276,7 @@ def _line(ns, mid, frame, pts, color, width=0.02, kind=4):
 def _markers(result) -> dict:
     """The scene of ``/markers``: the field's contour (or goal), the obstacles, the
     payload in ``object`` and each robot's body and wheels in its ``base_link``."""
-    grey = _color(0.3, 0.3, 0.3)
+    grey = _color(0.6, 0.6, 0.6)  # visible on a dark and on a light background
     markers = []
     cxy = contour_xy(result.scenario)
     if len(cxy) == 1:
@@ -303,10 +303,10 @@ def _markers(result) -> dict:
         markers.append(_line(f"robot_{i}", 0, _robot_frame(i), body, _color(0.2, 0.4, 0.8)))
         wheels = [(-p["r_w"], -p["b"]), (p["r_w"], -p["b"]), (-p["r_w"], p["b"]),
                   (p["r_w"], p["b"])]  # fmt: skip
-        markers.append(_line(f"robot_{i}", 1, _robot_frame(i), wheels, _color(0, 0, 0),
+        markers.append(_line(f"robot_{i}", 1, _robot_frame(i), wheels, _color(0.8, 0.8, 0.8),
                              width=0.04, kind=5))  # fmt: skip
         joint = [(-p["h"] - 0.02, 0.0), (-p["h"] + 0.02, 0.0)]
-        markers.append(_line(f"robot_{i}", 2, _robot_frame(i), joint, _color(0, 0, 0),
+        markers.append(_line(f"robot_{i}", 2, _robot_frame(i), joint, _color(0.9, 0.1, 0.1),
                              width=0.04))  # fmt: skip
     return {"markers": markers}
 

@@ -40,7 +40,7 @@ h1{font-size:1.5em}h2{font-size:1.2em;margin-top:1.6em;border-bottom:1px solid #
 table{border-collapse:collapse;font-size:.85em}td,th{border:1px solid #ddd;padding:2px 6px}
 th{background:#f3f3f3;cursor:pointer;user-select:none}
 pre{background:#f7f7f7;padding:.8em;overflow:auto;max-height:30em;font-size:.8em}
-.warn{color:#a40}.ok{color:#070}.bad{color:#b00}.plot{margin:.5em 0}
+code{white-space:nowrap}.warn{color:#a40}.ok{color:#070}.bad{color:#b00}.plot{margin:.5em 0}
 """
 
 # click a header to sort by that column (numbers numerically, a second click reverses)
@@ -76,9 +76,8 @@ def _e(v) -> str:
 def _path(x, y):
     """A drawn x–y path: at most :data:`MAX_PATH_POINTS` points, the ends kept."""
     x, y = np.asarray(x, float), np.asarray(y, float)
-    step = max(1, int(np.ceil(len(x) / MAX_PATH_POINTS)))
-    idx = np.unique(np.r_[np.arange(0, len(x), step), len(x) - 1]) if len(x) else []
-    return x[idx], y[idx]
+    idx = np.unique(np.linspace(0, len(x) - 1, min(len(x), MAX_PATH_POINTS)).round())
+    return x[idx.astype(int)], y[idx.astype(int)]
 
 
 def _series(t, y, name, **kw):
