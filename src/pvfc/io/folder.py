@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING
 from pvfc.io.output import OutputError, OutputSet, safe_component, summary_json
 from pvfc.runtime import configure
 from pvfc.safeio.atomic import write_text
-from pvfc.scenarios.limits import STREAM_AUTO_BYTES, check_limits, log_bytes
+from pvfc.scenarios import limits
 from pvfc.scenarios.load import ScenarioError, load_scenario
 from pvfc.viz.painter import Painter
 
@@ -424,8 +424,9 @@ def prepare_run(
     sets = list(sets)
     s, old = load_source(source, sets, duration=duration, seed=seed)
     if stream is None:
-        stream = log_bytes(s) > STREAM_AUTO_BYTES and s.plant.type == "minimal"
-    check_limits(s, stream)
+        # the threshold read when called (a test or a user may lower it)
+        stream = limits.log_bytes(s) > limits.STREAM_AUTO_BYTES and s.plant.type == "minimal"
+    limits.check_limits(s, stream)
     out = Path(out) if out is not None else default_out(s)
     rerun = old is not None and not sets and duration is None and seed is None
     replaces_source = old is not None and inside(source, out)
