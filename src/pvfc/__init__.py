@@ -39,6 +39,11 @@ _LAZY = {
     # the CLI's commands as library functions (pvfc.cli is a thin layer over them)
     "compare": "pvfc.study.compare",
     "run_to_folder": "pvfc.io.folder",
+    # part types from outside the package (pvfc.registry, docs/extending.md)
+    "register_controller": "pvfc.registry",
+    "register_plant": "pvfc.registry",
+    "register_reference": "pvfc.registry",
+    "register_sensor": "pvfc.registry",
 }
 
 
@@ -197,6 +202,10 @@ __all__ = [
     "ellipse_field",
     "load_result",
     "load_scenario",
+    "register_controller",
+    "register_plant",
+    "register_reference",
+    "register_sensor",
     "run_to_folder",
     "self_paced",
     "simulate",

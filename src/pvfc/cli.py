@@ -202,8 +202,8 @@ def compare(
     out_dir: OutFolder = Path("compare"),
     run_preset: Annotated[str | None, typer.Option(
         "--run", help="Run this scenario with each controller first.")] = None,
-    controllers: Annotated[str, typer.Option(
-        help="Comma-separated controller types for --run.")] = "decentralized,centralized,tracking",
+    controllers: Annotated[str | None, typer.Option(help="Comma-separated controller types "
+                                               "for --run (default: every registered).")] = None,
     sets: Sets = None,
 ):  # fmt: skip
     """Metrics table and overlaid figures of several results (or of one scenario run

@@ -208,7 +208,8 @@ class Registry:
         return table[name]
 
     def names(self, kind: str) -> tuple[str, ...]:
-        """The registered type names of ``kind``, in registration order.
+        """The registered type names of ``kind``, in registration order (the plugins
+        are loaded first).
 
         Parameters
         ----------
@@ -219,10 +220,12 @@ class Registry:
         -------
         tuple of str
         """
+        self.load_plugins()
         return tuple(self._types[kind])
 
     def types(self, kind: str) -> tuple[PartType, ...]:
-        """The registered types of ``kind``, in registration order.
+        """The registered types of ``kind``, in registration order (the plugins are
+        loaded first).
 
         Parameters
         ----------
@@ -233,6 +236,7 @@ class Registry:
         -------
         tuple of PartType
         """
+        self.load_plugins()
         return tuple(self._types[kind].values())
 
     def subscribe(self, fn: Callable[[PartType], None]) -> None:

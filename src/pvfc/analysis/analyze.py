@@ -15,8 +15,10 @@ from pvfc.analysis.steady import (
     SteadyStateError,
     find_steady_state,
 )
+from pvfc.registry import PARTS
 from pvfc.runtime import Cache, configure
 from pvfc.scenarios import schema as sc
+from pvfc.scenarios.build import structure_of
 from pvfc.scenarios.checks import margins_of
 from pvfc.scenarios.load import load_scenario, preset_names, validate
 from pvfc.scenarios.run import build_checked
@@ -36,21 +38,20 @@ _MAPS = Cache(_MAPS_SIZE)
 
 
 def structure_key(s: sc.Scenario, loop) -> str:
-    """What the compiled maps depend on besides the parameter values (JSON text).
+    """What the compiled maps depend on besides the parameter values (JSON text): the
+    loop's structure (:func:`~pvfc.scenarios.build.structure_of`) and the whole
+    ``sensors`` section, whose observer gains the maps' symmetry actions hold
+    (:class:`~pvfc.analysis.steady.PeriodMaps`).
 
     Parameters
     ----------
     s
         The scenario.
     loop
-        Its closed loop (robot count, castor dynamics).
+        Its closed loop (unused: the scenario names its structure).
     """
-    d = s.model_dump(mode="json")
-    key = {k: d[k] for k in ("field", "sensors", "timing", "plant")}
-    key["controller"] = [d["controller"]["type"], d["controller"]["v_I"]]
-    key["payload"] = d["payload"]["type"]
-    key["n"] = loop.n
-    key["castor"] = bool(getattr(loop.plant, "model", None) and loop.plant.model.castor)
+    key = structure_of(s)
+    key["sensors"] = s.model_dump(mode="json")["sensors"]
     return json.dumps(key, sort_keys=True)
 
 
@@ -95,10 +96,11 @@ def check_analysable(s: sc.Scenario) -> None:
     v = s.controller.v_I
     if not isinstance(v, int | float | sc.ConstantSignal):
         why.append("controller.v_I must be constant")
-    if s.controller.type not in ("decentralized", "centralized"):
+    if not PARTS.part("controller", s.controller.type).passive:
+        passive = " or ".join(p.name for p in PARTS.types("controller") if p.passive)
         why.append(
-            f"controller.type must be decentralized or centralized, got {s.controller.type} "
-            "(its timed reference is not a relative equilibrium)"
+            f"controller.type must be a passive velocity-field law ({passive}), got "
+            f"{s.controller.type} (its reference is not a relative equilibrium)"
         )
     if s.sensors.encoders.counts_per_rev:
         why.append("sensors.encoders.counts_per_rev must be 0 (quantisation is not differentiable)")

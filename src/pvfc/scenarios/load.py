@@ -385,27 +385,25 @@ def _discriminator_values(model, seen=None) -> set[str]:
     return out
 
 
-#: location parts pydantic adds for union members: the discriminator values of the
-#: schema's tagged unions, and the labels of plain members (``float``, ``list[float]``)
-_UNION_TAGS = frozenset(_discriminator_values(Scenario))
-
-
 def _strip_union_tags(loc) -> list[str]:
-    """The location without the parts pydantic adds for union members. A tag follows a
-    field or a list index, never another tag: a field named like a discriminator value
-    (``point``) right after a tag (``wall``) is a field."""
+    """The location without the parts pydantic adds for union members: the
+    discriminator values of the schema's tagged unions (as the registered part types
+    make them now) and the labels of plain members (``float``, ``list[float]``). A tag
+    follows a field or a list index, never another tag: a field named like a
+    discriminator value (``point``) right after a tag (``wall``) is a field."""
+    tags = _discriminator_values(Scenario)
     out, prev_tag = [], False
     for x in loc:
-        tag = not prev_tag and _is_union_tag(x)
+        tag = not prev_tag and _is_union_tag(x, tags)
         if not tag:
             out.append(str(x))
         prev_tag = tag
     return out
 
 
-def _is_union_tag(x) -> bool:
+def _is_union_tag(x, tags: set[str]) -> bool:
     return isinstance(x, str) and (
-        x in _UNION_TAGS or "[" in x or x in ("float", "int", "str", "bool", "none")
+        x in tags or "[" in x or x in ("float", "int", "str", "bool", "none")
     )
 
 
@@ -466,7 +464,7 @@ def load_scenario(source: str | Path | Scenario, *assignments: str, **overrides)
     else:
         data = read_mapping(source)
     data = copy.deepcopy(data)
-    ctype = _controller_type(data)
+    types_before = _part_types(data)
     for text in assignments:
         k, v = parse_assignment(text)
         set_path(data, k, v)
@@ -481,30 +479,38 @@ def load_scenario(source: str | Path | Scenario, *assignments: str, **overrides)
         ):
             v = {**cur, **v}
         set_path(data, key, v)
-    _switch_controller(data, ctype)
+    _switch_types(data, types_before)
     return validate(data)
 
 
-def _controller_type(data) -> str | None:
-    c = data.get("controller") if isinstance(data, dict) else None
-    if isinstance(c, dict):
-        return c.get("type", "decentralized")
-    return None
+#: the sections that name a part type, with the type a section without one takes
+_TYPED = {"controller": ("controller", "decentralized"), "sensors": ("sensors", "suite"),
+          "plant": ("plant", "minimal"), "field": ("reference", "circle")}  # fmt: skip
 
 
-def _switch_controller(data: dict, old: str | None) -> None:
-    """After ``controller.type`` was changed, drop the old type's own keys (``rho``,
-    ``k_phi``, ``bandwidth``): the shared gains carry over, the rest does not."""
-    new = _controller_type(data)
-    if old is None or new == old:
-        return
-    known = PARTS.names("controller")
-    if old not in known or new not in known:
-        return
-    keep = set(PARTS.part("controller", new).config.model_fields)
-    own = set(PARTS.part("controller", old).config.model_fields) - keep
-    for key in own:
-        data["controller"].pop(key, None)
+def _part_types(data) -> dict[str, str]:
+    """The ``type`` of each part section that is a mapping (section → type)."""
+    out = {}
+    for key, (_, default) in _TYPED.items():
+        sec = data.get(key) if isinstance(data, dict) else None
+        if isinstance(sec, dict):
+            out[key] = sec.get("type", default)
+    return out
+
+
+def _switch_types(data: dict, before: dict[str, str]) -> None:
+    """After a section's ``type`` was changed (``controller.type``, ``sensors.type``,
+    …), drop the old type's own keys (``rho``, ``k_phi``, ``bandwidth``): the keys the
+    two types share carry over, the rest does not."""
+    for key, new in _part_types(data).items():
+        old = before.get(key)
+        kind = _TYPED[key][0]
+        known = PARTS.names(kind)
+        if old is None or new == old or old not in known or new not in known:
+            continue
+        keep = set(PARTS.part(kind, new).config.model_fields)
+        for name in set(PARTS.part(kind, old).config.model_fields) - keep:
+            data[key].pop(name, None)
 
 
 def scenario_yaml(s: Scenario) -> str:

@@ -20,6 +20,7 @@ from pathlib import Path
 from pvfc.io.folder import simulate_to, write_run
 from pvfc.io.netcdf import load_result
 from pvfc.io.output import OutputError, OutputSet, finite_or_none
+from pvfc.registry import PARTS
 from pvfc.runtime import recorded_warnings
 from pvfc.safeio.atomic import write_text
 from pvfc.scenarios.limits import check_limits
@@ -28,10 +29,7 @@ from pvfc.scenarios.run import scenario_metrics
 from pvfc.scenarios.schema import n_robots
 from pvfc.viz.figures import compare_figures
 
-#: the controller types ``compare(run=...)`` runs by default
-DEFAULT_CONTROLLERS = ("decentralized", "centralized", "tracking")
-
-__all__ = ["DEFAULT_CONTROLLERS", "Comparison", "compare", "controller_types"]
+__all__ = ["Comparison", "compare", "controller_types"]
 
 
 @dataclass
@@ -57,13 +55,14 @@ class Comparison:
     figures: list = field(default_factory=list)
 
 
-def controller_types(controllers: str | Iterable[str]) -> list[str]:
+def controller_types(controllers: str | Iterable[str] | None) -> list[str]:
     """The controller types of ``--controllers``: each once, in order.
 
     Parameters
     ----------
-    controllers : str or iterable of str
-        ``"decentralized,centralized"`` or a sequence of types.
+    controllers : str or iterable of str, optional
+        ``"decentralized,centralized"`` or a sequence of types; ``None``: every
+        registered type (:data:`pvfc.registry.PARTS`, the plugins' included).
 
     Returns
     -------
@@ -74,10 +73,13 @@ def controller_types(controllers: str | Iterable[str]) -> list[str]:
     ScenarioError
         None given, or one named twice.
     """
+    if controllers is None:
+        PARTS.load_plugins()
+        controllers = PARTS.names("controller")
     parts = controllers.split(",") if isinstance(controllers, str) else list(controllers)
     types = [c.strip() for c in parts if c.strip()]
     if not types:
-        raise ScenarioError("--controllers is empty; e.g. " + ",".join(DEFAULT_CONTROLLERS))
+        raise ScenarioError("--controllers is empty; e.g. " + ",".join(PARTS.names("controller")))
     twice = sorted({c for c in types if types.count(c) > 1})
     if twice:
         raise ScenarioError(f"--controllers names {', '.join(twice)} more than once")
@@ -146,7 +148,7 @@ def compare(
     out="compare",
     *,
     run: str | None = None,
-    controllers: str | Iterable[str] = DEFAULT_CONTROLLERS,
+    controllers: str | Iterable[str] | None = None,
     sets: Iterable[str] = (),
     on_warnings: Callable[[str, list], None] | None = None,
 ) -> Comparison:
@@ -161,8 +163,9 @@ def compare(
     run : str, optional
         A preset or scenario file to run first with each of ``controllers``
         (``controller.type``), each into ``out/TYPE``.
-    controllers : str or iterable of str
-        The controller types for ``run`` (``"decentralized,centralized"`` or a list).
+    controllers : str or iterable of str, optional
+        The controller types for ``run`` (``"decentralized,centralized"`` or a list;
+        default: every registered type).
     sets : iterable of str
         ``key.path=value`` overrides of ``run``'s scenario.
     on_warnings : callable, optional
