@@ -146,12 +146,13 @@ def floor_inputs(loop) -> dict:
         (fk.K_FF, "feedforward"), (fk.K_INER, "inertia"),
     ]:  # fmt: skip
         K[:, col] = np.asarray(getattr(ctl, name))
-    Lg, Phi, G0, G1 = (np.asarray(a, float) for a in observer_arrays(loop.sensors.observer))
+    arrays = observer_arrays(p.sensors.observer_poles, loop.timing.period)
+    Lg, Phi, G0, G1 = (np.asarray(a, float) for a in arrays)
     O = np.concatenate([Lg, Phi.ravel(), G0, G1])
     pay = p.plant.payload
     S = np.zeros(7)
     S[fk.S_T], S[fk.S_SUB] = loop.timing.period, loop.plant.substeps
-    S[fk.S_BW] = loop.sensors.force_bandwidth
+    S[fk.S_BW] = float(p.sensors.force_bandwidth)
     S[fk.S_VMAX] = loop.divergence.runaway_speed
     S[fk.S_FMAX] = loop.divergence.runaway_force
     S[fk.S_M], S[fk.S_IO] = float(pay.mass), float(pay.inertia)

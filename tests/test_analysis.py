@@ -135,27 +135,71 @@ def test_heavy_mu_with_ideal_force_and_fast_observer_is_stable():
 
 
 def test_gradient_through_a_sampled_run_matches_central_differences():
-    """d J / d(K_d, γ_ref, observer pole) through 150 periods of the full sampled loop
+    """d J / d(K_d, γ_ref, ω_f, observer pole) through 150 periods of the full sampled loop
     (plant, filters, observer, dead reckoning, flywheels) by forward mode, against
-    central differences: relative error ≤ 1e-5 (measured ≤ 2e-6)."""
+    central differences: relative error ≤ 1e-5 (measured ≤ 2e-6); at the scenario's
+    values the tuned parameters are the built loop's, bit for bit."""
     s = pvfc.load_scenario("paper", duration=0.3)
-    keys = ["controller.Kd", "controller.gamma_ref", "sensors.observer.poles"]
+    keys = ["controller.Kd", "controller.gamma_ref", "sensors.force.bandwidth", tn.POLES]
     b = build(s)
-    loop = tn.traced_loop(b.loop, keys)
-    n = loop.timing.n_periods
-    f = make_objective(loop, keys, Objective(), (50, n), n)
+    tuning = tn.Tuning(b, keys)
+    x0 = jnp.asarray([t.value for t in tuning.tunables])
+    assert [t.value for t in tuning.tunables] == [1.0, 10.0, 10.0, -50.0]
+    p0, p = b.loop.params(), tuning.params(x0)
+    assert jax.tree.structure(p) == jax.tree.structure(p0)
+    for a, c in zip(jax.tree.leaves(p), jax.tree.leaves(p0), strict=True):
+        assert np.asarray(a).tobytes() == np.asarray(c).tobytes()
+    n = b.loop.timing.n_periods
+    f = make_objective(b.loop, tuning, Objective(), (50, n), n)
     J = jax.jit(lambda x: f(x, jnp.asarray(0))[0])
-    x0 = jnp.asarray([t.value for t in tn.tunables(b.loop, keys)])
     g = np.asarray(jax.jit(jax.jacfwd(J))(x0))
+    assert np.all(np.isfinite(g)) and np.all(g != 0)
     for i in range(len(keys)):
         h = 1e-4 * abs(float(x0[i]))
         e = jnp.zeros(len(keys)).at[i].set(h)
         fd = (float(J(x0 + e)) - float(J(x0 - e))) / (2 * h)
         assert abs(g[i] - fd) <= 1e-5 * abs(fd), (keys[i], g[i], fd)
-    # the traced observer is the suite's to rounding: the same objective untraced
-    f0 = make_objective(b.loop, keys[:2], Objective(), (50, n), n)
-    J0 = float(jax.jit(lambda x: f0(x, jnp.asarray(0))[0])(x0[:2]))
-    assert abs(J0 - float(J(x0))) < 1e-12 * abs(J0)
+
+
+def test_tuning_refuses_keys_it_cannot_trace():
+    b = build(pvfc.load_scenario("paper", "sensors.force.filter=ideal", duration=0.1))
+    with pytest.raises(ValueError, match="no filter"):
+        tn.Tuning(b, ["sensors.force.bandwidth"])
+    with pytest.raises(ValueError, match=r"cannot tune 'plant\.viscous'"):
+        tn.Tuning(b, ["plant.viscous"])
+    c = build(pvfc.load_scenario("paper", "sensors.observer.poles=[-40, -60]", duration=0.1))
+    with pytest.raises(ValueError, match="double pole"):
+        tn.Tuning(c, [tn.POLES])
+
+
+@pytest.mark.parametrize("key", ["sensors.force.bandwidth", "sensors.observer.poles"])
+def test_tune_varies_a_sensor_number(key):
+    """``pvfc tune`` over the filter's bandwidth or the observer's poles (issue 27): one
+    step on a short run, its gradient finite and, in the box coordinates the optimiser
+    moves, equal to a central difference of the objective (~1e-6 relative)."""
+    from pvfc.analysis import tune
+    from pvfc.analysis.tune import _box, window_mask
+
+    res = tune("paper", [key], duration=0.3, steps=1, learning_rate=0.05,
+               objective=Objective(window=(0.1, 0.3)))  # fmt: skip
+    step = res.history[0]
+    assert np.isfinite(step["objective"]) and np.isfinite(step["grad_norm"])
+    assert step["grad_norm"] > 0 and res.final["values"][key] != res.initial["values"][key]
+    # the gradient again, against central differences of the same objective
+    b = build(pvfc.load_scenario("paper", duration=0.3))
+    tuning = tn.Tuning(b, [key])
+    n, T = b.loop.timing.n_periods, b.loop.timing.period
+    mask = window_mask(np.arange(n) * T, n * T, (0.1, 0.3), None)  # as tune() takes it
+    k0, k1 = int(np.argmax(mask)), int(len(mask) - np.argmax(mask[::-1]))
+    f = make_objective(b.loop, tuning, Objective(window=(0.1, 0.3)), (k0, k1), n)
+    to_x, to_u = _box(*res.bounds[key])
+    J = jax.jit(lambda u: f(jnp.stack([to_x(u[0])]), jnp.asarray(0))[0])
+    u0 = jnp.asarray([to_u(tuning.tunables[0].value)])
+    g = float(jax.jit(jax.jacfwd(J))(u0)[0])
+    assert abs(g) == pytest.approx(step["grad_norm"], rel=1e-9)
+    h = 1e-4
+    fd = (float(J(u0 + h)) - float(J(u0 - h))) / (2 * h)
+    assert abs(g - fd) <= 1e-6 * abs(fd), (g, fd)
 
 
 def test_unanalysable_scenarios_are_refused():
@@ -218,3 +262,46 @@ def test_stability_map_small_grid():
                 and c["values"]["controller.mu"] == 1.0)  # fmt: skip
     assert cell["analysis"]["stable"] is False
     assert cell["simulation"]["from_steady"]["verdict"] == "diverged"
+
+
+def test_the_flat_state_takes_any_part_state():
+    """The flat state is the parts' floating leaves (ravel_pytree), so a controller state
+    with a pseudo-time (figure_eight: each robot's copy of s) flattens and comes back
+    bit for bit, without a layout written for it; it is free and invariant under the
+    rotation, while the plant's and sensors' declared actions apply (a full turn is the
+    identity, and a rotation is undone by its inverse)."""
+    from pvfc.analysis import carry as cy
+
+    loop = build(pvfc.load_scenario("figure_eight", duration=0.1)).loop
+    p, c = loop.params(), loop.initial_carry()
+    for k in range(20):
+        c = loop.step(p, c, k, False)[0]
+    v = cy.flatten(c)
+    lay = cy.layout_of(c)
+    s_leaves = jax.tree.leaves(c.controller.reference)
+    assert s_leaves and lay.size == v.size
+    assert sum(g.startswith("controller.reference") for g in lay.labels()) == sum(
+        np.size(x) for x in s_leaves
+    )
+    back = cy.unflatten(v, c)
+    for a, b in zip(jax.tree.leaves(back), jax.tree.leaves(c), strict=True):
+        assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
+    gains, center = jnp.array([100.0, 2500.0]), jnp.array([0.3, -0.2])
+    r = cy.rotate(c, 0.7, center, gains)
+    assert jax.tree.leaves(r.controller) and all(
+        np.asarray(a).tobytes() == np.asarray(b).tobytes()
+        for a, b in zip(jax.tree.leaves(r.controller), jax.tree.leaves(c.controller), strict=True)
+    )
+    np.testing.assert_allclose(cy.flatten(cy.rotate(r, -0.7, center, gains)), v, atol=1e-12)
+    turned = cy.flatten(cy.rotate(c, 2 * np.pi, center, gains))
+    phis = [i for i, g in enumerate(lay.labels()) if g in ("object angle", "robot headings")]
+    w = np.asarray(v).copy()
+    w[phis] += 2 * np.pi  # angles shift by the full turn, the rest is back
+    keep = [i for i, g in enumerate(lay.labels()) if g not in ("pose estimates", "observer")]
+    np.testing.assert_allclose(np.asarray(turned)[keep], w[keep], atol=1e-12)
+    # the slice: the cyclic coordinates at zero, the encoder readings moved with them
+    sl = cy.to_slice(c, center, gains)
+    assert np.all(np.asarray(sl.plant.q.wheels) == 0) and np.all(np.asarray(sl.plant.work) == 0)
+    r0 = cy.rotate(c, -cy.polar_angle(c, center), center, gains)
+    np.testing.assert_array_equal(sl.sensors.enc_prev, r0.sensors.enc_prev - r0.plant.q.wheels)
+    assert len(cy.reduced_indices(lay)) == lay.size - 1 - 2 * loop.n - 2

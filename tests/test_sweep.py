@@ -75,10 +75,14 @@ def test_study_validation_names_the_key(tmp_path):
     p = plan({**STUDY, "random": {"controller.Kp": {"type": "uniform", "low": 0.5,
               "high": 1.5, "relative": True}}, "samples": 3})  # fmt: skip
     assert len(p.variants) == 24 and all(1.0 <= v["controller.Kp"] <= 3.0 for v in p.variants)
-    # the structure decides the groups: two bandwidths, two groups, each compiled once
+    # the structure decides the groups: two filter types, two groups, each compiled once;
+    # two bandwidths are values of one (a traced parameter)
+    p = plan({**STUDY, "grid": {"sensors.force.filter": ["first_order", "ideal"],
+                                "controller.mu": [1, 2]}, "chunk_size": 4})  # fmt: skip
+    assert len(p.groups) == 2 and sorted(len(c) for c in p.chunks.values()) == [2, 2]
     p = plan({**STUDY, "grid": {"sensors.force.bandwidth": [10.0, 20.0], "controller.mu": [1, 2]},
               "chunk_size": 4})  # fmt: skip
-    assert len(p.groups) == 2 and sorted(len(c) for c in p.chunks.values()) == [2, 2]
+    assert len(p.groups) == 1 and [len(c) for c in p.chunks.values()] == [4]
     f = tmp_path / "bad.yaml"
     f.write_text("base: paper\ngrid: {controller.mu: [1.0, -1.0]}\n")
     r = CliRunner().invoke(app, ["sweep", str(f), "--out", str(tmp_path / "o")])

@@ -1,154 +1,67 @@
 """Scenario values as differentiable functions of the loop's parameters (for tuning).
 
-A tunable parameter is named by its scenario key (``controller.Kp``) and set on the
+A tunable value is named by its scenario key and becomes a traced leaf of the
 :class:`~pvfc.sim.loop.LoopParams` a compiled run takes as its argument, so a tuning
-step never rebuilds or recompiles the loop. Most keys are leaves of the decentralized
-controller's :class:`~pvfc.control.decentralized.RobotController` (one value for all
-robots); a few are design values from which several leaves are derived
-(MODEL.md §5, consistent scaling with ``c_i = μ + ρ_i m``):
+step never rebuilds or recompiles the loop (:class:`Tuning`):
 
-=========================== ==================================================
-key                         leaves set
-=========================== ==================================================
-``controller.Kp``, ``Kd``,  the leaf of the same name, every robot
-``phi_off``, ``feedforward``
-``controller.gamma_ref``    ``γ_i = γ_ref / c_i``
-``controller.energy_ref``   ``Ē_i = c_i Ē_ref`` (the initial flywheels follow)
-``controller.flywheel_ref`` ``M_F,i = c_i M_F,ref``
-``controller.mu``           ``μ``, ``c_i = μ + ρ_i m`` and the three above
-``sensors.observer.poles``  both φ-observer poles at one value (a double pole)
-=========================== ==================================================
+=============================== ======================================================
+key                             what it sets
+=============================== ======================================================
+``controller.<gain>``           a design gain of :class:`~pvfc.control.decentralized.
+                                DecentralizedGains` (``mu``, ``energy_ref``,
+                                ``flywheel_ref``, ``gamma_ref``, ``Kp``, ``Kd``,
+                                ``phi_off``, ``feedforward``); the controller's
+                                parameters are computed from the design by
+                                :func:`~pvfc.control.decentralized.build_controllers`
+                                itself (``c_i = μ + ρ_i m``, ``Ē_i = c_i Ē_ref``,
+                                ``M_F,i = c_i M_F,ref``, ``γ_i = γ_ref / c_i``, the
+                                task's ``m_s,i``), traced
+``sensors.force.bandwidth``     ``ω_f`` of the force filter
+``sensors.observer.poles``      both φ-observer poles at one value (a double pole)
+``sensors.*.noise_std``, …      any scalar leaf of :class:`~pvfc.sensors.suite.
+                                SensorParams` (:data:`SENSOR_KEYS`)
+=============================== ======================================================
 
-The observer's poles are structure of :class:`~pvfc.sensors.suite.SensorSuite` (its
-discretisation is computed once, in numpy). To trace them without changing that class,
-:class:`TracedObserverSensors` wraps a suite: its parameters are ``(robots, poles)``
-and it computes the observer's matrices in JAX (``jax.scipy.linalg.expm``) at every
-call, then runs the suite's own ``step`` with them. It agrees with the suite to
-rounding (the same formulas; scipy's and JAX's matrix exponentials differ in the last
-bits), so a tuning that varies the poles starts from the run the scenario gives.
+A sensor value is tunable where its branch is on (a filter, an observer, a non-zero
+noise); an encoder resolution is not (``floor`` has no useful derivative).
 """
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import json
 from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg
 import numpy as np
 
-from pvfc.control.decentralized import RobotController
-from pvfc.sensors.observer import ObserverState
-from pvfc.sensors.suite import SensorSuite
+from pvfc.control.decentralized import (
+    DecentralizedController,
+    DecentralizedGains,
+    build_controllers,
+    with_reference,
+)
+from pvfc.scenarios.build import Built, _friction, _gains
+from pvfc.sensors.observer import gains as observer_gains_of
 from pvfc.sim.loop import ClosedLoop, LoopParams
 
 Array = jax.Array
 
-#: controller leaves set directly (every robot the same value)
-DIRECT = ("Kp", "Kd", "phi_off", "feedforward")
-#: design values with derived leaves
-DERIVED = ("gamma_ref", "energy_ref", "flywheel_ref", "mu")
 POLES = "sensors.observer.poles"
-
-
-def observer_matrices(poles: Array, period: float) -> tuple:
-    """``(L, Φ, Γ0, Γ1)`` of :mod:`pvfc.sensors.observer` for traced poles.
-
-    Parameters
-    ----------
-    poles
-        (2,) the observer's poles (1/s).
-    period
-        The sampling period (s).
-    """
-    p1, p2 = poles[0], poles[1]
-    L = jnp.stack([-(p1 + p2), p1 * p2])
-    F = jnp.array([[0.0, 1.0], [0.0, 0.0]]) - jnp.outer(L, jnp.array([1.0, 0.0]))
-    M = jnp.zeros((4, 4))
-    M = M.at[:2, :2].set(F).at[:2, 2].set(F @ L).at[2, 3].set(1.0 / period)
-    X = jax.scipy.linalg.expm(M * period)
-    return L, X[:2, :2], X[:2, 2], X[:2, 3]
-
-
-class TracedObserverSensors:
-    """A :class:`~pvfc.sensors.suite.SensorSuite` whose observer poles are parameters.
-
-    Parameters
-    ----------
-    suite
-        The suite (with an observer).
-
-    The parameters are ``(robots, poles)``: the suite's own (the robots as known) and
-    the two poles (1/s).
-    """
-
-    def __init__(self, suite: SensorSuite):
-        if suite.observer is None:
-            raise ValueError("sensors.observer.poles can be tuned only with an observer")
-        self.suite = suite
-        self.n = suite.n
-        self.period = suite.period
-        self.dead_reckoning = suite.dead_reckoning
-        self.observer = suite.observer
-
-    @property
-    def noisy(self) -> bool:
-        """The suite's :attr:`~pvfc.sensors.suite.SensorSuite.noisy`."""
-        return self.suite.noisy
-
-    @property
-    def analog(self):
-        """The suite's :attr:`~pvfc.sensors.suite.SensorSuite.analog` (filter rate or
-        ``None``)."""
-        return self.suite.analog
-
-    def margin_inputs(self) -> dict:
-        """The suite's :meth:`~pvfc.sensors.suite.SensorSuite.margin_inputs` (its own
-        observer poles, not the traced ones)."""
-        return self.suite.margin_inputs()
-
-    def log_layout(self) -> dict:
-        """Implements :meth:`pvfc.parts.Sensors.log_layout` (the suite's)."""
-        return self.suite.log_layout()
-
-    def _with(self, poles) -> SensorSuite:
-        s = copy.copy(self.suite)
-        object.__setattr__(s, "_obs", observer_matrices(poles, self.period))
-        return s
-
-    def init(self, params, truth):
-        """:meth:`pvfc.parts.Sensors.init`, ``z(0)`` by the traced gains.
-
-        Parameters
-        ----------
-        params
-            ``(robots, poles)``.
-        truth
-            The plant's :class:`~pvfc.parts.Truth` at ``t = 0``.
-        """
-        robots, poles = params
-        state, y = self.suite.init(robots, truth)
-        L = observer_matrices(poles, self.period)[0]
-        w0 = jnp.stack([truth.object_twist[2], jnp.zeros(())])
-        z0 = jnp.tile(w0 - L * truth.object_pose[2], (self.n, 1))
-        obs = ObserverState(z0, state.observer.phi_prev, state.observer.started)
-        return state._replace(observer=obs), y
-
-    def step(self, params, state, truth, analog_y, key):
-        """:meth:`pvfc.parts.Sensors.step` with the observer's matrices of ``poles``.
-
-        Parameters
-        ----------
-        params
-            ``(robots, poles)``.
-        state, truth, analog_y, key
-            As for :meth:`pvfc.sensors.suite.SensorSuite.step`.
-        """
-        robots, poles = params
-        return SensorSuite.step(self._with(poles), robots, state, truth, analog_y, key)
+#: scenario key → (the :class:`SensorParams` leaf it sets, the branch that must be on)
+SENSOR_KEYS = {
+    "sensors.force.bandwidth": ("force_bandwidth", "filter"),
+    "sensors.force.noise_std": ("force_noise", "force_noise"),
+    "sensors.force.saturation": ("force_saturation", "force_saturation"),
+    "sensors.joint_encoder.noise_std": ("phi_noise", "phi_noise"),
+    "sensors.encoders.noise_std": ("rate_noise", "rate_noise"),
+    "sensors.encoders.angle_noise_std": ("angle_noise", "angle_noise"),
+    "sensors.encoders.slip_std": ("slip", "slip"),
+    POLES: ("observer_poles", "observer"),
+}
+#: the decentralized controller's design gains (tunable as ``controller.<name>``)
+GAINS = tuple(f.name for f in dataclasses.fields(DecentralizedGains))
 
 
 @dataclass(frozen=True)
@@ -182,124 +95,111 @@ class Tunable:
         return f"{self.key}={json.dumps(float(x))}"
 
 
-def tunables(loop: ClosedLoop, keys) -> list[Tunable]:
-    """The :class:`Tunable` s for ``keys`` with their current values.
+def _refuse(key: str, why: str):
+    sensors = ", ".join(SENSOR_KEYS)
+    raise ValueError(
+        f"cannot tune {key!r}: {why}; tunable are {sensors} and, for the decentralized "
+        f"controller, controller.{{{', '.join(GAINS)}}}"
+    )
+
+
+class Tuning:
+    """The loop's parameters as a function of the tuned scenario values.
 
     Parameters
     ----------
-    loop
-        The scenario's closed loop.
-    keys
-        Scenario keys.
+    built : Built
+        The built scenario (its loop, believed robots and payload, and scenario: the
+        design the controller's parameters are computed from).
+    keys : sequence of str
+        The tuned scenario keys.
 
     Raises
     ------
     ValueError
-        For a key this module cannot set (naming the ones it can).
+        For a key that cannot be tuned (naming those that can), or whose branch is off.
     """
-    p = loop.params()
-    k = p.controller
-    out = []
-    for key in keys:
-        if key == POLES:
-            obs = getattr(loop.sensors, "observer", None)
-            if obs is None:
-                raise ValueError("sensors.observer.poles: the scenario has no observer")
-            if obs.poles[0] != obs.poles[1]:
-                raise ValueError("sensors.observer.poles: tuning moves a double pole; "
-                                 f"the scenario has {obs.poles}")  # fmt: skip
-            out.append(Tunable(key, float(obs.poles[0])))
-            continue
-        name = key.removeprefix("controller.")
-        if not isinstance(k, RobotController) or key == name:
-            raise ValueError(
-                f"cannot tune {key!r}: tunable are {POLES} and, for the decentralized "
-                f"controller, controller.{{{', '.join(DIRECT + DERIVED)}}}"
-            )
-        if name in DIRECT or name == "mu":
-            v = float(np.asarray(getattr(k, name))[0])
-        elif name == "gamma_ref":
-            v = float(np.asarray(k.gamma * k.c)[0])
-        elif name == "energy_ref":
-            v = float(np.asarray(k.energy / k.c)[0])
-        elif name == "flywheel_ref":
-            v = float(np.asarray(k.flywheel / k.c)[0])
-        else:
-            raise ValueError(
-                f"cannot tune {key!r}: tunable are {POLES} and "
-                f"controller.{{{', '.join(DIRECT + DERIVED)}}}"
-            )
-        out.append(Tunable(key, v))
-    return out
+
+    def __init__(self, built: Built, keys):
+        self.built, self.loop, self.keys = built, built.loop, list(keys)
+        s = built.scenario
+        branches = self.loop.sensors.branches
+        p = self.loop.params()
+        values = []
+        for key in self.keys:
+            if key in SENSOR_KEYS:
+                leaf, branch = SENSOR_KEYS[key]
+                if not branches[branch]:
+                    raise ValueError(f"{key}: the scenario's sensors have no {branch} to tune")
+                v = np.asarray(getattr(p.sensors, leaf), dtype=float)
+                if key == POLES and v[0] != v[1]:
+                    raise ValueError(
+                        f"{POLES}: tuning moves a double pole; the scenario has {tuple(v)}"
+                    )
+                values.append(float(v.reshape(-1)[0]))
+                continue
+            name = key.removeprefix("controller.")
+            if name == key or name not in GAINS:
+                _refuse(key, "not a tunable key")
+            if not isinstance(self.loop.controller, DecentralizedController):
+                _refuse(key, f"the controller is {s.controller.type}")
+            values.append(float(getattr(_gains(s.controller), name)))
+        self.tunables = [Tunable(k, v) for k, v in zip(self.keys, values, strict=True)]
+
+    def controller_params(self, gains: DecentralizedGains):
+        """The decentralized controller's parameters of ``gains`` (traced or not), by
+        :func:`~pvfc.control.decentralized.build_controllers` as the scenario's build
+        computes them.
+
+        Parameters
+        ----------
+        gains : DecentralizedGains
+            The design gains.
+        """
+        b, s = self.built, self.built.scenario
+        n = len(b.believed_robots)
+        rho = s.controller.rho if s.controller.rho is not None else [1.0 / n] * n
+        friction, _ = _friction(s, None)
+        params = build_controllers(b.believed_robots, b.believed_payload, rho, gains, friction)
+        return with_reference(params, self.loop.controller.reference)
+
+    def params(self, values) -> LoopParams:
+        """The loop's parameters with the tuned keys at ``values``.
+
+        Parameters
+        ----------
+        values : (len(keys),) array
+            One value per key (traced scalars).
+
+        Returns
+        -------
+        LoopParams
+        """
+        p = self.loop.params()
+        vals = dict(zip(self.keys, values, strict=True))
+        sens = {}
+        for key, v in vals.items():
+            if key in SENSOR_KEYS:
+                leaf = SENSOR_KEYS[key][0]
+                sens[leaf] = jnp.stack([v, v]) if key == POLES else jnp.asarray(v, dtype=float)
+        gains = {k.removeprefix("controller."): v for k, v in vals.items() if k not in SENSOR_KEYS}
+        ctrl = p.controller
+        if gains:
+            design = dataclasses.replace(_gains(self.built.scenario.controller), **gains)
+            ctrl = self.controller_params(design)
+        return p._replace(sensors=dataclasses.replace(p.sensors, **sens), controller=ctrl)
 
 
-def traced_loop(loop: ClosedLoop, keys) -> ClosedLoop:
-    """The loop with its sensors wrapped when the observer poles are tuned (else itself).
+def observer_gains(loop: ClosedLoop, params: LoopParams) -> Array:
+    """The φ observer's ``L`` of ``params`` (traced), zeros without an observer.
 
     Parameters
     ----------
-    loop
-        The scenario's closed loop.
-    keys
-        The tuned keys.
+    loop : ClosedLoop
+        The loop (whether its sensors have an observer).
+    params : LoopParams
+        Its parameters.
     """
-    if POLES not in keys:
-        return loop
-    p = loop.params()
-    sens = TracedObserverSensors(loop.sensors)
-    poles = jnp.asarray(np.asarray(loop.sensors.observer.poles, dtype=float))
-    return ClosedLoop(
-        loop.plant, sens, loop.controller, loop.timing, loop.initial,
-        field=loop.field, center=loop.center, environment=loop.environment,
-        divergence=loop.divergence, params=p._replace(sensors=(p.sensors, poles)),
-    )  # fmt: skip
-
-
-def apply(p: LoopParams, keys, values) -> LoopParams:
-    """``p`` with the tunables ``keys`` set to ``values`` (traced scalars).
-
-    Parameters
-    ----------
-    p
-        The parameters of a :func:`traced_loop` (``sensors = (robots, poles)`` when the
-        poles are tuned).
-    keys
-        Scenario keys (:func:`tunables`).
-    values
-        One scalar each.
-    """
-    k = p.controller
-    sens = p.sensors
-    vals = dict(zip(keys, values, strict=True))
-    if POLES in vals:
-        robots, _ = sens
-        sens = (robots, jnp.stack([vals[POLES], vals[POLES]]))
-    ctrl = {}
-    names = {key.removeprefix("controller."): v for key, v in vals.items() if key != POLES}
-    if names:
-        ones = jnp.ones_like(k.c)
-        c_old = k.c
-        # the design values implied by the current leaves (consistent scaling)
-        rho_m = k.c - k.mu
-        design = {
-            "gamma_ref": k.gamma * c_old,
-            "energy_ref": k.energy / c_old,
-            "flywheel_ref": k.flywheel / c_old,
-        }
-        for n in ("gamma_ref", "energy_ref", "flywheel_ref"):
-            if n in names:
-                design[n] = names[n] * ones
-        mu = names["mu"] * ones if "mu" in names else k.mu
-        c = mu + rho_m
-        ctrl = {
-            "mu": mu,
-            "c": c,
-            "gamma": design["gamma_ref"] / c,
-            "energy": design["energy_ref"] * c,
-            "flywheel": design["flywheel_ref"] * c,
-        }
-        for n in DIRECT:
-            if n in names:
-                ctrl[n] = names[n] * ones
-    k = dataclasses.replace(k, **ctrl)
-    return p._replace(sensors=sens, controller=k)
+    if not loop.sensors.branches["observer"]:
+        return jnp.zeros(2)
+    return observer_gains_of(params.sensors.observer_poles)

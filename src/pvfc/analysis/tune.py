@@ -350,16 +350,16 @@ def _reduced_rho(loop, p, c, k, center, gains, kone: int, pairs: int):
 
 
 def make_objective(
-    loop, keys, objective: Objective, window_k: tuple[int, int], n: int, remat: bool = False
+    loop, tuning, objective: Objective, window_k: tuple[int, int], n: int, remat: bool = False
 ):
     """``f(values, seed) -> (J, terms)``: the objective of a run of ``n`` periods.
 
     Parameters
     ----------
     loop
-        The (traced) loop of :func:`pvfc.analysis.tunable.traced_loop`.
-    keys
-        The tuned keys.
+        The scenario's loop.
+    tuning
+        Its :class:`~pvfc.analysis.tunable.Tuning`: the parameters of the tuned values.
     objective
         The weights.
     window_k
@@ -370,7 +370,6 @@ def make_objective(
         Rematerialise each period in the backward pass (``jax.checkpoint``: reverse mode
         then stores one carry per period instead of every intermediate).
     """
-    base = loop.params()
     center = jnp.asarray(loop.center)
     field_ = loop.field
     k0, k1 = window_k
@@ -379,14 +378,8 @@ def make_objective(
     # on the slice only the energy and the heading offsets remain at 1 (steady.py)
     kone = neutral_on_slice(loop)
 
-    def gains_of(p):
-        if tn.POLES in keys:
-            return tn.observer_matrices(p.sensors[1], loop.timing.period)[0]
-        obs = getattr(loop.sensors, "observer", None)
-        return jnp.zeros(2) if obs is None else jnp.asarray(obs.gains)
-
     def f(values, seed):
-        p = tn.apply(base, keys, values)._replace(seed=seed)
+        p = tuning.params(values)._replace(seed=seed)
         off = loop.controller.phi_offset(p.controller)
         c0 = loop._initial_carry(p, loop.initial)
         N = loop.n
@@ -412,7 +405,8 @@ def make_objective(
         # Jacobian inside the gradient multiplies the compile time)
         rho = jnp.asarray(jnp.nan)
         if objective.multiplier:
-            rho = _reduced_rho(loop, p, cK, jnp.asarray(n), center, gains_of(p), kone, pairs)
+            gains = tn.observer_gains(loop, p)
+            rho = _reduced_rho(loop, p, cK, jnp.asarray(n), center, gains, kone, pairs)
         terms = {
             "contour_error_rms": rms_c,
             "orientation_error_rms": rms_o,
@@ -499,8 +493,9 @@ def tune(
     if not vary:
         raise ValueError("vary: give at least one key to tune")
     built = build_checked(s)
-    loop = tn.traced_loop(built.loop, vary)
-    tuns = tn.tunables(built.loop, vary)
+    loop = built.loop
+    tuning = tn.Tuning(built, vary)
+    tuns = tuning.tunables
     bounds = {t.key: tuple(float(b) for b in (bounds or {}).get(t.key, default_bounds(t.key, t.value)))
               for t in tuns}  # fmt: skip
     for t in tuns:
@@ -518,7 +513,7 @@ def tune(
     if not mask.any():
         raise ValueError("the objective's window holds no sample of the run")
     k0, k1 = int(np.argmax(mask)), int(len(mask) - np.argmax(mask[::-1]))
-    f = make_objective(loop, vary, objective, (k0, k1), n, remat=mode == "reverse")
+    f = make_objective(loop, tuning, objective, (k0, k1), n, remat=mode == "reverse")
 
     def to_x(u):
         return jnp.stack([bx[0](u[i]) for i, bx in enumerate(boxes)])

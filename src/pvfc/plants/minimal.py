@@ -13,9 +13,10 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from pvfc.integrators import RK4, ExplicitRungeKutta
-from pvfc.linalg import vdot
+from pvfc.linalg import rot, vdot
 from pvfc.models import robot as rb
 from pvfc.models.payload import Payload
 from pvfc.models.plant import Plant, PlantState
@@ -61,6 +62,61 @@ class MinimalState(NamedTuple):
     work: Array
     force: Array
     accel: Array
+
+    # -- what the analysis needs of this state (pvfc.analysis.carry.SymmetricState) --
+    def rotated(self, psi, center, gains) -> MinimalState:
+        """The state in the world rotated by ``psi`` about ``center``: positions and
+        world-frame vectors turn, world-frame angles shift; castor angles (body) stay.
+
+        Parameters
+        ----------
+        psi : scalar array
+            The angle (rad).
+        center : (2,) array
+            The centre (m).
+        gains
+            Unused (the sensors' observer gains).
+        """
+        center, R, q = jnp.asarray(center), rot(psi), self.q
+        q = q._replace(
+            xo=center + (q.xo - center) @ R.T, phi=q.phi + psi, theta=q.theta + psi,
+            nu=jnp.concatenate([R @ q.nu[:2], q.nu[2:]]),
+        )  # fmt: skip
+        accel = jnp.concatenate([R @ self.accel[:2], self.accel[2:]])
+        return self._replace(q=q, force=self.force @ R.T, accel=accel)
+
+    def cyclic(self) -> dict:
+        """The wheel angles and the work integrals: nothing depends on their values."""
+        N = np.shape(self.q.wheels)[0]
+
+        def zeros(K):
+            return jax.tree.map(lambda x: np.zeros((K, *np.shape(x)), jnp.result_type(x)), self)
+
+        w, e = zeros(2 * N), zeros(2)
+        w = w._replace(q=w.q._replace(wheels=np.eye(2 * N).reshape(2 * N, N, 2)))
+        return {
+            "wheel angles": (w, self.q.wheels.reshape(-1)),
+            "work integrals": (e._replace(work=np.eye(2)), self.work),
+        }
+
+    def on_slice(self) -> MinimalState:
+        """The slice puts the object on the ray ``ψ = 0``: its ``y`` is fixed."""
+        f = jax.tree.map(lambda x: np.zeros(np.shape(x), bool), self)
+        return f._replace(q=f.q._replace(xo=np.array([False, True])))
+
+    def against(self, truth, gains) -> MinimalState:
+        """The truth itself (no estimates)."""
+        return self
+
+    def labels(self) -> MinimalState:
+        """The group names of the leaves."""
+        q = PlantState("object position", "object angle", "robot headings", "castor angles",
+                       "wheel angles", "object twist")  # fmt: skip
+        return MinimalState(q, "work integrals", "joint forces", "object acceleration")
+
+    def object_position(self):
+        """``x_o`` (m)."""
+        return self.q.xo
 
 
 class MinimalPlant:

@@ -15,6 +15,11 @@ Per control period and per robot, from the plant's :class:`~pvfc.parts.Truth`:
 
 Robot ``i``'s row of the :class:`~pvfc.parts.Measurement` depends only on robot ``i``'s
 truth, its own parameters and its own noise.
+
+Every number of the sensors (bandwidth, bias, noise levels, range, resolutions, the
+observer's poles) is a leaf of :class:`SensorParams`, the loop's traced argument, so a
+batch, a study or a tuning varies it without recompiling; :class:`SensorSuite` holds
+only the shapes and the branches (which sensors, which noises, which estimator).
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pvfc.linalg import rot
 from pvfc.models import robot as rb
 from pvfc.params import pytree_dataclass
 from pvfc.parts import Measurement, Truth
@@ -59,6 +65,71 @@ class SensorState(NamedTuple):
     pose_hat: Array
     enc_prev: Array
     observer: ObserverState
+
+    # -- what the analysis needs of this state (pvfc.analysis.carry.SymmetricState) --
+    def rotated(self, psi, center, gains) -> SensorState:
+        """The estimates in the world rotated by ``psi`` about ``center``: the poses'
+        positions turn, their headings and the observer's previous sample shift by
+        ``psi``, and ``z = ŵ − Lφ`` by ``−L psi`` (the estimate ``ŵ`` is unchanged);
+        the encoder readings (body) stay.
+
+        Parameters
+        ----------
+        psi : scalar array
+            The angle (rad).
+        center : (2,) array
+            The centre (m).
+        gains : (2,) array
+            The observer's ``L``.
+        """
+        center = jnp.asarray(center)
+        ph, ob = self.pose_hat, self.observer
+        xy = center + (ph[:, :2] - center) @ rot(psi).T
+        return self._replace(
+            pose_hat=jnp.concatenate([xy, ph[:, 2:] + psi], axis=1),
+            observer=ob._replace(z=ob.z - jnp.asarray(gains) * psi, phi_prev=ob.phi_prev + psi),
+        )
+
+    def cyclic(self) -> dict:
+        """The encoder readings move with the plant's wheel angles (the direction
+        ``"wheel angles"``, whose coordinate the plant declares)."""
+        N = np.shape(self.enc_prev)[0]
+        tan = jax.tree.map(lambda x: np.zeros((2 * N, *np.shape(x)), jnp.result_type(x)), self)
+        return {"wheel angles": (tan._replace(enc_prev=np.eye(2 * N).reshape(2 * N, N, 2)), None)}
+
+    def on_slice(self) -> SensorState:
+        """No coordinate of the estimates is fixed on the slice."""
+        return jax.tree.map(lambda x: np.zeros(np.shape(x), bool), self)
+
+    def against(self, truth: Truth, gains) -> SensorState:
+        """The estimates against the truth: pose errors ``p̂_i − p_i``, encoder readings
+        less the true wheel angles, the observer at the true φ (``z + Lφ``, ``φ_prev −
+        φ``).
+
+        Parameters
+        ----------
+        truth : Truth
+            The plant's true signals.
+        gains : (2,) array
+            The observer's ``L``.
+        """
+        phi, ob = truth.object_pose[2], self.observer
+        return self._replace(
+            pose_hat=self.pose_hat - truth.robot_pose,
+            enc_prev=self.enc_prev - truth.wheel_angles,
+            observer=ob._replace(z=ob.z + jnp.asarray(gains) * phi, phi_prev=ob.phi_prev - phi),
+        )
+
+    def labels(self) -> SensorState:
+        """The group names of the leaves."""
+        return SensorState(
+            "pose estimates", "encoder readings", ObserverState("observer", "observer", "")
+        )
+
+    @staticmethod
+    def object_position():
+        """The estimates do not hold the object's centre: ``None``."""
+        return None
 
 
 @pytree_dataclass
