@@ -385,13 +385,22 @@ def sweep_rerun(
     print_summary(res, out_dir)
 
 
-def _output_file(result: Path, out_file: Path | None, suffix: str) -> Path:
-    """``--out FILE`` (default: the result's name with ``suffix``), its folder writable."""
+def _write_from_result(result: Path, out_file: Path | None, suffix: str, write) -> None:
+    """``write(res, target, summary=…)`` of the result file's ``Result`` and the
+    ``summary.json`` beside it, to ``--out FILE`` (default: the result's name with
+    ``suffix``), atomically; exit 2 on a bad input or output."""
+    from pvfc.io.ros2_mcap import summary_beside
+
+    res = _load_result(result)
     target = out_file or result.with_suffix(suffix)
     if target.is_dir():
         _fail(f"--out {target} is a folder; give a file name ending in {suffix}")
     _writable_folder_or_fail(target.parent)
-    return target
+    try:
+        write(res, target, summary=summary_beside(result))
+    except OSError as e:
+        _fail(f"--out {target}: cannot write it ({e.strerror or e})")
+    out.print(f"written: {_e(target)}", highlight=False)
 
 
 @app.command("export")
@@ -401,17 +410,11 @@ def export_cmd(
     out_file: Annotated[Path | None, typer.Option("--out", "-o", help="FILE.mcap")] = None,
 ):
     """Export a result for Foxglove and ROS 2 tools (MCAP of ROS 2 messages)."""
-    from pvfc.io.ros2_mcap import export_mcap, summary_beside
+    from pvfc.io.ros2_mcap import export_mcap
 
     if fmt != "mcap":
         _fail(f"--format must be mcap, got {fmt!r}")
-    res = _load_result(result)
-    target = _output_file(result, out_file, ".mcap")
-    try:
-        export_mcap(res, target, summary=summary_beside(result))
-    except OSError as e:
-        _fail(f"--out {target}: cannot write it ({e.strerror or e})")
-    out.print(f"written: {_e(target)}", highlight=False)
+    _write_from_result(result, out_file, ".mcap", export_mcap)
 
 
 @app.command("report")
@@ -420,16 +423,9 @@ def report_cmd(
     out_file: Annotated[Path | None, typer.Option("--out", "-o", help="FILE.html")] = None,
 ):
     """One self-contained interactive HTML report of a result (works offline)."""
-    from pvfc.io.ros2_mcap import summary_beside
     from pvfc.viz.report import html_report
 
-    res = _load_result(result)
-    target = _output_file(result, out_file, ".html")
-    try:
-        html_report(res, target, summary=summary_beside(result))
-    except OSError as e:
-        _fail(f"--out {target}: cannot write it ({e.strerror or e})")
-    out.print(f"written: {_e(target)}", highlight=False)
+    _write_from_result(result, out_file, ".html", html_report)
 
 
 def main() -> None:
