@@ -160,7 +160,8 @@ def test_each_entry_point_computes_in_float64_without_configure(entry, tmp_path)
     """The first pvfc call of a fresh process, with inputs made as float32 before it:
     JAX runs in float64 afterwards, every output is float64, and the values float32
     would round (energy drift, P1's q̄̇ᵀτ̄ = 0, Ṁ − 2C skew, …) hold to float64's
-    rounding. Measured: drift 8e-16 over 1 s, q̄̇ᵀτ̄ ~1e-17."""
+    rounding. Measured: drift 2.7e-14 over 1 s,
+    q̄̇ᵀτ̄ 3.8e-17, Ṁ − 2C skew to 5.6e-17 (float32 rounds at 6e-8)."""
     got = _fresh(ENTRY_POINTS[entry], tmp_path)
     assert got["x64"]
     assert got["dtypes"] in ([], ["float64"]), got["dtypes"]
@@ -224,7 +225,7 @@ def readme_core_example() -> str:
 def test_the_readme_general_pvfc_example_conserves_energy_to_rounding(tmp_path):
     """Run exactly as printed (``python - <<'PY' … PY`` in a fresh process, no
     ``pvfc.configure()``), then its ``res`` read: the energy drift over the 20 s is
-    ≤ 1e-10 (relative; measured 9.3e-13; 6.3e-5 in float32 before issue 27)."""
+    ≤ 1e-10 (relative; measured 9.3e-13; at 3180d13 it ran in float32: 6.9e-5)."""
     code = readme_core_example() + (
         "\nimport json, numpy as np\n"
         "print(json.dumps({'drift': float(np.max(np.abs(res.energy - res.energy[0]))"
