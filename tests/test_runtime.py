@@ -194,8 +194,9 @@ def test_a_cache_keeps_its_limit_dropping_the_oldest_or_the_least_recently_used(
     for k in range(5):
         closing[k] = k
     del closing[3]
+    closing[4] = 40  # the value it replaces leaves the cache
     closing.clear()
-    assert dropped == [0, 1, 2, 3, 4] and len(closing) == 0
+    assert dropped == [0, 1, 2, 3, 4, 4] and len(closing) == 0
     with pytest.raises(ValueError, match="at least one"):
         Cache(0)
 

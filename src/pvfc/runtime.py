@@ -117,8 +117,9 @@ class Cache(MutableMapping):
     lru
         Order by last use (a read counts) instead of by insertion.
     on_evict
-        Called with ``(key, value)`` for each entry dropped by the bound, :meth:`pop`
-        or :meth:`clear` (e.g. to close a file the entry holds).
+        Called with ``(key, value)`` for each value that leaves the cache: dropped by
+        the bound, replaced by another value, deleted (``del``, :meth:`pop`) or cleared
+        (e.g. to close a file the entry holds).
     """
 
     def __init__(self, limit: int, *, lru: bool = False, on_evict=None) -> None:
@@ -140,7 +141,10 @@ class Cache(MutableMapping):
     def __setitem__(self, key, value) -> None:
         with self._lock:
             if key in self._data:
+                old = self._data[key]
                 self._data.move_to_end(key)
+                if old is not value:
+                    self._drop(key, old)
             else:
                 while len(self._data) >= self.limit:
                     self._drop(*self._data.popitem(last=False))
