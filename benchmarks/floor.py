@@ -113,10 +113,10 @@ def check_structure(loop) -> None:
             and tuple(se.force_bias) == (0.0, 0.0)
         ),
         "decentralized PVFC, radial, no guard, no compensation": (
-            isinstance(co, DecentralizedController) and co.orientation == "radial"
+            isinstance(co, DecentralizedController) and co.reference.kind == "radial"
             and not co.guard and not co.compensate
         ),
-        "the circle field": isinstance(loop.field, CircleField),
+        "the circle field": isinstance(loop.controller.reference.field, CircleField),
     }  # fmt: skip
     missing = [k for k, ok in need.items() if not ok]
     if missing:
@@ -128,14 +128,14 @@ def floor_inputs(loop) -> dict:
     check_structure(loop)
     p = loop.params()
     ctl = p.controller
-    f = loop.field
+    f = loop.controller.reference.field
     sign = -1.0 if f.clockwise else 1.0
     F = np.zeros(8)
     F[fk.F_CX], F[fk.F_CY] = f.center
     F[fk.F_R2], F[fk.F_E2] = f.radius**2, f.epsilon**2
     F[fk.F_MV0] = -f.speed
     F[fk.F_HNUM] = sign * 2.0 * f.speed * f.radius  # as CircleField computes it
-    F[fk.F_OX], F[fk.F_OY] = loop.controller.center
+    F[fk.F_OX], F[fk.F_OY] = loop.controller.reference.center
     K = np.zeros((loop.n, 16))
     K[:, fk.K_ATT : fk.K_ATT + 2] = np.asarray(ctl.attachment)
     K[:, fk.K_TR : fk.K_TR + 2] = np.asarray(ctl.torque_row)

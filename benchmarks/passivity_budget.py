@@ -47,7 +47,7 @@ def budget(*sets, robot: int = 0):
     E = d["energy"][:, i]
 
     def law(x, vv, qq):
-        V, dV = loop.field.value_and_jacobian(x)
+        V, dV = loop.controller.reference.field.value_and_jacobian(x)
         tau, tauF, _ = point_mass_pvfc(k.c, vv, qq, V, dV, k.energy, k.flywheel, k.gamma)
         return tau, tauF
 

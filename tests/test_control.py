@@ -12,8 +12,9 @@ from hypothesis import strategies as st
 
 import pvfc
 from conftest import IDEAL
-from pvfc.control.decentralized import control_all
-from pvfc.control.objectlevel import desired_orientation, grasp_pinv_and_squeeze
+from pvfc.control.decentralized import FlywheelState, control_all
+from pvfc.control.objectlevel import grasp_pinv_and_squeeze
+from pvfc.fields.reference import desired_orientation
 from pvfc.linalg import E2, rot, wrap
 from pvfc.parts import Measurement
 from pvfc.scenarios.build import build
@@ -41,7 +42,7 @@ def test_closed_loop_identities(dx, dy, phi, th, nu, qF):
     )
     qF = jnp.full(2, qF)
     p = loop.params()
-    res = loop.continuous_control(p, 0.0, loop.plant.init(p.plant, state), qF)
+    res = loop.continuous_control(p, 0.0, loop.plant.init(p.plant, state), FlywheelState(qF, ()))
     out, d, lam = res.log, res.derivative.q, res.truth.joint_force
     k = p.controller
     mu, m, Io, N = 1.0, 2.0, P.payload.inertia, 2
@@ -76,7 +77,7 @@ def test_energy_constant_and_force_limit():
     drift = np.max(np.abs(E / E[0] - 1))
     assert drift < 1e-8, drift
     # after convergence: λ_i → β² ρ_i m (∂V/∂x) V + ν'_I,i  (MODEL.md §5, eq. 73 corrected)
-    field = loop.field
+    field = loop.controller.reference.field
     xo = jnp.array([logs["object_x"][-1], logs["object_y"][-1]])
     v = np.array([logs["object_vx"][-1], logs["object_vy"][-1]])
     V = np.asarray(field(xo))
@@ -168,9 +169,10 @@ def test_decentralization_in_fact():
     )
     qF = jnp.array([0.8, 0.8])
     K = loop.params().controller
-    a = control_all(loop.field, jnp.zeros(2), K, base, qF, jnp.zeros(2))
+    ref = loop.controller.reference
+    a, _ = control_all(ref, K, base, FlywheelState(qF, ()), jnp.zeros(2))
     other = jax.tree.map(lambda x: x.at[1].set(x[1] * 1.7 + 0.3), base)
-    b = control_all(loop.field, jnp.zeros(2), K, other, qF.at[1].set(0.2), jnp.array([0.0, 2.0]))
+    b, _ = control_all(ref, K, other, FlywheelState(qF.at[1].set(0.2), ()), jnp.array([0.0, 2.0]))
     assert np.array_equal(np.asarray(a.u[0]), np.asarray(b.u[0]))  # bit for bit
     assert not np.allclose(a.u[1], b.u[1])
 

@@ -8,8 +8,9 @@ import pytest
 
 import pvfc
 from pvfc.fields import CircleField
+from pvfc.fields.reference import FieldReference
 from pvfc.models import nomad_scout, stack_robots
-from pvfc.parts import Controller, Plant, Sensors, Truth
+from pvfc.parts import Controller, Plant, Reference, Sensors, Truth
 from pvfc.plants.minimal import MinimalPlant
 from pvfc.scenarios.build import build
 from pvfc.sensors.suite import SensorSuite
@@ -72,9 +73,13 @@ class ConstantTorque:
 
     def __init__(self, n, torque):
         self.n, self.torque = n, torque
+        self.reference = FieldReference(FIELD)
 
     def params(self):
         return {"tau": jnp.asarray(self.torque)}
+
+    def phi_offset(self, params):
+        return 0.0
 
     def init(self, params, twist0):
         return None
@@ -110,6 +115,7 @@ def test_parts_satisfy_the_protocols():
     assert isinstance(loop.plant, Plant)
     assert isinstance(loop.sensors, Sensors)
     assert isinstance(loop.controller, Controller)
+    assert isinstance(loop.controller.reference, Reference)
     assert isinstance(Puck(), Plant) and isinstance(ConstantTorque(2, 0.1), Controller)
 
 
@@ -120,7 +126,6 @@ def test_toy_plant_and_controller_closed_form():
     plant = Puck(mass=m)
     loop = ClosedLoop(
         plant, _sensors(2, T), ConstantTorque(2, tau), timing, Initial((x0, v0), jnp.zeros(3)),
-        field=FIELD, center=(0.0, 0.0),
         params=LoopParams(plant.params(), _sensors(2, T).params(stack_robots([nomad_scout()] * 2)),
                           {"tau": jnp.asarray(tau)}, jnp.asarray(0)),
     )  # fmt: skip
@@ -145,7 +150,6 @@ def test_toy_controller_on_the_minimal_plant_conserves_energy():
     tau = 0.02
     loop = ClosedLoop(
         ref.plant, ref.sensors, ConstantTorque(2, tau), ref.timing, ref.initial,
-        field=ref.field, center=ref.center,
         params=ref.params()._replace(controller={"tau": jnp.asarray(tau)}),
     )  # fmt: skip
     run = loop.run()
@@ -180,7 +184,7 @@ def test_loop_refuses_parts_that_do_not_log_the_registry():
     with pytest.raises(ValueError, match="flywheel_velocity"):
         ClosedLoop(
             Puck(), _sensors(2, T), Mute(2, 0.0), Timing(period=T, substeps=1, duration=1.0),
-            Initial((0.0, 0.0), jnp.zeros(3)), field=FIELD, center=(0.0, 0.0),
+            Initial((0.0, 0.0), jnp.zeros(3)),
             params=LoopParams({"mass": 1.0}, None, {"tau": 0.0}, jnp.asarray(0)),
         )  # fmt: skip
 
@@ -191,7 +195,7 @@ def test_continuous_timing_needs_a_differentiable_plant():
         ClosedLoop(
             Puck(), _sensors(2, T), ConstantTorque(2, 0.0),
             Timing(mode="continuous", period=T, substeps=1, duration=1.0),
-            Initial((0.0, 0.0), jnp.zeros(3)), field=FIELD, center=(0.0, 0.0),
+            Initial((0.0, 0.0), jnp.zeros(3)),
             params=LoopParams({"mass": 1.0}, None, {"tau": 0.0}, jnp.asarray(0)),
         )  # fmt: skip
 
@@ -247,7 +251,7 @@ def test_decentralization_in_the_loop():
     k1 = 500
     loop = ClosedLoop(
         ref.plant, BiasFrom(ref.sensors, 1, k1, [3.0, -2.0]), ref.controller, ref.timing,
-        ref.initial, field=ref.field, center=ref.center, params=ref.params(),
+        ref.initial, params=ref.params(),
     )  # fmt: skip
     a, b = ref.run().data, loop.run().data
     for name in ("torque_right", "torque_left"):

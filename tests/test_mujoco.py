@@ -338,7 +338,7 @@ def test_structural_decentralization(plant):
     p = loop.params()
     perturbed = ClosedLoop(
         loop.plant, ForcePerturbed(loop.sensors, k0), loop.controller, loop.timing,
-        loop.initial, field=loop.field, center=loop.center, environment=loop.environment,
+        loop.initial, environment=loop.environment,
         params=p._replace(sensors=(p.sensors, jnp.zeros(2))),
     )  # fmt: skip
     variants = [p._replace(sensors=(p.sensors, jnp.array([d, -d]))) for d in (0.0, 0.4)]

@@ -7,7 +7,7 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
-from pvfc.control.objectlevel import desired_orientation
+from pvfc.fields.reference import desired_orientation
 
 PI = np.pi
 _phi_d = jax.jit(desired_orientation)

@@ -16,7 +16,7 @@ from scipy.spatial import cKDTree
 
 import pvfc
 from conftest import IDEAL, rk4_step
-from pvfc.control.objectlevel import paced_point_mass_pvfc
+from pvfc.control.objectlevel import point_mass_pvfc
 from pvfc.fields.selfpaced import figure_eight_field
 from pvfc.scenarios.build import build
 
@@ -112,7 +112,9 @@ def _rigid_body_run(gamma=2.5, T=6.0, dt=1e-3):
     def rate(y):
         x, s, v, sd, qF = y[:2], y[2], y[3:5], y[5], y[6]
         V, dV = FIELD.value_and_jacobian(jnp.concatenate([x, s[None]]))
-        tau, tau_s, tau_F, _ = paced_point_mass_pvfc(c, ms, v, sd, qF, V, dV, Ebar, MF, gamma)
+        m = jnp.array([c, c, ms])
+        tz, tau_F, _ = point_mass_pvfc(m, jnp.concatenate([v, sd[None]]), qF, V, dV, Ebar, MF, gamma)
+        tau, tau_s = tz[:2], tz[2]
         return jnp.concatenate([v, sd[None], tau / c, (tau_s / ms)[None], (tau_F / MF)[None]])
 
     step = rk4_step(rate, dt)
@@ -158,7 +160,8 @@ def test_rigid_body_grad_and_vmap():
     def tau_s(gamma, y):
         x, s, v, sd, qF = y[:2], y[2], y[3:5], y[5], y[6]
         V, dV = FIELD.value_and_jacobian(jnp.concatenate([x, s[None]]))
-        return paced_point_mass_pvfc(c, ms, v, sd, qF, V, dV, Ebar, MF, gamma)[1]
+        m = jnp.array([c, c, ms])
+        return point_mass_pvfc(m, jnp.concatenate([v, sd[None]]), qF, V, dV, Ebar, MF, gamma)[0][2]
 
     y = jnp.asarray([0.1, 0.2, 0.4, 0.1, -0.05, 0.02, 0.8])
     f = jax.jit(tau_s)
@@ -204,13 +207,15 @@ def test_paced_controller_grad_through_the_closed_loop():
     p = loop.params()
     ps = loop.plant.init(p.plant, loop.initial.plant)
     cs = loop.controller.init(p.controller, loop.initial.twist)
-    cs = cs._replace(s_dot=cs.s_dot + 0.05)
+    cs = cs._replace(reference=cs.reference._replace(s_dot=cs.reference.s_dot + 0.05))
+    pc = p.controller
 
     def total(ms):
-        q = p._replace(controller=dataclasses.replace(p.controller, pacing_inertia=ms))
+        ref = dataclasses.replace(pc.reference, inertia=ms)
+        q = p._replace(controller=dataclasses.replace(pc, reference=ref))
         return jnp.sum(loop.continuous_control(q, 0.0, ps, cs).u ** 2)
 
-    ms0 = p.controller.pacing_inertia
+    ms0 = pc.reference.inertia
     g = jax.jit(jax.grad(total))(ms0)
     h = 1e-5
     ft = jax.jit(total)
@@ -271,7 +276,9 @@ def test_pseudo_time_copies_synchronize_through_the_object():
     loop = build(s).loop
     pc = loop.params().controller
     loop._params = loop.params()._replace(
-        controller=dataclasses.replace(pc, s0=jnp.array([0.0, 0.05]))
+        controller=dataclasses.replace(
+            pc, reference=dataclasses.replace(pc.reference, s0=jnp.array([0.0, 0.05]))
+        )
     )
     out = loop.run()
     assert out.status["status"] == "ok"
@@ -282,3 +289,47 @@ def test_pseudo_time_copies_synchronize_through_the_object():
     E = d["energy"]
     assert np.max(np.abs(E[:, 0] - 1.0)) > 0.1  # it moved between the robots (0.23 J)
     np.testing.assert_allclose(E.sum(1), E[0].sum(), rtol=1e-9)  # measured 3.0e-11
+
+
+def _figure_eight_round_an_obstacle(*extra):
+    eight = {"type": "figure_eight", "semi_axes": [A, B], "speed": 0.2, "gain": 1.0,
+             "length": 0.3}  # fmt: skip
+    post = {"type": "circle", "center": [2.0**0.5, 1.25], "radius": 0.1}
+    return pvfc.load_scenario(
+        "figure_eight", *IDEAL, *extra,
+        field={"type": "obstacles", "field": eight, "obstacles": [post], "margin": 0.3},
+    )  # fmt: skip
+
+
+def test_obstacles_modulate_a_self_paced_path():
+    """Obstacles round the figure eight (a reference with its own state): the modulated
+    field on ``(x_o, s)`` equals the path's beyond the margin (``n nᵀ + t tᵀ = I`` to
+    rounding), passes the
+    pseudo-time's rate ``ω`` through unchanged everywhere, and bends the object's
+    velocity near the post. Run with exact signals, each robot's augmented energy is
+    constant (PVFC conserves it for any time-invariant field on ``(x_o, s)``), the
+    object stays clear of the post and leaves the path to pass it."""
+    from pvfc.fields.obstacles import ObstacleField
+    from pvfc.fields.reference import PacedReference
+
+    built = build(_figure_eight_round_an_obstacle(
+        "duration=14", "metrics.window=[0,14]", "controller.energy_ref=1.5"
+    ))
+    ref = built.reference
+    assert isinstance(ref, PacedReference) and isinstance(ref.field, ObstacleField)
+    f, path = jax.jit(ref.field.__call__), jax.jit(ref.path.__call__)
+    far = jnp.array([-1.0, -0.5, 2.0])  # 2.8 m from the post
+    np.testing.assert_allclose(np.asarray(f(far)), np.asarray(path(far)), rtol=1e-15, atol=0)
+    near = jnp.array([2.0**0.5, 1.0, np.pi / 4])  # the path point below the post
+    v, v0 = np.asarray(f(near)), np.asarray(path(near))
+    assert v[2] == v0[2] == ref.path.rate
+    assert not np.allclose(v[:2], v0[:2], atol=1e-3)  # inside the margin: bent
+    r = pvfc.simulate(built.scenario)
+    assert r.status == "ok"
+    E = r.data["energy"]
+    np.testing.assert_allclose(E / E[0], 1.0, rtol=0, atol=5e-9)  # measured 4.6e-10
+    m = r.metrics
+    assert m["obstacle_clearance"] > 0.08  # measured 0.166 m from the post's boundary
+    assert m["contour_error_max"] > 0.1  # measured 0.212 m: it left the path to pass
+    assert np.ptp(r.data["pseudo_time"][-1]) < 1e-12  # the robots' copies agree (2e-16)
+    assert not r.warnings

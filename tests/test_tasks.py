@@ -11,7 +11,6 @@ import pytest
 
 import pvfc
 from conftest import rk4_step
-from pvfc.control.objectlevel import orientation_reference
 from pvfc.fields import (
     CircleField,
     FunctionField,
@@ -23,6 +22,7 @@ from pvfc.fields import (
     check_field,
     circle_obstacle,
 )
+from pvfc.fields.reference import orientation_reference
 
 pvfc.configure()
 

@@ -33,7 +33,7 @@ MUTANTS = [
     ("observer: Γ1 (φ_k − φ_{k−1}) → Γ1 (φ_k + φ_{k−1})", "sensors/observer.py",
      "G1 * (phi_m - st.phi_prev)[:, None]", "G1 * (phi_m + st.phi_prev)[:, None]",
      ["tests/test_sensors.py"]),
-    ("φ_d: atan2(y, x) → atan2(x, y)", "control/objectlevel.py",
+    ("φ_d: atan2(y, x) → atan2(x, y)", "fields/reference.py",
      "raw = jnp.arctan2(r[1], r[0]) + phi_off", "raw = jnp.arctan2(r[0], r[1]) + phi_off",
      ["tests/test_oracles.py", "tests/test_control.py"]),
     ("dead reckoning: mid-heading θ + Δθ/2 → θ + Δθ", "sensors/encoders.py",

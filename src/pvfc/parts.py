@@ -1,8 +1,10 @@
-"""The contracts of the closed loop's parts: Plant, Sensors, Controller (docs/extending.md).
+"""The contracts of the closed loop's parts: Plant, Sensors, Controller and the task,
+its Reference (docs/extending.md).
 
 A run is one pure function composed by :class:`pvfc.sim.loop.ClosedLoop` from three
-parts, as dm_control splits physics from task and diffrax solvers expose ``init`` /
-``step``. Each part owns its state as an opaque pytree; the loop never looks inside.
+parts and the task the controller holds (:class:`Reference`), as dm_control splits
+physics from task and diffrax solvers expose ``init`` / ``step``. Each part owns its
+state as an opaque pytree; the loop never looks inside.
 Parameters (``params``) are pytrees passed as arguments of the compiled loop, so a
 batch varies them without recompiling; everything else a part holds is structure.
 
@@ -226,8 +228,10 @@ class Sensors(Protocol):
 
 @runtime_checkable
 class Controller(Protocol):
-    """A control law with its own state (e.g. the virtual flywheels). It logs at least
-    ``energy`` and ``flywheel_velocity`` (N,) (zeros where it has none).
+    """A control law with its own state (e.g. the virtual flywheels) and the task it
+    follows, its :attr:`reference`, whose state it holds (each robot its own copy in
+    the decentralized law). It logs at least ``energy`` and ``flywheel_velocity`` (N,)
+    (zeros where it has none) and its reference's entries.
 
     Parameters
     ----------
@@ -246,8 +250,13 @@ class Controller(Protocol):
         Time at the sample (s).
     """
 
+    reference: Reference
+
     def params(self) -> Any:
         """Its default parameter values (a pytree: an argument of the compiled loop)."""
+
+    def phi_offset(self, params: Any) -> Array:
+        """``φ_off`` (rad) of its orientation reference (the logged ``phi_desired``)."""
 
     def init(self, params: Any, twist0: Array) -> Any:
         """Its state at ``t = 0``; ``twist0`` is the object's initial twist as the run's
@@ -270,3 +279,113 @@ class Controller(Protocol):
 
     def log_layout(self) -> dict[str, tuple[int, ...]]:
         """Name → shape of each entry of the log that :meth:`step` returns."""
+
+
+@runtime_checkable
+class Reference(Protocol):
+    """The task: a velocity field, its own coordinates (self-pacing's pseudo-time) and
+    the orientation reference ``φ_d`` (MODEL.md §1 "Self-pacing", §2, §5 steps 2–3).
+
+    A controller holds the reference and its state: robot ``i``'s copy of the state
+    lives in robot ``i``'s controller state (vmapped with the rest of its law). The
+    task adds :attr:`dim` coordinates ``r`` to each robot's virtual system; on the
+    augmented coordinates ``z = (x_o, r)`` its field is time-invariant, so PVFC applies
+    to the augmented virtual mass (:meth:`virtual_mass`) unchanged. Per period a law calls
+    :meth:`velocity`, runs PVFC, then :meth:`orientation` with the accelerations of
+    ``r`` that PVFC produced, and :meth:`advance` (or :meth:`rate`, continuous timing).
+    The state methods (:meth:`advance`, :meth:`rate`, :meth:`log`) are elementwise:
+    they apply to one robot's state and to every robot's stacked alike.
+    (:class:`pvfc.fields.reference.FieldReference`,
+    :class:`~pvfc.fields.reference.PacedReference`.)
+
+    Parameters
+    ----------
+    params : pytree
+        (of the methods) Robot ``i``'s values of the task, as :meth:`params` gives them
+        (stacked over robots in the controller's parameters).
+    state : pytree
+        Robot ``i``'s reference state (``()`` when :attr:`dim` is 0).
+    xo, xo_dot : (2,) arrays
+        Robot ``i``'s estimate of the object's centre (m) and velocity (m/s).
+    accel : array
+        The accelerations of the reference coordinates, ``(dim,)``.
+    phi, phi_off : scalar arrays
+        The measured ``φ`` and the controller's ``φ_off`` (rad).
+    c : array
+        Robot ``i``'s virtual mass ``c_i = μ + ρ_i m`` (kg; (N,) in :meth:`params`).
+    V, dV : arrays
+        (:meth:`orientation`) :meth:`velocity`'s ``V̄`` and ``∂V̄/∂z`` at ``z``.
+    period : float
+        (:meth:`advance`) The control period ``T_c`` (s).
+    n : int
+        (:meth:`log_layout`) The number of robots.
+    points : (K, 2) array
+        (:meth:`contour_distances`, :meth:`obstacle_clearances`) Positions (m).
+    row : dict
+        (:meth:`signals`) One logged sample's entries.
+    """
+
+    dim: int
+    field: Any
+    center: Any
+    nominal_rate: float | None
+    signal_inputs: tuple[str, ...]
+
+    def params(self, c: Array) -> Any:
+        """Its values for robots of virtual masses ``c`` (N,), stacked like ``c``."""
+
+    def init(self, params: Any) -> Any:
+        """Its state at ``t = 0``."""
+
+    def virtual_mass(self, c: Array, params: Any) -> Array:
+        """The augmented virtual mass: ``c_i`` (scalar: ``c_i I₂``) or the diagonal
+        ``(c_i, c_i, m_s,i, …)``."""
+
+    def augment(self, params: Any, state: Any, xo: Array, xo_dot: Array) -> tuple:
+        """``(z, ż)``: the augmented coordinates and velocity."""
+
+    def velocity(self, params: Any, state: Any, xo: Array) -> tuple[Array, Array]:
+        """``(V̄(z), ∂V̄/∂z)`` at the augmented coordinates."""
+
+    def orientation(
+        self, params: Any, state: Any, accel: Any, xo: Array, xo_dot: Array, V: Array,
+        dV: Array, phi: Array, phi_off: Array,
+    ) -> tuple[Array, Array, Array]:  # fmt: skip
+        """``(φ_d, φ̇_d, φ̈_d)`` (``V``, ``dV``: :meth:`velocity`'s)."""
+
+    def kinetic(self, params: Any, state: Any) -> Any:
+        """The kinetic energy of its own coordinates (J)."""
+
+    def guard_velocity(self, params: Any, state: Any, c: Array, xo_dot: Array) -> Array:
+        """The velocity ``v`` with ``½ c |v|²`` the augmented kinetic energy (the guard)."""
+
+    def advance(self, state: Any, accel: Any, period: float) -> Any:
+        """Its state one sampled period later, the accelerations held."""
+
+    def rate(self, state: Any, accel: Any) -> Any:
+        """Its state's time derivative (continuous timing)."""
+
+    def reserved_energy(self, params: Any) -> Any:
+        """Energy its coordinates hold at the nominal pace (the pre-run energy check)."""
+
+    def log_layout(self, n: int) -> dict[str, tuple[int, ...]]:
+        """Name → shape of its log entries for ``n`` robots."""
+
+    def log(self, state: Any) -> dict:
+        """Its log entries of every robot's stacked state."""
+
+    def signals(self, row: dict, phi_off: Array) -> dict:
+        """``{"phi_desired", "field"}`` at one logged sample (the true pose); reads the
+        plant's entries and :attr:`signal_inputs`."""
+
+    def start_velocity(self, xo: Any) -> Any:
+        """The desired velocity at the start (m/s), (2,)."""
+
+    def start_orientation(self, xo: Any, phi_off: float) -> float:
+        """``φ_d`` at the start (rad): an initial condition ``phi: desired``."""
+
+    def contour_distances(self, points: Any) -> Any:
+        """Distances of positions (K, 2) from the task's contour (m; the metrics)."""
+
+    def obstacle_clearances(self, points: Any) -> Any:
+        """Clearances of positions (K, 2) from the obstacles (m), or ``None``."""

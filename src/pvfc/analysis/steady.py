@@ -91,7 +91,7 @@ class PeriodMaps:
             sensors=template.sensors._replace(observer=obs._replace(started=jnp.array(True)))
         )
         self.k = jnp.asarray(k)
-        self.center = jnp.asarray(loop.center)
+        self.center = jnp.asarray(loop.controller.reference.center)
         self.gains = jnp.asarray(observer_gains(loop))
         self.layout = cy.layout_of(template)
         self.keep = cy.reduced_indices(self.layout)
@@ -282,20 +282,18 @@ class SteadyState:
             ``wheel_rates_rad_s`` ((N, 2), rad/s).
         """
         q = self.carry.plant.q
-        c = np.asarray(loop.center)
+        c = np.asarray(loop.controller.reference.center)
         r = np.asarray(q.xo) - c
         T = loop.timing.period
         phi_d = float(np.arctan2(r[1], r[0]))
-        off = getattr(loop.controller, "phi_offset", None)
-        if off is not None:
-            phi_d += float(off(loop.params().controller))
+        phi_d += float(loop.controller.phi_offset(loop.params().controller))
         e = float(np.angle(np.exp(1j * (float(q.phi) - phi_d))))
         return {
             "radius_m": float(np.hypot(*r)),
             "speed_m_s": float(np.hypot(*np.asarray(q.nu[:2]))),
             "angular_rate_rad_s": self.rotation / T,
             "phi_minus_phi_d_rad": e,
-            "flywheel_velocity": np.atleast_1d(np.asarray(self.carry.controller)).tolist(),
+            "flywheel_velocity": np.atleast_1d(np.asarray(self.carry.controller.flywheel)).tolist(),
             "wheel_rates_rad_s": (np.asarray(self.wheel_increments) / T).tolist(),
         }
 

@@ -42,7 +42,7 @@ from pvfc.analysis import tunable as tn
 from pvfc.analysis.analyze import check_analysable
 from pvfc.analysis.floquet import symmetry_counts
 from pvfc.analysis.steady import neutral_on_slice
-from pvfc.control.objectlevel import desired_orientation
+from pvfc.fields.reference import desired_orientation
 from pvfc.runtime import configure
 from pvfc.safeio.atomic import write_text
 from pvfc.scenarios import schema as sc
@@ -370,8 +370,8 @@ def make_objective(
         Rematerialise each period in the backward pass (``jax.checkpoint``: reverse mode
         then stores one carry per period instead of every intermediate).
     """
-    center = jnp.asarray(loop.center)
-    field_ = loop.field
+    center = jnp.asarray(loop.controller.reference.center)
+    field_ = loop.controller.reference.field
     k0, k1 = window_k
     nw = max(k1 - k0, 1)
     _, pairs = symmetry_counts(loop)

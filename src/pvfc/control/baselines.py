@@ -25,7 +25,7 @@ from pvfc.control.centralized import (
     object_estimate,
 )
 from pvfc.control.decentralized import ControlOutput
-from pvfc.control.objectlevel import desired_orientation
+from pvfc.fields.reference import FieldReference, desired_orientation
 from pvfc.linalg import cos, sin, vdot, wrap
 
 
@@ -60,16 +60,16 @@ def timed_circle(K: CentralController, center, t):
     return xd, vd, ad
 
 
-def tracking_control(field, center, K: CentralController, meas, t, v_I) -> ControlOutput:
+def tracking_control(
+    reference: FieldReference, K: CentralController, meas, t, v_I
+) -> ControlOutput:
     """Computed-torque PD on the timed circle (module docstring) at time ``t``.
 
     Parameters
     ----------
-    field : VelocityField
-        The velocity field; unused (the reference is the timed circle), kept for the
-        object-level controllers' common signature.
-    center : (2,) array
-        Centre of the circle and of the orientation reference (m).
+    reference : FieldReference
+        The task: its field's circle is tracked in time (the field itself is unused),
+        its centre is the circle's and the radial orientation reference's (m).
     K : CentralController
         The controller's static knowledge.
     meas : Measurement
@@ -87,10 +87,11 @@ def tracking_control(field, center, K: CentralController, meas, t, v_I) -> Contr
     """
     N = meas.phi.shape[0]
     xo, xod, phi, dphi = object_estimate(K, meas)
+    center = jnp.asarray(reference.center)
     xd, vd, ad = timed_circle(K, center, t)
     wn = K.omega_n
     F = K.mass * (ad + 2.0 * wn * (vd - xod) + wn**2 * (xd - xo))
-    phi_d, phi_d_dot = desired_orientation(xo, xod, phi, jnp.asarray(center), K.phi_off)
+    phi_d, phi_d_dot = desired_orientation(xo, xod, phi, center, K.phi_off)
     scale = K.rot_inertia / K.robots.inertia[0]
     T = scale * (K.Kp * wrap(phi_d - phi) + K.Kd * (phi_d_dot - dphi))
     u, nu_prime = distribute(K, meas, phi, dphi, jnp.concatenate([F, T[None]]), v_I)
@@ -108,7 +109,10 @@ def tracking_control(field, center, K: CentralController, meas, t, v_I) -> Contr
 
 class TrackingController(ObjectLevelController):
     """:class:`pvfc.parts.Controller`: the timed-trajectory baseline (no state, no
-    flywheel: its logged flywheel velocity is zero; ``guard`` does not apply)."""
+    flywheel: its logged flywheel velocity is zero; ``guard`` does not apply). Its
+    orientation reference is the radial one about the circle's centre, whatever the
+    reference's ``kind`` (the reference it is built with should be ``radial``, so that
+    the logged ``φ_d`` is the one it follows)."""
 
     def init(self, params, twist0):
         """No state.
@@ -118,7 +122,7 @@ class TrackingController(ObjectLevelController):
         return None
 
     def _out(self, params, meas, t):
-        out = tracking_control(self.field, self.center, params, meas, t, self._v_I(t))
+        out = tracking_control(self.reference, params, meas, t, self._v_I(t))
         return self._compensated(params, out, meas)
 
     def step(self, params, state, meas, t):
@@ -127,7 +131,7 @@ class TrackingController(ObjectLevelController):
         Implements :meth:`pvfc.parts.Controller.step`.
         """
         out = self._out(params, meas, t)
-        return state, out.u, self._log(out, 0.0)
+        return state, out.u, self._log(out, None)
 
     def law(self, params, state, meas, t):
         """The continuous-time law (no state rate).
@@ -135,7 +139,7 @@ class TrackingController(ObjectLevelController):
         Implements :meth:`pvfc.parts.Controller.law`.
         """
         out = self._out(params, meas, t)
-        return out.u, None, self._log(out, 0.0)
+        return out.u, None, self._log(out, None)
 
     def energy_levels(self, params):
         """``None``: the reduced kinetic energy it reports is no virtual energy budget.

@@ -21,6 +21,7 @@ import numpy as np
 from pvfc.control.decentralized import (
     ControlOutput,
     DecentralizedGains,
+    FlywheelState,
     FlywheelSteps,
     build_controllers,
     energy_guard,
@@ -28,8 +29,9 @@ from pvfc.control.decentralized import (
     minor_loop,
     object_from_robot,
 )
-from pvfc.control.objectlevel import desired_orientation, grasp_pinv, orientation_reference
+from pvfc.control.objectlevel import grasp_pinv
 from pvfc.core.pvfc import pvfc_law
+from pvfc.fields.reference import FieldReference
 from pvfc.linalg import mtv, mv, perp, rot, vdot, wrap
 from pvfc.models.payload import Payload
 from pvfc.params import pytree_dataclass
@@ -230,42 +232,41 @@ def distribute(K: CentralController, meas, phi, dphi, wrench_world, v_I) -> Arra
     return u, nu_prime
 
 
-def reduced_field(field, center, phi_off, k_phi, orientation: str = "radial"):
+def reduced_field(reference: FieldReference, phi_off, k_phi):
     """``V_c(x_o, φ) = (V(x_o), ∇φ_d·V − k_φ wrap(φ − φ_d))`` on the reduced system.
 
-    ``orientation``: the reference ``φ_d`` (``radial``, the paper's; ``tangent`` or
-    ``constant``, :func:`pvfc.control.objectlevel.orientation_reference`, whose
-    ``φ̇_d`` along ``ẋ = V`` is ``∇φ_d·V``).
+    The reference's ``φ_d`` (``radial``, the paper's; ``tangent`` or ``constant``,
+    :meth:`~pvfc.fields.reference.FieldReference.orientation_along`, whose ``φ̇_d``
+    along ``ẋ = V`` is ``∇φ_d·V``).
 
     Parameters
     ----------
-    field : VelocityField
-        The velocity field ``V(x_o)`` (m/s).
-    center : (2,) array
-        Centre of the radial orientation reference (m).
+    reference : FieldReference
+        The task: ``V(x_o)`` (m/s) and the orientation reference.
     phi_off : float
         Offset of ``φ_d`` from the radial direction (rad).
     k_phi : float
         Orientation convergence gain ``k_φ`` (1/s).
-    orientation : str
-        ``radial``, ``tangent`` or ``constant`` (static).
 
     Returns
     -------
     callable
         ``V_c``: (3,) ``(x_o, φ)`` (m, rad) → (3,) ``(ẋ_o, φ̇)`` (m/s, rad/s).
     """
-    if orientation != "radial":
+    field = reference.field
+    if reference.kind != "radial":
 
         def Vc_other(q):
             xo, phi = q[:2], q[2]
             V = field(xo)
-            phi_d, rate = orientation_reference(orientation, field, xo, V, phi, center, phi_off)
+            phi_d, rate = reference.orientation_along(xo, V, phi, phi_off)
             return jnp.concatenate([V, (rate - k_phi * wrap(phi - phi_d))[None]])
 
         return Vc_other
+    center = jnp.asarray(reference.center)
 
     def Vc(q):
+        # the radial reference's gradient in closed form (kept as it was: bit-identical)
         xo, phi = q[:2], q[2]
         V = field(xo)
         r = xo - center
@@ -277,20 +278,17 @@ def reduced_field(field, center, phi_off, k_phi, orientation: str = "radial"):
 
 
 def central_control(
-    field, center, K: CentralController, meas, qF0, v_I, orientation: str = "radial"
+    reference: FieldReference, K: CentralController, meas, qF0, v_I
 ) -> ControlOutput:
     """Centralized PVFC (MODEL.md §5, end): one reduced PVFC, forces by ``W⁺``.
 
-    ``qF0``: the one flywheel's velocity; ``v_I``: the internal-force command per robot;
-    ``orientation``: the reference ``φ_d`` (static, :func:`reduced_field`).
+    ``qF0``: the one flywheel's velocity; ``v_I``: the internal-force command per robot.
     ``tau_flywheel`` of the output is that flywheel's ``τ_F`` (a scalar).
 
     Parameters
     ----------
-    field : VelocityField
-        The velocity field ``V(x_o)``.
-    center : (2,) array
-        Centre of the orientation reference (m).
+    reference : FieldReference
+        The task: ``V(x_o)`` and ``φ_d`` (static, :func:`reduced_field`).
     K : CentralController
         The controller's static knowledge.
     meas : Measurement
@@ -299,8 +297,6 @@ def central_control(
         The flywheel's velocity.
     v_I : (N,) array
         Internal-force command per robot (N).
-    orientation : str
-        ``radial``, ``tangent`` or ``constant`` (static, :func:`reduced_field`).
 
     Returns
     -------
@@ -312,7 +308,7 @@ def central_control(
     xo, xod, phi, dphi = object_estimate(K, meas)
     q = jnp.concatenate([xo, phi[None]])
     qd = jnp.concatenate([xod, dphi[None]])
-    Vc = reduced_field(field, jnp.asarray(center), K.phi_off, K.k_phi, orientation)
+    Vc = reduced_field(reference, K.phi_off, K.k_phi)
     V, J = Vc(q), jax.jacfwd(Vc)(q)
     Mdiag = jnp.stack([K.mass, K.mass, K.rot_inertia])
     MF, Ebar = K.total_flywheel, K.total_energy
@@ -325,12 +321,7 @@ def central_control(
     tau = pvfc_law(w, P, p, qbar, Ebar, K.total_gamma)
     u, nu_prime = distribute(K, meas, phi, dphi, tau[:3], v_I)
     energy = 0.5 * jnp.sum(Mdiag * qd**2) + 0.5 * MF * qF0**2
-    if orientation == "radial":
-        phi_d, _ = desired_orientation(xo, xod, phi, jnp.asarray(center), K.phi_off)
-    else:
-        phi_d, _ = orientation_reference(
-            orientation, field, xo, xod, phi, jnp.asarray(center), K.phi_off
-        )
+    phi_d, _ = reference.orientation_along(xo, xod, phi, K.phi_off)
     return ControlOutput(
         u=u,
         tau_flywheel=tau[3],
@@ -368,8 +359,9 @@ class ObjectLevelController:
 
     Parameters
     ----------
-    field, center
-        The velocity field and the centre of the orientation reference.
+    reference
+        The task (:class:`~pvfc.fields.reference.FieldReference`: a field without
+        coordinates of its own; the reduced system has no pseudo-time).
     params
         The concrete :class:`CentralController`.
     period
@@ -380,16 +372,16 @@ class ObjectLevelController:
         Add the believed wheel friction to every robot's torques.
     guard
         Cap the one virtual energy at ``Ē`` every period (centralized PVFC only).
-    orientation
-        The orientation reference (``radial``, ``tangent``, ``constant``), static.
     """
 
-    def __init__(self, field, center, params: CentralController, period, v_I,
-                 compensate: bool = False, guard: bool = False,
-                 orientation: str = "radial"):  # fmt: skip
-        self.orientation = orientation
-        self.field = field
-        self.center = np.asarray(center, dtype=float)
+    def __init__(self, reference: FieldReference, params: CentralController, period, v_I,
+                 compensate: bool = False, guard: bool = False):  # fmt: skip
+        if not isinstance(reference, FieldReference):
+            raise ValueError(
+                f"an object-level controller follows a field, not a {type(reference).__name__} "
+                "(a self-paced path needs controller.type = decentralized)"
+            )
+        self.reference = reference
         self.defaults = params
         self.period = period
         self.v_I = v_I
@@ -426,7 +418,8 @@ class ObjectLevelController:
         )
         return out._replace(u=out.u + comp)
 
-    def _log(self, out: ControlOutput, qF) -> dict:
+    def _log(self, out: ControlOutput, state) -> dict:
+        qF = 0.0 if state is None else state.flywheel
         return {
             "energy": out.energy, "flywheel_velocity": jnp.full(self.n, qF),
             "xo_hat": out.xo, "xo_dot_hat": out.xo_dot,
@@ -441,6 +434,8 @@ class ObjectLevelController:
 
     def phi_offset(self, params):
         """``φ_off`` of the orientation reference.
+
+        Implements :meth:`pvfc.parts.Controller.phi_offset`.
 
         Parameters
         ----------
@@ -457,24 +452,25 @@ class CentralizedController(FlywheelSteps, ObjectLevelController):
     robot and each robot's share ``E/N`` of the one energy.
     """
 
-    def init(self, params: CentralController, twist0) -> Array:
+    def init(self, params: CentralController, twist0) -> FlywheelState:
         """The flywheel holding ``Ē`` minus the initial kinetic energy.
 
         Implements :meth:`pvfc.parts.Controller.init`.
         """
-        return initial_central_flywheel(params, twist0)
+        return FlywheelState(initial_central_flywheel(params, twist0), self.reference.init(()))
 
-    def _guarded(self, K: CentralController, qF, meas):
+    def _guarded(self, K: CentralController, state: FlywheelState, meas) -> FlywheelState:
         if not self.guard:
-            return qF
+            return state
         _, xod, _, dphi = object_estimate(K, meas)
         # the reduced system's kinetic energy: (Nμ + m)|v̂|² and I_c φ̂̇², as one "c |v|²"
         v = jnp.concatenate([jnp.sqrt(K.mass) * xod, jnp.sqrt(K.rot_inertia) * dphi[None]])
-        return energy_guard(1.0, K.total_flywheel, K.total_energy, v, qF)
+        qF = energy_guard(1.0, K.total_flywheel, K.total_energy, v, state.flywheel)
+        return state._replace(flywheel=qF)
 
-    def _outputs(self, K, qF, meas, t):
-        out = central_control(self.field, self.center, K, meas, qF, self._v_I(t), self.orientation)
-        return self._compensated(K, out, meas)
+    def _outputs(self, K, state: FlywheelState, meas, t):
+        out = central_control(self.reference, K, meas, state.flywheel, self._v_I(t))
+        return self._compensated(K, out, meas), ()
 
     @staticmethod
     def _inertia(params):

@@ -1,33 +1,30 @@
 """The decentralized PVFC of robot i (paper §4, eqs. 39–80; MODEL.md §5 steps 1–6).
 
 Each robot runs :func:`robot_control` on its own parameters, its own measurement and
-its own state. Nothing else is an argument, so robot ``i`` cannot read robot ``j``'s
-data; the engine applies it to all robots with ``jax.vmap``.
+its own state (its flywheel and its copy of the task's state, e.g. the pseudo-time of a
+self-paced path). Nothing else is an argument, so robot ``i`` cannot read robot ``j``'s
+data; the engine applies it to all robots with ``jax.vmap``. The task is a
+:class:`pvfc.parts.Reference`: one law serves a plain field (virtual mass ``c_i``) and a
+self-paced path (augmented virtual mass ``(c_i, m_s,i)``).
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import dataclasses
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pvfc.control.objectlevel import (
-    desired_orientation,
-    grasp_pinv_and_squeeze,
-    orientation_rate_and_accel,
-    paced_point_mass_pvfc,
-    point_mass_pvfc,
-)
-from pvfc.fields.base import VelocityField
+from pvfc.control.objectlevel import grasp_pinv_and_squeeze, point_mass_pvfc
 from pvfc.linalg import mtv, mv, perp, rot, vdot, wrap
 from pvfc.models import robot as rb
 from pvfc.models.payload import Payload
 from pvfc.models.plant import stack_robots
 from pvfc.models.robot import RobotParams
 from pvfc.params import is_concrete, pytree_dataclass, require
-from pvfc.parts import Measurement
+from pvfc.parts import Measurement, Reference
 
 Array = jax.Array
 
@@ -105,6 +102,9 @@ class RobotController:
         (N m), the believed values times ``controller.compensation``.
     comp_smoothing : scalar array
         ``ω_s`` (rad/s) of the Coulomb term's ``tanh(ϕ̇/ω_s)``.
+    reference : pytree
+        Robot ``i``'s values of the task (:meth:`pvfc.parts.Reference.params`, e.g. the
+        pseudo-time's inertia ``m_s,i`` and ``s(0)``); ``()`` for a plain field.
     """
 
     robot: RobotParams
@@ -124,41 +124,24 @@ class RobotController:
     comp_viscous: Array  # compensated viscous wheel friction (N m s/rad)
     comp_coulomb: Array  # compensated Coulomb wheel friction (N m)
     comp_smoothing: Array  # ω_s of its tanh (rad/s)
+    reference: Any = ()
 
 
-@pytree_dataclass
-class PacedRobotController(RobotController):
-    """:class:`RobotController` with the pseudo-time of a self-paced path (docs/fields.md).
-
-    Attributes
-    ----------
-    pacing_inertia : scalar array
-        ``m_s,i = c_i m_s,ref`` (kg m²/rad²), the pseudo-time's inertia in robot ``i``'s
-        augmented virtual system (consistent scaling, as ``M_F,i`` and ``Ē_i``).
-    s0 : scalar array
-        The pseudo-time at ``t = 0`` (rad), the same for every robot.
-    """
-
-    pacing_inertia: Array  # m_s,i
-    s0: Array  # s(0)
-
-
-class PacedState(NamedTuple):
-    """Robot ``i``'s controller state on a self-paced path (leaves stacked over robots).
+class FlywheelState(NamedTuple):
+    """A PVFC controller's state: its flywheel(s) and the task's state it holds (leaves
+    stacked over robots in the decentralized law).
 
     Attributes
     ----------
-    flywheel : scalar array
-        ``q̇_F,i``.
-    s : scalar array
-        Its copy of the pseudo-time ``s_i`` (rad).
-    s_dot : scalar array
-        Its rate ``ṡ_i`` (rad/s).
+    flywheel : array
+        ``q̇_F,i`` (one per robot; the centralized law's one flywheel: a scalar).
+    reference : pytree
+        The reference's state (:meth:`pvfc.parts.Reference.init`; robot ``i``'s copy of
+        the pseudo-time), ``()`` for a plain field.
     """
 
     flywheel: Array
-    s: Array
-    s_dot: Array
+    reference: Any
 
 
 class ControlOutput(NamedTuple):
@@ -266,69 +249,63 @@ def build_controllers(
 
 
 def robot_control(
-    field: VelocityField,
-    center: Array,
-    k: RobotController,
-    meas: Measurement,
-    qF: Array,
+    reference: Reference, k: RobotController, meas: Measurement, state: FlywheelState,
     v_I: Array,
-    orientation: str = "radial",
-) -> ControlOutput:
+) -> tuple[ControlOutput, Array]:  # fmt: skip
     """Robot ``i``'s wheel torques from its own signals (MODEL.md §5 steps 1–6).
+
+    Step 2 runs PVFC on robot ``i``'s augmented virtual system: ``c_i I₂`` on ``x_o``
+    for a plain field, ``diag(c_i I₂, m_s,i)`` on ``(x_o, s_i)`` for a self-paced path
+    (paper §2.1, refs. (4)(5); docs/fields.md), with its own flywheel and its own copy
+    of the task's state. The orientation reference (step 3) is the task's.
 
     Parameters
     ----------
-    field
-        The velocity field ``V(x_o)`` (static knowledge shared by design).
-    center
-        Centre for ``φ_d = atan2(·) + φ_off`` (the field's centre).
+    reference
+        The task (static knowledge shared by design).
     k
         Robot ``i``'s :class:`RobotController` (one row of the stacked pytree).
     meas
         Robot ``i``'s :class:`Measurement`.
-    qF
-        Its flywheel velocity ``q̇_F,i``.
+    state
+        Its :class:`FlywheelState`: ``q̇_F,i`` and its reference state.
     v_I
         The internal-force command at this instant (N).
-    orientation
-        The orientation reference (``radial``, ``tangent``, ``constant``; see
-        :func:`pvfc.control.objectlevel.orientation_reference`): static knowledge.
+
+    Returns
+    -------
+    out : ControlOutput
+        Torques, ``τ_F``, the virtual energy (the task's coordinates' share included),
+        ``φ_d``, ``ν'_i`` and the object estimate.
+    accel : (dim,) array
+        The accelerations of the task's coordinates (``s̈_i = τ_s / m_s,i``).
     """
     p = k.robot
     phi = meas.phi
+    qF, r = state.flywheel, state.reference
     Rphi = rot(phi)
     Ra = mv(Rphi, k.attachment)
     ERa = perp(Ra)
     # 1. the object's position and velocity from robot i's own pose and joint
     xo, xo_dot = object_from_robot(p, k.attachment, meas)
-    # 2. PVFC on the virtual system (μ + ρ_i m) I₂ (eqs. 69–71), field evaluated once
-    V, dV = field.value_and_jacobian(xo)
-    tau, tauF, _ = point_mass_pvfc(k.c, xo_dot, qF, V, dV, k.energy, k.flywheel, k.gamma)
+    # 2. PVFC on the augmented virtual system (eqs. 69–71), the field evaluated once
+    _, zdot = reference.augment(k.reference, r, xo, xo_dot)
+    V, dV = reference.velocity(k.reference, r, xo)
+    mass = reference.virtual_mass(k.c, k.reference)
+    tau_z, tauF, _ = point_mass_pvfc(mass, zdot, qF, V, dV, k.energy, k.flywheel, k.gamma)
+    tau, accel = tau_z[:2], tau_z[2:] / jnp.atleast_1d(mass)[2:]
     # 3. orientation (eqs. 78–80 corrected)
-    # feed-forward φ̈_d along the converged motion ẍ ≈ β (∂V/∂x) ẋ, β = |ẋ|/|V|
-    b2 = vdot(xo_dot, xo_dot) / jnp.maximum(vdot(V, V), 1e-12)
-    # from rest ẋ = 0, where √'s derivative is infinite: the inner where keeps tangents
-    # finite (zero) there and changes no value (differentiable runs, pvfc.analysis.tune)
-    beta = jnp.where(b2 > 0, jnp.sqrt(jnp.where(b2 > 0, b2, 1.0)), 0.0)
-    xo_ddot = beta * mv(dV, xo_dot)
-    if orientation == "radial":
-        # the paper's reference, in closed form (kept as it was: bit-identical runs)
-        phi_d, phi_d_dot = desired_orientation(xo, xo_dot, phi, center, k.phi_off)
-        r = xo - center
-        s = vdot(r, r)
-        cross = r[0] * xo_dot[1] - r[1] * xo_dot[0]
-        phi_d_ddot = (
-            (r[0] * xo_ddot[1] - r[1] * xo_ddot[0]) / s - 2.0 * cross * vdot(r, xo_dot) / s**2
-        )
-    else:
-        phi_d, phi_d_dot, phi_d_ddot = orientation_rate_and_accel(
-            orientation, field, xo, xo_dot, xo_ddot, phi, center, k.phi_off
-        )
+    phi_d, phi_d_dot, phi_d_ddot = reference.orientation(
+        k.reference, r, accel, xo, xo_dot, V, dV, phi, k.phi_off
+    )
     u, nu_prime = _object_and_minor_loop(
         k, meas, Rphi, ERa, Ra, tau, phi_d, phi_d_dot, phi_d_ddot, v_I
     )
-    energy = 0.5 * k.c * vdot(xo_dot, xo_dot) + 0.5 * k.flywheel * qF**2
-    return ControlOutput(u, tauF, energy, phi_d, nu_prime, xo, xo_dot)
+    energy = (
+        0.5 * k.c * vdot(xo_dot, xo_dot) + reference.kinetic(k.reference, r)
+        + 0.5 * k.flywheel * qF**2
+    )  # fmt: skip
+    return ControlOutput(u, tauF, energy, phi_d, nu_prime, xo, xo_dot), accel
 
 
 def _object_and_minor_loop(k, meas, Rphi, ERa, Ra, tau, phi_d, phi_d_dot, phi_d_ddot, v_I):
@@ -348,82 +325,6 @@ def _object_and_minor_loop(k, meas, Rphi, ERa, Ra, tau, phi_d, phi_d_dot, phi_d_
     # 6. the joint behaves as the point mass μ: p̈_i = (ν_i − λ_i)/μ (eqs. 39, 56)
     u = minor_loop(k.robot, k.mu, meas.pose[2], meas.eta, meas.force, nu)
     return u, nu_prime
-
-
-def paced_robot_control(
-    field, k: PacedRobotController, meas: Measurement, state: PacedState, v_I: Array,
-    orientation: str = "tangent",
-) -> tuple[ControlOutput, Array]:  # fmt: skip
-    """Robot ``i``'s law on a self-paced path: MODEL.md §5 with step 2 on the augmented
-    virtual system ``(x_o, s)`` (paper §2.1, refs. (4)(5); docs/fields.md).
-
-    Step 2 runs PVFC (:func:`~pvfc.control.objectlevel.paced_point_mass_pvfc`) on
-    ``diag(c_i I₂, m_s,i)`` with robot ``i``'s own copy of the pseudo-time ``(s_i, ṡ_i)``
-    and its own flywheel: the field ``V̄(x_o, s_i)`` is time-invariant on the augmented
-    coordinates. Everything else is :func:`robot_control`'s. The orientation
-    reference ``tangent`` is the path's direction at the pseudo-time,
-    ``φ_d = atan2(q_d'(s_i)) + φ_off``, with ``φ̇_d = (dφ_d/ds) ṡ_i`` and
-    ``φ̈_d = (d²φ_d/ds²) ṡ_i² + (dφ_d/ds) s̈_i``; ``constant`` is ``φ_off``.
-
-    Parameters
-    ----------
-    field : SelfPacedPathField
-        The self-paced path (static knowledge shared by design).
-    k : PacedRobotController
-        Robot ``i``'s row of the stacked parameters.
-    meas : Measurement
-        Robot ``i``'s own measurement.
-    state : PacedState
-        Robot ``i``'s controller state: its flywheel and its pseudo-time copy.
-    v_I : scalar array
-        The internal-force command (N).
-    orientation : str
-        ``tangent`` or ``constant`` (static).
-
-    Returns
-    -------
-    out : ControlOutput
-        As :func:`robot_control`'s; ``energy`` includes ``½ m_s,i ṡ_i²``.
-    tau_s : scalar array
-        The torque on the pseudo-time, ``m_s,i s̈_i = τ_s``.
-    """
-    phi = meas.phi
-    Rphi = rot(phi)
-    Ra = mv(Rphi, k.attachment)
-    ERa = perp(Ra)
-    xo, xo_dot = object_from_robot(k.robot, k.attachment, meas)
-    qF, s, sdot = state.flywheel, state.s, state.s_dot
-    z = jnp.concatenate([xo, s[None]])
-    V, dV = field.value_and_jacobian(z)
-    tau, tau_s, tauF, _ = paced_point_mass_pvfc(
-        k.c, k.pacing_inertia, xo_dot, sdot, qF, V, dV, k.energy, k.flywheel, k.gamma
-    )
-    if orientation == "tangent":
-        sddot = tau_s / k.pacing_inertia
-
-        def angle_rate(s_, sd):
-            return jax.jvp(field.tangent_angle, (s_,), (sd,))
-
-        (raw, rate), (_, accel) = jax.jvp(angle_rate, (s, sdot), (sdot, sddot))
-        phi_d = phi + wrap(raw + k.phi_off - phi)
-        phi_d_dot, phi_d_ddot = rate, accel
-    elif orientation == "constant":
-        phi_d = phi + wrap(k.phi_off - phi)
-        phi_d_dot = phi_d_ddot = jnp.zeros_like(phi)
-    else:
-        raise ValueError(
-            f"controller.orientation = {orientation!r} on a self-paced path: use tangent or "
-            "constant"
-        )
-    u, nu_prime = _object_and_minor_loop(
-        k, meas, Rphi, ERa, Ra, tau, phi_d, phi_d_dot, phi_d_ddot, v_I
-    )
-    energy = (
-        0.5 * k.c * vdot(xo_dot, xo_dot)
-        + 0.5 * k.pacing_inertia * sdot**2
-        + 0.5 * k.flywheel * qF**2
-    )
-    return ControlOutput(u, tauF, energy, phi_d, nu_prime, xo, xo_dot), tau_s
 
 
 def object_from_robot(p: RobotParams, attachment, meas: Measurement) -> tuple[Array, Array]:
@@ -492,41 +393,35 @@ def minor_loop(p: RobotParams, mu, theta, eta, force, nu) -> Array:
 
 
 def control_all(
-    field: VelocityField, center, ks: RobotController, meas: Measurement, qF, v_I,
-    orientation: str = "radial",
+    reference: Reference, ks: RobotController, meas: Measurement, state: FlywheelState, v_I
 ):  # fmt: skip
     """All robots' controllers side by side (``vmap``: no robot sees another's row).
 
-    ``v_I``: the internal-force command, one entry per robot (N,); ``orientation``: the
-    reference of :func:`robot_control` (static).
-
     Parameters
     ----------
-    field : VelocityField
-        The velocity field ``V(x_o)`` (m/s).
-    center : (2,) array
-        Centre of the orientation reference (m).
+    reference : Reference
+        The task (static).
     ks : RobotController
         Every robot's controller knowledge, stacked along a leading axis (N).
     meas : Measurement
         Every robot's measurement row, stacked (N).
-    qF : (N,) array
-        Each robot's flywheel velocity ``q̇_F,i``.
+    state : FlywheelState
+        Every robot's flywheel velocity ``q̇_F,i`` and reference state, stacked (N).
     v_I : (N,) array
         Internal-force command per robot (N).
-    orientation : str
-        ``radial``, ``tangent`` or ``constant`` (static).
 
     Returns
     -------
-    ControlOutput
+    out : ControlOutput
         :func:`robot_control`'s output, one leading row per robot.
+    accel : (N, dim) array
+        The accelerations of each robot's task coordinates.
     """
 
-    def one(k, m, q, v):
-        return robot_control(field, center, k, m, q, v, orientation)
+    def one(k, m, st, v):
+        return robot_control(reference, k, m, st, v)
 
-    return jax.vmap(one)(ks, meas, qF, v_I)
+    return jax.vmap(one)(ks, meas, state, v_I)
 
 
 def initial_flywheel(ks: RobotController, xo_dot0) -> Array:
@@ -603,28 +498,41 @@ def energy_guard(c, MF, energy, xo_dot, qF) -> Array:
 
 
 class FlywheelSteps:
-    """``step`` and ``law`` of a PVFC controller with virtual flywheels: the subclass
-    gives ``_guarded``, ``_outputs``, ``_log`` and ``_inertia(params)`` (``M_F``) and
-    the control period ``period``; the flywheels advance explicitly at the period,
-    ``q̇_F ← q̇_F + T_c τ_F / M_F`` (after the energy guard, if on)."""
+    """``step`` and ``law`` of a PVFC controller with virtual flywheels and the task's
+    state (:class:`FlywheelState`): the subclass gives ``_guarded``, ``_outputs`` (the
+    :class:`ControlOutput` and the task coordinates' accelerations), ``_log`` and
+    ``_inertia(params)`` (``M_F``), the control period ``period`` and the
+    :attr:`reference`. Sampled, the flywheels advance explicitly at the period,
+    ``q̇_F ← q̇_F + T_c τ_F / M_F`` (after the energy guard, if on), and the task's state
+    by :meth:`pvfc.parts.Reference.advance`."""
 
-    def step(self, params, qF, meas, t):
-        """One period: torques held, flywheels advanced (after the guard, if on).
+    reference: Reference
+
+    def step(self, params, state: FlywheelState, meas, t):
+        """One period: torques held, flywheels and the task's state advanced (after the
+        guard, if on).
 
         Implements :meth:`pvfc.parts.Controller.step`.
         """
-        qF = self._guarded(params, qF, meas)
-        out = self._outputs(params, qF, meas, t)
-        qF_next = qF + self.period * out.tau_flywheel / self._inertia(params)
-        return qF_next, out.u, self._log(out, qF)
+        state = self._guarded(params, state, meas)
+        out, accel = self._outputs(params, state, meas, t)
+        T = self.period
+        new = FlywheelState(
+            state.flywheel + T * out.tau_flywheel / self._inertia(params),
+            self.reference.advance(state.reference, accel, T),
+        )
+        return new, out.u, self._log(out, state)
 
-    def law(self, params, qF, meas, t):
-        """The continuous-time law: torques and ``q̇̇_F = τ_F / M_F``.
+    def law(self, params, state: FlywheelState, meas, t):
+        """The continuous-time law: torques, ``q̈_F = τ_F / M_F`` and the task's rate.
 
         Implements :meth:`pvfc.parts.Controller.law`.
         """
-        out = self._outputs(params, qF, meas, t)
-        return out.u, out.tau_flywheel / self._inertia(params), self._log(out, qF)
+        out, accel = self._outputs(params, state, meas, t)
+        rate = FlywheelState(
+            out.tau_flywheel / self._inertia(params), self.reference.rate(state.reference, accel)
+        )
+        return out.u, rate, self._log(out, state)
 
 
 class DecentralizedController(FlywheelSteps):
@@ -632,17 +540,18 @@ class DecentralizedController(FlywheelSteps):
 
     Robot ``i``'s law (:func:`robot_control`) is applied to all robots with ``vmap``; it
     receives robot ``i``'s parameters, its own :class:`~pvfc.parts.Measurement` row and
-    its own flywheel, and nothing else. The state is the flywheel velocities (N,),
-    integrated at the control period, ``q̇_F ← q̇_F + T_c τ_F / M_F,i``.
+    its own :class:`FlywheelState` (flywheel and copy of the task's state), and nothing
+    else. Sampled, the state is integrated at the control period,
+    ``q̇_F ← q̇_F + T_c τ_F / M_F,i`` and the task's by its reference (a self-paced
+    path: ``ṡ ← ṡ + T s̈``, ``s ← s + T ṡ + ½ T² s̈``, ``m_s,i s̈_i = τ_s,i``).
 
     Parameters
     ----------
-    field
-        The velocity field (static knowledge shared by design).
-    center
-        The centre of the orientation reference ``φ_d``.
+    reference
+        The task (:class:`pvfc.parts.Reference`: static knowledge shared by design).
     params
-        The concrete :class:`RobotController` (the defaults of :meth:`params`).
+        The concrete :class:`RobotController` (the defaults of :meth:`params`); its
+        ``reference`` the task's values (:func:`with_reference`).
     period
         Control period ``T_c`` (s).
     v_I
@@ -651,17 +560,13 @@ class DecentralizedController(FlywheelSteps):
         Add the believed wheel friction (``params.comp_*``) to the torques.
     guard
         Cap each robot's virtual energy at ``Ē_i`` every period (:func:`energy_guard`).
-    orientation
-        The orientation reference (``radial``, ``tangent``, ``constant``), static.
     """
 
     def __init__(
-        self, field: VelocityField, center, params: RobotController, period, v_I,
-        compensate: bool = False, guard: bool = False, orientation: str = "radial",
+        self, reference: Reference, params: RobotController, period, v_I,
+        compensate: bool = False, guard: bool = False,
     ):  # fmt: skip
-        self.orientation = orientation
-        self.field = field
-        self.center = np.asarray(center, dtype=float)
+        self.reference = reference
         self.defaults = params
         self.period = period
         self.v_I = v_I
@@ -676,52 +581,58 @@ class DecentralizedController(FlywheelSteps):
         """
         return self.defaults
 
-    def init(self, params: RobotController, twist0) -> Array:
-        """Each flywheel holding ``Ē_i`` minus the object's initial kinetic share.
+    def init(self, params: RobotController, twist0) -> FlywheelState:
+        """Each robot's task state at its start (a pseudo-time at ``s0``, at rest), its
+        flywheel holding ``Ē_i`` minus the object's initial kinetic share.
 
         Implements :meth:`pvfc.parts.Controller.init`.
         """
-        return initial_flywheel(params, twist0[:2])
-
-    def _guarded(self, params, qF, meas):
-        if not self.guard:
-            return qF
-
-        def one(k, m, q):
-            _, xo_dot = object_from_robot(k.robot, k.attachment, m)
-            return energy_guard(k.c, k.flywheel, k.energy, xo_dot, q)
-
-        return jax.vmap(one)(params, meas, qF)
-
-    def _outputs(self, params, qF, meas, t) -> ControlOutput:
-        v = jnp.full(self.n, self.v_I(t))
-        out = control_all(
-            self.field, jnp.asarray(self.center), params, meas, qF, v, self.orientation
+        return FlywheelState(
+            initial_flywheel(params, twist0[:2]), self.reference.init(params.reference)
         )
+
+    def _guarded(self, params, state: FlywheelState, meas) -> FlywheelState:
+        if not self.guard:
+            return state
+        ref = self.reference
+
+        def one(k, m, q, r):
+            _, xo_dot = object_from_robot(k.robot, k.attachment, m)
+            v = ref.guard_velocity(k.reference, r, k.c, xo_dot)
+            return energy_guard(k.c, k.flywheel, k.energy, v, q)
+
+        qF = jax.vmap(one)(params, meas, state.flywheel, state.reference)
+        return state._replace(flywheel=qF)
+
+    def _outputs(self, params, state, meas, t):
+        v = jnp.full(self.n, self.v_I(t))
+        out, accel = control_all(self.reference, params, meas, state, v)
         if self.compensate:
             comp = jax.vmap(friction_compensation)(
                 params.robot, meas.eta, params.comp_viscous, params.comp_coulomb,
                 params.comp_smoothing,
             )  # fmt: skip
             out = out._replace(u=out.u + comp)
-        return out
+        return out, accel
 
     def log_layout(self) -> dict[str, tuple[int, ...]]:
-        """Energies, flywheels and each robot's estimate of the object's motion.
+        """Energies, flywheels, each robot's estimate of the object's motion and the
+        task's entries (a self-paced path: each robot's pseudo-time).
 
         Implements :meth:`pvfc.parts.Controller.log_layout`.
         """
         N = self.n
         return {
             "energy": (N,), "flywheel_velocity": (N,), "xo_hat": (N, 2), "xo_dot_hat": (N, 2),
+            **self.reference.log_layout(N),
         }  # fmt: skip
 
-    @staticmethod
-    def _log(out: ControlOutput, qF) -> dict:
+    def _log(self, out: ControlOutput, state: FlywheelState) -> dict:
         # beyond log_layout: diagnostics a caller may read (the loop logs the layout only)
         return {
-            "energy": out.energy, "flywheel_velocity": qF, "phi_desired": out.phi_desired,
-            "nu_prime": out.nu_prime, "xo_hat": out.xo, "xo_dot_hat": out.xo_dot,
+            "energy": out.energy, "flywheel_velocity": state.flywheel,
+            "phi_desired": out.phi_desired, "nu_prime": out.nu_prime, "xo_hat": out.xo,
+            "xo_dot_hat": out.xo_dot, **self.reference.log(state.reference),
         }  # fmt: skip
 
     @staticmethod
@@ -729,11 +640,13 @@ class DecentralizedController(FlywheelSteps):
         return params.flywheel
 
     def energy_levels(self, params):
-        """``(Ē_i, c_i)``.
+        """``(Ē_i − E_task,i, c_i)``: the energy left for the object (a self-paced path
+        holds ``½ m_s,i ω²`` at the nominal pace; the pre-run check asks the rest to
+        exceed ``½ c_i sup|V|²``).
 
         Implements :meth:`pvfc.parts.Controller.energy_levels`.
         """
-        return params.energy, params.c
+        return params.energy - self.reference.reserved_energy(params.reference), params.c
 
     def margin_inputs(self, params) -> dict:
         """``μ``, ``K_p``, ``K_d`` (the φ̈ loop of §7 exists in this law).
@@ -745,6 +658,8 @@ class DecentralizedController(FlywheelSteps):
     def phi_offset(self, params):
         """``φ_off`` of the orientation reference (for the logged ``φ_d``).
 
+        Implements :meth:`pvfc.parts.Controller.phi_offset`.
+
         Parameters
         ----------
         params
@@ -753,173 +668,20 @@ class DecentralizedController(FlywheelSteps):
         return params.phi_off[0]
 
 
-def build_paced_controllers(base: RobotController, pacing_ref: float, s0: float):
-    """:class:`PacedRobotController` from :func:`build_controllers`'s output: robot ``i``'s
-    pseudo-time inertia ``m_s,i = c_i m_s,ref`` and the common ``s(0)``.
+def with_reference(params: RobotController, reference: Reference) -> RobotController:
+    """``params`` holding the task's values for each robot
+    (:meth:`pvfc.parts.Reference.params` of the robots' ``c_i``: a self-paced path's
+    ``m_s,i = c_i m_s,ref`` and ``s(0)``).
 
     Parameters
     ----------
-    base : RobotController
+    params : RobotController
         The stacked parameters of :func:`build_controllers`.
-    pacing_ref : float
-        ``m_s,ref > 0`` (m²/rad²): the pseudo-time's inertia per kg of ``c_i``.
-    s0 : float
-        The pseudo-time at ``t = 0`` (rad).
+    reference : Reference
+        The task.
 
     Returns
     -------
-    PacedRobotController
+    RobotController
     """
-    if not pacing_ref > 0:
-        raise ValueError(f"field.pacing_inertia must be > 0 m²/rad², got {pacing_ref!r}")
-    fields = {f: getattr(base, f) for f in base.__dataclass_fields__}
-    return PacedRobotController(
-        **fields,
-        pacing_inertia=base.c * float(pacing_ref),
-        s0=jnp.full(base.c.shape, float(s0)),
-    )
-
-
-class PacedDecentralizedController(DecentralizedController):
-    """:class:`DecentralizedController` on a self-paced path (a field on ``(x_o, s)``).
-
-    Each robot runs :func:`paced_robot_control` with its own copy of the pseudo-time:
-    its state is :class:`PacedState` ``(q̇_F,i, s_i, ṡ_i)``, all integrated by the robot
-    itself from its own signals (``m_s,i s̈_i = τ_s,i``; at the control period in sampled
-    timing, ``ṡ ← ṡ + T s̈``, ``s ← s + T ṡ + ½ T² s̈``). No robot reads another's
-    pseudo-time: they start equal (``s0``, at rest) and, with consistent scaling, obey
-    the same equation driven by the same object motion (MODEL.md P5: robot ``i``'s
-    ``τ̄_i`` is ``c_i`` times one law), so with exact signals the copies agree to
-    rounding; with estimated signals each follows its own estimate of the object
-    (the ``pseudo_time`` result variable shows by how much).
-
-    Parameters
-    ----------
-    field : SelfPacedPathField
-        The self-paced path.
-    center, period, v_I, compensate, guard, orientation
-        As for :class:`DecentralizedController` (``orientation``: ``tangent`` or
-        ``constant``).
-    params : PacedRobotController
-        The concrete parameters (:func:`build_paced_controllers`).
-    """
-
-    def init(self, params: PacedRobotController, twist0) -> PacedState:
-        """Each robot's pseudo-time at ``s0`` and at rest, its flywheel holding the rest
-        of ``Ē_i``.
-
-        Implements :meth:`pvfc.parts.Controller.init`.
-
-        Parameters
-        ----------
-        params : PacedRobotController
-            The controller's parameters.
-        twist0 : (3,) array
-            The object's initial twist.
-        """
-        return PacedState(
-            initial_flywheel(params, twist0[:2]), params.s0, jnp.zeros_like(params.s0)
-        )
-
-    def _guarded(self, params, state, meas):
-        if not self.guard:
-            return state
-
-        def one(k, m, q, sd):
-            _, xo_dot = object_from_robot(k.robot, k.attachment, m)
-            v = jnp.concatenate([xo_dot, (jnp.sqrt(k.pacing_inertia / k.c) * sd)[None]])
-            return energy_guard(k.c, k.flywheel, k.energy, v, q)
-
-        qF = jax.vmap(one)(params, meas, state.flywheel, state.s_dot)
-        return state._replace(flywheel=qF)
-
-    def _paced_outputs(self, params, state, meas, t):
-        v = jnp.full(self.n, self.v_I(t))
-
-        def one(k, m, st, vi):
-            return paced_robot_control(self.field, k, m, st, vi, self.orientation)
-
-        out, tau_s = jax.vmap(one)(params, meas, state, v)
-        if self.compensate:
-            comp = jax.vmap(friction_compensation)(
-                params.robot, meas.eta, params.comp_viscous, params.comp_coulomb,
-                params.comp_smoothing,
-            )  # fmt: skip
-            out = out._replace(u=out.u + comp)
-        return out, tau_s
-
-    def step(self, params, state, meas, t):
-        """One period: torques held; flywheel and pseudo-time advanced.
-
-        Implements :meth:`pvfc.parts.Controller.step`.
-
-        Parameters
-        ----------
-        params : PacedRobotController
-            The controller's parameters.
-        state : PacedState
-            Its state at the period's start.
-        meas : Measurement
-            Every robot's own measurement.
-        t : scalar array
-            Time (s).
-        """
-        state = self._guarded(params, state, meas)
-        out, tau_s = self._paced_outputs(params, state, meas, t)
-        T = self.period
-        acc = tau_s / params.pacing_inertia
-        new = PacedState(
-            state.flywheel + T * out.tau_flywheel / params.flywheel,
-            state.s + T * state.s_dot + 0.5 * T * T * acc,
-            state.s_dot + T * acc,
-        )
-        return new, out.u, self._paced_log(out, state)
-
-    def law(self, params, state, meas, t):
-        """The continuous-time law: torques and ``(q̈_F, ṡ, s̈)``.
-
-        Implements :meth:`pvfc.parts.Controller.law`.
-
-        Parameters
-        ----------
-        params : PacedRobotController
-            The controller's parameters.
-        state : PacedState
-            Its state.
-        meas : Measurement
-            Every robot's own measurement.
-        t : scalar array
-            Time (s).
-        """
-        out, tau_s = self._paced_outputs(params, state, meas, t)
-        rate = PacedState(
-            out.tau_flywheel / params.flywheel, state.s_dot, tau_s / params.pacing_inertia
-        )
-        return out.u, rate, self._paced_log(out, state)
-
-    def log_layout(self) -> dict[str, tuple[int, ...]]:
-        """The decentralized controller's entries and each robot's pseudo-time.
-
-        Implements :meth:`pvfc.parts.Controller.log_layout`.
-        """
-        N = self.n
-        return {**super().log_layout(), "pseudo_time": (N,), "pseudo_time_rate": (N,)}
-
-    def _paced_log(self, out: ControlOutput, state: PacedState) -> dict:
-        return {
-            **self._log(out, state.flywheel),
-            "pseudo_time": state.s, "pseudo_time_rate": state.s_dot,
-        }  # fmt: skip
-
-    def energy_levels(self, params):
-        """``(Ē_i − ½ m_s,i ω², c_i)``: the energy left for the object at the nominal pace
-        (the pre-run check asks it to exceed ``½ c_i sup|V|²``).
-
-        Implements :meth:`pvfc.parts.Controller.energy_levels`.
-
-        Parameters
-        ----------
-        params : PacedRobotController
-            The controller's parameters.
-        """
-        return params.energy - 0.5 * params.pacing_inertia * self.field.rate**2, params.c
+    return dataclasses.replace(params, reference=reference.params(params.c))

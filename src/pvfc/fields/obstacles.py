@@ -278,11 +278,14 @@ class ObstacleField(FieldBase):
         return (1.0 - w) * jnp.outer(n, n) + (1.0 + self.tangent_gain * w) * jnp.outer(t, t)
 
     def __call__(self, x: Array) -> Array:
+        # on a self-paced path x = (x_o, s) and V = (V(x_o, s), ω): the obstacles bend
+        # the object's velocity only, the pseudo-time's rate passes through
         x = jnp.asarray(x)
         V = self.base(x)
+        p, v = x[:2], V[:2]
         for ob in self.obstacles:
-            V = self.modulation(x, ob) @ V
-        return V
+            v = self.modulation(p, ob) @ v
+        return v if V.shape[0] == 2 else jnp.concatenate([v, V[2:]])
 
     def clearance(self, x: Array, inflated: bool = False) -> Array:
         """Smallest distance to an obstacle's boundary (m; real, uninflated, by default).
@@ -299,7 +302,8 @@ class ObstacleField(FieldBase):
         scalar array
             The minimum over the obstacles of :meth:`Superquadric.clearance` (m).
         """
-        return jnp.min(jnp.stack([ob.clearance(x, inflated) for ob in self.obstacles]))
+        p = jnp.asarray(x)[:2]  # on (x_o, s) too: the obstacles are in the plane
+        return jnp.min(jnp.stack([ob.clearance(p, inflated) for ob in self.obstacles]))
 
     def inside(self, x: Array) -> Array:
         """Whether ``x`` is inside an inflated obstacle (where the field is not used).
@@ -314,7 +318,8 @@ class ObstacleField(FieldBase):
         bool scalar array
             ``True`` where some ``Γ(x) < 1`` (inflated).
         """
-        return jnp.any(jnp.stack([ob.gamma(x) < 1.0 for ob in self.obstacles]))
+        p = jnp.asarray(x)[:2]  # on (x_o, s) too: the obstacles are in the plane
+        return jnp.any(jnp.stack([ob.gamma(p) < 1.0 for ob in self.obstacles]))
 
     def contour_distance(self, x: Array) -> Array:
         """The base field's contour distance (m).

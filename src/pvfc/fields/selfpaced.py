@@ -18,8 +18,8 @@ then obeys ``ė = −β K e/sqrt(1 + |e|²/ℓ²)`` exactly. The attraction is t
 that ``sup |V| ≤ ω sup|q_d'| + K ℓ`` over any region and ``Ē`` can exceed it (MODEL.md
 §1: ``V_F`` must stay real).
 
-The decentralized controller (:class:`pvfc.control.decentralized.PacedDecentralizedController`)
-gives each robot its own copy of ``(s, ṡ)``; docs/fields.md, "Self-paced paths".
+The task's part, :class:`pvfc.fields.reference.PacedReference`, gives each robot its own
+copy of ``(s, ṡ)`` in its controller's state; docs/fields.md, "Self-paced paths".
 """
 
 from __future__ import annotations
@@ -65,10 +65,6 @@ class SelfPacedPathField(FieldBase):
     center : (2,) sequence
         A reference point (m): the orientation reference's centre (e.g. the crossing).
     """
-
-    #: marks a field on ``(x, s)``: the scenario builder, the checks and the loop use
-    #: the pseudo-time (a static switch; fields without it are untouched)
-    paced = True
 
     def __init__(
         self,

@@ -18,9 +18,8 @@ from pvfc.control.centralized import CentralizedController, build_central
 from pvfc.control.decentralized import (
     DecentralizedController,
     DecentralizedGains,
-    PacedDecentralizedController,
     build_controllers,
-    build_paced_controllers,
+    with_reference,
 )
 from pvfc.fields import (
     CircleField,
@@ -31,7 +30,8 @@ from pvfc.fields import (
     Superquadric,
     ellipse_field,
 )
-from pvfc.fields.selfpaced import figure_eight_field
+from pvfc.fields.reference import FieldReference, PacedReference
+from pvfc.fields.selfpaced import SelfPacedPathField, figure_eight_field
 from pvfc.models import (
     Payload,
     Plant,
@@ -199,24 +199,34 @@ FIELDS = {
 }
 
 
-def initial_velocity(field, xo) -> np.ndarray:
-    """The field's velocity at the start (m/s): ``V(x_o)``, or for a self-paced path
-    ``V(x_o, s0)`` at the initial pseudo-time.
+def build_reference(s: sc.Scenario, field=None, orientation: str | None = None):
+    """The scenario's task (:class:`pvfc.parts.Reference`): the field with the
+    controller's orientation reference; a self-paced path (obstacles round it or not)
+    with its pseudo-time.
 
     Parameters
     ----------
-    field : VelocityField
-        The task's field.
-    xo : (2,) array_like
-        The object's initial centre (m).
+    s : Scenario
+        The validated scenario (its ``field`` and ``controller.orientation``).
+    field : VelocityField, optional
+        Its field, when built already (default :func:`build_field`).
+    orientation : str, optional
+        The orientation reference (default ``controller.orientation``, or ``radial``
+        for a controller without one).
 
     Returns
     -------
-    (2,) ndarray
+    FieldReference or PacedReference
     """
-    if getattr(field, "paced", False):
-        return np.asarray(field.velocity(jnp.asarray(xo), field.s0))
-    return np.asarray(field(jnp.asarray(xo)))
+    field = build_field(s) if field is None else field
+    kind = orientation or getattr(s.controller, "orientation", "radial")
+    path = field.base if isinstance(field, ObstacleField) else field
+    if isinstance(path, SelfPacedPathField):
+        spec = s.field.field if s.field.type == "obstacles" else s.field
+        return PacedReference(path, kind, pacing_inertia(spec, path), field)
+    # the radial reference's centre: the field's (a path's: its points' mean)
+    center = np.asarray(getattr(field, "center", (0.0, 0.0)), dtype=float)
+    return FieldReference(field, kind, center)
 
 
 def pacing_inertia(f, field) -> float:
@@ -327,7 +337,7 @@ def _heading_for(direction, against: bool) -> float:
     return float(np.arctan2(-d[0], d[1]))
 
 
-def build_initial(s: sc.Scenario, plant: Plant, field, center):
+def build_initial(s: sc.Scenario, plant: Plant, reference):
     """The plant's initial state from the ``initial`` section.
 
     ``phi: desired`` starts the object at ``φ_d``; ``heading: against_travel`` turns
@@ -341,10 +351,8 @@ def build_initial(s: sc.Scenario, plant: Plant, field, center):
         The scenario.
     plant : Plant
         The plant (robot count).
-    field : VelocityField
-        The velocity field (the direction of travel from rest).
-    center : (2,) ndarray
-        Centre of the orientation reference (m).
+    reference : Reference
+        The task (the direction of travel from rest, ``φ_d`` at the start).
 
     Returns
     -------
@@ -352,23 +360,12 @@ def build_initial(s: sc.Scenario, plant: Plant, field, center):
     """
     ini = s.initial
     xo = np.array([ini.object.x, ini.object.y])
-    phi_off = getattr(s.controller, "phi_off", 0.0)
-    kind = getattr(s.controller, "orientation", "radial")
-    paced = getattr(field, "paced", False)
-    if ini.object.phi == "desired" and kind == "tangent" and paced:
-        phi = float(field.tangent_angle(field.s0) + phi_off)
-    elif ini.object.phi == "desired" and kind == "tangent":
-        v0 = initial_velocity(field, xo)
-        phi = float(np.arctan2(v0[1], v0[0]) + phi_off)
-    elif ini.object.phi == "desired" and kind == "constant":
-        phi = float(phi_off)
-    elif ini.object.phi == "desired":
-        r = xo - center
-        phi = float(np.arctan2(r[1], r[0]) + phi_off)
+    if ini.object.phi == "desired":
+        phi = reference.start_orientation(xo, getattr(s.controller, "phi_off", 0.0))
     else:
         phi = float(ini.object.phi)
     nu = jnp.asarray(ini.velocity, dtype=float)
-    v = initial_velocity(field, xo)
+    v = reference.start_velocity(xo)
     travel = np.asarray(nu[:2]) if float(jnp.linalg.norm(nu[:2])) > 1e-9 else v
     vhat = travel / max(np.linalg.norm(travel), 1e-12)
     n = plant.n
@@ -416,16 +413,10 @@ def _decentralized(s, ctx):
     rho = c.rho if c.rho is not None else [1.0 / n] * n
     friction, on = _friction(s, ctx)
     params = build_controllers(ctx["robots"], ctx["believed_payload"], rho, _gains(c), friction)
-    field = ctx["field"]
-    if getattr(field, "paced", False):
-        params = build_paced_controllers(params, pacing_inertia(s.field, field), field.s0)
-        return PacedDecentralizedController(
-            field, ctx["center"], params, s.timing.period, ctx["v_I"],
-            compensate=on, guard=c.energy_guard, orientation=c.orientation,
-        )  # fmt: skip
+    reference = ctx["reference"]
     return DecentralizedController(
-        ctx["field"], ctx["center"], params, s.timing.period, ctx["v_I"],
-        compensate=on, guard=c.energy_guard, orientation=c.orientation,
+        reference, with_reference(params, reference), s.timing.period, ctx["v_I"],
+        compensate=on, guard=c.energy_guard,
     )  # fmt: skip
 
 
@@ -436,7 +427,7 @@ def _timed_circle(s, ctx) -> dict:
         f = f.field
     radius = getattr(f, "radius", 1.0)
     rate = (-1.0 if getattr(f, "clockwise", False) else 1.0) * f.speed / radius
-    r0 = np.asarray(ctx["initial"].xo) - ctx["center"]
+    r0 = np.asarray(ctx["initial"].xo) - ctx["reference"].center
     return {"radius": radius, "rate": rate, "theta0": float(np.arctan2(r0[1], r0[0]))}
 
 
@@ -448,8 +439,8 @@ def _centralized(s, ctx):
         friction=friction, **_timed_circle(s, ctx),
     )  # fmt: skip
     return CentralizedController(
-        ctx["field"], ctx["center"], params, s.timing.period, ctx["v_I"],
-        compensate=on, guard=c.energy_guard, orientation=c.orientation,
+        ctx["reference"], params, s.timing.period, ctx["v_I"], compensate=on,
+        guard=c.energy_guard,
     )  # fmt: skip
 
 
@@ -460,9 +451,9 @@ def _tracking(s, ctx):
         ctx["robots"], ctx["believed_payload"], _gains(c), omega_n=c.bandwidth,
         friction=friction, **_timed_circle(s, ctx),
     )  # fmt: skip
-    return TrackingController(
-        ctx["field"], ctx["center"], params, s.timing.period, ctx["v_I"], compensate=on
-    )
+    # the baseline follows the radial reference about its circle's centre
+    reference = build_reference(s, ctx["reference"].field, "radial")
+    return TrackingController(reference, params, s.timing.period, ctx["v_I"], compensate=on)
 
 
 #: controller type → builder ``(scenario, context) -> Controller``
@@ -511,7 +502,8 @@ class Built:
     robots : the plant's robots (one :class:`~pvfc.models.RobotParams` each)
     payload : the plant's payload
     believed_robots, believed_payload : the model the controllers and sensors use
-    field, center : the task's velocity field and orientation centre
+    reference : the task (:class:`pvfc.parts.Reference`: its field, its orientation
+        reference, its centre), as the controller holds it
     environment : the disturbances
     """
 
@@ -521,9 +513,18 @@ class Built:
     payload: Payload
     believed_robots: list
     believed_payload: Payload
-    field: object
-    center: np.ndarray
+    reference: object
     environment: Environment
+
+    @property
+    def field(self):
+        """The task's velocity field (the reference's)."""
+        return self.reference.field
+
+    @property
+    def center(self) -> np.ndarray:
+        """The centre of the task's orientation reference (m)."""
+        return self.reference.center
 
 
 #: the sensors' static switches (:attr:`SensorSuite.branches`) by the scenario key that
@@ -630,9 +631,7 @@ def build(s: sc.Scenario, duration: float | None = None) -> Built:
         torque_limit=float("inf") if po.torque_limit is None else po.torque_limit,
     )
     model = Plant(robots, payload, options)
-    field = build_field(s)
-    # the radial reference's centre: the field's (a path's: its points' mean)
-    center = np.asarray(getattr(field, "center", (0.0, 0.0)), dtype=float)
+    reference = build_reference(s)
     c = s.controller
     bp = c.model.payload
     believed = Payload(
@@ -641,10 +640,10 @@ def build(s: sc.Scenario, duration: float | None = None) -> Built:
         attachments=payload.attachments,
     )
     believed_robots = build_believed_robots(s, robots)
-    initial = build_initial(s, model, field, center)
+    initial = build_initial(s, model, reference)
     ctx = {
-        "robots": believed_robots, "believed_payload": believed, "field": field,
-        "center": center, "initial": initial, "v_I": build_signal(c.v_I),
+        "robots": believed_robots, "believed_payload": believed, "reference": reference,
+        "initial": initial, "v_I": build_signal(c.v_I),
     }  # fmt: skip
     controller = CONTROLLERS[c.type](s, ctx)
     timing = Timing(
@@ -669,10 +668,10 @@ def build(s: sc.Scenario, duration: float | None = None) -> Built:
         controller,
         timing,
         Initial(initial, initial.nu),
-        field=field,
-        center=center,
         environment=environment,
         params=params,
         structure=structure_key(s, timing.duration),
     )
-    return Built(loop, s, robots, payload, believed_robots, believed, field, center, environment)
+    return Built(
+        loop, s, robots, payload, believed_robots, believed, controller.reference, environment
+    )

@@ -9,9 +9,10 @@ import numpy as np
 
 from pvfc.control.margins import Margins, compute_margins
 from pvfc.fields.check import check_field
+from pvfc.fields.reference import PacedReference
 from pvfc.models import robot as rb
 from pvfc.runtime import Cache
-from pvfc.scenarios.build import Built, initial_velocity
+from pvfc.scenarios.build import Built
 
 #: the field's top speed over a region, by (field section, region): the check samples a
 #: grid eagerly (~0.2 s a call), and a field is a pure function of its section
@@ -26,12 +27,13 @@ def _field_speed(built: Built, region) -> float:
         tuple(tuple(float(v) for v in r) for r in region),
     )
     if key not in _FIELD_SPEED:
-        f = built.field
-        if getattr(f, "paced", False):
+        f, ref = built.field, built.reference
+        if isinstance(ref, PacedReference):
             # a field on (x_o, s): checked over the region × one lap of s (finite,
             # smooth, Jacobian); its spatial speed has the closed-form bound
-            check_field(f, [*region, (f.s0, f.s0 + 2.0 * np.pi)], n=25)
-            _FIELD_SPEED[key] = f.speed_bound()
+            s0 = ref.path.s0
+            check_field(f, [*region, (s0, s0 + 2.0 * np.pi)], n=25)
+            _FIELD_SPEED[key] = ref.speed_bound()
         else:
             _FIELD_SPEED[key] = check_field(f, region, n=25).max_speed
     return _FIELD_SPEED[key]
@@ -180,7 +182,7 @@ def run_checks(built: Built, field_speed: float | None = None) -> tuple[list[Fin
         have, c = (np.asarray(x) for x in levels)
         need = 0.5 * c * vmax**2
         # a self-paced path: energy_levels gives Ē_i less the pseudo-time's ½ m_s,i ω²
-        paced = " (less the pseudo-time's ½ m_s,i ω²)" if getattr(built.field, "paced", False) else ""
+        paced = " (less the pseudo-time's ½ m_s,i ω²)" if built.reference.dim else ""
         for i, (h_, n_) in enumerate(zip(have, need, strict=True)):
             if not h_ > n_:
                 out.append(
@@ -216,7 +218,7 @@ def run_checks(built: Built, field_speed: float | None = None) -> tuple[list[Fin
         out.append(Finding("warning", "margins", m.message()))
     # heading zero dynamics: stable only when the joint leads the axle (h ζ1 < 0)
     s0 = loop.initial.plant
-    v = initial_velocity(built.field, s0.xo)
+    v = built.reference.start_velocity(s0.xo)
     if np.linalg.norm(np.asarray(s0.nu[:2])) > 1e-9:
         v = np.asarray(s0.nu[:2])
     vhat = v / max(np.linalg.norm(v), 1e-12)

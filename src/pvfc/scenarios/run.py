@@ -5,7 +5,13 @@ from __future__ import annotations
 import dataclasses
 import warnings
 
-from pvfc.scenarios.build import Built, build, build_environment, build_field, build_payload
+from pvfc.scenarios.build import (
+    Built,
+    build,
+    build_environment,
+    build_payload,
+    build_reference,
+)
 from pvfc.scenarios.checks import run_checks
 from pvfc.scenarios.load import ScenarioError, load_scenario
 from pvfc.sim.driver import make_driver, steps_itself
@@ -59,7 +65,7 @@ def result_of(run, built: Built, margins: dict, **kw) -> Result:
     return make_result(
         run,
         s,
-        field=built.field,
+        reference=built.reference,
         margins=margins,
         metrics_window=m.window,
         metrics_last=m.last,
@@ -117,11 +123,12 @@ def scenario_metrics(result: Result) -> dict:
     s = result.scenario
     m = s.metrics
     try:  # what the metrics need only: not the controllers, the sensors or the plant
-        field, payload, env = build_field(s), build_payload(s), build_environment(s)
+        reference, payload = build_reference(s), build_payload(s)
+        env = build_environment(s)
     except ValueError as e:
         raise ScenarioError(str(e)) from None
     return compute_metrics(
-        result, field, payload.attachments, m.window, m.last,
+        result, reference, payload.attachments, m.window, m.last,
         disturbance_end=env.end(), recovery_tolerance=m.recovery_tolerance,
         torque_limit=result.scenario.plant.torque_limit,
     )  # fmt: skip

@@ -27,9 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pvfc.control.objectlevel import desired_orientation, orientation_reference
 from pvfc.integrators import RK4
-from pvfc.linalg import wrap
 from pvfc.models.environment import Environment
 from pvfc.parts import Analog
 from pvfc.runtime import Cache, on_xla_core, require_x64
@@ -201,9 +199,6 @@ class ClosedLoop:
         :class:`~pvfc.sim.timing.Timing`; the control period is ``substeps`` physics steps.
     initial
         :class:`Initial` condition.
-    field, center
-        The task: the velocity field and the orientation reference's centre, for the
-        logged ``field_v*`` and ``phi_desired``.
     environment
         External wrenches (default none).
     divergence
@@ -224,8 +219,6 @@ class ClosedLoop:
         timing: Timing,
         initial: Initial,
         *,
-        field,
-        center,
         environment: Environment | None = None,
         divergence: Divergence | None = None,
         params: LoopParams | None = None,
@@ -238,8 +231,6 @@ class ClosedLoop:
         self.controller = controller
         self.timing = timing
         self.initial = initial
-        self.field = field
-        self.center = np.asarray(center, dtype=float)
         self.environment = environment or Environment()
         self.divergence = divergence or Divergence()
         self.n = plant.n
@@ -625,43 +616,18 @@ class ClosedLoop:
 
     # -- the result variables ------------------------------------------------------------
     def _signals(self, p: LoopParams, row: dict) -> dict:
-        """The derived signals at one logged sample (:data:`variables.DERIVED_SIGNALS`)."""
-        sig = dict(self.plant.signals(p.plant, row))
-        phi_offset = getattr(self.controller, "phi_offset", None)
-        off = 0.0 if phi_offset is None else phi_offset(p.controller)
-        kind = getattr(self.controller, "orientation", "radial")
-        if getattr(self.field, "paced", False):
-            return {**sig, **self._paced_signals(row, kind, off)}
-        if kind == "radial":
-            sig["phi_desired"], _ = desired_orientation(
-                row["xo"], row["nu"][:2], row["phi"], jnp.asarray(self.center), off
-            )
-        else:
-            sig["phi_desired"], _ = orientation_reference(
-                kind, self.field, row["xo"], row["nu"][:2], row["phi"],
-                jnp.asarray(self.center), off,
-            )  # fmt: skip
-        sig["field"] = self.field(row["xo"])
-        return sig
-
-    def _paced_signals(self, row: dict, kind: str, off) -> dict:
-        """``phi_desired`` and ``field`` on a self-paced path, at robot 0's pseudo-time
-        (the logged ``pseudo_time``): ``φ_d = atan2(q_d'(s)) + φ_off`` (``tangent``) or
-        ``φ_off``, and ``V(x_o, s)``."""
-        s = row["pseudo_time"][0]
-        raw = self.field.tangent_angle(s) + off if kind == "tangent" else off
-        phi = row["phi"]
+        """The derived signals at one logged sample (:data:`variables.DERIVED_SIGNALS`):
+        the plant's, and the task's ``phi_desired`` and ``field`` (its reference's)."""
+        off = self.controller.phi_offset(p.controller)
         return {
-            "phi_desired": phi + wrap(raw - phi),
-            "field": self.field.velocity(row["xo"], s),
+            **self.plant.signals(p.plant, row),
+            **self.controller.reference.signals(row, off),
         }
 
     def _signal_inputs(self, log: dict) -> dict:
         """What :meth:`_signals` reads of a log (a sample's, or the whole log's)."""
-        inputs = {k: log[k] for k in self.plant.log_layout()}
-        if getattr(self.field, "paced", False):
-            inputs["pseudo_time"] = log["pseudo_time"]
-        return inputs
+        names = (*self.plant.log_layout(), *self.controller.reference.signal_inputs)
+        return {k: log[k] for k in names}
 
     @property
     def signal_layout(self) -> dict[str, tuple[int, ...]]:

@@ -73,7 +73,7 @@ WARN_ORIENTATION = np.pi / 4  # rad, |φ − φ_d| in the metrics window: the ta
 
 
 def compute_metrics(
-    result, field, attachments, window=None, last=None, *, disturbance_end=None,
+    result, reference, attachments, window=None, last=None, *, disturbance_end=None,
     recovery_tolerance: float = 0.01, torque_limit: float | None = None,
 ) -> dict:
     """Contour, orientation, speed, energy, internal-force, torque and contact metrics.
@@ -82,8 +82,9 @@ def compute_metrics(
     ----------
     result
         Anything with ``time`` and ``data`` (a :class:`~pvfc.sim.result.Result`).
-    field
-        The velocity field (its ``contour_distance``).
+    reference
+        The task (:class:`pvfc.parts.Reference`): its contour distances, obstacle
+        clearances and nominal pace.
     attachments
         (N, 2) the payload's attachment points (the internal-force basis).
     window, last
@@ -102,15 +103,9 @@ def compute_metrics(
     m = window_mask(t, float(t[-1] + (t[1] - t[0] if len(t) > 1 else 0)), window, last)
     xo = np.stack([d["object_x"], d["object_y"]], axis=1)
     # start-up time: reading a result (`pvfc validate RESULT.nc`) needs no JAX (~2 s)
-    import jax
-    import jax.numpy as jnp
-
     from pvfc.control.objectlevel import grasp_pinv_and_squeeze  # start-up time: JAX
 
-    if hasattr(field, "contour_distances"):
-        dist = np.asarray(field.contour_distances(xo))  # a NumPy batch method
-    else:
-        dist = np.asarray(jax.vmap(field.contour_distance)(jnp.asarray(xo)))
+    dist = np.asarray(reference.contour_distances(xo))
     # what only the window reads is computed on the window's samples only
     e_phi = np.angle(np.exp(1j * (d["phi_desired"][m] - d["object_phi"][m])))
     speed = np.hypot(d["object_vx"][m], d["object_vy"][m])
@@ -151,12 +146,12 @@ def compute_metrics(
         "saturation_time": _saturation_time(d, torque_limit),
         **_estimate_metrics(d, m),
         **_contact_metrics(result, t, dist, disturbance_end, recovery_tolerance),
-        **_obstacle_metrics(d, field),
-        **_paced_metrics(d, m, field),
+        **_obstacle_metrics(d, reference),
+        **_paced_metrics(d, m, reference.nominal_rate),
     }
 
 
-def _paced_metrics(d, m, field) -> dict:
+def _paced_metrics(d, m, rate) -> dict:
     """On a self-paced path (the ``pseudo_time`` variables): the laps in the window (by
     robot 0's pseudo-time), the mean pace ``ṡ/ω`` there (``β``, MODEL.md P4) and the
     largest difference between the robots' pseudo-time copies over the run (rad)."""
@@ -167,7 +162,6 @@ def _paced_metrics(d, m, field) -> dict:
     if not m.any():
         return {"pseudo_time_spread": spread}
     sw = s[m, 0]
-    rate = getattr(field, "rate", None)
     return {
         "laps": float((sw[-1] - sw[0]) / (2.0 * np.pi)),
         "pace_ratio": float(np.mean(sd[m]) / rate) if rate else None,
@@ -175,22 +169,23 @@ def _paced_metrics(d, m, field) -> dict:
     }
 
 
-def _obstacle_metrics(d, field) -> dict:
-    """With obstacles (``field.clearance``): the smallest distance over the whole run
-    from any real (uninflated) obstacle boundary to the object's centre and to each
+def _obstacle_metrics(d, reference) -> dict:
+    """With obstacles (the reference's clearances): the smallest distance over the whole
+    run from any real (uninflated) obstacle boundary to the object's centre and to each
     robot's axle midpoint ``Q_i`` (m; negative: penetration)."""
-    if not hasattr(field, "clearance") or not len(d["object_x"]):
+    if not len(d["object_x"]):
         return {}
-    import jax  # start-up time: this module imports no JAX unless a field has obstacles
-    import jax.numpy as jnp
-
-    clear = jax.jit(jax.vmap(field.clearance))
-    xo = jnp.asarray(np.stack([d["object_x"], d["object_y"]], axis=1))
+    xo = np.stack([d["object_x"], d["object_y"]], axis=1)
+    object_clear = reference.obstacle_clearances(xo)
+    if object_clear is None:
+        return {}
     robots = [
-        float(np.min(clear(jnp.asarray(np.stack([d["robot_x"][:, i], d["robot_y"][:, i]], 1)))))
+        float(np.min(reference.obstacle_clearances(
+            np.stack([d["robot_x"][:, i], d["robot_y"][:, i]], 1)
+        )))
         for i in range(d["robot_x"].shape[1])
-    ]
-    return {"obstacle_clearance": float(np.min(clear(xo))), "robot_obstacle_clearance": robots}
+    ]  # fmt: skip
+    return {"obstacle_clearance": float(np.min(object_clear)), "robot_obstacle_clearance": robots}
 
 
 def _energy_excess(d, E) -> list:
@@ -223,13 +218,16 @@ def _estimate_metrics(d, m) -> dict:
     dx = d["robot_x_est"][-1] - d["robot_x"][-1]
     dy = d["robot_y_est"][-1] - d["robot_y"][-1]
     dth = np.angle(np.exp(1j * (d["robot_theta_est"][-1] - d["robot_theta"][-1])))
-    ex = d["object_x_est"][m] - d["object_x"][m, None]
-    ey = d["object_y_est"][m] - d["object_y"][m, None]
-    return {
+    out = {
         "dead_reckoning_drift": [float(v) for v in np.hypot(dx, dy)],
         "heading_drift": [float(v) for v in dth],
-        "object_estimate_error_rms": float(np.sqrt(np.mean(ex**2 + ey**2))) if m.any() else None,
     }
+    if "object_x_est" in d:  # a controller that estimates the object (optional signal)
+        ex = d["object_x_est"][m] - d["object_x"][m, None]
+        ey = d["object_y_est"][m] - d["object_y"][m, None]
+        rms = float(np.sqrt(np.mean(ex**2 + ey**2))) if m.any() else None
+        out["object_estimate_error_rms"] = rms
+    return out
 
 
 def run_warnings(metrics: dict, *, passive: bool = True) -> list[str]:

@@ -199,7 +199,7 @@ def _json_default(o):
     raise TypeError(f"not JSON serialisable: {type(o)!r}")
 
 
-def make_result(run, scenario, *, field, margins: dict, metrics_window=None, metrics_last=None,
+def make_result(run, scenario, *, reference, margins: dict, metrics_window=None, metrics_last=None,
                 disturbance_end=None, recovery_tolerance=0.01, robots=(), attachments=None,
                 torque_limit=None, passive=True, wall_time_s=None, compile_time_s=None,
                 created=None) -> Result:
@@ -212,8 +212,9 @@ def make_result(run, scenario, *, field, margins: dict, metrics_window=None, met
         The loop's output (``time``, ``data``, ``status``, ``timings``).
     scenario
         The resolved scenario the run came from.
-    field
-        The velocity field (contour distance for the metrics).
+    reference
+        The task (:class:`pvfc.parts.Reference`: contour distance, obstacles and pace
+        for the metrics).
     margins
         MODEL.md §7's margins as a mapping.
     metrics_window, metrics_last
@@ -249,7 +250,7 @@ def make_result(run, scenario, *, field, margins: dict, metrics_window=None, met
         attachments=None if attachments is None else np.asarray(attachments, dtype=float),
     )
     res.metrics = compute_metrics(
-        res, field, res.attachments, metrics_window, metrics_last,
+        res, reference, res.attachments, metrics_window, metrics_last,
         disturbance_end=disturbance_end, recovery_tolerance=recovery_tolerance,
         torque_limit=torque_limit,
     )  # fmt: skip

@@ -1,0 +1,774 @@
+"""The task as a part of the closed loop: a velocity field and an orientation reference,
+with self-pacing's pseudo-time as the task's own state (:class:`pvfc.parts.Reference`).
+
+Two references:
+
+* :class:`FieldReference`: a time-invariant field ``V(x_o)`` (MODEL.md §2) and the
+  orientation reference ``φ_d`` (``radial`` about a centre, the paper's eqs. 78–80 as
+  corrected in MODEL.md §8; ``tangent`` along the field; ``constant``). It adds no
+  coordinate to the virtual system and has no state.
+* :class:`PacedReference`: a self-paced path (MODEL.md §1 "Self-pacing"; paper §2.1,
+  refs. (4)(5)): the field ``V̄(x_o, s) = (V(x_o, s), ω)`` on the coordinates augmented
+  by the pseudo-time ``s``, which each robot integrates itself (its state ``(s_i, ṡ_i)``,
+  inertia ``m_s,i``); ``φ_d`` along the path's tangent at ``s_i`` or constant.
+
+A controller evaluates its reference once per period: :meth:`~FieldReference.velocity`
+(``V̄``, ``∂V̄`` on the augmented coordinates ``z``), its PVFC law on the augmented
+virtual mass (:meth:`~FieldReference.virtual_mass`), then
+:meth:`~FieldReference.orientation` with the reference coordinates' accelerations the
+law produced. The state methods are elementwise, so they apply to one robot's state
+and to the stack of every robot's alike.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pvfc.fields.obstacles import ObstacleField
+from pvfc.fields.selfpaced import SelfPacedPathField
+from pvfc.linalg import mv, vdot, wrap
+from pvfc.params import pytree_dataclass
+
+Array = jax.Array
+
+#: the orientation references a scenario may select (``controller.orientation``)
+ORIENTATIONS = ("radial", "tangent", "constant")
+
+
+def desired_orientation(xo, xo_dot, phi, center, phi_off):
+    """``φ_d`` and ``φ̇_d`` (eqs. 78–79 as corrected in MODEL.md §8).
+
+    ``φ_d = atan2(y_c, x_c) + φ_off`` about the field's centre, made continuous by
+    taking it within π of the measured ``φ``; ``φ̇_d`` along the actual velocity.
+
+    Parameters
+    ----------
+    xo : (2,) array
+        Object centre ``x_o`` (m).
+    xo_dot : (2,) array
+        Its actual velocity (m/s).
+    phi : scalar array
+        Measured ``φ`` (rad), the branch ``φ_d`` is taken near.
+    center : (2,) array
+        Centre about which the radial angle is measured (m).
+    phi_off : scalar array
+        ``φ_off`` (rad), added to the radial angle.
+
+    Returns
+    -------
+    phi_d : scalar array
+        ``φ_d`` (rad), within π of ``phi``.
+    phi_d_dot : scalar array
+        ``φ̇_d = (x_c ẏ_c − y_c ẋ_c)/(x_c² + y_c²)`` (rad/s) relative to ``center``.
+    """
+    r = xo - center
+    raw = jnp.arctan2(r[1], r[0]) + phi_off
+    phi_d = phi + wrap(raw - phi)
+    phi_d_dot = (r[0] * xo_dot[1] - r[1] * xo_dot[0]) / vdot(r, r)
+    return phi_d, phi_d_dot
+
+
+def orientation_reference(kind: str, field, xo, xo_dot, phi, center, phi_off):
+    """``φ_d`` and ``φ̇_d`` of the orientation reference ``kind``, in closed form.
+
+    Parameters
+    ----------
+    kind : str
+        ``radial``: :func:`desired_orientation` (the paper's, eqs. 78–79);
+        ``tangent``: ``φ_d = atan2(V_y, V_x) + φ_off`` along the field's direction, with
+        ``φ̇_d = ∇φ_d·ẋ = (V × (∂V/∂x) ẋ)/|V|²``; ``constant``: ``φ_d = φ_off``, ``φ̇_d = 0``.
+    field
+        The velocity field (used by ``tangent``).
+    xo, xo_dot : (2,)
+        The object's position and velocity.
+    phi : scalar
+        The measured ``φ``: ``φ_d`` is taken within π of it (continuous).
+    center : (2,)
+        The centre of the radial reference.
+    phi_off : scalar
+        ``φ_off`` (rad).
+
+    Returns
+    -------
+    phi_d, phi_d_dot : scalar arrays
+        ``φ_d`` (rad, within π of ``phi``) and ``φ̇_d`` (rad/s).
+
+    Notes
+    -----
+    ``tangent`` needs ``V ≠ 0`` (a point attractor's goal is not); ``|V|²`` is floored
+    at 1e-12 (m/s)² so that it stays finite there.
+    """
+    if kind == "radial":
+        return desired_orientation(xo, xo_dot, phi, center, phi_off)
+    if kind == "constant":
+        return phi + wrap(phi_off - phi), jnp.zeros_like(phi)
+    if kind == "tangent":
+        V, dV = field.value_and_jacobian(xo)
+        raw = jnp.arctan2(V[1], V[0]) + phi_off
+        a = mv(dV, xo_dot)
+        rate = (V[0] * a[1] - V[1] * a[0]) / jnp.maximum(vdot(V, V), 1e-12)
+        return phi + wrap(raw - phi), rate
+    raise ValueError(f"orientation must be one of {ORIENTATIONS}, got {kind!r}")
+
+
+def orientation_rate_and_accel(kind: str, field, xo, xo_dot, xo_ddot, phi, center, phi_off):
+    """``(φ_d, φ̇_d, φ̈_d)``: :func:`orientation_reference` and its time derivative along
+    ``(ẋ, ẍ)`` by forward-mode differentiation (the feed-forward of non-radial
+    references).
+
+    Parameters
+    ----------
+    kind, field, xo, xo_dot, phi, center, phi_off
+        As for :func:`orientation_reference`.
+    xo_ddot : (2,)
+        The object's acceleration (or its prediction).
+
+    Returns
+    -------
+    phi_d, phi_d_dot, phi_d_ddot : scalar arrays
+        rad, rad/s, rad/s².
+    """
+
+    def rate(x, v):
+        return orientation_reference(kind, field, x, v, phi, center, phi_off)[1]
+
+    phi_d, _ = orientation_reference(kind, field, xo, xo_dot, phi, center, phi_off)
+    phi_d_dot, phi_d_ddot = jax.jvp(rate, (xo, xo_dot), (xo_dot, xo_ddot))
+    return phi_d, phi_d_dot, phi_d_ddot
+
+
+def _contour_distances(field, points) -> np.ndarray:
+    """A field's distance from its contour at many points (NumPy): its own batch form
+    where it has one, else its traceable ``contour_distance`` mapped."""
+    if hasattr(field, "contour_distances"):
+        return np.asarray(field.contour_distances(points))
+    return np.asarray(jax.vmap(field.contour_distance)(jnp.asarray(points)))
+
+
+class _Obstacles:
+    """What :class:`FieldReference` and :class:`PacedReference` share about obstacles."""
+
+    field: object
+    _clearance = None
+
+    def obstacle_clearances(self, points) -> np.ndarray | None:
+        """Smallest distance from a real (uninflated) obstacle boundary at each point
+        (m, negative inside), or ``None`` when the task has no obstacles.
+
+        Parameters
+        ----------
+        points : (K, 2) array_like
+            Positions (m).
+
+        Returns
+        -------
+        (K,) ndarray or None
+        """
+        if not isinstance(self.field, ObstacleField):
+            return None
+        if self._clearance is None:  # compiled once for every call
+            self._clearance = jax.jit(jax.vmap(self.field.clearance))
+        pts = jnp.asarray(np.asarray(points, dtype=float).reshape(-1, 2))
+        return np.asarray(self._clearance(pts))
+
+
+class FieldReference(_Obstacles):
+    """:class:`pvfc.parts.Reference` of a time-invariant field ``V(x_o)`` (no state).
+
+    Parameters
+    ----------
+    field : VelocityField
+        ``V(x_o)`` (m/s) on the object's centre (m).
+    orientation : str
+        ``radial`` (about ``center``, the paper's), ``tangent`` (along ``V``) or
+        ``constant`` (:func:`orientation_reference`): static.
+    center : (2,) sequence
+        Centre of the radial reference (m).
+    """
+
+    #: coordinates the task adds to each robot's virtual system
+    dim = 0
+
+    def __init__(self, field, orientation: str = "radial", center=(0.0, 0.0)):
+        if orientation not in ORIENTATIONS:
+            raise ValueError(f"orientation must be one of {ORIENTATIONS}, got {orientation!r}")
+        self.field = field
+        self.kind = orientation
+        self.center = np.asarray(center, dtype=float)
+
+    def params(self, c) -> tuple:
+        """No values of its own (an empty pytree).
+
+        Parameters
+        ----------
+        c : (N,) array
+            Every robot's virtual mass ``c_i`` (unused).
+        """
+        return ()
+
+    def init(self, params) -> tuple:
+        """No state (an empty pytree).
+
+        Parameters
+        ----------
+        params
+            Its parameters (:meth:`params`).
+        """
+        return ()
+
+    def virtual_mass(self, c, params):
+        """The augmented virtual mass: ``c_i`` itself (``c_i I₂`` on ``x_o``).
+
+        Parameters
+        ----------
+        c : scalar array
+            ``c_i = μ + ρ_i m`` (kg).
+        params
+            Its parameters.
+        """
+        return c
+
+    def augment(self, params, state, xo, xo_dot):
+        """``(z, ż)``: the virtual system's coordinates, here ``(x_o, ẋ_o)``.
+
+        Parameters
+        ----------
+        params, state
+            Its parameters and state.
+        xo, xo_dot : (2,) arrays
+            The object's position (m) and velocity (m/s).
+        """
+        return xo, xo_dot
+
+    def velocity(self, params, state, xo):
+        """``(V(x_o), ∂V/∂x_o)`` (one evaluation a period).
+
+        Parameters
+        ----------
+        params, state
+            Its parameters and state.
+        xo : (2,) array
+            The object's centre (m).
+        """
+        return self.field.value_and_jacobian(xo)
+
+    def orientation(self, params, state, accel, xo, xo_dot, V, dV, phi, phi_off):
+        """``(φ_d, φ̇_d, φ̈_d)`` (MODEL.md §5 step 3).
+
+        ``φ̈_d`` along the converged motion ``ẍ ≈ β (∂V/∂x) ẋ``, ``β = |ẋ|/|V|``.
+
+        Parameters
+        ----------
+        params, state
+            Its parameters and state.
+        accel : tuple
+            The accelerations of its own coordinates (none).
+        xo, xo_dot : (2,) arrays
+            The object's position and velocity.
+        V, dV : arrays
+            :meth:`velocity` at ``xo``.
+        phi : scalar array
+            The measured ``φ`` (rad).
+        phi_off : scalar array
+            ``φ_off`` (rad).
+        """
+        b2 = vdot(xo_dot, xo_dot) / jnp.maximum(vdot(V, V), 1e-12)
+        # from rest ẋ = 0, where √'s derivative is infinite: the inner where keeps tangents
+        # finite (zero) there and changes no value (differentiable runs, pvfc.analysis.tune)
+        beta = jnp.where(b2 > 0, jnp.sqrt(jnp.where(b2 > 0, b2, 1.0)), 0.0)
+        xo_ddot = beta * mv(dV, xo_dot)
+        if self.kind != "radial":
+            return orientation_rate_and_accel(
+                self.kind, self.field, xo, xo_dot, xo_ddot, phi, jnp.asarray(self.center),
+                phi_off,
+            )  # fmt: skip
+        # the paper's reference in closed form (kept as it was: bit-identical runs)
+        center = jnp.asarray(self.center)
+        phi_d, phi_d_dot = desired_orientation(xo, xo_dot, phi, center, phi_off)
+        r = xo - center
+        s = vdot(r, r)
+        cross = r[0] * xo_dot[1] - r[1] * xo_dot[0]
+        phi_d_ddot = (
+            (r[0] * xo_ddot[1] - r[1] * xo_ddot[0]) / s - 2.0 * cross * vdot(r, xo_dot) / s**2
+        )
+        return phi_d, phi_d_dot, phi_d_ddot
+
+    def orientation_along(self, xo, v, phi, phi_off):
+        """``(φ_d, φ̇_d)`` along the velocity ``v`` in closed form
+        (:func:`orientation_reference`: an object-level law's reduced field and the log).
+
+        Parameters
+        ----------
+        xo, v : (2,) arrays
+            Position (m) and velocity (m/s).
+        phi : scalar array
+            The measured ``φ`` (rad).
+        phi_off : scalar array
+            ``φ_off`` (rad).
+        """
+        return orientation_reference(
+            self.kind, self.field, xo, v, phi, jnp.asarray(self.center), phi_off
+        )
+
+    def kinetic(self, params, state):
+        """The kinetic energy of its own coordinates (none: 0 J).
+
+        Parameters
+        ----------
+        params, state
+            Its parameters and state.
+        """
+        return 0.0
+
+    def guard_velocity(self, params, state, c, xo_dot):
+        """The velocity ``v`` whose ``½ c |v|²`` is the augmented kinetic energy: ``ẋ_o``.
+
+        Parameters
+        ----------
+        params, state
+            Its parameters and state.
+        c : scalar array
+            ``c_i`` (kg).
+        xo_dot : (2,) array
+            The object's velocity (m/s).
+        """
+        return xo_dot
+
+    def advance(self, state, accel, period):
+        """The state one sampled period later (no state).
+
+        Parameters
+        ----------
+        state, accel
+            Its state and its coordinates' accelerations.
+        period : float
+            ``T_c`` (s).
+        """
+        return ()
+
+    def rate(self, state, accel):
+        """The state's time derivative (no state).
+
+        Parameters
+        ----------
+        state, accel
+            Its state and its coordinates' accelerations.
+        """
+        return ()
+
+    def reserved_energy(self, params):
+        """Energy the task's own coordinates hold at the nominal pace (none: 0 J).
+
+        Parameters
+        ----------
+        params
+            Its parameters (stacked over robots).
+        """
+        return 0.0
+
+    def log_layout(self, n: int) -> dict[str, tuple[int, ...]]:
+        """Its log entries: none.
+
+        Parameters
+        ----------
+        n : int
+            Robots.
+        """
+        return {}
+
+    def log(self, state) -> dict:
+        """Its log entries of the robots' stacked state: none.
+
+        Parameters
+        ----------
+        state
+            Every robot's state.
+        """
+        return {}
+
+    #: the log entries :meth:`signals` reads besides the plant's
+    signal_inputs: tuple[str, ...] = ()
+
+    def signals(self, row: dict, phi_off) -> dict:
+        """``phi_desired`` (at the true pose and velocity) and ``field`` ``V(x_o)`` at
+        one logged sample (:data:`pvfc.sim.variables.DERIVED_SIGNALS`).
+
+        Parameters
+        ----------
+        row : dict
+            The sample's log entries (the plant's ``xo``, ``nu``, ``phi``).
+        phi_off : scalar array
+            ``φ_off`` (rad).
+        """
+        phi_d, _ = self.orientation_along(row["xo"], row["nu"][:2], row["phi"], phi_off)
+        return {"phi_desired": phi_d, "field": self.field(row["xo"])}
+
+    def start_velocity(self, xo) -> np.ndarray:
+        """``V(x_o)`` at the start (m/s).
+
+        Parameters
+        ----------
+        xo : (2,) array_like
+            The object's initial centre (m).
+        """
+        return np.asarray(self.field(jnp.asarray(xo)))
+
+    def start_orientation(self, xo, phi_off: float) -> float:
+        """``φ_d`` at the start (rad): an initial condition ``phi: desired``.
+
+        Parameters
+        ----------
+        xo : (2,) array_like
+            The object's initial centre (m).
+        phi_off : float
+            ``φ_off`` (rad).
+        """
+        if self.kind == "tangent":
+            v0 = self.start_velocity(xo)
+            return float(np.arctan2(v0[1], v0[0]) + phi_off)
+        if self.kind == "constant":
+            return float(phi_off)
+        r = np.asarray(xo, dtype=float) - self.center
+        return float(np.arctan2(r[1], r[0]) + phi_off)
+
+    def contour_distances(self, points) -> np.ndarray:
+        """Distances of many object positions from the field's contour (m; the metrics).
+
+        Parameters
+        ----------
+        points : (K, 2) array_like
+            Positions (m).
+        """
+        return _contour_distances(self.field, points)
+
+    #: the pseudo-time's nominal rate (rad/s): none
+    nominal_rate = None
+
+
+class Pace(NamedTuple):
+    """Robot ``i``'s copy of the pseudo-time (leaves stacked over robots).
+
+    Attributes
+    ----------
+    s : scalar array
+        ``s_i`` (rad).
+    s_dot : scalar array
+        ``ṡ_i`` (rad/s).
+    """
+
+    s: Array
+    s_dot: Array
+
+
+@pytree_dataclass
+class PaceParams:
+    """Robot ``i``'s values of a self-paced reference (leaves stacked over robots).
+
+    Attributes
+    ----------
+    inertia : scalar array
+        ``m_s,i = c_i m_s,ref`` (kg m²/rad²), the pseudo-time's inertia in robot ``i``'s
+        augmented virtual system (consistent scaling, as ``M_F,i`` and ``Ē_i``).
+    s0 : scalar array
+        The pseudo-time at ``t = 0`` (rad), the same for every robot.
+    """
+
+    inertia: Array
+    s0: Array
+
+
+class PacedReference(_Obstacles):
+    """:class:`pvfc.parts.Reference` of a self-paced path: robot ``i`` holds its own
+    pseudo-time ``(s_i, ṡ_i)`` (module docstring; docs/fields.md "Self-paced paths").
+
+    No robot reads another's pseudo-time: they start equal (``s0``, at rest) and, with
+    consistent scaling, obey the same equation driven by the same object motion
+    (MODEL.md P5: robot ``i``'s ``τ̄_i`` is ``c_i`` times one law), so with exact signals
+    the copies agree to rounding; with estimated signals each follows its own estimate
+    of the object (the ``pseudo_time`` result variable shows by how much).
+
+    Parameters
+    ----------
+    path : SelfPacedPathField
+        The path ``q_d(s)`` with its rate ``ω`` (its tangent, contour and ``s0``).
+    orientation : str
+        ``tangent`` (``φ_d = atan2(q_d'(s_i)) + φ_off``) or ``constant`` (``φ_off``).
+    pacing_inertia : float
+        ``m_s,ref > 0`` (m²/rad²): the pseudo-time's inertia per kg of ``c_i``.
+    field : VelocityField, optional
+        The field on ``(x_o, s)`` the robots follow (default ``path``; e.g. the path
+        modulated round obstacles, :class:`~pvfc.fields.obstacles.ObstacleField`).
+    """
+
+    dim = 1
+
+    def __init__(
+        self, path: SelfPacedPathField, orientation: str = "tangent",
+        pacing_inertia: float = 1.0, field=None,
+    ):  # fmt: skip
+        if orientation not in ("tangent", "constant"):
+            raise ValueError(
+                f"controller.orientation = {orientation!r} on a self-paced path: use tangent or "
+                "constant"
+            )
+        if not pacing_inertia > 0:
+            raise ValueError(f"field.pacing_inertia must be > 0 m²/rad², got {pacing_inertia!r}")
+        self.path = path
+        self.field = path if field is None else field
+        self.kind = orientation
+        self.pacing_inertia = float(pacing_inertia)
+        self.center = np.asarray(path.center, dtype=float)
+        self.nominal_rate = path.rate
+
+    def params(self, c) -> PaceParams:
+        """Robot ``i``'s ``m_s,i = c_i m_s,ref`` and ``s(0)``, stacked like ``c``.
+
+        Parameters
+        ----------
+        c : (N,) array
+            Every robot's virtual mass ``c_i`` (kg).
+        """
+        return PaceParams(
+            inertia=c * self.pacing_inertia, s0=jnp.full(jnp.shape(c), self.path.s0)
+        )
+
+    def init(self, params: PaceParams) -> Pace:
+        """The pseudo-time at ``s0`` and at rest.
+
+        Parameters
+        ----------
+        params : PaceParams
+            Its parameters (one robot's or stacked).
+        """
+        return Pace(params.s0, jnp.zeros_like(params.s0))
+
+    def virtual_mass(self, c, params: PaceParams):
+        """``diag(c_i, c_i, m_s,i)``: the mass of the augmented system ``(x_o, s)``.
+
+        Parameters
+        ----------
+        c : scalar array
+            ``c_i`` (kg).
+        params : PaceParams
+            Robot ``i``'s values.
+        """
+        return jnp.stack([c, c, params.inertia])
+
+    def augment(self, params, state: Pace, xo, xo_dot):
+        """``(z, ż) = ((x_o, s_i), (ẋ_o, ṡ_i))``.
+
+        Parameters
+        ----------
+        params : PaceParams
+            Robot ``i``'s values.
+        state : Pace
+            Its pseudo-time.
+        xo, xo_dot : (2,) arrays
+            The object's position (m) and velocity (m/s).
+        """
+        return (
+            jnp.concatenate([xo, state.s[None]]),
+            jnp.concatenate([xo_dot, state.s_dot[None]]),
+        )
+
+    def velocity(self, params, state: Pace, xo):
+        """``(V̄, ∂V̄)`` at ``(x_o, s_i)``: (3,) and (3, 3).
+
+        Parameters
+        ----------
+        params : PaceParams
+            Robot ``i``'s values.
+        state : Pace
+            Its pseudo-time.
+        xo : (2,) array
+            The object's centre (m).
+        """
+        return self.field.value_and_jacobian(jnp.concatenate([xo, state.s[None]]))
+
+    def orientation(self, params, state: Pace, accel, xo, xo_dot, V, dV, phi, phi_off):
+        """``(φ_d, φ̇_d, φ̈_d)``: ``tangent``, ``φ_d = atan2(q_d'(s_i)) + φ_off`` with
+        ``φ̇_d = (dφ_d/ds) ṡ_i`` and ``φ̈_d = (d²φ_d/ds²) ṡ_i² + (dφ_d/ds) s̈_i``;
+        ``constant``, ``φ_off``.
+
+        Parameters
+        ----------
+        params : PaceParams
+            Robot ``i``'s values.
+        state : Pace
+            Its pseudo-time.
+        accel : (1,) array
+            ``s̈_i = τ_s / m_s,i`` from the law.
+        xo, xo_dot, V, dV
+            Unused (the path's direction depends on ``s`` alone).
+        phi : scalar array
+            The measured ``φ`` (rad).
+        phi_off : scalar array
+            ``φ_off`` (rad).
+        """
+        if self.kind == "constant":
+            return phi + wrap(phi_off - phi), jnp.zeros_like(phi), jnp.zeros_like(phi)
+        s, sdot = state.s, state.s_dot
+
+        def angle_rate(s_, sd):
+            return jax.jvp(self.path.tangent_angle, (s_,), (sd,))
+
+        (raw, rate), (_, acc) = jax.jvp(angle_rate, (s, sdot), (sdot, accel[0]))
+        return phi + wrap(raw + phi_off - phi), rate, acc
+
+    def kinetic(self, params: PaceParams, state: Pace):
+        """``½ m_s,i ṡ_i²`` (J).
+
+        Parameters
+        ----------
+        params : PaceParams
+            Robot ``i``'s values.
+        state : Pace
+            Its pseudo-time.
+        """
+        return 0.5 * params.inertia * state.s_dot**2
+
+    def guard_velocity(self, params: PaceParams, state: Pace, c, xo_dot):
+        """``(ẋ_o, sqrt(m_s,i/c_i) ṡ_i)``: its ``½ c_i |v|²`` is the augmented kinetic
+        energy.
+
+        Parameters
+        ----------
+        params : PaceParams
+            Robot ``i``'s values.
+        state : Pace
+            Its pseudo-time.
+        c : scalar array
+            ``c_i`` (kg).
+        xo_dot : (2,) array
+            The object's velocity (m/s).
+        """
+        return jnp.concatenate([xo_dot, (jnp.sqrt(params.inertia / c) * state.s_dot)[None]])
+
+    def advance(self, state: Pace, accel, period) -> Pace:
+        """One sampled period with ``s̈`` held: ``s ← s + T ṡ + ½ T² s̈``, ``ṡ ← ṡ + T s̈``.
+
+        Parameters
+        ----------
+        state : Pace
+            The pseudo-time at the period's start.
+        accel : array
+            ``s̈`` (the reference coordinates' accelerations, last axis of length 1).
+        period : float
+            ``T_c`` (s).
+        """
+        acc = accel[..., 0]
+        T = period
+        return Pace(state.s + T * state.s_dot + 0.5 * T * T * acc, state.s_dot + T * acc)
+
+    def rate(self, state: Pace, accel) -> Pace:
+        """``(ṡ, s̈)``.
+
+        Parameters
+        ----------
+        state : Pace
+            The pseudo-time.
+        accel : array
+            ``s̈`` (last axis of length 1).
+        """
+        return Pace(state.s_dot, accel[..., 0])
+
+    def reserved_energy(self, params: PaceParams):
+        """``½ m_s,i ω²`` (J): what the pseudo-time holds at the nominal pace.
+
+        Parameters
+        ----------
+        params : PaceParams
+            Every robot's values (stacked).
+        """
+        return 0.5 * params.inertia * self.nominal_rate**2
+
+    def log_layout(self, n: int) -> dict[str, tuple[int, ...]]:
+        """Each robot's pseudo-time and its rate.
+
+        Parameters
+        ----------
+        n : int
+            Robots.
+        """
+        return {"pseudo_time": (n,), "pseudo_time_rate": (n,)}
+
+    def log(self, state: Pace) -> dict:
+        """``pseudo_time``, ``pseudo_time_rate`` of the stacked state.
+
+        Parameters
+        ----------
+        state : Pace
+            Every robot's pseudo-time.
+        """
+        return {"pseudo_time": state.s, "pseudo_time_rate": state.s_dot}
+
+    signal_inputs: tuple[str, ...] = ("pseudo_time",)
+
+    def signals(self, row: dict, phi_off) -> dict:
+        """``phi_desired`` and ``field`` at robot 0's pseudo-time (the logged
+        ``pseudo_time``): ``φ_d = atan2(q_d'(s)) + φ_off`` (``tangent``) or ``φ_off``,
+        and ``V(x_o, s)``.
+
+        Parameters
+        ----------
+        row : dict
+            The sample's log entries (``xo``, ``phi``, ``pseudo_time``).
+        phi_off : scalar array
+            ``φ_off`` (rad).
+        """
+        s = row["pseudo_time"][0]
+        raw = self.path.tangent_angle(s) + phi_off if self.kind == "tangent" else phi_off
+        phi = row["phi"]
+        return {"phi_desired": phi + wrap(raw - phi), "field": self._velocity(row["xo"], s)}
+
+    def _velocity(self, xo, s):
+        if self.field is self.path:
+            return self.path.velocity(xo, s)
+        return self.field(jnp.concatenate([jnp.asarray(xo), jnp.asarray(s)[None]]))[:2]
+
+    def speed_bound(self) -> float:
+        """A bound of ``|V(x_o, s)|`` everywhere (m/s): the path's ``ω sup|q_d'| + K ℓ``,
+        times ``1 + k_t`` round obstacles (their tangential speed-up).
+        """
+        bound = self.path.speed_bound()
+        if isinstance(self.field, ObstacleField):
+            bound *= 1.0 + self.field.tangent_gain
+        return bound
+
+    def start_velocity(self, xo) -> np.ndarray:
+        """``V(x_o, s0)`` at the start (m/s).
+
+        Parameters
+        ----------
+        xo : (2,) array_like
+            The object's initial centre (m).
+        """
+        return np.asarray(self._velocity(jnp.asarray(xo, dtype=float), self.path.s0))
+
+    def start_orientation(self, xo, phi_off: float) -> float:
+        """``φ_d`` at the start (rad): the path's tangent at ``s0`` (or ``φ_off``).
+
+        Parameters
+        ----------
+        xo : (2,) array_like
+            The object's initial centre (unused).
+        phi_off : float
+            ``φ_off`` (rad).
+        """
+        if self.kind == "constant":
+            return float(phi_off)
+        return float(self.path.tangent_angle(self.path.s0) + phi_off)
+
+    def contour_distances(self, points) -> np.ndarray:
+        """Distances of many object positions from the path curve (m; the metrics).
+
+        Parameters
+        ----------
+        points : (K, 2) array_like
+            Positions (m).
+        """
+        return _contour_distances(self.path, points)
