@@ -92,6 +92,14 @@ def test_batch_varies_the_sensors_numbers():
     assert not np.array_equal(one[0]["force_meas_x"], one[1]["force_meas_x"])
     with pytest.raises(ScenarioError, match=r"sensors\.encoders\.noise_std != 0 differs"):
         simulate_batch(base, {"sensors.encoders.noise_std": [0.0, 0.1]})
+    # the disturbances are compiled in: another push is another program
+    from pvfc.scenarios.build import structure_key
+
+    push = pvfc.load_scenario("push")
+    d = push.disturbances[0].model_dump(mode="json")
+    other = pvfc.load_scenario(push, f"disturbances=[{json.dumps({**d, 'start': d['start'] + 1})}]")
+    assert structure_key(push, 1.0) != structure_key(other, 1.0)
+    assert structure_key(push, 1.0) == structure_key(pvfc.load_scenario(push, "seed=3"), 1.0)
 
 
 def test_batch_refuses_structure_changes():

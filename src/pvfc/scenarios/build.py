@@ -549,7 +549,9 @@ def structure_of(s: sc.Scenario) -> dict:
     """What a scenario compiles into its loop (shapes and branches), by scenario key;
     every other number is a traced leaf of the loop's :class:`LoopParams`.
 
-    The sections compiled in as a whole (``field``, ``timing``, ``plant``, ``metrics``),
+    The sections compiled in as a whole (``field``, ``timing``, ``plant``, ``metrics``,
+    ``disturbances``; with a plant other than ``minimal`` also ``robots``, ``payload``
+    and ``initial``, of which an engine builds its model),
     the controller's type, ``v_I`` and switches (``energy_guard``, ``orientation``,
     friction compensation on or off), the payload's type, the robot count and whether
     any robot has castor dynamics, and the sensors' branches (:data:`SENSOR_BRANCHES`):
@@ -568,7 +570,10 @@ def structure_of(s: sc.Scenario) -> dict:
     """
     d = s.model_dump(mode="json")
     c = d["controller"]
-    out = {k: d[k] for k in ("field", "timing", "plant", "metrics")}
+    out = {k: d[k] for k in ("field", "timing", "plant", "metrics", "disturbances")}
+    if s.plant.type != "minimal":
+        # an engine's model is built from the robots, the payload and the start
+        out.update({k: d[k] for k in ("robots", "payload", "initial")})
     out["controller.type"] = c["type"]
     out["controller.v_I"] = c["v_I"]
     for k in ("energy_guard", "orientation"):
