@@ -256,6 +256,37 @@ def test_the_embedded_definitions_decode_every_schema(exported):
     assert topic == "/object/odom" and odom.pose.pose.position.x == res["object_x"][0]
 
 
+def test_the_bytes_are_mcap_ros2_supports_own(exported):
+    """Every topic's messages (a stride of 97 samples, the first and the last), decoded
+    and encoded again by mcap-ros2-support's writer, are the file's bytes: the column
+    encoder (pvfc.io.cdr) writes what the reference encoder writes."""
+    import io
+
+    from mcap_ros2.decoder import DecoderFactory
+    from mcap_ros2.writer import Writer
+
+    _, res, path = exported
+    K = len(res.time)
+    keep = set(range(0, K, 97)) | {K - 1}
+    ours, ref = [], io.BytesIO()
+    w = Writer(ref)
+    schemas = {}
+    with open(path, "rb") as f:
+        reader = mcap_reader.make_reader(f, decoder_factories=[DecoderFactory()])
+        for schema, channel, message, msg in reader.iter_decoded_messages():
+            if channel.topic.startswith(("/markers", "/margins")) or message.sequence in keep:
+                if schema.name not in schemas:
+                    schemas[schema.name] = w.register_msgdef(schema.name, schema.data.decode())
+                w.write_message(channel.topic, schemas[schema.name], msg,
+                                log_time=message.log_time)  # fmt: skip
+                ours.append((channel.topic, message.data))
+    w.finish()
+    ref.seek(0)
+    theirs = [(c.topic, m.data) for _, c, m in mcap_reader.make_reader(ref).iter_messages()]
+    assert len(ours) == len(theirs) > len(keep) * 29
+    assert sorted(ours) == sorted(theirs)
+
+
 def test_cli_export(exported, tmp_path):
     _, res, path = exported
     nc = path.parent / "result.nc"

@@ -1,10 +1,13 @@
 """A result as an MCAP file of ROS 2 messages, for Foxglove, ``ros2 bag`` and rosbags.
 
 :func:`export_mcap` writes every result variable (:data:`pvfc.sim.variables.REGISTRY`)
-as CDR-encoded ROS 2 messages (``mcap`` + ``mcap-ros2-support``) with their ros2msg
-definitions embedded (:mod:`pvfc.io.ros2_msgs`), so no ROS and no pvfc is needed to
-read them. Topics, frames and conventions are listed in ``docs/export.md``; the short
-form:
+as CDR-encoded ROS 2 messages in an MCAP file (the ``mcap`` package's writer), with
+their ros2msg definitions embedded (:mod:`pvfc.io.ros2_msgs`), so no ROS and no pvfc
+is needed to read them. Each topic's messages are encoded all at once by columns
+(:mod:`pvfc.io.cdr`), byte for byte as mcap-ros2-support's encoder writes them (a test
+compares), which leaves the container's own writing as the cost: ~0.3 ms of CPU per
+sample for two robots (29 messages), against 1.3 ms with mcap-ros2-support's encoder.
+Topics, frames and conventions are listed in ``docs/export.md``; the short form:
 
 * one message per logged sample on each time-series topic, stamped with the sample's
   simulated time ``t_k`` (nanoseconds from 0, ROS sim time): ``/tf``, ``/object/odom``,
@@ -30,10 +33,13 @@ import math
 from pathlib import Path
 
 import numpy as np
-from mcap_ros2.writer import Writer
+from mcap.well_known import MessageEncoding, SchemaEncoding
+from mcap.writer import CompressionType, Writer
 
+from pvfc.io.cdr import encode_columns
 from pvfc.io.ros2_msgs import schema_text
 from pvfc.safeio.atomic import atomic_path
+from pvfc.version import __version__
 from pvfc.viz.figures import contour_xy, obstacle_outlines
 from pvfc.viz.signals import contour_error, orientation_error
 
@@ -42,20 +48,19 @@ __all__ = ["STATIC_TOPICS", "export_mcap", "summary_beside", "topics"]
 #: topics written once per file (not per sample): name prefix → when
 STATIC_TOPICS = {"/markers": "t = 0", "/margins/": "t = 0", "/warnings": "last sample"}
 
-_ZERO36 = [0.0] * 36
 _WORLD = "world"
 
 
 def _quat(yaw):
-    """``(x, y, z, w)`` lists of the rotations by ``yaw`` about z."""
+    """``(z, w)`` of the quaternions of the rotations by ``yaw`` about z (x = y = 0)."""
     yaw = np.asarray(yaw, dtype=float)
-    return np.sin(yaw / 2).tolist(), np.cos(yaw / 2).tolist()
+    return np.sin(yaw / 2), np.cos(yaw / 2)
 
 
 def _body(vx, vy, yaw):
     """The world vector ``(vx, vy)`` in a frame rotated by ``yaw`` (``R(yaw)ᵀ v``)."""
     c, s = np.cos(yaw), np.sin(yaw)
-    return (c * vx + s * vy).tolist(), (-s * vx + c * vy).tolist()
+    return c * vx + s * vy, -s * vx + c * vy
 
 
 def _robot_frame(i: int) -> str:
@@ -121,138 +126,97 @@ def topics(result) -> dict[str, str]:
     return out
 
 
-def _odometry(stamp, frame, child, x, y, yaw, vx, vy, omega):
-    """Per-sample ``nav_msgs/Odometry`` dicts (lists of equal length)."""
+def _pose(x, y, yaw) -> dict:
+    """``geometry_msgs/Pose`` columns in the plane: ``(x, y, 0)``, a rotation about z."""
     qz, qw = _quat(yaw)
-    return [
-        {
-            "header": {"stamp": s, "frame_id": frame},
-            "child_frame_id": child,
-            "pose": {
-                "pose": {
-                    "position": {"x": x[k], "y": y[k], "z": 0.0},
-                    "orientation": {"x": 0.0, "y": 0.0, "z": qz[k], "w": qw[k]},
-                },
-                "covariance": _ZERO36,
-            },
-            "twist": {
-                "twist": {
-                    "linear": {"x": vx[k], "y": vy[k], "z": 0.0},
-                    "angular": {"x": 0.0, "y": 0.0, "z": omega[k]},
-                },
-                "covariance": _ZERO36,
-            },
-        }
-        for k, s in enumerate(stamp)
-    ]
+    return {"position": {"x": x, "y": y}, "orientation": {"z": qz, "w": qw}}
 
 
-def _wrench(stamp, frame, fx, fy, tz):
-    return [
-        {
-            "header": {"stamp": s, "frame_id": frame},
-            "wrench": {
-                "force": {"x": fx[k], "y": fy[k], "z": 0.0},
-                "torque": {"x": 0.0, "y": 0.0, "z": tz[k]},
-            },
-        }
-        for k, s in enumerate(stamp)
-    ]
+def _odometry(stamp, frame, child, x, y, yaw, vx, vy, omega) -> dict:
+    """``nav_msgs/Odometry`` columns: the pose in ``frame``, the twist in ``child``; the
+    covariances zero (not estimated)."""
+    return {
+        "header": {"stamp": stamp, "frame_id": frame},
+        "child_frame_id": child,
+        "pose": {"pose": _pose(x, y, yaw)},
+        "twist": {"twist": {"linear": {"x": vx, "y": vy}, "angular": {"z": omega}}},
+    }
 
 
-def _transforms(stamp, frame, child, x, y, yaw):
+def _wrench(stamp, frame, fx, fy, tz=None) -> dict:
+    return {
+        "header": {"stamp": stamp, "frame_id": frame},
+        "wrench": {"force": {"x": fx, "y": fy}, "torque": {"z": tz}},
+    }
+
+
+def _transform(stamp, frame, child, x, y, yaw) -> dict:
     qz, qw = _quat(yaw)
-    return [
-        {
-            "header": {"stamp": s, "frame_id": frame},
-            "child_frame_id": child,
-            "transform": {
-                "translation": {"x": x[k], "y": y[k], "z": 0.0},
-                "rotation": {"x": 0.0, "y": 0.0, "z": qz[k], "w": qw[k]},
-            },
-        }
-        for k, s in enumerate(stamp)
-    ]
+    return {
+        "header": {"stamp": stamp, "frame_id": frame},
+        "child_frame_id": child,
+        "transform": {"translation": {"x": x, "y": y}, "rotation": {"z": qz, "w": qw}},
+    }
 
 
-def _series(result) -> dict[str, list]:
-    """Topic → its per-sample messages (dicts), in the order of :func:`topics`."""
+def _series(result) -> dict[str, dict]:
+    """Topic → its messages as columns (:func:`pvfc.io.cdr.encode_columns`: one array of
+    K values per varying field), in the order of :func:`topics`."""
     d, n = result.data, result.n_robots
-    K = len(result.time)
     ns = np.rint(np.asarray(result.time, dtype=float) * 1e9).astype(np.int64)
-    stamp = [{"sec": int(v // 1_000_000_000), "nanosec": int(v % 1_000_000_000)} for v in ns]
+    stamp = {"sec": ns // 1_000_000_000, "nanosec": ns % 1_000_000_000}
     L = {k: np.asarray(v, dtype=float) for k, v in d.items()}
-    zeros = [0.0] * K
-    out: dict[str, list] = {}
-    tf = [_transforms(stamp, _WORLD, "object", L["object_x"].tolist(), L["object_y"].tolist(),
-                      L["object_phi"])]  # fmt: skip
-    phi = L["object_phi"]
-    bx, by = _body(L["object_vx"], L["object_vy"], phi)
-    out["/object/odom"] = _odometry(stamp, _WORLD, "object", L["object_x"].tolist(),
-                                    L["object_y"].tolist(), phi, bx, by,
-                                    L["object_omega"].tolist())  # fmt: skip
-    out["/object/wrench_external"] = _wrench(stamp, _WORLD, L["wrench_x"].tolist(),
-                                             L["wrench_y"].tolist(), L["wrench_torque"].tolist())  # fmt: skip
-    fvx, fvy = L["field_vx"].tolist(), L["field_vy"].tolist()
-    out["/object/field_velocity"] = [
-        {"header": {"stamp": s, "frame_id": _WORLD}, "vector": {"x": fvx[k], "y": fvy[k], "z": 0.0}}
-        for k, s in enumerate(stamp)
-    ]
+    out: dict[str, dict] = {}
+    tf = [_transform(stamp, _WORLD, "object", L["object_x"], L["object_y"], L["object_phi"])]
+    bx, by = _body(L["object_vx"], L["object_vy"], L["object_phi"])
+    out["/object/odom"] = _odometry(stamp, _WORLD, "object", L["object_x"], L["object_y"],
+                                    L["object_phi"], bx, by, L["object_omega"])  # fmt: skip
+    out["/object/wrench_external"] = _wrench(stamp, _WORLD, L["wrench_x"], L["wrench_y"],
+                                             L["wrench_torque"])  # fmt: skip
+    out["/object/field_velocity"] = {"header": {"stamp": stamp, "frame_id": _WORLD},
+                                     "vector": {"x": L["field_vx"], "y": L["field_vy"]}}  # fmt: skip
     robots = result.robots or []
     for i in range(n):
         r, base = f"/robot_{i}", _robot_frame(i)
         col = {k: v[:, i] for k, v in L.items() if v.ndim == 2}
         yaw = col["robot_theta"] + math.pi / 2
-        tf.append(_transforms(stamp, _WORLD, base, col["robot_x"].tolist(),
-                              col["robot_y"].tolist(), yaw))  # fmt: skip
-        out[f"{r}/odom"] = _odometry(stamp, _WORLD, base, col["robot_x"].tolist(),
-                                     col["robot_y"].tolist(), yaw, col["robot_zeta1"].tolist(),
-                                     zeros, col["robot_zeta2"].tolist())  # fmt: skip
+        tf.append(_transform(stamp, _WORLD, base, col["robot_x"], col["robot_y"], yaw))
+        out[f"{r}/odom"] = _odometry(stamp, _WORLD, base, col["robot_x"], col["robot_y"], yaw,
+                                     col["robot_zeta1"], None, col["robot_zeta2"])  # fmt: skip
         if "robot_x_est" in col:
             yaw_est = col["robot_theta_est"] + math.pi / 2
-            tf.append(_transforms(stamp, _WORLD, base + "_est", col["robot_x_est"].tolist(),
-                                  col["robot_y_est"].tolist(), yaw_est))  # fmt: skip
+            tf.append(_transform(stamp, _WORLD, base + "_est", col["robot_x_est"],
+                                 col["robot_y_est"], yaw_est))  # fmt: skip
             # the robot logs no estimate of its own twist: zero, documented
-            out[f"{r}/odom_est"] = _odometry(stamp, _WORLD, base + "_est",
-                                             col["robot_x_est"].tolist(),
-                                             col["robot_y_est"].tolist(), yaw_est, zeros, zeros,
-                                             zeros)  # fmt: skip
+            out[f"{r}/odom_est"] = _odometry(stamp, _WORLD, base + "_est", col["robot_x_est"],
+                                             col["robot_y_est"], yaw_est, None, None, None)  # fmt: skip
         if "object_x_est" in col:
-            pe = col.get("phi_meas", np.zeros(K))
+            pe = col.get("phi_meas", 0.0)
             ex, ey = _body(col["object_vx_est"], col["object_vy_est"], pe)
-            out[f"{r}/object_est"] = _odometry(
-                stamp, _WORLD, f"robot_{i}/object_est", col["object_x_est"].tolist(),
-                col["object_y_est"].tolist(), pe, ex, ey,
-                col.get("phi_dot_est", np.zeros(K)).tolist())  # fmt: skip
-        out[f"{r}/joint_force/true"] = _wrench(stamp, _WORLD, col["force_x"].tolist(),
-                                               col["force_y"].tolist(), zeros)  # fmt: skip
-        out[f"{r}/joint_force/measured"] = _wrench(stamp, _WORLD, col["force_meas_x"].tolist(),
-                                                   col["force_meas_y"].tolist(), zeros)  # fmt: skip
-        tr, tl = col["torque_right"].tolist(), col["torque_left"].tolist()
+            out[f"{r}/object_est"] = _odometry(stamp, _WORLD, f"robot_{i}/object_est",
+                                               col["object_x_est"], col["object_y_est"], pe, ex,
+                                               ey, col.get("phi_dot_est"))  # fmt: skip
+        out[f"{r}/joint_force/true"] = _wrench(stamp, _WORLD, col["force_x"], col["force_y"])
+        out[f"{r}/joint_force/measured"] = _wrench(stamp, _WORLD, col["force_meas_x"],
+                                                   col["force_meas_y"])  # fmt: skip
         if i < len(robots):
             # MODEL.md §3: φ̇_R = (ζ1 + b ζ2)/r_w, φ̇_L = (ζ1 − b ζ2)/r_w
             b, rw = robots[i]["b"], robots[i]["r_w"]
-            wr = ((col["robot_zeta1"] + b * col["robot_zeta2"]) / rw).tolist()
-            wl = ((col["robot_zeta1"] - b * col["robot_zeta2"]) / rw).tolist()
-            vel = [[wr[k], wl[k]] for k in range(K)]
+            vel = [(col["robot_zeta1"] + b * col["robot_zeta2"]) / rw,
+                   (col["robot_zeta1"] - b * col["robot_zeta2"]) / rw]  # fmt: skip
         else:  # no geometry: ROS leaves an array empty when it is not known
-            vel = [[] for _ in range(K)]
-        out[f"{r}/wheels"] = [
-            {"header": {"stamp": s, "frame_id": base}, "name": ["right_wheel", "left_wheel"],
-             "position": [], "velocity": vel[k], "effort": [tr[k], tl[k]]}
-            for k, s in enumerate(stamp)
-        ]  # fmt: skip
-        beta = col["robot_beta"].tolist()
-        rel = (L["object_phi"] - col["robot_theta"]).tolist()
-        out[f"{r}/joints"] = [
-            {"header": {"stamp": s, "frame_id": base}, "name": ["castor", "object_joint"],
-             "position": [beta[k], rel[k]], "velocity": [], "effort": []}
-            for k, s in enumerate(stamp)
-        ]  # fmt: skip
-    out["/tf"] = [{"transforms": [t[k] for t in tf]} for k in range(K)]
+            vel = []
+        out[f"{r}/wheels"] = {"header": {"stamp": stamp, "frame_id": base},
+                              "name": ["right_wheel", "left_wheel"], "velocity": vel,
+                              "effort": [col["torque_right"], col["torque_left"]]}  # fmt: skip
+        rel = L["object_phi"] - col["robot_theta"]
+        out[f"{r}/joints"] = {"header": {"stamp": stamp, "frame_id": base},
+                              "name": ["castor", "object_joint"],
+                              "position": [col["robot_beta"], rel]}  # fmt: skip
+    out["/tf"] = {"transforms": tf}
     for name, src, i in _scalar_topics(result):
         arr = src(result) if callable(src) else (L[src] if i is None else L[src][:, i])
-        out[name] = [{"data": v} for v in np.asarray(arr, dtype=float).tolist()]
+        out[name] = {"data": np.asarray(arr, dtype=float)}
     return out
 
 
@@ -352,22 +316,38 @@ def export_mcap(result, path, *, summary: dict | None = None) -> Path:
     types = topics(result)
     K = len(result.time)
     ns = np.rint(np.asarray(result.time, dtype=float) * 1e9).astype(np.int64).tolist()
+    encoded = {name: encode_columns(types[name], series[name], K) for name in types}
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        w = Writer(f)
-        schemas = {t: w.register_msgdef(t, schema_text(t)) for t in sorted(set(types.values())
-                   | {"visualization_msgs/MarkerArray", "std_msgs/String"})}  # fmt: skip
-        w.write_message("/markers", schemas["visualization_msgs/MarkerArray"], _markers(result),
-                        log_time=ns[0], publish_time=ns[0])  # fmt: skip
+        w = Writer(f, compression=CompressionType.ZSTD)
+        w.start(profile="ros2", library=f"pvfc {__version__}")
+        schemas = {t: w.register_schema(t, SchemaEncoding.ROS2, schema_text(t).encode())
+                   for t in sorted({*types.values(), "visualization_msgs/MarkerArray",
+                                    "std_msgs/String"})}  # fmt: skip
+        channels: dict[str, int] = {}
+
+        def write(topic, datatype, data, t, seq=0):
+            if topic not in channels:
+                channels[topic] = w.register_channel(topic, MessageEncoding.CDR,
+                                                     schemas[datatype])  # fmt: skip
+            w.add_message(channels[topic], log_time=t, data=data, publish_time=t, sequence=seq)
+
+        def one(datatype, message) -> bytes:
+            return encode_columns(datatype, message, 1)[0].tobytes()
+
+        write("/markers", "visualization_msgs/MarkerArray",
+              one("visualization_msgs/MarkerArray", _markers(result)), ns[0])  # fmt: skip
         for name, v in _margin_scalars(margins).items():
-            w.write_message(name, schemas["std_msgs/Float64"], {"data": v}, log_time=ns[0])
-        order = [(name, schemas[types[name]], series[name]) for name in types]
+            write(name, "std_msgs/Float64", one("std_msgs/Float64", {"data": v}), ns[0])
+        for name in types:  # register in the documented order, then write by time
+            channels[name] = w.register_channel(name, MessageEncoding.CDR, schemas[types[name]])
+        order = [(channels[name], encoded[name]) for name in types]
         for k in range(K):
             t = ns[k]
-            for name, schema, msgs in order:
-                w.write_message(name, schema, msgs[k], log_time=t, publish_time=t, sequence=k)
+            for cid, rows in order:
+                w.add_message(cid, log_time=t, data=rows[k].tobytes(), publish_time=t,
+                              sequence=k)  # fmt: skip
         for msg in warns:
-            w.write_message("/warnings", schemas["std_msgs/String"], {"data": msg},
-                            log_time=ns[-1])  # fmt: skip
+            write("/warnings", "std_msgs/String", one("std_msgs/String", {"data": msg}), ns[-1])
         w.add_metadata("pvfc", {
             "scenario": result.extra.get("scenario_text") or _scenario_yaml(result.scenario),
             "status": str(result.status),
