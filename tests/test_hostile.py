@@ -188,6 +188,7 @@ def test_name_cannot_escape_the_output_folder(tmp_path):
         "a/b/runs/elsewhere",
         "a/b/runs/elsewhere/result.nc",
         "a/b/runs/elsewhere/summary.json",
+        "a/b/runs/elsewhere/.pvfc-manifest.json",
     }
 
 
@@ -585,7 +586,7 @@ def test_second_run_replaces_the_whole_set(base, tmp_path):
     b = cli("run", "paper", *SECOND, "--out", "o", cwd=tmp_path)
     assert b.returncode == 0, b.stderr
     assert _consistent(tmp_path / "o") == 2
-    assert tree(tmp_path) == {"o", "o/result.nc", "o/summary.json"}
+    assert tree(tmp_path) == {"o", "o/result.nc", "o/summary.json", "o/.pvfc-manifest.json"}
 
 
 def test_concurrent_runs_never_mix(tmp_path):
@@ -626,7 +627,7 @@ def test_killed_run_leaves_nothing_finished_and_is_cleaned(tmp_path):
     assert not (tmp_path / "o").exists()
     r = cli("run", "paper", *SHORT, "--no-figures", "--out", "o", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    assert tree(tmp_path) == {"o", "o/result.nc", "o/summary.json"}  # the stale one is gone
+    assert tree(tmp_path) == {"o", "o/result.nc", "o/summary.json", "o/.pvfc-manifest.json"}  # the stale one is gone
 
 
 @pytest.mark.parametrize("where", ["figure process", "this process"])
@@ -930,3 +931,99 @@ def test_loader_fuzz_scenario_error_or_valid(data, route):
 def test_safe_yaml_numbers():
     got = safe_yaml.load("a: 1e3\nb: .5\nc: 2.0e4\nd: -1E-3\ne: 12\nf: '1e3'\ng: ._\n")
     assert got == {"a": 1000.0, "b": 0.5, "c": 20000.0, "d": -0.001, "e": 12, "f": "1e3", "g": "._"}
+
+
+# -- issue 29: ownership, not name patterns; one output check before any work -----------
+@pytest.mark.parametrize("names", [["fig_vacation.png", "compare_budget.png", ".thesis.tmp.tex"]])
+def test_user_files_named_like_pvfc_files_are_kept(tmp_path, names):
+    o = tmp_path / "o"
+    o.mkdir()
+    for n in names:
+        (o / n).write_bytes(b"mine " + n.encode())
+    r = cli("run", "paper", *SHORT, "--no-figures", "--out", "o", cwd=tmp_path, timeout=60)
+    input_error(r, "did not write", *names)
+    assert tree(tmp_path) == {"o", *(f"o/{n}" for n in names)}
+    assert all((o / n).read_bytes() == b"mine " + n.encode() for n in names)
+
+
+def test_a_set_file_changed_by_the_user_is_the_users(base, tmp_path):
+    own = tmp_path / "own"
+    shutil.copytree(base, own)
+    (own / "summary.json").write_text("{}\n")  # the user's notes now
+    assert output.unowned_entries(own) == ["summary.json (changed)"]
+    r = runner.invoke(app, ["run", "paper", *SHORT, "--out", str(own)])
+    input_error(r, "summary.json (changed)")
+    assert (own / "summary.json").read_text() == "{}\n"
+
+
+def test_set_folder_is_replaced_when_every_file_is_pvfcs(base, tmp_path):
+    own = tmp_path / "own"
+    shutil.copytree(base, own)
+    assert output.unowned_entries(own) == []
+    (own / "sub").mkdir()  # a folder pvfc did not make is the user's too
+    assert output.unowned_entries(own) == ["sub/"]
+    (own / "sub").rmdir()
+    (own / "link").symlink_to(own / "result.nc")
+    assert output.unowned_entries(own) == ["link"]
+    (own / "link").unlink()
+    (own / output.MANIFEST).write_text("[]")  # a damaged manifest owns nothing
+    assert "result.nc" in output.unowned_entries(own)
+
+
+def test_figures_and_exports_added_later_are_recorded(base, tmp_path):
+    own = tmp_path / "own"
+    shutil.copytree(base, own)
+    r = runner.invoke(app, ["plot", str(own / "result.nc")])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["report", str(own / "result.nc")])
+    assert r.exit_code == 0, r.output
+    assert (own / "result.html").is_file()
+    assert output.unowned_entries(own) == []  # a later run may replace the whole set
+
+
+def test_compare_cannot_replace_its_own_input(base, tmp_path):
+    res = tmp_path / "res"
+    shutil.copytree(base, res)
+    before = {n: (res / n).read_bytes() for n in ("result.nc", "summary.json")}
+    r = cli("compare", "res/result.nc", "--out", "res", cwd=tmp_path, timeout=60)
+    input_error(r, "an input of this command", "result.nc")
+    assert {n: (res / n).read_bytes() for n in before} == before
+    assert tree(tmp_path) == {"res", *(f"res/{n}" for n in tree(base))}
+
+
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["export-mjcf", "paper", "--out", "{tmp}"], ["is a folder"]),
+        (["export-mjcf", "paper", "--out", "/"], ["is a folder"]),
+        (["export-mjcf", "paper", "--out", "/dev/null"], ["not a regular file"]),
+        (["export-mjcf", "paper", "--out", "{tmp}/f/x.xml"], ["not a folder"]),
+        (["animate", "{res}", "--out", "{tmp}"], ["is a folder"]),
+        (["animate", "{res}", "--out", "{tmp}/a.png"], [".gif or .mp4"]),
+        (["report", "{res}", "--out", "{tmp}"], ["is a folder"]),
+        (["export", "{res}", "--out", "{res}"], [".mcap"]),
+        (["analyze", "paper", "--json", "{tmp}"], ["--json", "is a folder"]),
+        (["analyze", "paper", "--settle", "nan"], ["--settle", "finite"]),
+        (["analyze", "paper", "--settle", "1e12"], ["--settle"]),
+        (["analyze", "paper", "--modes", "-1"], ["--modes"]),
+        (["tune", "paper", "--vary", "controller.Kd", "--out", "{tmp}"], ["is a folder"]),
+        (["tune", "paper", "--vary", "controller.Kd", "--steps", "0"], ["--steps"]),
+        (["tune", "paper", "--vary", "controller.Kd", "--steps", "-1"], ["--steps"]),
+        (["tune", "paper", "--vary", "controller.Kd", "--lr", "nan"], ["--lr"]),
+        (["tune", "paper", "--vary", "controller.Kd", "--lr", "-1"], ["--lr"]),
+        (["tune", "paper", "--vary", "controller.Kd", "--holdout-seed", "-1"], ["--holdout-seed"]),
+        (["tune", "paper", "--vary", "controller.Kd", "--bound", "controller.Kp=1:3"],
+         ["controller.Kp", "does not vary"]),
+    ],
+)
+def test_single_file_outputs_and_options_checked_before_work(base, tmp_path, args, words):
+    (tmp_path / "f").write_text("a file")
+    subs = {"{tmp}": str(tmp_path), "{res}": str(base / "result.nc")}
+    argv = [a.replace(k, v) for a in args for k, v in [next(
+        ((k, v) for k, v in subs.items() if k in a), ("", ""))]]  # fmt: skip
+    before = tree(tmp_path)
+    t = time.perf_counter()
+    r = runner.invoke(app, argv)
+    input_error(r, *words)
+    assert time.perf_counter() - t < 20
+    assert tree(tmp_path) == before

@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 import pvfc
-import pvfc.sim.loop as loop_module
+import pvfc.sim.streams as streams_module
 from pvfc.cli import app
 from pvfc.io.netcdf import load_result
 from pvfc.io.stream import FileData, ResultStream
@@ -27,7 +27,7 @@ def _run(*sets, duration=2.0, **kw):
 
 def test_streamed_run_is_the_in_memory_run_bit_for_bit(tmp_path, monkeypatch):
     # chunks of 300 samples and a remainder (1000 = 3·300 + 100): four writes
-    monkeypatch.setattr(loop_module, "STREAM_CHUNK", 300)
+    monkeypatch.setattr(streams_module, "STREAM_CHUNK", 300)
     a = _run()
     f = tmp_path / "result.nc"
     b = _run(stream_to=f)
@@ -49,7 +49,7 @@ def test_streamed_run_is_the_in_memory_run_bit_for_bit(tmp_path, monkeypatch):
 
 
 def test_a_diverged_streamed_run_is_truncated_like_the_in_memory_one(tmp_path, monkeypatch):
-    monkeypatch.setattr(loop_module, "STREAM_CHUNK", 700)
+    monkeypatch.setattr(streams_module, "STREAM_CHUNK", 700)
     sets = ("robots.overrides.I_b=1.0", "controller.mu=1.0")
     a = _run(*sets, duration=6.0)
     b = _run(*sets, duration=6.0, stream_to=tmp_path / "r.nc")
@@ -85,7 +85,7 @@ class _Spy:
 
 
 def test_the_sink_gets_chunks_of_at_most_stream_chunk_samples(monkeypatch):
-    monkeypatch.setattr(loop_module, "STREAM_CHUNK", 128)
+    monkeypatch.setattr(streams_module, "STREAM_CHUNK", 128)
     spy = _Spy()
     s = pvfc.load_scenario("paper", duration=1.0)
     pvfc.configure()
@@ -119,7 +119,8 @@ def test_cli_stream_writes_a_valid_result(tmp_path):
     r = CliRunner().invoke(app, ["run", "paper", "--duration", "1", "--stream", "--no-figures",
                                  "-q", "--out", str(tmp_path / "o")])  # fmt: skip
     assert r.exit_code == 0, r.output
-    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["result.nc", "summary.json"]
+    names = sorted(p.name for p in (tmp_path / "o").iterdir())
+    assert names == [".pvfc-manifest.json", "result.nc", "summary.json"]
     assert load_result(tmp_path / "o" / "result.nc").extra["digest_ok"] is True
 
 

@@ -45,13 +45,6 @@ def _load_result(path, geometry: bool = True):
         return load_result(path, geometry=geometry)
 
 
-def _writable_folder_or_fail(folder: Path, option: str = "--out") -> None:
-    from pvfc.io.folder import writable_folder
-
-    with _input_errors():
-        writable_folder(folder, option)
-
-
 def _load(source: str, sets: list[str] | None, **kw):
     """The scenario of ``source`` with the overrides and the result file it came from
     (:func:`pvfc.io.folder.load_source`)."""
@@ -230,18 +223,22 @@ def analyze_cmd(
         "scenario itself does not converge in a run."))] = None,
     settle: Annotated[float | None, typer.Option(help="Warm-up simulated time (s).")] = None,
     json_file: Annotated[Path | None, typer.Option("--json", help="Write the analysis here.")] = None,
-    modes: Annotated[int, typer.Option(help="Modes to list.")] = 8,
+    modes: Annotated[int, typer.Option(min=0, max=10_000, help="Modes to list.")] = 8,
 ):  # fmt: skip
     """Multipliers of the sampled closed loop about its steady motion: the exact
     small-signal stability (exit 1 when a mode lies outside the unit circle)."""
     from pvfc.analysis.analyze import AnalysisError, analyze
     from pvfc.analysis.steady import SteadyStateError
-    from pvfc.cli_render import print_analysis
+    from pvfc.cli_render import check_number, print_analysis
     from pvfc.safeio.atomic import write_text
+    from pvfc.safeio.places import check_file
+    from pvfc.scenarios.limits import MAX_SETTLE_S
 
     runtime.configure()
     s, _ = _load(scenario, sets)
     with _input_errors(AnalysisError, SteadyStateError), warnings.catch_warnings():
+        check_number(settle, "--settle", 0.0, MAX_SETTLE_S, low_open=True)
+        json_file and check_file(json_file, "--json", suffixes=(".json",))  # before the work
         warnings.simplefilter("ignore")
         a = analyze(s, start=start or None, settle=settle)
     print_analysis(s.name, a, modes)
@@ -389,15 +386,16 @@ def _write_from_result(result: Path, out_file: Path | None, suffix: str, write) 
     """``write(res, target, summary=…)`` of the result file's ``Result`` and the
     ``summary.json`` beside it, to ``--out FILE`` (default: the result's name with
     ``suffix``), atomically; exit 2 on a bad input or output."""
+    from pvfc.io.output import check_file, record
     from pvfc.io.ros2_mcap import summary_beside
 
-    res = _load_result(result)
     target = out_file or result.with_suffix(suffix)
-    if target.is_dir():
-        _fail(f"--out {target} is a folder; give a file name ending in {suffix}")
-    _writable_folder_or_fail(target.parent)
+    with _input_errors():
+        check_file(target, suffixes=(suffix,), inputs=[result])  # before the file is read
+    res = _load_result(result)
     try:
         write(res, target, summary=summary_beside(result))
+        record(target.parent, [target])  # beside result.nc in its set: pvfc's file too
     except OSError as e:
         _fail(f"--out {target}: cannot write it ({e.strerror or e})")
     out.print(f"written: {_e(target)}", highlight=False)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import math
 import time
 
 import typer
@@ -46,6 +47,38 @@ def text(value) -> str:
     str
     """
     return escape(str(value))
+
+
+def check_number(value: float | None, option: str, lo: float, hi: float,
+                 low_open: bool = False) -> None:  # fmt: skip
+    """Refuse an option's number that is not finite or lies outside ``[lo, hi]``
+    (``(lo, hi]`` with ``low_open``); ``None`` (not given) passes.
+
+    Parameters
+    ----------
+    value : float or None
+        The option's value.
+    option : str
+        Its name, for the message.
+    lo, hi : float
+        The allowed range.
+    low_open : bool
+        ``lo`` itself is not allowed.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the option, the value and the range.
+    """
+    from pvfc.scenarios.load import ScenarioError
+
+    if value is None:
+        return
+    ok = math.isfinite(value) and (lo < value if low_open else lo <= value) and value <= hi
+    if not ok:
+        left = "(" if low_open else "["
+        raise ScenarioError(f"{option} must be a finite number in {left}{lo:g}, {hi:g}], "
+                            f"got {value}")  # fmt: skip
 
 
 def warn(message: str, prefix: str = "warning") -> None:

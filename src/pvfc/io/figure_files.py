@@ -14,8 +14,9 @@ from pathlib import Path
 
 from pvfc.io.folder import writable_folder
 from pvfc.io.netcdf import load_result
-from pvfc.io.output import OutputError
+from pvfc.io.output import OutputError, check_file, check_folder, record
 from pvfc.runtime import configure
+from pvfc.safeio.render import quote
 from pvfc.scenarios.load import ScenarioError
 
 #: the renderers of :func:`animate_file`
@@ -47,8 +48,8 @@ def plot_file(result, out=None) -> list[Path]:
         The folder cannot be created or written.
     """
     result = Path(result)
+    folder = check_folder(out if out is not None else result.parent, inputs=[result])
     res = load_result(result)
-    folder = Path(out) if out is not None else result.parent
     writable_folder(folder)
     if len(res.time) < 2:
         raise ScenarioError(f"{result}: one sample only; nothing to draw")
@@ -56,7 +57,9 @@ def plot_file(result, out=None) -> list[Path]:
         paths = res.plot(folder)
     except OSError as e:
         raise OutputError(f"--out {folder}: cannot write the figures ({e.strerror or e})") from None
-    return [Path(p) for p in paths.values()]
+    written = [Path(p) for p in paths.values()]
+    record(folder, written)  # a set's folder: the figures are pvfc's too
+    return written
 
 
 def check_animation(
@@ -82,20 +85,19 @@ def check_animation(
     ------
     ScenarioError
         Naming the option, the value and what is allowed.
+    OutputError
+        ``out`` cannot be a new file (:func:`pvfc.io.output.check_file`).
     """
     out = Path(out)
     if renderer not in RENDERERS:
-        raise ScenarioError(f"--renderer must be matplotlib or mujoco, got {renderer!r}")
+        raise ScenarioError(f"--renderer must be matplotlib or mujoco, got {quote(renderer)}")
     if not 1 <= fps <= 120:
         raise ScenarioError(f"--fps must be an integer from 1 to 120, got {fps}")
     if not (math.isfinite(speedup) and speedup > 0):
         raise ScenarioError(f"--speedup must be a finite number > 0, got {speedup}")
     if max_frames is not None and max_frames < 1:
         raise ScenarioError(f"--max-frames must be ≥ 1, got {max_frames}")
-    if out.suffix.lower() not in (".gif", ".mp4"):
-        raise ScenarioError(f"--out must end in .gif or .mp4, got {out.name!r}")
-    if out.is_dir():
-        raise ScenarioError(f"--out {out} is a folder; give a file name ending in .gif or .mp4")
+    check_file(out, suffixes=(".gif", ".mp4"))
 
 
 def animate_file(
@@ -137,6 +139,7 @@ def animate_file(
     """
     out = Path(out)
     check_animation(out, fps, speedup, max_frames, renderer)
+    check_file(out, suffixes=(".gif", ".mp4"), inputs=[result])
     res = load_result(result)
     if len(res.time) < 2:
         raise ScenarioError(f"{result}: one sample only; nothing to animate")
@@ -151,10 +154,12 @@ def animate_file(
             try:
                 configure()
                 render_mujoco(res, out, **kw)
+                record(out.parent, [out])
                 return out, None
             except RendererUnavailableError as e:
                 fallback = str(e)
         res.animate(out, **kw)
     except OSError as e:
         raise OutputError(f"--out {out}: cannot write it ({e.strerror or e})") from None
+    record(out.parent, [out])
     return out, fallback

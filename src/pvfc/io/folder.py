@@ -318,6 +318,8 @@ class RunPlan:
         Draw the figures.
     force : bool
         Replace the result file run from even when the re-run differs from it.
+    need_bytes : int
+        The set's estimated size (the log's bytes; :func:`pvfc.scenarios.limits.log_bytes`).
     """
 
     scenario: Scenario
@@ -329,6 +331,7 @@ class RunPlan:
     replaces_source: bool
     figures: bool = True
     force: bool = False
+    need_bytes: int = 0
 
     def execute(
         self, painter: Painter | None = None, progress: Callable | None = None
@@ -360,7 +363,8 @@ class RunPlan:
 
         stop = contextlib.closing(painter) if painter is not None else contextlib.nullcontext()
         try:
-            oset = OutputSet.prepare(self.out)
+            oset = OutputSet.prepare(self.out, need_bytes=self.need_bytes,
+                                     rerun_of=self.source if self.old else None)  # fmt: skip
         except BaseException:
             if painter is not None:
                 painter.close()
@@ -435,7 +439,12 @@ def prepare_run(
             f"--out {out} holds {source}, which this changed run would replace; "
             "choose another --out, or --force"
         )
-    return RunPlan(s, str(source), old, out, stream, rerun, replaces_source, figures, force)
+    plan = RunPlan(s, str(source), old, out, stream, rerun, replaces_source, figures, force,
+                   limits.log_bytes(s))  # fmt: skip
+    # the folder's place checked now, before anything is built (prepared again to write)
+    OutputSet.prepare(out, need_bytes=plan.need_bytes,
+                      rerun_of=source if old else None).discard()  # fmt: skip
+    return plan
 
 
 def run_to_folder(

@@ -5,13 +5,24 @@ the final folder, two runs into one ``--out`` could leave the files of both, and
 killed half-way a folder that looks finished. :class:`OutputSet` instead
 
 1. checks the destination before anything is computed (:meth:`OutputSet.prepare`): a
-   file in the way, a folder that cannot be written, a NUL in the name, files that are
-   not a pvfc result (never deleted: the call fails, naming them);
+   file in the way, a folder that cannot be written, a NUL in the name, too little free
+   space for the estimated output, an input of the command inside it, and any file that
+   pvfc did not write or that changed since (never deleted: the call fails, naming
+   them);
 2. lets the run write every file into a temporary sibling folder
    (``.NAME.pvfc-tmp.HOST.PID.RANDOM``, :attr:`OutputSet.staging`);
 3. puts that folder in place in one step (:meth:`OutputSet.commit`): a rename onto an
    absent or empty destination, else an atomic exchange (Linux ``renameat2``; elsewhere
    two renames) after which the previous set is deleted.
+
+Ownership is recorded, not guessed from names: every set carries a manifest
+(:data:`MANIFEST`: each file's path, size and SHA-256, written with the set), and a
+folder is replaced only when every file in it is listed there, unchanged
+(:func:`unowned_entries`). A file pvfc adds later to a set's folder (``pvfc plot``'s
+figures, an export beside ``result.nc``) is added to its manifest (:func:`record`).
+
+Single files (``--out FILE``, ``--json FILE``) are checked the same way before any work
+by :func:`check_file`, folders written into file by file by :func:`check_folder`.
 
 So the destination always holds one complete set or none. A staging folder left by a
 killed run is removed by the next run into the same destination once its writer is
@@ -26,7 +37,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import errno
-import fnmatch
+import hashlib
 import json
 import math
 import os
@@ -38,17 +49,41 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from pvfc.safeio.atomic import pid_alive
+from pvfc.safeio.atomic import pid_alive, write_text
+from pvfc.safeio.places import (
+    OutputError,
+    _checked_text,
+    _contains,
+    _need_space,
+    _writable_folder,
+    check_file,
+    check_folder,
+)
+from pvfc.safeio.render import quote
+
+__all__ = [
+    "MANIFEST",
+    "OutputError",
+    "OutputSet",
+    "check_file",
+    "check_folder",
+    "clean_stale",
+    "file_sha256",
+    "finite_or_none",
+    "read_manifest",
+    "record",
+    "safe_component",
+    "summary_json",
+    "unowned_entries",
+    "write_manifest",
+]
 
 #: age after which a staging folder of another host counts as abandoned (s)
 STALE_AGE_S = 24 * 3600
-#: file names a result folder may hold (anything else is the user's and is kept)
-SET_FILES = ("result.nc", "summary.json", "compare.json", "fig_*.png", "compare_*.png")
-_TMP_FILE = ".*.tmp*"  # safeio.atomic's temporary files
-
-
-class OutputError(ValueError):
-    """The destination cannot take a result set; the message says why."""
+#: the manifest of a set: every file pvfc wrote into the folder, its size and SHA-256
+MANIFEST = ".pvfc-manifest.json"
+#: most entries of a destination examined (a larger folder is refused as not a set)
+MAX_ENTRIES = 10_000
 
 
 def _host() -> str:
@@ -84,37 +119,189 @@ def safe_component(name: str, default: str = "scenario", limit: int = 80) -> str
     return text or default
 
 
-def _is_set_file(name: str) -> bool:
-    return any(fnmatch.fnmatchcase(name, p) for p in (*SET_FILES, _TMP_FILE))
-
-
-def foreign_entries(folder: Path, subfolders: Iterable[str] = ()) -> list[str]:
-    """Entries of ``folder`` that are not part of a pvfc result set.
+def file_sha256(path: os.PathLike | str) -> str:
+    """The SHA-256 of a file's bytes (hex), read in 1 MiB blocks.
 
     Parameters
     ----------
-    folder
-        An existing folder.
-    subfolders
-        Names of sub-folders a set may hold (``pvfc compare --run``: one per
-        controller), themselves holding only set files.
+    path : str or path-like
+        A regular file.
+
+    Returns
+    -------
+    str
     """
-    allowed_dirs = set(subfolders)
-    bad = []
-    with os.scandir(folder) as it:
-        for e in it:
-            if e.is_symlink():
-                bad.append(e.name)
-            elif e.is_dir():
-                if e.name not in allowed_dirs or foreign_entries(Path(e.path)):
-                    bad.append(e.name + "/")
-            elif not (e.is_file() and _is_set_file(e.name)):
-                bad.append(e.name)
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(2**20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _files_under(folder: Path) -> list[str]:
+    """Relative paths of the regular files under ``folder`` (the manifest left out)."""
+    out = []
+    for dirpath, _dirs, files in os.walk(folder):
+        for name in files:
+            rel = os.path.relpath(os.path.join(dirpath, name), folder)
+            if rel != MANIFEST:
+                out.append(rel.replace(os.sep, "/"))
+    return sorted(out)
+
+
+def _entry(path: Path) -> dict:
+    return {"size": os.stat(path).st_size, "sha256": file_sha256(path)}
+
+
+def write_manifest(folder: os.PathLike | str) -> dict:
+    """Write ``folder``'s :data:`MANIFEST`: every file under it (sub-folders included),
+    its size and SHA-256, so that a later write into the same place can tell pvfc's
+    files from the user's.
+
+    Parameters
+    ----------
+    folder : str or path-like
+        A set's staging folder, complete.
+
+    Returns
+    -------
+    dict
+        The manifest's ``files``: relative path (``/``-separated) to size and digest.
+    """
+    folder = Path(folder)
+    files = {rel: _entry(folder / rel) for rel in _files_under(folder)}
+    write_text(folder / MANIFEST, json.dumps({"pvfc_manifest": 1, "files": files}, indent=1))
+    return files
+
+
+def read_manifest(folder: os.PathLike | str) -> dict | None:
+    """The ``files`` of ``folder``'s :data:`MANIFEST`, or ``None`` where it has none
+    (or one that is not a manifest: damaged, edited, a symlink).
+
+    Parameters
+    ----------
+    folder : str or path-like
+        A folder.
+
+    Returns
+    -------
+    dict or None
+    """
+    p = Path(folder) / MANIFEST
+    try:
+        if p.is_symlink() or not p.is_file() or p.stat().st_size > 64 * 2**20:
+            return None
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(doc, dict) or doc.get("pvfc_manifest") != 1:
+        return None
+    files = doc.get("files")
+    if not isinstance(files, dict):
+        return None
+    ok = all(
+        isinstance(v, dict) and isinstance(v.get("size"), int) and isinstance(v.get("sha256"), str)
+        for v in files.values()
+    )
+    return files if ok else None
+
+
+def record(folder: os.PathLike | str, paths: Iterable[os.PathLike | str]) -> None:
+    """Add files pvfc just wrote into an existing set's folder to its manifest (nothing
+    where ``folder`` holds no set: a folder of the user's stays the user's).
+
+    Parameters
+    ----------
+    folder : str or path-like
+        The folder written into.
+    paths : iterable of str or path-like
+        The files written (those outside ``folder`` are ignored).
+    """
+    folder = Path(os.path.realpath(folder))
+    files = read_manifest(folder)
+    if files is None:
+        return
+    for p in paths:
+        rp = Path(os.path.realpath(p))
+        if folder in rp.parents and rp.is_file():
+            files[rp.relative_to(folder).as_posix()] = _entry(rp)
+    write_text(folder / MANIFEST, json.dumps({"pvfc_manifest": 1, "files": files}, indent=1))
+
+
+def unowned_entries(folder: Path) -> list[str]:
+    """Entries of ``folder`` that pvfc did not write, or that changed since it did.
+
+    An entry is pvfc's when :data:`MANIFEST` lists it with its present size and
+    SHA-256; anything else (a file it does not list, a changed file, a symlink, a
+    FIFO, an empty sub-folder it did not make, a damaged manifest) is the user's. The
+    name of a file says nothing: ``fig_vacation.png`` is the user's unless listed.
+
+    Parameters
+    ----------
+    folder : Path
+        An existing folder.
+
+    Returns
+    -------
+    list of str
+        Relative paths (a sub-folder with ``/``, a changed file with `` (changed)``),
+        sorted; empty when the folder may be replaced.
+    """
+    files = read_manifest(folder) or {}
+    owned_dirs = {str(Path(rel).parent) for rel in files}
+    owned_dirs |= {str(p) for rel in owned_dirs for p in Path(rel).parents}
+    bad: list[str] = []
+    seen = 0
+
+    def walk(d: Path, rel: str) -> None:
+        nonlocal seen
+        with os.scandir(d) as it:
+            for e in it:
+                seen += 1
+                if seen > MAX_ENTRIES:
+                    raise OutputError(
+                        f"{quote(str(folder))} holds more than {MAX_ENTRIES} entries; "
+                        "not a pvfc result folder"
+                    )
+                r = f"{rel}{e.name}"
+                if r == MANIFEST and files:
+                    continue
+                if e.is_symlink():
+                    bad.append(r)
+                elif e.is_dir():
+                    if r not in owned_dirs:
+                        bad.append(r + "/")
+                    else:
+                        walk(Path(e.path), r + "/")
+                elif not e.is_file() or r not in files:
+                    bad.append(r)
+                elif e.stat().st_size != files[r]["size"] or file_sha256(e.path) != files[r]["sha256"]:
+                    bad.append(f"{r} (changed)")
+
+    walk(folder, "")
     return sorted(bad)
 
 
-def _writable_folder(p: Path) -> bool:
-    return os.access(p, os.W_OK | os.X_OK)
+def _unowned(final: Path, rerun_of) -> list[str]:
+    """:func:`unowned_entries`, a re-run's own result file allowed to have changed."""
+    bad = unowned_entries(final)
+    if rerun_of is not None and _contains(final, rerun_of):
+        own = Path(os.path.realpath(rerun_of)).relative_to(final).as_posix()
+        bad = [b for b in bad if b != f"{own} (changed)"]
+    return bad
+
+
+def _listed(bad: list[str]) -> str:
+    more = f" and {len(bad) - 5} more" if len(bad) > 5 else ""
+    return ", ".join(quote(b) for b in bad[:5]) + more
+
+
+def _stage_name(name: str) -> str:
+    """The destination's name in its staging siblings' names: a long name is cut and
+    tagged with its digest, so that a 240-character ``--out`` still leaves room."""
+    if len(name) <= 60:
+        return name
+    return f"{name[:48]}~{hashlib.sha256(os.fsencode(name)).hexdigest()[:10]}"
 
 
 def clean_stale(parent: Path, name: str) -> list[Path]:
@@ -140,7 +327,7 @@ def clean_stale(parent: Path, name: str) -> list[Path]:
         return removed
     for e in entries:
         for kind in ("pvfc-tmp", "pvfc-old"):
-            prefix = f".{name}.{kind}."
+            prefix = f".{_stage_name(name)}.{kind}."
             if not e.name.startswith(prefix):
                 continue
             parts = e.name[len(prefix) :].split(".")
@@ -199,41 +386,51 @@ class OutputSet:
         The temporary sibling folder the run writes into.
     created : list of Path
         Parent folders :meth:`prepare` created (removed again by :meth:`discard`).
-    subfolders : iterable of str
-        Sub-folder names the set itself writes (see :func:`foreign_entries`).
     """
 
-    def __init__(self, final: Path, shown: Path, staging: Path, created: list[Path], subfolders):
+    def __init__(self, final: Path, shown: Path, staging: Path, created: list[Path]):
         self.final = final
         self.shown = shown
         self.staging = staging
         self._created = created
-        self._subfolders = tuple(subfolders)
         self.committed = False
+        self.rerun_of: os.PathLike | str | None = None
 
     @classmethod
-    def prepare(cls, destination: os.PathLike | str, subfolders: Iterable[str] = ()) -> OutputSet:
+    def prepare(
+        cls,
+        destination: os.PathLike | str,
+        *,
+        inputs: Iterable[os.PathLike | str] = (),
+        need_bytes: int = 0,
+        rerun_of: os.PathLike | str | None = None,
+    ) -> OutputSet:
         """Check ``destination`` and create the staging folder beside it.
 
         Parameters
         ----------
         destination
             The result folder (``--out``).
-        subfolders
-            Sub-folder names the set itself writes (see :func:`foreign_entries`).
+        inputs
+            The command's input files: none may lie inside the destination, which the
+            set replaces as a whole.
+        need_bytes
+            The set's estimated size (bytes): refused when its device has less free.
+        rerun_of
+            The result file a re-run reads (``pvfc run RESULT.nc``): when it lies in the
+            destination it may have changed since pvfc wrote it (a re-run compares it
+            and replaces it only when reproduced, or with ``--force``).
 
         Raises
         ------
         OutputError
             Naming the problem: a NUL in the name, a file where the folder should be, a
-            folder that cannot be written or replaced, files that are not a pvfc result.
+            folder that cannot be written or replaced, an input inside it, too little
+            space, files that pvfc did not write or that changed since
+            (:func:`unowned_entries`).
         """
         shown = Path(destination)
-        text = os.fspath(destination)
-        if "\0" in text:
-            raise OutputError("--out contains a NUL character")
-        if not text.strip():
-            raise OutputError("--out is empty")
+        text = _checked_text(destination, "--out")
         final = Path(os.path.realpath(text))  # through symlinks: write where they point
         if final.parent == final:
             raise OutputError(f"--out {shown}: the root folder cannot be a result folder")
@@ -243,6 +440,12 @@ class OutputSet:
                 f"--out {shown} is the current folder or contains it; a result folder is "
                 "replaced as a whole: choose a new or empty sub-folder"
             )
+        for i in inputs:
+            if _contains(final, i):
+                raise OutputError(
+                    f"--out {shown} holds {quote(os.fspath(i))}, an input of this command, "
+                    "which the new set would replace: choose another --out"
+                )
         try:
             st = os.stat(final)
         except FileNotFoundError:
@@ -256,13 +459,12 @@ class OutputSet:
                 raise OutputError(f"--out {shown} is a mount point; use a folder inside it")
             if not _writable_folder(final):
                 raise OutputError(f"--out {shown}: the folder is not writable")
-            bad = foreign_entries(final, subfolders)
+            bad = _unowned(final, rerun_of)
             if bad:
-                more = f" and {len(bad) - 5} more" if len(bad) > 5 else ""
                 raise OutputError(
-                    f"--out {shown} holds files that are not part of a pvfc result "
-                    f"({', '.join(bad[:5])}{more}); a result folder is replaced as a "
-                    "whole: move them or choose another --out"
+                    f"--out {shown} holds files that pvfc did not write or that changed "
+                    f"since ({_listed(bad)}); a result folder is replaced as a whole: "
+                    "move them or choose another --out"
                 )
         created: list[Path] = []
         parent = final.parent
@@ -272,6 +474,7 @@ class OutputSet:
             parent = parent.parent
         if not parent.is_dir():
             raise OutputError(f"--out {shown}: {parent} is not a folder")
+        _need_space(parent, need_bytes, str(shown), "--out")
         try:
             for p in reversed(missing):
                 p.mkdir()
@@ -281,7 +484,7 @@ class OutputSet:
             clean_stale(final.parent, final.name)
             staging = Path(
                 tempfile.mkdtemp(
-                    prefix=f".{final.name}.pvfc-tmp.{_host()}.{os.getpid()}.",
+                    prefix=f".{_stage_name(final.name)}.pvfc-tmp.{_host()}.{os.getpid()}.",
                     dir=final.parent,
                 )
             )
@@ -291,7 +494,9 @@ class OutputSet:
         except OutputError:
             _remove_created(created)
             raise
-        return cls(final, shown, staging, created, subfolders)
+        oset = cls(final, shown, staging, created)
+        oset.rerun_of = rerun_of
+        return oset
 
     def commit(self) -> Path:
         """Put the staged set in place of the destination (one step; see the module
@@ -306,23 +511,24 @@ class OutputSet:
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(self.staging, 0o777 & ~umask)  # mkdtemp makes 0700
+        write_manifest(self.staging)  # last: it lists every file of the set
         final = self.final
         try:
             os.rename(self.staging, final)  # absent or empty: one rename
         except OSError as e:
             if e.errno not in (errno.ENOTEMPTY, errno.EEXIST):
                 raise
-            bad = foreign_entries(final, self._subfolders)
+            bad = _unowned(final, self.rerun_of)
             if bad:
                 raise OutputError(
-                    f"--out {self.shown}: {', '.join(bad[:5])} appeared during the run; "
+                    f"--out {self.shown}: {_listed(bad)} appeared during the run; "
                     f"nothing replaced, the new results are in {self.staging}"
                 ) from None
             old = self.staging
             if not _exchange(self.staging, final):
                 old = Path(
                     tempfile.mkdtemp(
-                        prefix=f".{final.name}.pvfc-old.{_host()}.{os.getpid()}.",
+                        prefix=f".{_stage_name(final.name)}.pvfc-old.{_host()}.{os.getpid()}.",
                         dir=final.parent,
                     )
                 )

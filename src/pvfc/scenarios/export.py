@@ -12,6 +12,7 @@ from pathlib import Path
 from pvfc.plants.mjcf import generate_mjcf
 from pvfc.runtime import configure
 from pvfc.safeio.atomic import write_text
+from pvfc.safeio.places import OutputError, check_file
 from pvfc.scenarios.build import mjcf_options
 from pvfc.scenarios.load import ScenarioError
 from pvfc.scenarios.run import build_checked
@@ -73,7 +74,13 @@ def export_mjcf(s: Scenario, out) -> Path:
     ------
     ScenarioError
         As :func:`scenario_mjcf`.
+    OutputError
+        ``out`` cannot be a new file (:func:`pvfc.safeio.places.check_file`).
     """
-    out = Path(out)
-    write_text(out, scenario_mjcf(s))
+    out = check_file(out)  # before the model is built
+    xml = scenario_mjcf(s)
+    try:
+        write_text(out, xml)
+    except OSError as e:  # a full disk, a folder made read-only meanwhile
+        raise OutputError(f"--out {out}: cannot write it ({e.strerror or e})") from None
     return out

@@ -43,6 +43,11 @@ STREAMED_PER_SAMPLE = (16, 8)
 #: a log above this size (bytes) is streamed into its file by ``pvfc run`` by default
 STREAM_AUTO_BYTES = 64 * 1024**2
 
+#: most Adam steps of ``pvfc tune`` (each a gradient through a whole run)
+MAX_TUNE_STEPS = 100_000
+#: longest warm-up of ``pvfc analyze --settle`` (simulated s), and a range check's bound
+MAX_SETTLE_S = 3600.0
+
 _UNITS = {"": 1, "K": 1024, "M": 1024**2, "G": 1024**3, "T": 1024**4}
 
 

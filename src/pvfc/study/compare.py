@@ -187,7 +187,7 @@ def compare(
     """
     entries, planned = _read(list(results), run, controllers, list(sets))
     out = Path(out)
-    with OutputSet.prepare(out, [c for c, _ in planned]) as oset:
+    with OutputSet.prepare(out, inputs=[p for p, _ in entries]) as oset:
         for ctype, s in planned:
             res = _run(s, ctype, on_warnings)
             write_run(res, oset.staging / ctype, figures=False)
