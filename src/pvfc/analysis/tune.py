@@ -28,6 +28,7 @@ each period rematerialised, ``jax.checkpoint``).
 from __future__ import annotations
 
 import json
+import math
 import time as _time
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field, fields
@@ -45,6 +46,7 @@ from pvfc.analysis.steady import neutral_on_slice
 from pvfc.fields.reference import desired_orientation
 from pvfc.runtime import configure
 from pvfc.safeio.atomic import write_text
+from pvfc.safeio.places import check_file
 from pvfc.scenarios import schema as sc
 from pvfc.scenarios.load import load_scenario
 from pvfc.scenarios.run import build_checked
@@ -492,6 +494,9 @@ def tune(
     vary = parse_keys(vary)
     if not vary:
         raise ValueError("vary: give at least one key to tune")
+    check_tune_options(steps, learning_rate, holdout_seed, bounds, vary)
+    if out is not None:
+        check_file(out, "--out", suffixes=(".json",))  # before the gradients are compiled
     built = build_checked(s)
     loop = built.loop
     tuning = tn.Tuning(built, vary)
@@ -599,6 +604,42 @@ def tune(
     if out is not None:
         result.write_json(out)
     return result
+
+
+def check_tune_options(steps: int, learning_rate: float, holdout_seed: int | None,
+                       bounds: dict | None, vary: list[str]) -> None:  # fmt: skip
+    """Refuse :func:`tune`'s options that cannot mean a tuning, before any work.
+
+    Parameters
+    ----------
+    steps : int
+        Adam steps: 1 to :data:`pvfc.scenarios.limits.MAX_TUNE_STEPS`.
+    learning_rate : float
+        Adam's step: finite and > 0.
+    holdout_seed : int, optional
+        A noise seed: 0 to 2**32 - 1 (``jax.random``'s seeds).
+    bounds : dict, optional
+        Bounds by key: each key one of ``vary``.
+    vary : list of str
+        The keys tuned.
+
+    Raises
+    ------
+    ValueError
+        Naming the option, the value and what is allowed.
+    """
+    from pvfc.scenarios.limits import MAX_TUNE_STEPS
+
+    if isinstance(steps, bool) or not 1 <= steps <= MAX_TUNE_STEPS:
+        raise ValueError(f"--steps must be an integer from 1 to {MAX_TUNE_STEPS}, got {steps}")
+    if not (math.isfinite(learning_rate) and learning_rate > 0):
+        raise ValueError(f"--lr must be a finite number > 0, got {learning_rate}")
+    if holdout_seed is not None and not 0 <= holdout_seed < 2**32:
+        raise ValueError(f"--holdout-seed must be from 0 to 2**32 - 1, got {holdout_seed}")
+    extra = sorted(set(bounds or {}) - set(vary))
+    if extra:
+        raise ValueError(f"--bound on {', '.join(extra)}, which --vary does not vary "
+                         f"({', '.join(vary)})")  # fmt: skip
 
 
 def _result(s, vary, bounds, objective, initial, best, final, history, tuns, t_start,
