@@ -1,8 +1,10 @@
 """From a validated :class:`Scenario` to its parts and their :class:`ClosedLoop`.
 
-The registries here map each scenario section's ``type`` to the function that builds
-its part: adding a controller is one class (``pvfc.control``), one spec
-(``pvfc.scenarios.schema``) and one entry of :data:`CONTROLLERS` (docs/extending.md).
+Each part is built by the builder its section's ``type`` names in
+:data:`pvfc.registry.PARTS` (:func:`build`: the controller, the sensors, the plant;
+:func:`field_of`: the reference's field); the built-in builders are the functions
+here, registered by :mod:`pvfc.scenarios.schema` like any plugin's
+(docs/extending.md).
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ from pvfc.models.environment import Environment, Hold, Post, Push, Wall
 from pvfc.plants.minimal import MinimalPlant
 from pvfc.plants.mjcf import MjcfOptions
 from pvfc.plants.mujoco import MujocoPlant
+from pvfc.registry import KINDS, PARTS
 from pvfc.scenarios import schema as sc
 from pvfc.sensors.observer import PhiObserver
 from pvfc.sensors.suite import SensorSuite
@@ -166,6 +169,22 @@ def field_of(f):
     f : field spec
         One member of :data:`pvfc.scenarios.schema.FieldSpec` (``circle``, ``ellipse``,
         ``path``, ``line``, ``point`` or ``obstacles``).
+
+    Returns
+    -------
+    VelocityField
+    """
+    return PARTS.part("reference", f.type).builder()(f)
+
+
+def builtin_field(f):
+    """The field of a built-in field spec (:data:`FIELDS` by ``type``): the registered
+    builder of the built-in reference types.
+
+    Parameters
+    ----------
+    f : field spec
+        A built-in member of :data:`pvfc.scenarios.schema.FieldSpec`.
 
     Returns
     -------
@@ -305,6 +324,11 @@ def build_sensors(s: sc.Scenario, n: int) -> SensorSuite:
         slip=se.encoders.slip_std,
         joint_counts=se.joint_encoder.counts_per_rev,
     )
+
+
+def _sensor_suite(s: sc.Scenario, ctx: dict) -> SensorSuite:
+    # the registered builder of sensors.type = suite
+    return build_sensors(s, len(ctx["robots"]))
 
 
 #: disturbance type → its part (plain dataclasses of pvfc.models.environment)
@@ -456,12 +480,10 @@ def _tracking(s, ctx):
     return TrackingController(reference, params, s.timing.period, ctx["v_I"], compensate=on)
 
 
-#: controller type → builder ``(scenario, context) -> Controller``
-CONTROLLERS = {"decentralized": _decentralized, "centralized": _centralized, "tracking": _tracking}
 
 
-def _minimal_plant(s: sc.Scenario, model: Plant, timing: Timing):
-    return MinimalPlant(model, substeps=timing.substeps)
+def _minimal_plant(s: sc.Scenario, ctx: dict) -> MinimalPlant:
+    return MinimalPlant(ctx["model"], substeps=ctx["timing"].substeps)
 
 
 def mjcf_options(s: sc.Scenario) -> MjcfOptions:
@@ -479,16 +501,18 @@ def mjcf_options(s: sc.Scenario) -> MjcfOptions:
     return MjcfOptions(**s.plant.mujoco.model_dump())
 
 
-def _mujoco_plant(s: sc.Scenario, model: Plant, timing: Timing):
+def _mujoco_plant(s: sc.Scenario, ctx: dict) -> MujocoPlant:
     # the mujoco package itself is imported by the plant when one is built (start-up)
+    model = ctx["model"]
     return MujocoPlant(
-        model.robot_list, model.payload, mjcf_options(s), model.options, timing.period,
+        model.robot_list, model.payload, mjcf_options(s), model.options, ctx["timing"].period,
         shape=s.payload.type,
     )  # fmt: skip
 
 
-#: plant type → builder ``(scenario, minimal model, timing) -> plant``
-PLANTS = {"minimal": _minimal_plant, "mujoco": _mujoco_plant}
+def _part(kind: str, s: sc.Scenario, ctx: dict):
+    """The part of ``kind`` by the builder its section's ``type`` names."""
+    return PARTS.part(kind, getattr(s, KINDS[kind]).type).builder()(s, ctx)
 
 
 @dataclass(frozen=True)
@@ -583,8 +607,11 @@ def structure_of(s: sc.Scenario) -> dict:
     robots = build_robots(s)
     out["robots"] = len(robots)
     out["castor dynamics"] = any(r.castor_mass > 0 or r.castor_inertia > 0 for r in robots)
-    branches = build_sensors(s, len(robots)).branches
-    out.update({SENSOR_BRANCHES[k]: v for k, v in branches.items()})
+    if isinstance(s.sensors, sc.SensorsSpec):  # the suite: its values are parameters
+        branches = build_sensors(s, len(robots)).branches
+        out.update({SENSOR_BRANCHES[k]: v for k, v in branches.items()})
+    else:  # a registered suite of its own: its section is compiled in as a whole
+        out["sensors"] = d["sensors"]
     return out
 
 
@@ -625,6 +652,30 @@ def build(s: sc.Scenario, duration: float | None = None) -> Built:
     ------
     ValueError
         Naming the field, for values the schema cannot check alone.
+
+    Notes
+    -----
+    The controller, the sensors and the plant are built by the registered builders
+    (:data:`pvfc.registry.PARTS`) as ``build(scenario, context)``; the context is a
+    dict of what the scenario's sections make together:
+
+    ``robots``, ``believed_payload``
+        The robots and the payload as the controller and sensors believe them
+        (``controller.model``).
+    ``plant_robots``, ``payload``
+        The true ones (the plant's).
+    ``model``
+        The minimal-coordinate plant model (:class:`pvfc.models.Plant`: the true
+        robots, payload and friction).
+    ``reference``
+        The task (:class:`pvfc.parts.Reference`: the field, its orientation reference,
+        self-pacing).
+    ``initial``
+        The plant's initial state (:class:`pvfc.models.plant.PlantState`).
+    ``timing``
+        The :class:`~pvfc.sim.timing.Timing` (period, substeps, duration).
+    ``v_I``
+        The internal-force command, ``t -> value``.
     """
     robots = build_robots(s)
     payload = build_payload(s)
@@ -646,11 +697,6 @@ def build(s: sc.Scenario, duration: float | None = None) -> Built:
     )
     believed_robots = build_believed_robots(s, robots)
     initial = build_initial(s, model, reference)
-    ctx = {
-        "robots": believed_robots, "believed_payload": believed, "reference": reference,
-        "initial": initial, "v_I": build_signal(c.v_I),
-    }  # fmt: skip
-    controller = CONTROLLERS[c.type](s, ctx)
     timing = Timing(
         mode=s.timing.mode,
         period=s.timing.period,
@@ -658,9 +704,15 @@ def build(s: sc.Scenario, duration: float | None = None) -> Built:
         duration=s.duration if duration is None else duration,
         log_every=s.timing.log_every,
     )
-    plant = PLANTS[po.type](s, model, timing)
+    ctx = {
+        "robots": believed_robots, "believed_payload": believed, "plant_robots": robots,
+        "payload": payload, "model": model, "reference": reference, "initial": initial,
+        "timing": timing, "v_I": build_signal(c.v_I),
+    }  # fmt: skip
+    controller = _part("controller", s, ctx)
+    plant = _part("plant", s, ctx)
     environment = build_environment(s)
-    sensors = build_sensors(s, model.n)
+    sensors = _part("sensors", s, ctx)
     params = LoopParams(
         plant=plant.params(),
         sensors=sensors.params(stack_robots(believed_robots)),

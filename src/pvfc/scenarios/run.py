@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import warnings
 
+from pvfc.registry import PARTS
 from pvfc.scenarios.build import (
     Built,
     build,
@@ -74,7 +75,7 @@ def result_of(run, built: Built, margins: dict, **kw) -> Result:
         robots=[dataclasses.asdict(r) for r in built.robots],
         attachments=built.payload.attachments,
         torque_limit=s.plant.torque_limit,
-        passive=s.controller.type != "tracking",
+        passive=PARTS.part("controller", s.controller.type).passive,
         **kw,
     )
 
