@@ -183,7 +183,7 @@ def build_geared(s, ctx):
     return Geared(inner, s.plant.efficiency)
 
 
-pvfc.register_plant("geared", GearedSpec, build_geared)
+pvfc.register_plant("geared", GearedSpec, build_geared, traced=True)
 '''
 
 SCENARIO = """\
@@ -283,6 +283,35 @@ def test_the_plant_part_is_the_toys(toy_run, tmp_path):
     assert speed == 0.0 and torque == pytest.approx(3.0 * 0.05, abs=1e-15)
 
 
+def test_a_plant_type_compiles_its_model_in_unless_it_declares_it_traced():
+    """``structure_key`` keeps the robots, payload and start of a plant that does not
+    declare ``traced`` (an engine's model), and leaves them to the parameters of one
+    that does: the capability, not the type's name, decides (in a fresh process: this
+    one's registry is left alone)."""
+    code = textwrap.dedent("""
+        from typing import Literal
+        import pvfc
+        from pvfc.scenarios import schema as sc
+        from pvfc.scenarios.build import structure_of
+
+        class EngineSpec(sc.PlantSpecBase):
+            type: Literal["engine"] = "engine"
+
+        pvfc.register_plant("engine", EngineSpec, print)
+        pvfc.register_plant("jax_plant", type("JaxSpec", (sc.PlantSpecBase,), {
+            "__annotations__": {"type": Literal["jax_plant"]}, "type": "jax_plant"}),
+            print, traced=True)
+        for plant in ("minimal", "mujoco", "engine", "jax_plant"):
+            s = pvfc.load_scenario("paper", f"plant.type={plant}")
+            print(plant, "payload" in structure_of(s))
+    """)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=300)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]
+    got = dict(line.split() for line in r.stdout.strip().splitlines())
+    assert got == {"minimal": "False", "mujoco": "True", "engine": "True", "jax_plant": "False"}
+
+
 def test_a_registered_section_is_as_strict_as_a_built_in_one(tmp_path):
     """Unknown keys of a plugin's section are refused with a did-you-mean hint; an
     unknown type names the registered ones; the JSON schema lists the plugin's type."""
@@ -334,6 +363,8 @@ def test_the_built_in_types_are_registered_through_the_same_api():
     assert capabilities["decentralized"] == (True, True)
     assert capabilities["centralized"] == (True, False)
     assert capabilities["tracking"] == (False, False)
+    assert PARTS.part("plant", "minimal").traced and not PARTS.part("plant", "mujoco").traced
+    assert not PARTS.part("reference", "obstacles").modulable
 
 
 def test_a_registration_is_checked_and_undone_when_refused():
@@ -380,3 +411,35 @@ def test_an_entry_point_registers_the_parts_without_the_variable(tmp_path):
     (info / "entry_points.txt").write_text("[pvfc.parts]\ntoy = toy_parts\n")
     ok = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
     assert ok.returncode == 0, ok.stdout[-2000:] + ok.stderr[-2000:]
+
+
+def test_no_module_branches_on_a_part_types_name():
+    """No comparison of ``controller.type``, ``sensors.type`` or ``plant.type`` with a
+    type's name anywhere in the package (an AST scan): what differs between types is a
+    capability of the registry or a method of the part or of its section."""
+    import ast
+    import pathlib
+
+    import pvfc
+
+    def is_type_of_part(node) -> bool:
+        return (
+            isinstance(node, ast.Attribute) and node.attr == "type"
+            and isinstance(node.value, ast.Attribute)
+            and node.value.attr in ("controller", "sensors", "plant")
+        )  # fmt: skip
+
+    def is_name(node) -> bool:
+        if isinstance(node, ast.Tuple | ast.List | ast.Set):
+            return any(is_name(e) for e in node.elts)
+        return isinstance(node, ast.Constant) and isinstance(node.value, str)
+
+    bad = []
+    src = pathlib.Path(pvfc.__file__).parent
+    for path in sorted(src.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Compare):
+                sides = [node.left, *node.comparators]
+                if any(map(is_type_of_part, sides)) and any(map(is_name, sides)):
+                    bad.append(f"{path.relative_to(src)}:{node.lineno}")
+    assert not bad, bad

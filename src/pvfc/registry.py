@@ -4,7 +4,7 @@
 A part type is a name, a pydantic config model (the scenario section's schema: it is
 validated with ``extra="forbid"`` and a did-you-mean hint like a built-in section) and
 a builder ``build(scenario, context) -> part``, with the capabilities the rest of the
-house asks of it (``passive``, ``paced``, ``modulable``) instead of branching on the
+house asks of it (``passive``, ``paced``, ``traced``, ``modulable``) instead of branching on the
 type's name. The built-in types register themselves through the same functions
 (:mod:`pvfc.scenarios.schema`); a part from outside the package is one module and one
 call::
@@ -80,6 +80,11 @@ class PartType:
     paced : bool
         (controllers) The law drives a reference with its own coordinates (the
         pseudo-time of a self-paced path).
+    traced : bool
+        (plants) The plant is a JAX function of its parameters inside the compiled
+        loop: the robots, payload and initial state are traced (scenarios differing in
+        them share a program) and the log can be streamed from the loop. ``False``
+        (an engine driven period by period, a model compiled in): they are structure.
     modulable : bool
         (references) The obstacle field may wrap it (``field.type: obstacles``).
     """
@@ -90,6 +95,7 @@ class PartType:
     build: Callable | str
     passive: bool = False
     paced: bool = False
+    traced: bool = False
     modulable: bool = False
 
     def builder(self) -> Callable:
@@ -351,7 +357,7 @@ def register_sensor(name: str, config: type, build: Callable | str, *,
     return PARTS.register(PartType("sensors", name, config, build), replace=replace)
 
 
-def register_plant(name: str, config: type, build: Callable | str, *,
+def register_plant(name: str, config: type, build: Callable | str, *, traced: bool = False,
                    replace: bool = False) -> PartType:  # fmt: skip
     """Register a plant type (``plant.type: NAME``).
 
@@ -364,6 +370,10 @@ def register_plant(name: str, config: type, build: Callable | str, *,
         (wheel friction, torque limit) with ``type: Literal[name] = name``.
     build : callable or str
         ``build(scenario, context) -> Plant`` (:class:`pvfc.parts.Plant`).
+    traced : bool
+        It is a JAX function of its parameters inside the compiled loop (its robots,
+        payload and initial state are traced parameters; its log can be streamed);
+        the default ``False`` compiles them in, which is always right.
     replace : bool
         Replace a type of that name registered before.
 
@@ -371,7 +381,7 @@ def register_plant(name: str, config: type, build: Callable | str, *,
     -------
     PartType
     """
-    return PARTS.register(PartType("plant", name, config, build), replace=replace)
+    return PARTS.register(PartType("plant", name, config, build, traced=traced), replace=replace)
 
 
 def register_reference(name: str, config: type, build: Callable | str, *,

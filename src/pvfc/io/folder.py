@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from pvfc.io.output import OutputError, OutputSet, safe_component, summary_json
+from pvfc.registry import PARTS
 from pvfc.runtime import configure
 from pvfc.safeio.atomic import write_text
 from pvfc.scenarios import limits
@@ -429,7 +430,8 @@ def prepare_run(
     s, old = load_source(source, sets, duration=duration, seed=seed)
     if stream is None:
         # the threshold read when called (a test or a user may lower it)
-        stream = limits.log_bytes(s) > limits.STREAM_AUTO_BYTES and s.plant.type == "minimal"
+        traced = PARTS.part("plant", s.plant.type).traced  # a log streamed from the loop
+        stream = limits.log_bytes(s) > limits.STREAM_AUTO_BYTES and traced
     limits.check_limits(s, stream)
     out = Path(out) if out is not None else default_out(s)
     rerun = old is not None and not sets and duration is None and seed is None

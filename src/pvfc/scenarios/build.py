@@ -595,7 +595,7 @@ def structure_of(s: sc.Scenario) -> dict:
     d = s.model_dump(mode="json")
     c = d["controller"]
     out = {k: d[k] for k in ("field", "timing", "plant", "metrics", "disturbances")}
-    if s.plant.type != "minimal":
+    if not PARTS.part("plant", s.plant.type).traced:
         # an engine's model is built from the robots, the payload and the start
         out.update({k: d[k] for k in ("robots", "payload", "initial")})
     out["controller.type"] = c["type"]

@@ -1455,7 +1455,7 @@ register_controller("decentralized", DecentralizedSpec, f"{_BUILD}:_decentralize
 register_controller("centralized", CentralizedSpec, f"{_BUILD}:_centralized", passive=True)
 register_controller("tracking", TrackingSpec, f"{_BUILD}:_tracking")
 register_sensor("suite", SensorsSpec, f"{_BUILD}:_sensor_suite")
-register_plant("minimal", PlantSpec, f"{_BUILD}:_minimal_plant")
+register_plant("minimal", PlantSpec, f"{_BUILD}:_minimal_plant", traced=True)
 register_plant("mujoco", PlantSpec, f"{_BUILD}:_mujoco_plant")
 for _spec in (CircleSpec, EllipseSpec, PathSpec, LineSpec, PointSpec, FigureEightSpec):
     register_reference(_spec.model_fields["type"].default, _spec, f"{_BUILD}:builtin_field")
