@@ -115,6 +115,16 @@ def tamper(path: Path, what: str) -> None:
             f.attrs["scenario"] = f.attrs["scenario"].replace("mu: 1.0", "mu: 1.5")
         elif what == "name":
             f.attrs["scenario"] = f.attrs["scenario"].replace("name: paper", "name: renamed")
+        elif what == "no digest, scenario":
+            del f.attrs["content_sha256"]
+            f.attrs["scenario"] = f.attrs["scenario"].replace("mu: 1.0", "mu: 1.5")
+        elif what == "robot coordinate":
+            f.variables["robot"][:] = f.variables["robot"][:][::-1]
+        elif what == "added coordinate":
+            f.dimensions["extra"] = 2
+            f.create_variable("extra", ("extra",), data=np.array([1.0, 2.0]))
+        elif what == "attribute":
+            f.attrs["seed"] = 7
         else:
             raise ValueError(what)
 
@@ -1027,3 +1037,37 @@ def test_single_file_outputs_and_options_checked_before_work(base, tmp_path, arg
     input_error(r, *words)
     assert time.perf_counter() - t < 20
     assert tree(tmp_path) == before
+
+
+@pytest.mark.parametrize(
+    "what", ["no digest, scenario", "robot coordinate", "added coordinate", "attribute", "array"]
+)
+def test_tampered_result_is_a_difference_and_kept(base, tmp_path, what):
+    res = tmp_path / "res"
+    shutil.copytree(base, res)
+    tamper(res / "result.nc", what)
+    before = (res / "result.nc").read_bytes()
+    r = runner.invoke(app, ["run", str(res / "result.nc"), "--out", str(res), "-q", "--no-figures"])
+    assert r.exit_code == 3, r.output
+    assert "content_sha256" in r.output and "identical" not in r.output
+    assert (res / "result.nc").read_bytes() == before  # not replaced without --force
+    r = runner.invoke(app, ["validate", str(res / "result.nc")])
+    input_error(r, "content_sha256")
+
+
+def test_validate_checks_the_digest_of_an_untouched_result(base):
+    r = runner.invoke(app, ["validate", str(base / "result.nc")])
+    assert r.exit_code == 0, r.output
+
+
+def test_a_result_declaring_huge_arrays_is_refused_before_reading(tmp_path):
+    f = tmp_path / "big.nc"
+    with h5netcdf.File(f, "w") as h:  # a few kB on disk: the arrays are never written
+        h.dimensions["time"] = 700_000_000
+        h.create_variable("time", ("time",), dtype="f8", chunks=(1024,))
+        h.create_variable("object_x", ("time",), dtype="f8", chunks=(1024,))
+    assert f.stat().st_size < 100_000
+    t = time.perf_counter()
+    r = cli("validate", "big.nc", cwd=tmp_path, env={**ENV, "PVFC_MAX_MEMORY": "1G"}, timeout=60)
+    input_error(r, "big.nc", "declared", "GB")
+    assert time.perf_counter() - t < 20

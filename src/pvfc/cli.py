@@ -109,10 +109,12 @@ def run(
 @app.command("validate")
 def validate_cmd(scenario: ScenarioName, sets: Sets = None):
     """Validate a scenario file against the schema (and the limits a run checks)."""
+    from pvfc.io.netcdf import check_integrity
     from pvfc.scenarios.limits import check_limits
 
-    s, _ = _load(scenario, sets, geometry=False)
+    s, old = _load(scenario, sets, geometry=False)
     with _input_errors():
+        old is None or check_integrity(old, scenario)  # a result file: its digest too
         check_limits(s)
     out.print(f"[green]valid[/]: {_e(s.name)} ({_e(s.payload.type)}, {_e(s.field.type)} "
               f"field, {_e(s.controller.type)})", highlight=False)  # fmt: skip
@@ -425,6 +427,15 @@ def report_cmd(
 
     _write_from_result(result, out_file, ".html", html_report)
 
+
+@app.command("identify")
+def identify_cmd(log: Annotated[Path, typer.Argument(help="LOG.nc")],
+                 out_file: Annotated[Path | None, typer.Option("--out", "-o", help="model.yaml")] = None):
+    """Identify the robots' parameters and odometry from their logs (docs/identification.md)."""
+    from pvfc.identify import identify_to_file
+
+    with _input_errors(ValueError):
+        out.print(_e(identify_to_file(log, out_file)), highlight=False)
 
 def main() -> None:
     """The ``pvfc`` script (and ``python -m pvfc``): :data:`app` run by

@@ -24,7 +24,7 @@ from pvfc.sim.result import Result
 from pvfc.sim.result_file import DIGEST_ATTR, content_digest
 from pvfc.sim.variables import REGISTRY
 
-__all__ = ["differences", "load_result"]
+__all__ = ["check_integrity", "differences", "load_result"]
 
 
 def load_result(path, *, geometry: bool = True):
@@ -67,12 +67,16 @@ def load_result(path, *, geometry: bool = True):
     if not found:
         raise ScenarioError(f"result file not found: {where}")
     try:
+        _check_declared_size(path, where)  # a small file may declare huge arrays
         with xr.open_dataset(path, engine="h5netcdf") as ds:
             ds.load()
             data = {str(k): np.asarray(v.values) for k, v in ds.data_vars.items()}
             dims = {str(k): tuple(str(d) for d in v.dims) for k, v in ds.data_vars.items()}
             time = np.asarray(ds["time"].values) if "time" in ds.variables else None
+            coords = {str(k): np.asarray(v.values) for k, v in ds.coords.items()}
             attrs = dict(ds.attrs)
+    except ScenarioError:
+        raise
     except Exception as e:  # h5py and xarray raise many kinds for a foreign file
         raise ScenarioError(
             f"{where}: not a pvfc result file ({type(e).__name__}: {clip(str(e), 200)})"
@@ -138,7 +142,8 @@ def load_result(path, *, geometry: bool = True):
     ok = None
     if digest is not None:
         da_or_none = None if math.isnan(da) else da
-        ok = str(digest) == content_digest(time, data, text, status, da_or_none, reason or None)
+        ok = str(digest) == content_digest(time, data, text, status, da_or_none, reason or None,
+                                           coords=coords, attrs=attrs)  # fmt: skip
     return Result(
         time=time,
         data=data,
@@ -151,6 +156,47 @@ def load_result(path, *, geometry: bool = True):
         attachments=attachments,
         extra={"scenario_text": text, "digest_ok": ok},
     )
+
+
+def _check_declared_size(path: Path, where: str) -> None:
+    """Refuse a file whose variables, as declared, exceed the memory a run may use
+    (:func:`pvfc.scenarios.limits.memory_limit`), before any of them is read (xarray
+    would read a dimension coordinate whole to index it)."""
+    import h5netcdf  # start-up: with the reader only
+
+    from pvfc.scenarios.limits import memory_limit
+
+    with h5netcdf.File(path, "r") as f:
+        shapes = [(v.shape, v.dtype.itemsize) for v in f.variables.values()]
+    need = float(sum(float(np.prod(s, dtype=float)) * size for s, size in shapes))
+    limit = memory_limit()
+    if need > limit:
+        raise ScenarioError(
+            f"{where}: its arrays are declared at {need / 2**30:.3g} GB, more than the "
+            f"{limit / 2**30:.3g} GB limit (half the machine's memory, or PVFC_MAX_MEMORY)"
+        )
+
+
+def check_integrity(result, where) -> None:
+    """Refuse a result whose file does not carry a matching ``content_sha256``
+    (``pvfc validate RESULT.nc``).
+
+    Parameters
+    ----------
+    result : Result
+        Read by :func:`load_result`.
+    where : str or path-like
+        The file, for the message.
+
+    Raises
+    ------
+    ScenarioError
+        No digest, or one that does not match the file's content.
+    """
+    ok = result.extra.get("digest_ok")
+    if ok is not True:
+        why = "has no content_sha256" if ok is None else "does not match its content_sha256"
+        raise ScenarioError(f"{quote(str(where))} {why}: changed after pvfc wrote it")
 
 
 def _geometry(scenario):
@@ -171,7 +217,8 @@ def differences(old, new) -> list[str]:
     """How a re-run ``new`` differs from the result ``old`` it was run from.
 
     Compared: whether ``old``'s file still matches its ``content_sha256`` (a change
-    of any array, attribute of the status or the embedded scenario after writing),
+    of any array, coordinate, attribute or the embedded scenario after writing; a
+    missing digest is a difference too),
     the status, ``diverged_at``, the time axis and every variable (names, dtype, shape
     and bytes, bit for bit).
 
@@ -191,6 +238,8 @@ def differences(old, new) -> list[str]:
     out = []
     if old.extra.get("digest_ok") is False:
         out.append("the file was changed after pvfc wrote it (content_sha256 does not match)")
+    elif old.extra.get("digest_ok") is None:  # removed with an edit, or never pvfc's
+        out.append("the file has no content_sha256 (changed after pvfc wrote it, or not pvfc's)")
     if old.status != new.status:
         out.append(f"status {old.status} → {new.status}")
     if old.diverged_at != new.diverged_at:

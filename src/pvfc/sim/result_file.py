@@ -7,8 +7,8 @@ layer, so :meth:`Result.save` and :meth:`Result.to_xarray` call it without an up
 import; reading a file back validates its embedded scenario, which is the scenarios
 layer's business, so the reader is :func:`pvfc.io.netcdf.load_result` (layer ``io``).
 
-Every file carries ``content_sha256``, a digest of its embedded scenario text, status
-and arrays (:func:`content_digest`): a re-run from the file (``pvfc run RESULT.nc``)
+Every file carries ``content_sha256``, a digest of its embedded scenario text, status,
+arrays, coordinates and attributes (:func:`content_digest`): a re-run from the file (``pvfc run RESULT.nc``)
 tells a file changed after it was written from one its scenario reproduces.
 """
 
@@ -46,11 +46,39 @@ COORD_ATTRS = {
 }
 
 
-def content_digest(time, data: dict, scenario_text: str, status: str, diverged_at, reason) -> str:
-    """SHA-256 of what a result file asserts: scenario text, status, time and arrays.
+#: global attributes :func:`content_digest` hashes as its own fields (not again with the rest)
+_OWN_ATTRS = ("scenario", "status", "diverged_at", "reason", DIGEST_ATTR)
+
+
+def _attr_text(value) -> str:
+    """An attribute's value as text that does not depend on how NetCDF returns it
+    (``str``, NumPy scalar or array; an ``int`` written is an ``int64`` read)."""
+    if isinstance(value, bytes):
+        value = value.decode("utf-8", "surrogateescape")
+    if isinstance(value, str):
+        return "s:" + value
+    a = np.asarray(value)
+    if a.dtype.kind in "USO":
+        return "s:" + "|".join(str(x) for x in a.ravel())
+    if a.dtype.kind in "biu":
+        return f"i{list(a.shape)}:" + ",".join(str(int(x)) for x in a.ravel())
+    if a.dtype.kind == "f":
+        return f"f{list(a.shape)}:" + ",".join(repr(float(x)) for x in a.ravel())
+    return f"{a.dtype.str}:{a.tobytes().hex()}"
+
+
+def content_digest(
+    time, data: dict, scenario_text: str, status: str, diverged_at, reason,
+    coords: dict | None = None, attrs: dict | None = None,
+) -> str:  # fmt: skip
+    """SHA-256 of what a result file asserts: scenario text, status, time, every
+    variable, every coordinate and every global attribute.
 
     NaN payload bits are normalised (one NaN), so that the digest does not depend on
-    how a NaN was produced or stored.
+    how a NaN was produced or stored. A file's meaning depends on all of it: the
+    ``robot`` coordinate says which column is which robot, an added coordinate or
+    attribute is something a reader may act on; only the digest attribute itself is
+    left out.
 
     Parameters
     ----------
@@ -66,6 +94,10 @@ def content_digest(time, data: dict, scenario_text: str, status: str, diverged_a
         Time of divergence (s); ``None`` or NaN when the run did not diverge.
     reason : str or None
         Why the run stopped early, if it did.
+    coords : dict of str to array, optional
+        The coordinates other than ``time`` (a pvfc file: ``robot``).
+    attrs : dict, optional
+        The global attributes (those above and the digest's own are skipped).
 
     Returns
     -------
@@ -73,7 +105,7 @@ def content_digest(time, data: dict, scenario_text: str, status: str, diverged_a
         The hexadecimal SHA-256 digest (64 characters).
     """
     h = hashlib.sha256()
-    h.update(b"pvfc-result-1\0")
+    h.update(b"pvfc-result-2\0")
     da = (
         ""
         if diverged_at is None or not math.isfinite(float(diverged_at))
@@ -83,12 +115,18 @@ def content_digest(time, data: dict, scenario_text: str, status: str, diverged_a
         b = text.encode("utf-8", "surrogatepass")
         h.update(len(b).to_bytes(8, "little") + b)
     # one variable at a time: ``data`` may read each from a file (a streamed result)
-    for name in ["time", *sorted(data)]:
-        a = np.ascontiguousarray(time if name == "time" else data[name])
+    named = [("", "time", time)] + [("", k, None) for k in sorted(data)]
+    named += [("coord:", k, v) for k, v in sorted((coords or {}).items()) if k != "time"]
+    for prefix, name, values in named:
+        a = np.ascontiguousarray(data[name] if values is None else values)
         if a.dtype.kind == "f":
             a = np.where(np.isnan(a), np.nan, a).astype(a.dtype)
-        head = f"{name}|{a.dtype.str}|{a.shape}".encode()
+        head = f"{prefix}{name}|{a.dtype.str}|{a.shape}".encode()
         h.update(len(head).to_bytes(8, "little") + head + a.tobytes())
+    for k in sorted(str(k) for k in (attrs or {})):
+        if k not in _OWN_ATTRS:
+            b = f"attr:{k}={_attr_text(attrs[k])}".encode("utf-8", "surrogatepass")
+            h.update(len(b).to_bytes(8, "little") + b)
     return h.hexdigest()
 
 
@@ -150,7 +188,7 @@ def result_attrs(result) -> dict:
     dict
     """
     text = embedded_scenario(result.scenario)
-    return {
+    attrs = {
         "scenario": text,
         "pvfc_version": __version__,
         "seed": int(getattr(result.scenario, "seed", 0)),
@@ -158,10 +196,12 @@ def result_attrs(result) -> dict:
         "status": result.status,
         "diverged_at": np.nan if result.diverged_at is None else float(result.diverged_at),
         "reason": result.reason or "",
-        DIGEST_ATTR: content_digest(
-            result.time, result.data, text, result.status, result.diverged_at, result.reason
-        ),
     }
+    attrs[DIGEST_ATTR] = content_digest(
+        result.time, result.data, text, result.status, result.diverged_at, result.reason,
+        coords={"robot": np.arange(result.n_robots)}, attrs=attrs,
+    )  # fmt: skip
+    return attrs
 
 
 def define_variables(f, data: dict, *, chunks: int | None = None) -> list[str]:
