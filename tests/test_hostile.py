@@ -1071,3 +1071,40 @@ def test_a_result_declaring_huge_arrays_is_refused_before_reading(tmp_path):
     r = cli("validate", "big.nc", cwd=tmp_path, env={**ENV, "PVFC_MAX_MEMORY": "1G"}, timeout=60)
     input_error(r, "big.nc", "declared", "GB")
     assert time.perf_counter() - t < 20
+
+
+@pytest.mark.parametrize(
+    "text,want",
+    [("1:30", "1:30"), ("010", 10), ("0o10", 8), ("0x1F", 31), ("1_000", "1_000"),
+     ("1e3", 1000.0), ("-.5", -0.5), ("+7", 7), (".inf", math.inf)],
+)
+def test_yaml_12_numbers(text, want):
+    got = safe_yaml.load(f"a: {text}\n")["a"]
+    assert got == want and type(got) is type(want)
+    assert safe_yaml.load(safe_yaml.dump({"a": text}))["a"] == text  # strings stay strings
+
+
+def test_yaml_11_forms_refused_where_a_number_is_meant(tmp_path):
+    r = runner.invoke(app, ["validate", "paper", "--set", "duration=1:30"])
+    input_error(r, "duration", "1:30")
+    s = load_scenario("paper", "seed=010")
+    assert s.seed == 10
+
+
+def test_long_flat_list_refused_quickly_and_named(tmp_path):
+    (tmp_path / "l.yaml").write_text("name: x\nlist: [" + ", ".join(["1"] * 2_000_000) + "]\n")
+    t = time.perf_counter()
+    r = runner.invoke(app, ["validate", str(tmp_path / "l.yaml")])
+    input_error(r, "more than 100000 values")
+    assert "alias" not in r.output
+    assert time.perf_counter() - t < 20
+
+
+def test_huge_integer_named_without_python_advice(tmp_path):
+    r = runner.invoke(app, ["validate", "paper", "--set", "seed=" + "9" * 5000])
+    input_error(r, "seed")
+    assert "set_int_max_str_digits" not in r.output and len(r.output) < 1000
+    (tmp_path / "s.yaml").write_text("seed: " + "9" * 5000 + "\n")
+    r = runner.invoke(app, ["validate", str(tmp_path / "s.yaml")])
+    input_error(r, "5000 digits", "line 1")
+    assert "set_int_max_str_digits" not in r.output

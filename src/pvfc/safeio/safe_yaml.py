@@ -11,9 +11,13 @@ On top of PyYAML's ``SafeLoader`` (no tags that build Python objects):
   bomb": a few lines that stand for billions of nodes) is refused before anything walks
   it; the structure returned is a plain tree (no shared sub-structures), so a later
   change of one key cannot change another and no later walk meets the expansion;
-* YAML 1.2 numbers: ``1e3`` and ``2.5e-4`` are floats (PyYAML reads them as strings
-  unless they have a dot and a signed exponent), so that numbers can be told from
-  strings strictly.
+* a document of more than :data:`MAX_NODES` written nodes (a flat list of millions of
+  items) is refused while it is composed, after a bounded amount of work;
+* YAML 1.2 numbers (the core schema), not PyYAML's YAML 1.1: ``1e3`` and ``2.5e-4``
+  are floats (PyYAML reads them as strings unless they have a dot and a signed
+  exponent); ``1:30`` is a string (1.1: the sexagesimal 90), ``010`` is ten (1.1:
+  octal 8), ``0o10`` octal and ``0x10`` hexadecimal, ``1_000`` a string; an integer of
+  more than :data:`MAX_DIGITS` digits is refused with the line.
 
 Every refusal is a :class:`yaml.YAMLError`, which callers already turn into their own
 input error.
@@ -35,11 +39,23 @@ from pvfc.safeio.render import quote
 MAX_DEPTH = 50
 #: most nodes a document may stand for once its aliases are expanded
 MAX_NODES = 100_000
+#: longest integer literal (digits): far beyond 64 bits, short of Python's 4300
+MAX_DIGITS = 1000
 
 _MERGE = "tag:yaml.org,2002:merge"
 _FLOAT_12 = re.compile(
     r"""^(?:[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+
         |[-+]?\.[0-9][0-9_]*(?:[eE][-+]?[0-9]+)?)$""",
+    re.X,
+)
+_INT = "tag:yaml.org,2002:int"
+_FLOAT = "tag:yaml.org,2002:float"
+# the YAML 1.2 core schema's numbers (https://yaml.org/spec/1.2.2/#1032-tag-resolution)
+_INT_CORE = re.compile(r"^(?:[-+]?[0-9]+|0o[0-7]+|0x[0-9a-fA-F]+)$")
+_FLOAT_CORE = re.compile(
+    r"""^(?:[-+]?(?:[0-9]+\.[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?
+        |[-+]?[0-9]+[eE][-+]?[0-9]+
+        |[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$""",
     re.X,
 )
 
@@ -60,6 +76,7 @@ class StrictLoader(yaml.SafeLoader):
     def __init__(self, stream: Any) -> None:
         super().__init__(stream)
         self._depth = 0
+        self._nodes = 0
 
     def compose_node(self, parent: Node | None, index: Any) -> Node:
         """Compose one node, refusing nesting deeper than :data:`MAX_DEPTH` levels.
@@ -76,7 +93,15 @@ class StrictLoader(yaml.SafeLoader):
         Node
         """
         self._depth += 1
+        self._nodes += 1
         try:
+            if self._nodes > MAX_NODES:
+                raise ComposerError(
+                    None,
+                    None,
+                    f"the document has more than {MAX_NODES} values",
+                    self.peek_event().start_mark,
+                )
             if self._depth > MAX_DEPTH:
                 raise ComposerError(
                     None,
@@ -152,7 +177,27 @@ class StrictLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep=deep)
 
 
-StrictLoader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_12, list("-+0123456789."))
+def _construct_int(loader: StrictLoader, node: Node) -> int:
+    """A YAML 1.2 integer: decimal (``010`` is ten), ``0o`` octal, ``0x`` hexadecimal."""
+    text = loader.construct_scalar(node)
+    if len(text) > MAX_DIGITS:
+        raise ConstructorError(
+            None, None, f"an integer of {len(text)} digits (at most {MAX_DIGITS})",
+            node.start_mark,
+        )  # fmt: skip
+    if text.startswith(("0o", "0x")):
+        return int(text[2:], 8 if text[1] == "o" else 16)
+    return int(text, 10)
+
+
+# numbers by the YAML 1.2 core schema: PyYAML's 1.1 int and float resolvers replaced
+StrictLoader.yaml_implicit_resolvers = {
+    first: [(tag, rx) for tag, rx in resolvers if tag not in (_INT, _FLOAT)]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
+StrictLoader.add_implicit_resolver(_INT, _INT_CORE, list("-+0123456789"))
+StrictLoader.add_implicit_resolver(_FLOAT, _FLOAT_CORE, list("-+0123456789."))
+StrictLoader.add_constructor(_INT, _construct_int)
 
 
 class StrictDumper(yaml.SafeDumper):
@@ -161,6 +206,9 @@ class StrictDumper(yaml.SafeDumper):
 
 
 StrictDumper.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_12, list("-+0123456789."))
+# and those of the YAML 1.2 core schema (a name "0o10" is written quoted)
+StrictDumper.add_implicit_resolver(_INT, _INT_CORE, list("-+0123456789"))
+StrictDumper.add_implicit_resolver(_FLOAT, _FLOAT_CORE, list("-+0123456789."))
 
 
 def dump(data: Any) -> str:
