@@ -60,8 +60,9 @@ def test_a_new_loop_of_the_same_program_finds_it_and_a_damaged_file_is_compiled_
     loop_a, per, args_a = _chunk_args(a)
     _get(loop_a, per, args_a)
     (program,) = store.glob("*.bin")
-    # another gain: another structure (a new .ref), the same program (a parameter)
-    b = build(pvfc.load_scenario("paper", duration=0.4, controller__Kp=3.0))
+    # another metrics window: another structure (a new .ref), the same program (the
+    # metrics are computed after the run; a gain is a parameter of the same structure)
+    b = build(pvfc.load_scenario("paper", "metrics.last=0.2", duration=0.4))
     assert b.loop.structure != a.loop.structure
     loop_b, per_b, args_b = _chunk_args(b)
     got = _get(loop_b, per_b, args_b)

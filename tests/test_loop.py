@@ -1,6 +1,9 @@
 """The closed loop as three parts: a toy plant and toy controllers defined here only,
 run through :class:`pvfc.sim.loop.ClosedLoop` (docs/extending.md), against closed forms."""
 
+import ast
+import pathlib
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -260,3 +263,56 @@ def test_decentralization_in_the_loop():
         # robot 1 reacts at once, and nothing before k1 changed for it either
         assert a[name][:k1, 1].tobytes() == b[name][:k1, 1].tobytes()
         assert a[name][k1, 1] != b[name][k1, 1]
+
+
+SIM = pathlib.Path(pvfc.__file__).parent / "sim"
+#: getattr/hasattr in sim/ on what is no part: the result's own fields (a file's data
+#: mapping knows its path, a result from outside may carry no scenario)
+NOT_PARTS = {("result_file.py", "result.data"), ("result_file.py", "result.scenario")}
+
+
+def test_sim_dispatches_on_declared_capabilities_only():
+    """No ``getattr``/``hasattr`` on a part anywhere in ``pvfc.sim``: what a part can do
+    is a protocol of :mod:`pvfc.parts` (``Watched``, ``ContinuousPlant``,
+    ``ContinuousSensors``, ``SteppingPlant``), checked when the loop or driver is built."""
+    found = []
+    for f in sorted(SIM.glob("*.py")):
+        for node in ast.walk(ast.parse(f.read_text(encoding="utf-8"))):
+            if (
+                isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
+                and node.func.id in ("getattr", "hasattr")
+                and (f.name, ast.unparse(node.args[0])) not in NOT_PARTS
+            ):  # fmt: skip
+                found.append(f"{f.name}:{node.lineno} {ast.unparse(node)}")
+    assert not found, found
+
+
+def test_sim_functions_fit_on_a_screen():
+    """Every function in ``pvfc.sim`` (docstring included) is at most 60 lines."""
+    long = []
+    for f in sorted(SIM.glob("*.py")):
+        for node in ast.walk(ast.parse(f.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                n = node.end_lineno - node.lineno + 1
+                if n > 60:
+                    long.append(f"{f.name}:{node.lineno} {node.name} ({n} lines)")
+    assert not long, long
+
+
+def test_capabilities_of_the_built_parts():
+    """The minimal plant and the sensor suite declare continuous timing's capabilities
+    and are watched in part; the MuJoCo plant steps itself and has no derivative; the
+    driver refuses a plant that does not step itself."""
+    from pvfc.parts import ContinuousPlant, ContinuousSensors, SteppingPlant, Watched
+    from pvfc.sim.driver import Driver, steps_itself
+
+    loop = build(pvfc.load_scenario("paper", duration=0.01)).loop
+    assert isinstance(loop.plant, ContinuousPlant) and isinstance(loop.sensors, ContinuousSensors)
+    assert isinstance(loop.plant, Watched) and isinstance(loop.sensors, Watched)
+    assert not isinstance(loop.controller, Watched)
+    assert not steps_itself(loop.plant) and not isinstance(Puck(), SteppingPlant)
+    with pytest.raises(TypeError, match="does not step itself"):
+        Driver(loop)
+    mj = build(pvfc.load_scenario("paper", "plant.type=mujoco", duration=0.01)).loop.plant
+    assert isinstance(mj, SteppingPlant) and steps_itself(mj)
+    assert not isinstance(mj, ContinuousPlant)

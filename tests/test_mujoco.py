@@ -256,7 +256,7 @@ def test_compiled_driver_is_the_python_driver_bit_for_bit(sets):
 def test_without_a_compiler_the_python_driver_runs_and_says_why(monkeypatch):
     monkeypatch.setattr(native, "_STATE", {})
     monkeypatch.setattr(native, "_compiler", lambda: None)
-    monkeypatch.setattr("pvfc.sim.driver._FALLBACK_SAID", set())
+    monkeypatch.setattr("pvfc.sim.driver._FALLBACK_SAID", {})
     loop = build(pvfc.load_scenario("paper", "plant.type=mujoco", duration=0.1)).loop
     with pytest.warns(RuntimeWarning, match=r"no C\+\+ compiler found"):
         driver = make_driver(loop)

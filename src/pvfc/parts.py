@@ -389,3 +389,157 @@ class Reference(Protocol):
 
     def obstacle_clearances(self, points: Any) -> Any:
         """Clearances of positions (K, 2) from the obstacles (m), or ``None``."""
+
+
+# -- capabilities: what a part can do beyond its protocol, declared and checked when the
+# loop is built (pvfc.sim.loop.ClosedLoop, pvfc.sim.driver.Driver), never probed
+@runtime_checkable
+class Watched(Protocol):
+    """A part whose state the divergence check watches in part only: :meth:`watched`
+    names the leaves with dynamics of their own (each leaf checked costs a kernel a
+    period; a part without it is watched whole).
+
+    Parameters
+    ----------
+    state : pytree
+        The part's state.
+    """
+
+    def watched(self, state: Any) -> Any:
+        """The leaves of ``state`` the check watches."""
+
+
+@runtime_checkable
+class ContinuousPlant(Protocol):
+    """A plant for ``continuous`` timing (MODEL.md §6): the controller runs at every
+    integrator stage and the loop closes the algebraic loop in ``(λ, φ̈)`` exactly
+    (:class:`pvfc.plants.MinimalPlant`).
+
+    Parameters
+    ----------
+    params, state
+        The plant's parameters and state.
+    u : (N, 2) array
+        Wheel torques (N m).
+    t : scalar array
+        Time (s).
+    wrench : Wrench, optional
+        External wrench.
+    truth : Truth
+        The true signals under ``u`` (:meth:`derivative`'s).
+    w : (3,) array or None
+        The external wrench at that instant.
+    """
+
+    def derivative(
+        self, params: Any, state: Any, u: Array, t: Array, wrench: Wrench | None = None
+    ) -> tuple[Any, Truth, Any]:
+        """``(d state/dt, truth under u, wrench)`` at one instant."""
+
+    def stage_truth(self, params: Any, state: Any) -> Truth:
+        """The true signals at an integrator stage, before the torques are known."""
+
+    def with_outputs(self, state: Any, truth: Truth) -> Any:
+        """``state`` holding the forces and acceleration of ``truth`` (the next log)."""
+
+    def continuous_log(self, state: Any, truth: Truth, w: Any) -> dict:
+        """The plant's log entries at the period's start."""
+
+
+@runtime_checkable
+class ContinuousSensors(Protocol):
+    """Sensors for ``continuous`` timing: exact signals, and their log entries.
+
+    Parameters
+    ----------
+    truth : Truth
+        The true signals.
+    meas : Measurement
+        The ideal measurement the controller saw.
+    """
+
+    def continuous_log(self, truth: Truth, meas: Measurement) -> dict:
+        """The sensors' log entries of ideal sensing."""
+
+
+@runtime_checkable
+class SteppingPlant(Protocol):
+    """A plant that steps itself (an external engine, MuJoCo): driven period by period
+    by :class:`pvfc.sim.driver.Driver`, or inside one XLA program by
+    :class:`~pvfc.sim.driver.CompiledDriver` through its FFI call
+    (:class:`pvfc.plants.mujoco.MujocoPlant`; module :mod:`pvfc.sim.driver`).
+
+    Parameters
+    ----------
+    params : pytree
+        The plant's parameters.
+    state : pytree
+        The plant's traced state.
+    initial : pytree
+        The run's initial condition.
+    obs, rec
+        The engine's observation at the sample and its records of the period before.
+    h : scalar array
+        The engine's substep (s).
+    analog : Analog or None
+        Analog sensor dynamics to integrate over the records.
+    u : (N, 2) array
+        Wheel torques (N m).
+    wrench : array, bool or None
+        The external wrench (3,) (:meth:`hold`, :meth:`advance`), or whether there is one
+        (:meth:`ffi_attrs`).
+    out : ndarray, optional
+        Where :meth:`advance` writes the engine's records.
+    row : dict
+        (:meth:`signals`) One logged sample's entries.
+    """
+
+    n: int
+    substeps: int
+    late_entries: tuple[str, ...]
+    reason: str | None
+
+    def params(self) -> Any:
+        """Its parameter values."""
+
+    def log_layout(self) -> dict[str, tuple[int, ...]]:
+        """As :meth:`Plant.log_layout`."""
+
+    def signals(self, params: Any, row: dict) -> dict:
+        """As :meth:`Plant.signals`."""
+
+    def reset(self, initial: Any) -> Any:
+        """The engine at the initial condition: its first observation (Python)."""
+
+    def advance(self, u: Any, wrench: Any, out: Any = None) -> Any:
+        """One period of the engine with ``u`` held (Python)."""
+
+    def start(self, params: Any, initial: Any, obs: Any) -> Any:
+        """The traced state at ``t = 0``."""
+
+    def absorb(self, params: Any, state: Any, obs: Any, rec: Any, h: Any, analog: Any) -> tuple:
+        """``(state, analog_y, late entries)`` from the engine's records of a period."""
+
+    def truth(self, params: Any, state: Any) -> Truth:
+        """The true signals at the sample."""
+
+    def hold(self, params: Any, state: Any, u: Array, wrench: Any) -> Any:
+        """``state`` holding the period's torques and wrench."""
+
+    def log(self, params: Any, state: Any) -> dict:
+        """Its log entries at the sample."""
+
+    def check_stability(self) -> None:
+        """Set :attr:`reason` when the engine's run went unstable."""
+
+    def ffi_target(self) -> str | None:
+        """The name of its registered FFI period call, or ``None`` where unavailable."""
+
+    def ffi_unavailable(self) -> str | None:
+        """Why :meth:`ffi_target` is ``None`` (or ``None``)."""
+
+    def ffi_handle(self) -> Any:
+        """The FFI call's first argument."""
+
+    def ffi_attrs(self, wrench: bool) -> dict:
+        """The FFI call's attributes."""

@@ -147,8 +147,15 @@ def key(structure: str, length: int, args) -> str:
     if "source" not in _ENV:
         _ENV["source"] = _source_digest()
     leaves, tree = jax.tree.flatten(args)
-    types = [(np.shape(x), str(getattr(x, "dtype", type(x).__name__))) for x in leaves]
+    types = [(np.shape(x), _type_name(x)) for x in leaves]
     return _digest(structure, str(length), str(tree), repr(types), _ENV["source"], _machine())
+
+
+def _type_name(x) -> str:
+    """An argument leaf's dtype, or for a Python number its type's name."""
+    if isinstance(x, np.ndarray | np.generic | jax.Array | jax.ShapeDtypeStruct):
+        return str(x.dtype)
+    return type(x).__name__
 
 
 def _load(path: Path):

@@ -22,13 +22,16 @@ status). Per control period ``k``:
    plant's ``lam``), which fill that period's row;
 2. the plant advances the period in Python with ``u_k`` and the wrench held.
 
-A plant that steps itself provides, besides ``n``, ``params()``, ``log_layout()`` and
-``signals(params, row)`` of :class:`pvfc.parts.Plant`: ``steps_itself = True``,
-``late_entries`` (log names filled from the next period), ``substeps``, and
-``reset(initial) -> obs``, ``advance(u, wrench, out)`` (Python, see
-:class:`pvfc.plants.mujoco.MujocoPlant`), ``start(params, initial, obs)``,
-``absorb(params, state, obs, rec, h, analog)``, ``truth(params, state)``,
-``hold(params, state, u, wrench)`` and ``log(params, state)`` (traced).
+A plant that steps itself is a :class:`pvfc.parts.SteppingPlant` (checked when the
+driver is built): besides ``n``, ``params()``, ``log_layout()`` and
+``signals(params, row)`` of :class:`pvfc.parts.Plant`, ``late_entries`` (log names filled
+from the next period), ``substeps``, ``reason``, and ``reset(initial) -> obs``,
+``advance(u, wrench, out)`` (Python, see :class:`pvfc.plants.mujoco.MujocoPlant`),
+``start(params, initial, obs)``, ``absorb(params, state, obs, rec, h, analog)``,
+``truth(params, state)``, ``hold(params, state, u, wrench)`` and ``log(params, state)``
+(traced), and its FFI call's ``ffi_target()``, ``ffi_unavailable()``, ``ffi_handle()``,
+``ffi_attrs(wrench)``. The period's sample is the loop's own
+:meth:`~pvfc.sim.loop.ClosedLoop.sense_and_control`.
 
 **Why the arrays are cut into pieces of 64 numbers.** XLA:CPU runs a program's kernels
 one after the other only when every buffer they touch is at most 512 bytes; otherwise
@@ -51,7 +54,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pvfc.parts import Analog
+from pvfc.parts import Analog, SteppingPlant
 from pvfc.runtime import Cache, on_xla_core
 from pvfc.sim.loop import Carry, ClosedLoop, RunOutput
 
@@ -61,14 +64,15 @@ PIECE = 64
 
 
 def steps_itself(plant) -> bool:
-    """True for a plant that the :class:`Driver` must run (``plant.steps_itself``).
+    """True for a plant that the :class:`Driver` must run (a
+    :class:`~pvfc.parts.SteppingPlant`).
 
     Parameters
     ----------
     plant
         Any loop part.
     """
-    return bool(getattr(plant, "steps_itself", False))
+    return isinstance(plant, SteppingPlant)
 
 
 class Packer:
@@ -201,8 +205,8 @@ class Driver:
             raise ValueError("a plant that steps itself needs timing.mode = sampled")
         self.loop = loop
         self.plant = loop.plant
-        self._names = list(loop._layout)
-        self.width = int(sum(int(np.prod(s)) for s in loop._layout.values()))
+        self._names = list(loop.layout)
+        self.width = int(sum(int(np.prod(s)) for s in loop.layout.values()))
         #: the raw log of the last run (every logged signal, diagnostics included)
         self.raw: dict | None = None
         self._compiled = None
@@ -242,19 +246,15 @@ class Driver:
         checked = loop.divergence.step(c.health, k - 1, (ps, c.controller, y, c.sensors), truth)
         first = k == 0
         health = jax.tree.map(lambda a, b: jnp.where(first, a, b), c.health, checked)
-        key = jax.random.fold_in(jax.random.PRNGKey(p.seed), k) if loop.sensors.noisy else None
-        sens, meas, slog = loop.sensors.step(p.sensors, c.sensors, truth, y, key)
-        ctrl, u, clog = loop.controller.step(p.controller, c.controller, meas, t)
-        env = loop.environment.step(c.env, t, truth.object_pose[:2])
-        wrench = loop.environment.wrench(env)
+        d = loop.sense_and_control(p, c, truth, y, k)
         w = jnp.zeros(3)
-        if wrench is not None:
-            w = wrench.fn(t, truth.object_pose[:2], truth.object_twist, wrench.state)
-        ps = plant.hold(p.plant, ps, u, w)
-        log = {**plant.log(p.plant, ps), **slog, **clog, "u": u}
+        if d.wrench is not None:
+            w = d.wrench.fn(t, truth.object_pose[:2], truth.object_twist, d.wrench.state)
+        ps = plant.hold(p.plant, ps, d.u, w)
+        log = {**plant.log(p.plant, ps), **d.log}
         log = {name: jnp.asarray(log[name]) for name in self._names}
-        out = (u, w, health.alive.astype(jnp.float64))
-        return Carry(ps, y, sens, ctrl, env, health), log, late, out
+        out = (d.u, w, health.alive.astype(jnp.float64))
+        return Carry(ps, y, d.sensors, d.controller, d.env, health), log, late, out
 
     def _initial(self, p, initial, obs):
         loop = self.loop
@@ -311,7 +311,7 @@ class Driver:
 
         pp = Packer(p)
         cp = Packer(jax.eval_shape(initial, p, views))
-        shapes = self.loop._layout
+        shapes = self.loop.layout
         late = self.plant.late_entries
         op = Packer(
             (jnp.zeros((self.plant.n, 2)), jnp.zeros(3), jnp.zeros(()),
@@ -340,7 +340,7 @@ class Driver:
 
     def _late_slots(self, start: int) -> list:
         """``((row from, row to), (out from, out to))`` of each late entry."""
-        offsets = np.cumsum([0, *(int(np.prod(self.loop._layout[n])) for n in self._names)])
+        offsets = np.cumsum([0, *(int(np.prod(self.loop.layout[n])) for n in self._names)])
         where = {n: (int(offsets[i]), int(offsets[i + 1])) for i, n in enumerate(self._names)}
         slots, j = [], start
         for name in self.plant.late_entries:
@@ -365,12 +365,6 @@ class Driver:
         """
         loop, plant = self.loop, self.plant
         p = loop.params() if params is None else params
-        timing = loop.timing
-        every = timing.log_every
-        n_logs = timing.n_logs
-        K = n_logs * every
-        T = timing.period
-        h = T / plant.substeps
         t0 = _time.perf_counter()
         if progress:
             progress("compile", 0.0, 1.0)
@@ -383,11 +377,6 @@ class Driver:
         buf[S] = obs
         views = tuple(inp[i : i + PIECE] for i in range(0, n_in, PIECE))
         t1 = _time.perf_counter()
-        N2 = 2 * plant.n
-        env = bool(loop.environment)
-        late_slots = self._late_slots(N2 + 4 + self.width)
-        rows = np.full((n_logs, self.width), np.nan)
-        report = max(1, K // 10)
         # the loop allocates a few small objects per period and frees them at once; the
         # cycle collector's passes over the process's objects are pure overhead here
         gc_was = gc.isenabled()
@@ -397,22 +386,7 @@ class Driver:
         # one core (measured: 160 µs a period against 255 µs unpinned, 390 µs apart)
         try:
             with on_xla_core():
-                for k in range(K + 1):
-                    inp[-2] = k
-                    fc, out = step(fp, fc, views)
-                    out = np.concatenate([np.asarray(o) for o in out])
-                    if k % every == 0 and k < K:
-                        rows[k // every] = out[N2 + 4 : N2 + 4 + self.width]
-                    if k >= 1 and (k - 1) % every == 0:  # the late entries of period k − 1
-                        row = rows[(k - 1) // every]
-                        for (i0, i1), (j0, j1) in late_slots:
-                            row[i0:i1] = out[j0:j1]
-                    if out[N2 + 3] < 0.5 or k == K:
-                        break  # diverged in period k − 1 (or the run is complete)
-                    plant.advance(out[:N2], out[N2 : N2 + 3] if env else None, out=buf)
-                    inp[-1] = h
-                    if progress and (k + 1) % report == 0:
-                        progress("run", (k + 1) * T, K * T)
+                fc, rows = self._periods(step, fp, fc, views, inp, buf, progress)
         finally:
             if gc_was:
                 gc.enable()
@@ -421,13 +395,44 @@ class Driver:
         t2 = _time.perf_counter()
         return self._output(rows, c, p, {"compile_s": t1 - t0, "run_s": t2 - t1})
 
+    def _periods(self, step, fp, fc, views, inp, buf, progress):
+        """Every period of :meth:`run`: the compiled call, then the engine in Python;
+        ``(packed final carry, raw log rows)``."""
+        plant, timing = self.plant, self.loop.timing
+        every = timing.log_every
+        K = timing.n_logs * every
+        T = timing.period
+        h = T / plant.substeps
+        N2 = 2 * plant.n
+        env = bool(self.loop.environment)
+        late_slots = self._late_slots(N2 + 4 + self.width)
+        rows = np.full((timing.n_logs, self.width), np.nan)
+        report = max(1, K // 10)
+        for k in range(K + 1):
+            inp[-2] = k
+            fc, out = step(fp, fc, views)
+            out = np.concatenate([np.asarray(o) for o in out])
+            if k % every == 0 and k < K:
+                rows[k // every] = out[N2 + 4 : N2 + 4 + self.width]
+            if k >= 1 and (k - 1) % every == 0:  # the late entries of period k − 1
+                row = rows[(k - 1) // every]
+                for (i0, i1), (j0, j1) in late_slots:
+                    row[i0:i1] = out[j0:j1]
+            if out[N2 + 3] < 0.5 or k == K:
+                break  # diverged in period k − 1 (or the run is complete)
+            plant.advance(out[:N2], out[N2 : N2 + 3] if env else None, out=buf)
+            inp[-1] = h
+            if progress and (k + 1) % report == 0:
+                progress("run", (k + 1) * T, K * T)
+        return fc, rows
+
     def _output(self, rows: np.ndarray, c: Carry, p, timings: dict) -> RunOutput:
         """The :class:`RunOutput` of the raw log ``rows`` and the final carry ``c``."""
         loop, plant = self.loop, self.plant
         logs = loop.unpack(rows)
         self.raw = logs
         times, logs, status = loop.finish(logs, c)
-        if status["status"] == "diverged" and getattr(plant, "reason", None):
+        if status["status"] == "diverged" and plant.reason:
             status["reason"] = f"{status['reason']} ({plant.reason})"
         return RunOutput(times, loop.derive(logs, p), c, status, timings)
 
@@ -461,11 +466,11 @@ class CompiledDriver(Driver):
 
     def __init__(self, loop: ClosedLoop):
         super().__init__(loop)
-        target = getattr(self.plant, "ffi_target", lambda: None)()
+        target = self.plant.ffi_target()
         if target is None:
             raise RuntimeError(
                 f"{type(self.plant).__name__} has no compiled period call here: "
-                f"{getattr(self.plant, 'ffi_unavailable', lambda: 'not provided')()}"
+                f"{self.plant.ffi_unavailable() or 'not provided'}"
             )
         self._target = target
         self._start = jax.jit(lambda p, b: self._initial(p, loop.initial, RowView(_pieces(b), 0)))
@@ -560,9 +565,14 @@ class CompiledDriver(Driver):
         c = state[0]
         jax.block_until_ready(c)
         t2 = _time.perf_counter()
-        rows = np.concatenate(rows)
-        lrows = np.concatenate(lrows)
-        lives = np.concatenate(lives)
+        full = self._rows(np.concatenate(rows), np.concatenate(lrows), np.concatenate(lives))
+        plant.check_stability()
+        return self._output(full, c, p, {"compile_s": t1 - t0, "run_s": t2 - t1})
+
+    def _rows(self, rows, lrows, lives) -> np.ndarray:
+        """The raw log of the chunks' sample rows, late rows and liveness flags."""
+        timing = self.loop.timing
+        every, n_logs = timing.log_every, timing.n_logs
         full = np.full((n_logs, self.width), np.nan)
         m = min(n_logs, rows.shape[0])
         ok = lives[:m]
@@ -575,8 +585,7 @@ class CompiledDriver(Driver):
             cols = full[: lr.shape[0], i0:i1]
             cols[lv] = lr[lv, j0:j1]
             full[: lr.shape[0], i0:i1] = cols
-        plant.check_stability()
-        return self._output(full, c, p, {"compile_s": t1 - t0, "run_s": t2 - t1})
+        return full
 
 
 #: the reasons a warning already gave for falling back to the Python driver
@@ -594,9 +603,11 @@ def make_driver(loop: ClosedLoop) -> Driver:
         The closed loop (its plant steps itself).
     """
     plant = loop.plant
-    if getattr(plant, "ffi_target", lambda: None)() is not None:
+    if not steps_itself(plant):
+        raise TypeError(f"{type(plant).__name__} does not step itself; use ClosedLoop.run")
+    if plant.ffi_target() is not None:
         return CompiledDriver(loop)
-    why = getattr(plant, "ffi_unavailable", lambda: None)()
+    why = plant.ffi_unavailable()
     if why and why not in _FALLBACK_SAID:
         _FALLBACK_SAID[why] = True
         _warnings.warn(

@@ -102,46 +102,16 @@ def compute_metrics(
         return {}
     m = window_mask(t, float(t[-1] + (t[1] - t[0] if len(t) > 1 else 0)), window, last)
     xo = np.stack([d["object_x"], d["object_y"]], axis=1)
-    # start-up time: reading a result (`pvfc validate RESULT.nc`) needs no JAX (~2 s)
-    from pvfc.control.objectlevel import grasp_pinv_and_squeeze  # start-up time: JAX
-
     dist = np.asarray(reference.contour_distances(xo))
-    # what only the window reads is computed on the window's samples only
-    e_phi = np.angle(np.exp(1j * (d["phi_desired"][m] - d["object_phi"][m])))
-    speed = np.hypot(d["object_vx"][m], d["object_vy"][m])
-    vfield = np.hypot(d["field_vx"][m], d["field_vy"][m])
     E = d["energy"]
-    # internal force: the object-frame joint forces R(φ)ᵀ f_i on the squeeze basis q_i,
-    # Σ_i (R(φ)ᵀ f_i) · q_i / |q|² = (cos φ (f_x q_x + f_y q_y) + sin φ (f_y q_x − f_x q_y))
-    # summed over the robots, / |q|²
-    _, squeeze = grasp_pinv_and_squeeze(attachments)
-    squeeze = np.asarray(squeeze)
-    phi = d["object_phi"][m]
-    fx, fy = d["force_x"][m], d["force_y"][m]
-    qx, qy = squeeze[:, 0], squeeze[:, 1]
-    lam_I = (np.cos(phi) * (fx @ qx + fy @ qy) + np.sin(phi) * (fy @ qx - fx @ qy)) / np.sum(
-        squeeze**2
-    )
     torque = np.maximum(np.abs(d["torque_right"]), np.abs(d["torque_left"]))
-
-    def rms(x):  # of the window's samples
-        return float(np.sqrt(np.mean(x**2))) if m.any() else float("nan")
-
     return {
-        "contour_error_rms": rms(dist[m]),
-        "contour_error_max": float(np.max(np.abs(dist[m]))) if m.any() else float("nan"),
-        "orientation_error_rms": rms(e_phi),
-        "orientation_error_max": float(np.max(np.abs(e_phi))) if m.any() else float("nan"),
-        "speed_ratio": float(np.mean(speed / np.maximum(vfield, 1e-12)))
-        if m.any()
-        else float("nan"),
+        **_window_metrics(d, m, t, dist, attachments),
         # None where the energy starts at zero (the tracking baseline from rest)
         "energy_drift": [
             float((b - a) / a) if a > 0 else None for a, b in zip(E[0], E[-1], strict=True)
         ],
-        "internal_force_rms": rms(lam_I),
         "max_torque": float(np.max(torque)),
-        "window": [float(t[m][0]), float(t[m][-1])] if m.any() else None,
         "energy_excess": _energy_excess(d, E),
         "saturation_time": _saturation_time(d, torque_limit),
         **_estimate_metrics(d, m),
@@ -149,6 +119,50 @@ def compute_metrics(
         **_obstacle_metrics(d, reference),
         **_paced_metrics(d, m, reference.nominal_rate),
     }
+
+
+def _window_metrics(d, m, t, dist, attachments) -> dict:
+    """What only the metrics window reads, computed on the window's samples only:
+    contour and orientation errors, the speed ratio, the internal force, the window."""
+    e_phi = np.angle(np.exp(1j * (d["phi_desired"][m] - d["object_phi"][m])))
+    ratio = np.hypot(d["object_vx"][m], d["object_vy"][m]) / np.maximum(
+        np.hypot(d["field_vx"][m], d["field_vy"][m]), 1e-12
+    )
+    nan = float("nan")
+
+    def rms(x):
+        return float(np.sqrt(np.mean(x**2))) if m.any() else nan
+
+    def top(x):
+        return float(np.max(np.abs(x))) if m.any() else nan
+
+    return {
+        "contour_error_rms": rms(dist[m]),
+        "contour_error_max": top(dist[m]),
+        "orientation_error_rms": rms(e_phi),
+        "orientation_error_max": top(e_phi),
+        "speed_ratio": float(np.mean(ratio)) if m.any() else nan,
+        "internal_force_rms": rms(_internal_force(d, m, attachments)),
+        "window": [float(t[m][0]), float(t[m][-1])] if m.any() else None,
+    }
+
+
+def _internal_force(d, m, attachments) -> np.ndarray:
+    """The internal force ``λ_I`` at the window's samples: the object-frame joint forces
+    ``R(φ)ᵀ f_i`` on the squeeze basis ``q_i``, ``Σ_i (R(φ)ᵀ f_i) · q_i / |q|²``
+    ``= (cos φ (f_x q_x + f_y q_y) + sin φ (f_y q_x − f_x q_y))`` summed over the robots,
+    over ``|q|²`` (N)."""
+    # start-up time: reading a result (`pvfc validate RESULT.nc`) needs no JAX (~2 s)
+    from pvfc.control.objectlevel import grasp_pinv_and_squeeze  # start-up time: JAX
+
+    _, squeeze = grasp_pinv_and_squeeze(attachments)
+    squeeze = np.asarray(squeeze)
+    phi = d["object_phi"][m]
+    fx, fy = d["force_x"][m], d["force_y"][m]
+    qx, qy = squeeze[:, 0], squeeze[:, 1]
+    return (np.cos(phi) * (fx @ qx + fy @ qy) + np.sin(phi) * (fy @ qx - fx @ qy)) / np.sum(
+        squeeze**2
+    )
 
 
 def _paced_metrics(d, m, rate) -> dict:

@@ -122,7 +122,7 @@ class Result:
             timings, simulated time and seed.
         """
         return {
-            "scenario": getattr(self.scenario, "name", ""),
+            "scenario": "" if self.scenario is None else self.scenario.name,
             "status": self.status,
             "success": self.success,
             "message": self.message,
@@ -135,7 +135,7 @@ class Result:
             "compile_time_s": self.compile_time_s,
             "realtime_factor": self.realtime_factor,
             "simulated_s": float(self.time[-1]) if len(self.time) else 0.0,
-            "seed": getattr(self.scenario, "seed", None),
+            "seed": None if self.scenario is None else self.scenario.seed,
         }
 
     def write_summary(self, path) -> Path:
