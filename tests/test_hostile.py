@@ -637,7 +637,8 @@ def test_killed_run_leaves_nothing_finished_and_is_cleaned(tmp_path):
     assert not (tmp_path / "o").exists()
     r = cli("run", "paper", *SHORT, "--no-figures", "--out", "o", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    assert tree(tmp_path) == {"o", "o/result.nc", "o/summary.json", "o/.pvfc-manifest.json"}  # the stale one is gone
+    # the stale one is gone
+    assert tree(tmp_path) == {"o", "o/result.nc", "o/summary.json", "o/.pvfc-manifest.json"}
 
 
 @pytest.mark.parametrize("where", ["figure process", "this process"])
@@ -1108,3 +1109,147 @@ def test_huge_integer_named_without_python_advice(tmp_path):
     r = runner.invoke(app, ["validate", str(tmp_path / "s.yaml")])
     input_error(r, "5000 digits", "line 1")
     assert "set_int_max_str_digits" not in r.output
+
+
+# -- studies: bounds, bad options, damaged folders ---------------------------------------
+def _study(tmp_path: Path, body: str) -> str:
+    f = tmp_path / "st.yaml"
+    f.write_text(f"name: st\nbase: paper\nset: {{duration: 0.2}}\n{body}")
+    return str(f)
+
+
+_MU = "random:\n  controller.mu: {type: uniform, low: 1.0, high: 2.0}\n"
+
+
+@pytest.mark.parametrize(
+    "body,options,words",
+    [
+        ("samples: 2\nrandom:\n  controller.mu: {type: uniform, low: 2.0, high: 1.0}\n", [],
+         ["controller.mu", "low (2) must not exceed high (1)"]),
+        ("samples: 1e9\n" + _MU, [], ["1e+09 variants", "PVFC_MAX_VARIANTS"]),
+        ("grid:\n  controller.mu: [" + ", ".join(["1.5"] * 300) + "]\n  controller.Kd: ["
+         + ", ".join(["1.5"] * 300) + "]\n", [], ["9e+04 variants", "s to plan"]),
+        ("samples: 2\n" + _MU, ["--scheduler", "not a url"], ["--scheduler", "tcp://host:8786"]),
+        ("samples: 2\n" + _MU, ["--workers", "100000"], ["--workers", "PVFC_MAX_WORKERS"]),
+        ("samples: 2\n" + _MU, ["--workers", "-1"], ["--workers"]),
+    ],
+)
+def test_study_bounds_and_options_refused_up_front(tmp_path, body, options, words):
+    study = _study(tmp_path, body)
+    t = time.perf_counter()
+    r = runner.invoke(app, ["sweep", study, "--out", str(tmp_path / "o"), "-q", *options])
+    input_error(r, *words)
+    assert time.perf_counter() - t < 20
+    assert not (tmp_path / "o").exists()
+
+
+def test_one_variant_is_not_padded_to_the_chunk_size():
+    from pvfc.study.spec import plan
+
+    p = plan({"base": "paper", "chunk_size": 4096, "grid": {"controller.mu": [1.5]}})
+    assert p.study.chunk_size == 1 and list(p.chunks.values()) == [[0]]
+
+
+@pytest.fixture(scope="module")
+def study_dir(tmp_path_factory) -> Path:
+    """A finished two-variant study (one process, no Dask)."""
+    d = tmp_path_factory.mktemp("study")
+    f = d / "st.yaml"
+    f.write_text("name: st\nbase: paper\nset: {duration: 0.2}\nchunk_size: 1\n"
+                 "grid:\n  controller.mu: [1.0, 1.5]\n")  # fmt: skip
+    r = runner.invoke(app, ["sweep", str(f), "--out", str(d / "o"), "--workers", "0", "-q"])
+    assert r.exit_code == 0, r.output
+    return d
+
+
+def _damage(o: Path, what: str) -> None:
+    m = json.loads((o / "manifest.json").read_text())
+    chunk = sorted((o / "chunks").glob("*.parquet"))[0]
+    if what == "truncated chunk":
+        chunk.write_bytes(chunk.read_bytes()[:100])
+        (o / "metrics.parquet").unlink()
+    elif what == "done null":
+        m["done"] = None
+    elif what == "manifest a list":
+        m = [m]
+    elif what == "no variants":
+        del m["variants"]
+    elif what == "file outside":
+        m["done"][next(iter(m["done"]))]["file"] = "../../elsewhere.parquet"
+    elif what == "corrupt metrics":
+        (o / "metrics.parquet").write_bytes(b"PAR1 not really")
+    if what not in ("truncated chunk", "corrupt metrics"):
+        (o / "manifest.json").write_text(json.dumps(m))
+
+
+@pytest.mark.parametrize(
+    "what,words",
+    [("done null", ["damaged study manifest", "'done'"]),
+     ("manifest a list", ["damaged study manifest", "list"]),
+     ("no variants", ["damaged study manifest", "'variants'"]),
+     ("file outside", ["damaged study manifest", "elsewhere"]),
+     ("corrupt metrics", ["metrics.parquet", "not a readable parquet"])],
+)
+def test_damaged_study_folder_exit_2(study_dir, tmp_path, what, words):
+    o = tmp_path / "o"
+    shutil.copytree(study_dir / "o", o)
+    _damage(o, what)
+    for args in (["sweep", "--report", str(o), "--no-figures"],
+                 ["sweep", str(study_dir / "st.yaml"), "--out", str(o), "--workers", "0", "-q"]):
+        r = runner.invoke(app, args)
+        if what == "corrupt metrics" and args[1] != "--report":
+            assert r.exit_code == 0, r.output  # the chunks are intact: the table is rebuilt
+            continue
+        input_error(r, *words)
+
+
+def test_truncated_chunk_is_computed_again(study_dir, tmp_path):
+    o = tmp_path / "o"
+    shutil.copytree(study_dir / "o", o)
+    before = pd_table(study_dir / "o")
+    _damage(o, "truncated chunk")
+    r = runner.invoke(app, ["sweep", str(study_dir / "st.yaml"), "--out", str(o), "--workers",
+                            "0", "-q"])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    after = pd_table(o)
+    assert after["contour_error_rms"].tolist() == before["contour_error_rms"].tolist()
+
+
+def pd_table(o: Path):
+    from pvfc.study.run import read_table
+
+    return read_table(o)
+
+
+# -- terminal control characters, a `$` in a name -----------------------------------------
+@pytest.mark.parametrize(
+    "name", ["\x1b[2J\x1b[H", "\x1b]0;pwned\x07", "ok\nerror: forged", "a\rb", "\u202eevil", "\x9b31m"]
+)
+def test_control_characters_in_names_are_escaped(tmp_path, name):
+    f = tmp_path / "s.yaml"
+    f.write_text(yaml.safe_dump({"name": name, "duration": 0.2}))
+    r = runner.invoke(app, ["validate", str(f)])
+    assert r.exit_code == 0, r.output
+    raw = r.output
+    assert not any(c in raw for c in "\x1b\x07\r\x9b\u202e"), repr(raw)
+    assert not any(line.startswith("error:") for line in raw.splitlines()), raw
+
+
+@given(st.text(st.characters(codec="utf-8"), min_size=1, max_size=30))
+@settings(max_examples=300, deadline=None)
+def test_printed_user_strings_hold_no_control_character(s):
+    from pvfc.cli_render import message, text
+
+    acted_on = {*map(chr, range(0x20)), "\x7f", *map(chr, range(0x80, 0xA0)), "\u2028",
+                "\u2029", *map(chr, range(0x202A, 0x202F)), *map(chr, range(0x2066, 0x206A))}
+    acted_on.discard("\t")
+    assert not set(text(s)) & acted_on
+    shown = message(f"x {s}")
+    assert not set(shown) & (acted_on - {"\n"})
+    assert all(line.startswith("  ") for line in shown.split("\n")[1:])
+
+
+def test_dollar_in_the_name_draws_the_figures(tmp_path):
+    r = runner.invoke(app, ["run", "paper", "--set", "name=$x^{$", *SHORT, "--out", str(tmp_path / "o")])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "o" / "fig_trajectories.png").stat().st_size > 1000

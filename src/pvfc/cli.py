@@ -28,7 +28,7 @@ import typer
 
 from pvfc import runtime
 from pvfc.cli_render import configure_once as _cache_usable
-from pvfc.cli_render import err, out, print_warnings
+from pvfc.cli_render import err, out, plain, print_warnings
 from pvfc.cli_render import fail as _fail
 from pvfc.cli_render import input_errors as _input_errors
 from pvfc.cli_render import printed_warnings as _printed_warnings
@@ -246,7 +246,7 @@ def analyze_cmd(
     print_analysis(s.name, a, modes)
     if json_file is not None:
         write_text(json_file, json.dumps(a.to_dict(None), indent=2, default=float) + "\n")
-        out.print(f"written: {json_file}")
+        out.print(f"written: {_e(json_file)}", highlight=False)
     if not a.stable:
         raise typer.Exit(1)
 
@@ -305,7 +305,7 @@ def export_mjcf(
     s, _ = _load(scenario, sets)
     with _input_errors():
         write_mjcf(s, out_file)
-    out.print(f"written: {out_file}")
+    out.print(f"written: {_e(out_file)}", highlight=False)
 
 
 @app.command()
@@ -339,7 +339,7 @@ def sweep(
         from pvfc.study.report import report_text, study_figures
 
         with _input_errors():
-            out.print(report_text(report), highlight=False, markup=False)
+            out.print(plain(report_text(report), newlines=True), highlight=False, markup=False)
             for f in study_figures(report) if figures else ():
                 out.print(f"written: {_e(f)}", highlight=False)
             if html:

@@ -34,8 +34,40 @@ HEADLINE = ("contour_error_rms", "contour_error_max", "orientation_error_rms", "
 DISTURBED = ("peak_contact_force", "environment_energy", "controller_energy", "recovery_time")
 
 
+#: characters a terminal acts on (C0 but tab, DEL, C1; the line and paragraph
+#: separators; bidirectional overrides and isolates that reorder what is shown),
+#: printed as escapes in every user string
+_CONTROL = {c: f"\\x{c:02x}" for c in (*range(0x20), 0x7F, *range(0x80, 0xA0)) if c != 0x09}
+_CONTROL.update({c: f"\\u{c:04x}"
+                 for c in (0x2028, 0x2029, *range(0x202A, 0x202F), *range(0x2066, 0x206A))})
+_CONTROL[0x0A] = "\\n"
+
+
+def plain(value, newlines: bool = False) -> str:
+    """``str(value)`` with the characters a terminal would act on written as escapes
+    (``ESC`` as ``\\x1b``: no clear screen, no window title, no colour).
+
+    Parameters
+    ----------
+    value
+        Anything; its ``str``.
+    newlines : bool
+        Keep line breaks (a report of several lines); else ``\\n`` too is escaped, so
+        that a name cannot start a line of its own (a forged ``error:`` line).
+
+    Returns
+    -------
+    str
+    """
+    s = str(value)
+    if newlines:
+        return "\n".join(line.translate(_CONTROL) for line in s.split("\n"))
+    return s.translate(_CONTROL)
+
+
 def text(value) -> str:
-    """A user string for a Rich console: printed as is, never read as markup.
+    """A user string for a Rich console: printed as is, never read as markup, its
+    control characters escaped (:func:`plain`).
 
     Parameters
     ----------
@@ -46,7 +78,24 @@ def text(value) -> str:
     -------
     str
     """
-    return escape(str(value))
+    return escape(plain(value))
+
+
+def message(value) -> str:
+    """A message of one or more lines for a Rich console: as :func:`text`, but each
+    line break kept and the lines after the first indented, so that no user string in
+    it can begin a line that looks like the program's own (``error: …``).
+
+    Parameters
+    ----------
+    value
+        The message.
+
+    Returns
+    -------
+    str
+    """
+    return escape(plain(value, newlines=True).replace("\n", "\n  "))
 
 
 def check_number(value: float | None, option: str, lo: float, hi: float,
@@ -81,6 +130,9 @@ def check_number(value: float | None, option: str, lo: float, hi: float,
                             f"got {value}")  # fmt: skip
 
 
+_message = message  # the parameters named ``message`` below hide the function
+
+
 def warn(message: str, prefix: str = "warning") -> None:
     """One warning on standard error, ``PREFIX: message``.
 
@@ -91,7 +143,7 @@ def warn(message: str, prefix: str = "warning") -> None:
     prefix : str
         What it is (``"warning"``, ``"warning (run)"``, ``"warning (tracking)"``).
     """
-    err.print(f"[yellow]{text(prefix)}:[/] {text(message)}", highlight=False)
+    err.print(f"[yellow]{text(prefix)}:[/] {_message(message)}", highlight=False)
 
 
 def print_warnings(caught, prefix: str = "warning") -> None:
@@ -124,7 +176,7 @@ def fail(message: str, code: int = EXIT_INPUT):
     typer.Exit
         Always.
     """
-    err.print(f"[bold red]error:[/] {text(message)}", highlight=False)
+    err.print(f"[bold red]error:[/] {_message(message)}", highlight=False)
     raise typer.Exit(code)
 
 

@@ -48,6 +48,12 @@ MAX_TUNE_STEPS = 100_000
 #: longest warm-up of ``pvfc analyze --settle`` (simulated s), and a range check's bound
 MAX_SETTLE_S = 3600.0
 
+#: most variants a study may expand to (each is validated and planned, about 1 ms: 10 s
+#: at this bound, and each run costs seconds); ``PVFC_MAX_VARIANTS`` raises it
+MAX_VARIANTS = 10_000
+#: local Dask workers per core at most (``PVFC_MAX_WORKERS`` sets the count itself)
+WORKERS_PER_CORE = 4
+
 _UNITS = {"": 1, "K": 1024, "M": 1024**2, "G": 1024**3, "T": 1024**4}
 
 
@@ -168,4 +174,64 @@ def check_limits(scenario: Scenario, streamed: bool = False) -> None:
             f"{_size(limit)} (half the machine's memory, or PVFC_MAX_MEMORY). "
             "Shorten the run or raise timing.log_every"
             + ("" if streamed else ", or stream the log into its file (pvfc run --stream)")
+        )
+
+
+def _env_int(name: str, default: int) -> int:
+    """A positive integer from the environment variable ``name`` (else ``default``).
+
+    Raises
+    ------
+    ScenarioError
+        Set to something that is not a positive integer.
+    """
+    text = os.environ.get(name, "").strip()
+    if not text:
+        return default
+    if not re.fullmatch(r"[0-9]{1,12}", text) or int(text) < 1:
+        raise ScenarioError(f"{name} = {text[:40]!r} is not a positive integer")
+    return int(text)
+
+
+def max_variants() -> int:
+    """The most variants a study may have: :data:`MAX_VARIANTS`, or ``PVFC_MAX_VARIANTS``.
+
+    Returns
+    -------
+    int
+    """
+    return _env_int("PVFC_MAX_VARIANTS", MAX_VARIANTS)
+
+
+def max_workers() -> int:
+    """The most local Dask workers: :data:`WORKERS_PER_CORE` per core, or
+    ``PVFC_MAX_WORKERS``.
+
+    Returns
+    -------
+    int
+    """
+    return _env_int("PVFC_MAX_WORKERS", WORKERS_PER_CORE * (os.cpu_count() or 1))
+
+
+def check_variants(n: float, what: str = "study") -> None:
+    """Refuse a study of more than :func:`max_variants` variants, before any is made.
+
+    Parameters
+    ----------
+    n : float
+        The variant count (grid points × samples; a float, it may be huge).
+    what : str
+        Where the count comes from, for the message.
+
+    Raises
+    ------
+    ScenarioError
+        With the count, the planning time it would take and the limit.
+    """
+    limit = max_variants()
+    if n > limit:
+        raise ScenarioError(
+            f"{what}: {n:.3g} variants (about {n * 1e-3:.3g} s to plan, and a run each); "
+            f"at most {limit} (PVFC_MAX_VARIANTS raises it)"
         )

@@ -257,6 +257,8 @@ def study_figures(out: str | Path, metric: str = "contour_error_rms") -> list[Pa
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from pvfc.viz.style import plain_text
+
     out = Path(out)
     m = _manifest(out)
     df = read_table(out)
@@ -285,6 +287,7 @@ def study_figures(out: str | Path, metric: str = "contour_error_rms") -> list[Pa
                      f"({ok.mean():.1%}); lines: 5 %, median, 95 %")  # fmt: skip
         fig.tight_layout()
         p = folder / "histograms.png"
+        plain_text(fig)  # a study's name and keys are the user's strings, not mathtext
         fig.savefig(p, dpi=120)
         plt.close(fig)
         written.append(p)
@@ -301,6 +304,8 @@ def _heatmaps(df, study: dict, grid: list[str], metric: str, path: Path) -> None
     import itertools
 
     import matplotlib.pyplot as plt
+
+    from pvfc.viz.style import plain_text
 
     kx, ky = grid[1], grid[0]
     xs, ys = study["grid"][kx], study["grid"][ky]
@@ -359,6 +364,7 @@ def _heatmaps(df, study: dict, grid: list[str], metric: str, path: Path) -> None
     fig.colorbar(im, ax=list(axes[0]), label=f"{metric} (ok runs)")
     fig.legend(handles, labels, loc="outside lower center", ncol=4, fontsize=8, frameon=False)
     fig.suptitle(f"{study.get('name')}: {metric}")
+    plain_text(fig)
     fig.savefig(path, dpi=120)
     plt.close(fig)
 

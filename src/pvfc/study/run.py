@@ -22,6 +22,7 @@ import contextlib
 import datetime as _dt
 import json
 import os
+import re
 import shutil
 import time as _time
 import warnings
@@ -30,10 +31,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from pvfc.io.folder import inside, write_run
-from pvfc.io.output import OutputError, OutputSet, summary_json
+from pvfc.io.output import OutputError, OutputSet, check_folder, summary_json
 from pvfc.runtime import configure, pin_thread
 from pvfc.safeio.atomic import atomic_path, write_text
+from pvfc.safeio.render import clip, quote
 from pvfc.scenarios.batch import simulate_batch
+from pvfc.scenarios.limits import max_workers
 from pvfc.scenarios.load import ScenarioError, load_scenario, validate
 from pvfc.scenarios.run import simulate_scenario
 from pvfc.study.spec import Plan, plan
@@ -236,13 +239,67 @@ def _write_parquet(path: Path, rows: list[dict], keys: list[str]) -> None:
 
 
 def _read_manifest(out: Path) -> dict | None:
+    """The study folder's manifest, its structure checked (``None``: there is none)."""
     p = out / MANIFEST
     if not p.is_file():
         return None
     try:
-        return json.loads(p.read_text(encoding="utf-8"))
+        if p.stat().st_size > 2**30:
+            raise ValueError("larger than 1 GB")
+        m = json.loads(p.read_text(encoding="utf-8"))
     except (OSError, ValueError) as e:
-        raise ScenarioError(f"{p}: not a readable study manifest ({e})") from None
+        raise ScenarioError(f"{p}: not a readable study manifest ({clip(str(e), 200)})") from None
+    why = _manifest_problem(m)
+    if why:
+        raise ScenarioError(f"{p}: a damaged study manifest ({why}); start the study in a "
+                            "new folder, or --force to start again here")  # fmt: skip
+    return m
+
+
+def _manifest_problem(m) -> str | None:
+    """What is wrong with a manifest's structure (``None``: nothing), so that no later
+    step meets a missing key, a wrong type or a chunk file outside ``chunks/``."""
+    if not isinstance(m, dict):
+        return f"a {type(m).__name__}, not a mapping"
+    want = {"digest": str, "study": dict, "base": dict, "keys": list, "variants": list,
+            "chunks": dict, "done": dict}  # fmt: skip
+    for k, kind in want.items():
+        if not isinstance(m.get(k), kind):
+            return f"{k!r}: expected a {kind.__name__}, got {quote(m.get(k))}"
+    if not all(isinstance(v, dict) for v in m["variants"]):
+        return "'variants': every variant must be a mapping"
+    n = len(m["variants"])
+    for cid, ids in m["chunks"].items():
+        if not (isinstance(ids, list) and all(type(i) is int and 0 <= i < n for i in ids)):
+            return f"chunk {quote(cid)}: expected variant ids from 0 to {n - 1}"
+    for cid, rec in m["done"].items():
+        if cid not in m["chunks"] or not isinstance(rec, dict):
+            return f"'done': {quote(cid)} is not a chunk of the study"
+        if rec.get("file") != f"chunks/{cid}.parquet":
+            return f"'done': {quote(cid)} names the file {quote(rec.get('file'))}"
+    return None
+
+
+def _readable_parquet(f: Path) -> bool:
+    import pyarrow.parquet as pq
+
+    try:
+        pq.ParquetFile(f).metadata  # noqa: B018  the footer: a truncated file has none
+    except Exception:  # pyarrow raises several kinds for a damaged file
+        return False
+    return True
+
+
+def _read_parquet(f: Path):
+    """A parquet table, a damaged file an input error naming it."""
+    import pyarrow.parquet as pq
+
+    try:
+        return pq.read_table(f)
+    except Exception as e:  # pyarrow raises several kinds for a damaged file
+        raise ScenarioError(
+            f"{f}: not a readable parquet table ({type(e).__name__}: {clip(str(e), 200)})"
+        ) from None
 
 
 def _write_manifest(out: Path, m: dict) -> None:
@@ -292,6 +349,8 @@ def _prepare(p: Plan, out: Path, force: bool) -> dict:
     # complete (written atomically): adopt it
     for cid in p.chunks:
         f = out / "chunks" / f"{cid}.parquet"
+        if f.is_file() and not _readable_parquet(f):
+            f.unlink()  # a damaged chunk of its own (truncated, overwritten): again
         if cid not in m["done"] and f.is_file():
             m["done"][cid] = {"file": f"chunks/{cid}.parquet", "adopted": True}
         elif cid in m["done"] and not f.is_file():
@@ -314,15 +373,14 @@ def read_table(out: str | Path):
         One row per variant, sorted by ``id``.
     """
     import pyarrow as pa
-    import pyarrow.parquet as pq
 
     out = Path(out)
     if (out / METRICS).is_file():
-        return pq.read_table(out / METRICS).to_pandas()
+        return _read_parquet(out / METRICS).to_pandas()
     files = sorted((out / "chunks").glob("*.parquet"))
     if not files:
         raise ScenarioError(f"{out}: no study results ({METRICS} or chunks/*.parquet)")
-    t = pa.concat_tables([pq.read_table(f) for f in files], promote_options="permissive")
+    t = pa.concat_tables([_read_parquet(f) for f in files], promote_options="permissive")
     return t.to_pandas().sort_values("id").reset_index(drop=True)
 
 
@@ -330,8 +388,8 @@ def _assemble(out: Path, m: dict) -> Path:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    files = [out / m["done"][cid]["file"] for cid in m["chunks"]]
-    t = pa.concat_tables([pq.read_table(f) for f in files], promote_options="permissive")
+    files = [out / "chunks" / f"{cid}.parquet" for cid in m["chunks"]]
+    t = pa.concat_tables([_read_parquet(f) for f in files], promote_options="permissive")
     t = t.sort_by("id")
     with atomic_path(out / METRICS) as tmp:
         pq.write_table(t, tmp)
@@ -360,6 +418,58 @@ def default_workers() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except (AttributeError, OSError):
         return max(1, os.cpu_count() or 1)
+
+
+#: Dask's scheduler address schemes
+SCHEMES = ("tcp", "tls", "inproc", "ucx", "ws", "wss")
+
+
+def check_workers(workers: int | None) -> None:
+    """Refuse a worker count that is not an integer from 0 to
+    :func:`pvfc.scenarios.limits.max_workers` (each worker is a process holding JAX
+    and a compiled loop: some 0.5 GB).
+
+    Parameters
+    ----------
+    workers : int or None
+        ``--workers`` (``None``: the default).
+
+    Raises
+    ------
+    ScenarioError
+        Naming the option, the value and the range.
+    """
+    if workers is None:
+        return
+    hi = max_workers()
+    if isinstance(workers, bool) or not isinstance(workers, int) or not 0 <= workers <= hi:
+        raise ScenarioError(
+            f"--workers: expected an integer from 0 to {hi} (4 per core; PVFC_MAX_WORKERS "
+            f"raises it), got {quote(workers)}"
+        )
+
+
+def check_scheduler(address: str | None) -> None:
+    """Refuse a Dask scheduler address that is not ``SCHEME://HOST[:PORT]``.
+
+    Parameters
+    ----------
+    address : str or None
+        ``--scheduler``.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the value and the form expected.
+    """
+    if address is None:
+        return
+    m = re.fullmatch(r"([a-z]+)://([A-Za-z0-9._\-\[\]:]+?)(?::([0-9]{1,5}))?/?", address)
+    if not m or m.group(1) not in SCHEMES or (m.group(3) and int(m.group(3)) > 65535):
+        raise ScenarioError(
+            f"--scheduler: expected an address such as tcp://host:8786 (schemes "
+            f"{', '.join(SCHEMES)}), got {quote(address)}"
+        )
 
 
 def sweep(
@@ -404,10 +514,10 @@ def sweep(
     t0 = _time.perf_counter()
     if workers is not None and scheduler is not None:
         raise ScenarioError("--workers and --scheduler: give one of them, not both")
-    if workers is not None and (not isinstance(workers, int) or workers < 0):
-        raise ScenarioError(f"--workers: expected an integer >= 0, got {workers!r}")
+    check_workers(workers)
+    check_scheduler(scheduler)
     say = log or (lambda _msg: None)
-    out = Path(out)
+    out = check_folder(out)  # before the study is expanded
     p = plan(study)
     with _exclusive(out):
         return _sweep(p, out, workers, scheduler, force, progress, say, t0)

@@ -22,10 +22,11 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import Field, ValidationError
+from pydantic import Field, ValidationError, model_validator
 
 from pvfc.scenarios.base import Model
 from pvfc.scenarios.build import build, structure_key
+from pvfc.scenarios.limits import check_variants
 from pvfc.scenarios.load import (
     ScenarioError,
     format_errors,
@@ -60,6 +61,12 @@ class Uniform(Model):
     low: float
     high: float
     relative: bool = False
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Uniform:
+        if not self.low <= self.high:
+            raise ValueError(f"low ({self.low:g}) must not exceed high ({self.high:g})")
+        return self
 
 
 class Normal(Model):
@@ -361,6 +368,8 @@ def plan(source) -> Plan:
     both = set(study.grid) & set(study.random)
     if both:
         raise ScenarioError(f"study: {sorted(both)[0]}: in both grid and random")
+    n_grid = float(np.prod([float(len(v)) for v in study.grid.values()]))
+    check_variants(n_grid * max(study.samples, 1), "study: grid × samples")
     grid_points = [dict(zip(study.grid, vals, strict=True))
                    for vals in itertools.product(*study.grid.values())]  # fmt: skip
     n_rand = max(study.samples, 1)
@@ -393,6 +402,9 @@ def plan(source) -> Plan:
         except ScenarioError as e:
             raise ScenarioError(f"study: variant {vid} ({_canonical(v)}): {e}") from None
         groups.setdefault(structure_key(s, s.duration), []).append(vid)
+    lanes = min(study.chunk_size, max(len(ids) for ids in groups.values()))
+    if lanes != study.chunk_size:  # no lanes padded beyond the largest group
+        study = study.model_copy(update={"chunk_size": lanes})
     chunks: dict[str, list[int]] = {}
     for gi, ids in enumerate(groups.values()):
         for ci in range(0, len(ids), study.chunk_size):

@@ -141,7 +141,7 @@ def animate(
         ax.set_xlim(lim[0], lim[1])
         ax.set_ylim(lim[2], lim[3])
         ax.set_aspect("equal")
-        ax.set_title(f"{result.scenario.name}   t = {t[k]:6.2f} s")
+        ax.set_title(f"{result.scenario.name}   t = {t[k]:6.2f} s", parse_math=False)
         fig.canvas.draw()
         buf = np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy()
         frames.append(buf)

@@ -41,8 +41,25 @@ def save(fig, path) -> None:
         The figure (closed afterwards).
     path : str or path-like
         Target file; its suffix picks the format (``.png``, ``.pdf``, ``.svg``…),
-        written at 120 dpi.
+        written at 120 dpi, its texts plain (:func:`plain_text`).
     """
+    plain_text(fig)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=120, format=str(path).rsplit(".", 1)[-1])
     plt.close(fig)
+
+
+def plain_text(fig) -> None:
+    """Every text of ``fig`` drawn as written, never as mathtext: titles and legends
+    hold user strings (a scenario named ``$x^{$`` is not a formula, and a ``$`` in a
+    name must not stop the figures); pvfc's own labels use no mathtext.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure, complete.
+    """
+    from matplotlib.text import Text
+
+    for t in fig.findobj(Text):
+        t.set_parse_math(False)
