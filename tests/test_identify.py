@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from pvfc.identify import NOT_IDENTIFIED, _truth, identify, load_protocol, read_log, write_log
+from pvfc.identify.attached import attached_record, identify_payload
 from pvfc.identify.estimate import LUMPED, PHYSICAL, base_parameters, identify_robot, regressor
 from pvfc.identify.excitation import Multisine
 from pvfc.identify.odometry import drive, umbmark
@@ -21,7 +22,7 @@ from pvfc.models.robot import nomad_scout
 def robot0():
     """Robot 0 of `experiment`, its protocol as packaged (20 s runs), identified."""
     _, pr = load_protocol()
-    robots, friction = _truth("experiment")
+    robots, friction, _ = _truth("experiment")
     p = robots[0]
     cal = umbmark(odometry_records(p, nomad_scout(), pr), pr.side, pr.straight)
     floor = excitation_record(p, friction, pr)
@@ -137,31 +138,55 @@ def test_log_round_trip_and_determinism(robot0, tmp_path):
     assert np.array_equal(again["counts"], robot0["floor"]["counts"])
 
 
+def test_payload_from_the_attached_run():
+    """The payload's mass and inertia from the robots' encoders, joint encoders and
+    force sensors (filter 10/(s+10), 0.2 N noise): within 3 standard errors, the mass
+    within 1 %, the inertia within 5 % (measured: 0.1 % and 3 %)."""
+    _, pr = load_protocol()
+    robots, friction, payload = _truth("experiment")
+    rec = attached_record(robots, friction, payload, pr)
+    out = identify_payload(rec, [(p.r_w, p.b) for p in robots], payload.attachments,
+                           [p.h for p in robots], pr.counts_per_rev, pr.period)
+    for k, true in (("mass", payload.mass), ("inertia", payload.inertia)):
+        assert abs(out[k] - true) <= 3 * out[k + "_stderr"], (k, out[k], true)
+    assert abs(out["mass"] / payload.mass - 1) < 0.01
+    assert abs(out["inertia"] / payload.inertia - 1) < 0.05
+
+
 def test_unidentifiable_named():
     """The castor's parameters and the joint offset are named as not identified."""
     assert {"d", "L", "castor_mass", "castor_inertia", "h"} <= set(NOT_IDENTIFIED)
 
 
 @pytest.mark.slow
-def test_identify_command(tmp_path):
-    """``pvfc identify LOG.nc --out model.yaml`` on the full protocol (both robots, 20 s
-    runs): the snippet loads into `experiment` and every estimate is within 3 standard
-    errors of the truth."""
+def test_identify_command_and_the_loop_closed(tmp_path):
+    """``pvfc identify LOG.nc --out model.yaml`` on the full protocol (both robots, the
+    payload); `experiment` run with that snippet: the dead-reckoning drift at 60 s at
+    least 5x smaller than with the nominal model (measured: 2000x), contour and
+    orientation errors within 20 % of the run with the true model (measured: -3 %, -2 %);
+    the identification deterministic."""
     import yaml
     from typer.testing import CliRunner
 
     from pvfc.cli import app
     from pvfc.identify import simulate_log
-    from pvfc.scenarios.load import load_scenario
+    from pvfc.identify.closed_loop import compare_models, true_model
 
-    write_log(tmp_path / "log.nc", simulate_log())
-    r = CliRunner().invoke(app, ["identify", str(tmp_path / "log.nc"), "--out", str(tmp_path / "m.yaml")])
+    log = tmp_path / "log.nc"
+    write_log(log, simulate_log())
+    r = CliRunner().invoke(app, ["identify", str(log), "--out", str(tmp_path / "m.yaml")])
     assert r.exit_code == 0, r.output
+    assert "not identified: castor_mass" in r.output
     model = yaml.safe_load((tmp_path / "m.yaml").read_text())["controller"]["model"]
-    s = load_scenario("experiment", controller={"model": model})
-    robots, _ = _truth("experiment")
-    for p, e in zip(robots, s.controller.model.robots.each, strict=True):
+    robots, friction, _ = _truth("experiment")
+    for p, e in zip(robots, model["robots"]["each"], strict=True):
         for k in ("m_b", "I_b", "I_w", "r_w", "b"):
-            assert abs(getattr(e, k) / getattr(p, k) - 1) < 1e-3, k
-    res = identify(tmp_path / "log.nc")
-    assert res.snippet() == (tmp_path / "m.yaml").read_text()  # deterministic
+            assert abs(e[k] / getattr(p, k) - 1) < 1e-3, k
+    runs = compare_models({"nominal": None, "identified": model,
+                           "true": true_model(robots, friction)})
+    nom, ident, true = runs["nominal"], runs["identified"], runs["true"]
+    for a, b in zip(nom["dead_reckoning_drift"], ident["dead_reckoning_drift"], strict=True):
+        assert b < a / 5
+    for k in ("contour_error_rms", "orientation_error_rms"):
+        assert abs(ident[k] / true[k] - 1) < 0.2, (k, ident[k], true[k])
+    assert identify(log).snippet() == (tmp_path / "m.yaml").read_text()

@@ -12,6 +12,7 @@ dynamic parameters with standard errors and identifiability (:mod:`.estimate`), 
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -19,11 +20,13 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from pvfc.identify.attached import attached_record, identify_payload
 from pvfc.identify.estimate import PHYSICAL, Estimate, identify_robot
 from pvfc.identify.excitation import Multisine
 from pvfc.identify.log import read_log, write_log
 from pvfc.identify.odometry import Calibration, umbmark
 from pvfc.identify.runs import Friction, Protocol, excitation_record, odometry_records
+from pvfc.models.payload import Payload, rod
 from pvfc.models.robot import RobotParams, nomad_scout
 from pvfc.runtime import ensure_x64
 from pvfc.scenarios.load import load_scenario
@@ -76,14 +79,18 @@ def load_protocol(source: str | Path | None = None) -> tuple[dict, Protocol]:
     return spec, Protocol(**ms, **{k: spec[k] for k in keys if k in spec})
 
 
-def _truth(scenario: str) -> tuple[list[RobotParams], Friction]:
-    """The true robots and wheel friction of a scenario (its ``robots.each``, ``plant``)."""
+def _truth(scenario: str) -> tuple[list[RobotParams], Friction, Payload | None]:
+    """The true robots, wheel friction and payload of a scenario (``robots.each``,
+    ``plant``, a ``rod`` payload; another payload type: ``None``, no attached run)."""
     s = load_scenario(scenario)
     each = s.robots.each or [None]
     robots = [nomad_scout(**({k: v for k, v in e.model_dump().items() if v is not None}
                              if e else {})) for e in each]
     p = s.plant
-    return robots, Friction(p.viscous, p.coulomb, p.coulomb_smoothing)
+    pl = s.payload
+    payload = (rod(pl.half_length, pl.mass, getattr(pl, "inertia", None))
+               if getattr(pl, "type", None) == "rod" else None)
+    return robots, Friction(p.viscous, p.coulomb, p.coulomb_smoothing), payload
 
 
 def simulate_log(source: str | Path | None = None, robots: int | None = None) -> dict:
@@ -94,7 +101,7 @@ def simulate_log(source: str | Path | None = None, robots: int | None = None) ->
     source : str or Path, optional
         The protocol (default: the packaged ``identify.yaml``).
     robots : int, optional
-        Only the first ``robots`` robots.
+        Only the first ``robots`` robots (and no attached run).
 
     Returns
     -------
@@ -103,18 +110,25 @@ def simulate_log(source: str | Path | None = None, robots: int | None = None) ->
     """
     ensure_x64()
     spec, pr = load_protocol(source)
-    truth, friction = _truth(spec["robots_from"])
+    truth, friction, payload = _truth(spec["robots_from"])
     believed = nomad_scout()
     out = []
-    for p in truth[:robots]:
-        o = odometry_records(p, believed, pr)
+    for i, p in enumerate(truth[:robots]):
+        o = odometry_records(p, believed, dataclasses.replace(pr, seed=pr.seed + i))
         o.update(side=pr.side, straight_nominal=pr.straight)
         out.append({"floor": excitation_record(p, friction, pr),
                     "lifted": excitation_record(p, friction, pr, lifted=True), "odometry": o})
     attrs = {"robots": len(out), "counts_per_rev": pr.counts_per_rev, "period": pr.period,
              "substeps": pr.substeps, "coulomb_smoothing": friction.coulomb_smoothing,
              "believed": spec.get("believed", "nomad_scout")}
-    return {"attrs": attrs, "robots": out}
+    log = {"attrs": attrs, "robots": out}
+    if robots is None and payload is not None:
+        att = spec.get("attached", {})
+        rec = attached_record(truth, friction, payload, pr, att.get("bandwidth", 10.0),
+                              att.get("noise_std", 0.2), pr.seed)
+        rec.update(attachments=np.asarray(payload.attachments), h=[float(p.h) for p in truth])
+        log["attached"] = rec
+    return log
 
 
 @dataclass
@@ -129,11 +143,15 @@ class Identified:
         Odometry per robot.
     coulomb_smoothing : float
         ``ω_s`` the friction model used (rad/s).
+    payload : dict or None
+        ``mass``, ``inertia`` and standard errors from the attached run
+        (:func:`pvfc.identify.attached.identify_payload`); ``None`` without one.
     """
 
     estimates: list[Estimate]
     calibrations: list[Calibration]
     coulomb_smoothing: float
+    payload: dict | None = None
 
     def robots(self) -> list[dict]:
         """Each robot's identified fields of ``controller.model.robots.each``.
@@ -159,9 +177,12 @@ class Identified:
         fr = [(e.values["viscous"], e.values["coulomb"]) for e in self.estimates]
         # one friction for all robots in the schema: the mean of the robots' estimates
         v, c = (float(x) for x in np.mean(fr, axis=0))
-        return {"robots": {"preset": "nomad_scout", "each": self.robots()},
-                "friction": {"viscous": v, "coulomb": c,
-                             "coulomb_smoothing": self.coulomb_smoothing}}
+        out = {"robots": {"preset": "nomad_scout", "each": self.robots()},
+               "friction": {"viscous": v, "coulomb": c,
+                            "coulomb_smoothing": self.coulomb_smoothing}}
+        if self.payload is not None:
+            out["payload"] = {"mass": self.payload["mass"], "inertia": self.payload["inertia"]}
+        return out
 
     def snippet(self) -> str:
         """The ``controller.model`` YAML snippet.
@@ -192,6 +213,11 @@ class Identified:
                          f"E_d {c.E_d:.5f}, return error {c.return_error:.3f} m)")
             for k in PHYSICAL:
                 lines.append(f"  {k:9s} = {e.values[k]: .6g} ± {e.stderr[k]:.2g}  identifiable")
+        if self.payload is not None:
+            pl = self.payload
+            lines.append(f"payload (attached run): mass = {pl['mass']:.5g} ± "
+                         f"{pl['mass_stderr']:.2g} kg, inertia = {pl['inertia']:.5g} ± "
+                         f"{pl['inertia_stderr']:.2g} kg m²  identifiable")
         for k, why in NOT_IDENTIFIED.items():
             lines.append(f"not identified: {k}: {why}")
         return "\n".join(lines)
@@ -222,7 +248,12 @@ def identify(log: dict | str | Path) -> Identified:
         ests.append(identify_robot(r["floor"], r["lifted"], c.r_w, c.b, ws, cpr, T, nominal,
                                    int(a.get("substeps", 2)), (c.r_w_stderr, c.b_stderr)))
         cals.append(c)
-    return Identified(ests, cals, ws)
+    payload = None
+    if "attached" in log:
+        att = log["attached"]
+        payload = identify_payload(att, [(c.r_w, c.b) for c in cals], att["attachments"],
+                                   list(att["h"]), cpr, T)
+    return Identified(ests, cals, ws, payload)
 
 
 def identify_to_file(log: str | Path, out: str | Path | None = None) -> str:

@@ -14,7 +14,10 @@ period: 0.002                  # s, control and logging
 substeps: 2
 counts_per_rev: 4096           # the experiment's wheel encoders
 side: 4.0                      # m, UMBmark's square
-runs: 5                        # UMBmark runs per direction
+runs: 10                       # UMBmark runs per direction (and straight runs)
 straight: 10.0                 # m, the straight run by odometry
 tape_std: 0.001                # m, the tape measure
 seed: 0
+attached:                      # the robots attached to the payload (the floor multisine,
+  bandwidth: 10.0              # seeds offset per robot); the force sensor: filter (rad/s),
+  noise_std: 0.2               # noise (N), as the experiment's

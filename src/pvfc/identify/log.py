@@ -7,7 +7,13 @@ Groups ``robot<i>/floor`` and ``robot<i>/lifted`` (dimension ``time``): ``time``
 ``robot<i>/odometry``: ``cw_x``, ``cw_y``, ``ccw_x``, ``ccw_y`` (UMBmark return
 positions, m, start frame: x ahead, y left; dimension ``run``) and the attributes
 ``straight`` (the straight run's measured length, m), ``straight_nominal``, ``side``,
-``r_w``, ``b`` (the odometry that drove them), ``tape_std``. Root attributes:
+``r_w``, ``b`` (the odometry that drove them), ``tape_std``. Optional group
+``attached`` (dimensions ``robot``, ``time``): ``counts_right``, ``counts_left``,
+``joint_counts`` (of ``φ − θ_i``), ``force_x``, ``force_y`` (the force sensor, robot
+frame: x along the axle towards the right wheel, y forward; N), ``torque_right``,
+``torque_left``, with the attributes ``bandwidth`` (the force filter's ``ω_f``, rad/s),
+``attachments`` (the joints ``a_i`` in the object frame, flattened, m) and ``h`` (each
+robot's joint offset, m): measured geometry. Root attributes:
 ``robots``, ``counts_per_rev``, ``period``, ``coulomb_smoothing``, ``believed`` (the
 nominal model's preset name).
 """
@@ -57,7 +63,39 @@ def write_log(path: str | Path, log: dict) -> Path:
         attrs = {k: o[k] for k in o if k not in ("cw", "ccw")}
         xr.Dataset(data, attrs=attrs).to_netcdf(path, mode="a", group=f"robot{i}/odometry",
                                                 engine="h5netcdf")
+    if "attached" in log:
+        a = log["attached"]
+        data = {}
+        for j, w in enumerate(_WHEELS):
+            data[f"counts_{w}"] = (("robot", "time"), np.asarray(a["counts"])[..., j])
+            data[f"torque_{w}"] = (("robot", "time"), np.asarray(a["torque"])[..., j])
+        for j, c in enumerate("xy"):
+            data[f"force_{c}"] = (("robot", "time"), np.asarray(a["force"])[..., j])
+        data["joint_counts"] = (("robot", "time"), np.asarray(a["joint_counts"]))
+        attrs = {"bandwidth": float(a["bandwidth"]), "h": np.asarray(a["h"], float),
+                 "attachments": np.asarray(a["attachments"], float).ravel()}
+        xr.Dataset(data, coords={"time": np.asarray(a["time"])}, attrs=attrs).to_netcdf(
+            path, mode="a", group="attached", engine="h5netcdf")
     return path
+
+
+def _read_attached(path) -> dict | None:
+    """The ``attached`` group, or ``None`` when the log has none."""
+    try:
+        ds = xr.open_dataset(path, group="attached", engine="h5netcdf")
+    except OSError:
+        return None
+    with ds:
+        return {
+            "time": ds["time"].values,
+            "counts": np.stack([ds[f"counts_{w}"].values for w in _WHEELS], axis=-1),
+            "torque": np.stack([ds[f"torque_{w}"].values for w in _WHEELS], axis=-1),
+            "force": np.stack([ds[f"force_{c}"].values for c in "xy"], axis=-1),
+            "joint_counts": ds["joint_counts"].values,
+            "bandwidth": float(ds.attrs["bandwidth"]),
+            "h": np.atleast_1d(ds.attrs["h"]),
+            "attachments": np.asarray(ds.attrs["attachments"]).reshape(-1, 2),
+        }
 
 
 def read_log(path: str | Path) -> dict:
@@ -91,4 +129,8 @@ def read_log(path: str | Path) -> dict:
                 o[k] = np.stack([ds[f"{k}_x"].values, ds[f"{k}_y"].values], axis=1)
         r["odometry"] = o
         robots.append(r)
-    return {"attrs": attrs, "robots": robots}
+    out = {"attrs": attrs, "robots": robots}
+    attached = _read_attached(path)
+    if attached is not None:
+        out["attached"] = attached
+    return out

@@ -48,7 +48,7 @@ class Calibration:
         The larger centre-of-gravity distance of the return positions before the
         correction (m), UMBmark's ``E_max,syst``.
     r_w_stderr, b_stderr : float
-        Standard errors from the tape's (``tape_std``): ``σ_r = r_w σ/D``; ``b``'s from
+        Standard errors from the tape's (``tape_std``): ``σ_r = r_w σ/(D sqrt(runs))``; ``b``'s from
         the fit's Jacobian (the centres of gravity of ``runs`` runs) and ``b σ_r/r_w``
         (UMBmark measures ``b/r_w``).
     """
@@ -163,7 +163,7 @@ def umbmark(record: dict, side: float, straight: float) -> Calibration:
     sigma = float(record.get("tape_std", 0.0))
     runs = np.asarray(record["cw"]).shape[0]
     cov = (sigma / (np.sqrt(runs) * side)) ** 2 * np.linalg.inv(fit.jac.T @ fit.jac)
-    r_se = r_w * sigma / float(record["straight"])
+    r_se = r_w * sigma / (np.sqrt(runs) * float(record["straight"]))
     return Calibration(
         r_w_stderr=float(r_se),
         b_stderr=float(np.hypot(np.sqrt(cov[0, 0]), fit.x[0] * r_se / r_w)),

@@ -244,7 +244,7 @@ def odometry_records(p_true: RobotParams, believed: RobotParams, protocol: Proto
 
     The robot turns its wheels so that its odometry (the ``believed`` ``r_w``, ``b``,
     the commanded angles rounded to whole encoder counts) reads a straight line of
-    ``protocol.straight`` m, then ``protocol.runs`` squares of side ``protocol.side``
+    ``protocol.straight`` m ``protocol.runs`` times, then as many squares of side ``protocol.side``
     each way, stopping at a square's corners to turn on the spot by ±90°
     (:func:`pvfc.identify.odometry.drive`, exact arcs of the true wheels). The true
     robot's positions at the end are measured with a tape (seeded noise
@@ -263,7 +263,7 @@ def odometry_records(p_true: RobotParams, believed: RobotParams, protocol: Proto
     Returns
     -------
     dict
-        ``straight``: the measured distance (m); ``cw`` and ``ccw``: ``(runs, 2)``
+        ``straight``: the measured distance, mean of ``runs`` runs (m); ``cw`` and ``ccw``: ``(runs, 2)``
         measured return positions (m); ``r_w``, ``b``: the odometry's values.
     """
     rng = np.random.default_rng(protocol.seed)
@@ -272,7 +272,8 @@ def odometry_records(p_true: RobotParams, believed: RobotParams, protocol: Proto
     out = {"r_w": odo[0], "b": odo[1], "counts_per_rev": protocol.counts_per_rev,
            "tape_std": protocol.tape_std}
     end = drive(wheels, odo, "straight", protocol.straight, protocol.counts_per_rev)
-    out["straight"] = float(np.hypot(*(end + rng.normal(0.0, protocol.tape_std, 2))))
+    ends = end[None, :] + rng.normal(0.0, protocol.tape_std, (protocol.runs, 2))
+    out["straight"] = float(np.mean(np.hypot(ends[:, 0], ends[:, 1])))
     for name in ("cw", "ccw"):
         end = drive(wheels, odo, name, protocol.side, protocol.counts_per_rev)
         out[name] = end[None, :] + rng.normal(0.0, protocol.tape_std, (protocol.runs, 2))
