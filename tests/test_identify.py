@@ -190,3 +190,41 @@ def test_identify_command_and_the_loop_closed(tmp_path):
     for k in ("contour_error_rms", "orientation_error_rms"):
         assert abs(ident[k] / true[k] - 1) < 0.2, (k, ident[k], true[k])
     assert identify(log).snippet() == (tmp_path / "m.yaml").read_text()
+
+
+def test_snippet_is_a_controller_model_and_report_names_all(robot0):
+    """The snippet validates as `experiment`'s ``controller.model`` and carries the
+    estimates; the report gives each parameter with its standard error and names the
+    unidentifiable ones."""
+    from pvfc.identify import Identified
+    from pvfc.scenarios.load import load_scenario
+
+    res = Identified([robot0["est"]] * 2, [robot0["cal"]] * 2, 0.05,
+                     {"mass": 2.0, "inertia": 0.1, "mass_stderr": 0.01, "inertia_stderr": 0.003})
+    model = res.model()
+    s = load_scenario("experiment", controller={"model": model})
+    e = s.controller.model.robots.each[0]
+    assert e.m_b == robot0["est"].values["m_b"] and e.r_w == robot0["cal"].r_w
+    assert s.controller.model.payload.mass == 2.0
+    assert s.controller.model.friction.coulomb == robot0["est"].values["coulomb"]
+    text = res.report()
+    for k in (*PHYSICAL, *NOT_IDENTIFIED):
+        assert k in text
+    assert "floor alone cannot see" in text
+
+
+def test_cli_bad_log_is_exit_2(tmp_path):
+    """``pvfc identify`` of a missing file or of a netCDF file that is no log: exit 2,
+    the message names the file; nothing written."""
+    import xarray as xr
+    from typer.testing import CliRunner
+
+    from pvfc.cli import app
+
+    runner = CliRunner()
+    r = runner.invoke(app, ["identify", str(tmp_path / "none.nc")])
+    assert r.exit_code == 2 and "none.nc" in r.output
+    xr.Dataset({"x": ("t", np.zeros(3))}).to_netcdf(tmp_path / "other.nc", engine="h5netcdf")
+    r = runner.invoke(app, ["identify", str(tmp_path / "other.nc"), "--out", str(tmp_path / "m.yaml")])
+    assert r.exit_code == 2 and "not an identification log" in r.output
+    assert not (tmp_path / "m.yaml").exists()
