@@ -280,17 +280,19 @@ def _imports_jax(*args: str) -> bool:
     return any(n.split(".")[0] in ("jax", "jaxlib") for n in names)
 
 
-@pytest.mark.parametrize(
-    "args", [("--help",), ("presets",), ("schema",), ("validate", "paper")], ids=str
-)
+@pytest.mark.parametrize("args", [("--help",), ("presets",), ("schema",)], ids=str)
 def test_quick_commands_import_no_jax(args):
-    """``--help``, ``presets``, ``schema`` and ``validate`` start without JAX (~2 s)."""
+    """``--help``, ``presets`` and ``schema`` start without JAX (~2 s). ``validate``
+    runs the checks a run makes before it starts (issue 29: it refuses what ``run``
+    refuses, the energy margin of the built loop among them), so it builds the loop."""
     assert not _imports_jax(*args)
 
 
-def test_validate_result_file_imports_no_jax(paper_run):
-    """Validating a RESULT.nc reads its scenario, not the robots' geometry (JAX)."""
-    assert not _imports_jax("validate", str(paper_run / "result.nc"))
+def test_validate_result_file_checks_its_digest(paper_run, tmp_path):
+    """Validating a RESULT.nc checks its ``content_sha256`` and its scenario's pre-run
+    checks; an untouched file is valid."""
+    r = CliRunner().invoke(app, ["validate", str(paper_run / "result.nc")])
+    assert r.exit_code == 0, r.output
 
 
 def test_run_prints_the_runs_warnings(tmp_path):

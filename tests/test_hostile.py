@@ -1253,3 +1253,49 @@ def test_dollar_in_the_name_draws_the_figures(tmp_path):
     r = runner.invoke(app, ["run", "paper", "--set", "name=$x^{$", *SHORT, "--out", str(tmp_path / "o")])
     assert r.exit_code == 0, r.output
     assert (tmp_path / "o" / "fig_trajectories.png").stat().st_size > 1000
+
+
+# -- environment variables, validate = run's refusals, bounds on the timing ----------------
+@pytest.mark.parametrize(
+    "var,value",
+    [("PVFC_XLA_THREADS", "bogus"), ("PVFC_CPU", "abc"), ("PVFC_CPU", "99999"),
+     ("PVFC_MAX_MEMORY", "lots"), ("PVFC_MAX_VARIANTS", "-3"), ("PVFC_MAX_WORKERS", "x"),
+     ("PVFC_MAX_STEPS", "0"), ("PVFC_NO_CACHE", "maybe"), ("PVFC_LOOP_KERNEL", "2")],
+)
+def test_bad_environment_variables_exit_2(monkeypatch, var, value):
+    monkeypatch.setenv(var, value)
+    r = runner.invoke(app, ["validate", "paper"])
+    input_error(r, var, value)
+
+
+def test_bad_environment_variable_through_the_real_cli(tmp_path):
+    r = cli("run", "paper", *SHORT, cwd=tmp_path, env={**ENV, "PVFC_XLA_THREADS": "bogus"},
+            timeout=60)  # fmt: skip
+    input_error(r, "PVFC_XLA_THREADS", "one or all")
+    assert tree(tmp_path) == set()
+
+
+@pytest.mark.parametrize(
+    "assignment,words",
+    [("field.speed=1e9", ["energy", "energy_ref"]),
+     ("timing.substeps=1000000000", ["integrator steps", "PVFC_MAX_STEPS"]),
+     ("timing.period=1e-9", ["integrator steps", " h)"])],
+)
+def test_validate_refuses_what_run_refuses(tmp_path, assignment, words):
+    for cmd in (["validate", "paper"], ["run", "paper", "-q", "--out", str(tmp_path / "o")]):
+        t = time.perf_counter()
+        r = runner.invoke(app, [*cmd, "--set", assignment])
+        input_error(r, *words)
+        assert time.perf_counter() - t < 20
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("base", ["{type: circle, radius: 1.0}", "{type: ellipse}"])
+def test_obstacles_over_a_circle_or_an_ellipse_check_and_run(tmp_path, base):
+    f = tmp_path / "obs.yaml"
+    f.write_text(f"name: obs\nduration: 0.2\nfield:\n  type: obstacles\n  field: {base}\n"
+                 "  obstacles: [{type: circle, center: [3.0, 0.0], radius: 0.3}]\n")  # fmt: skip
+    r = runner.invoke(app, ["check", str(f)])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["run", str(f), "-q", "--no-figures", "--out", str(tmp_path / "o")])
+    assert r.exit_code == 0, r.output

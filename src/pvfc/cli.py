@@ -38,11 +38,12 @@ app = typer.Typer(name="pvfc", help="Passive Velocity Field Control of cooperati
                   no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False)
 
 
-def _load_result(path, geometry: bool = True):
-    from pvfc.io.netcdf import load_result
+@app.callback()
+def _environment() -> None:
+    """Passive Velocity Field Control of cooperative mobile robots."""
+    from pvfc.cli_render import check_environment
 
-    with _input_errors():
-        return load_result(path, geometry=geometry)
+    check_environment()  # pvfc's environment variables, before any command starts
 
 
 def _load(source: str, sets: list[str] | None, **kw):
@@ -109,13 +110,10 @@ def run(
 @app.command("validate")
 def validate_cmd(scenario: ScenarioName, sets: Sets = None):
     """Validate a scenario file against the schema (and the limits a run checks)."""
-    from pvfc.io.netcdf import check_integrity
-    from pvfc.scenarios.limits import check_limits
+    from pvfc.io.folder import validate_source
 
-    s, old = _load(scenario, sets, geometry=False)
-    with _input_errors():
-        old is None or check_integrity(old, scenario)  # a result file: its digest too
-        check_limits(s)
+    with _input_errors(ValueError):
+        s = validate_source(scenario, sets or ())
     out.print(f"[green]valid[/]: {_e(s.name)} ({_e(s.payload.type)}, {_e(s.field.type)} "
               f"field, {_e(s.controller.type)})", highlight=False)  # fmt: skip
 
@@ -385,21 +383,11 @@ def sweep_rerun(
 
 
 def _write_from_result(result: Path, out_file: Path | None, suffix: str, write) -> None:
-    """``write(res, target, summary=…)`` of the result file's ``Result`` and the
-    ``summary.json`` beside it, to ``--out FILE`` (default: the result's name with
-    ``suffix``), atomically; exit 2 on a bad input or output."""
-    from pvfc.io.output import check_file, record
-    from pvfc.io.ros2_mcap import summary_beside
+    """:func:`pvfc.io.folder.write_beside`; exit 2 on a bad input or output."""
+    from pvfc.io.folder import write_beside
 
-    target = out_file or result.with_suffix(suffix)
     with _input_errors():
-        check_file(target, suffixes=(suffix,), inputs=[result])  # before the file is read
-    res = _load_result(result)
-    try:
-        write(res, target, summary=summary_beside(result))
-        record(target.parent, [target])  # beside result.nc in its set: pvfc's file too
-    except OSError as e:
-        _fail(f"--out {target}: cannot write it ({e.strerror or e})")
+        target = write_beside(result, out_file, suffix, write)
     out.print(f"written: {_e(target)}", highlight=False)
 
 

@@ -133,6 +133,54 @@ def check_number(value: float | None, option: str, lo: float, hi: float,
 _message = message  # the parameters named ``message`` below hide the function
 
 
+_FLAGS = ("", "0", "1", "true", "false", "yes", "no")
+
+
+def check_environment(env=None) -> None:
+    """Refuse pvfc's environment variables set to what they cannot mean, before a
+    command starts (a bad value would otherwise surface deep in a run as a traceback).
+
+    Parameters
+    ----------
+    env : mapping, optional
+        The environment (default ``os.environ``).
+
+    Raises
+    ------
+    typer.Exit
+        Code 2 after the message naming the variable, its value and what is allowed.
+    """
+    import os
+
+    from pvfc.safeio.render import quote
+    from pvfc.scenarios import limits
+    from pvfc.scenarios.load import ScenarioError
+
+    env = os.environ if env is None else env
+
+    def value(name: str) -> str:
+        return env.get(name, "").strip()
+
+    def bad(name: str, allowed: str) -> None:
+        fail(f"{name} = {quote(value(name)[:100])}: expected {allowed}")
+
+    if value("PVFC_XLA_THREADS").lower() not in ("", "one", "all"):
+        bad("PVFC_XLA_THREADS", "one or all")
+    for name in ("PVFC_LOOP_KERNEL", "PVFC_NO_CACHE"):
+        if value(name).lower() not in _FLAGS:
+            bad(name, "0 or 1")
+    cpu = value("PVFC_CPU")
+    if cpu:
+        cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+        if not (cpu.isdigit() and len(cpu) < 6 and (not cores or int(cpu) in cores)):
+            bad("PVFC_CPU", f"one of this process's cores ({', '.join(map(str, cores))})")
+    try:
+        limits.memory_limit()
+        limits.check_env_ints()
+    except ScenarioError as e:
+        fail(str(e))
+
+
 def warn(message: str, prefix: str = "warning") -> None:
     """One warning on standard error, ``PREFIX: message``.
 

@@ -353,5 +353,11 @@ class ObstacleField(FieldBase):
         return V / jnp.sqrt(vdot(V, V) + 1e-30)
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """The base field's box (m)."""
-        return self.base.bounds()
+        """The base field's box (m); a circle or an ellipse (``docs/fields.md``: bases of
+        the obstacles too), which have no box of their own, give the square about their
+        centre of half-side their radius or largest semi-axis."""
+        if hasattr(self.base, "bounds"):
+            return self.base.bounds()
+        c = np.asarray(self.base.center, dtype=float)
+        r = float(getattr(self.base, "radius", 0.0) or max(self.base.semi_axes))
+        return c - r, c + r

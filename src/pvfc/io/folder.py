@@ -52,7 +52,9 @@ __all__ = [
     "prepare_run",
     "run_to_folder",
     "simulate_to",
+    "validate_source",
     "writable_folder",
+    "write_beside",
     "write_run",
 ]
 
@@ -113,6 +115,86 @@ def load_source(
     old = load_result(source, geometry=geometry) if is_result_path(source) else None
     kw = {k: v for k, v in (("duration", duration), ("seed", seed)) if v is not None}
     return load_scenario(old.scenario if old else source, *sets, **kw), old
+
+
+def validate_source(source, sets: Iterable[str] = ()) -> Scenario:
+    """Everything ``pvfc run`` checks before it starts, without running: ``pvfc
+    validate``. A result file's digest too (a file changed since pvfc wrote it is
+    refused), the limits of this machine, and the pre-run checks
+    (:func:`pvfc.scenarios.run.check_scenario`: the same refusals as a run's).
+
+    Parameters
+    ----------
+    source : str or path-like
+        A preset name, a scenario file or a ``RESULT.nc``.
+    sets : iterable of str
+        ``key.path=value`` overrides.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ScenarioError
+        What a run would refuse, or a result file whose ``content_sha256`` is missing
+        or does not match.
+    """
+    from pvfc.io.netcdf import check_integrity  # start-up: the reader's imports
+    from pvfc.scenarios.run import check_scenario  # start-up: JAX, with the checks
+
+    s, old = load_source(source, sets, geometry=False)
+    if old is not None:
+        check_integrity(old, source)
+    limits.check_limits(s)
+    configure()
+    check_scenario(s)
+    return s
+
+
+def write_beside(result, out=None, suffix: str = ".html", write: Callable | None = None) -> Path:
+    """``write(res, target, summary=…)`` of a result file's ``Result`` and the
+    ``summary.json`` beside it (``pvfc export``, ``pvfc report``), the target checked
+    first (:func:`pvfc.io.output.check_file`) and recorded in the set's manifest when
+    it lies in the result's folder.
+
+    Parameters
+    ----------
+    result : str or path-like
+        The ``RESULT.nc``.
+    out : str or path-like, optional
+        The file to write (default: the result's name with ``suffix``).
+    suffix : str
+        The ending the file must have.
+    write : callable
+        ``write(res, target, summary=dict or None)``, writing atomically.
+
+    Returns
+    -------
+    Path
+        The file written.
+
+    Raises
+    ------
+    ScenarioError
+        An unreadable result file.
+    OutputError
+        The target cannot be written (checked before the file is read).
+    """
+    from pvfc.io.netcdf import load_result  # start-up: the reader's imports
+    from pvfc.io.output import check_file, record
+    from pvfc.io.ros2_mcap import summary_beside
+
+    result = Path(result)
+    target = Path(out) if out is not None else result.with_suffix(suffix)
+    check_file(target, suffixes=(suffix,), inputs=[result])
+    res = load_result(result)
+    try:
+        write(res, target, summary=summary_beside(result))
+        record(target.parent, [target])  # beside result.nc in its set: pvfc's file too
+    except OSError as e:
+        raise OutputError(f"--out {target}: cannot write it ({e.strerror or e})") from None
+    return target
 
 
 def inside(path, folder) -> bool:

@@ -43,6 +43,12 @@ STREAMED_PER_SAMPLE = (16, 8)
 #: a log above this size (bytes) is streamed into its file by ``pvfc run`` by default
 STREAM_AUTO_BYTES = 64 * 1024**2
 
+#: most integrator steps of a run (``duration / period · substeps``): the paper's 60 s
+#: are 60 000; this bound is half an hour of a run. ``PVFC_MAX_STEPS`` raises it
+MAX_STEPS = 2_000_000_000
+#: integrator steps per second of wall time, for the estimate in a refusal (measured:
+#: the paper preset, two robots, one core: about 1e6 steps/s once compiled)
+STEPS_PER_S = 1e6
 #: most Adam steps of ``pvfc tune`` (each a gradient through a whole run)
 MAX_TUNE_STEPS = 100_000
 #: longest warm-up of ``pvfc analyze --settle`` (simulated s), and a range check's bound
@@ -164,9 +170,17 @@ def check_limits(scenario: Scenario, streamed: bool = False) -> None:
     if n > MAX_ROBOTS:
         key = "payload.n" if isinstance(scenario.payload, PolygonSpec) else "payload.attachments"
         raise ScenarioError(f"{key}: {n} robots; at most {MAX_ROBOTS} are supported")
+    t = scenario.timing
+    steps = math.floor(scenario.duration / t.period) * float(t.n_substeps)
+    most = _env_int("PVFC_MAX_STEPS", MAX_STEPS)
+    if steps > most:
+        raise ScenarioError(
+            f"timing: {scenario.duration:g} s at period {t.period:g} s with "
+            f"{t.n_substeps} substeps is {steps:.3g} integrator steps (about "
+            f"{steps / STEPS_PER_S / 3600:.3g} h); at most {most:.3g} (PVFC_MAX_STEPS raises it)"
+        )
     need, limit = estimate_memory(scenario, streamed), memory_limit()
     if need > limit:
-        t = scenario.timing
         raise ScenarioError(
             f"duration: a run of {scenario.duration:g} s with {n} robots logs "
             f"{samples(scenario):.3g} samples (period {t.period:g} s, log_every "
@@ -191,6 +205,18 @@ def _env_int(name: str, default: int) -> int:
     if not re.fullmatch(r"[0-9]{1,12}", text) or int(text) < 1:
         raise ScenarioError(f"{name} = {text[:40]!r} is not a positive integer")
     return int(text)
+
+
+def check_env_ints() -> None:
+    """Refuse a ``PVFC_MAX_STEPS``, ``PVFC_MAX_VARIANTS`` or ``PVFC_MAX_WORKERS`` that
+    is not a positive integer (before a command starts).
+
+    Raises
+    ------
+    ScenarioError
+    """
+    for name in ("PVFC_MAX_STEPS", "PVFC_MAX_VARIANTS", "PVFC_MAX_WORKERS"):
+        _env_int(name, 1)
 
 
 def max_variants() -> int:

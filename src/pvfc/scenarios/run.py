@@ -135,6 +135,50 @@ def scenario_metrics(result: Result) -> dict:
     )  # fmt: skip
 
 
+def refuse_errors(findings) -> None:
+    """Raise the pre-run checks' errors (:func:`pvfc.scenarios.checks.run_checks`) as
+    one :class:`ScenarioError`, a line each: what ``pvfc run`` refuses, and so what
+    ``pvfc validate`` refuses (:func:`check_scenario`).
+
+    Parameters
+    ----------
+    findings : list of Finding
+        The checks' findings; those of level ``error`` are raised.
+
+    Raises
+    ------
+    ScenarioError
+    """
+    errors = [f for f in findings if f.level == "error"]
+    if errors:
+        raise ScenarioError("\n".join(f"{f.check}: {f.message}" for f in errors))
+
+
+def check_scenario(s) -> list:
+    """The pre-run checks of a run of ``s``, as :func:`simulate_scenario` does them
+    before it runs: the errors raised, the warnings returned.
+
+    Parameters
+    ----------
+    s : Scenario
+        A validated scenario.
+
+    Returns
+    -------
+    list of Finding
+        The warnings.
+
+    Raises
+    ------
+    ScenarioError
+        The scenario cannot be built, or a check finds an error (the energy margin of
+        an over-fast field, say).
+    """
+    findings, _ = run_checks(build_checked(s))
+    refuse_errors(findings)
+    return findings
+
+
 def simulate_scenario(
     scenario, *, duration: float | None = None, progress=None, check: bool = True, sink=None
 ) -> Result:
@@ -165,9 +209,7 @@ def simulate_scenario(
     built = build_checked(s)
     findings, margins = run_checks(built)
     if check:
-        errors = [f for f in findings if f.level == "error"]
-        if errors:
-            raise ScenarioError("\n".join(f"{f.check}: {f.message}" for f in errors))
+        refuse_errors(findings)
         for f in findings:
             cat = PredictedUnstableWarning if f.check == "margins" else UserWarning
             warnings.warn(f"{f.check}: {f.message}", cat, stacklevel=2)
