@@ -164,7 +164,8 @@ def test_identify_command_and_the_loop_closed(tmp_path):
     payload); `experiment` run with that snippet: the dead-reckoning drift at 60 s at
     least 5x smaller than with the nominal model (measured: 2000x), contour and
     orientation errors within 20 % of the run with the true model (measured: -3 %, -2 %);
-    the identification deterministic."""
+    the identification deterministic, both robots' parameters and the payload's within 3
+    standard errors."""
     import yaml
     from typer.testing import CliRunner
 
@@ -189,7 +190,16 @@ def test_identify_command_and_the_loop_closed(tmp_path):
         assert b < a / 5
     for k in ("contour_error_rms", "orientation_error_rms"):
         assert abs(ident[k] / true[k] - 1) < 0.2, (k, ident[k], true[k])
-    assert identify(log).snippet() == (tmp_path / "m.yaml").read_text()
+    res = identify(log)
+    assert res.snippet() == (tmp_path / "m.yaml").read_text()
+    _, _, payload = _truth("experiment")
+    for p, e in zip(robots, res.estimates, strict=True):
+        true = {"m_b": p.m_b, "a": p.a, "I_b": p.I_b, "I_w": p.I_w,
+                "viscous": friction.viscous, "coulomb": friction.coulomb}
+        for k in PHYSICAL:
+            assert abs(e.values[k] - true[k]) <= 3 * e.stderr[k], (k, e.values[k], true[k])
+    for k, v in (("mass", payload.mass), ("inertia", payload.inertia)):
+        assert abs(res.payload[k] - v) <= 3 * res.payload[k + "_stderr"], k
 
 
 def test_snippet_is_a_controller_model_and_report_names_all(robot0):
