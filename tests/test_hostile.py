@@ -1299,3 +1299,34 @@ def test_obstacles_over_a_circle_or_an_ellipse_check_and_run(tmp_path, base):
     assert r.exit_code == 0, r.output
     r = runner.invoke(app, ["run", str(f), "-q", "--no-figures", "--out", str(tmp_path / "o")])
     assert r.exit_code == 0, r.output
+
+
+# -- faults of the machine: a full disk ------------------------------------------------------
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 1 MB tmpfs with 700 kB free (root only: skipped elsewhere)."""
+    d = tmp_path / "disk"
+    d.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(d)],
+                      capture_output=True, check=False).returncode != 0:  # fmt: skip
+        pytest.skip("cannot mount a small tmpfs here")
+    (d / "filler").write_bytes(b"\0" * 300_000)
+    yield d
+    subprocess.run(["umount", str(d)], check=False)
+
+
+def test_full_disk_refused_up_front_by_the_estimate(small_disk):
+    r = cli("run", "paper", "--duration", "2", "-q", "--out", "o", cwd=small_disk, timeout=60)
+    input_error(r, "needs about", "free on that device")
+    assert tree(small_disk) == {"filler"}
+
+
+@pytest.mark.parametrize("stream", [[], ["--stream"]])
+def test_disk_full_during_the_write_exit_2_nothing_left(small_disk, monkeypatch, stream):
+    from pvfc.safeio import places
+
+    monkeypatch.setattr(places, "SPACE_MARGIN", 0)  # past the estimate: the write fails
+    monkeypatch.chdir(small_disk)
+    r = runner.invoke(app, ["run", "paper", "--duration", "2", "-q", "--out", "o", *stream])
+    input_error(r, "No space left on device", "nothing was written")
+    assert tree(small_disk) == {"filler"}

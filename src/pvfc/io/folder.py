@@ -34,6 +34,7 @@ from pvfc.io.output import OutputError, OutputSet, safe_component, summary_json
 from pvfc.registry import PARTS
 from pvfc.runtime import configure
 from pvfc.safeio.atomic import write_text
+from pvfc.safeio.places import why_not_written
 from pvfc.scenarios import limits
 from pvfc.scenarios.load import ScenarioError, load_scenario
 from pvfc.viz.painter import Painter
@@ -289,9 +290,14 @@ def simulate_to(
         return simulate_scenario(scenario, progress=progress)
     from pvfc.io.stream import ResultStream  # start-up, as above
 
-    with ResultStream(stream_to) as sink:  # discarded unless committed (an error, Ctrl-C)
-        res = simulate_scenario(scenario, progress=progress, sink=sink)
-        sink.commit(res)
+    try:
+        with ResultStream(stream_to) as sink:  # discarded unless committed (an error, Ctrl-C)
+            res = simulate_scenario(scenario, progress=progress, sink=sink)
+            sink.commit(res)
+    except OSError as e:  # a full disk, a folder made read-only during the run
+        raise OutputError(
+            f"cannot write the streamed result ({why_not_written(e)}); nothing was written"
+        ) from None
     return res
 
 
@@ -336,7 +342,7 @@ def write_run(
             res.plot(folder)
     except OSError as e:
         raise OutputError(
-            f"cannot write the results ({e.strerror or e}); nothing was written"
+            f"cannot write the results ({why_not_written(e)}); nothing was written"
         ) from None
     return why
 

@@ -18,7 +18,9 @@ in-memory run gives (a test checks this).
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
+import shutil
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 
@@ -89,6 +91,22 @@ class FileData(Mapping):
         return f"FileData({str(self.path)!r}, {len(self._names)} variables)"
 
 
+#: free space kept beyond a chunk's bytes (HDF5's metadata, the coordinates at commit)
+ROOM = 4 * 2**20
+
+
+def _room_for(path: Path, nbytes: int) -> None:
+    """Raise ``ENOSPC`` before a chunk is handed to HDF5 on a device without room for
+    it: HDF5 (through h5py) can crash the process when the file system fills up in
+    the middle of a write, where a refusal beforehand is an ordinary error."""
+    try:
+        free = shutil.disk_usage(path.parent).free
+    except OSError:
+        return
+    if free < 2 * nbytes + ROOM:
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+
 class ResultStream:
     """A result file written chunk by chunk: the log sink of a long run.
 
@@ -128,6 +146,7 @@ class ResultStream:
         if start != self._n:
             raise ValueError(f"chunks out of order: sample {start} after {self._n}")
         n = next(iter(data.values())).shape[0] if data else 0
+        _room_for(self.tmp, sum(np.asarray(v).nbytes for v in data.values()))
         if not self._names:
             self._names = define_variables(self._f, data, chunks=H5_CHUNK)
         self._f.resize_dimension("time", start + n)

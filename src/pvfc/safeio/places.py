@@ -21,7 +21,7 @@ from pathlib import Path
 
 from pvfc.safeio.render import quote
 
-__all__ = ["SPACE_MARGIN", "OutputError", "check_file", "check_folder"]
+__all__ = ["SPACE_MARGIN", "OutputError", "check_file", "check_folder", "why_not_written"]
 
 #: room kept free beyond an output's estimate (bytes): metadata, the figures' files
 SPACE_MARGIN = 16 * 2**20
@@ -52,12 +52,14 @@ def _need_space(where: Path, need_bytes: int, shown: str, option: str) -> None:
         return  # no figure to compare with: the write itself reports a full disk
     if free < need_bytes + SPACE_MARGIN:
         raise OutputError(
-            f"{option} {shown}: the output needs about {_mb(need_bytes)} and "
-            f"{_mb(free)} is free on that device"
+            f"{option} {shown}: the output needs about {_mb(need_bytes)} (and "
+            f"{_mb(SPACE_MARGIN)} to spare); {_mb(free)} is free on that device"
         )
 
 
 def _mb(n: float) -> str:
+    if n < 2**20:
+        return f"{n / 2**10:.0f} kB"
     return f"{n / 2**20:.0f} MB" if n < 2**30 else f"{n / 2**30:.1f} GB"
 
 
@@ -190,3 +192,28 @@ def check_folder(
     return p
 
 
+
+
+def why_not_written(e: OSError) -> str:
+    """A failed write's reason in a few words (``No space left on device``): the
+    system's text for its ``errno``, also where h5py puts the number inside a long
+    HDF5 message of its own.
+
+    Parameters
+    ----------
+    e : OSError
+        The error.
+
+    Returns
+    -------
+    str
+    """
+    import re
+
+    num = e.errno
+    if num is None:
+        m = re.search(r"errno = ([0-9]{1,4})", str(e))
+        num = int(m.group(1)) if m else None
+    if num:
+        return os.strerror(num)
+    return e.strerror or quote(str(e), 200)
