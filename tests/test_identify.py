@@ -177,7 +177,7 @@ def test_identify_command_and_the_loop_closed(tmp_path):
     write_log(log, simulate_log())
     r = CliRunner().invoke(app, ["identify", str(log), "--out", str(tmp_path / "m.yaml")])
     assert r.exit_code == 0, r.output
-    assert "not identified: castor_mass" in r.output
+    assert "\nnot identified: castor_mass" in r.output and "\\n" not in r.output
     model = yaml.safe_load((tmp_path / "m.yaml").read_text())["controller"]["model"]
     robots, friction, _ = _truth("experiment")
     for p, e in zip(robots, model["robots"]["each"], strict=True):

@@ -423,7 +423,8 @@ def identify_cmd(log: Annotated[Path, typer.Argument(help="LOG.nc")],
     from pvfc.identify import identify_to_file
 
     with _input_errors(ValueError):
-        out.print(_e(identify_to_file(log, out_file)), highlight=False)
+        report = identify_to_file(log, out_file)  # lines escaped each, the breaks kept
+        out.print("\n".join(map(_e, report.splitlines())), highlight=False)
 
 def main() -> None:
     """The ``pvfc`` script (and ``python -m pvfc``): :data:`app` run by
