@@ -70,6 +70,12 @@ WARN_DEAD_RECKONING = 0.1  # m, dead-reckoned position error at the end
 WARN_OBJECT_ESTIMATE = 0.05  # m, rms of a robot's object-centre estimate error
 WARN_SATURATION = 0.01  # fraction of samples with a wheel torque at its limit
 WARN_ORIENTATION = np.pi / 4  # rad, |φ − φ_d| in the metrics window: the task is lost
+# "task lost" (issue 28): the task's tolerance is a fraction of the payload's reach
+# ρ = max_i |a_i| (the rod's half-length, 0.4 m: 0.1 m), the scale on which the robots
+# grasp and carry it; every preset's nominal run stays below a tenth of it (experiment:
+# contour max 1.7e-2 m), the figure eight with the experiment's sensing passes it in 30 s
+WARN_TASK_FRACTION = 0.25  # the tolerance ℓ = WARN_TASK_FRACTION ρ (m)
+WARN_ORIENTATION_RMS = np.pi / 8  # rad, rms of φ − φ_d in the metrics window
 
 
 def compute_metrics(
@@ -118,6 +124,7 @@ def compute_metrics(
         **_contact_metrics(result, t, dist, disturbance_end, recovery_tolerance),
         **_obstacle_metrics(d, reference),
         **_paced_metrics(d, m, reference.nominal_rate),
+        **_task_metrics(d, m, attachments),
     }
 
 
@@ -173,14 +180,40 @@ def _paced_metrics(d, m, rate) -> dict:
         return {}
     s, sd = d["pseudo_time"], d["pseudo_time_rate"]
     spread = float(np.max(s.max(axis=1) - s.min(axis=1)))
+    # the spread as path length: the path's speed per rad of pseudo-time, |V|/ω averaged
+    # over the run (a lap's length over 2π on a path of constant speed)
+    per_rad = float(np.mean(np.hypot(d["field_vx"], d["field_vy"])) / rate) if rate else None
+    out = {
+        "pseudo_time_spread": spread,
+        "pseudo_time_spread_length": None if per_rad is None else spread * per_rad,
+    }
     if not m.any():
-        return {"pseudo_time_spread": spread}
+        return out
     sw = s[m, 0]
     return {
         "laps": float((sw[-1] - sw[0]) / (2.0 * np.pi)),
         "pace_ratio": float(np.mean(sd[m]) / rate) if rate else None,
-        "pseudo_time_spread": spread,
+        **out,
     }
+
+
+def _task_metrics(d, m, attachments) -> dict:
+    """The task's tolerance ``ℓ = WARN_TASK_FRACTION · max_i |a_i|`` (m) and, with the
+    robots' own object estimates, their largest disagreement in the metrics window
+    ``max_t max_{i,j} |x̂_o,i − x̂_o,j|`` (m): what :func:`run_warnings` compares."""
+    if attachments is None or not len(d["object_x"]):
+        return {}
+    out = {"task_tolerance": WARN_TASK_FRACTION * float(np.max(np.hypot(*np.asarray(
+        attachments, dtype=float).T)))}  # fmt: skip
+    if "wrench_x" in d and m.any():
+        # a wall or a hold may keep the object off the path: then the contour is not lost
+        w = np.abs(d["wrench_x"][m]) + np.abs(d["wrench_y"][m]) + np.abs(d["wrench_torque"][m])
+        out["environment_in_window"] = bool(np.any(w > 0))
+    if "object_x_est" in d and m.any():
+        x, y = d["object_x_est"][m], d["object_y_est"][m]
+        gap = np.hypot(x[:, :, None] - x[:, None, :], y[:, :, None] - y[:, None, :])
+        out["object_estimate_spread"] = float(np.max(gap))
+    return out
 
 
 def _obstacle_metrics(d, reference) -> dict:
@@ -278,9 +311,49 @@ def run_warnings(metrics: dict, *, passive: bool = True) -> list[str]:
             f"orientation lost: |φ − φ_d| reaches {eo:.2f} rad in the metrics window "
             f"(threshold π/4): the object turns away from its reference"
         )
+    out += _task_warnings(metrics)
     st = metrics.get("saturation_time") or 0.0
     if st > WARN_SATURATION:
         out.append(f"wheel torques at their limit {st:.1%} of the time")
+    return out
+
+
+def _task_warnings(metrics: dict) -> list[str]:
+    """"Task lost" (issue 28): the contour error, the orientation error's rms, the
+    robots' pseudo-time copies (as path length) and their object estimates against the
+    task's tolerance ``ℓ`` (``task_tolerance``; README "Results", thresholds above).
+
+    The contour bound is skipped round obstacles (the object leaves the path on purpose:
+    the contour distance is to the unmodulated path) and while the environment acts on
+    the object in the metrics window (a wall or a hold keeps it off the path)."""
+    out = []
+    tol = metrics.get("task_tolerance")
+    ec = metrics.get("contour_error_max")
+    held = "obstacle_clearance" in metrics or metrics.get("environment_in_window")
+    if tol and ec is not None and np.isfinite(ec) and ec > tol and not held:
+        out.append(
+            f"path lost: the contour error reaches {ec:.3f} m in the metrics window "
+            f"(tolerance {tol:.3f} m, {WARN_TASK_FRACTION:.0%} of the payload's reach)"
+        )
+    eo = metrics.get("orientation_error_rms")
+    if eo is not None and np.isfinite(eo) and eo > WARN_ORIENTATION_RMS:
+        out.append(
+            f"orientation error {eo:.2f} rad rms in the metrics window (threshold π/8): "
+            f"the object is not held at its reference"
+        )
+    sp = metrics.get("pseudo_time_spread_length")
+    if tol and sp is not None and sp > tol:
+        out.append(
+            f"pseudo-time copies apart: the robots' references drift "
+            f"{metrics['pseudo_time_spread']:.3f} rad ({sp:.3f} m of path) apart "
+            f"(tolerance {tol:.3f} m)"
+        )
+    eg = metrics.get("object_estimate_spread")
+    if tol and eg is not None and eg > tol:
+        out.append(
+            f"object estimates disagree: the robots' object-centre estimates are up to "
+            f"{eg:.3f} m apart in the metrics window (tolerance {tol:.3f} m)"
+        )
     return out
 
 
