@@ -1330,3 +1330,15 @@ def test_disk_full_during_the_write_exit_2_nothing_left(small_disk, monkeypatch,
     r = runner.invoke(app, ["run", "paper", "--duration", "2", "-q", "--out", "o", *stream])
     input_error(r, "No space left on device", "nothing was written")
     assert tree(small_disk) == {"filler"}
+
+
+def test_an_animation_of_too_many_frames_is_refused_before_drawing(base, tmp_path, monkeypatch):
+    from pvfc.io import figure_files
+
+    monkeypatch.setattr(figure_files, "MAX_FRAMES", 50)  # the 0.2 s result has 100 samples
+    out = tmp_path / "a.gif"
+    t = time.perf_counter()
+    r = runner.invoke(app, ["animate", str(base / "result.nc"), "--out", str(out),
+                            "--speedup", "0.01"])  # fmt: skip
+    input_error(r, "100 frames", "--max-frames")
+    assert time.perf_counter() - t < 20 and not out.exists()

@@ -18,11 +18,15 @@ from pvfc.io.output import OutputError, check_file, check_folder, record
 from pvfc.runtime import configure
 from pvfc.safeio.render import quote
 from pvfc.scenarios.load import ScenarioError
+from pvfc.viz.frames import frame_indices
 
 #: the renderers of :func:`animate_file`
 RENDERERS = ("matplotlib", "mujoco")
+#: most frames of an animation without an explicit ``--max-frames`` (each frame is held
+#: as an image of about 1 MB until the video is written, and drawn in about 40 ms)
+MAX_FRAMES = 1000
 
-__all__ = ["RENDERERS", "animate_file", "check_animation", "plot_file"]
+__all__ = ["MAX_FRAMES", "RENDERERS", "animate_file", "check_animation", "plot_file"]
 
 
 def plot_file(result, out=None) -> list[Path]:
@@ -143,6 +147,14 @@ def animate_file(
     res = load_result(result)
     if len(res.time) < 2:
         raise ScenarioError(f"{result}: one sample only; nothing to animate")
+    n = len(frame_indices(res.time, fps, speedup, max_frames))
+    if max_frames is None and n > MAX_FRAMES:
+        raise ScenarioError(
+            f"--speedup {speedup:g} at --fps {fps} makes {n} frames of this "
+            f"{float(res.time[-1] - res.time[0]):g} s result (about {n} MB held and "
+            f"{n / 25:.0f} s to draw); at most {MAX_FRAMES} unless --max-frames is given: "
+            "raise --speedup, lower --fps, or give --max-frames"
+        )
     writable_folder(out.parent)
     kw = dict(fps=fps, speedup=speedup, max_frames=max_frames)
     fallback = None
