@@ -42,7 +42,6 @@ print(json.dumps({"x64": bool(jax.config.jax_enable_x64), "dtypes": dtypes,
 
 def _env() -> dict:
     env = {k: v for k, v in os.environ.items() if not k.startswith(("JAX_", "PVFC_XLA"))}
-    env.setdefault("PVFC_CACHE_DIR", "/work/cache")
     return env
 
 
@@ -143,6 +142,14 @@ check = {"max_speed": r.max_speed - np.sqrt(2.0) / 3.0}
 r = pvfc.simulate("paper", duration=0.2)
 out = [np.asarray(r[k]) for k in ("object_x", "object_phi", "energy")]
 """,
+    "scenarios.run.simulate_scenario": """
+from pvfc.scenarios.run import simulate_scenario
+r1 = simulate_scenario("paper", duration=0.2)
+r2 = simulate_scenario("paper", duration=0.2)  # the first build's loop, reused
+out = [np.asarray(r[k]) for r in (r1, r2) for k in ("object_x", "object_phi", "energy")]
+check = {"rerun": max(float(np.max(np.abs(np.asarray(r1[k]) - np.asarray(r2[k]))))
+                      for k in ("object_x", "object_phi", "energy"))}
+""",
     "simulate_batch": """
 b = pvfc.simulate_batch(pvfc.load_scenario("paper", duration=0.2), {"payload.mass": [2.0, 2.5]})
 out = [np.asarray(r[k]) for r in b.results for k in ("object_x", "energy")]
@@ -152,7 +159,7 @@ out = [np.asarray(r[k]) for r in b.results for k in ("object_x", "energy")]
 #: what float64 computes and float32 cannot: the entry point's ``check`` values are at
 #: most this (float32's rounding is 6e-8 relative)
 TOLERANCE = {"drift": 1e-12, "passive": 1e-15, "skew": 1e-15, "jacobian": 1e-15,
-             "third": 1e-15, "max_speed": 1e-15}  # fmt: skip
+             "third": 1e-15, "max_speed": 1e-15, "rerun": 0.0}  # fmt: skip
 
 
 @pytest.mark.parametrize("entry", sorted(ENTRY_POINTS))

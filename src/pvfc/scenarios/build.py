@@ -50,6 +50,7 @@ from pvfc.plants.minimal import MinimalPlant
 from pvfc.plants.mjcf import MjcfOptions
 from pvfc.plants.mujoco import MujocoPlant
 from pvfc.registry import KINDS, PARTS
+from pvfc.runtime import ensure_x64
 from pvfc.scenarios import schema as sc
 from pvfc.sensors.observer import PhiObserver
 from pvfc.sensors.suite import SensorSuite
@@ -677,6 +678,9 @@ def build(s: sc.Scenario, duration: float | None = None) -> Built:
     ``v_I``
         The internal-force command, ``t -> value``.
     """
+    # every loop is built here: float64 before the first parameter array exists (a
+    # build in float32 ran with other numbers, and a second build failed to reuse it)
+    ensure_x64()
     robots = build_robots(s)
     payload = build_payload(s)
     po = s.plant
@@ -690,11 +694,17 @@ def build(s: sc.Scenario, duration: float | None = None) -> Built:
     reference = build_reference(s)
     c = s.controller
     bp = c.model.payload
+    if bp.attachments is not None and len(bp.attachments) != len(payload.attachments):
+        raise ValueError(
+            f"controller.model.payload.attachments has {len(bp.attachments)} points for "
+            f"{len(payload.attachments)} robots"
+        )
     believed = Payload(
         mass=payload.mass if bp.mass is None else bp.mass,
         inertia=payload.inertia if bp.inertia is None else bp.inertia,
-        attachments=payload.attachments,
-    )
+        attachments=payload.attachments if bp.attachments is None
+        else np.asarray(bp.attachments, dtype=float),
+    )  # fmt: skip
     believed_robots = build_believed_robots(s, robots)
     initial = build_initial(s, model, reference)
     timing = Timing(
