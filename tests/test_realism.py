@@ -2,6 +2,7 @@
 compensation, passivity under noise with the energy guard (docs/passivity.md)."""
 
 import warnings
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -11,6 +12,7 @@ import pytest
 import pvfc
 from pvfc.models import nomad_scout, stack_robots
 from pvfc.parts import Truth
+from pvfc.scenarios.load import ScenarioError
 from pvfc.sensors.suite import SensorSuite
 
 IDEAL = [
@@ -218,3 +220,36 @@ def test_joint_encoder_noise_has_its_stated_distribution():
     # the two robots' noises are independent
     n0, n1 = (r["phi_meas"][:, i] - r["object_phi"] for i in (0, 1))
     assert abs(np.corrcoef(n0, n1)[0, 1]) < 0.05
+
+
+def test_every_preset_states_its_believed_payload():
+    """The believed payload (issue 28, deliver 7) is written out in each preset's YAML:
+    its mass, inertia and attachments (``null``: the true payload's)."""
+    import yaml
+
+    from pvfc.scenarios.load import preset_names
+
+    root = Path(pvfc.__file__).parent / "scenarios" / "presets"
+    for name in preset_names():
+        raw = yaml.safe_load((root / f"{name}.yaml").read_text())
+        stated = raw["controller"]["model"]["payload"]
+        assert set(stated) == {"mass", "inertia", "attachments"}, name
+
+
+def test_the_believed_attachments_enter_the_grasp():
+    """``controller.model.payload.attachments`` equal to the rod's own points gives the
+    same arrays bit for bit; 2 cm off changes the torques (the grasp matrix and the
+    internal-force basis, MODEL.md §4) and not the plant's first sample; a count that
+    differs from the robots' is refused."""
+    a = _run("paper", duration=0.5)
+    same = _run("paper", "controller.model.payload.attachments=[[-0.4, 0.0], [0.4, 0.0]]",
+                duration=0.5)  # fmt: skip
+    for k in a.data:
+        assert a[k].tobytes() == same[k].tobytes(), k
+    off = _run("paper", "controller.model.payload.attachments=[[-0.42, 0.0], [0.38, 0.0]]",
+               duration=0.5)  # fmt: skip
+    assert not np.array_equal(a["torque_right"], off["torque_right"])
+    np.testing.assert_array_equal(a["object_x"][:1], off["object_x"][:1])
+    with pytest.raises(ScenarioError, match="attachments has 3 points for 2 robots"):
+        _run("paper", "controller.model.payload.attachments=[[-0.4, 0], [0.4, 0], [0, 0.1]]",
+             duration=0.5)

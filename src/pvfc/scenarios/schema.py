@@ -416,6 +416,24 @@ class SuperquadricObstacleSpec(Model):
     inflate: NonNegFloat = 0.0
 
 
+class PaceCorrectionSpec(Model):
+    """Each robot's pull of its own pseudo-time toward its own object estimate's
+    projection on the path, ``ds_i/dt = ṡ_i + gain (s*_i − s_i)`` (no communication; the
+    energy identity unchanged: :class:`pvfc.fields.reference.PacedReference`, docs/fields.md
+    "Self-paced copies kept together").
+
+    Attributes
+    ----------
+    gain : float
+        ``k_s`` (1/s), > 0.
+    steps : int
+        Gauss–Newton steps of the projection from the current ``s_i``, ≥ 1.
+    """
+
+    gain: PositiveFloat = 0.5
+    steps: int = Field(3, ge=1, le=20)
+
+
 class FigureEightSpec(FieldSpecBase):
     """A self-paced figure eight (lemniscate of Gerono) for the object's centre:
     ``q_d(s) = c + R(α) (a sin s, b sin 2s)``, which crosses itself at ``c``, followed
@@ -447,6 +465,9 @@ class FigureEightSpec(FieldSpecBase):
         ``m_s,ref`` (m²/rad²), > 0: the pseudo-time's inertia per kg of each robot's
         virtual mass (``m_s,i = c_i m_s,ref``); default ``(L/2π)²``, so that at the
         nominal pace the pseudo-time holds about as much kinetic energy as the object.
+    correction : PaceCorrectionSpec, optional
+        Self-paced copies kept together from each robot's own estimate (default: none,
+        each copy open, as the paper's).
     """
 
     ANGLES: ClassVar[tuple[str, ...]] = ("angle",)
@@ -459,6 +480,7 @@ class FigureEightSpec(FieldSpecBase):
     length: PositiveFloat = 0.3
     s0: float = 0.0
     pacing_inertia: PositiveFloat | None = None
+    correction: PaceCorrectionSpec | None = None
 
     def consistent(self, scenario: Scenario) -> None:
         """A controller that drives the pseudo-time (registered ``paced``), and an
@@ -608,16 +630,25 @@ Signal = Annotated[ConstantSignal | StepSignal | SineSignal, Field(discriminator
 
 
 class BelievedPayload(Model):
-    """What the controllers believe of the payload (a model mismatch when it differs).
+    """What the controllers believe of the payload (a model mismatch when it differs):
+    its mass and inertia in the object-level dynamics (MODEL.md §5) and the attachment
+    points of the grasp matrix and the internal-force basis (MODEL.md §4).
+
+    ``null`` (the default) is the true payload's value, stated explicitly in every
+    preset (issue 28): an identified payload (``pvfc identify``) gives numbers here.
 
     Attributes
     ----------
     mass, inertia : float or None
-        Believed mass (kg) and yaw inertia (kg m²); unset: the true value.
+        Believed mass (kg) and yaw inertia (kg m²); ``None``: the true value.
+    attachments : list of (float, float) or None
+        Believed joint points ``a_i`` in the object frame (m), one per robot;
+        ``None``: the true ones.
     """
 
     mass: PositiveFloat | None = None
     inertia: PositiveFloat | None = None
+    attachments: list[Vec2] | None = Field(default=None, min_length=2)
 
 
 class BelievedRobots(Model):
@@ -749,7 +780,9 @@ class ControllerSpecBase(Section):
             )
             if old:
                 model = dict(data.get("model") or {})
-                if model.get("payload"):
+                stated = model.get("payload") or {}
+                # a preset states the true payload as nulls (BelievedPayload): no conflict
+                if not isinstance(stated, dict) or any(v is not None for v in stated.values()):
                     raise ValueError("give controller.model.payload, not also assumed_payload")
                 model["payload"] = old
                 data["model"] = model

@@ -39,6 +39,7 @@ controller:
   # the identified model: nominal robots, the true payload, the identified friction
   model:
     robots: {preset: nomad_scout}
+    payload: {mass: null, inertia: null, attachments: null}
     friction: {viscous: 0.0002, coulomb: 0.0004, coulomb_smoothing: 0.05}
   compensation: 0.8
   energy_guard: true

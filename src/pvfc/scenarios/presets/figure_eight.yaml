@@ -40,6 +40,9 @@ controller:
   phi_off: 0.0
   orientation: tangent
   v_I: 0.0
+  # the believed payload (MODEL.md §4-§5): null is the true payload's value, no mismatch
+  model:
+    payload: {mass: null, inertia: null, attachments: null}
 sensors:
   force: {filter: first_order, bandwidth: 10.0}
   observer: {type: minimal_order, poles: [-50.0, -50.0]}

@@ -31,6 +31,9 @@ controller:
   phi_off: 0.0
   orientation: constant
   v_I: 0.0
+  # the believed payload (MODEL.md §4-§5): null is the true payload's value, no mismatch
+  model:
+    payload: {mass: null, inertia: null, attachments: null}
 sensors:
   force: {filter: ideal}
   observer: {type: exact}

@@ -8,7 +8,9 @@ description: >
   --set controller.type=centralized or tracking to compare.
 payload: {type: rod, half_length: 0.4, mass: 2.0}
 field: {type: circle, center: [0.0, 0.0], radius: 1.0, speed: 0.2, epsilon: 0.05}
-controller: {type: decentralized, mu: 1.0, rho: [0.5, 0.5], energy_ref: 0.5, gamma_ref: 10.0, Kp: 2.0, Kd: 1.0}
+# the believed payload (MODEL.md §4-§5): null is the true payload's value, no mismatch
+controller: {type: decentralized, mu: 1.0, rho: [0.5, 0.5], energy_ref: 0.5, gamma_ref: 10.0, Kp: 2.0, Kd: 1.0,
+             model: {payload: {mass: null, inertia: null, attachments: null}}}
 initial:
   object: {x: 1.0, y: 0.0, phi: desired}
   heading: against_travel

@@ -15,7 +15,8 @@ controller:
   gamma_ref: 10.0
   Kp: 2.0
   Kd: 1.0
-  model: {payload: {mass: 2.0}}
+  # the believed payload: 2 kg against the true 4 kg; inertia and attachments true
+  model: {payload: {mass: 2.0, inertia: null, attachments: null}}
 initial:
   object: {x: 1.3, y: 0.0, phi: desired}
   heading: against_travel

@@ -23,6 +23,9 @@ controller:
   gamma_ref: 10.0
   Kp: 2.0
   Kd: 1.0
+  # the believed payload (MODEL.md §4-§5): null is the true payload's value, no mismatch
+  model:
+    payload: {mass: null, inertia: null, attachments: null}
 sensors:
   force: {filter: first_order, bandwidth: 10.0}
   observer: {type: minimal_order, poles: [-50.0, -50.0]}
