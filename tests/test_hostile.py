@@ -1342,3 +1342,61 @@ def test_an_animation_of_too_many_frames_is_refused_before_drawing(base, tmp_pat
                             "--speedup", "0.01"])  # fmt: skip
     input_error(r, "100 frames", "--max-frames")
     assert time.perf_counter() - t < 20 and not out.exists()
+
+
+@pytest.mark.parametrize("name", ["../../esc", "/abs/esc", "..", "a/../../esc"])
+def test_tune_default_out_stays_inside_runs(name):
+    from pvfc.io.folder import default_out
+
+    s = load_scenario("paper", f"name={json.dumps(name)}")
+    out = default_out(s) / "tune.json"
+    assert out.parts[0] == "runs" and len(out.parts) == 3 and ".." not in out.parts
+
+
+@pytest.mark.slow
+def test_tune_with_an_escaping_name_writes_inside_runs(tmp_path):
+    """Through the real CLI (a 1-step tuning: ~40 s with its compilation)."""
+    work = tmp_path / "a" / "b"
+    work.mkdir(parents=True)
+    (work / "s.yaml").write_text("name: ../../esc\nduration: 0.1\n")
+    r = cli("tune", "s.yaml", "--vary", "controller.Kd", "--steps", "1", "-q", cwd=work)
+    assert r.returncode == 0, r.stderr
+    assert tree(tmp_path) == {"a", "a/b", "a/b/s.yaml", "a/b/runs", "a/b/runs/esc",
+                              "a/b/runs/esc/tune.json"}  # fmt: skip
+
+
+# -- unclear messages ------------------------------------------------------------------------
+@pytest.mark.parametrize("kind", ["folder", "fifo", "dev-zero link", "toml duplicate"])
+def test_not_a_scenario_file_is_named_for_what_it_is(tmp_path, kind):
+    f = tmp_path / "s.yaml"
+    if kind == "folder":
+        f.mkdir()
+        words = ["is a folder"]
+    elif kind == "fifo":
+        os.mkfifo(f)
+        words = ["not a regular file"]
+    elif kind == "dev-zero link":
+        f.symlink_to("/dev/zero")
+        words = ["not a regular file"]
+    else:
+        f = tmp_path / "s.toml"
+        f.write_text('name = "a"\nduration = 1.0\nname = "b"\n')
+        words = ["duplicate key 'name' (line 3)"]
+    t = time.perf_counter()
+    r = runner.invoke(app, ["validate", str(f)])
+    input_error(r, *words)
+    assert time.perf_counter() - t < 20
+
+
+def test_a_long_valid_out_is_accepted(tmp_path):
+    out = tmp_path / ("o" * 240)
+    r = runner.invoke(app, ["run", "paper", *SHORT, "--no-figures", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert (out / "result.nc").is_file()
+
+
+def test_a_huge_option_value_is_cut_in_the_message(base, tmp_path):
+    r = runner.invoke(app, ["animate", str(base / "result.nc"), "--out", str(tmp_path / "a.gif"),
+                            "--renderer", "x" * 100_000])  # fmt: skip
+    input_error(r, "--renderer")
+    assert len(r.output) < 1000

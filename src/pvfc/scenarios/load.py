@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import copy
 import itertools
+import os
+import re
 import tomllib
 import types
 import typing
@@ -135,6 +137,20 @@ def _check_tree(data: Any, where: str) -> None:
             stack.extend((v, depth + 1, f"{path}.{i}") for i, v in enumerate(node))
 
 
+def _toml_reason(e: Exception, text: str) -> str:
+    """tomllib's message, with the key named where it is a duplicate (tomllib says only
+    "Cannot overwrite a value" and the position)."""
+    msg = clip(str(e))
+    m = re.search(r"at line ([0-9]+)", msg)
+    if "overwrite" in msg and m:
+        lines = text.splitlines()
+        n = int(m.group(1))
+        if 0 < n <= len(lines) and "=" in lines[n - 1]:
+            key = lines[n - 1].split("=", 1)[0].strip()
+            return f"duplicate key {quote(key[:100])} (line {n}): {msg}"
+    return msg
+
+
 def read_mapping(source: str | Path) -> dict:
     """The raw mapping of a preset name or a ``.yaml``/``.yml``/``.toml`` file.
 
@@ -160,7 +176,13 @@ def read_mapping(source: str | Path) -> dict:
         is_file = path.is_file()
     except (ValueError, OSError):  # a NUL in the name, a name too long
         raise ScenarioError(f"not a usable file name: {quote(str(source))}") from None
-    if path.suffix.lower() in (".yaml", ".yml", ".toml", ".json") or is_file:
+    suffixed = path.suffix.lower() in (".yaml", ".yml", ".toml", ".json")
+    if not is_file and os.path.lexists(path) and (suffixed or str(source) not in preset_names()):
+        # there, but not a file a scenario is read from (a preset's name is the preset)
+        what = "a folder" if path.is_dir() else "not a regular file (a FIFO, a device, a "\
+            "socket or a broken link)"  # fmt: skip
+        raise ScenarioError(f"{quote(str(path))} is {what}; a scenario is a YAML or TOML file")
+    if suffixed or is_file:
         if not is_file:
             raise ScenarioError(f"scenario file not found: {quote(str(path))}")
         where = quote(str(path))
@@ -181,7 +203,7 @@ def read_mapping(source: str | Path) -> dict:
             try:
                 data = tomllib.loads(text)
             except tomllib.TOMLDecodeError as e:
-                raise ScenarioError(f"{where}: cannot parse: {clip(str(e))}") from None
+                raise ScenarioError(f"{where}: cannot parse: {_toml_reason(e, text)}") from None
             except RecursionError:
                 raise ScenarioError(f"{where}: cannot parse: nested too deeply") from None
         else:
