@@ -253,3 +253,45 @@ def test_the_believed_attachments_enter_the_grasp():
     with pytest.raises(ScenarioError, match="attachments has 3 points for 2 robots"):
         _run("paper", "controller.model.payload.attachments=[[-0.4, 0], [0.4, 0], [0, 0.1]]",
              duration=0.5)
+
+
+def test_the_hardware_page_quotes_the_margins():
+    """docs/hardware.md (issue 28, deliver 8): every stability limit it quotes is where
+    ``compute_margins`` changes its verdict (bisection), to the quoted digits, and the
+    joint offset's equals the closed form ``h* = sqrt(α M_r[1,1]/(2μ))`` to 1e-9 m."""
+    import re
+
+    from pvfc.control.margins import compute_margins, robot_parameter_limit
+    from pvfc.models.payload import rod
+    from pvfc.models.robot import base_mass_matrix
+    from pvfc.runtime import ensure_x64
+
+    ensure_x64()
+    text = (Path(__file__).parents[1] / "docs" / "hardware.md").read_text()
+    p, P = nomad_scout(), rod(0.4, 2.0)
+    design = dict(mu=1.0, force_bandwidth=10.0, period=0.002, Kp=2.0, Kd=1.0,
+                  observer_poles=(-50.0, -50.0))  # fmt: skip
+
+    def limit(name, lo, hi, **kw):
+        return robot_parameter_limit(p, P, name, lo, hi, **{**design, **kw}, tol=1e-9)
+
+    def agrees(q: str, x: float):
+        # to half a unit of the last quoted digit (the bisection's 1e-9 below that)
+        assert abs(float(q) - x) <= 0.5 * 10.0 ** -len(q.split(".")[1]) + 1e-9, (q, x)
+
+    h = limit("h", 0.01, 0.2)
+    alpha = 1 - np.exp(-10.0 * 0.002)
+    assert abs(h - np.sqrt(alpha * float(base_mass_matrix(p)[1, 1]) / 2.0)) < 1e-9
+    (q,) = re.findall(r"\*\*h\* = ([0-9.]+) m\*\*", text)
+    agrees(q, h)
+    for name, lo, hi in (("m_b", 1.0, 300.0), ("I_b", 0.1, 5.0), ("I_w", 1e-4, 0.1),
+                         ("r_w", 0.01, 0.2), ("b", 0.05, 0.5)):  # fmt: skip
+        (q,) = re.findall(rf"unstable (?:above|below) {name} = ([0-9.]+) ", text)
+        agrees(q, limit(name, lo, hi))
+    rows = re.findall(r"^\| ([0-9.]+) \| ([0-9.]+) \| ([0-9.]+) \|$", text, re.M)
+    assert len(rows) == 6
+    for mu, wf, q in rows:
+        agrees(q, limit("h", 0.005, 0.5, mu=float(mu), force_bandwidth=float(wf)))
+    m = compute_margins([p.replace(h=0.07)] * 2, P, **design)
+    assert not m.stable and "pole is −1.488" in text
+    agrees("1.488", -m.robots[0].pole_sideways)

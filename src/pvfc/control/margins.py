@@ -245,3 +245,77 @@ def orientation_loop_max_real_pole(
     a = np.polysub((inertia + mu_s2) * obs, [mu_s2 * p1 * p2])
     poly = np.polyadd(np.polymul(a, [1.0, 0.0, 0.0]), np.polymul([Kd, Kp], obs))
     return float(np.max(np.roots(poly).real))
+
+
+def robot_parameter_limit(
+    robots,
+    payload: Payload,
+    name: str,
+    lo: float,
+    hi: float,
+    *,
+    mu: float,
+    force_bandwidth: float | None,
+    period: float,
+    mode: str = "sampled",
+    Kp: float | None = None,
+    Kd: float | None = None,
+    observer_poles: tuple[float, float] | None = None,
+    tol: float = 1e-6,
+) -> float:
+    """Where :func:`compute_margins` changes its verdict as the robot field ``name``
+    (set on every robot) goes from ``lo`` to ``hi``: the stability limit by bisection.
+
+    For the joint offset ``h`` the sideways pole ``1 − α M_r[1,1]/(μ h²)`` leaves the
+    unit circle at ``h* = sqrt(α M_r[1,1]/(2μ))`` (MODEL.md §7): the paper's robots
+    (``M_r[1,1] = 0.6156 kg m²``), ``μ = 1 kg``, ``ω_f = 10 rad/s``, ``T_c = 2 ms`` give
+    ``h* = 0.0781 m``; tests/test_realism.py checks the bisection against it
+    (docs/hardware.md quotes it).
+
+    Parameters
+    ----------
+    robots
+        One :class:`RobotParams` or one per robot (the value of ``name`` replaced in
+        each).
+    payload
+        The payload.
+    name
+        A :class:`RobotParams` field (``h``, ``I_b``, ``I_w``, ``m_b``, …).
+    lo, hi
+        The bracket: the margins' verdict must differ at its ends.
+    mu, force_bandwidth, period, mode, Kp, Kd, observer_poles
+        As :func:`compute_margins`.
+    tol
+        Width of the final bracket (the field's unit).
+
+    Returns
+    -------
+    float
+        The bracket's midpoint once narrower than ``tol``.
+
+    Raises
+    ------
+    ValueError
+        The verdict is the same at both ends.
+    """
+    N = payload.n_robots
+    base = [robots] * N if isinstance(robots, RobotParams) else list(robots)
+
+    def stable(x: float) -> bool:
+        rs = [r.replace(**{name: float(x)}) for r in base]
+        return compute_margins(rs, payload, mu, force_bandwidth, period, mode, Kp, Kd,
+                               observer_poles).stable  # fmt: skip
+
+    s_lo = stable(lo)
+    if stable(hi) == s_lo:
+        raise ValueError(
+            f"{name}: the margins say {'stable' if s_lo else 'unstable'} at both {lo:g} and "
+            f"{hi:g}: no limit between them"
+        )
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        if stable(mid) == s_lo:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
