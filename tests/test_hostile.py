@@ -1400,3 +1400,47 @@ def test_a_huge_option_value_is_cut_in_the_message(base, tmp_path):
                             "--renderer", "x" * 100_000])  # fmt: skip
     input_error(r, "--renderer")
     assert len(r.output) < 1000
+
+
+# -- the fuzz extended: option values and result file contents ---------------------------------
+@given(
+    option=st.sampled_from(["--workers", "--scheduler"]),
+    value=st.one_of(st.integers(-10**6, 10**6).map(str), st.text(max_size=40),
+                    st.floats(allow_nan=True).map(str)),  # fmt: skip
+)
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+def test_fuzz_sweep_options_exit_2_or_name_the_study(tmp_path, option, value):
+    (tmp_path / "bad.yaml").write_text("name: st\nbase: paper\nsamples: 1\n")  # no random keys
+    r = runner.invoke(app, ["sweep", str(tmp_path / "bad.yaml"), "--out", str(tmp_path / "o"),
+                            option, value, "-q"])  # fmt: skip
+    assert r.exit_code == 2, r.output
+    assert r.exc_info is None or r.exc_info[0] is SystemExit, r.exc_info
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.fixture(scope="module")
+def result_bytes(base) -> bytes:
+    return (base / "result.nc").read_bytes()
+
+
+@given(data=st.data())
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+def test_fuzz_flipped_bytes_refused_or_unchanged(base, result_bytes, tmp_path, data):
+    """A result file with bytes flipped anywhere: an input error, a digest mismatch, or
+    (a byte HDF5 does not read) the same content; never another exception."""
+    from pvfc.io.netcdf import check_integrity
+
+    raw = bytearray(result_bytes)
+    for _ in range(data.draw(st.integers(1, 4))):
+        i = data.draw(st.integers(0, len(raw) - 1))
+        raw[i] ^= data.draw(st.integers(1, 255))
+    f = tmp_path / "r.nc"
+    f.write_bytes(bytes(raw))
+    try:
+        res = load_result(f, geometry=False)
+        check_integrity(res, f)
+    except ScenarioError:
+        return
+    ref = load_result(base / "result.nc", geometry=False)
+    for k in ref.data:
+        assert res.data[k].tobytes() == ref.data[k].tobytes(), k

@@ -162,13 +162,17 @@ def _check_declared_size(path: Path, where: str) -> None:
     """Refuse a file whose variables, as declared, exceed the memory a run may use
     (:func:`pvfc.scenarios.limits.memory_limit`), before any of them is read (xarray
     would read a dimension coordinate whole to index it)."""
-    import h5netcdf  # start-up: with the reader only
+    import h5py  # start-up: with the reader only
 
     from pvfc.scenarios.limits import memory_limit
 
-    with h5netcdf.File(path, "r") as f:
-        shapes = [(v.shape, v.dtype.itemsize) for v in f.variables.values()]
-    need = float(sum(float(np.prod(s, dtype=float)) * size for s, size in shapes))
+    # h5py, not h5netcdf: a damaged file makes h5netcdf's half-built File print an
+    # "Exception ignored" traceback from its finaliser
+    shapes: list = []
+    with h5py.File(path, "r") as f:
+        f.visititems(lambda _name, obj: shapes.append((obj.shape, obj.dtype.itemsize))
+                     if isinstance(obj, h5py.Dataset) else None)  # fmt: skip
+    need = float(sum(float(np.prod(s or (), dtype=float)) * size for s, size in shapes))
     limit = memory_limit()
     if need > limit:
         raise ScenarioError(
