@@ -1405,8 +1405,11 @@ def test_a_huge_option_value_is_cut_in_the_message(base, tmp_path):
 # -- the fuzz extended: option values and result file contents ---------------------------------
 @given(
     option=st.sampled_from(["--workers", "--scheduler"]),
-    value=st.one_of(st.integers(-10**6, 10**6).map(str), st.text(max_size=40),
-                    st.floats(allow_nan=True).map(str)),  # fmt: skip
+    value=st.one_of(
+        st.integers(-(10**6), 10**6).map(str),
+        st.text(max_size=40),
+        st.floats(allow_nan=True).map(str),
+    ),
 )
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 def test_fuzz_sweep_options_exit_2_or_name_the_study(tmp_path, option, value):
@@ -1444,3 +1447,35 @@ def test_fuzz_flipped_bytes_refused_or_unchanged(base, result_bytes, tmp_path, d
     ref = load_result(base / "result.nc", geometry=False)
     for k in ref.data:
         assert res.data[k].tobytes() == ref.data[k].tobytes(), k
+
+
+@pytest.fixture
+def read_only_disk(tmp_path):
+    """A read-only tmpfs (root only: skipped elsewhere); root cannot write it either."""
+    d = tmp_path / "ro"
+    d.mkdir()
+    ok = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64m", "tmpfs", str(d)],
+                        capture_output=True, check=False).returncode == 0  # fmt: skip
+    if not ok:
+        pytest.skip("cannot mount a tmpfs here")
+    (d / "x").mkdir()
+    subprocess.run(["mount", "-o", "remount,ro", str(d)], check=True)
+    yield d
+    subprocess.run(["umount", str(d)], check=False)
+
+
+@pytest.mark.parametrize(
+    "args",
+    [["run", "paper", *SHORT, "--out", "{d}/x/o"], ["export-mjcf", "paper", "--out", "{d}/m.xml"],
+     ["analyze", "paper", "--json", "{d}/a.json"], ["plot", "{res}", "--out", "{d}/x"],
+     ["report", "{res}", "--out", "{d}/r.html"], ["compare", "{res}", "--out", "{d}/c"]],
+)
+def test_read_only_file_system_exit_2_before_work(read_only_disk, base, args):
+    argv = [a.replace("{d}", str(read_only_disk)).replace("{res}", str(base / "result.nc"))
+            for a in args]  # fmt: skip
+    t = time.perf_counter()
+    r = runner.invoke(app, argv)
+    input_error(r)
+    assert "writ" in r.output  # "not writable", "cannot write into"
+    assert time.perf_counter() - t < 20
+    assert tree(read_only_disk) == {"x"}

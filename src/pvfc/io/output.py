@@ -474,6 +474,8 @@ class OutputSet:
             parent = parent.parent
         if not parent.is_dir():
             raise OutputError(f"--out {shown}: {parent} is not a folder")
+        if not _writable_folder(parent):  # read-only, or no permission: before the space
+            raise OutputError(f"--out {shown}: cannot write into {parent}")
         _need_space(parent, need_bytes, str(shown), "--out")
         try:
             for p in reversed(missing):
