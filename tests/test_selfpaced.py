@@ -333,3 +333,65 @@ def test_obstacles_modulate_a_self_paced_path():
     assert m["contour_error_max"] > 0.1  # measured 0.212 m: it left the path to pass
     assert np.ptp(r.data["pseudo_time"][-1]) < 1e-12  # the robots' copies agree (2e-16)
     assert not r.warnings
+
+
+# -- self-paced copies kept together (issue 33, deliver 3) -------------------------------------
+def _corrected(*extra, gain=0.5, follow=1.0, **kw):
+    eight = pvfc.load_scenario("figure_eight").model_dump()["field"]
+    eight["correction"] = {"gain": gain, "follow": follow}
+    return pvfc.load_scenario("figure_eight", *extra, field=eight, **kw)
+
+
+@given(s=st.floats(-3.0, 3.0), d=st.floats(-0.2, 0.2), start=st.floats(-0.1, 0.1))
+def test_projection_is_the_closed_form_foot_point(s, d, start):
+    """A point ``q_d(s) + d n(s)`` on the normal (|d| below the radius of curvature,
+    ≥ 0.5 m): Gauss–Newton from ``s + start`` finds ``s`` (the normal is the foot's)."""
+    t = _dqd(s)
+    n = np.array([-t[1], t[0]]) / np.linalg.norm(t)
+    x = jnp.asarray(_qd(s) + d * n)
+    got = float(jax.jit(FIELD.project, static_argnums=2)(x, s + start, 6))
+    assert got == pytest.approx(s, abs=1e-9)
+
+
+def test_correction_keeps_the_energy_identity_exactly():
+    """ds_i/dt = ṡ_i + k_s (s*_i − s_i) + λ (σ̇_i − ṡ_i) moves the configuration s_i only:
+    E_i (velocities alone) is still constant with exact signals, no supply (PacedReference
+    Notes), while ds/dt differs from the virtual ṡ (the correction acts)."""
+    r = pvfc.simulate(_corrected(*IDEAL, "duration=4", "metrics.window=[2,4]", follow=0.5))
+    assert r.status == "ok"
+    d = r.data
+    E = d["energy"]
+    assert np.max(np.abs(E - E[0])) < 1e-9  # J
+    ds = np.gradient(d["pseudo_time"][:, 0], r.time)
+    assert np.max(np.abs(ds - d["pseudo_time_rate"][:, 0])) > 1e-2  # rad/s: it pulls
+
+
+def test_correction_is_decentralized():
+    """Robot 0's whole output, its pseudo-time's pull included, has a zero Jacobian with
+    respect to robot 1's measurement and controller state (and not to its own)."""
+    from pvfc.control.decentralized import FlywheelState, control_all
+    from pvfc.fields.reference import Pace
+    from pvfc.sensors.suite import Measurement
+
+    loop = build(_corrected(*IDEAL, follow=0.5)).loop
+    ref, K = loop.controller.reference, loop.params().controller
+    assert ref.correction > 0 and ref.follow > 0
+    P = loop.plant.model
+    s = P.initial_state(xo=(1.2, 0.1), phi=0.2, theta=jnp.array([3.0, 3.3]), nu=(0.05, 0.1, 0.05))
+    meas = Measurement(
+        pose=P.robot_poses(s), eta=P.velocities(s), force=jnp.array([[0.3, -0.2], [0.5, 0.1]]),
+        phi=jnp.full(2, s.phi), phi_dot=jnp.full(2, s.nu[2]), phi_ddot=jnp.full(2, 0.1),
+    )  # fmt: skip
+    state = FlywheelState(jnp.array([0.8, 0.7]), Pace(jnp.array([0.1, 0.2]), jnp.array([0.05, 0.06])))
+
+    def robot0(m, st):
+        out, accel = control_all(ref, K, m, st, jnp.zeros(2))
+        return jnp.concatenate([out.u[0].ravel(), accel[0]])
+
+    assert robot0(meas, state).shape[0] == 2 + 2  # the wheel torques, s̈ and the pull
+    J = jax.jit(jax.jacfwd(robot0, argnums=(0, 1)))(meas, state)
+    leaves = [np.asarray(leaf) for leaf in jax.tree.leaves(J)]
+    own = [np.max(np.abs(leaf[-1, 0])) for leaf in leaves]  # the pull's row, robot 0's inputs
+    assert max(own) > 0
+    for leaf in leaves:
+        np.testing.assert_array_equal(leaf[:, 1], 0.0)  # robot 1's inputs: bit for bit

@@ -338,6 +338,20 @@ class FieldReference(_Obstacles):
         """
         return xo_dot
 
+    def drive(self, params, state, xo, xo_dot, accel):
+        """The task's coordinates' rates from the law's accelerations: none to add.
+
+        Parameters
+        ----------
+        params, state
+            Its parameters and state.
+        xo, xo_dot : (2,) arrays
+            The robot's own estimate of the object's centre (m) and velocity (unused).
+        accel : tuple or array
+            The accelerations the law produced (returned as they are).
+        """
+        return accel
+
     def advance(self, state, accel, period):
         """The state one sampled period later (no state).
 
@@ -502,13 +516,39 @@ class PacedReference(_Obstacles):
     field : VelocityField, optional
         The field on ``(x_o, s)`` the robots follow (default ``path``; e.g. the path
         modulated round obstacles, :class:`~pvfc.fields.obstacles.ObstacleField`).
+    correction : float
+        ``k_s ≥ 0`` (1/s): each robot's pull of its pseudo-time toward the parameter of
+        its own object estimate's projection on the path (:meth:`drive`); 0, none.
+    follow : float
+        ``λ ∈ [0, 1]``: the share of ``ds_i/dt`` taken from the object's own progress
+        along the path, ``σ̇_i = q_d'(s_i)ᵀ x̂̇_o,i / |q_d'(s_i)|²``, instead of the
+        virtual ``ṡ_i`` (:meth:`drive`); 0, none.
+    correction_steps : int
+        Newton steps of that projection
+        (:meth:`~pvfc.fields.selfpaced.SelfPacedPathField.project`), ≥ 1.
+
+    Notes
+    -----
+    The correction (docs/fields.md "Self-paced copies kept together") moves the
+    configuration ``s_i`` only: ``ds_i/dt = ṡ_i + k_s (s*_i − s_i) + λ (σ̇_i − ṡ_i)`` with
+    ``s*_i = argmin_σ |x̂_o,i − q_d(σ)|`` (robot ``i``'s own estimate ``x̂_o,i``), while the
+    velocity ``ṡ_i`` of the augmented virtual system still obeys ``m_s,i s̈_i = τ_s,i``.
+    The storage ``E_i = ½ c_i |ẋ_o|² + ½ m_s,i ṡ_i² + ½ M_F,i q̇_F,i²`` of MODEL.md §5
+    depends on the velocities alone, and the PVFC law ``τ̄ = Ω(z) q̄̇`` is skew
+    (``q̄̇ᵀ Ω q̄̇ = 0``, paper eq. (6)) at whatever configuration ``z = (x_o, s_i)`` it is
+    evaluated: ``dE_i/dt`` is the same expression with or without the correction, so the
+    energy identity holds unchanged and needs no supply (exactly; tested in continuous
+    timing). What changes is the field the object sees, ``V(x_o, s_i(t))``, whose path
+    point is pulled toward the object: the convergence of §1 to ``β V̄`` still holds on
+    ``(ẋ_o, ṡ_i)``, and on the path ``s* = s`` so the correction vanishes.
     """
 
     dim = 1
 
     def __init__(
         self, path: SelfPacedPathField, orientation: str = "tangent",
-        pacing_inertia: float = 1.0, field=None,
+        pacing_inertia: float = 1.0, field=None, correction: float = 0.0,
+        correction_steps: int = 3, follow: float = 0.0,
     ):  # fmt: skip
         if orientation not in ("tangent", "constant"):
             raise ValueError(
@@ -523,6 +563,16 @@ class PacedReference(_Obstacles):
         self.pacing_inertia = float(pacing_inertia)
         self.center = np.asarray(path.center, dtype=float)
         self.nominal_rate = path.rate
+        if not correction >= 0:
+            raise ValueError(f"field.correction.gain must be >= 0 1/s, got {correction!r}")
+        if not (int(correction_steps) == correction_steps and correction_steps >= 1):
+            raise ValueError(f"field.correction.steps must be >= 1, got {correction_steps!r}")
+        if not 0.0 <= follow <= 1.0:
+            raise ValueError(f"field.correction.follow must be in [0, 1], got {follow!r}")
+        self.correction = float(correction)
+        self.correction_steps = int(correction_steps)
+        self.follow = float(follow)
+        self._corrected = bool(self.correction or self.follow)
 
     def params(self, c) -> PaceParams:
         """Robot ``i``'s ``m_s,i = c_i m_s,ref`` and ``s(0)``, stacked like ``c``.
@@ -648,33 +698,71 @@ class PacedReference(_Obstacles):
         """
         return jnp.concatenate([xo_dot, (jnp.sqrt(params.inertia / c) * state.s_dot)[None]])
 
+    def drive(self, params, state: Pace, xo, xo_dot, accel):
+        """``s̈_i`` and, with a correction, its pull ``k_s (s*_i − s_i) + λ (σ̇_i − ṡ_i)``
+        (rad/s) on ``ds_i/dt``: toward ``s*_i``, the parameter of robot ``i``'s own
+        estimate's projection on the path, and toward the object's progress ``σ̇_i``
+        along it (class Notes): ``(2,)``; without, ``accel`` itself.
+
+        Parameters
+        ----------
+        params : PaceParams
+            Robot ``i``'s values.
+        state : Pace
+            Its pseudo-time.
+        xo, xo_dot : (2,) arrays
+            Robot ``i``'s estimate of the object's centre (m) and velocity (m/s): no
+            other robot's signal.
+        accel : (1,) array
+            ``s̈_i`` from the law.
+        """
+        if not self._corrected:  # no correction: the law's accelerations, the same arrays
+            return accel
+        pull = jnp.zeros_like(state.s)
+        if self.correction:
+            target = self.path.project(xo, state.s, self.correction_steps)
+            pull = pull + self.correction * (target - state.s)
+        if self.follow:
+            dq = jax.jvp(self.path.curve, (state.s,), (jnp.ones_like(state.s),))[1]
+            progress = vdot(dq, xo_dot) / vdot(dq, dq)
+            pull = pull + self.follow * (progress - state.s_dot)
+        return jnp.concatenate([accel, pull[None]])
+
+    def _ds(self, state: Pace, accel):
+        """``ds/dt``: ``ṡ``, plus the correction's pull when it is on (:meth:`drive`)."""
+        if not self._corrected:
+            return state.s_dot
+        return state.s_dot + accel[..., 1]
+
     def advance(self, state: Pace, accel, period) -> Pace:
-        """One sampled period with ``s̈`` held: ``s ← s + T ṡ + ½ T² s̈``, ``ṡ ← ṡ + T s̈``.
+        """One sampled period with ``s̈`` (and the correction's pull) held:
+        ``s ← s + T (ṡ + k_s (s* − s)) + ½ T² s̈``, ``ṡ ← ṡ + T s̈``.
 
         Parameters
         ----------
         state : Pace
             The pseudo-time at the period's start.
         accel : array
-            ``s̈`` (the reference coordinates' accelerations, last axis of length 1).
+            :meth:`drive`'s output: ``s̈`` (and the pull), on the last axis.
         period : float
             ``T_c`` (s).
         """
         acc = accel[..., 0]
         T = period
-        return Pace(state.s + T * state.s_dot + 0.5 * T * T * acc, state.s_dot + T * acc)
+        return Pace(state.s + T * self._ds(state, accel) + 0.5 * T * T * acc,
+                    state.s_dot + T * acc)  # fmt: skip
 
     def rate(self, state: Pace, accel) -> Pace:
-        """``(ṡ, s̈)``.
+        """``(ds/dt, s̈)``: ``ds/dt = ṡ`` (plus the correction's pull, :meth:`drive`).
 
         Parameters
         ----------
         state : Pace
             The pseudo-time.
         accel : array
-            ``s̈`` (last axis of length 1).
+            :meth:`drive`'s output: ``s̈`` (and the pull), on the last axis.
         """
-        return Pace(state.s_dot, accel[..., 0])
+        return Pace(self._ds(state, accel), accel[..., 0])
 
     def reserved_energy(self, params: PaceParams):
         """``½ m_s,i ω²`` (J): what the pseudo-time holds at the nominal pace.

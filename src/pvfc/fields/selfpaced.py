@@ -142,6 +142,44 @@ class SelfPacedPathField(FieldBase):
         """
         return jnp.linalg.norm(jnp.asarray(x) - self.curve(jnp.asarray(s, dtype=jnp.float64)))
 
+    def project(self, x: Array, s: Array, steps: int = 3) -> Array:
+        """The path parameter of ``x``'s projection near ``s``: ``s* = argmin |x − q_d(σ)|``
+        for ``σ`` near ``s``, by ``steps`` Newton steps from ``s``.
+
+        Each step is Newton's on ``f(σ) = ½|x − q_d(σ)|²``,
+        ``σ ← σ + eᵀ q_d' / max(|q_d'|² − eᵀ q_d'', ½|q_d'|²)`` with ``e = x − q_d(σ)``:
+        quadratic near the path (``|e|`` below the radius of curvature, where ``f'' > 0``),
+        and a step of the Gauss–Newton kind, bounded by ``2|e|/|q_d'|``, where ``f''`` is
+        small or negative. It stays on ``s``'s branch at the crossing (where two ``σ``
+        are equally near): the pseudo-time selects the branch, as it does for ``V``.
+
+        Parameters
+        ----------
+        x : (2,) array
+            A position (m), e.g. one robot's estimate of the object's centre.
+        s : scalar array
+            The starting parameter (rad), e.g. that robot's pseudo-time.
+        steps : int
+            Newton steps (static).
+
+        Returns
+        -------
+        scalar array
+            ``s*`` (rad), on the same lap as ``s`` (not wrapped).
+        """
+        sigma = jnp.asarray(s, dtype=jnp.float64)
+        x = jnp.asarray(x)
+
+        def tangent(u):
+            return jax.jvp(self.curve, (u,), (jnp.ones_like(u),))
+
+        for _ in range(steps):
+            (q, dq), (_, ddq) = jax.jvp(tangent, (sigma,), (jnp.ones_like(sigma),))
+            e = x - q
+            g = dq @ dq
+            sigma = sigma + (e @ dq) / jnp.maximum(g - e @ ddq, 0.5 * g)
+        return sigma
+
     def tangent_angle(self, s: Array) -> Array:
         """The path's direction ``atan2(q_d'(s))`` (rad), a function of the pseudo-time.
 

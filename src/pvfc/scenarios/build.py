@@ -243,7 +243,11 @@ def build_reference(s: sc.Scenario, field=None, orientation: str | None = None):
     path = field.base if isinstance(field, ObstacleField) else field
     if isinstance(path, SelfPacedPathField):
         spec = s.field.field if s.field.type == "obstacles" else s.field
-        return PacedReference(path, kind, pacing_inertia(spec, path), field)
+        pull = spec.correction
+        return PacedReference(
+            path, kind, pacing_inertia(spec, path), field,
+            *((pull.gain, pull.steps, pull.follow) if pull is not None else ()),
+        )  # fmt: skip
     # the radial reference's centre: the field's (a path's: its points' mean)
     center = np.asarray(getattr(field, "center", (0.0, 0.0)), dtype=float)
     return FieldReference(field, kind, center)
