@@ -12,6 +12,7 @@ exclude_docs: |
   hooks/
 hooks:
   - docs/hooks/tutorials.py
+  - docs/hooks/reference.py
 validation:
   omitted_files: warn
   absolute_links: warn
@@ -86,6 +87,7 @@ nav:
       - N robots and payloads: robots-payloads.md
       - Sensors and the believed model: sensors.md
       - Identification: identification.md
+      - Hardware values the paper does not give: hardware.md
       - MuJoCo: mujoco.md
       - Studies on Dask: studies.md
       - Stability analysis and tuning: stability.md
@@ -111,3 +113,4 @@ nav:
       - pvfc.io: reference/io.md
       - pvfc.viz: reference/viz.md
       - pvfc.registry, parts, runtime: reference/infrastructure.md
+      - Other modules: reference/other.md
