@@ -1279,7 +1279,7 @@ def test_bad_environment_variable_through_the_real_cli(tmp_path):
     "assignment,words",
     [("field.speed=1e9", ["energy", "energy_ref"]),
      ("timing.substeps=1000000000", ["integrator steps", "PVFC_MAX_STEPS"]),
-     ("timing.period=1e-9", ["integrator steps", " h)"])],
+     ("timing.period=1e-9", ["of memory", "PVFC_MAX_MEMORY"])],
 )
 def test_validate_refuses_what_run_refuses(tmp_path, assignment, words):
     for cmd in (["validate", "paper"], ["run", "paper", "-q", "--out", str(tmp_path / "o")]):

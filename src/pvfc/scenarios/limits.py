@@ -171,14 +171,6 @@ def check_limits(scenario: Scenario, streamed: bool = False) -> None:
         key = "payload.n" if isinstance(scenario.payload, PolygonSpec) else "payload.attachments"
         raise ScenarioError(f"{key}: {n} robots; at most {MAX_ROBOTS} are supported")
     t = scenario.timing
-    steps = math.floor(scenario.duration / t.period) * float(t.n_substeps)
-    most = _env_int("PVFC_MAX_STEPS", MAX_STEPS)
-    if steps > most:
-        raise ScenarioError(
-            f"timing: {scenario.duration:g} s at period {t.period:g} s with "
-            f"{t.n_substeps} substeps is {steps:.3g} integrator steps (about "
-            f"{steps / STEPS_PER_S / 3600:.3g} h); at most {most:.3g} (PVFC_MAX_STEPS raises it)"
-        )
     need, limit = estimate_memory(scenario, streamed), memory_limit()
     if need > limit:
         raise ScenarioError(
@@ -188,6 +180,14 @@ def check_limits(scenario: Scenario, streamed: bool = False) -> None:
             f"{_size(limit)} (half the machine's memory, or PVFC_MAX_MEMORY). "
             "Shorten the run or raise timing.log_every"
             + ("" if streamed else ", or stream the log into its file (pvfc run --stream)")
+        )
+    steps = math.floor(scenario.duration / t.period) * float(t.n_substeps)
+    most = _env_int("PVFC_MAX_STEPS", MAX_STEPS)
+    if steps > most:
+        raise ScenarioError(
+            f"timing: {scenario.duration:g} s at period {t.period:g} s with "
+            f"{t.n_substeps} substeps is {steps:.3g} integrator steps (about "
+            f"{steps / STEPS_PER_S / 3600:.3g} h); at most {most:.3g} (PVFC_MAX_STEPS raises it)"
         )
 
 
