@@ -32,6 +32,7 @@ LAYERS = {
     "pvfc.scenarios": 6, "pvfc.analysis": 6,  # schema, loading, building, checks, batch
     "pvfc.io": 7, "pvfc.viz": 7, "pvfc.study": 7,  # result files read back, figures, studies
     "pvfc.identify": 7,  # the robots' parameters and odometry from their own logs
+    "pvfc.deploy": 7,  # one robot's controller as a program of its own, its wire layout
     "pvfc.cli": 8, "pvfc.cli_render": 8, "pvfc.__main__": 8,  # the command line
     "pvfc": 9,  # the package's own __init__: the public API over everything
 }  # fmt: skip

@@ -132,6 +132,29 @@ class SensorState(NamedTuple):
         return None
 
 
+class Reading(NamedTuple):
+    """What robot ``i``'s hardware reads at a sample (leaves stacked over robots in the
+    loop): the raw half of a :class:`~pvfc.parts.Measurement` (MODEL.md §6).
+
+    Attributes
+    ----------
+    wheel_angles : (2,) array
+        The wheel encoders ``(ϕ_R, ϕ_L)`` (rad: counts × 2π / counts_per_rev, or the
+        exact angle where ``counts_per_rev = 0``), noise included.
+    wheel_rates : (2,) array
+        The tachometers (rad/s; read only with ``wheel_velocity = "rate"``).
+    force : (2,) array
+        The force sensor (N, robot frame): filtered, biased, noisy, saturated.
+    joint_angle : scalar array
+        The joint encoder ``φ − θ_i`` (rad, quantised as its counts say).
+    """
+
+    wheel_angles: Array
+    wheel_rates: Array
+    force: Array
+    joint_angle: Array
+
+
 @pytree_dataclass
 class SensorParams:
     """The sensors' parameter values: every number of the ``sensors`` section is a leaf
@@ -435,55 +458,53 @@ class SensorSuite:
 
         Implements :meth:`pvfc.parts.Sensors.step`.
         """
-        if self.noisy:
-            # the first three keys as before the odometry model (same seed, same bits)
-            kf, kp, kr = jax.random.split(key, 3)
-            keys = {"f": kf, "p": kp, "r": kr, "a": jax.random.fold_in(key, 3),
-                    "s": jax.random.fold_in(key, 4)}  # fmt: skip
-        else:
-            keys = {}
-        pose_hat, enc, eta_m = self._odometry(params, state, truth, keys)
-        force_w = self._force(params, truth, analog_y, pose_hat, keys)
-        obs, phi_m, phi_dot, phi_ddot = self._orientation(params, state, truth, pose_hat, keys)
-        meas = Measurement(
-            pose=pose_hat, eta=eta_m, force=force_w, phi=phi_m, phi_dot=phi_dot, phi_ddot=phi_ddot
-        )
-        log = {
-            "force_meas": force_w, "pose_hat": pose_hat, "phi_meas": phi_m,
-            "phi_dot_hat": phi_dot, "phi_ddot_hat": phi_ddot,
-        }  # fmt: skip
-        return SensorState(pose_hat, enc, obs), meas, log
+        keys = self.keys(key)
+        return self.process(params, state, self.read(params, truth, analog_y, keys), keys, truth)
 
-    @staticmethod
-    def _quantize(angles, counts, traced):
-        """:func:`quantize` by the traced resolution where the static one switches it on."""
-        return quantize(angles, traced) if counts else angles
+    def keys(self, key) -> dict:
+        """One period's keys by noise (``f`` force, ``p`` joint, ``r`` rates, ``a``
+        angles, ``s`` slip), from the period's key; empty unless :attr:`noisy`.
 
-    def _odometry(self, params: SensorParams, state: SensorState, truth: Truth, keys):
-        """Wheel encoders → dead-reckoned poses and ``η`` (steps 1–2)."""
-        robots = params.robots
+        Parameters
+        ----------
+        key : PRNG key or None
+            The period's key.
+        """
+        if not self.noisy:
+            return {}
+        # the first three keys as before the odometry model (same seed, same bits)
+        kf, kp, kr = jax.random.split(key, 3)
+        return {"f": kf, "p": kp, "r": kr, "a": jax.random.fold_in(key, 3),
+                "s": jax.random.fold_in(key, 4)}  # fmt: skip
+
+    def read(self, params: SensorParams, truth: Truth, analog_y, keys) -> Reading:
+        """What the robots' hardware reads at the sample (the encoders' noise and
+        quantisation, the tachometers, the force sensors' bias, noise and range): the
+        half of :meth:`step` a real robot's devices do.
+
+        Parameters
+        ----------
+        params : SensorParams
+            The sensors' parameters.
+        truth : Truth
+            The plant's true signals now.
+        analog_y : (N, 2) array or None
+            The force filters' output (N, body frame).
+        keys : dict
+            This period's keys by noise (empty unless :attr:`noisy`).
+
+        Returns
+        -------
+        Reading
+            One row per robot.
+        """
         angles = truth.wheel_angles
         if self.angle_noise:
             angles = angles + params.angle_noise * jax.random.normal(keys["a"], angles.shape)
         enc = self._quantize(angles, self.counts_per_rev, params.counts_per_rev)
-        delta = enc - state.enc_prev
-        if self.slip:
-            delta = delta * (1.0 + params.slip * jax.random.normal(keys["s"], delta.shape))
-        if self.dead_reckoning:
-            pose_hat = jax.vmap(dead_reckoning)(robots, state.pose_hat, delta)
-        else:
-            pose_hat = truth.robot_pose
-        if self.wheel_velocity == "difference":
-            rates = delta / self.period
-        else:
-            rates = truth.wheel_rates
+        rates = truth.wheel_rates
         if self.rate_noise:
             rates = rates + params.rate_noise * jax.random.normal(keys["r"], rates.shape)
-        return pose_hat, enc, jax.vmap(rb.eta_from_wheel_rates)(robots, rates)
-
-    def _force(self, params: SensorParams, truth: Truth, analog_y, pose_hat, keys):
-        """The force sensor (robot frame), reported in the world frame by the robot's
-        own heading estimate (step 3)."""
         if self.force_bandwidth is not None:
             f_body = analog_y
         else:
@@ -493,13 +514,77 @@ class SensorSuite:
             f_body = f_body + params.force_noise * jax.random.normal(keys["f"], f_body.shape)
         if self.force_saturation is not None:
             f_body = jnp.clip(f_body, -params.force_saturation, params.force_saturation)
-        return jax.vmap(to_world_frame)(pose_hat[:, 2], f_body)
+        joint = self._quantize(truth.joint_angle, self.joint_counts, params.joint_counts)
+        return Reading(enc, rates, f_body, joint)
 
-    def _orientation(self, params: SensorParams, state: SensorState, truth: Truth, pose_hat, keys):
+    def process(self, params: SensorParams, state: SensorState, reading: Reading, keys,
+                truth: Truth | None):  # fmt: skip
+        """The robots' own processing of their readings (dead reckoning, ``η``, the force
+        in the world frame, the observer): the half of :meth:`step` a robot's computer
+        does, row by row (robot ``i``'s row reads only robot ``i``'s reading and state;
+        :mod:`pvfc.deploy` runs it on one robot's row).
+
+        Parameters
+        ----------
+        params : SensorParams
+            The sensors' parameters (``robots`` holding the rows processed).
+        state : SensorState
+            State after the previous sample (the same rows).
+        reading : Reading
+            :meth:`read`'s output (the same rows).
+        keys : dict
+            The keys of the simulated odometry slip and joint noise (empty unless
+            :attr:`noisy`).
+        truth : Truth or None
+            The true signals, read only by the ideal branches (no dead reckoning, no
+            observer); ``None`` where they are off.
+
+        Returns
+        -------
+        state : SensorState
+        meas : Measurement
+        log : dict
+        """
+        pose_hat, eta_m = self._odometry(params, state, reading, keys, truth)
+        force_w = jax.vmap(to_world_frame)(pose_hat[:, 2], reading.force)
+        obs, phi_m, phi_dot, phi_ddot = self._orientation(
+            params, state, reading, pose_hat, keys, truth
+        )
+        meas = Measurement(
+            pose=pose_hat, eta=eta_m, force=force_w, phi=phi_m, phi_dot=phi_dot, phi_ddot=phi_ddot
+        )
+        log = {
+            "force_meas": force_w, "pose_hat": pose_hat, "phi_meas": phi_m,
+            "phi_dot_hat": phi_dot, "phi_ddot_hat": phi_ddot,
+        }  # fmt: skip
+        return SensorState(pose_hat, reading.wheel_angles, obs), meas, log
+
+    @staticmethod
+    def _quantize(angles, counts, traced):
+        """:func:`quantize` by the traced resolution where the static one switches it on."""
+        return quantize(angles, traced) if counts else angles
+
+    def _odometry(self, params: SensorParams, state: SensorState, reading: Reading, keys, truth):
+        """Wheel encoder readings → dead-reckoned poses and ``η`` (steps 1–2)."""
+        robots = params.robots
+        delta = reading.wheel_angles - state.enc_prev
+        if self.slip:
+            delta = delta * (1.0 + params.slip * jax.random.normal(keys["s"], delta.shape))
+        if self.dead_reckoning:
+            pose_hat = jax.vmap(dead_reckoning)(robots, state.pose_hat, delta)
+        else:
+            pose_hat = truth.robot_pose
+        if self.wheel_velocity == "difference":
+            rates = delta / self.period
+        else:
+            rates = reading.wheel_rates
+        return pose_hat, jax.vmap(rb.eta_from_wheel_rates)(robots, rates)
+
+    def _orientation(self, params: SensorParams, state: SensorState, reading: Reading, pose_hat,
+                     keys, truth):  # fmt: skip
         """The joint encoder plus the own heading, then the observer (step 4)."""
-        N = self.n
-        phi_m = self._quantize(truth.joint_angle, self.joint_counts, params.joint_counts)
-        phi_m = phi_m + pose_hat[:, 2]
+        N = pose_hat.shape[0]
+        phi_m = reading.joint_angle + pose_hat[:, 2]
         if self.phi_noise:
             phi_m = phi_m + params.phi_noise * jax.random.normal(keys["p"], phi_m.shape)
         if self.observer is not None:

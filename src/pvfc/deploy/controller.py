@@ -1,0 +1,265 @@
+"""One robot's controller as a program of its own (issue 30, deliver 1).
+
+:class:`RobotController` is robot ``i``'s half of the loop's period: its sensors'
+processing (:meth:`pvfc.sensors.suite.SensorSuite.process`: dead reckoning from its
+encoder readings, ``η`` from its tachometers, its force reading turned to the world
+frame by its own heading, its φ observer) and its PVFC law
+(:class:`~pvfc.control.decentralized.DecentralizedController`'s ``step``), both the
+very functions the simulation's period calls, here on robot ``i``'s row alone (a batch
+of one; the decentralized law never reads another row, MODEL.md §5). Its input is a
+:class:`RobotMeasurement`, what the robot's hardware reads
+(:class:`~pvfc.sensors.suite.Reading`) and the sample's time; its output the two wheel
+torques. The step is compiled ahead of time (``jax.jit(...).lower(...).compile()``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pvfc.control.decentralized import DecentralizedController
+from pvfc.scenarios.build import build
+from pvfc.scenarios.load import load_scenario
+from pvfc.sensors.suite import Reading, SensorSuite
+
+Array = jax.Array
+
+__all__ = ["RobotController", "RobotMeasurement", "RobotState", "record_readings"]
+
+#: the sensor branches that read the truth or simulator-only noise: no robot has them
+_NOT_DEPLOYABLE = {
+    "slip": "sensors.encoders.slip_std (a simulated odometry error, no reading)",
+    "phi_noise": "sensors.joint_encoder.noise_std (added after the heading, not a reading)",
+}
+
+
+class RobotMeasurement(NamedTuple):
+    """What robot ``i``'s hardware gives at one sample.
+
+    Attributes
+    ----------
+    t : scalar array
+        The sample's time ``k T_c`` (s).
+    wheel_angles : (2,) array
+        Wheel encoders ``(ϕ_R, ϕ_L)`` (rad: counts × 2π / counts_per_rev).
+    wheel_rates : (2,) array
+        Tachometers (rad/s; read only with ``sensors.encoders.velocity: rate``).
+    force : (2,) array
+        The force sensor's reading (N, robot frame).
+    joint_angle : scalar array
+        The joint encoder ``φ − θ_i`` (rad).
+    """
+
+    t: Array
+    wheel_angles: Array
+    wheel_rates: Array
+    force: Array
+    joint_angle: Array
+
+
+class RobotState(NamedTuple):
+    """Robot ``i``'s own state: its sensors' (pose estimate, last encoder reading,
+    observer) and its controller's (flywheel, copy of the task's state), rows of one.
+
+    Attributes
+    ----------
+    sensors : SensorState
+    controller : FlywheelState
+    """
+
+    sensors: Any
+    controller: Any
+
+
+def _row(tree, i: int):
+    return jax.tree.map(lambda x: jnp.asarray(x)[i : i + 1], tree)
+
+
+def _sensor_rows(state, i: int):
+    ob = state.observer
+    return state._replace(
+        pose_hat=state.pose_hat[i : i + 1], enc_prev=state.enc_prev[i : i + 1],
+        observer=ob._replace(z=ob.z[i : i + 1], phi_prev=ob.phi_prev[i : i + 1]),
+    )  # fmt: skip
+
+
+class RobotController:
+    """Robot ``i``'s deployable controller: ``init() → state``,
+    ``step(state, measurement) → (state, torques)``.
+
+    Build with :meth:`from_scenario`.
+
+    Parameters
+    ----------
+    suite : SensorSuite
+        The sensors' structure for one robot.
+    sensor_params : SensorParams
+        Robot ``i``'s sensor parameters (its own ``robots`` row).
+    controller : DecentralizedController
+        The law for one robot.
+    controller_params : RobotController
+        Robot ``i``'s row of the controller's parameters.
+    initial : RobotState
+        Its state at ``t = 0``.
+    robot : int
+        Its index.
+    """
+
+    def __init__(self, suite, sensor_params, controller, controller_params, initial, robot):
+        self.suite = suite
+        self.sensor_params = sensor_params
+        self.controller = controller
+        self.controller_params = controller_params
+        self.initial = initial
+        self.robot = robot
+        m = RobotMeasurement(jnp.zeros(()), jnp.zeros(2), jnp.zeros(2), jnp.zeros(2), jnp.zeros(()))
+        self._compiled = (
+            jax.jit(self._step).lower(sensor_params, controller_params, initial, m).compile()
+        )
+
+    @classmethod
+    def from_scenario(cls, scenario, robot: int) -> RobotController:
+        """Robot ``robot``'s controller of a scenario (a preset name, file or
+        :class:`~pvfc.scenarios.Scenario`), as the scenario's simulation runs it.
+
+        Raises
+        ------
+        ValueError
+            Where no robot could run it: continuous timing, a controller other than
+            ``decentralized``, sensors that read the truth (no dead reckoning, no
+            observer) or simulator-only noise, a robot index out of range.
+        """
+        s = scenario if hasattr(scenario, "model_dump") else load_scenario(scenario)
+        loop = build(s).loop
+        _deployable(loop, robot)
+        p = loop.params()
+        c0 = loop.initial_carry()
+        suite = dataclasses.replace(loop.sensors, n=1)
+        sp = dataclasses.replace(p.sensors, robots=_row(p.sensors.robots, robot))
+        cp = _row(p.controller, robot)
+        ctrl = loop.controller
+        law = DecentralizedController(
+            ctrl.reference, cp, ctrl.period, ctrl.v_I, ctrl.compensate, ctrl.guard
+        )
+        initial = RobotState(_sensor_rows(c0.sensors, robot), _row(c0.controller, robot))
+        return cls(suite, sp, law, cp, initial, robot)
+
+    def _step(self, sp, cp, state: RobotState, m: RobotMeasurement):
+        reading = Reading(
+            m.wheel_angles[None], m.wheel_rates[None], m.force[None], m.joint_angle[None]
+        )
+        sens, meas, _ = self.suite.process(sp, state.sensors, reading, {}, None)
+        ctrl, u, _ = self.controller.step(cp, state.controller, meas, m.t)
+        return RobotState(sens, ctrl), u[0]
+
+    def state_from(self, sensors, controller) -> RobotState:
+        """Robot ``i``'s rows of the loop's (all robots') sensor and controller states.
+
+        Parameters
+        ----------
+        sensors : SensorState
+            The loop's sensor state (rows ``(N, …)``).
+        controller : FlywheelState
+            The loop's controller state (rows ``(N, …)``).
+        """
+        return RobotState(_sensor_rows(sensors, self.robot), _row(controller, self.robot))
+
+    def init(self) -> RobotState:
+        """The robot's state at ``t = 0`` (pose estimate exact, flywheel full)."""
+        return self.initial
+
+    def step(self, state: RobotState, measurement: RobotMeasurement) -> tuple[RobotState, Array]:
+        """One period: the robot's sensors processed, its torques ``(τ_R, τ_L)`` (N m).
+
+        Parameters
+        ----------
+        state : RobotState
+            After the previous sample.
+        measurement : RobotMeasurement
+            This sample's readings (float64).
+
+        Returns
+        -------
+        state : RobotState
+        torques : (2,) array
+        """
+        return self._compiled(self.sensor_params, self.controller_params, state, measurement)
+
+    def cost(self, calls: int = 10_000) -> float:
+        """The median wall time of one :meth:`step` call (µs) over ``calls`` calls at
+        the initial state, each waited for."""
+        m = RobotMeasurement(jnp.zeros(()), jnp.zeros(2), jnp.zeros(2), jnp.zeros(2), jnp.zeros(()))
+        state = self.init()
+        times = np.empty(calls)
+        for j in range(calls):
+            t0 = time.perf_counter()
+            out = self.step(state, m)
+            jax.block_until_ready(out)
+            times[j] = time.perf_counter() - t0
+        return float(np.median(times) * 1e6)
+
+
+def _deployable(loop, robot: int) -> None:
+    if loop.timing.mode != "sampled":
+        raise ValueError("a deployed controller needs timing.mode = sampled")
+    if not isinstance(loop.controller, DecentralizedController):
+        raise ValueError(
+            f"a deployed controller needs controller.type = decentralized, got "
+            f"{type(loop.controller).__name__} (one robot's law must read its own row only)"
+        )
+    sensors = loop.sensors
+    if not isinstance(sensors, SensorSuite):
+        raise ValueError(f"a deployed controller needs the sensor suite, got {type(sensors)}")
+    if not sensors.dead_reckoning or sensors.observer is None:
+        raise ValueError(
+            "a deployed controller needs sensors.dead_reckoning and an observer "
+            "(without them the simulation reads the true pose or φ̇)"
+        )
+    for k, name in _NOT_DEPLOYABLE.items():
+        if getattr(sensors, k):
+            raise ValueError(f"a deployed controller cannot read {name}")
+    if not 0 <= robot < loop.n:
+        raise ValueError(f"--robot must be in 0..{loop.n - 1}, got {robot}")
+
+
+def record_readings(loop, periods: int):
+    """Every robot's hardware readings at each of ``periods`` samples of the loop's
+    own period (:meth:`~pvfc.sim.loop.ClosedLoop.step`), and the torques it applied.
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+        A sampled loop.
+    periods : int
+        How many periods.
+
+    Returns
+    -------
+    t : (K,) array
+        The samples' times ``k T_c`` (s).
+    readings : Reading
+        Leaves ``(K, N, …)``.
+    torques : (K, N, 2) array
+    states : tuple
+        The sensors' and the controller's states at each sample, before it (leaves
+        ``(K, …)``).
+    """
+    p = loop.params()
+    sensors = loop.sensors
+
+    def body(c, k):
+        truth = loop.plant.truth(p.plant, c.plant)
+        key = jax.random.fold_in(jax.random.PRNGKey(p.seed), k) if sensors.noisy else None
+        reading = sensors.read(p.sensors, truth, c.analog, sensors.keys(key))
+        states = (c.sensors, c.controller)
+        c, log = loop.step(p, c, k)
+        return c, (k * loop.timing.period, reading, log["u"], states)
+
+    ks = jnp.arange(periods)
+    _, (t, readings, u, states) = jax.jit(lambda c: jax.lax.scan(body, c, ks))(loop.initial_carry())
+    return t, readings, u, states
