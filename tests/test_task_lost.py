@@ -44,7 +44,7 @@ def test_the_tolerance_is_the_fraction_of_the_payloads_reach():
              pseudo_time_rate=np.ones((K, 3)))  # fmt: skip
     m = np.array([True, True, True, True, False])
     a = np.array([[0.4, 0.0], [-0.3, 0.0], [0.0, 0.2]])
-    out = mt._task_metrics(d, m, a)
+    out = mt._task_metrics(d, m, a, np.zeros(K))
     assert out["task_tolerance"] == pytest.approx(0.1, abs=1e-15)
     assert out["object_estimate_spread"] == pytest.approx(0.4, abs=1e-15)
     p = mt._paced_metrics(d, m, 2.0)
@@ -52,8 +52,26 @@ def test_the_tolerance_is_the_fraction_of_the_payloads_reach():
     assert p["pseudo_time_spread_length"] == pytest.approx(0.05 * 0.5 / 2.0, abs=1e-15)
 
 
+def test_a_run_still_converging_has_not_lost_the_path():
+    """The contour bound counts from the first sample within ``ℓ``: an object that starts
+    0.3 m off and is still converging in the window says nothing; one that came onto
+    the path and left it says the largest error after that."""
+    K = 6
+    d = dict(object_x=np.zeros(K), object_y=np.zeros(K))
+    a = np.array([[0.4, 0.0], [-0.4, 0.0]])
+    m = np.array([False, False, True, True, True, True])
+    far = mt._task_metrics(d, m, a, np.array([0.3, 0.3, 0.3, 0.25, 0.2, 0.15]))
+    assert far["contour_error_after_reach"] is None
+    assert not mt.run_warnings({**far, "contour_error_max": 0.3})
+    back = mt._task_metrics(d, m, a, np.array([0.3, 0.05, 0.3, 0.02, 0.2, -0.25]))
+    assert back["contour_error_after_reach"] == 0.3  # from t_2: reached at t_1
+    late = mt._task_metrics(d, m, a, np.array([0.3, 0.3, 0.3, 0.1, 0.2, -0.25]))
+    assert late["contour_error_after_reach"] == 0.25  # reached at t_3 (|d| ≤ ℓ)
+    assert _lost(mt.run_warnings(late))[0].startswith("path lost")
+
+
 @pytest.mark.parametrize("key,value,what", [
-    ("contour_error_max", 0.1001, "path lost"),
+    ("contour_error_after_reach", 0.1001, "path lost"),
     ("pseudo_time_spread_length", 0.1001, "pseudo-time copies apart"),
     ("object_estimate_spread", 0.1001, "object estimates disagree"),
     ("orientation_error_rms", np.pi / 8 + 1e-6, "orientation error"),
@@ -69,7 +87,7 @@ def test_each_bound_warns_above_it_and_not_at_it(key, value, what):
 def test_the_contour_bound_is_off_where_the_object_is_kept_off_the_path():
     """Round obstacles (a clearance metric) or under a wall or hold in the window the
     object leaves the path on purpose: no "path lost"."""
-    m = {"task_tolerance": 0.1, "contour_error_max": 0.3}
+    m = {"task_tolerance": 0.1, "contour_error_after_reach": 0.3}
     assert _lost(mt.run_warnings(m))
     assert not _lost(mt.run_warnings({**m, "obstacle_clearance": 0.2}))
     assert not _lost(mt.run_warnings({**m, "environment_in_window": True}))
@@ -86,7 +104,7 @@ def test_figure_eight_with_the_experiments_sensing_says_the_path_is_lost():
         r = pvfc.simulate(_experiment_sensing(70.0))
     assert r.status == "ok"
     m, ws = r.metrics, r.warnings
-    assert m["contour_error_max"] > 2 * m["task_tolerance"]
+    assert m["contour_error_after_reach"] > 2 * m["task_tolerance"]
     for what in ("path lost", "pseudo-time copies apart", "object estimates disagree"):
         assert any(w.startswith(what) for w in ws), (what, ws)
 

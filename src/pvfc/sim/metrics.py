@@ -124,7 +124,7 @@ def compute_metrics(
         **_contact_metrics(result, t, dist, disturbance_end, recovery_tolerance),
         **_obstacle_metrics(d, reference),
         **_paced_metrics(d, m, reference.nominal_rate),
-        **_task_metrics(d, m, attachments),
+        **_task_metrics(d, m, attachments, dist),
     }
 
 
@@ -197,14 +197,20 @@ def _paced_metrics(d, m, rate) -> dict:
     }
 
 
-def _task_metrics(d, m, attachments) -> dict:
-    """The task's tolerance ``ℓ = WARN_TASK_FRACTION · max_i |a_i|`` (m) and, with the
-    robots' own object estimates, their largest disagreement in the metrics window
-    ``max_t max_{i,j} |x̂_o,i − x̂_o,j|`` (m): what :func:`run_warnings` compares."""
+def _task_metrics(d, m, attachments, dist) -> dict:
+    """What :func:`run_warnings` compares: the task's tolerance
+    ``ℓ = WARN_TASK_FRACTION · max_i |a_i|`` (m); the contour error's maximum over the
+    window's samples after the object first came within ``ℓ`` of the path
+    (``contour_error_after_reach``, m; ``None`` before it has: a run still converging
+    from its start has not lost the path); with the robots' own object estimates, their
+    largest disagreement in the window ``max_t max_{i,j} |x̂_o,i − x̂_o,j|`` (m)."""
     if attachments is None or not len(d["object_x"]):
         return {}
-    out = {"task_tolerance": WARN_TASK_FRACTION * float(np.max(np.hypot(*np.asarray(
-        attachments, dtype=float).T)))}  # fmt: skip
+    tol = WARN_TASK_FRACTION * float(np.max(np.hypot(*np.asarray(attachments, dtype=float).T)))
+    out = {"task_tolerance": tol}
+    near = np.abs(dist) <= tol
+    after = m & (np.cumsum(near) > 0)
+    out["contour_error_after_reach"] = float(np.max(np.abs(dist[after]))) if after.any() else None
     if "wrench_x" in d and m.any():
         # a wall or a hold may keep the object off the path: then the contour is not lost
         w = np.abs(d["wrench_x"][m]) + np.abs(d["wrench_y"][m]) + np.abs(d["wrench_torque"][m])
@@ -319,7 +325,8 @@ def run_warnings(metrics: dict, *, passive: bool = True) -> list[str]:
 
 
 def _task_warnings(metrics: dict) -> list[str]:
-    """"Task lost" (issue 28): the contour error, the orientation error's rms, the
+    """"Task lost" (issue 28): the contour error once on the path (the object came
+    within ``ℓ`` and left it by more than ``ℓ`` in the window), the orientation error's rms, the
     robots' pseudo-time copies (as path length) and their object estimates against the
     task's tolerance ``ℓ`` (``task_tolerance``; README "Results", thresholds above).
 
@@ -328,12 +335,13 @@ def _task_warnings(metrics: dict) -> list[str]:
     the object in the metrics window (a wall or a hold keeps it off the path)."""
     out = []
     tol = metrics.get("task_tolerance")
-    ec = metrics.get("contour_error_max")
+    ec = metrics.get("contour_error_after_reach")
     held = "obstacle_clearance" in metrics or metrics.get("environment_in_window")
     if tol and ec is not None and np.isfinite(ec) and ec > tol and not held:
         out.append(
-            f"path lost: the contour error reaches {ec:.3f} m in the metrics window "
-            f"(tolerance {tol:.3f} m, {WARN_TASK_FRACTION:.0%} of the payload's reach)"
+            f"path lost: the object came onto the path and left it by {ec:.3f} m in the "
+            f"metrics window (tolerance {tol:.3f} m, {WARN_TASK_FRACTION:.0%} of the "
+            f"payload's reach)"
         )
     eo = metrics.get("orientation_error_rms")
     if eo is not None and np.isfinite(eo) and eo > WARN_ORIENTATION_RMS:
