@@ -336,9 +336,9 @@ def test_obstacles_modulate_a_self_paced_path():
 
 
 # -- self-paced copies kept together (issue 33, deliver 3) -------------------------------------
-def _corrected(*extra, gain=0.5, follow=1.0, **kw):
+def _corrected(*extra, gain=0.5, **kw):
     eight = pvfc.load_scenario("figure_eight").model_dump()["field"]
-    eight["correction"] = {"gain": gain, "follow": follow}
+    eight["correction"] = {"gain": gain}
     return pvfc.load_scenario("figure_eight", *extra, field=eight, **kw)
 
 
@@ -354,10 +354,10 @@ def test_projection_is_the_closed_form_foot_point(s, d, start):
 
 
 def test_correction_keeps_the_energy_identity_exactly():
-    """ds_i/dt = ṡ_i + k_s (s*_i − s_i) + λ (σ̇_i − ṡ_i) moves the configuration s_i only:
+    """ds_i/dt = ṡ_i + k_s (s*_i − s_i) moves the configuration s_i only:
     E_i (velocities alone) is still constant with exact signals, no supply (PacedReference
     Notes), while ds/dt differs from the virtual ṡ (the correction acts)."""
-    r = pvfc.simulate(_corrected(*IDEAL, "duration=4", "metrics.window=[2,4]", follow=0.5))
+    r = pvfc.simulate(_corrected(*IDEAL, "duration=4", "metrics.window=[2,4]"))
     assert r.status == "ok"
     d = r.data
     E = d["energy"]
@@ -373,9 +373,9 @@ def test_correction_is_decentralized():
     from pvfc.fields.reference import Pace
     from pvfc.sensors.suite import Measurement
 
-    loop = build(_corrected(*IDEAL, follow=0.5)).loop
+    loop = build(_corrected(*IDEAL)).loop
     ref, K = loop.controller.reference, loop.params().controller
-    assert ref.correction > 0 and ref.follow > 0
+    assert ref.correction > 0
     P = loop.plant.model
     s = P.initial_state(xo=(1.2, 0.1), phi=0.2, theta=jnp.array([3.0, 3.3]), nu=(0.05, 0.1, 0.05))
     meas = Measurement(

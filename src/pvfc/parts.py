@@ -359,10 +359,10 @@ class Reference(Protocol):
     def guard_velocity(self, params: Any, state: Any, c: Array, xo_dot: Array) -> Array:
         """The velocity ``v`` with ``½ c |v|²`` the augmented kinetic energy (the guard)."""
 
-    def drive(self, params: Any, state: Any, xo: Array, xo_dot: Array, accel: Any) -> Any:
+    def drive(self, params: Any, state: Any, xo: Array, accel: Any) -> Any:
         """What :meth:`advance` and :meth:`rate` take: the law's ``accel`` and, where the
-        task corrects its state from robot ``i``'s own estimate ``xo``, ``xo_dot``, that
-        correction (self-paced copies, :class:`~pvfc.fields.reference.PacedReference`)."""
+        task corrects its state from robot ``i``'s own estimate ``xo``, that correction
+        (self-paced copies, :class:`~pvfc.fields.reference.PacedReference`)."""
 
     def advance(self, state: Any, accel: Any, period: float) -> Any:
         """Its state one sampled period later, the accelerations held."""

@@ -305,7 +305,7 @@ def robot_control(
         0.5 * k.c * vdot(xo_dot, xo_dot) + reference.kinetic(k.reference, r)
         + 0.5 * k.flywheel * qF**2
     )  # fmt: skip
-    accel = reference.drive(k.reference, r, xo, xo_dot, accel)  # robot i's own estimate
+    accel = reference.drive(k.reference, r, xo, accel)  # robot i's own estimate only
     return ControlOutput(u, tauF, energy, phi_d, nu_prime, xo, xo_dot), accel
 
 

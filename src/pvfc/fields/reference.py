@@ -338,15 +338,15 @@ class FieldReference(_Obstacles):
         """
         return xo_dot
 
-    def drive(self, params, state, xo, xo_dot, accel):
+    def drive(self, params, state, xo, accel):
         """The task's coordinates' rates from the law's accelerations: none to add.
 
         Parameters
         ----------
         params, state
             Its parameters and state.
-        xo, xo_dot : (2,) arrays
-            The robot's own estimate of the object's centre (m) and velocity (unused).
+        xo : (2,) array
+            The robot's own estimate of the object's centre (m; unused).
         accel : tuple or array
             The accelerations the law produced (returned as they are).
         """
@@ -519,10 +519,6 @@ class PacedReference(_Obstacles):
     correction : float
         ``k_s ≥ 0`` (1/s): each robot's pull of its pseudo-time toward the parameter of
         its own object estimate's projection on the path (:meth:`drive`); 0, none.
-    follow : float
-        ``λ ∈ [0, 1]``: the share of ``ds_i/dt`` taken from the object's own progress
-        along the path, ``σ̇_i = q_d'(s_i)ᵀ x̂̇_o,i / |q_d'(s_i)|²``, instead of the
-        virtual ``ṡ_i`` (:meth:`drive`); 0, none.
     correction_steps : int
         Newton steps of that projection
         (:meth:`~pvfc.fields.selfpaced.SelfPacedPathField.project`), ≥ 1.
@@ -530,7 +526,7 @@ class PacedReference(_Obstacles):
     Notes
     -----
     The correction (docs/fields.md "Self-paced copies kept together") moves the
-    configuration ``s_i`` only: ``ds_i/dt = ṡ_i + k_s (s*_i − s_i) + λ (σ̇_i − ṡ_i)`` with
+    configuration ``s_i`` only: ``ds_i/dt = ṡ_i + k_s (s*_i − s_i)`` with
     ``s*_i = argmin_σ |x̂_o,i − q_d(σ)|`` (robot ``i``'s own estimate ``x̂_o,i``), while the
     velocity ``ṡ_i`` of the augmented virtual system still obeys ``m_s,i s̈_i = τ_s,i``.
     The storage ``E_i = ½ c_i |ẋ_o|² + ½ m_s,i ṡ_i² + ½ M_F,i q̇_F,i²`` of MODEL.md §5
@@ -548,7 +544,7 @@ class PacedReference(_Obstacles):
     def __init__(
         self, path: SelfPacedPathField, orientation: str = "tangent",
         pacing_inertia: float = 1.0, field=None, correction: float = 0.0,
-        correction_steps: int = 3, follow: float = 0.0,
+        correction_steps: int = 3,
     ):  # fmt: skip
         if orientation not in ("tangent", "constant"):
             raise ValueError(
@@ -567,12 +563,8 @@ class PacedReference(_Obstacles):
             raise ValueError(f"field.correction.gain must be >= 0 1/s, got {correction!r}")
         if not (int(correction_steps) == correction_steps and correction_steps >= 1):
             raise ValueError(f"field.correction.steps must be >= 1, got {correction_steps!r}")
-        if not 0.0 <= follow <= 1.0:
-            raise ValueError(f"field.correction.follow must be in [0, 1], got {follow!r}")
         self.correction = float(correction)
         self.correction_steps = int(correction_steps)
-        self.follow = float(follow)
-        self._corrected = bool(self.correction or self.follow)
 
     def params(self, c) -> PaceParams:
         """Robot ``i``'s ``m_s,i = c_i m_s,ref`` and ``s(0)``, stacked like ``c``.
@@ -698,11 +690,10 @@ class PacedReference(_Obstacles):
         """
         return jnp.concatenate([xo_dot, (jnp.sqrt(params.inertia / c) * state.s_dot)[None]])
 
-    def drive(self, params, state: Pace, xo, xo_dot, accel):
-        """``s̈_i`` and, with a correction, its pull ``k_s (s*_i − s_i) + λ (σ̇_i − ṡ_i)``
-        (rad/s) on ``ds_i/dt``: toward ``s*_i``, the parameter of robot ``i``'s own
-        estimate's projection on the path, and toward the object's progress ``σ̇_i``
-        along it (class Notes): ``(2,)``; without, ``accel`` itself.
+    def drive(self, params, state: Pace, xo, accel):
+        """``s̈_i`` and, with a correction, its pull ``k_s (s*_i − s_i)`` (rad/s) on
+        ``ds_i/dt`` toward ``s*_i``, the parameter of robot ``i``'s own estimate's
+        projection on the path (class Notes): ``(2,)``; without, ``accel`` itself.
 
         Parameters
         ----------
@@ -710,27 +701,19 @@ class PacedReference(_Obstacles):
             Robot ``i``'s values.
         state : Pace
             Its pseudo-time.
-        xo, xo_dot : (2,) arrays
-            Robot ``i``'s estimate of the object's centre (m) and velocity (m/s): no
-            other robot's signal.
+        xo : (2,) array
+            Robot ``i``'s estimate of the object's centre (m): no other robot's signal.
         accel : (1,) array
             ``s̈_i`` from the law.
         """
-        if not self._corrected:  # no correction: the law's accelerations, the same arrays
+        if not self.correction:  # no correction: the law's accelerations, the same arrays
             return accel
-        pull = jnp.zeros_like(state.s)
-        if self.correction:
-            target = self.path.project(xo, state.s, self.correction_steps)
-            pull = pull + self.correction * (target - state.s)
-        if self.follow:
-            dq = jax.jvp(self.path.curve, (state.s,), (jnp.ones_like(state.s),))[1]
-            progress = vdot(dq, xo_dot) / vdot(dq, dq)
-            pull = pull + self.follow * (progress - state.s_dot)
-        return jnp.concatenate([accel, pull[None]])
+        target = self.path.project(xo, state.s, self.correction_steps)
+        return jnp.concatenate([accel, (self.correction * (target - state.s))[None]])
 
     def _ds(self, state: Pace, accel):
         """``ds/dt``: ``ṡ``, plus the correction's pull when it is on (:meth:`drive`)."""
-        if not self._corrected:
+        if not self.correction:
             return state.s_dot
         return state.s_dot + accel[..., 1]
 

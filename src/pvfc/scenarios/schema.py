@@ -417,28 +417,24 @@ class SuperquadricObstacleSpec(Model):
 
 
 class PaceCorrectionSpec(Model):
-    """Each robot corrects its own pseudo-time from its own estimate of the object, no
-    communication: ``ds_i/dt = ṡ_i + follow (σ̇_i − ṡ_i) + gain (s*_i − s_i)``, with
-    ``σ̇_i = q_d'(s_i)ᵀ x̂̇_o,i/|q_d'(s_i)|²`` the object's progress along the path and
-    ``s*_i`` the parameter of its projection on it. The energy identity is unchanged
+    """Each robot pulls its own pseudo-time toward the parameter ``s*_i`` of its own
+    object estimate's projection on the path, no communication:
+    ``ds_i/dt = ṡ_i + gain (s*_i − s_i)``. The energy identity is unchanged
     (:class:`pvfc.fields.reference.PacedReference` Notes; docs/fields.md "Self-paced
-    copies kept together").
+    copies kept together"). The copies then differ as the robots' estimates do, along
+    the path: measured on ``figure_eight`` with the experiment's sensing, 70 s, gain
+    0.5 s⁻¹: copies 0.31 rad apart (open 0.40), estimates 0.57 m apart (both), contour
+    error max 0.057 m (open 0.219).
 
     Attributes
     ----------
-    follow : float
-        ``λ`` in [0, 1]: the share of ``ds_i/dt`` taken from the object's progress
-        (``1``: the copies advance as the object does; measured on ``figure_eight`` with
-        the experiment's sensing, 300 s: 0.028 rad apart, against 1.39 rad without).
     gain : float
-        ``k_s`` (1/s), ≥ 0: the pull toward the projection's parameter ``s*_i`` (a
-        position pull: the copies then differ as the robots' position estimates do).
+        ``k_s`` (1/s), > 0.
     steps : int
         Newton steps of the projection from the current ``s_i``, ≥ 1.
     """
 
-    follow: Annotated[float, Field(ge=0, le=1)] = 1.0
-    gain: NonNegFloat = 0.0
+    gain: PositiveFloat = 0.5
     steps: int = Field(3, ge=1, le=20)
 
 
