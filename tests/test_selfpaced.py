@@ -260,6 +260,12 @@ def test_figure_eight_validation_messages():
         pvfc.load_scenario("figure_eight", "controller.type=centralized")
     with pytest.raises(ValueError, match="semi_axes"):
         pvfc.load_scenario("figure_eight", "field.semi_axes=[2.0, -1.0]")
+    with pytest.raises(ValueError, match="gain"):
+        _corrected(gain=0.0)
+    eight = pvfc.load_scenario("figure_eight").model_dump()["field"]
+    with pytest.raises(ValueError, match="steps"):
+        pvfc.load_scenario("figure_eight", field={**eight, "correction": {"steps": 0}})
+    assert build(pvfc.load_scenario("figure_eight")).reference.correction == 0.0  # off
 
 
 def test_pseudo_time_copies_synchronize_through_the_object():
