@@ -190,3 +190,25 @@ def test_refusals_by_reason():
         "foreign": 1, "out-of-order": 2, "kind": 1, "version": 1, "non-finite": 1,
     }  # fmt: skip
     assert inbox.last == 4
+
+
+def test_deployed_step_with_quantised_noisy_sensors():
+    """experiment's sensors (4096-count wheel and joint encoders, wheel rates from the
+    increments, 0.2 N force noise): the noise and the quantisation are the hardware's
+    (in the readings), the rest is the deployed step's; 2 s against the loop's period."""
+    s = load_scenario("experiment", duration=2.0)
+    loop = build(s).loop
+    t, r, u, _ = record_readings(loop, round(2.0 / loop.timing.period))
+    q = 2 * np.pi / 4096
+    counts = np.round(np.asarray(r.wheel_angles) / q)
+    # a driver's count × 2π/4096 is the simulation's reading, to the bit
+    assert np.array_equal(counts * q, np.asarray(r.wheel_angles))
+    u = np.asarray(u)
+    for robot in (0, 1):
+        rc = RobotController.from_scenario(s, robot=robot)
+        state, out = rc.init(), []
+        for k in range(len(t)):
+            state, tq = rc.step(state, _measurement(t, r, k, robot))
+            out.append(np.asarray(tq))
+        scale = np.abs(u[:, robot]).max()
+        assert np.abs(np.array(out) - u[:, robot]).max() <= 1e-11 * scale
