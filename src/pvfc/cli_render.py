@@ -119,7 +119,7 @@ def check_number(value: float | None, option: str, lo: float, hi: float,
     ScenarioError
         Naming the option, the value and the range.
     """
-    from pvfc.scenarios.load import ScenarioError
+    from pvfc.scenarios.load import ScenarioError  # start-up: with the command that needs it
 
     if value is None:
         return
@@ -152,9 +152,10 @@ def check_environment(env=None) -> None:
     """
     import os
 
+    # start-up: the library's modules load with the command that needs them
     from pvfc.safeio.render import quote
     from pvfc.scenarios import limits
-    from pvfc.scenarios.load import ScenarioError
+    from pvfc.scenarios.load import ScenarioError  # start-up, as above
 
     env = os.environ if env is None else env
 

@@ -48,6 +48,7 @@ from pvfc.runtime import configure
 from pvfc.safeio.atomic import write_text
 from pvfc.safeio.places import check_file
 from pvfc.scenarios import schema as sc
+from pvfc.scenarios.limits import MAX_TUNE_STEPS
 from pvfc.scenarios.load import load_scenario
 from pvfc.scenarios.run import build_checked
 from pvfc.sim.metrics import window_mask
@@ -628,8 +629,6 @@ def check_tune_options(steps: int, learning_rate: float, holdout_seed: int | Non
     ValueError
         Naming the option, the value and what is allowed.
     """
-    from pvfc.scenarios.limits import MAX_TUNE_STEPS
-
     if isinstance(steps, bool) or not 1 <= steps <= MAX_TUNE_STEPS:
         raise ValueError(f"--steps must be an integer from 1 to {MAX_TUNE_STEPS}, got {steps}")
     if not (math.isfinite(learning_rate) and learning_rate > 0):

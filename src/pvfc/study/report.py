@@ -257,7 +257,7 @@ def study_figures(out: str | Path, metric: str = "contour_error_rms") -> list[Pa
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pvfc.viz.style import plain_text
+    from pvfc.viz.style import plain_text  # start-up: matplotlib with the figures only
 
     out = Path(out)
     m = _manifest(out)
@@ -305,7 +305,7 @@ def _heatmaps(df, study: dict, grid: list[str], metric: str, path: Path) -> None
 
     import matplotlib.pyplot as plt
 
-    from pvfc.viz.style import plain_text
+    from pvfc.viz.style import plain_text  # start-up: matplotlib with the figures only
 
     kx, ky = grid[1], grid[0]
     xs, ys = study["grid"][kx], study["grid"][ky]
