@@ -1479,3 +1479,13 @@ def test_read_only_file_system_exit_2_before_work(read_only_disk, base, args):
     assert "writ" in r.output  # "not writable", "cannot write into"
     assert time.perf_counter() - t < 20
     assert tree(read_only_disk) == {"x"}
+
+
+def test_path_samples_bounded(tmp_path):
+    f = tmp_path / "p.yaml"
+    f.write_text("name: p\nduration: 0.2\nfield:\n  type: path\n  points: [[0, 0], [1, 0], [1, 1]]\n"
+                 "  samples: 1000000000\n")  # fmt: skip
+    t = time.perf_counter()
+    r = runner.invoke(app, ["validate", str(f)])
+    input_error(r, "field.samples", "10000")
+    assert time.perf_counter() - t < 20

@@ -276,15 +276,16 @@ class PathSpec(FieldSpecBase):
     length : float
         Convergence length ``ℓ`` (m), > 0: the approach angle is ``atan(e/ℓ)``.
     samples : int
-        Samples per segment for the closest-point search's initial guess, >= 2.
+        Samples per segment for the closest-point search's initial guess, 2 to 10 000
+        (each is evaluated at every field evaluation: a bound on the work).
     """
 
     type: Literal["path"] = "path"
-    points: list[Vec2] = Field(min_length=2)
+    points: list[Vec2] = Field(min_length=2, max_length=100_000)
     closed: bool = False
     speed: PositiveFloat = 0.2
     length: PositiveFloat = 0.3
-    samples: int = Field(16, ge=2)
+    samples: int = Field(16, ge=2, le=10_000)
 
     @model_validator(mode="after")
     def _enough(self):
