@@ -50,7 +50,17 @@ class SymmetricState(Protocol):
     """
 
     def rotated(self, psi, center, gains) -> Any:
-        """The state in the world rotated by ``psi`` about ``center``."""
+        """The state in the world rotated by ``psi`` about ``center``.
+
+        Parameters
+        ----------
+        psi : scalar
+            The rotation's angle (rad).
+        center : (2,) array
+            The centre it turns about (m).
+        gains : (2,) array
+            The φ observer's ``L`` (zeros without an observer).
+        """
 
     def cyclic(self) -> dict[str, tuple[Any, Array | None]]:
         """Named cyclic directions: ``name → (tangents, values)``, ``tangents`` NumPy
@@ -63,7 +73,15 @@ class SymmetricState(Protocol):
         """Booleans shaped like the state: the coordinates the slice fixes."""
 
     def against(self, truth, gains) -> Any:
-        """The state with its estimates expressed against the plant's ``truth``."""
+        """The state with its estimates expressed against the plant's ``truth``.
+
+        Parameters
+        ----------
+        truth : Truth
+            The plant's true signals at the state's instant.
+        gains : (2,) array
+            The φ observer's ``L`` (zeros without an observer).
+        """
 
     def labels(self) -> Any:
         """Group names shaped like the state (one string per leaf)."""

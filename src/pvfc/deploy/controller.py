@@ -127,6 +127,17 @@ class RobotController:
         """Robot ``robot``'s controller of a scenario (a preset name, file or
         :class:`~pvfc.scenarios.Scenario`), as the scenario's simulation runs it.
 
+        Parameters
+        ----------
+        scenario : str, path or Scenario
+            The scenario (its decentralized controller and sensors).
+        robot : int
+            The robot's index ``i`` (0 … N−1).
+
+        Returns
+        -------
+        RobotController
+
         Raises
         ------
         ValueError
@@ -192,7 +203,18 @@ class RobotController:
 
     def cost(self, calls: int = 10_000) -> float:
         """The median wall time of one :meth:`step` call (µs) over ``calls`` calls at
-        the initial state, each waited for."""
+        the initial state, each waited for.
+
+        Parameters
+        ----------
+        calls : int
+            How many calls are timed.
+
+        Returns
+        -------
+        float
+            The median (µs).
+        """
         m = RobotMeasurement(jnp.zeros(()), jnp.zeros(2), jnp.zeros(2), jnp.zeros(2), jnp.zeros(()))
         state = self.init()
         times = np.empty(calls)

@@ -122,7 +122,16 @@ def pack_command(c: Command) -> bytes:
 
 
 class MalformedError(ValueError):
-    """A message refused; ``reason`` names why (the :class:`Inbox` counter's key)."""
+    """A message refused; ``reason`` names why (the :class:`Inbox` counter's key).
+
+    Parameters
+    ----------
+    reason : str
+        Why, in one word (``magic``, ``length``, ``crc``, ``version``, ``non-finite``,
+        ``kind``, ``foreign``, ``out-of-order``).
+    detail : str
+        What was found, for the message.
+    """
 
     def __init__(self, reason: str, detail: str):
         super().__init__(f"{reason}: {detail}")

@@ -105,7 +105,15 @@ class MinimalState(NamedTuple):
         return f._replace(q=f.q._replace(xo=np.array([False, True])))
 
     def against(self, truth, gains) -> MinimalState:
-        """The truth itself (no estimates)."""
+        """The truth itself (no estimates): :meth:`pvfc.analysis.carry.SymmetricState.against`.
+
+        Parameters
+        ----------
+        truth : Truth
+            The plant's true signals (unused: the plant's state is the truth).
+        gains : (2,) array
+            The φ observer's ``L`` (unused).
+        """
         return self
 
     def labels(self) -> MinimalState:
