@@ -88,6 +88,7 @@ nav:
       - Sensors and the believed model: sensors.md
       - Identification: identification.md
       - Hardware values the paper does not give: hardware.md
+      - Deployment on real robots: deploy.md
       - MuJoCo: mujoco.md
       - Studies on Dask: studies.md
       - Stability analysis and tuning: stability.md

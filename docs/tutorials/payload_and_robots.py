@@ -49,8 +49,9 @@ ax.set_title("three robots, one plate")
 # `robots.each` holds one entry per robot, applied after `robots.overrides`. The
 # controllers know each robot's own model (no mismatch), and the minor loop cancels
 # each robot's own inertia (the joint behaves as the point mass `μ`, eqs. 39 and 56,
-# MODEL.md §5 step 6): the object's motion and the virtual energies stay those of equal
-# robots, and only the heavy robot's torques change.
+# MODEL.md §5 step 6): the object's motion and the virtual energies stay nearly those
+# of equal robots (the difference printed below is what the sampled, filtered loop does
+# not cancel), while the heavy robot's torques grow.
 
 # %%
 heavy = pvfc.load_scenario(
