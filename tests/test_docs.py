@@ -119,9 +119,11 @@ def test_the_two_commands_are_in_the_readme_and_in_ci():
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     assert "python3 -m pip install -e . && pvfc run paper --out runs/paper" in readme
     ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8")
-    for part in ("ruff check .", "python3 -m pytest -q", "mkdocs build --strict"):
+    for part in ("ruff check .", "python3 -m pytest -q -n 2", "mkdocs build --strict",
+                 '"-m slow"', '".[test,docs]"'):
         assert part in ci
-    tests = 'python3 -m pytest -q && python3 -m pytest -q -m slow'
+    tests = ('python3 -m pip install -e ".[test,docs]" && ruff check . && mkdocs build --strict'
+             ' && python3 -m pytest -q -n 2 && python3 -m pytest -q -n 2 -m slow')
     assert tests in readme
 
 
