@@ -1,6 +1,6 @@
 """The package's shape: layers that run one way, no import cycle at module or package
-level, no global state changed by ``import pvfc``, and a README table generated from
-the variable registry.
+level, no global state changed by ``import pvfc``, and the results page's table
+(docs/results.md) generated from the variable registry.
 
 :data:`LAYERS` is the house's one layer table: ARCHITECTURE.md and docs/extending.md
 cite it, they do not restate it."""
@@ -295,9 +295,11 @@ def test_float32_gets_a_clear_error():
     assert "pvfc needs float64" in out.stdout and "pvfc.configure()" in out.stdout
 
 
-def test_readme_variable_table_is_the_registry():
-    readme = (ROOT / "README.md").read_text(encoding="utf-8")
-    assert variables.markdown_table() in readme
+def test_the_results_page_variable_table_is_the_registry():
+    """docs/results.md (the README's table moved there with the docs site) shows the
+    result variables exactly as :data:`pvfc.sim.variables.REGISTRY` defines them."""
+    page = (ROOT / "docs" / "results.md").read_text(encoding="utf-8")
+    assert variables.markdown_table() in page
 
 
 def test_unknown_result_variable_is_an_error():

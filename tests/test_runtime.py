@@ -286,7 +286,7 @@ def test_every_module_level_cache_of_the_package_is_a_bounded_cache(tmp_path):
         if offenders:
             bad[mod] = offenders
     assert not bad, bad
-    named = {"pvfc.sim.loop._SHARED", "pvfc.scenarios.batch._COMPILED",
+    named = {"pvfc.sim.compiled._SHARED", "pvfc.scenarios.batch._COMPILED",
              "pvfc.analysis.analyze._MAPS", "pvfc.scenarios.load._PARSED",
              "pvfc.scenarios.checks._FIELD_SPEED", "pvfc.sim.aot._ENV", "pvfc.runtime._STATE",
              "pvfc.runtime._HELD", "pvfc.plants.native._STATE", "pvfc.sim.driver._FALLBACK_SAID"}  # fmt: skip
@@ -303,7 +303,7 @@ def test_every_module_level_cache_of_the_package_is_a_bounded_cache(tmp_path):
 
 
 #: the modules that hold caches, imported so that clear_caches finds them
-_CACHED = ("pvfc.runtime", "pvfc.sim.loop", "pvfc.sim.aot", "pvfc.sim.driver",
+_CACHED = ("pvfc.runtime", "pvfc.sim.compiled", "pvfc.sim.aot", "pvfc.sim.driver",
            "pvfc.scenarios.batch", "pvfc.scenarios.load", "pvfc.scenarios.checks",
            "pvfc.analysis.analyze", "pvfc.plants.native")  # fmt: skip
 

@@ -106,14 +106,10 @@ def content_digest(
     """
     h = hashlib.sha256()
     h.update(b"pvfc-result-2\0")
-    da = (
-        ""
-        if diverged_at is None or not math.isfinite(float(diverged_at))
-        else repr(float(diverged_at))
-    )
+    stopped = diverged_at is not None and math.isfinite(float(diverged_at))
+    da = repr(float(diverged_at)) if stopped else ""
     for text in (scenario_text, str(status), da, str(reason or "")):
-        b = text.encode("utf-8", "surrogatepass")
-        h.update(len(b).to_bytes(8, "little") + b)
+        _framed(h, text.encode("utf-8", "surrogatepass"))
     # one variable at a time: ``data`` may read each from a file (a streamed result)
     named = [("", "time", time)] + [("", k, None) for k in sorted(data)]
     named += [("coord:", k, v) for k, v in sorted((coords or {}).items()) if k != "time"]
@@ -125,9 +121,14 @@ def content_digest(
         h.update(len(head).to_bytes(8, "little") + head + a.tobytes())
     for k in sorted(str(k) for k in (attrs or {})):
         if k not in _OWN_ATTRS:
-            b = f"attr:{k}={_attr_text(attrs[k])}".encode("utf-8", "surrogatepass")
-            h.update(len(b).to_bytes(8, "little") + b)
+            _framed(h, f"attr:{k}={_attr_text(attrs[k])}".encode("utf-8", "surrogatepass"))
     return h.hexdigest()
+
+
+def _framed(h, b: bytes) -> None:
+    """``b`` into the digest ``h`` after its length (8 bytes, little-endian), so that
+    no two sequences of fields hash alike."""
+    h.update(len(b).to_bytes(8, "little") + b)
 
 
 def to_dataset(result):
