@@ -193,7 +193,7 @@ class Cache(MutableMapping):
 def clear_caches() -> int:
     """Empty every :class:`Cache` of the modules of pvfc imported so far.
 
-    The compiled programs, parsed scenarios, matrix exponentials and period maps are
+    The compiled programs, parsed scenarios, field speeds and period maps are
     computed again when next needed; the core locks this process holds are released
     (:func:`claim_core`), and :func:`configure` applies its settings again on its next
     call, reporting what it finds (``"threads": "unchanged"`` once JAX runs). Results
