@@ -4,6 +4,7 @@ import sys
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
+import pytest
 from hypothesis import Phase, settings
 
 import pvfc
@@ -51,3 +52,23 @@ def dead_pid() -> int:
     proc = subprocess.Popen([sys.executable, "-c", "pass"])
     proc.wait()
     return proc.pid
+
+
+def _refuse(*args, **kwargs):
+    raise AssertionError("a closed loop was compiled or run: the input should have been "
+                         "refused before any work")  # fmt: skip
+
+
+@pytest.fixture
+def no_simulation(monkeypatch):
+    """Fail the test if the closed loop is compiled or run in this process.
+
+    The "refused before work" tests assert this instead of a wall-clock bound, which a
+    slower or busier machine breaks (the project's rule: no timing assertions in tests).
+    Every loop program goes through ``aot.compiled_chunk`` (single runs, streams and
+    batches), and every run through ``Compiled.run``/``run_chunks``."""
+    from pvfc.sim import aot, compiled
+
+    monkeypatch.setattr(aot, "compiled_chunk", _refuse)
+    for name in ("run", "run_chunks", "_compiled_chunk"):
+        monkeypatch.setattr(compiled.Compiled, name, _refuse)

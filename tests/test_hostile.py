@@ -239,10 +239,8 @@ def test_embedded_name_of_a_result_cannot_escape(base, tmp_path, monkeypatch):
 # -- 3. alias bombs: bounded messages, no hang ----------------------------------------------
 def test_alias_bomb_file_refused_quickly(tmp_path):
     (tmp_path / "bomb.yaml").write_text(bomb_yaml())
-    t = time.perf_counter()
-    r = cli("validate", "bomb.yaml", cwd=tmp_path, timeout=60)
+    r = cli("validate", "bomb.yaml", cwd=tmp_path, timeout=120)  # a hang fails here
     input_error(r, "bomb.yaml", "aliases")
-    assert time.perf_counter() - t < 30
     assert len(r.stderr) < 2000
 
 
@@ -256,11 +254,11 @@ def test_alias_bomb_in_a_result_file(base, tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.timeout(120)  # 10**40 nodes walked would never end
 def test_bounded_messages_for_python_bombs():
     b: list = [1] * 10
     for _ in range(40):
         b = [b] * 10  # 10**40 nodes, a few kilobytes
-    t = time.perf_counter()
     for key in ("name", "description"):
         with pytest.raises(ScenarioError) as e:
             validate({key: b})
@@ -271,7 +269,6 @@ def test_bounded_messages_for_python_bombs():
         load_scenario("paper", initial={"heading": b})
     assert len(quote(b)) <= 200 and len(quote("x" * 10**7)) <= 200
     assert "digits" in quote(10**5000)
-    assert time.perf_counter() - t < 5
 
 
 @pytest.mark.parametrize(
@@ -1027,16 +1024,14 @@ def test_compare_cannot_replace_its_own_input(base, tmp_path):
          ["controller.Kp", "does not vary"]),
     ],
 )
-def test_single_file_outputs_and_options_checked_before_work(base, tmp_path, args, words):
+def test_single_file_outputs_and_options_checked_before_work(base, tmp_path, args, words, no_simulation):
     (tmp_path / "f").write_text("a file")
     subs = {"{tmp}": str(tmp_path), "{res}": str(base / "result.nc")}
     argv = [a.replace(k, v) for a in args for k, v in [next(
         ((k, v) for k, v in subs.items() if k in a), ("", ""))]]  # fmt: skip
     before = tree(tmp_path)
-    t = time.perf_counter()
     r = runner.invoke(app, argv)
     input_error(r, *words)
-    assert time.perf_counter() - t < 20
     assert tree(tmp_path) == before
 
 
@@ -1068,10 +1063,9 @@ def test_a_result_declaring_huge_arrays_is_refused_before_reading(tmp_path):
         h.create_variable("time", ("time",), dtype="f8", chunks=(1024,))
         h.create_variable("object_x", ("time",), dtype="f8", chunks=(1024,))
     assert f.stat().st_size < 100_000
-    t = time.perf_counter()
-    r = cli("validate", "big.nc", cwd=tmp_path, env={**ENV, "PVFC_MAX_MEMORY": "1G"}, timeout=60)
+    r = cli("validate", "big.nc", cwd=tmp_path, env={**ENV, "PVFC_MAX_MEMORY": "1G"},
+            timeout=120)  # a hang (reading 5.6 GB) fails here
     input_error(r, "big.nc", "declared", "GB")
-    assert time.perf_counter() - t < 20
 
 
 @pytest.mark.parametrize(
@@ -1092,13 +1086,11 @@ def test_yaml_11_forms_refused_where_a_number_is_meant(tmp_path):
     assert s.seed == 10
 
 
-def test_long_flat_list_refused_quickly_and_named(tmp_path):
+def test_long_flat_list_refused_quickly_and_named(tmp_path, no_simulation):
     (tmp_path / "l.yaml").write_text("name: x\nlist: [" + ", ".join(["1"] * 2_000_000) + "]\n")
-    t = time.perf_counter()
     r = runner.invoke(app, ["validate", str(tmp_path / "l.yaml")])
     input_error(r, "more than 100000 values")
     assert "alias" not in r.output
-    assert time.perf_counter() - t < 20
 
 
 def test_huge_integer_named_without_python_advice(tmp_path):
@@ -1134,12 +1126,10 @@ _MU = "random:\n  controller.mu: {type: uniform, low: 1.0, high: 2.0}\n"
         ("samples: 2\n" + _MU, ["--workers", "-1"], ["--workers"]),
     ],
 )
-def test_study_bounds_and_options_refused_up_front(tmp_path, body, options, words):
+def test_study_bounds_and_options_refused_up_front(tmp_path, body, options, words, no_simulation):
     study = _study(tmp_path, body)
-    t = time.perf_counter()
     r = runner.invoke(app, ["sweep", study, "--out", str(tmp_path / "o"), "-q", *options])
     input_error(r, *words)
-    assert time.perf_counter() - t < 20
     assert not (tmp_path / "o").exists()
 
 
@@ -1281,12 +1271,10 @@ def test_bad_environment_variable_through_the_real_cli(tmp_path):
      ("timing.substeps=1000000000", ["integrator steps", "PVFC_MAX_STEPS"]),
      ("timing.period=1e-9", ["of memory", "PVFC_MAX_MEMORY"])],
 )
-def test_validate_refuses_what_run_refuses(tmp_path, assignment, words):
+def test_validate_refuses_what_run_refuses(tmp_path, assignment, words, no_simulation):
     for cmd in (["validate", "paper"], ["run", "paper", "-q", "--out", str(tmp_path / "o")]):
-        t = time.perf_counter()
         r = runner.invoke(app, [*cmd, "--set", assignment])
         input_error(r, *words)
-        assert time.perf_counter() - t < 20
     assert not (tmp_path / "o").exists()
 
 
@@ -1332,16 +1320,21 @@ def test_disk_full_during_the_write_exit_2_nothing_left(small_disk, monkeypatch,
     assert tree(small_disk) == {"filler"}
 
 
+def _drawn(*args, **kwargs):
+    raise AssertionError("frames were drawn: the animation should have been refused first")
+
+
 def test_an_animation_of_too_many_frames_is_refused_before_drawing(base, tmp_path, monkeypatch):
     from pvfc.io import figure_files
+    from pvfc.sim.result import Result
 
     monkeypatch.setattr(figure_files, "MAX_FRAMES", 50)  # the 0.2 s result has 100 samples
+    monkeypatch.setattr(Result, "animate", _drawn)
     out = tmp_path / "a.gif"
-    t = time.perf_counter()
     r = runner.invoke(app, ["animate", str(base / "result.nc"), "--out", str(out),
                             "--speedup", "0.01"])  # fmt: skip
     input_error(r, "100 frames", "--max-frames")
-    assert time.perf_counter() - t < 20 and not out.exists()
+    assert not out.exists()
 
 
 @pytest.mark.parametrize("name", ["../../esc", "/abs/esc", "..", "a/../../esc"])
@@ -1367,7 +1360,7 @@ def test_tune_with_an_escaping_name_writes_inside_runs(tmp_path):
 
 # -- unclear messages ------------------------------------------------------------------------
 @pytest.mark.parametrize("kind", ["folder", "fifo", "dev-zero link", "toml duplicate"])
-def test_not_a_scenario_file_is_named_for_what_it_is(tmp_path, kind):
+def test_not_a_scenario_file_is_named_for_what_it_is(tmp_path, kind, no_simulation):
     f = tmp_path / "s.yaml"
     if kind == "folder":
         f.mkdir()
@@ -1382,10 +1375,8 @@ def test_not_a_scenario_file_is_named_for_what_it_is(tmp_path, kind):
         f = tmp_path / "s.toml"
         f.write_text('name = "a"\nduration = 1.0\nname = "b"\n')
         words = ["duplicate key 'name' (line 3)"]
-    t = time.perf_counter()
     r = runner.invoke(app, ["validate", str(f)])
     input_error(r, *words)
-    assert time.perf_counter() - t < 20
 
 
 def test_a_long_valid_out_is_accepted(tmp_path):
@@ -1470,22 +1461,18 @@ def read_only_disk(tmp_path):
      ["analyze", "paper", "--json", "{d}/a.json"], ["plot", "{res}", "--out", "{d}/x"],
      ["report", "{res}", "--out", "{d}/r.html"], ["compare", "{res}", "--out", "{d}/c"]],
 )
-def test_read_only_file_system_exit_2_before_work(read_only_disk, base, args):
+def test_read_only_file_system_exit_2_before_work(read_only_disk, base, args, no_simulation):
     argv = [a.replace("{d}", str(read_only_disk)).replace("{res}", str(base / "result.nc"))
             for a in args]  # fmt: skip
-    t = time.perf_counter()
     r = runner.invoke(app, argv)
     input_error(r)
     assert "writ" in r.output  # "not writable", "cannot write into"
-    assert time.perf_counter() - t < 20
     assert tree(read_only_disk) == {"x"}
 
 
-def test_path_samples_bounded(tmp_path):
+def test_path_samples_bounded(tmp_path, no_simulation):
     f = tmp_path / "p.yaml"
     f.write_text("name: p\nduration: 0.2\nfield:\n  type: path\n  points: [[0, 0], [1, 0], [1, 1]]\n"
                  "  samples: 1000000000\n")  # fmt: skip
-    t = time.perf_counter()
     r = runner.invoke(app, ["validate", str(f)])
     input_error(r, "field.samples", "10000")
-    assert time.perf_counter() - t < 20
