@@ -426,6 +426,12 @@ def identify_cmd(log: Annotated[Path, typer.Argument(help="LOG.nc")],
         report = identify_to_file(log, out_file)  # lines escaped each, the breaks kept
         out.print("\n".join(map(_e, report.splitlines())), highlight=False)
 
+from pvfc.deploy.cli import plant, robot  # noqa: E402  (Typer only: the library loads per command)
+
+app.command("plant")(plant)
+app.command("robot")(robot)
+
+
 def main() -> None:
     """The ``pvfc`` script (and ``python -m pvfc``): :data:`app` run by
     :func:`pvfc.runtime.run_script` (rare full collections; once the command is done

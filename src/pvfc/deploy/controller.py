@@ -85,6 +85,7 @@ def _sensor_rows(state, i: int):
     return state._replace(
         pose_hat=state.pose_hat[i : i + 1], enc_prev=state.enc_prev[i : i + 1],
         observer=ob._replace(z=ob.z[i : i + 1], phi_prev=ob.phi_prev[i : i + 1]),
+        wheel_rate=None if state.wheel_rate is None else _row(state.wheel_rate, i),
     )  # fmt: skip
 
 
@@ -117,6 +118,9 @@ class RobotController:
         self.controller_params = controller_params
         self.initial = initial
         self.robot = robot
+        self.log_layout = {
+            **suite.log_layout(), **controller.log_layout()
+        }  # robot i's row of each log entry (shapes (1, …))
         m = RobotMeasurement(jnp.zeros(()), jnp.zeros(2), jnp.zeros(2), jnp.zeros(2), jnp.zeros(()))
         self._compiled = (
             jax.jit(self._step).lower(sensor_params, controller_params, initial, m).compile()
@@ -164,9 +168,12 @@ class RobotController:
         reading = Reading(
             m.wheel_angles[None], m.wheel_rates[None], m.force[None], m.joint_angle[None]
         )
-        sens, meas, _ = self.suite.process(sp, state.sensors, reading, {}, None)
-        ctrl, u, _ = self.controller.step(cp, state.controller, meas, m.t)
-        return RobotState(sens, ctrl), u[0]
+        sens, meas, slog = self.suite.process(sp, state.sensors, reading, {}, None)
+        ctrl, u, clog = self.controller.step(cp, state.controller, meas, m.t)
+        log = {**slog, **clog}
+        # the loop's layout only (the controller's log holds diagnostics beyond it), flat
+        flat = jnp.concatenate([jnp.ravel(log[k]) for k in self.log_layout])
+        return RobotState(sens, ctrl), u[0], flat
 
     def state_from(self, sensors, controller) -> RobotState:
         """Robot ``i``'s rows of the loop's (all robots') sensor and controller states.
@@ -198,6 +205,28 @@ class RobotController:
         -------
         state : RobotState
         torques : (2,) array
+        """
+        state, u, _ = self.step_logged(state, measurement)
+        return state, u
+
+    def step_logged(self, state: RobotState, measurement: RobotMeasurement):
+        """:meth:`step` and the robot's row of the loop's sensor and controller log
+        entries (one compiled program: ``step`` is this one, its log dropped).
+
+        Parameters
+        ----------
+        state : RobotState
+            After the previous sample.
+        measurement : RobotMeasurement
+            This sample's readings (float64).
+
+        Returns
+        -------
+        state : RobotState
+        torques : (2,) array
+        log : (W,) array
+            The entries of :attr:`log_layout`, each raveled, in order (what the robot
+            reports to the plant: :class:`pvfc.deploy.message.Telemetry`).
         """
         return self._compiled(self.sensor_params, self.controller_params, state, measurement)
 

@@ -6,19 +6,25 @@ Both are fixed little-endian structs ending in a CRC-32 of every byte before it:
 =========  ==========  =====  ================================================
 message    field       type   meaning
 =========  ==========  =====  ================================================
-both       magic       4s     ``b"PVFS"`` (sensors) or ``b"PVFC"`` (command)
-both       version     u16    :data:`VERSION`
-both       robot       u16    the robot's index ``i``
-both       seq         u64    the period ``k`` (a command answers sample ``k``)
-both       t           f64    the sample's time ``k T_c`` (s)
-both       sent        f64    the sender's wall clock at sending (s, latency)
+all        magic       4s     ``b"PVFS"`` sensors, ``b"PVFC"`` command, ``b"PVFT"``
+all        version     u16    :data:`VERSION`
+all        robot       u16    the robot's index ``i``
+all        seq         u64    the period ``k`` (a command answers sample ``k``)
+all        t           f64    the sample's time ``k T_c`` (s)
+all        sent        f64    the sender's wall clock at sending (s, latency)
 sensors    wheels      2 f64  encoders ``(ϕ_R, ϕ_L)`` (rad)
 sensors    rates       2 f64  tachometers (rad/s)
 sensors    force       2 f64  force sensor (N, robot frame)
 sensors    joint       f64    joint encoder ``φ − θ_i`` (rad)
 command    torques     2 f64  ``(τ_R, τ_L)`` (N m)
-both       crc         u32    ``zlib.crc32`` of the bytes before it
+telemetry  count       u16    how many values follow (``n``)
+telemetry  values      n f64  the robot's row of the loop's sensor and controller log
+all        crc         u32    ``zlib.crc32`` of the bytes before it
 =========  ==========  =====  ================================================
+
+A telemetry message (magic ``b"PVFT"``) follows each command: the robot's estimates
+and flywheel, which the plant's result holds as the simulation's does (its order:
+:attr:`pvfc.deploy.RobotController.log_layout`).
 
 :class:`Inbox` is a receiver's gate: a message is applied only if it has the right
 length, magic, version and CRC, is for this receiver's robot, holds finite numbers
@@ -41,8 +47,10 @@ __all__ = [
     "Inbox",
     "MalformedError",
     "SensorMessage",
+    "Telemetry",
     "pack_command",
     "pack_sensors",
+    "pack_telemetry",
     "unpack",
 ]
 
@@ -52,7 +60,9 @@ VERSION = 1
 _HEAD = "<4sHHQdd"
 SENSORS = struct.Struct(_HEAD + "7dI")
 COMMAND = struct.Struct(_HEAD + "2dI")
-_MAGIC = {b"PVFS": SENSORS, b"PVFC": COMMAND}
+#: a telemetry message's head (then ``count`` f64 and the CRC)
+TELEMETRY = struct.Struct(_HEAD + "H")
+_MAGIC = {b"PVFS": SENSORS, b"PVFC": COMMAND, b"PVFT": TELEMETRY}
 
 
 class SensorMessage(NamedTuple):
@@ -93,6 +103,23 @@ class Command(NamedTuple):
     torques: tuple[float, float]
 
 
+class Telemetry(NamedTuple):
+    """Robot ``i``'s log row at sample ``seq`` (sent after its command).
+
+    Attributes
+    ----------
+    robot, seq : int
+    t, sent : float
+    values : tuple of floats
+    """
+
+    robot: int
+    seq: int
+    t: float
+    sent: float
+    values: tuple
+
+
 def _sealed(layout: struct.Struct, *values) -> bytes:
     body = layout.pack(*values, 0)[:-4]
     return body + struct.pack("<I", zlib.crc32(body))
@@ -121,6 +148,19 @@ def pack_command(c: Command) -> bytes:
     return _sealed(COMMAND, b"PVFC", VERSION, c.robot, c.seq, c.t, c.sent, *c.torques)
 
 
+def pack_telemetry(m: Telemetry) -> bytes:
+    """The telemetry message's bytes (:data:`TELEMETRY`, then ``8 n + 4`` bytes).
+
+    Parameters
+    ----------
+    m : Telemetry
+    """
+    n = len(m.values)
+    body = TELEMETRY.pack(b"PVFT", VERSION, m.robot, m.seq, m.t, m.sent, n)
+    body += struct.pack(f"<{n}d", *m.values)
+    return body + struct.pack("<I", zlib.crc32(body))
+
+
 class MalformedError(ValueError):
     """A message refused; ``reason`` names why (the :class:`Inbox` counter's key).
 
@@ -138,7 +178,7 @@ class MalformedError(ValueError):
         self.reason = reason
 
 
-def unpack(data: bytes) -> SensorMessage | Command:
+def unpack(data: bytes) -> SensorMessage | Command | Telemetry:
     """A message from its bytes, checked whole.
 
     Parameters
@@ -147,7 +187,7 @@ def unpack(data: bytes) -> SensorMessage | Command:
 
     Returns
     -------
-    SensorMessage or Command
+    SensorMessage, Command or Telemetry
 
     Raises
     ------
@@ -158,10 +198,18 @@ def unpack(data: bytes) -> SensorMessage | Command:
     data = bytes(data)
     layout = _MAGIC.get(data[:4])
     if layout is None:
-        raise MalformedError("magic", f"{data[:4]!r} is neither b'PVFS' nor b'PVFC'")
-    if len(data) != layout.size:
-        raise MalformedError("length", f"{len(data)} bytes, the layout has {layout.size}")
-    v = layout.unpack(data)
+        raise MalformedError("magic", f"{data[:4]!r} is not b'PVFS', b'PVFC' or b'PVFT'")
+    size = layout.size
+    if layout is TELEMETRY and len(data) >= size:
+        size += 8 * TELEMETRY.unpack(data[:size])[-1] + 4
+    if len(data) != size:
+        raise MalformedError("length", f"{len(data)} bytes, the layout has {size}")
+    if layout is TELEMETRY:
+        n = TELEMETRY.unpack(data[: TELEMETRY.size])[-1]
+        v = (*TELEMETRY.unpack(data[: TELEMETRY.size])[:-1],
+             *struct.unpack(f"<{n}dI", data[TELEMETRY.size :]))  # fmt: skip
+    else:
+        v = layout.unpack(data)
     if v[-1] != zlib.crc32(data[:-4]):
         raise MalformedError("crc", "the checksum does not match the bytes")
     if v[1] != VERSION:
@@ -172,6 +220,8 @@ def unpack(data: bytes) -> SensorMessage | Command:
     head = (v[2], v[3], v[4], v[5])
     if layout is SENSORS:
         return SensorMessage(*head, v[6:8], v[8:10], v[10:12], v[12])
+    if layout is TELEMETRY:
+        return Telemetry(*head, tuple(v[6:-1]))
     return Command(*head, v[6:8])
 
 
@@ -181,8 +231,8 @@ class Inbox:
     Parameters
     ----------
     kind : type
-        :class:`SensorMessage` (a robot's inbox) or :class:`Command` (the plant's, one
-        per robot).
+        :class:`SensorMessage` (a robot's inbox), :class:`Command` or
+        :class:`Telemetry` (the plant's, one each per robot).
     robot : int
         The robot whose messages it takes.
 
@@ -201,7 +251,7 @@ class Inbox:
         self.refused: Counter = Counter()
         self.last = -1
 
-    def accept(self, data: bytes) -> SensorMessage | Command | None:
+    def accept(self, data: bytes) -> SensorMessage | Command | Telemetry | None:
         """The message if it passes every check, else ``None`` (the refusal counted).
 
         Parameters

@@ -94,6 +94,15 @@ REGISTRY: tuple[Variable, ...] = (
              "pseudo_time", None, True),
     Variable("pseudo_time_rate", TR, "rad s-1", "the rate of the robot's pseudo-time",
              "pseudo_time_rate", None, True),
+    # a run over the network (pvfc plant, docs/deploy.md): the plant's record of each period
+    Variable("net_latency", TR, "s", "from the sample's sensor message sent to its command received",
+             "net_latency", None, True),
+    Variable("net_late", TR, "1", "1 where the robot's command missed the period's deadline",
+             "net_late", None, True),
+    Variable("net_zero_torque", TR, "1", "1 where the plant applied zero torque (robot silent)",
+             "net_zero_torque", None, True),
+    Variable("tick_jitter", T, "s", "the period's sample taken after its wall-clock due time",
+             "tick_jitter", None, True),
 )  # fmt: skip
 
 BY_NAME: dict[str, Variable] = {v.name: v for v in REGISTRY}

@@ -1,0 +1,73 @@
+"""The ``pvfc plant`` and ``pvfc robot`` commands (registered by :mod:`pvfc.cli`):
+thin wrappers over :func:`pvfc.deploy.processes.run_plant` and
+:func:`~pvfc.deploy.processes.run_robot`. Exit codes: 0 done, 1 the run diverged
+(plant), 2 invalid input, 4 the plant went silent (robot: it stopped commanding).
+
+The module imports Typer only: the library is imported when a command runs (the
+command line's start-up time, as :mod:`pvfc.cli`).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+__all__ = ["plant", "robot"]
+
+Endpoint = "tcp/127.0.0.1:7447"
+
+
+def plant(
+    scenario: Annotated[str, typer.Argument(help="Preset name or scenario file.")],
+    out_dir: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")] = Path("runs/plant"),
+    duration: Annotated[float | None, typer.Option(help="Simulated time (s).")] = None,
+    realtime: Annotated[bool, typer.Option(
+        "--realtime/--lockstep", help="Wall-clock periods, or wait for every command.")] = False,
+    late: Annotated[str, typer.Option(help="Real time: a late command is 'hold' or 'drop'.")] = "hold",
+    deadline: Annotated[float, typer.Option(
+        help="Real time: a command's deadline after its sample (s).")] = 0.0012,
+    listen: Annotated[str, typer.Option(help="zenoh endpoint the robots connect to.")] = Endpoint,
+    prefix: Annotated[str, typer.Option(help="Key expressions' prefix.")] = "pvfc",
+):  # fmt: skip
+    """Run a scenario's plant against robot processes (docs/deploy.md); write result.nc."""
+    # start-up time: the library (JAX, zenoh) only once the command runs
+    from pvfc.deploy.processes import run_plant
+
+    try:
+        r = run_plant(scenario, out_dir, duration=duration, listen=listen, prefix=prefix,
+                      mode="realtime" if realtime else "lockstep", late=late, deadline=deadline)  # fmt: skip
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        raise typer.Exit(2) from None
+    net = r.extra["network"]
+    print(f"{r.status}: {net['periods']} periods, {100 * net['on_time']:.2f} % on time, "
+          f"latency median {net['latency_ms']['median']:.3f} ms; {out_dir / 'result.nc'}")  # fmt: skip
+    raise typer.Exit(0 if r.status == "ok" else 1)
+
+
+def robot(
+    scenario: Annotated[str, typer.Argument(help="Preset name or scenario file.")],
+    index: Annotated[int, typer.Option("--robot", "-r", help="The robot's index i.")],
+    duration: Annotated[float | None, typer.Option(help="Simulated time (s).")] = None,
+    connect: Annotated[str, typer.Option(help="The plant's zenoh endpoint.")] = Endpoint,
+    prefix: Annotated[str, typer.Option(help="Key expressions' prefix.")] = "pvfc",
+    timeout: Annotated[float, typer.Option(help="Stop after this long without a sample (s).")] = 5.0,
+):  # fmt: skip
+    """Run robot i's controller against the plant's sensor messages (docs/deploy.md)."""
+    # start-up time: as plant
+    from pvfc.deploy.network import PlantSilentError
+    from pvfc.deploy.processes import run_robot
+
+    try:
+        n = run_robot(scenario, index, duration=duration, connect=connect, prefix=prefix,
+                      timeout=timeout)  # fmt: skip
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        raise typer.Exit(2) from None
+    except PlantSilentError as e:
+        print(str(e), file=sys.stderr)
+        raise typer.Exit(4) from None
+    print(f"robot {index}: answered {n} samples")

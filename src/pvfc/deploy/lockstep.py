@@ -1,0 +1,297 @@
+"""The loop's sampled period cut at the wire (issue 30, deliver 2–3; docs/deploy.md).
+
+:meth:`pvfc.sim.loop.ClosedLoop.step` is one compiled program: the sensors, the
+controllers and the plant fused together. Cut where a network would cut it, the period
+is three compiled programs, each run by whoever owns that part:
+
+1. :meth:`PlantSide.sample` (the plant): the truth at the sample and what every robot's
+   devices read of it (:meth:`pvfc.sensors.suite.SensorSuite.read`);
+2. :meth:`pvfc.deploy.RobotController.step_logged` (robot ``i``, once per robot): its
+   readings processed and its torques;
+3. :meth:`PlantSide.advance` (the plant): the environment, the physics over the period
+   with the torques held, the divergence check.
+
+:func:`run_split` runs the cut period with an ``exchange`` that carries the readings to
+the robots and their commands back: :class:`InProcess` calls the robots' steps in this
+process, :class:`pvfc.deploy.network.Wire` sends them over eclipse-zenoh to robot
+processes. Both call the same three compiled programs with the same inputs, so their
+arrays are the same bit for bit. The uncut loop's compiled scan rounds differently
+(XLA fuses the parts into one kernel and contracts ``a·b + c`` there, docs/deploy.md):
+the cut run differs from ``pvfc run`` by rounding only (1e-11 of the torques' scale).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pvfc.deploy.controller import RobotController, RobotMeasurement, _deployable
+from pvfc.scenarios.build import build
+from pvfc.scenarios.load import load_scenario
+from pvfc.sim.streams import RunOutput
+
+__all__ = ["Exchanged", "InProcess", "PlantSide", "measurement_of", "run_split"]
+
+
+class Exchanged(NamedTuple):
+    """What the plant has of the robots after one sample's exchange.
+
+    Attributes
+    ----------
+    u : (N, 2) ndarray
+        The torques it applies over the period (N m).
+    telemetry : (N, W) ndarray
+        Each robot's log row (:attr:`RobotController.log_layout`); NaN where none came.
+    """
+
+    u: np.ndarray
+    telemetry: np.ndarray
+
+
+class PlantSide:
+    """The plant's two halves of the loop's period (the robots' halves are
+    :class:`~pvfc.deploy.RobotController`), each compiled ahead of time.
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+        A sampled loop with the deployable sensors and controller
+        (:meth:`RobotController.from_scenario`'s conditions).
+    """
+
+    def __init__(self, loop):
+        self.loop = loop
+        self.params = loop.params()
+        c0 = loop.initial_carry()
+        self.initial = c0._replace(sensors=None, controller=None)
+        k = jnp.asarray(0, dtype=jnp.int64)
+        self._sample = jax.jit(self._sample_fn).lower(self.params, self.initial, k).compile()
+        u = jnp.zeros((loop.n, 2))
+        width = sum(int(np.prod(loop.layout[n][1:])) for n in robot_entries(loop))
+        tele = jnp.zeros((loop.n, width))
+        self._advance = (
+            jax.jit(self._advance_fn).lower(self.params, self.initial, k, u, tele).compile()
+        )
+
+    def _sample_fn(self, p, c, k):
+        loop = self.loop
+        s = loop.sensors
+        key = jax.random.fold_in(jax.random.PRNGKey(p.seed), k) if s.noisy else None
+        return s.read(p.sensors, loop.plant.truth(p.plant, c.plant), c.analog, s.keys(key))
+
+    def _advance_fn(self, p, c, k, u, tele):
+        loop = self.loop
+        T = loop.timing.period
+        truth = loop.plant.truth(p.plant, c.plant)
+        env = loop.environment.step(c.env, k * T, truth.object_pose[:2])
+        wrench = loop.environment.wrench(env)
+        rate = loop.sensors.analog(p.sensors)
+        analog = None if rate is None else _analog(rate, c.analog)
+        ps, y, plog = loop.plant.step(p.plant, c.plant, u, k * T, T, wrench, analog)
+        wp = loop._watch[0]
+        # the robots' states are theirs; what they report of them (telemetry) is watched
+        watched = (loop.plant.watched(ps) if wp else ps, y, tele)
+        health = loop.divergence.step(c.health, k, watched, loop.plant.truth(p.plant, ps))
+        return c._replace(plant=ps, analog=y, env=env, health=health), plog
+
+    def sample(self, c, k: int):
+        """The sample's readings, every robot's row (step 1).
+
+        Parameters
+        ----------
+        c : Carry
+            The plant's carry (its ``sensors`` and ``controller`` are ``None``).
+        k : int
+            The period's index.
+
+        Returns
+        -------
+        Reading
+            Rows ``(N, …)`` as NumPy arrays.
+        """
+        r = self._sample(self.params, c, np.int64(k))
+        return jax.tree.map(np.asarray, r)
+
+    def advance(self, c, k: int, u, telemetry):
+        """The period after the sample with the torques ``u`` held (step 3).
+
+        Parameters
+        ----------
+        c : Carry
+            The plant's carry at the sample.
+        k : int
+            The period's index.
+        u : (N, 2) array
+            The torques applied (N m).
+        telemetry : (N, W) array
+            The robots' log rows (watched by the divergence check).
+
+        Returns
+        -------
+        c : Carry
+            At the period's end.
+        plog : dict
+            The plant's log entries at the period's start.
+        """
+        return self._advance(self.params, c, np.int64(k), u, telemetry)
+
+
+def _analog(rate, y):
+    from pvfc.parts import Analog  # start-up time: kept beside its one use
+
+    return Analog(rate, y)
+
+
+def robot_entries(loop) -> list[str]:
+    """The loop's log entries a robot reports (its sensors' and controller's), in the
+    loop's order.
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+    """
+    names = [*loop.sensors.log_layout(), *loop.controller.log_layout()]
+    for n in names:
+        if loop.layout[n][:1] != (loop.n,):
+            raise ValueError(f"log entry {n!r} has no row per robot: {loop.layout[n]}")
+    return names
+
+
+def measurement_of(t: float, reading, i: int) -> RobotMeasurement:
+    """Robot ``i``'s :class:`RobotMeasurement` from the readings' rows (float64).
+
+    Parameters
+    ----------
+    t : float
+        The sample's time (s).
+    reading : Reading
+        Every robot's rows (:meth:`PlantSide.sample`).
+    i : int
+        The robot.
+    """
+    return RobotMeasurement(
+        np.float64(t), np.asarray(reading.wheel_angles[i], np.float64),
+        np.asarray(reading.wheel_rates[i], np.float64), np.asarray(reading.force[i], np.float64),
+        np.float64(reading.joint_angle[i]),
+    )  # fmt: skip
+
+
+class InProcess:
+    """The exchange of :func:`run_split` inside one process: every robot's
+    :class:`RobotController` called on its measurement.
+
+    Parameters
+    ----------
+    controllers : list of RobotController
+        One per robot, in order.
+    """
+
+    def __init__(self, controllers: list[RobotController]):
+        self.controllers = controllers
+        self.states = [rc.init() for rc in controllers]
+
+    def __call__(self, k: int, t: float, reading) -> Exchanged:
+        """Robot ``i``'s step on row ``i`` of the readings, for every ``i``.
+
+        Parameters
+        ----------
+        k : int
+            The period.
+        t : float
+            Its time (s).
+        reading : Reading
+            Every robot's rows.
+        """
+        us, logs = [], []
+        for i, rc in enumerate(self.controllers):
+            self.states[i], u, log = rc.step_logged(self.states[i], measurement_of(t, reading, i))
+            us.append(np.asarray(u))
+            logs.append(np.asarray(log))
+        return Exchanged(np.stack(us), np.stack(logs))
+
+
+def run_split(loop, exchange, plant: PlantSide | None = None) -> RunOutput:
+    """Run a loop's period cut at the wire (the module docstring), the robots' halves
+    reached through ``exchange``.
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+        The scenario's loop (sampled timing, deployable parts).
+    exchange : callable
+        ``exchange(k, t, reading) -> Exchanged``: the readings to the robots, their
+        torques and log rows back (:class:`InProcess`, or over the network).
+    plant : PlantSide, optional
+        The plant's compiled halves (built when not given).
+
+    Returns
+    -------
+    RunOutput
+        As :meth:`pvfc.sim.loop.ClosedLoop.run`'s: the same variables, from the same log.
+    """
+    plant = plant or PlantSide(loop)
+    T, every = loop.timing.period, loop.timing.log_every
+    names = robot_entries(loop)
+    c = plant.initial
+    rows: dict[str, list] = {n: [] for n in loop.layout}
+    t0 = time.perf_counter()
+    for k in range(loop.timing.n_periods):
+        t = k * T
+        got = exchange(k, t, plant.sample(c, k))
+        c, plog = plant.advance(c, k, got.u, got.telemetry)
+        if k % every == 0:
+            _append(rows, loop, names, plog, got)
+        if k % every == every - 1 and not bool(c.health.alive):
+            break
+    wall = time.perf_counter() - t0
+    K = len(rows["u"])
+    logs = {n: np.stack(v) if v else np.zeros((0, *loop.layout[n])) for n, v in rows.items()}
+    if loop.n_logs > K:  # diverged: the samples not run are NaN, as the compiled run's
+        logs = {n: np.concatenate([v, np.full((loop.n_logs - K, *v.shape[1:]), np.nan)])
+                for n, v in logs.items()}  # fmt: skip
+    times, logs, status = loop.finish(logs, c)
+    data = loop.derive(logs, loop.params())
+    return RunOutput(times, data, c, status, {"compile_s": 0.0, "run_s": wall})
+
+
+def _append(rows: dict, loop, names: list[str], plog: dict, got: Exchanged) -> None:
+    for n in plog:
+        rows[n].append(np.asarray(plog[n]))
+    col = 0
+    for n in names:
+        shape = loop.layout[n]
+        w = int(np.prod(shape[1:]))
+        rows[n].append(got.telemetry[:, col : col + w].reshape(shape))
+        col += w
+    rows["u"].append(np.asarray(got.u))
+
+
+def split_loop(scenario, duration: float | None = None, controllers: bool = True):
+    """The built loop of a scenario (preset name, file or ``Scenario``) and its robots'
+    controllers, for a cut run.
+
+    Parameters
+    ----------
+    scenario : str, path or Scenario
+    duration : float, optional
+        Override of the simulated time (s).
+    controllers : bool
+        Build the robots' controllers (else an empty list).
+
+    Returns
+    -------
+    built : Built
+    controllers : list of RobotController
+    """
+    s = scenario if hasattr(scenario, "model_dump") else load_scenario(scenario)
+    if duration is not None:
+        s = load_scenario(s, duration=duration)
+    built = build(s)
+    for i in range(built.loop.n):
+        _deployable(built.loop, i)  # refused before anything is compiled
+    rcs = [RobotController.from_scenario(s, i) for i in range(built.loop.n)] if controllers else []
+    return built, rcs

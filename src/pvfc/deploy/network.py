@@ -1,0 +1,416 @@
+"""The plant and the robots as processes over eclipse-zenoh (issue 30, deliver 2, 3, 6;
+docs/deploy.md).
+
+One key expression per robot and direction, so that robot ``i``'s process subscribes to
+its own sensors and nothing else:
+
+* ``{prefix}/robot/{i}/sensors``: the plant's :class:`~pvfc.deploy.message.SensorMessage`
+  of robot ``i`` (published by the plant only);
+* ``{prefix}/robot/{i}/command``: robot ``i``'s
+  :class:`~pvfc.deploy.message.Command`, then its
+  :class:`~pvfc.deploy.message.Telemetry` (the plant subscribes to ``{prefix}/robot/*/command``
+  and routes by the key's index; an :class:`~pvfc.deploy.message.Inbox` per robot and kind
+  refuses what is not that robot's).
+
+:class:`Wire` is the plant's exchange for :func:`pvfc.deploy.lockstep.run_split`:
+
+* ``lockstep``: each sample waits for every robot's command and telemetry (re-sending the
+  sample every :data:`RESEND_S` until they come, which also covers a robot that
+  subscribes late); a robot silent for ``robot_timeout`` seconds gets zero torque for
+  that period (``net_zero_torque``), and the plant goes on;
+* ``realtime``: sample ``k`` is taken at ``start + k T`` on the wall clock; the commands
+  that have come by ``start + k T + deadline`` are applied; a late one is counted
+  (``net_late``) and the robot's last torque is held over the period; the late command
+  itself is applied at the next period unless a newer came (``late = hold``) or never
+  (``late = drop``).
+
+:func:`serve_robot` is robot ``i``'s process: it answers each new sample with its
+command and telemetry, re-sends its last answer when a sample comes again, and stops
+(:class:`PlantSilentError`) when no sample has come for ``timeout`` seconds.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import time
+
+import numpy as np
+
+from pvfc.deploy.controller import RobotController
+from pvfc.deploy.lockstep import Exchanged, measurement_of
+from pvfc.deploy.message import (
+    Command,
+    Inbox,
+    MalformedError,
+    SensorMessage,
+    Telemetry,
+    pack_command,
+    pack_sensors,
+    pack_telemetry,
+    unpack,
+)
+
+__all__ = ["RESEND_S", "PlantSilentError", "Wire", "open_session", "serve_robot"]
+
+#: a lockstep sample is published again after this long without every answer (s)
+RESEND_S = 0.05
+#: the default endpoint: loopback only
+ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+class PlantSilentError(RuntimeError):
+    """No sensor message came for the robot's timeout: the plant stopped or the link
+    is down; the robot stops commanding."""
+
+
+def open_session(listen: str | None = None, connect: str | None = None):
+    """A zenoh peer session on explicit endpoints only (no multicast scouting).
+
+    Parameters
+    ----------
+    listen : str, optional
+        An endpoint to listen on (the plant: ``tcp/127.0.0.1:7447``).
+    connect : str, optional
+        An endpoint to connect to (a robot: the plant's).
+
+    Returns
+    -------
+    zenoh.Session
+    """
+    import zenoh  # start-up time: the network's library, loaded by its processes only
+
+    c = zenoh.Config()
+    c.insert_json5("mode", '"peer"')
+    c.insert_json5("scouting/multicast/enabled", "false")
+    if listen:
+        c.insert_json5("listen/endpoints", json.dumps([listen]))
+    if connect:
+        c.insert_json5("connect/endpoints", json.dumps([connect]))
+        # a peer started before the plant listens keeps trying (zenoh's own retry; with
+        # its default timeout of 0 it tries once and gives up)
+        c.insert_json5("connect/timeout_ms", "100")
+        c.insert_json5("connect/exit_on_failure", "false")
+        c.insert_json5("connect/retry", json.dumps(
+            {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5}))
+    return zenoh.open(c)
+
+
+def _publisher(session, key: str):
+    import zenoh  # start-up time: as open_session
+
+    # express: sent at once, not batched with later messages (one message a period)
+    return session.declare_publisher(
+        key, express=True, congestion_control=zenoh.CongestionControl.BLOCK
+    )
+
+
+def sensors_key(prefix: str, i: int) -> str:
+    """Robot ``i``'s sensor key expression.
+
+    Parameters
+    ----------
+    prefix : str
+    i : int
+    """
+    return f"{prefix}/robot/{i}/sensors"
+
+
+def command_key(prefix: str, i: int | str) -> str:
+    """Robot ``i``'s command key expression (``"*"``: every robot's).
+
+    Parameters
+    ----------
+    prefix : str
+    i : int or str
+    """
+    return f"{prefix}/robot/{i}/command"
+
+
+def _robot_of(key: str) -> int | None:
+    parts = str(key).split("/")
+    try:
+        return int(parts[-2])
+    except (ValueError, IndexError):
+        return None
+
+
+class Wire:
+    """The plant's exchange over zenoh (the module docstring).
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        The plant's session.
+    n : int
+        Robots.
+    width : int
+        Values of one robot's telemetry row.
+    prefix : str
+        The key expressions' prefix.
+    mode : ``"lockstep"`` or ``"realtime"``
+    period : float
+        The control period ``T_c`` (s).
+    deadline : float
+        Real time: how long after its sample a command may come (s).
+    late : ``"hold"`` or ``"drop"``
+        Real time: what a late command becomes.
+    robot_timeout : float
+        Lockstep: how long a sample waits for a silent robot before its period runs with
+        zero torque for that robot (s).
+
+    Attributes
+    ----------
+    commands, telemetry : list of Inbox
+        One per robot (their ``refused`` counters).
+    record : dict of str to list
+        Per period: ``net_latency`` (N), ``net_late`` (N), ``net_zero_torque`` (N),
+        ``tick_jitter`` (the sample's start after its due time, s).
+    """
+
+    def __init__(self, session, n: int, width: int, prefix: str = "pvfc", *,
+                 mode: str = "lockstep", period: float = 0.002, deadline: float = 0.0012,
+                 late: str = "hold", robot_timeout: float = 2.0):  # fmt: skip
+        if mode not in ("lockstep", "realtime"):
+            raise ValueError(f"mode must be lockstep or realtime, got {mode!r}")
+        if late not in ("hold", "drop"):
+            raise ValueError(f"late must be hold or drop, got {late!r}")
+        self.n, self.width, self.mode, self.period = n, width, mode, period
+        self.deadline, self.late, self.robot_timeout = deadline, late, robot_timeout
+        self.pubs = [_publisher(session, sensors_key(prefix, i)) for i in range(n)]
+        self.q: queue.Queue = queue.Queue()
+        self.sub = session.declare_subscriber(
+            command_key(prefix, "*"),
+            lambda s: self.q.put((time.time(), str(s.key_expr), bytes(s.payload.to_bytes()))),
+        )
+        self.commands = [Inbox(Command, i) for i in range(n)]
+        self.telemetry = [Inbox(Telemetry, i) for i in range(n)]
+        self.refused_key = 0  # messages on a key of no robot of this plant
+        self.u = np.zeros((n, 2))  # the torques held (zero before any command)
+        self.pending: list[Command | None] = [None] * n  # real time: a late command held
+        self.record: dict[str, list] = {
+            "net_latency": [], "net_late": [], "net_zero_torque": [], "tick_jitter": []
+        }  # fmt: skip
+        self.start: float | None = None
+        # None until a robot's first answer: a robot still starting is waited for
+        self.last_heard: list[float | None] = [None] * n
+
+    def _publish(self, k: int, t: float, reading, robots) -> float:
+        sent = time.time()
+        for i in robots:
+            m = measurement_of(t, reading, i)
+            self.pubs[i].put(pack_sensors(SensorMessage(
+                i, k, t, sent, tuple(m.wheel_angles), tuple(m.wheel_rates), tuple(m.force),
+                float(m.joint_angle))))  # fmt: skip
+        return sent
+
+    def _take(self, timeout: float, got_cmd: dict, got_tele: dict, arrived: dict) -> bool:
+        """One incoming message into its robot's inboxes; ``False`` on timeout."""
+        try:
+            when, key, data = self.q.get(timeout=max(timeout, 0.0))
+        except queue.Empty:
+            return False
+        i = _robot_of(key)
+        if i is None or not 0 <= i < self.n:
+            self.refused_key += 1
+            return True
+        try:
+            kind = type(unpack(data))
+        except MalformedError:
+            kind = Command  # counted by the command inbox's reason
+        box = self.telemetry[i] if kind is Telemetry else self.commands[i]
+        m = box.accept(data)
+        if m is None:
+            return True
+        self.last_heard[i] = time.monotonic()
+        if isinstance(m, Telemetry):
+            got_tele[i] = m
+        else:
+            got_cmd[i] = m
+            arrived[i] = when
+        return True
+
+    def __call__(self, k: int, t: float, reading) -> Exchanged:
+        """Sample ``k``'s readings out, the robots' commands and telemetry in.
+
+        Parameters
+        ----------
+        k : int
+            The period.
+        t : float
+            Its time ``k T_c`` (s).
+        reading : Reading
+            Every robot's rows.
+
+        Returns
+        -------
+        Exchanged
+        """
+        if self.mode == "realtime":
+            return self._realtime(k, t, reading)
+        return self._lockstep(k, t, reading)
+
+    def _lockstep(self, k, t, reading) -> Exchanged:
+        got_cmd: dict = {}
+        got_tele: dict = {}
+        arrived: dict = {}
+        waiting = set(range(self.n))
+        sent = self._publish(k, t, reading, waiting)
+        last_send = time.monotonic()
+        zero = np.zeros(self.n, bool)
+        while waiting:
+            self._take(RESEND_S, got_cmd, got_tele, arrived)
+            done = {i for i in waiting if i in got_cmd and i in got_tele
+                    and got_cmd[i].seq == k and got_tele[i].seq == k}  # fmt: skip
+            waiting -= done
+            now = time.monotonic()
+            for i in list(waiting):
+                heard = self.last_heard[i]
+                if heard is not None and now - heard > self.robot_timeout:
+                    zero[i] = True  # silent: this period without it
+                    waiting.discard(i)
+            if waiting and now - last_send > RESEND_S:
+                sent = self._publish(k, t, reading, waiting)
+                last_send = now
+        return self._exchanged(k, sent, got_cmd, got_tele, arrived, zero, np.zeros(self.n, bool))
+
+    def _realtime(self, k, t, reading) -> Exchanged:
+        if self.start is None:  # sample 0 in lockstep: every robot answers before the clock
+            out = self._lockstep(k, t, reading)
+            self.record["net_late"][-1][:] = 0.0
+            self.record["tick_jitter"].append(0.0)
+            self.start = time.monotonic() - k * self.period
+            return out
+        due = self.start + k * self.period
+        while (late_by := due - time.monotonic()) > 0:
+            time.sleep(min(late_by, 0.0002) if late_by < 0.001 else late_by - 0.0008)
+        self.record["tick_jitter"].append(time.monotonic() - due)
+        got_cmd: dict = {}
+        got_tele: dict = {}
+        arrived: dict = {}
+        sent = self._publish(k, t, reading, range(self.n))
+        end = due + self.deadline
+        while (left := end - time.monotonic()) > 0:
+            self._take(left, got_cmd, got_tele, arrived)
+            if all(i in got_cmd and got_cmd[i].seq == k for i in range(self.n)):
+                break
+        late = np.array([not (i in got_cmd and got_cmd[i].seq == k) for i in range(self.n)])
+        return self._exchanged(k, sent, got_cmd, got_tele, arrived, np.zeros(self.n, bool), late)
+
+    def _exchanged(self, k, sent, got_cmd, got_tele, arrived, zero, late) -> Exchanged:
+        tele = np.full((self.n, self.width), np.nan)
+        latency = np.full(self.n, np.nan)
+        for i in range(self.n):
+            c = got_cmd.get(i)
+            if zero[i]:
+                self.u[i] = 0.0
+            elif c is not None and c.seq == k:
+                self.u[i] = c.torques
+                self.pending[i] = None
+                latency[i] = arrived[i] - sent
+            elif late[i]:
+                if c is not None and self.late == "hold":  # an older sample's, come late
+                    self.pending[i] = c
+                p = self.pending[i]
+                if p is not None and self.late == "hold":  # held from the last period
+                    self.u[i] = p.torques
+                    self.pending[i] = None
+            tm = got_tele.get(i)
+            if tm is not None and tm.seq == k and len(tm.values) == self.width:
+                tele[i] = tm.values
+        self.record["net_latency"].append(latency)
+        self.record["net_late"].append(np.asarray(late, float))
+        self.record["net_zero_torque"].append(zero.astype(float))
+        return Exchanged(self.u.copy(), tele)
+
+
+def serve_robot(controller: RobotController, session, prefix: str = "pvfc", *,
+                periods: int, timeout: float = 5.0, log=print) -> int:  # fmt: skip
+    """Robot ``i``'s process: every new sample answered with its command and telemetry.
+
+    Parameters
+    ----------
+    controller : RobotController
+        Robot ``i``'s controller.
+    session : zenoh.Session
+        The robot's session (connected to the plant's endpoint).
+    prefix : str
+        The key expressions' prefix.
+    periods : int
+        The run's periods: the robot is done once it has answered the last.
+    timeout : float
+        Seconds without any sample before the robot stops (:class:`PlantSilentError`).
+    log : callable
+        Where its one-line messages go.
+
+    Returns
+    -------
+    int
+        The samples answered.
+
+    Raises
+    ------
+    PlantSilentError
+        When the plant is silent for ``timeout`` seconds.
+    """
+    i = controller.robot
+    q: queue.Queue = queue.Queue()
+    sub = session.declare_subscriber(sensors_key(prefix, i), lambda s: q.put(bytes(s.payload.to_bytes())))
+    pub = _publisher(session, command_key(prefix, i))
+    inbox = Inbox(SensorMessage, i)
+    state = controller.init()
+    answer: tuple[bytes, bytes] | None = None
+    answered = 0
+    try:
+        while inbox.last < periods - 1:
+            try:
+                data = q.get(timeout=timeout)
+            except queue.Empty:
+                raise PlantSilentError(
+                    f"robot {i}: no sensor message for {timeout:g} s after sample "
+                    f"{inbox.last}; stopped commanding"
+                ) from None
+            m = inbox.accept(data)
+            if m is None:
+                if answer is not None and _is_repeat(data, inbox.last):
+                    for b in answer:  # the plant asks again: the answer was lost or late
+                        pub.put(b)
+                continue
+            meas = measurement_of(m.t, _reading(m), 0)
+            state, u, row = controller.step_logged(state, meas)
+            now = time.time()
+            u = np.asarray(u)
+            answer = (
+                pack_command(Command(i, m.seq, m.t, now, (float(u[0]), float(u[1])))),
+                pack_telemetry(Telemetry(i, m.seq, m.t, now, tuple(np.asarray(row).tolist()))),
+            )
+            for b in answer:
+                pub.put(b)
+            answered += 1
+    finally:
+        sub.undeclare()
+    if inbox.refused:
+        log(f"robot {i}: refused {dict(inbox.refused)}")
+    return answered
+
+
+def _is_repeat(data: bytes, last: int) -> bool:
+    try:
+        m = unpack(data)
+    except MalformedError:
+        return False
+    return isinstance(m, SensorMessage) and m.seq == last
+
+
+class _Rows:
+    """One robot's readings as the rows :func:`measurement_of` takes (row 0)."""
+
+    def __init__(self, m: SensorMessage):
+        self.wheel_angles = np.array([m.wheel_angles])
+        self.wheel_rates = np.array([m.wheel_rates])
+        self.force = np.array([m.force])
+        self.joint_angle = np.array([m.joint_angle])
+
+
+def _reading(m: SensorMessage) -> _Rows:
+    return _Rows(m)

@@ -1,0 +1,212 @@
+"""``pvfc plant`` and ``pvfc robot``: the library functions the two commands wrap
+(issue 30; docs/deploy.md).
+
+:func:`run_plant` runs a scenario's plant half (:class:`~pvfc.deploy.lockstep.PlantSide`)
+against robot processes over zenoh (:class:`~pvfc.deploy.network.Wire`) and writes
+``result.nc`` (the simulation's variables, and the network's record: ``net_latency``,
+``net_late``, ``net_zero_torque``, ``tick_jitter``), ``summary.json`` and, in real time,
+``net_timing.png`` (the latency and jitter histograms). :func:`run_robot` is one robot's
+process (:func:`~pvfc.deploy.network.serve_robot`).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from pvfc.deploy.controller import RobotController
+from pvfc.deploy.lockstep import PlantSide, robot_entries, run_split, split_loop
+from pvfc.deploy.network import ENDPOINT, Wire, open_session, serve_robot
+from pvfc.scenarios.checks import run_checks
+from pvfc.scenarios.run import result_of
+
+__all__ = ["network_summary", "run_plant", "run_robot", "timing_figure"]
+
+
+def run_plant(scenario, out_dir, *, duration: float | None = None, mode: str = "lockstep",
+              listen: str = ENDPOINT, prefix: str = "pvfc", deadline: float = 0.0012,
+              late: str = "hold", robot_timeout: float = 2.0):  # fmt: skip
+    """The plant's process: the scenario's plant stepped against the robots' commands
+    over the network, its result written to ``out_dir``.
+
+    Parameters
+    ----------
+    scenario : str, path or Scenario
+        The scenario (its robots' controllers must be deployable).
+    out_dir : path
+        Where ``result.nc``, ``summary.json`` (and ``net_timing.png`` in real time) go.
+    duration : float, optional
+        Override of the simulated time (s).
+    mode : ``"lockstep"`` or ``"realtime"``
+        The timing mode (:class:`~pvfc.deploy.network.Wire`).
+    listen : str
+        The zenoh endpoint the robots connect to.
+    prefix : str
+        The key expressions' prefix.
+    deadline : float
+        Real time: how long after its sample a command may come (s).
+    late : ``"hold"`` or ``"drop"``
+        Real time: what a late command becomes.
+    robot_timeout : float
+        Lockstep: seconds a sample waits for a silent robot before zero torque.
+
+    Returns
+    -------
+    Result
+        Its ``extra["network"]`` holds :func:`network_summary`.
+    """
+    built, _ = split_loop(scenario, duration, controllers=False)
+    loop = built.loop
+    plant = PlantSide(loop)
+    width = sum(int(np.prod(loop.layout[n][1:])) for n in robot_entries(loop))
+    session = open_session(listen=listen)
+    try:
+        wire = Wire(session, loop.n, width, prefix, mode=mode, period=loop.timing.period,
+                    deadline=deadline, late=late, robot_timeout=robot_timeout)  # fmt: skip
+        run = run_split(loop, wire, plant)
+    finally:
+        session.close()
+    K = len(run.time)
+    every = loop.timing.log_every
+    for name, rows in wire.record.items():
+        if rows:
+            run.data[name] = np.asarray(rows)[::every][:K]
+    _, margins = run_checks(built)
+    result = result_of(run, built, margins.to_dict())
+    result.extra["network"] = network_summary(result.data, wire, mode)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    result.save(out / "result.nc")
+    (out / "summary.json").write_text(json.dumps(
+        {"status": result.status, "metrics": result.metrics, "network": result.extra["network"]},
+        indent=2, default=float))  # fmt: skip
+    if mode == "realtime":
+        timing_figure(result.data, out / "net_timing.png")
+    return result
+
+
+def network_summary(data: dict, wire: Wire, mode: str) -> dict:
+    """The network's record in numbers: periods on time, latencies, jitter, refusals.
+
+    Parameters
+    ----------
+    data : dict
+        The result's variables (``net_*``, ``tick_jitter``).
+    wire : Wire
+        The exchange (its inboxes' refusal counters).
+    mode : str
+        The timing mode.
+
+    Returns
+    -------
+    dict
+        ``mode``, ``periods``, ``on_time`` (fraction of periods with every command in
+        time), ``late`` (per robot), ``zero_torque_s`` (per robot: when the plant applied
+        zero torque, the first and last sample's time), ``latency_ms`` (median, p99, max),
+        ``jitter_ms`` (median, p99, max), ``refused`` (per robot and reason).
+    """
+    late = np.asarray(data["net_late"])
+    lat = np.asarray(data["net_latency"])
+    zero = np.asarray(data["net_zero_torque"])
+    t = np.arange(len(late)) * wire.period
+    out = {
+        "mode": mode,
+        "periods": len(late),
+        "on_time": float(np.mean(~np.any(late > 0, axis=1) & ~np.any(zero > 0, axis=1))),
+        "late": [int(x) for x in late.sum(0)],
+        "zero_torque_s": [
+            [float(t[z > 0][0]), float(t[z > 0][-1])] if np.any(z > 0) else None for z in zero.T
+        ],
+        "latency_ms": _stats(lat),
+        "refused": {
+            str(i): {**dict(c.refused), **{f"telemetry {k}": v for k, v in tm.refused.items()}}
+            for i, (c, tm) in enumerate(zip(wire.commands, wire.telemetry, strict=True))
+        },
+        "refused_key": wire.refused_key,
+    }
+    if "tick_jitter" in data:
+        out["jitter_ms"] = _stats(np.asarray(data["tick_jitter"]))
+    return out
+
+
+def _stats(a) -> dict:
+    a = np.asarray(a, float).ravel()
+    a = a[np.isfinite(a)] * 1e3
+    if not a.size:
+        return {"median": None, "p99": None, "max": None}
+    return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
+def timing_figure(data: dict, path) -> Path:
+    """The latency (every robot's commands) and the tick jitter as histograms.
+
+    Parameters
+    ----------
+    data : dict
+        The result's variables (``net_latency``, ``tick_jitter``).
+    path : path
+        The PNG written.
+
+    Returns
+    -------
+    Path
+    """
+    import matplotlib  # start-up time: the figure only when asked for
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # start-up time: as above
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.2))
+    lat = np.asarray(data["net_latency"], float) * 1e3
+    for i in range(lat.shape[1]):
+        x = lat[:, i][np.isfinite(lat[:, i])]
+        axes[0].hist(x, bins=80, histtype="step", log=True, label=f"robot {i}")
+    axes[0].set(xlabel="sample sent → command received (ms)", ylabel="periods")
+    axes[0].legend()
+    if "tick_jitter" in data:
+        j = np.asarray(data["tick_jitter"], float) * 1e3
+        axes[1].hist(j[np.isfinite(j)], bins=80, log=True, color="C2")
+    axes[1].set(xlabel="sample taken after its due time (ms)", ylabel="periods")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def run_robot(scenario, robot: int, *, duration: float | None = None, connect: str = ENDPOINT,
+              prefix: str = "pvfc", timeout: float = 5.0, log=print) -> int:  # fmt: skip
+    """Robot ``robot``'s process: its controller answering the plant's samples.
+
+    Parameters
+    ----------
+    scenario : str, path or Scenario
+        The scenario (the same the plant runs).
+    robot : int
+        The robot's index.
+    duration : float, optional
+        Override of the simulated time (s): the robot stops after the last period.
+    connect : str
+        The plant's zenoh endpoint.
+    prefix : str
+        The key expressions' prefix.
+    timeout : float
+        Seconds without a sample before it stops
+        (:class:`~pvfc.deploy.network.PlantSilentError`).
+    log : callable
+        Where its messages go.
+
+    Returns
+    -------
+    int
+        The samples it answered.
+    """
+    built, _ = split_loop(scenario, duration, controllers=False)
+    rc = RobotController.from_scenario(built.scenario, robot)
+    session = open_session(connect=connect)
+    try:
+        return serve_robot(rc, session, prefix, periods=built.loop.timing.n_periods,
+                           timeout=timeout, log=log)  # fmt: skip
+    finally:
+        session.close()
