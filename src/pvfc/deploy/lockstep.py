@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pvfc.deploy.controller import RobotController, RobotMeasurement, _deployable
+from pvfc.parts import Analog
 from pvfc.scenarios.build import build
 from pvfc.scenarios.load import load_scenario
 from pvfc.sim.streams import RunOutput
@@ -90,7 +91,7 @@ class PlantSide:
         env = loop.environment.step(c.env, k * T, truth.object_pose[:2])
         wrench = loop.environment.wrench(env)
         rate = loop.sensors.analog(p.sensors)
-        analog = None if rate is None else _analog(rate, c.analog)
+        analog = None if rate is None else Analog(rate, c.analog)
         ps, y, plog = loop.plant.step(p.plant, c.plant, u, k * T, T, wrench, analog)
         wp = loop._watch[0]
         # the robots' states are theirs; what they report of them (telemetry) is watched
@@ -138,12 +139,6 @@ class PlantSide:
             The plant's log entries at the period's start.
         """
         return self._advance(self.params, c, np.int64(k), u, telemetry)
-
-
-def _analog(rate, y):
-    from pvfc.parts import Analog  # start-up time: kept beside its one use
-
-    return Analog(rate, y)
 
 
 def robot_entries(loop) -> list[str]:
