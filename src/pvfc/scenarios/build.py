@@ -52,6 +52,7 @@ from pvfc.plants.mujoco import MujocoPlant
 from pvfc.registry import KINDS, PARTS
 from pvfc.runtime import ensure_x64
 from pvfc.scenarios import schema as sc
+from pvfc.sensors.localisation import Localisation
 from pvfc.sensors.observer import PhiObserver
 from pvfc.sensors.suite import SensorSuite
 from pvfc.sim.loop import ClosedLoop, Initial, LoopParams
@@ -328,6 +329,9 @@ def build_sensors(s: sc.Scenario, n: int) -> SensorSuite:
         angle_noise=se.encoders.angle_noise_std,
         slip=se.encoders.slip_std,
         joint_counts=se.joint_encoder.counts_per_rev,
+        localisation=None if se.localisation is None else Localisation(
+            s.timing.period, **se.localisation.model_dump()
+        ),
     )
 
 
@@ -571,6 +575,7 @@ SENSOR_BRANCHES = {
     "counts_per_rev": "sensors.encoders.counts_per_rev != 0",
     "joint_counts": "sensors.joint_encoder.counts_per_rev != 0",
     "force_saturation": "sensors.force.saturation set",
+    "localisation": "sensors.localisation (periods between fixes, latency)",
 }
 
 

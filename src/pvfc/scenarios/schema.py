@@ -971,6 +971,31 @@ class JointEncoderSpec(Model):
     counts_per_rev: NonNegFloat = 0.0
 
 
+class LocalisationSpec(Model):
+    """Each robot's own external pose sensor (motion capture, UWB, markers) fused with
+    its dead reckoning by its own EKF (:mod:`pvfc.sensors.localisation`, issue 31).
+
+    Attributes
+    ----------
+    rate : float
+        Fixes per second (Hz); ``1/rate`` a whole number of control periods.
+    noise : (float, float)
+        Standard deviations of a fix: position (m, per axis), heading (rad).
+    latency : float
+        The fixes' age on arrival (s), a whole number of control periods.
+    dropout : float
+        Probability that a fix is lost, in ``[0, 1)``.
+    odometry_std : float
+        The filter's relative standard deviation of a wheel increment (``κ``).
+    """
+
+    rate: PositiveFloat = 20.0
+    noise: tuple[NonNegFloat, NonNegFloat] = (0.005, 0.01)
+    latency: NonNegFloat = 0.0
+    dropout: Annotated[float, Field(ge=0, lt=1)] = 0.0
+    odometry_std: NonNegFloat = 0.02
+
+
 class SensorsSpecBase(Section):
     """The base of a ``sensors`` section: every robot's sensors
     (:func:`pvfc.registry.register_sensor`)."""
@@ -993,6 +1018,8 @@ class SensorsSpec(SensorsSpecBase):
         The joint encoder.
     dead_reckoning : bool
         Pose from the wheel encoders (else the true pose).
+    localisation : LocalisationSpec or None
+        Each robot's external pose sensor fused with its dead reckoning; unset: none.
     """
 
     type: Literal["suite"] = "suite"
@@ -1001,9 +1028,11 @@ class SensorsSpec(SensorsSpecBase):
     encoders: EncoderSpec = EncoderSpec()
     joint_encoder: JointEncoderSpec = JointEncoderSpec()
     dead_reckoning: bool = True
+    localisation: LocalisationSpec | None = None
 
     def consistent(self, scenario: Scenario) -> None:
-        """Ideal sensing under continuous timing (:meth:`Section.consistent`).
+        """Ideal sensing under continuous timing, localisation in whole periods on
+        dead reckoning (:meth:`Section.consistent`).
 
         Parameters
         ----------
@@ -1017,6 +1046,17 @@ class SensorsSpec(SensorsSpecBase):
                 "timing.mode = continuous needs ideal sensing: sensors.force.filter = ideal, "
                 "sensors.observer.type = exact, sensors.dead_reckoning = false"
             )
+        loc = self.localisation
+        if loc is not None:
+            if not self.dead_reckoning:
+                raise ValueError("sensors.localisation needs sensors.dead_reckoning = true")
+            T = scenario.timing.period
+            for name, n in (("1/rate", 1.0 / (loc.rate * T)), ("latency", loc.latency / T)):
+                if abs(n - round(n)) > 1e-6 or round(n) < (1 if name == "1/rate" else 0):
+                    raise ValueError(
+                        f"sensors.localisation: {name} must be a whole number of control "
+                        f"periods ({T:g} s), got {n:.6g} periods"
+                    )
 
 
 # -- timing, plant, initial state -------------------------------------------------------

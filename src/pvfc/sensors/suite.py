@@ -38,6 +38,7 @@ from pvfc.params import pytree_dataclass
 from pvfc.parts import Measurement, Truth
 from pvfc.sensors.encoders import dead_reckoning, quantize
 from pvfc.sensors.force import to_robot_frame, to_world_frame
+from pvfc.sensors.localisation import Localisation, covariance_entries
 from pvfc.sensors.observer import (
     ObserverState,
     PhiObserver,
@@ -60,11 +61,15 @@ class SensorState(NamedTuple):
         Encoder readings ``(ϕ_R, ϕ_L)`` at the previous sample (rad).
     observer : ObserverState
         The φ observers' state.
+    loc : LocalisationState or None
+        Each robot's localisation filter (:mod:`pvfc.sensors.localisation`), ``None``
+        without an external pose sensor.
     """
 
     pose_hat: Array
     enc_prev: Array
     observer: ObserverState
+    loc: Any = None
 
     # -- what the analysis needs of this state (pvfc.analysis.carry.SymmetricState) --
     def rotated(self, psi, center, gains) -> SensorState:
@@ -122,8 +127,9 @@ class SensorState(NamedTuple):
 
     def labels(self) -> SensorState:
         """The group names of the leaves."""
+        loc = None if self.loc is None else jax.tree.map(lambda _: "localisation", self.loc)
         return SensorState(
-            "pose estimates", "encoder readings", ObserverState("observer", "observer", "")
+            "pose estimates", "encoder readings", ObserverState("observer", "observer", ""), loc
         )
 
     @staticmethod
@@ -147,12 +153,16 @@ class Reading(NamedTuple):
         The force sensor (N, robot frame): filtered, biased, noisy, saturated.
     joint_angle : scalar array
         The joint encoder ``φ − θ_i`` (rad, quantised as its counts say).
+    fix : ((3,) array, bool array) or None
+        The external pose sensor's reading and whether it survived the dropout
+        (:meth:`pvfc.sensors.localisation.Localisation.read`), ``None`` without one.
     """
 
     wheel_angles: Array
     wheel_rates: Array
     force: Array
     joint_angle: Array
+    fix: Any = None
 
 
 @pytree_dataclass
@@ -178,6 +188,9 @@ class SensorParams:
         Wheel and joint encoder resolutions (counts per revolution).
     observer_poles : (2,) array
         The φ observer's poles (1/s).
+    localisation : LocalisationParams or None
+        The external pose sensor's noise and dropout and the filter's ``κ``
+        (:mod:`pvfc.sensors.localisation`), ``None`` without one.
 
     A value whose branch is off in the :class:`SensorSuite` (the filter of an
     ``ideal`` force sensor, the noise of a noiseless one, the poles without an
@@ -196,6 +209,7 @@ class SensorParams:
     counts_per_rev: Any
     joint_counts: Any
     observer_poles: Any
+    localisation: Any = None
 
 
 #: SensorParams' scalar leaves a noise branch reads, by the suite's field that switches it
@@ -245,6 +259,9 @@ class SensorSuite:
         plant).
     joint_counts
         The joint encoder's counts per revolution (0: exact ``φ − θ_i``).
+    localisation
+        Each robot's external pose sensor and filter (issue 31), ``None``: dead
+        reckoning alone.
     """
 
     n: int
@@ -262,6 +279,7 @@ class SensorSuite:
     angle_noise: float = 0.0
     slip: float = 0.0
     joint_counts: float = 0.0
+    localisation: Localisation | None = None
 
     def __post_init__(self):
         if self.wheel_velocity not in ("rate", "difference"):
@@ -289,7 +307,9 @@ class SensorSuite:
             "counts_per_rev": bool(self.counts_per_rev),
             "joint_counts": bool(self.joint_counts),
             "force_saturation": self.force_saturation is not None,
-        }
+            **({"localisation": (self.localisation.every, self.localisation.delay)}
+               if self.localisation is not None else {}),
+        }  # fmt: skip
 
     def params(self, robots) -> SensorParams:
         """The default :class:`SensorParams` (this suite's values) for ``robots``.
@@ -315,12 +335,13 @@ class SensorSuite:
             force_saturation=f(np.inf if sat is None else sat),
             counts_per_rev=f(self.counts_per_rev), joint_counts=f(self.joint_counts),
             observer_poles=f(poles),
+            localisation=None if self.localisation is None else self.localisation.params(),
         )  # fmt: skip
 
     @property
     def noisy(self) -> bool:
         """Whether any sensor draws random numbers (the loop then passes a key)."""
-        return any(getattr(self, k) for k in NOISES)
+        return any(getattr(self, k) for k in NOISES) or self.localisation is not None
 
     def analog(self, params: SensorParams):
         """The force filters' rate ``ẏ = ω_f (R(θ)ᵀλ − y)`` with ``ω_f`` of ``params``,
@@ -392,6 +413,7 @@ class SensorSuite:
             pose_hat=truth.robot_pose,
             enc_prev=self._quantize(truth.wheel_angles, self.counts_per_rev, params.counts_per_rev),
             observer=obs,
+            loc=None if self.localisation is None else self.localisation.init(truth.robot_pose),
         )
         return state, (None if self.force_bandwidth is None else jnp.zeros((N, 2)))
 
@@ -413,6 +435,7 @@ class SensorSuite:
         return {
             "force_meas": (N, 2), "pose_hat": (N, 3), "phi_meas": (N,),
             "phi_dot_hat": (N,), "phi_ddot_hat": (N,),
+            **({"pose_cov": (N, 6), "pose_fix": (N,)} if self.localisation else {}),
         }  # fmt: skip
 
     @staticmethod
@@ -475,7 +498,7 @@ class SensorSuite:
         # the first three keys as before the odometry model (same seed, same bits)
         kf, kp, kr = jax.random.split(key, 3)
         return {"f": kf, "p": kp, "r": kr, "a": jax.random.fold_in(key, 3),
-                "s": jax.random.fold_in(key, 4)}  # fmt: skip
+                "s": jax.random.fold_in(key, 4), "l": jax.random.fold_in(key, 5)}  # fmt: skip
 
     def read(self, params: SensorParams, truth: Truth, analog_y, keys) -> Reading:
         """What the robots' hardware reads at the sample (the encoders' noise and
@@ -515,7 +538,10 @@ class SensorSuite:
         if self.force_saturation is not None:
             f_body = jnp.clip(f_body, -params.force_saturation, params.force_saturation)
         joint = self._quantize(truth.joint_angle, self.joint_counts, params.joint_counts)
-        return Reading(enc, rates, f_body, joint)
+        fix = None
+        if self.localisation is not None:
+            fix = self.localisation.read(params.localisation, truth.robot_pose, keys["l"])
+        return Reading(enc, rates, f_body, joint, fix)
 
     def process(self, params: SensorParams, state: SensorState, reading: Reading, keys,
                 truth: Truth | None):  # fmt: skip
@@ -545,7 +571,13 @@ class SensorSuite:
         meas : Measurement
         log : dict
         """
-        pose_hat, eta_m = self._odometry(params, state, reading, keys, truth)
+        pose_hat, eta_m, delta = self._odometry(params, state, reading, keys, truth)
+        loc, extra = state.loc, {}
+        if self.localisation is not None:
+            loc, pose_hat, fused = self.localisation.step(
+                params.localisation, params.robots, state.loc, state.pose_hat, delta, *reading.fix
+            )
+            extra = {"pose_cov": covariance_entries(loc.cov), "pose_fix": fused.astype(float)}
         force_w = jax.vmap(to_world_frame)(pose_hat[:, 2], reading.force)
         obs, phi_m, phi_dot, phi_ddot = self._orientation(
             params, state, reading, pose_hat, keys, truth
@@ -555,9 +587,9 @@ class SensorSuite:
         )
         log = {
             "force_meas": force_w, "pose_hat": pose_hat, "phi_meas": phi_m,
-            "phi_dot_hat": phi_dot, "phi_ddot_hat": phi_ddot,
+            "phi_dot_hat": phi_dot, "phi_ddot_hat": phi_ddot, **extra,
         }  # fmt: skip
-        return SensorState(pose_hat, reading.wheel_angles, obs), meas, log
+        return SensorState(pose_hat, reading.wheel_angles, obs, loc), meas, log
 
     @staticmethod
     def _quantize(angles, counts, traced):
@@ -578,7 +610,7 @@ class SensorSuite:
             rates = delta / self.period
         else:
             rates = reading.wheel_rates
-        return pose_hat, jax.vmap(rb.eta_from_wheel_rates)(robots, rates)
+        return pose_hat, jax.vmap(rb.eta_from_wheel_rates)(robots, rates), delta
 
     def _orientation(self, params: SensorParams, state: SensorState, reading: Reading, pose_hat,
                      keys, truth):  # fmt: skip

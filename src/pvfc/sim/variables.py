@@ -77,6 +77,12 @@ REGISTRY: tuple[Variable, ...] = (
              "pose_hat", 0, True),
     Variable("robot_y_est", TR, "m", "dead-reckoned axle midpoint y", "pose_hat", 1, True),
     Variable("robot_theta_est", TR, "rad", "dead-reckoned heading", "pose_hat", 2, True),
+    # the localisation filter (sensors.localisation, pvfc.sensors.localisation): its covariance
+    *(Variable(f"pose_cov_{c}", TR, u, f"localisation filter covariance P_{c}", "pose_cov", k, True)
+      for k, (c, u) in enumerate((("xx", "m2"), ("yy", "m2"), ("thth", "rad2"), ("xy", "m2"),
+                                  ("xth", "m rad"), ("yth", "m rad")))),
+    Variable("pose_fix", TR, "1", "1 where the robot fused an external pose fix this period",
+             "pose_fix", None, True),
     Variable("phi_meas", TR, "rad", "object orientation from the joint encoder and the heading estimate",
              "phi_meas", None, True),
     Variable("phi_dot_est", TR, "rad s-1", "observer estimate of the object's angular velocity",
