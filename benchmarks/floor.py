@@ -174,9 +174,10 @@ def floor_inputs(loop) -> dict:
         "z": np.array(obs.z),
         "phip": np.array(obs.phi_prev),
         "started": bool(obs.started),
-        "qF": np.array(c0.controller),
+        # the flywheels' velocities (FlywheelState; the radial reference keeps no state)
+        "qF": np.array(getattr(c0.controller, "flywheel", c0.controller)),
         "R": _robots(p.plant.robots),
-        "RS": _robots(p.sensors),
+        "RS": _robots(p.sensors.robots),  # the believed robots (dead reckoning, η)
         "C": _robots(ctl.robot),
         "K": K,
         "PA": np.asarray(pay.attachments, float),

@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 JIT = {"cache": False, "fastmath": False, "error_model": "numpy"}
 
@@ -456,3 +456,22 @@ def run(y, pose, enc, z, phip, started, qF, R, RS, C, K, PA, F, O, S, vI, rows, 
         if k_dead < 0 and (not math.isfinite(tot) or vmax > S[S_VMAX] or fmax > S[S_FMAX]):
             k_dead = k
     return k_dead
+
+
+@njit(parallel=True, cache=False, fastmath=False, error_model="numpy")
+def run_lanes(Y, POSE, ENC, Z, PHIP, STARTED, QF, R, RS, C, K, PA, F, O, S, VI, ROWS, reuse_k1):
+    """:func:`run` for every lane of a batch, the lanes spread over numba's threads
+    (``prange``): each argument of :func:`run` with a leading lane axis (``STARTED`` a
+    boolean per lane). Returns each lane's first diverged period, or −1.
+
+    The lanes are not SIMD vectors: every sine and cosine here is a call of libm's (numba
+    without SVML), which LLVM cannot vectorise, so this is the floor of a batch spread
+    over the cores, the scalar period per lane."""
+    L = Y.shape[0]
+    dead = np.empty(L, np.int64)
+    for j in prange(L):
+        dead[j] = run(
+            Y[j], POSE[j], ENC[j], Z[j], PHIP[j], STARTED[j], QF[j], R[j], RS[j], C[j], K[j],
+            PA[j], F[j], O[j], S[j], VI[j], ROWS[j], reuse_k1,
+        )  # fmt: skip
+    return dead

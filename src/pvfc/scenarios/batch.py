@@ -10,6 +10,7 @@ import mmap
 import multiprocessing
 import os
 import tempfile
+import threading
 import time as _time
 import warnings
 from collections.abc import Mapping, Sequence
@@ -19,6 +20,11 @@ from dataclasses import dataclass, field
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
+
+# the lowering table of a primitive per platform: no public API swaps a rule for the
+# lowering of one program (_vector_trig)
+from jax._src.interpreters import mlir
 
 from pvfc.runtime import Cache, on_xla_core
 from pvfc.safeio.atomic import pid_alive, write_text
@@ -105,6 +111,141 @@ def _structure(s) -> dict:
     """What the variants must share (:func:`pvfc.scenarios.build.structure_of`) and the
     simulated time."""
     return {**structure_of(s), "duration": s.duration}
+
+
+# -- sines and cosines over lanes ------------------------------------------------------
+# XLA:CPU lowers a float64 ``sin``/``cos`` to one libm call per element, also inside a
+# vectorised loop (``llvm.sin.v4f64`` is four calls of ``sin``): in a vmapped chunk of 64
+# paper lanes those calls took 42 % of the run (perf, benchmarks/results.md "Session
+# 10"). The batch program computes them instead with musl's (FreeBSD's) own algorithm
+# written as array arithmetic, which LLVM vectorises with the rest of the period: the
+# Cody-Waite reduction by π/2 (musl ``__rem_pio2``, its two-step medium case for every
+# argument) and the kernels ``__sin``/``__cos`` on [−π/4, π/4]. It is within 1 ulp of
+# glibc's (tests/test_batch.py), not bit for bit: a batch rounds like no single run, as
+# it did before (``simulate_batch``'s ``pad``).
+_S = (-1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04,
+      2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10)  # fmt: skip
+_C = (4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05,
+      -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11)  # fmt: skip
+_INVPIO2 = 6.36619772367581382433e-01
+#: π/2 in three parts, the first two of 33 bits (n · part exact for |n| < 2²⁰)
+_PIO2_1, _PIO2_1T = 1.57079632673412561417e00, 6.07710050650619224932e-11
+_PIO2_2, _PIO2_2T = 6.07710050630396597660e-11, 2.02226624879595063154e-21
+#: the largest |x| the reduction is accurate for (2²⁰ · π/2); beyond, 1 ulp is not kept
+VECTOR_TRIG_RANGE = 2.0**20 * 1.5707963267948966
+#: names the sine and cosine of the batch program in its cache key (pvfc.sim.aot)
+VECTOR_TRIG = "musl-rem_pio2-2"
+
+
+def _reduce_pio2(x):
+    """``(y0, y1, q)``: ``x = (n π/2) + y0 + y1`` with ``|y0 + y1| ≤ π/4`` (``y1`` the
+    tail of ``y0``) and ``q = n mod 4`` (musl ``__rem_pio2``, medium case)."""
+    fn = lax.round(x * _INVPIO2, lax.RoundingMethod.TO_NEAREST_EVEN)
+    r = x - fn * _PIO2_1  # exact: fn · _PIO2_1 has at most 53 bits
+    w = fn * _PIO2_1T
+    t = r  # the second step (good to 118 bits), always: no branch across lanes
+    w = fn * _PIO2_2
+    r = t - w
+    w = fn * _PIO2_2T - ((t - r) - w)
+    y0 = r - w
+    y1 = (r - y0) - w
+    return y0, y1, fn - 4.0 * jnp.floor(fn * 0.25)
+
+
+def _kernel_sin(x, y):
+    """musl ``__sin(x, y, 1)``: ``sin(x + y)`` on [−π/4, π/4]."""
+    s1, s2, s3, s4, s5, s6 = _S
+    z = x * x
+    w = z * z
+    r = s2 + z * (s3 + z * s4) + z * w * (s5 + z * s6)
+    v = z * x
+    return x - ((z * (0.5 * y - v * r) - y) - v * s1)
+
+
+def _kernel_cos(x, y):
+    """musl ``__cos(x, y)``: ``cos(x + y)`` on [−π/4, π/4]."""
+    c1, c2, c3, c4, c5, c6 = _C
+    z = x * x
+    w = z * z
+    r = z * (c1 + z * (c2 + z * c3)) + w * w * (c4 + z * (c5 + z * c6))
+    hz = 0.5 * z
+    w = 1.0 - hz
+    return w + (((1.0 - w) - hz) + (z * r - x * y))
+
+
+def _quadrant(q, a, b, c, d):
+    return jnp.where(q == 0.0, a, jnp.where(q == 1.0, b, jnp.where(q == 2.0, c, d)))
+
+
+def vector_sin(x):
+    """``sin x`` as array arithmetic that vectorises (within 1 ulp of libm's for
+    ``|x| ≤`` :data:`VECTOR_TRIG_RANGE`; NaN for ±inf and NaN).
+
+    Parameters
+    ----------
+    x : array
+        Angles (rad), float64.
+
+    Returns
+    -------
+    array
+        ``sin x``, the shape of ``x``.
+    """
+    y0, y1, q = _reduce_pio2(x)
+    s, c = _kernel_sin(y0, y1), _kernel_cos(y0, y1)
+    return _quadrant(q, s, c, -s, -c)
+
+
+def vector_cos(x):
+    """``cos x`` as array arithmetic that vectorises (:func:`vector_sin`'s accuracy).
+
+    Parameters
+    ----------
+    x : array
+        Angles (rad), float64.
+
+    Returns
+    -------
+    array
+        ``cos x``, the shape of ``x``.
+    """
+    y0, y1, q = _reduce_pio2(x)
+    s, c = _kernel_sin(y0, y1), _kernel_cos(y0, y1)
+    return _quadrant(q, c, -s, -c, s)
+
+
+_TRIG_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _vector_trig():
+    """While open, float64 ``sin``/``cos`` lower on CPU to :func:`vector_sin` and
+    :func:`vector_cos` (the batch program's lowering only: the table is restored after,
+    and the lock keeps another thread's lowering out meanwhile). A float32 or complex
+    operand keeps XLA's own."""
+
+    def rule(f, prim):
+        fast = mlir.lower_fun(lambda x, **_: f(x), multiple_results=False)
+        own = (saved[prim] or mlir._lowerings[prim]).rule  # XLA's sine (cosine)
+
+        def lower(ctx, x, **params):
+            return (fast if ctx.avals_in[0].dtype == np.float64 else own)(ctx, x, **params)
+
+        return lower
+
+    table = mlir._platform_specific_lowerings["cpu"]
+    with _TRIG_LOCK:
+        saved = {p: table.get(p) for p in (lax.sin_p, lax.cos_p)}
+        mlir.register_lowering(lax.sin_p, rule(vector_sin, lax.sin_p), platform="cpu")
+        mlir.register_lowering(lax.cos_p, rule(vector_cos, lax.cos_p), platform="cpu")
+        try:
+            yield
+        finally:
+            for p, r in saved.items():
+                if r is None:
+                    table.pop(p, None)
+                else:
+                    table[p] = r
 
 
 #: vmapped chunks compiled in this process, by (structure key, samples per chunk, lanes):
@@ -370,12 +511,19 @@ def _program(key, e0, params, c):
     t0 = _time.perf_counter()
     # kept on disk like a single run's chunk: a worker, or the next process, loads it
     # without tracing and lowering the vmapped loop (~1.3 s a process)
-    structure = None if e0.structure is None else f"{e0.structure}\0vmap"
+    structure = None if e0.structure is None else f"{e0.structure}\0vmap\0{VECTOR_TRIG}"
     args = (params, c, start)
-    compiled = aot.compiled_chunk(structure, key[2], args, lambda: fn.lower(*args))
+    compiled = aot.compiled_chunk(structure, key[2], args, lambda: _lower_batch(fn, args))
     t_compile = _time.perf_counter() - t0
     _COMPILED[key] = (e0, compiled)
     return e0, compiled, t_compile
+
+
+def _lower_batch(fn, args):
+    """The vmapped chunk ``fn`` lowered for ``args``, its sines and cosines vectorised
+    (:func:`_vector_trig`)."""
+    with _vector_trig():
+        return fn.lower(*args)
 
 
 def _run_lanes(key, e0, trees, params, c, out):
