@@ -68,3 +68,12 @@ def test_ib_2_mu_2_is_stable_but_not_reached_from_rest():
     assert c["class"] == NOT_REACHED and c["confirmed"] is True
     assert c["spectral_radius"] < 1.0
     assert c["from_rest"] == "diverged" and 4.0 < c["diverged_at"] < 8.0
+
+
+def test_the_cli_flag_refuses_an_unknown_map_before_work():
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "pvfc", "analyze", "paper", "--roa", "m_b,mu"],
+                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert out.returncode == 2 and "unknown map" in out.stderr + out.stdout

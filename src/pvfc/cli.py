@@ -224,9 +224,10 @@ def analyze_cmd(
     settle: Annotated[float | None, typer.Option(help="Warm-up simulated time (s).")] = None,
     json_file: Annotated[Path | None, typer.Option("--json", help="Write the analysis here.")] = None,
     modes: Annotated[int, typer.Option(min=0, max=10_000, help="Modes to list.")] = 8,
+    roa: Annotated[str | None, typer.Option(help="Region-of-attraction map: I_b,mu or h,mu.")] = None,
 ):  # fmt: skip
     """Multipliers of the sampled closed loop about its steady motion: the exact
-    small-signal stability (exit 1 when a mode lies outside the unit circle)."""
+    small-signal stability (exit 1 when a mode lies outside the unit circle; ``--roa``: a map)."""
     from pvfc.analysis.analyze import AnalysisError, analyze
     from pvfc.analysis.steady import SteadyStateError
     from pvfc.cli_render import check_number, print_analysis
@@ -240,6 +241,11 @@ def analyze_cmd(
         check_number(settle, "--settle", 0.0, MAX_SETTLE_S, low_open=True)
         json_file and check_file(json_file, "--json", suffixes=(".json",))  # before the work
         warnings.simplefilter("ignore")
+        if roa is not None:
+            from pvfc.analysis.roa import region_map
+
+            a = region_map(s, roa)
+            return out.print(_e(a.table()), highlight=False), json_file and a.write_json(json_file)
         a = analyze(s, start=start or None, settle=settle)
     print_analysis(s.name, a, modes)
     if json_file is not None:

@@ -27,6 +27,7 @@ import numpy as np
 
 from pvfc.analysis.grid import DEFAULT_AXES, StabilityMap, stability_map
 from pvfc.safeio.atomic import write_text
+from pvfc.scenarios.load import ScenarioError
 
 UNSTABLE = "unstable steady motion"
 NOT_REACHED = "stable but not reached from rest"
@@ -177,6 +178,6 @@ def region_map(scenario="paper", axes: str | dict = "I_b,mu", *, duration: float
     """
     if isinstance(axes, str):
         if axes not in AXES:
-            raise ValueError(f"unknown map {axes!r}; known: {', '.join(AXES)}")
+            raise ScenarioError(f"--roa: unknown map {axes!r}; known: {', '.join(AXES)}")
         axes = AXES[axes]
     return RegionMap(stability_map(scenario, axes, duration=duration, progress=progress))
