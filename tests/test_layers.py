@@ -43,6 +43,7 @@ HANDOFFS = {
     ("pvfc.sim.result", "pvfc.viz.figures"),
     ("pvfc.sim.result", "pvfc.viz.animation"),
     ("pvfc.core.simulate", "pvfc.viz.core_plots"),
+    ("pvfc.scenarios.run", "pvfc.deploy.lockstep"),  # network.split: the period cut at the wire
 }
 
 

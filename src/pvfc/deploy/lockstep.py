@@ -35,7 +35,7 @@ from pvfc.scenarios.build import build
 from pvfc.scenarios.load import load_scenario
 from pvfc.sim.streams import RunOutput
 
-__all__ = ["Exchanged", "InProcess", "PlantSide", "measurement_of", "run_split"]
+__all__ = ["Exchanged", "InProcess", "PlantSide", "measurement_of", "run_in_process", "run_split"]
 
 
 class Exchanged(NamedTuple):
@@ -77,6 +77,13 @@ class PlantSide:
         self._advance = (
             jax.jit(self._advance_fn).lower(self.params, self.initial, k, u, tele).compile()
         )
+        #: the command channel (:mod:`pvfc.sim.channel`), its own compiled program
+        self.channel = loop.network
+        self._channel = None
+        if self.channel is not None:
+            self._channel = (
+                jax.jit(self.channel.step).lower(self.params.network, c0.net, u, k).compile()
+            )
 
     def _sample_fn(self, p, c, k):
         loop = self.loop
@@ -116,6 +123,31 @@ class PlantSide:
         """
         r = self._sample(self.params, c, np.int64(k))
         return jax.tree.map(np.asarray, r)
+
+    def through_channel(self, c, k: int, u):
+        """The robots' commands of sample ``k`` through the channel: the torques held
+        over period ``k`` (``u`` itself without a channel).
+
+        Parameters
+        ----------
+        c : Carry
+            The plant's carry (its ``net`` the channel's state).
+        k : int
+            The period.
+        u : (N, 2) array
+            The commands received for sample ``k``.
+
+        Returns
+        -------
+        c : Carry
+        u : (N, 2) array
+        age : (N,) array or None
+            Periods since the applied command's sample.
+        """
+        if self._channel is None:
+            return c, u, None
+        net, held, age = self._channel(self.params.network, c.net, u, np.int64(k))
+        return c._replace(net=net), np.asarray(held), np.asarray(age)
 
     def advance(self, c, k: int, u, telemetry):
         """The period after the sample with the torques ``u`` held (step 3).
@@ -237,9 +269,12 @@ def run_split(loop, exchange, plant: PlantSide | None = None) -> RunOutput:
     for k in range(loop.timing.n_periods):
         t = k * T
         got = exchange(k, t, plant.sample(c, k))
-        c, plog = plant.advance(c, k, got.u, got.telemetry)
+        c, u, age = plant.through_channel(c, k, got.u)
+        c, plog = plant.advance(c, k, u, got.telemetry)
         if k % every == 0:
-            _append(rows, loop, names, plog, got)
+            _append(rows, loop, names, plog, got._replace(u=u))
+            if age is not None:
+                rows["net_command_age"].append(age)
         if k % every == every - 1 and not bool(c.health.alive):
             break
     wall = time.perf_counter() - t0
@@ -263,6 +298,34 @@ def _append(rows: dict, loop, names: list[str], plog: dict, got: Exchanged) -> N
         rows[n].append(got.telemetry[:, col : col + w].reshape(shape))
         col += w
     rows["u"].append(np.asarray(got.u))
+
+
+def run_in_process(built, progress=None) -> RunOutput:
+    """A built scenario's run with the period cut at the wire and every robot's step in
+    this process (``network.split``; :func:`pvfc.scenarios.run.run_loop` hands off here).
+
+    Parameters
+    ----------
+    built : Built
+        The built scenario.
+    progress : callable, optional
+        ``progress(stage, done, total)``: ``("compile", 0, 1)`` before compiling.
+
+    Returns
+    -------
+    RunOutput
+    """
+    loop = built.loop
+    for i in range(loop.n):
+        _deployable(loop, i)
+    if progress:
+        progress("compile", 0.0, 1.0)
+    rcs = [RobotController.from_scenario(built.scenario, i) for i in range(loop.n)]
+    out = run_split(loop, InProcess(rcs))
+    if progress:
+        progress("run", loop.timing.n_periods * loop.timing.period,
+                 loop.timing.n_periods * loop.timing.period)  # fmt: skip
+    return out
 
 
 def split_loop(scenario, duration: float | None = None, controllers: bool = True):

@@ -55,6 +55,7 @@ from pvfc.scenarios import schema as sc
 from pvfc.sensors.localisation import Localisation
 from pvfc.sensors.observer import PhiObserver
 from pvfc.sensors.suite import SensorSuite
+from pvfc.sim.channel import Channel, ChannelParams
 from pvfc.sim.loop import ClosedLoop, Initial, LoopParams
 from pvfc.sim.timing import Timing
 
@@ -579,6 +580,31 @@ SENSOR_BRANCHES = {
 }
 
 
+def build_channel(s: sc.Scenario, period: float, n: int):
+    """The scenario's command channel (:class:`pvfc.sim.channel.Channel`), or ``None``
+    without a ``network:`` section or with an ideal one (no delay, jitter or loss: the
+    loop's own period, bit for bit).
+
+    Parameters
+    ----------
+    s : Scenario
+    period : float
+        The control period (s).
+    n : int
+        Robots.
+    """
+    net = s.network
+    if net is None or net.ideal:
+        return None
+    f = jnp.asarray
+    lo = net.loss
+    return Channel(
+        n, period, net.jitter.distribution, lo.model, net.reorder, net.max_delay,
+        ChannelParams(f(net.delay), f(net.jitter.scale), f(lo.p), f(lo.p_gb), f(lo.p_bg),
+                      f(lo.loss_good), f(lo.loss_bad), jnp.asarray(net.seed)),
+    )  # fmt: skip
+
+
 def structure_of(s: sc.Scenario) -> dict:
     """What a scenario compiles into its loop (shapes and branches), by scenario key;
     every other number is a traced leaf of the loop's :class:`LoopParams`.
@@ -617,6 +643,10 @@ def structure_of(s: sc.Scenario) -> dict:
     robots = build_robots(s)
     out["robots"] = len(robots)
     out["castor dynamics"] = any(r.castor_mass > 0 or r.castor_inertia > 0 for r in robots)
+    if s.network is not None:  # the channel's kinds and buffer; its values are parameters
+        channel = build_channel(s, s.timing.period, len(robots))
+        out["network"] = None if channel is None else channel.static
+        out["network.split"] = s.network.split
     if isinstance(s.sensors, sc.SensorsSpec):  # the suite: its values are parameters
         branches = build_sensors(s, len(robots)).branches
         out.update({SENSOR_BRANCHES[k]: v for k, v in branches.items()})
@@ -732,11 +762,13 @@ def build(s: sc.Scenario, duration: float | None = None) -> Built:
     plant = _part("plant", s, ctx)
     environment = build_environment(s)
     sensors = _part("sensors", s, ctx)
+    channel = build_channel(s, timing.period, len(robots))
     params = LoopParams(
         plant=plant.params(),
         sensors=sensors.params(stack_robots(believed_robots)),
         controller=controller.params(),
         seed=jnp.asarray(s.seed),
+        network=None if channel is None else channel.params(),
     )
     loop = ClosedLoop(
         plant,
@@ -747,6 +779,7 @@ def build(s: sc.Scenario, duration: float | None = None) -> Built:
         environment=environment,
         params=params,
         structure=structure_key(s, timing.duration),
+        network=channel,
     )
     return Built(
         loop, s, robots, payload, believed_robots, believed, controller.reference, environment

@@ -105,6 +105,12 @@ def run_loop(built: Built, progress=None, sink=None):
                 "--stream) needs the compiled loop of plant.type = minimal"
             )
         return make_driver(built.loop).run(progress)
+    net = built.scenario.network
+    if net is not None and net.split:
+        # a hand-off up (as Result.plot's): the period cut at the wire is pvfc.deploy's
+        from pvfc.deploy.lockstep import run_in_process
+
+        return run_in_process(built, progress)
     return built.loop.run(progress, sink)
 
 

@@ -1410,6 +1410,110 @@ class MetricsSpec(Model):
         return self
 
 
+Probability = Annotated[float, Field(ge=0, le=1)]
+
+
+class JitterSpec(Model):
+    """The channel's jitter (:mod:`pvfc.sim.channel`).
+
+    Attributes
+    ----------
+    distribution : str
+        ``"none"``, ``"uniform"`` (on ``[0, 2 scale]``) or ``"exponential"`` (mean
+        ``scale``).
+    scale : float
+        ``s_J`` (s), >= 0.
+    """
+
+    distribution: Literal["none", "uniform", "exponential"] = "none"
+    scale: NonNegFloat = 0.0
+
+
+class LossSpec(Model):
+    """The channel's losses (:mod:`pvfc.sim.channel`).
+
+    Attributes
+    ----------
+    model : str
+        ``"none"``, ``"bernoulli"`` (each command lost with ``p``) or
+        ``"gilbert_elliott"`` (a good and a bad state per robot).
+    p : float
+        Bernoulli loss probability, in [0, 1].
+    p_gb, p_bg : float
+        Gilbert–Elliott transitions per period (good → bad, bad → good), in [0, 1].
+    loss_good, loss_bad : float
+        Gilbert–Elliott loss probability in each state, in [0, 1].
+    """
+
+    model: Literal["none", "bernoulli", "gilbert_elliott"] = "none"
+    p: Probability = 0.0
+    p_gb: Probability = 0.01
+    p_bg: Probability = 0.3
+    loss_good: Probability = 0.0
+    loss_bad: Probability = 1.0
+
+
+class NetworkSpec(Model):
+    """The link between each robot's controller and its wheels (issue 30;
+    docs/network.md): a seeded channel model on the commands, and whether the run
+    computes the period as the deployed processes do.
+
+    Attributes
+    ----------
+    split : bool
+        Run the period cut at the wire, the robots' steps compiled on their own
+        (:mod:`pvfc.deploy.lockstep`): the arrays of ``pvfc plant`` with ``pvfc robot``
+        processes in lockstep, bit for bit.
+    delay : float
+        Fixed one-way delay of each command (s), >= 0.
+    jitter : JitterSpec
+        Its jitter.
+    loss : LossSpec
+        Its losses.
+    reorder : bool
+        A command may arrive before an older one (else first in, first out).
+    max_delay : float
+        The longest delay the plant waits for (s), > 0: a later command counts as lost.
+    seed : int
+        The channel's seed, >= 0.
+    """
+
+    split: bool = False
+    delay: NonNegFloat = 0.0
+    jitter: JitterSpec = JitterSpec()
+    loss: LossSpec = LossSpec()
+    reorder: bool = True
+    max_delay: PositiveFloat = 0.05
+    seed: int = Field(0, ge=0)
+
+    @property
+    def ideal(self) -> bool:
+        """No delay, jitter or loss: the channel is the identity."""
+        return (self.delay == 0 and (self.jitter.distribution == "none" or self.jitter.scale == 0)
+                and self.loss.model == "none")  # fmt: skip
+
+    def consistent(self, scenario: Scenario) -> None:
+        """Sampled timing; the buffer holds the delay; the split needs the
+        decentralized controller.
+
+        Parameters
+        ----------
+        scenario : Scenario
+        """
+        if scenario.timing.mode != "sampled":
+            raise ValueError("network: needs timing.mode = sampled (a digital controller)")
+        if self.delay > self.max_delay:
+            raise ValueError(
+                f"network.delay = {self.delay:g} s exceeds network.max_delay = {self.max_delay:g} s"
+            )
+        if self.max_delay / scenario.timing.period > 10_000:
+            raise ValueError(
+                f"network.max_delay = {self.max_delay:g} s is over 10 000 periods of buffer"
+            )
+        if self.split and scenario.controller.type != "decentralized":
+            raise ValueError("network.split needs controller.type = decentralized")
+
+
 class Scenario(Model):
     """A complete, validated scenario (every run's input, stored in its result).
 
@@ -1444,6 +1548,9 @@ class Scenario(Model):
         Simulated time (s), > 0.
     seed : int
         Seed of the sensor noise, >= 0.
+    network : NetworkSpec, optional
+        The link between the controllers and the wheels (docs/network.md); none: the
+        simulation's own period.
     """
 
     name: str = "scenario"
@@ -1460,6 +1567,7 @@ class Scenario(Model):
     disturbances: list[Disturbance] = Field(default_factory=list)
     duration: PositiveFloat = 60.0
     seed: int = Field(0, ge=0)
+    network: NetworkSpec | None = None
 
     @model_validator(mode="before")
     @classmethod
@@ -1496,6 +1604,8 @@ class Scenario(Model):
                 "disturbances: at most one hold may anchor where the object is (point: null)"
             )
         self.field.consistent(self)
+        if self.network is not None:
+            self.network.consistent(self)
         if self.duration < self.timing.period * self.timing.log_every:
             raise ValueError(
                 f"duration = {self.duration:g} s is shorter than one logged period "

@@ -59,12 +59,15 @@ class LoopParams(NamedTuple):
         :class:`~pvfc.control.decentralized.RobotController`).
     seed : () int array
         Seed of the sensor noise (one PRNG key per period is folded from it).
+    network : ChannelParams or None
+        The command channel's values (:mod:`pvfc.sim.channel`); ``None`` without one.
     """
 
     plant: Any
     sensors: Any
     controller: Any
     seed: Array
+    network: Any = None
 
 
 class Initial(NamedTuple):
@@ -100,6 +103,8 @@ class Carry(NamedTuple):
         The environment's state (:class:`~pvfc.models.environment.Environment`).
     health : Health
         The divergence check's record.
+    net : ChannelState or None
+        The command channel's state (:mod:`pvfc.sim.channel`); ``None`` without one.
     """
 
     plant: Any
@@ -108,6 +113,7 @@ class Carry(NamedTuple):
     controller: Any
     env: Array
     health: Health
+    net: Any = None
 
 
 class Decision(NamedTuple):
@@ -197,6 +203,10 @@ class ClosedLoop(Compiled, Streams):
         A key naming everything compiled into the loop (not its :class:`LoopParams`
         values): loops with equal keys share one compilation in the process
         (:meth:`run`). ``None`` (the default) shares nothing.
+    network
+        The command channel between the controllers and the wheels
+        (:class:`pvfc.sim.channel.Channel`, sampled timing), or ``None`` (the default:
+        the torques reach the wheels in the period they are computed).
     """
 
     def __init__(
@@ -211,9 +221,11 @@ class ClosedLoop(Compiled, Streams):
         divergence: Divergence | None = None,
         params: LoopParams | None = None,
         structure: str | None = None,
+        network=None,
     ):
         require_x64()
         self.structure = structure
+        self.network = network
         self.plant = plant
         self.sensors = sensors
         self.controller = controller
@@ -259,6 +271,8 @@ class ClosedLoop(Compiled, Streams):
                     raise ValueError(f"log entry {k!r} is declared by two parts")
                 out[k] = tuple(shape)
         out["u"] = (self.n, 2)
+        if getattr(self, "network", None) is not None:
+            out["net_command_age"] = (self.n,)
         missing = variables.logged_signals() - set(out)
         if missing:
             raise ValueError(
@@ -310,12 +324,16 @@ class ClosedLoop(Compiled, Streams):
         d = self.sense_and_control(p, c, self.plant.truth(p.plant, c.plant), c.analog, k)
         rate = self.sensors.analog(p.sensors)
         analog = None if rate is None else Analog(rate, c.analog)
-        ps, y, plog = self.plant.step(p.plant, c.plant, d.u, k * T, T, d.wrench, analog)
+        u, net, nlog = d.u, c.net, {}
+        if self.network is not None:  # the commands cross the channel (pvfc.sim.channel)
+            net, u, age = self.network.step(p.network, c.net, d.u, k)
+            nlog = {"u": u, "net_command_age": age}
+        ps, y, plog = self.plant.step(p.plant, c.plant, u, k * T, T, d.wrench, analog)
         health = self.divergence.step(
             c.health, k, self.watched(ps, d.controller, y, d.sensors), self.plant.truth(p.plant, ps)
         )
-        log = {**plog, **d.log} if with_log else None
-        return Carry(ps, y, d.sensors, d.controller, d.env, health), log
+        log = {**plog, **d.log, **nlog} if with_log else None
+        return Carry(ps, y, d.sensors, d.controller, d.env, health, net), log
 
     def continuous_control(self, p: LoopParams, t, ps, cs, wrench=None) -> StageOutputs:
         """The controller and the plant at one instant with the algebraic loop in
@@ -463,7 +481,8 @@ class ClosedLoop(Compiled, Streams):
         truth = self.plant.truth(p.plant, ps)
         sens, y = self.sensors.init(p.sensors, truth)
         ctrl = self.controller.init(p.controller, initial.twist)
-        return Carry(ps, y, sens, ctrl, self.environment.init(), self.divergence.init())
+        net = None if self.network is None else self.network.init()
+        return Carry(ps, y, sens, ctrl, self.environment.init(), self.divergence.init(), net)
 
 
     # -- the result variables ------------------------------------------------------------

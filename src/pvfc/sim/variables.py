@@ -109,6 +109,8 @@ REGISTRY: tuple[Variable, ...] = (
              "net_zero_torque", None, True),
     Variable("tick_jitter", T, "s", "the period's sample taken after its wall-clock due time",
              "tick_jitter", None, True),
+    Variable("net_command_age", TR, "1", "periods since the sample of the command applied (channel)",
+             "net_command_age", None, True),
 )  # fmt: skip
 
 BY_NAME: dict[str, Variable] = {v.name: v for v in REGISTRY}

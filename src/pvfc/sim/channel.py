@@ -1,0 +1,233 @@
+"""The command channel between the robots' controllers and their wheels (issue 30,
+deliver 4; the scenario's ``network:`` section; docs/network.md).
+
+A seeded, discrete-time model of a network link carrying robot ``i``'s command of
+sample ``j`` (computed at ``t = j T_c``) to the plant:
+
+* **delay**: it arrives ``D_j = ⌈(d + J_j) / T_c⌉`` periods later (``d`` the fixed
+  one-way delay, ``J_j ≥ 0`` the jitter: ``none``, ``uniform`` on ``[0, 2 s_J]`` or
+  ``exponential`` with mean ``s_J``); ``D_j = 0`` (no delay, no jitter) is the
+  simulation's own zero-order hold, so an ideal channel changes no bit;
+* **loss**: ``bernoulli`` (each command lost with probability ``p``) or
+  ``gilbert_elliott`` (a two-state Markov chain per robot, good → bad with ``p_gb``,
+  bad → good with ``p_bg``, a command lost with ``loss_good`` / ``loss_bad`` in each);
+* **reordering**: with ``reorder`` a command may arrive before an older one (the plant
+  applies the newest sample arrived and refuses the older, as
+  :class:`pvfc.deploy.message.Inbox` does); without, a command never overtakes the one
+  before it (FIFO: ``a_j = max(a_j, a_{j−1})``);
+* the plant holds the newest arrived command over each period, zero before the first;
+  a command delayed beyond the buffer (``max_delay``) counts as lost.
+
+The draws of sample ``j`` come from ``fold_in(PRNGKey(seed), j)``, so the schedule is a
+function of the seed and the parameters only: the compiled loop
+(:meth:`pvfc.sim.loop.ClosedLoop.step`, traced parameters: studies sweep them under one
+compilation) and the plant process (:class:`pvfc.deploy.lockstep.PlantSide`, the same
+:meth:`Channel.step` compiled on its own) apply the same schedule.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+Array = jax.Array
+
+__all__ = ["Channel", "ChannelParams", "ChannelState"]
+
+#: never-arrives: the arrival period of a lost command
+NEVER = 2**40
+
+
+class ChannelParams(NamedTuple):
+    """The channel's traced values.
+
+    Attributes
+    ----------
+    delay : () array
+        Fixed one-way delay ``d`` (s).
+    jitter : () array
+        Jitter scale ``s_J`` (s).
+    p_loss : () array
+        Bernoulli loss probability.
+    p_gb, p_bg : () arrays
+        Gilbert–Elliott transition probabilities (good → bad, bad → good) per period.
+    loss_good, loss_bad : () arrays
+        Gilbert–Elliott loss probabilities in each state.
+    seed : () int array
+        The channel's seed.
+    """
+
+    delay: Array
+    jitter: Array
+    p_loss: Array
+    p_gb: Array
+    p_bg: Array
+    loss_good: Array
+    loss_bad: Array
+    seed: Array
+
+
+class ChannelState(NamedTuple):
+    """What the channel carries between periods (``M`` = the buffer's length).
+
+    Attributes
+    ----------
+    u : (M, N, 2) array
+        The last ``M`` commands sent (ring, sample ``j`` at ``j mod M``).
+    arrive : (M, N) int array
+        Their arrival periods (:data:`NEVER`: lost, or no command yet).
+    seq : (M, N) int array
+        Their samples (−1: none).
+    applied : (N,) int array
+        The newest sample applied so far (−1: none).
+    held : (N, 2) array
+        The torques held (N m).
+    last_arrive : (N,) int array
+        The previous command's arrival (FIFO).
+    bad : (N,) bool array
+        The Gilbert–Elliott state.
+    """
+
+    u: Array
+    arrive: Array
+    seq: Array
+    applied: Array
+    held: Array
+    last_arrive: Array
+    bad: Array
+
+
+@dataclass(frozen=True)
+class Channel:
+    """The command channel's structure (compiled in) and its default values.
+
+    Parameters
+    ----------
+    n : int
+        Robots.
+    period : float
+        The control period ``T_c`` (s).
+    jitter_kind : ``"none"``, ``"uniform"`` or ``"exponential"``
+    loss_kind : ``"none"``, ``"bernoulli"`` or ``"gilbert_elliott"``
+    reorder : bool
+        Whether a command may overtake an older one.
+    max_delay : float
+        The buffer's reach (s): a command later than this counts as lost.
+    values : ChannelParams
+        The default traced values (:meth:`params`).
+    """
+
+    n: int
+    period: float
+    jitter_kind: str
+    loss_kind: str
+    reorder: bool
+    max_delay: float
+    values: ChannelParams
+
+    @property
+    def depth(self) -> int:
+        """``M``: the commands buffered (``⌈max_delay / T_c⌉ + 1``)."""
+        return math.ceil(self.max_delay / self.period - 1e-9) + 1
+
+    @property
+    def static(self) -> dict:
+        """What is compiled in (a part of the loop's structure key)."""
+        return {"jitter": self.jitter_kind, "loss": self.loss_kind, "reorder": self.reorder,
+                "max_delay": self.max_delay}  # fmt: skip
+
+    def params(self) -> ChannelParams:
+        """The default traced values."""
+        return self.values
+
+    def init(self) -> ChannelState:
+        """Nothing sent, nothing held, every link good."""
+        M, N = self.depth, self.n
+        return ChannelState(
+            jnp.zeros((M, N, 2)), jnp.full((M, N), NEVER, jnp.int64),
+            jnp.full((M, N), -1, jnp.int64), jnp.full(N, -1, jnp.int64), jnp.zeros((N, 2)),
+            jnp.full(N, -1, jnp.int64), jnp.zeros(N, bool),
+        )  # fmt: skip
+
+    def draws(self, p: ChannelParams, bad, k):
+        """Sample ``k``'s delays (periods), losses and Gilbert–Elliott states.
+
+        Parameters
+        ----------
+        p : ChannelParams
+        bad : (N,) bool array
+            The Gilbert–Elliott states before sample ``k``.
+        k : int array
+            The sample.
+
+        Returns
+        -------
+        lag : (N,) int array
+        lost : (N,) bool array
+        bad : (N,) bool array
+        """
+        N = self.n
+        kj, kl, kg = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(p.seed), k), 3)
+        if self.jitter_kind == "uniform":
+            jit = 2.0 * p.jitter * jax.random.uniform(kj, (N,))
+        elif self.jitter_kind == "exponential":
+            jit = p.jitter * jax.random.exponential(kj, (N,))
+        else:
+            jit = jnp.zeros(N)
+        lag = jnp.ceil((p.delay + jit) / self.period - 1e-9).astype(jnp.int64)
+        lag = jnp.maximum(lag, 0)
+        u = jax.random.uniform(kl, (N,))
+        if self.loss_kind == "bernoulli":
+            lost = u < p.p_loss
+        elif self.loss_kind == "gilbert_elliott":
+            g = jax.random.uniform(kg, (N,))
+            bad = jnp.where(bad, g >= p.p_bg, g < p.p_gb)
+            lost = u < jnp.where(bad, p.loss_bad, p.loss_good)
+        else:
+            lost = jnp.zeros(N, bool)
+        return lag, lost | (lag > self.depth - 1), bad
+
+    def step(self, p: ChannelParams, s: ChannelState, u, k):
+        """Sample ``k``'s commands sent into the channel; the torques the plant holds
+        over period ``k``.
+
+        Parameters
+        ----------
+        p : ChannelParams
+        s : ChannelState
+            Before sample ``k``.
+        u : (N, 2) array
+            The commands of sample ``k`` (N m).
+        k : int array
+            The sample (period).
+
+        Returns
+        -------
+        state : ChannelState
+        applied : (N, 2) array
+            The torques over period ``k`` (N m).
+        age : (N,) array
+            Periods since the applied command's sample (NaN: none yet).
+        """
+        lag, lost, bad = self.draws(p, s.bad, k)
+        a = jnp.where(lost, NEVER, k + lag)
+        if not self.reorder:  # FIFO: never before the previous command
+            a = jnp.where(lost, NEVER, jnp.maximum(a, s.last_arrive))
+        last = jnp.where(lost, s.last_arrive, a)
+        slot = jnp.mod(k, self.depth)
+        buf_u = s.u.at[slot].set(u)
+        buf_a = s.arrive.at[slot].set(a)
+        buf_q = s.seq.at[slot].set(jnp.broadcast_to(k, (self.n,)).astype(jnp.int64))
+        here = (buf_a <= k) & (buf_q > s.applied[None, :])
+        newest = jnp.max(jnp.where(here, buf_q, -1), axis=0)
+        pick = jnp.argmax(jnp.where(here, buf_q, -1), axis=0)
+        got = newest >= 0
+        chosen = jnp.take_along_axis(buf_u, pick[None, :, None], axis=0)[0]
+        held = jnp.where(got[:, None], chosen, s.held)
+        applied = jnp.where(got, newest, s.applied)
+        age = jnp.where(applied >= 0, (k - applied).astype(u.dtype), jnp.nan)
+        return ChannelState(buf_u, buf_a, buf_q, applied, held, last, bad), held, age
