@@ -478,6 +478,25 @@ class Pace(NamedTuple):
     s_dot: Array
 
 
+class MatchedPace(NamedTuple):
+    """Robot ``i``'s pseudo-time with its own estimate of its dead-reckoning offset
+    (:class:`PacedReference` with ``localize > 0``; leaves stacked over robots).
+
+    Attributes
+    ----------
+    s : scalar array
+        ``s_i`` (rad).
+    s_dot : scalar array
+        ``ṡ_i`` (rad/s).
+    offset : (2,) array
+        ``b̂_i`` (m): robot ``i``'s estimate of ``x̂_o,i − x_o`` from the path it knows.
+    """
+
+    s: Array
+    s_dot: Array
+    offset: Array
+
+
 @pytree_dataclass
 class PaceParams:
     """Robot ``i``'s values of a self-paced reference (leaves stacked over robots).
@@ -522,6 +541,11 @@ class PacedReference(_Obstacles):
     correction_steps : int
         Newton steps of that projection
         (:meth:`~pvfc.fields.selfpaced.SelfPacedPathField.project`), ≥ 1.
+    localize : float
+        ``k_b ≥ 0`` (1/s): with a correction, each robot also estimates its own
+        dead-reckoning offset ``b̂_i`` from the path (map matching, :meth:`drive`) and
+        projects ``x̂_o,i − b̂_i`` instead of ``x̂_o,i``; 0, none (the state is then
+        :class:`Pace`, else :class:`MatchedPace`).
 
     Notes
     -----
@@ -537,6 +561,19 @@ class PacedReference(_Obstacles):
     timing). What changes is the field the object sees, ``V(x_o, s_i(t))``, whose path
     point is pulled toward the object: the convergence of §1 to ``β V̄`` still holds on
     ``(ẋ_o, ṡ_i)``, and on the path ``s* = s`` so the correction vanishes.
+
+    Map matching (``localize = k_b > 0``): the robots' estimates drift apart by
+    translation mostly (measured on ``figure_eight`` with the experiment's sensing, 100 s:
+    each 0.3 m off, in opposite directions, while the heading errors stay within
+    0.08 rad), and the projection of a translated estimate moves along the path by the
+    offset's tangential part. Robot ``i`` integrates
+    ``ḃ_i = k_b (I − t tᵀ)(x̂_o,i − b̂_i − q_d(s*_i))``, the normal part of its
+    de-offset estimate's distance from the path (``t`` the unit tangent at ``s*_i``):
+    every direction is normal somewhere on a curved path, so ``b̂_i`` converges to the
+    offset while the object keeps to the path. It assumes that, on average, it does: a
+    steady contour error is absorbed into ``b̂_i`` (the field still sees the raw
+    estimate, so the object is still pulled to the path). ``b̂_i`` moves the correction's
+    target only: the energy identity is as without it.
     """
 
     dim = 1
@@ -544,7 +581,7 @@ class PacedReference(_Obstacles):
     def __init__(
         self, path: SelfPacedPathField, orientation: str = "tangent",
         pacing_inertia: float = 1.0, field=None, correction: float = 0.0,
-        correction_steps: int = 3,
+        correction_steps: int = 3, localize: float = 0.0,
     ):  # fmt: skip
         if orientation not in ("tangent", "constant"):
             raise ValueError(
@@ -565,6 +602,11 @@ class PacedReference(_Obstacles):
             raise ValueError(f"field.correction.steps must be >= 1, got {correction_steps!r}")
         self.correction = float(correction)
         self.correction_steps = int(correction_steps)
+        if not localize >= 0:
+            raise ValueError(f"field.correction.localize must be >= 0 1/s, got {localize!r}")
+        if localize and not correction:
+            raise ValueError("field.correction.localize needs field.correction.gain > 0")
+        self.localize = float(localize)
 
     def params(self, c) -> PaceParams:
         """Robot ``i``'s ``m_s,i = c_i m_s,ref`` and ``s(0)``, stacked like ``c``.
@@ -586,6 +628,9 @@ class PacedReference(_Obstacles):
         params : PaceParams
             Its parameters (one robot's or stacked).
         """
+        if self.localize:
+            zero = jnp.zeros_like(params.s0)
+            return MatchedPace(params.s0, zero, jnp.stack([zero, zero], axis=-1))
         return Pace(params.s0, jnp.zeros_like(params.s0))
 
     def virtual_mass(self, c, params: PaceParams):
@@ -693,7 +738,8 @@ class PacedReference(_Obstacles):
     def drive(self, params, state: Pace, xo, accel):
         """``s̈_i`` and, with a correction, its pull ``k_s (s*_i − s_i)`` (rad/s) on
         ``ds_i/dt`` toward ``s*_i``, the parameter of robot ``i``'s own estimate's
-        projection on the path (class Notes): ``(2,)``; without, ``accel`` itself.
+        projection on the path (class Notes): ``(2,)``, with ``localize`` also the
+        offset's rate ``ḃ_i`` (class Notes): ``(4,)``; without, ``accel`` itself.
 
         Parameters
         ----------
@@ -708,8 +754,15 @@ class PacedReference(_Obstacles):
         """
         if not self.correction:  # no correction: the law's accelerations, the same arrays
             return accel
-        target = self.path.project(xo, state.s, self.correction_steps)
-        return jnp.concatenate([accel, (self.correction * (target - state.s))[None]])
+        x = xo - state.offset if self.localize else xo
+        target = self.path.project(x, state.s, self.correction_steps)
+        pull = jnp.concatenate([accel, (self.correction * (target - state.s))[None]])
+        if not self.localize:
+            return pull
+        q, dq = jax.jvp(self.path.curve, (target,), (jnp.ones_like(target),))
+        t = dq / jnp.sqrt(vdot(dq, dq))
+        e = x - q
+        return jnp.concatenate([pull, self.localize * (e - vdot(e, t) * t)])
 
     def _ds(self, state: Pace, accel):
         """``ds/dt``: ``ṡ``, plus the correction's pull when it is on (:meth:`drive`)."""
@@ -732,8 +785,10 @@ class PacedReference(_Obstacles):
         """
         acc = accel[..., 0]
         T = period
-        return Pace(state.s + T * self._ds(state, accel) + 0.5 * T * T * acc,
-                    state.s_dot + T * acc)  # fmt: skip
+        s = state.s + T * self._ds(state, accel) + 0.5 * T * T * acc
+        if self.localize:
+            return MatchedPace(s, state.s_dot + T * acc, state.offset + T * accel[..., 2:])
+        return Pace(s, state.s_dot + T * acc)
 
     def rate(self, state: Pace, accel) -> Pace:
         """``(ds/dt, s̈)``: ``ds/dt = ṡ`` (plus the correction's pull, :meth:`drive`).
@@ -745,6 +800,8 @@ class PacedReference(_Obstacles):
         accel : array
             :meth:`drive`'s output: ``s̈`` (and the pull), on the last axis.
         """
+        if self.localize:
+            return MatchedPace(self._ds(state, accel), accel[..., 0], accel[..., 2:])
         return Pace(self._ds(state, accel), accel[..., 0])
 
     def reserved_energy(self, params: PaceParams):

@@ -23,6 +23,7 @@ from pvfc.control.decentralized import (
     build_controllers,
     with_reference,
 )
+from pvfc.control.scheduled import ScheduledController
 from pvfc.fields import (
     CircleField,
     LineField,
@@ -52,6 +53,7 @@ from pvfc.plants.mujoco import MujocoPlant
 from pvfc.registry import KINDS, PARTS
 from pvfc.runtime import ensure_x64
 from pvfc.scenarios import schema as sc
+from pvfc.scenarios.schedule import compile_schedule
 from pvfc.sensors.localisation import Localisation
 from pvfc.sensors.observer import PhiObserver
 from pvfc.sensors.suite import SensorSuite
@@ -248,7 +250,7 @@ def build_reference(s: sc.Scenario, field=None, orientation: str | None = None):
         pull = spec.correction
         return PacedReference(
             path, kind, pacing_inertia(spec, path), field,
-            *((pull.gain, pull.steps) if pull is not None else ()),
+            *((pull.gain, pull.steps, pull.localize) if pull is not None else ()),
         )  # fmt: skip
     # the radial reference's centre: the field's (a path's: its points' mean)
     center = np.asarray(getattr(field, "center", (0.0, 0.0)), dtype=float)
@@ -448,6 +450,11 @@ def _decentralized(s, ctx):
     friction, on = _friction(s, ctx)
     params = build_controllers(ctx["robots"], ctx["believed_payload"], rho, _gains(c), friction)
     reference = ctx["reference"]
+    if s.schedule:  # only then: without one, the same controller (bit-identical runs)
+        return ScheduledController(
+            reference, with_reference(params, reference), s.timing.period, ctx["v_I"],
+            compile_schedule(s.schedule), compensate=on, guard=c.energy_guard,
+        )  # fmt: skip
     return DecentralizedController(
         reference, with_reference(params, reference), s.timing.period, ctx["v_I"],
         compensate=on, guard=c.energy_guard,
@@ -647,6 +654,8 @@ def structure_of(s: sc.Scenario) -> dict:
         channel = build_channel(s, s.timing.period, len(robots))
         out["network"] = None if channel is None else channel.static
         out["network.split"] = s.network.split
+    if s.schedule:  # its arrays are the program's constants (absent: the key as before)
+        out["schedule"] = d["schedule"]
     if isinstance(s.sensors, sc.SensorsSpec):  # the suite: its values are parameters
         branches = build_sensors(s, len(robots)).branches
         out.update({SENSOR_BRANCHES[k]: v for k, v in branches.items()})

@@ -28,6 +28,7 @@ from pvfc.registry import (
     register_sensor,
 )
 from pvfc.scenarios.base import Model
+from pvfc.scenarios.schedule import ChangeSpec, check_schedule
 
 PositiveFloat = Annotated[float, Field(gt=0)]
 NonNegFloat = Annotated[float, Field(ge=0)]
@@ -433,10 +434,15 @@ class PaceCorrectionSpec(Model):
         ``k_s`` (1/s), > 0.
     steps : int
         Newton steps of the projection from the current ``s_i``, ≥ 1.
+    localize : float
+        ``k_b`` (1/s), ≥ 0: each robot estimates its own dead-reckoning offset from the
+        path (map matching) and projects its de-offset estimate
+        (:class:`pvfc.fields.reference.PacedReference`); 0, off.
     """
 
     gain: PositiveFloat = 0.5
     steps: int = Field(3, ge=1, le=20)
+    localize: NonNegFloat = 0.0
 
 
 class FigureEightSpec(FieldSpecBase):
@@ -1551,6 +1557,9 @@ class Scenario(Model):
     network : NetworkSpec, optional
         The link between the controllers and the wheels (docs/network.md); none: the
         simulation's own period.
+    schedule : list of ChangeSpec
+        Changes of the controller's values at times or on events
+        (:mod:`pvfc.scenarios.schedule`; docs/missions.md); empty: none.
     """
 
     name: str = "scenario"
@@ -1568,6 +1577,7 @@ class Scenario(Model):
     duration: PositiveFloat = 60.0
     seed: int = Field(0, ge=0)
     network: NetworkSpec | None = None
+    schedule: list[ChangeSpec] = Field(default_factory=list)
 
     @model_validator(mode="before")
     @classmethod
@@ -1604,6 +1614,11 @@ class Scenario(Model):
                 "disturbances: at most one hold may anchor where the object is (point: null)"
             )
         self.field.consistent(self)
+        paced = self.field.type == "figure_eight" or (
+            self.field.type == "obstacles" and self.field.field.type == "figure_eight"
+        )  # fmt: skip
+        check_schedule(self.schedule, self.duration, paced,
+                       self.controller.type == "decentralized")  # fmt: skip
         if self.network is not None:
             self.network.consistent(self)
         if self.duration < self.timing.period * self.timing.log_every:

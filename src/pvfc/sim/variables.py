@@ -100,6 +100,8 @@ REGISTRY: tuple[Variable, ...] = (
              "pseudo_time", None, True),
     Variable("pseudo_time_rate", TR, "rad s-1", "the rate of the robot's pseudo-time",
              "pseudo_time_rate", None, True),
+    Variable("energy_supply", TR, "J", "energy supplied to the robot's flywheel by the schedule",
+             "energy_supply", None, True),
     # a run over the network (pvfc plant, docs/deploy.md): the plant's record of each period
     Variable("net_latency", TR, "s", "from the sample's sensor message sent to its command received",
              "net_latency", None, True),

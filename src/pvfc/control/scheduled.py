@@ -1,0 +1,304 @@
+"""The decentralized PVFC with a schedule of its values (issue 33; docs/missions.md).
+
+:class:`ScheduledController` is :class:`~pvfc.control.decentralized.DecentralizedController`
+whose ``Ē_i``, ``γ_i``, ``K_p``, ``K_d`` and ``v_I`` follow a
+:class:`~pvfc.scenarios.schedule.CompiledSchedule`, and whose flywheels receive an
+explicit energy supply where the stored energy is to change. Robot ``i`` holds, besides
+its flywheel and its task state, a timer per change (seconds since the change fired on
+its own clock and signals) and the energy supplied to it so far, ``S_i``.
+
+The supply (MODEL.md §5): the stored target ``c_i ē(t)`` changes at the rate
+``P_i = c_i dē/dt`` (``ē``: the schedule's ``energy`` column, blended C²). Robot ``i``
+adds the torque ``τ_S,i = P_i q̇_F,i/(q̇_F,i² + ε)`` to its flywheel (``ε`` =
+:data:`SUPPLY_FLOOR`: finite where the flywheel stops, which then takes no more), and
+logs what it delivers, ``Ṡ_i = τ_S,i q̇_F,i``. The PVFC law's coupling ``Ω`` is skew at
+every ``Ē_i`` and ``γ_i`` (paper eq. (6)), so with exact signals
+``d/dt (E_i − S_i) = (robot i's share of) F_extᵀ v`` and
+``Σ_i (E_i − S_i) − ∫ F_extᵀ v dt`` is constant through every change (tested in
+continuous timing to 1e-9 J, tests/test_schedule.py).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from pvfc.control.decentralized import (
+    DecentralizedController,
+    FlywheelState,
+    RobotController,
+    control_all,
+    friction_compensation,
+    object_from_robot,
+)
+from pvfc.params import pytree_dataclass
+
+Array = jax.Array
+
+#: the values a change may set, in the order of :class:`CompiledSchedule`'s columns
+VALUES = ("energy_ref", "energy", "gamma_ref", "Kp", "Kd", "v_I")
+#: trigger kinds (:class:`CompiledSchedule`'s ``kind``)
+TRIGGERS = ("at", "near", "pseudo_time", "laps")
+#: ``ε`` of the supply torque ``P q̇_F/(q̇_F² + ε)`` ((rad/s)²)
+SUPPLY_FLOOR = 1e-9
+
+
+@pytree_dataclass
+class CompiledSchedule:
+    """A schedule as arrays (``K`` changes, ``P = len(VALUES)`` values).
+
+    Attributes
+    ----------
+    kind : (K,) array
+        Index into :data:`TRIGGERS`.
+    arg : (K, 3) array
+        The trigger's numbers: ``at``: ``(t,·,·)``; ``near``: ``(x, y, r)``;
+        ``pseudo_time``: ``(s,·,·)``; ``laps``: ``(n,·,·)``.
+    ramp : (K,) array
+        Blend times (s; 0 a step).
+    value : (K, P) array
+        The values set (0 where not set).
+    mask : (K, P) array
+        1.0 where the change sets the column.
+    """
+
+    kind: Array
+    arg: Array
+    ramp: Array
+    value: Array
+    mask: Array
+
+
+def triggered(sched: CompiledSchedule, t, xo, s, s0) -> Array:
+    """Whether each change's trigger holds now for one robot: ``(K,)`` booleans.
+
+    Parameters
+    ----------
+    sched : CompiledSchedule
+        The schedule.
+    t : scalar array
+        The robot's clock (s).
+    xo : (2,) array
+        Its estimate of the object's centre (m).
+    s, s0 : scalar arrays
+        Its pseudo-time and its start (rad; zeros without a self-paced path).
+
+    Returns
+    -------
+    (K,) array of bool
+    """
+    a = sched.arg
+    d = xo[None, :] - a[:, :2]
+    cond = jnp.stack([
+        t >= a[:, 0],
+        jnp.sum(d * d, axis=1) <= a[:, 2] ** 2,
+        s >= a[:, 0],
+        (s - s0) >= 2.0 * jnp.pi * a[:, 0],
+    ])  # fmt: skip
+    return jnp.take_along_axis(cond, sched.kind[None, :], axis=0)[0]
+
+
+def blend(u):
+    """``w(u) = 6u⁵ − 15u⁴ + 10u³`` on ``u`` clipped to ``[0, 1]``: C² from 0 to 1.
+
+    Parameters
+    ----------
+    u : array
+        Progress through the ramp.
+
+    Returns
+    -------
+    array
+    """
+    u = jnp.clip(u, 0.0, 1.0)
+    return u * u * u * (10.0 + u * (6.0 * u - 15.0))
+
+
+def values(sched: CompiledSchedule, base: Array, elapsed: Array) -> Array:
+    """The scheduled values now: ``base`` with every fired change blended in, in order.
+
+    Change ``k`` fired ``elapsed_k`` seconds ago (``elapsed_k ≤ 0``: not fired) moves each
+    column it sets from the value before it toward its own by ``w(elapsed_k/ramp_k)``
+    (:func:`blend`; a step when ``ramp_k = 0``), a fold over the changes (``lax.scan``).
+
+    Parameters
+    ----------
+    sched : CompiledSchedule
+        The schedule.
+    base : (P,) array
+        The values without changes (:data:`VALUES`' order).
+    elapsed : (K,) array
+        Seconds since each change fired (the robot's timers).
+
+    Returns
+    -------
+    (P,) array
+    """
+
+    def one(v, change):
+        ramp, value, mask, e = change
+        fired = e > 0.0
+        w = jnp.where(ramp > 0, blend(e / jnp.where(ramp > 0, ramp, 1.0)), 1.0)
+        w = jnp.where(fired, w, 0.0) * mask
+        return v + w * (value - v), None
+
+    out, _ = jax.lax.scan(one, base, (sched.ramp, sched.value, sched.mask, elapsed))
+    return out
+
+
+class ScheduleState(NamedTuple):
+    """A scheduled controller's state (leaves stacked over robots).
+
+    Attributes
+    ----------
+    flywheel : (N,) array
+        ``q̇_F,i``.
+    reference : pytree
+        Each robot's task state (e.g. its pseudo-time).
+    elapsed : (N, K) array
+        Seconds since each change fired for robot ``i`` (0 until it fires).
+    supply : (N,) array
+        ``S_i``, the energy supplied to robot ``i``'s flywheel so far (J).
+    """
+
+    flywheel: Array
+    reference: Any
+    elapsed: Array
+    supply: Array
+
+
+class ScheduledController(DecentralizedController):
+    """:class:`pvfc.parts.Controller`: the decentralized PVFC with a schedule (module
+    docstring).
+
+    Parameters
+    ----------
+    reference, params, period, v_I, compensate, guard
+        As for :class:`~pvfc.control.decentralized.DecentralizedController`.
+    schedule : CompiledSchedule
+        The changes (:func:`pvfc.scenarios.schedule.compile_schedule`).
+    """
+
+    def __init__(
+        self, reference, params: RobotController, period, v_I, schedule: CompiledSchedule,
+        compensate: bool = False, guard: bool = False,
+    ):  # fmt: skip
+        super().__init__(reference, params, period, v_I, compensate, guard)
+        self.schedule = schedule
+        self.k = int(schedule.kind.shape[0])
+
+    def init(self, params: RobotController, twist0) -> ScheduleState:
+        """The decentralized start, every timer at 0 and no energy supplied.
+
+        Implements :meth:`pvfc.parts.Controller.init`.
+        """
+        base = super().init(params, twist0)
+        n = self.n
+        return ScheduleState(base.flywheel, base.reference, jnp.zeros((n, self.k)),
+                             jnp.zeros(n))  # fmt: skip
+
+    def scheduled(self, params: RobotController, state: ScheduleState, meas, t):
+        """Each robot's values now, from its own timers, clock and signals.
+
+        Parameters
+        ----------
+        params : RobotController
+            The stacked parameters without changes.
+        state : ScheduleState
+            The controller's state.
+        meas : Measurement
+            Every robot's measurement row.
+        t : scalar array
+            Time (s).
+
+        Returns
+        -------
+        params : RobotController
+            With ``energy`` (``Ē_i``), ``gamma``, ``Kp``, ``Kd`` as scheduled.
+        v_I : (N,) array
+            The internal-force set-points (N).
+        power : (N,) array
+            ``P_i = c_i dē/dt`` (W), the supply each robot's target asks for.
+        stored : (N,) array
+            ``c_i ē``, the energy each robot is to store (J; the guard's ceiling).
+        rates : (N, K) array
+            Its timers' rates (1 once fired).
+        """
+        sched, v_I = self.schedule, self.v_I
+
+        def one(k, m, e, r):
+            xo, _ = object_from_robot(k.robot, k.attachment, m)
+            s = getattr(r, "s", jnp.zeros(()))
+            s0 = getattr(k.reference, "s0", jnp.zeros(()))
+            rate = jnp.where((e > 0.0) | triggered(sched, t, xo, s, s0), 1.0, 0.0)
+            e_ref = k.energy / k.c
+            base = jnp.stack([e_ref, e_ref, k.gamma * k.c, k.Kp, k.Kd, v_I(t)])
+            val, dval = jax.jvp(lambda ee: values(sched, base, ee), (e,), (rate,))
+            return val - base, dval, rate
+
+        dv, ddv, rates = jax.vmap(one)(params, meas, state.elapsed, state.reference)
+        c = params.c
+        new = dataclasses.replace(
+            params, energy=params.energy + c * dv[:, 0], gamma=params.gamma + dv[:, 2] / c,
+            Kp=params.Kp + dv[:, 3], Kd=params.Kd + dv[:, 4],
+        )  # fmt: skip
+        v = jnp.full(self.n, v_I(t)) + dv[:, 5]
+        return new, v, c * ddv[:, 1], params.energy + c * dv[:, 1], rates
+
+    def _run(self, params, state: ScheduleState, meas, t, guard: bool):
+        k, v, power, stored, rates = self.scheduled(params, state, meas, t)
+        if guard:  # the ceiling is the energy to store, so the guard keeps the supply
+            state = self._guarded(dataclasses.replace(params, energy=stored), state, meas)
+        plain = FlywheelState(state.flywheel, state.reference)
+        out, accel = control_all(self.reference, k, meas, plain, v)
+        if self.compensate:
+            comp = jax.vmap(friction_compensation)(
+                params.robot, meas.eta, params.comp_viscous, params.comp_coulomb,
+                params.comp_smoothing,
+            )  # fmt: skip
+            out = out._replace(u=out.u + comp)
+        q = state.flywheel
+        tau_s = power * q / (q * q + SUPPLY_FLOOR)
+        return state, out, accel, tau_s, rates
+
+    def step(self, params, state: ScheduleState, meas, t):
+        """One period: the scheduled values, the torques held, the flywheels (with the
+        supply), the task's state and the timers advanced.
+
+        Implements :meth:`pvfc.parts.Controller.step`.
+        """
+        state, out, accel, tau_s, rates = self._run(params, state, meas, t, self.guard)
+        T, q = self.period, state.flywheel
+        new = ScheduleState(
+            q + T * (out.tau_flywheel + tau_s) / params.flywheel,
+            self.reference.advance(state.reference, accel, T),
+            state.elapsed + T * rates, state.supply + T * tau_s * q,
+        )  # fmt: skip
+        return new, out.u, self._log(out, state)
+
+    def law(self, params, state: ScheduleState, meas, t):
+        """The continuous-time law: torques and the rates of the flywheels (with the
+        supply), the task's state, the timers and ``S_i``.
+
+        Implements :meth:`pvfc.parts.Controller.law`.
+        """
+        state, out, accel, tau_s, rates = self._run(params, state, meas, t, False)
+        q = state.flywheel
+        rate = ScheduleState(
+            (out.tau_flywheel + tau_s) / params.flywheel,
+            self.reference.rate(state.reference, accel), rates, tau_s * q,
+        )  # fmt: skip
+        return out.u, rate, self._log(out, state)
+
+    def log_layout(self) -> dict[str, tuple[int, ...]]:
+        """The decentralized entries and ``energy_supply`` (each robot's ``S_i``).
+
+        Implements :meth:`pvfc.parts.Controller.log_layout`.
+        """
+        return {**super().log_layout(), "energy_supply": (self.n,)}
+
+    def _log(self, out, state) -> dict:
+        return {**super()._log(out, state), "energy_supply": state.supply}

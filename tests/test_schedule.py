@@ -1,0 +1,152 @@
+"""The ``schedule:`` section (issue 33, deliver 1–2): changes of Ē_ref, the stored
+energy, γ, K_p/K_d and v_I at times or on events, each robot on its own clock and
+signals, with the energy supplied through an explicit, logged supply."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pvfc
+from conftest import IDEAL
+from pvfc.control.decentralized import DecentralizedController
+from pvfc.control.scheduled import ScheduledController, blend, values
+from pvfc.scenarios.build import build
+from pvfc.scenarios.load import ScenarioError
+from pvfc.scenarios.schedule import compile_schedule
+from pvfc.scenarios.schema import Scenario
+
+#: the stored energy doubled over 1.5 s (β → 2), gains changed, then Ē_ref raised to the
+#: stored level on a pseudo-time event (β back to 1), a push on the object meanwhile
+CHANGES = [
+    {"at": 1.0, "ramp": 1.5, "set": {"energy": 2.0}},
+    {"at": 3.0, "set": {"Kp": 4.0, "Kd": 1.5, "gamma_ref": 5.0, "v_I": 1.0}},
+    {"when": {"pseudo_time": 0.6}, "ramp": 1.0, "set": {"energy_ref": 2.0}},
+]
+PUSH = [{"type": "push", "start": 2.0, "duration": 0.5, "force": [0.0, -1.0]}]
+
+
+@pytest.fixture(scope="module")
+def run():
+    s = pvfc.load_scenario(
+        "figure_eight", *IDEAL, "duration=8", "metrics.window=[2,8]", schedule=CHANGES,
+        disturbances=PUSH,
+    )  # fmt: skip
+    return build(s), pvfc.simulate(s)
+
+
+def test_energy_identity_through_every_change(run):
+    """Σ_i (E_i − S_i) − ∫ F_extᵀ v dt is constant (continuous timing, exact signals),
+    while the supply moved c_i (ē_end − ē_0) = 2 kg × 1.5 J/kg = 3 J into each robot and
+    the push did work."""
+    _, r = run
+    assert r.status == "ok"
+    d = r.data
+    E, S, W = d["energy"], d["energy_supply"], d["env_work"]
+    res = E.sum(1) - S.sum(1) - W
+    assert np.max(np.abs(res - res[0])) < 1e-9  # J; measured 3.2e-11 without the push
+    assert np.max(np.abs(W)) > 1e-3  # the push's work enters the identity
+    np.testing.assert_allclose(S[-1], 2.0 * (2.0 - 0.5), rtol=1e-6)  # ε's share: 1e-9
+
+
+def test_the_stored_energy_sets_the_pace(run):
+    """β = sqrt(E_i/Ē_i) (Li & Horowitz): the stored energy four times Ē (J/kg 2 over
+    0.5) doubles the pseudo-time's rate; Ē_ref raised to it brings β back to 1."""
+    built, r = run
+    t, sd = r.time, r.data["pseudo_time_rate"][:, 0]
+    w = built.reference.nominal_rate
+    fired = np.argmax(r.data["pseudo_time"][:, 0] >= 0.6)
+    assert t[fired] > 3.0  # the event fired after the doubling had settled
+    plateau = (t > 2.8) & (t < t[fired])
+    assert np.all(np.abs(sd[plateau] / w - 2.0) < 0.02)  # measured within 0.3 %
+    assert abs(sd[-1] / w - 1.0) < 0.02
+
+
+def test_no_schedule_is_the_plain_controller_and_a_null_change_changes_nothing():
+    """Without a schedule the scenario builds the plain decentralized controller (the
+    same programs, bit-identical arrays); a change to the values already in force gives
+    the same arrays bit for bit (the deltas are exact zeros, no supply)."""
+    assert type(build(pvfc.load_scenario("figure_eight")).loop.controller) is DecentralizedController
+    args = ("figure_eight", "duration=1.0", "metrics.window=[0,1]")
+    a = pvfc.simulate(pvfc.load_scenario(*args))
+    null = [{"at": 0.3, "set": {"Kp": 2.0, "gamma_ref": 10.0, "v_I": 0.0}}]
+    b = pvfc.simulate(pvfc.load_scenario(*args, schedule=null))
+    for k, v in a.data.items():
+        np.testing.assert_array_equal(b.data[k], v, err_msg=k)
+
+
+def test_blend_is_c2_and_values_fold_in_order():
+    """w(0) = 0, w(1) = 1 with zero first and second derivatives at both ends; two
+    changes of one value, the second ramping from the first's value."""
+    for u in (0.0, 1.0):
+        d1 = jax.grad(blend)(u)
+        d2 = jax.grad(jax.grad(blend))(u)
+        assert float(d1) == pytest.approx(0.0, abs=1e-12)
+        assert float(d2) == pytest.approx(0.0, abs=1e-12)
+    s = Scenario.model_validate({"schedule": [
+        {"at": 1.0, "set": {"Kp": 4.0}}, {"at": 2.0, "ramp": 2.0, "set": {"Kp": 8.0}},
+    ]})  # fmt: skip
+    sched = compile_schedule(s.schedule)
+    base = jnp.array([0.5, 0.5, 10.0, 2.0, 1.0, 0.0])
+    assert float(values(sched, base, jnp.array([0.5, 1.0]))[3]) == pytest.approx(6.0)
+    np.testing.assert_array_equal(values(sched, base, jnp.zeros(2)), base)
+
+
+def test_schedule_is_decentralized(run):
+    """Robot 0's torques and every rate of its state (flywheel with the supply, timers,
+    S_0, pseudo-time) have a zero Jacobian in robot 1's measurement and state."""
+    from pvfc.control.scheduled import ScheduleState
+    from pvfc.fields.reference import Pace
+    from pvfc.sensors.suite import Measurement
+
+    built, _ = run
+    loop = built.loop
+    ctrl, K = loop.controller, loop.params().controller
+    assert isinstance(ctrl, ScheduledController)
+    P = loop.plant.model
+    s = P.initial_state(xo=(0.1, 0.1), phi=0.7, theta=jnp.array([0.7, 0.8]), nu=(0.1, 0.1, 0.02))
+    meas = Measurement(
+        pose=P.robot_poses(s), eta=P.velocities(s), force=jnp.array([[0.3, -0.2], [0.5, 0.1]]),
+        phi=jnp.full(2, s.phi), phi_dot=jnp.full(2, s.nu[2]), phi_ddot=jnp.full(2, 0.1),
+    )  # fmt: skip
+    state = ScheduleState(
+        jnp.array([0.8, 0.7]), Pace(jnp.array([0.5, 0.55]), jnp.array([0.1, 0.12])),
+        jnp.array([[0.7, 0.0, 0.2], [0.6, 0.0, 0.1]]), jnp.array([0.1, 0.2]),
+    )  # fmt: skip
+
+    def robot0(m, st):
+        u, rate, _ = ctrl.law(K, st, m, 1.7)
+        return jnp.concatenate([u[0], jnp.stack([rate.flywheel[0], rate.supply[0]]),
+                                rate.reference.s[:1], rate.reference.s_dot[:1]])  # fmt: skip
+
+    J = jax.jit(jax.jacfwd(robot0, argnums=(0, 1)))(meas, state)
+    leaves = [np.asarray(leaf) for leaf in jax.tree.leaves(J)]
+    assert max(np.max(np.abs(leaf[:, 0])) for leaf in leaves) > 0
+    supply_row = [np.max(np.abs(leaf[3, 0])) for leaf in leaves]
+    assert max(supply_row) > 0  # the supply depends on robot 0's own flywheel
+    for leaf in leaves:
+        np.testing.assert_array_equal(leaf[:, 1], 0.0)  # robot 1's inputs: bit for bit
+
+
+def _refused(schedule):
+    with pytest.raises(ScenarioError) as e:
+        pvfc.load_scenario("figure_eight", schedule=schedule)
+    return str(e.value)
+
+
+def test_schedule_validation_names_the_field_value_and_allowed():
+    msg = _refused([{"at": 1.0, "set": {"Kq": 1.0}}])
+    assert "schedule.0.set.Kq" in msg and "allowed" in msg and "Kp" in msg
+    msg = _refused([{"at": "soon", "set": {"Kp": 1.0}}])
+    assert "schedule.0.at" in msg and "soon" in msg
+    msg = _refused([{"at": 200.0, "set": {"Kp": 1.0}}])
+    assert "schedule[0].at = 200.0" in msg and "< duration (135.0 s)" in msg
+    assert "ramp > 0" in _refused([{"at": 1.0, "set": {"energy": 1.0}}])
+    assert "exactly one of at" in _refused([{"set": {"Kp": 1.0}}])
+    assert "near, pseudo_time, laps" in _refused([{"when": {}, "set": {"Kp": 1.0}}])
+    assert "at least one" in _refused([{"at": 1.0, "set": {}}])
+    with pytest.raises(ScenarioError, match=r"when\.laps: needs a self-paced field"):
+        pvfc.load_scenario("paper", schedule=[{"when": {"laps": 1}, "set": {"Kp": 1.0}}])
+    with pytest.raises(ScenarioError, match=r"needs controller\.type = decentralized"):
+        pvfc.load_scenario("paper", "controller.type=centralized",
+                           schedule=[{"at": 1.0, "set": {"Kp": 1.0}}])  # fmt: skip
