@@ -63,17 +63,25 @@ class PlantOptions:
     coulomb : wheel Coulomb friction (N m), >= 0, smoothed as ``tanh(ϕ̇/ω_s)``
     coulomb_smoothing : ``ω_s`` (rad/s), > 0
     torque_limit : wheel torque saturation (N m), > 0 (``inf`` = none)
+    castor_rolling : the castor wheel's rolling resistance ``F_r`` (N), >= 0
+        (:func:`pvfc.models.robot.castor_rolling_force`; uncompensated: no robot
+        measures its castor's angle)
+    castor_smoothing : ``v_s`` (m/s) of its ``tanh``, > 0
     """
 
     viscous: float = 0.0
     coulomb: float = 0.0
     coulomb_smoothing: float = 0.05
     torque_limit: float = float("inf")
+    castor_rolling: float = 0.0
+    castor_smoothing: float = 0.01
 
     def __post_init__(self):
         require(self, "viscous", 0.0, strict=False, owner="plant")
         require(self, "coulomb", 0.0, strict=False, owner="plant")
         require(self, "coulomb_smoothing", 0.0, owner="plant")
+        require(self, "castor_rolling", 0.0, strict=False, owner="plant")
+        require(self, "castor_smoothing", 0.0, owner="plant")
         if isinstance(self.torque_limit, int | float) and not self.torque_limit > 0:
             raise ValueError(f"plant.torque_limit must be > 0 N m, got {self.torque_limit!r}")
 
@@ -277,6 +285,11 @@ class Plant:
         rates = jax.vmap(rb.wheel_rates)(self.robots, eta)
         G = jax.vmap(rb.input_matrix)(self.robots)
         gen = mv(G, self.effective_torques(u, rates))  # G u_i
+        o = self.options
+        if not (is_concrete(o.castor_rolling) and float(o.castor_rolling) == 0.0):
+            gen = gen + jax.vmap(rb.castor_rolling_force, in_axes=(0, 0, 0, 0, None, None))(
+                self.robots, state.theta, state.beta, eta, o.castor_rolling, o.castor_smoothing
+            )
         m, Io = self.payload.mass, self.payload.inertia
         rhs_i = gen - fr - mv(Mr, c)
         Mtot = jnp.diag(jnp.stack([m, m, Io])) + jnp.sum(mtm(A, mm(Mr, A)), axis=0)

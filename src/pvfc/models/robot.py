@@ -227,6 +227,43 @@ def _castor_lift(p: RobotParams, q: Array) -> Array:
     )
 
 
+def castor_rolling_force(p: RobotParams, theta: Array, beta: Array, eta: Array, force,
+                         smoothing) -> Array:  # fmt: skip
+    """The castor wheel's rolling resistance as a generalized force on ``η`` (N, N m).
+
+    The castor wheel rolls along its plane, ``u = cos β f − sin β g`` (it cannot slip
+    sideways: eq. 12 keeps its centre's velocity ``ċ = J_c S η`` along ``u``); the floor
+    resists with ``F = −F_r tanh((u·ċ)/v_s) u`` at the wheel (``F_r = C_rr N_c``, the
+    rolling-resistance coefficient times the castor's load), whose power ``F·ċ ≤ 0``
+    is a loss. Its generalized force is ``(J_c S)ᵀ F`` (Lagrange–d'Alembert, as
+    :func:`castor_terms`).
+
+    Parameters
+    ----------
+    p : RobotParams
+        The robot (castor geometry ``d``, ``L``).
+    theta, beta : scalar arrays
+        Heading and castor angle (rad).
+    eta : (2,) array
+        ``η = (ζ1, ζ2)`` (m/s, rad/s).
+    force : scalar array
+        ``F_r`` (N), >= 0.
+    smoothing : scalar array
+        ``v_s`` (m/s) of the ``tanh`` (Coulomb's sign, smoothed), > 0.
+
+    Returns
+    -------
+    (2,) array
+        ``(J_c S)ᵀ F``: the force along ``f`` (N) and the torque about the axle
+        midpoint (N m) it is equivalent to.
+    """
+    q = jnp.stack([0.0 * theta, 0.0 * theta, theta, beta])
+    Jc = jax.jacfwd(lambda qq: castor_center(p, qq))(q) @ _castor_lift(p, q)
+    u = cos(beta) * forward(theta) - sin(beta) * axle(theta)
+    cdot = Jc @ eta
+    return Jc.T @ (-force * jnp.tanh((u @ cdot) / smoothing) * u)
+
+
 def castor_terms(p: RobotParams, theta: Array, beta: Array, eta: Array) -> tuple[Array, Array]:
     """Castor mass contribution ``(ΔM(β), Δf(β, η))`` to ``M_r`` and ``f_r``.
 

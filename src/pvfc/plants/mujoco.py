@@ -49,6 +49,7 @@ from pvfc.linalg import cos, sin
 from pvfc.models import robot as rb
 from pvfc.models.payload import Payload
 from pvfc.models.plant import Plant, PlantOptions, PlantState
+from pvfc.params import is_concrete
 from pvfc.parts import Truth
 from pvfc.plants import native
 from pvfc.plants.minimal import PlantParams
@@ -291,6 +292,11 @@ class MujocoPlant:
         self._mj = mujoco
         self.options = options or MjcfOptions()
         self.plant_options = plant_options or PlantOptions()
+        if is_concrete(self.plant_options.castor_rolling) and self.plant_options.castor_rolling:
+            raise ValueError(
+                "plant.castor_rolling is the minimal plant's castor model; MuJoCo's castor "
+                "rolls on its own contact (plant.mujoco.castor, friction)"
+            )
         self.model = Plant(robots, payload, self.plant_options)
         self.n = self.model.n
         ratio = period / self.options.timestep

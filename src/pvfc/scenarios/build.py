@@ -324,6 +324,8 @@ def build_sensors(s: sc.Scenario, n: int) -> SensorSuite:
         dead_reckoning=se.dead_reckoning,
         counts_per_rev=se.encoders.counts_per_rev,
         wheel_velocity=se.encoders.velocity,
+        velocity_bandwidth=se.encoders.bandwidth,
+        velocity_accel_std=se.encoders.acceleration_std,
         force_noise=se.force.noise_std,
         force_bias=tuple(se.force.bias),
         phi_noise=se.joint_encoder.noise_std,
@@ -737,6 +739,8 @@ def build(s: sc.Scenario, duration: float | None = None) -> Built:
         coulomb=po.coulomb,
         coulomb_smoothing=po.coulomb_smoothing,
         torque_limit=float("inf") if po.torque_limit is None else po.torque_limit,
+        castor_rolling=po.castor_rolling,
+        castor_smoothing=po.castor_smoothing,
     )
     model = Plant(robots, payload, options)
     reference = build_reference(s)

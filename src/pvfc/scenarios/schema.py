@@ -935,7 +935,8 @@ class ObserverSpec(Model):
 
 class EncoderSpec(Model):
     """Wheel encoders (per wheel): ``counts_per_rev`` (0: exact angles), the velocity
-    from a tachometer (``rate``) or the increments over the period (``difference``),
+    from a tachometer (``rate``), the increments over the period (``difference``) or an
+    estimator on the counts (``tracking_loop``, ``kalman``: :mod:`pvfc.sensors.velocity`),
     ``noise_std`` (rad/s) on the rates, ``angle_noise_std`` (rad) on the angles before
     dead reckoning, and ``slip_std``: the odometry model's random slip, a relative
     error on every period's increments (``Δϕ (1 + ε)``, ``ε ~ N(0, slip_std²)``).
@@ -952,13 +953,21 @@ class EncoderSpec(Model):
         White noise on the angles before quantisation (rad).
     slip_std : float
         Relative random slip of the increments.
+    bandwidth : float
+        The ``tracking_loop`` estimator's bandwidth ``ω_b`` (rad/s; both poles at
+        ``e^{−ω_b T}``, :mod:`pvfc.sensors.velocity`).
+    acceleration_std : float
+        The ``kalman`` estimator's process noise ``σ_a`` (rad/s² per wheel); its
+        measurement variance is the quantisation's ``q²/12``.
     """
 
     counts_per_rev: NonNegFloat = 0.0
-    velocity: Literal["rate", "difference"] = "rate"
+    velocity: Literal["rate", "difference", "tracking_loop", "kalman"] = "rate"
     noise_std: NonNegFloat = 0.0
     angle_noise_std: NonNegFloat = 0.0
     slip_std: NonNegFloat = 0.0
+    bandwidth: PositiveFloat = 100.0
+    acceleration_std: PositiveFloat = 10.0
 
 
 class JointEncoderSpec(Model):
@@ -1193,12 +1202,19 @@ class PlantSpecBase(Section):
         ``ω_s`` of its ``tanh(ϕ̇/ω_s)`` smoothing (rad/s), > 0.
     torque_limit : float, optional
         Wheel torque saturation (N m); ``None``: none.
+    castor_rolling : float
+        The castor wheel's rolling resistance ``F_r`` (N), >= 0 (the minimal plant;
+        MuJoCo's castor has its own contact).
+    castor_smoothing : float
+        ``v_s`` of its ``tanh`` (m/s), > 0.
     """
 
     viscous: NonNegFloat = 0.0
     coulomb: NonNegFloat = 0.0
     coulomb_smoothing: PositiveFloat = 0.05
     torque_limit: PositiveFloat | None = None
+    castor_rolling: NonNegFloat = 0.0
+    castor_smoothing: PositiveFloat = 0.01
 
 
 class PlantSpec(PlantSpecBase):

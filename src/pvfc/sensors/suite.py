@@ -46,6 +46,8 @@ from pvfc.sensors.observer import (
     observer_init,
     observer_update,
 )
+from pvfc.sensors.velocity import ESTIMATORS, SOURCES, estimator_init, estimator_update
+from pvfc.sensors.velocity import gains as wheel_rate_gains
 
 Array = jax.Array
 
@@ -64,19 +66,23 @@ class SensorState(NamedTuple):
     loc : LocalisationState or None
         Each robot's localisation filter (:mod:`pvfc.sensors.localisation`), ``None``
         without an external pose sensor.
+    wheel_rate : WheelRateState or None
+        The wheel-velocity estimators (:mod:`pvfc.sensors.velocity`), ``None`` with a
+        tachometer or the difference.
     """
 
     pose_hat: Array
     enc_prev: Array
     observer: ObserverState
     loc: Any = None
+    wheel_rate: Any = None
 
     # -- what the analysis needs of this state (pvfc.analysis.carry.SymmetricState) --
     def rotated(self, psi, center, gains) -> SensorState:
         """The estimates in the world rotated by ``psi`` about ``center``: the poses'
         positions turn, their headings and the observer's previous sample shift by
         ``psi``, and ``z = ŵ − Lφ`` by ``−L psi`` (the estimate ``ŵ`` is unchanged);
-        the encoder readings (body) stay.
+        the encoder readings and the wheel-rate estimators (body) stay.
 
         Parameters
         ----------
@@ -100,7 +106,10 @@ class SensorState(NamedTuple):
         ``"wheel angles"``, whose coordinate the plant declares)."""
         N = np.shape(self.enc_prev)[0]
         tan = jax.tree.map(lambda x: np.zeros((2 * N, *np.shape(x)), jnp.result_type(x)), self)
-        return {"wheel angles": (tan._replace(enc_prev=np.eye(2 * N).reshape(2 * N, N, 2)), None)}
+        eye = np.eye(2 * N).reshape(2 * N, N, 2)
+        if self.wheel_rate is not None:  # the estimators' angles move with the wheels'
+            tan = tan._replace(wheel_rate=tan.wheel_rate._replace(angle=eye))
+        return {"wheel angles": (tan._replace(enc_prev=eye), None)}
 
     def on_slice(self) -> SensorState:
         """No coordinate of the estimates is fixed on the slice."""
@@ -118,8 +127,11 @@ class SensorState(NamedTuple):
         gains : (2,) array
             The observer's ``L``.
         """
-        phi, ob = truth.object_pose[2], self.observer
+        phi, ob, wr = truth.object_pose[2], self.observer, self.wheel_rate
+        if wr is not None:
+            wr = wr._replace(angle=wr.angle - truth.wheel_angles, rate=wr.rate - truth.wheel_rates)
         return self._replace(
+            wheel_rate=wr,
             pose_hat=self.pose_hat - truth.robot_pose,
             enc_prev=self.enc_prev - truth.wheel_angles,
             observer=ob._replace(z=ob.z + jnp.asarray(gains) * phi, phi_prev=ob.phi_prev - phi),
@@ -128,8 +140,14 @@ class SensorState(NamedTuple):
     def labels(self) -> SensorState:
         """The group names of the leaves."""
         loc = None if self.loc is None else jax.tree.map(lambda _: "localisation", self.loc)
+        wr = None if self.wheel_rate is None else jax.tree.map(lambda _: "wheel rates",
+                                                               self.wheel_rate)  # fmt: skip
         return SensorState(
-            "pose estimates", "encoder readings", ObserverState("observer", "observer", ""), loc
+            "pose estimates",
+            "encoder readings",
+            ObserverState("observer", "observer", ""),
+            loc,
+            wr,
         )
 
     @staticmethod
@@ -191,6 +209,10 @@ class SensorParams:
     localisation : LocalisationParams or None
         The external pose sensor's noise and dropout and the filter's ``κ``
         (:mod:`pvfc.sensors.localisation`), ``None`` without one.
+    velocity_bandwidth, velocity_accel_std : scalar arrays or None
+        The wheel-velocity tracking loop's bandwidth ``ω_b`` (rad/s) and the Kalman
+        filter's acceleration noise ``σ_a`` (rad/s²) (:mod:`pvfc.sensors.velocity`),
+        ``None`` with a tachometer or the difference.
 
     A value whose branch is off in the :class:`SensorSuite` (the filter of an
     ``ideal`` force sensor, the noise of a noiseless one, the poles without an
@@ -210,6 +232,8 @@ class SensorParams:
     joint_counts: Any
     observer_poles: Any
     localisation: Any = None
+    velocity_bandwidth: Any = None
+    velocity_accel_std: Any = None
 
 
 #: SensorParams' scalar leaves a noise branch reads, by the suite's field that switches it
@@ -244,7 +268,13 @@ class SensorSuite:
     counts_per_rev
         Encoder resolution (0 = exact angles).
     wheel_velocity
-        ``"rate"`` (tachometer) or ``"difference"`` (encoder increments / period).
+        ``"rate"`` (tachometer), ``"difference"`` (encoder increments / period), or an
+        estimator on the counts, ``"tracking_loop"`` or ``"kalman"``
+        (:mod:`pvfc.sensors.velocity`).
+    velocity_bandwidth
+        The tracking loop's bandwidth ``ω_b`` (rad/s).
+    velocity_accel_std
+        The Kalman filter's acceleration noise ``σ_a`` (rad/s² per wheel).
     force_noise, force_bias, phi_noise, rate_noise
         Noise standard deviations (N; rad; rad/s on each wheel rate) and a constant
         force bias (N, robot frame), seeded per period.
@@ -280,12 +310,19 @@ class SensorSuite:
     slip: float = 0.0
     joint_counts: float = 0.0
     localisation: Localisation | None = None
+    velocity_bandwidth: float = 100.0
+    velocity_accel_std: float = 10.0
 
     def __post_init__(self):
-        if self.wheel_velocity not in ("rate", "difference"):
+        if self.wheel_velocity not in SOURCES:
             raise ValueError(
-                "sensors.encoders.velocity must be 'rate' or 'difference', "
+                f"sensors.encoders.velocity must be one of {SOURCES}, "
                 f"got {self.wheel_velocity!r}"
+            )
+        if self.wheel_velocity == "kalman" and not self.counts_per_rev:
+            raise ValueError(
+                "sensors.encoders.velocity = 'kalman' needs counts_per_rev > 0 (its "
+                "measurement variance is the quantisation's, q²/12)"
             )
         if self.observer is not None and self.observer.period != self.period:
             raise ValueError(
@@ -336,6 +373,9 @@ class SensorSuite:
             counts_per_rev=f(self.counts_per_rev), joint_counts=f(self.joint_counts),
             observer_poles=f(poles),
             localisation=None if self.localisation is None else self.localisation.params(),
+            **({"velocity_bandwidth": f(self.velocity_bandwidth),
+                "velocity_accel_std": f(self.velocity_accel_std)}
+               if self.wheel_velocity in ESTIMATORS else {}),
         )  # fmt: skip
 
     @property
@@ -415,6 +455,8 @@ class SensorSuite:
             observer=obs,
             loc=None if self.localisation is None else self.localisation.init(truth.robot_pose),
         )
+        if self.wheel_velocity in ESTIMATORS:
+            state = state._replace(wheel_rate=estimator_init(state.enc_prev, truth.wheel_rates))
         return state, (None if self.force_bandwidth is None else jnp.zeros((N, 2)))
 
     @staticmethod
@@ -571,7 +613,7 @@ class SensorSuite:
         meas : Measurement
         log : dict
         """
-        pose_hat, eta_m, delta = self._odometry(params, state, reading, keys, truth)
+        pose_hat, eta_m, delta, wheel_rate = self._odometry(params, state, reading, keys, truth)
         loc, extra = state.loc, {}
         if self.localisation is not None:
             loc, pose_hat, fused = self.localisation.step(
@@ -589,7 +631,7 @@ class SensorSuite:
             "force_meas": force_w, "pose_hat": pose_hat, "phi_meas": phi_m,
             "phi_dot_hat": phi_dot, "phi_ddot_hat": phi_ddot, **extra,
         }  # fmt: skip
-        return SensorState(pose_hat, reading.wheel_angles, obs, loc), meas, log
+        return SensorState(pose_hat, reading.wheel_angles, obs, loc, wheel_rate), meas, log
 
     @staticmethod
     def _quantize(angles, counts, traced):
@@ -606,11 +648,22 @@ class SensorSuite:
             pose_hat = jax.vmap(dead_reckoning)(robots, state.pose_hat, delta)
         else:
             pose_hat = truth.robot_pose
+        wheel_rate = state.wheel_rate
         if self.wheel_velocity == "difference":
             rates = delta / self.period
+        elif self.wheel_velocity in ESTIMATORS:
+            alpha, beta = wheel_rate_gains(
+                self.wheel_velocity, params.velocity_bandwidth, params.velocity_accel_std,
+                params.counts_per_rev, self.period,
+            )  # fmt: skip
+            wheel_rate = estimator_update(
+                alpha, beta, self.period, wheel_rate, reading.wheel_angles
+            )
+            rates = wheel_rate.rate
         else:
             rates = reading.wheel_rates
-        return pose_hat, jax.vmap(rb.eta_from_wheel_rates)(robots, rates), delta
+        eta = jax.vmap(rb.eta_from_wheel_rates)(robots, rates)
+        return pose_hat, eta, delta, wheel_rate
 
     def _orientation(self, params: SensorParams, state: SensorState, reading: Reading, pose_hat,
                      keys, truth):  # fmt: skip

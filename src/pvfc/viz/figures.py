@@ -199,18 +199,21 @@ def envelope(t: np.ndarray, y: np.ndarray, bins: int = 2000) -> tuple[np.ndarray
 
 def fig_estimates(result, ax=None):
     """Estimation errors against time: each robot's dead-reckoned position and heading,
-    its estimate of the object centre, and the observer's ``φ̂̇`` error.
+    its estimate of the object centre, the observer's ``φ̂̇`` error, and the internal
+    force ``λ_I`` (raw and low-passed at 1 Hz) with its power spectrum over the run's
+    second half: a squeeze is quasi-static (power below 1 Hz), chatter sits near the
+    sampling's Nyquist frequency.
 
     Parameters
     ----------
     result : Result
         A run with the estimate variables (``robot_x_est``, ``object_x_est``, …).
     ax : None
-        Unused (the figure has four panels of its own); for the figures' common signature.
+        Unused (the figure has six panels of its own); for the figures' common signature.
     """
     d, t = result.data, result.time
-    fig, axes = new_figure(2, 2, figsize=(11, 6.5), sharex=True)
-    (a, b), (c, e) = axes
+    fig, axes = new_figure(2, 3, figsize=(15, 6.5))
+    (a, b, f), (c, e, g) = axes
     for i in range(result.n_robots):
         lab = f"robot {i + 1}"
         dr = np.hypot(d["robot_x_est"][:, i] - d["robot_x"][:, i],
@@ -223,6 +226,7 @@ def fig_estimates(result, ax=None):
         c.plot(*envelope(t, do), lw=1, label=lab)
         err = d["phi_dot_est"][:, i] - d["object_omega"]
         e.plot(*envelope(t, err), lw=0.6, alpha=0.8, label=lab)
+    _internal_force_panels(result, f, g)
     for ax_, yl, title in (
         (a, "m", "dead-reckoned position error"), (b, "rad", "dead-reckoned heading error"),
         (c, "m", "object-centre estimate error"), (e, "rad/s", "observer φ̂̇ − φ̇"),
@@ -235,6 +239,36 @@ def fig_estimates(result, ax=None):
     e.set_xlabel("t (s)")
     fig.suptitle(f"{result.scenario.name}: estimation errors")
     return fig
+
+
+def _internal_force_panels(result, f, g) -> None:
+    """``λ_I`` (pvfc.sim.metrics' squeeze projection) against time, raw and low-passed
+    at 1 Hz (2nd-order Butterworth, zero phase), and its Welch spectrum (N²/Hz) over
+    the second half of the run."""
+    from scipy import signal  # start-up time: SciPy's signal only for this figure
+
+    from pvfc.scenarios.build import build_payload
+    from pvfc.sim.metrics import _internal_force
+
+    d, t = result.data, np.asarray(result.time)
+    lam = _internal_force(d, np.ones(len(t), bool), build_payload(result.scenario).attachments)
+    fs = 1.0 / float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    f.plot(*envelope(t, lam), lw=0.5, alpha=0.6, label="λ_I")
+    if len(t) > 32 and fs > 2.0:
+        sos = signal.butter(2, 1.0, fs=fs, output="sos")
+        f.plot(t, signal.sosfiltfilt(sos, lam), lw=1.4, label="low-passed at 1 Hz")
+        half = lam[len(lam) // 2 :]
+        nu, P = signal.welch(half - half.mean(), fs=fs, nperseg=min(1024, len(half)))
+        g.loglog(nu[1:], P[1:], lw=1)
+    f.set_title("internal force λ_I (v_I = 0: chatter or squeeze)", fontsize=10)
+    f.set_ylabel("N")
+    f.set_xlabel("t (s)")
+    f.legend(fontsize=8)
+    g.set_title("λ_I power spectrum (second half)", fontsize=10)
+    g.set_ylabel("N²/Hz")
+    g.set_xlabel("Hz")
+    for ax_ in (f, g):
+        ax_.grid(alpha=0.3)
 
 
 def fig_orientation(result, ax=None, label: str | None = None):

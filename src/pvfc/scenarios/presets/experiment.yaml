@@ -1,14 +1,19 @@
 # The paper's experiment as it could have been (§5): the robots are not the identified
-# model, the sensors are real ones, the wheel friction is only partly compensated.
+# model, the sensors are real ones, friction has a real robot's size and is compensated
+# from identified values 6 % low; no energy guard (the paper had none). Values the paper
+# does not give and their sources: docs/hardware.md; the measurements: docs/experiment.md.
 name: experiment
 description: >
   The paper's experiment as it could have been. The controllers use the identified
   nomad_scout model; the true robots differ from it (robot 0: m_b +8 %, I_b -6 %,
   I_w +10 %, r_w +1 %, b -1 %; robot 1: m_b -5 %, I_b +9 %, I_w -7 %, r_w -1 %, b +1 %),
-  so dead reckoning has calibration errors. Wheel friction (viscous and Coulomb) is
-  compensated at 80 % of its identified value. 4096-count wheel encoders with the
-  velocity from increments, a 4096-count joint encoder, force noise 0.2 N, the paper's
-  force filter 10/(s+10), observer poles at -50 and 2 ms control; the energy guard on.
+  so dead reckoning has calibration errors. Wheel friction of a real robot's size
+  (Coulomb 0.05 N m, viscous 0.005 N m s/rad per wheel) and a castor's rolling
+  resistance of 1 N, compensated from identified values 6 % below the true ones (the
+  floor identification lumps the castor's straight-line share into the wheels' Coulomb
+  term). 4096-count wheel encoders read by a tracking loop of 300 rad/s (as drives
+  estimate speed), a 14-bit joint encoder, force noise 0.05 N, the paper's force filter
+  10/(s+10), observer poles at -50 and 2 ms control; no energy guard.
 robots:
   preset: nomad_scout
   each:
@@ -36,22 +41,26 @@ controller:
   Kd: 1.0
   phi_off: 0.0
   v_I: 0.0
-  # the identified model: nominal robots, the true payload, the identified friction
+  # the identified model: nominal robots, the true payload, the identified friction:
+  # 94 % of the true viscous 0.005 and of the Coulomb 0.05 + r_w F_r / 2 = 0.075 (the
+  # castor's 1 N rolling resistance, shared by the wheels when driving straight)
   model:
     robots: {preset: nomad_scout}
     payload: {mass: null, inertia: null, attachments: null}
-    friction: {viscous: 0.0002, coulomb: 0.0004, coulomb_smoothing: 0.05}
-  compensation: 0.8
-  energy_guard: true
+    friction: {viscous: 0.0047, coulomb: 0.0705, coulomb_smoothing: 0.05}
+  compensation: 1.0
+  energy_guard: false
 plant:
-  viscous: 0.0002
-  coulomb: 0.0004
+  viscous: 0.005
+  coulomb: 0.05
   coulomb_smoothing: 0.05
+  castor_rolling: 1.0
+  castor_smoothing: 0.01
 sensors:
-  force: {filter: first_order, bandwidth: 10.0, noise_std: 0.2}
+  force: {filter: first_order, bandwidth: 10.0, noise_std: 0.05}
   observer: {type: minimal_order, poles: [-50.0, -50.0]}
-  encoders: {counts_per_rev: 4096, velocity: difference}
-  joint_encoder: {counts_per_rev: 4096}
+  encoders: {counts_per_rev: 4096, velocity: tracking_loop, bandwidth: 300.0}
+  joint_encoder: {counts_per_rev: 16384}
   dead_reckoning: true
 timing:
   mode: sampled
