@@ -150,14 +150,22 @@ def _internal(s, r):
     return t, _internal_force(r.data, np.ones(len(t), bool), build_payload(s).attachments)
 
 
+@pytest.fixture(scope="module")
+def preset_run():
+    """The preset as shipped, 60 s (one run for the slow tests of this file)."""
+    return _run()
+
+
 @pytest.mark.slow  # reason: the 60 s closed loop of the acceptance, ~15–30 s on 2 cores
-def test_the_experiment_without_the_guard_has_the_papers_energy():
+def test_the_experiment_without_the_guard_has_the_papers_energy(preset_run):
     """Issue 28's first acceptance line on the preset as shipped (guard off): each
     robot's energy trends down by 0.5–10 % over 60 s (least-squares slope × 60 s and
     the end value), never more than 1 % above E(0) after 1 s; contour rms < 0.02 m;
-    internal force rms < 5 N, < 1 N low-passed at 1 Hz; speed ratio within 3 % of 1."""
-    s, r = _run()
+    internal force rms < 5 N, < 1 N low-passed at 1 Hz; speed ratio within 3 % of 1
+    (measured: −7.0 %, −3.2 %; +0.9 %; 6.8e-3 m; 3.55 N, 0.053 N; 0.972)."""
+    s, r = preset_run
     assert s.controller.energy_guard is False and s.controller.v_I == 0.0
+    assert s.duration == 60.0
     t, E = np.asarray(r.time), np.asarray(r.data["energy"])
     rel = E / E[0] - 1.0
     slope = np.polyfit(t, rel, 1)[0] * 60.0
@@ -170,3 +178,45 @@ def test_the_experiment_without_the_guard_has_the_papers_energy():
     assert m["internal_force_rms"] < 5.0
     _, lam = _internal(s, r)
     assert _lowpassed_rms(lam, 1.0 / s.timing.period, t >= t[-1] - s.metrics.last) < 1.0
+
+
+@pytest.mark.slow  # reason: a second 60 s closed loop, ~15–30 s on 2 cores
+def test_the_falling_energy_is_the_friction_residual(preset_run):
+    """docs/experiment.md: switching the friction off (the plant's and the
+    compensation) turns both robots' falling energies into rising ones (measured
+    −7.0 %, −3.2 % → +2.4 %, +6.5 % at 60 s): the decrease is the friction that the
+    believed values, 6 % low, leave uncompensated."""
+    _, r = preset_run
+    _, off = _run("plant.coulomb=0", "plant.viscous=0", "plant.castor_rolling=0",
+                  "controller.compensation=0")  # fmt: skip
+    on_end = np.asarray(r.data["energy"][-1] / r.data["energy"][0]) - 1.0
+    off_end = np.asarray(off.data["energy"][-1] / off.data["energy"][0]) - 1.0
+    assert np.all(on_end < -0.005) and np.all(off_end > 0.0), (on_end, off_end)
+
+
+@pytest.mark.slow  # reason: three 10 s closed loops, ~30 s on 2 cores
+def test_the_chatter_is_the_wheel_velocity_difference():
+    """docs/experiment.md: with ``v_I = 0`` the internal force is chatter near the
+    sampling's Nyquist frequency, not a squeeze: below 1 Hz it is < 0.2 N in every run
+    here; without force noise the 2 ms difference makes > 5× the tracking loop's rms
+    (measured over 60 s: 12.6 N against 1.28 N) with its median power above 100 Hz,
+    and the force noise adds to the tracking loop's (3.55 N)."""
+    out = {}
+    for name, sets in {
+        "difference": ("sensors.force.noise_std=0", "sensors.encoders.velocity=difference"),
+        "tracking": ("sensors.force.noise_std=0",),
+        "preset": (),
+    }.items():
+        s, r = _run(*sets, "metrics.last=5.0", duration=10.0)
+        t, lam = _internal(s, r)
+        w, fs = t >= t[-1] - 5.0, 1.0 / s.timing.period
+        from scipy import signal
+
+        nu, P = signal.welch(lam[w] - lam[w].mean(), fs=fs, nperseg=512)
+        c = np.cumsum(P)
+        out[name] = (float(np.sqrt(np.mean(lam[w] ** 2))), _lowpassed_rms(lam, fs, w),
+                     float(nu[np.searchsorted(c, c[-1] / 2)]))  # fmt: skip
+    assert all(low < 0.2 for _, low, _ in out.values()), out
+    assert out["difference"][0] > 5 * out["tracking"][0], out
+    assert out["difference"][2] > 100.0, out
+    assert out["preset"][0] > out["tracking"][0], out
