@@ -260,6 +260,10 @@ def _internal_force_panels(result, f, g) -> None:
         half = lam[len(lam) // 2 :]
         nu, P = signal.welch(half - half.mean(), fs=fs, nperseg=min(1024, len(half)))
         g.loglog(nu[1:], P[1:], lw=1)
+        from matplotlib.ticker import FuncFormatter
+
+        for axis in (g.xaxis, g.yaxis):  # plain tick labels (the saved texts are plain)
+            axis.set_major_formatter(FuncFormatter(lambda x, _: f"{x:g}"))
     f.set_title("internal force λ_I (v_I = 0: chatter or squeeze)", fontsize=10)
     f.set_ylabel("N")
     f.set_xlabel("t (s)")
