@@ -150,3 +150,32 @@ def test_schedule_validation_names_the_field_value_and_allowed():
     with pytest.raises(ScenarioError, match=r"needs controller\.type = decentralized"):
         pvfc.load_scenario("paper", "controller.type=centralized",
                            schedule=[{"at": 1.0, "set": {"Kp": 1.0}}])  # fmt: skip
+
+
+def test_a_field_switch_keeps_the_energy_identity_and_blends_linearly():
+    """The circle blended into a point attractor over 1.5 s (continuous, exact signals):
+    Σ E_i − ∫ F_extᵀ v dt constant with no supply (Ω is skew for any field, time-varying
+    included); the blended field is Σ_j w_j V̄_j exactly, with zero pseudo-time rate off
+    a self-paced path."""
+    from pvfc.fields.blend import BlendedReference
+
+    goal = {"type": "point", "goal": [0.0, 0.0], "speed": 0.2, "radius": 0.2}
+    s = pvfc.load_scenario(
+        "paper", *IDEAL, "duration=4", "metrics.last=1", "controller.orientation=constant",
+        schedule=[{"at": 1.0, "ramp": 1.5, "set": {"field": goal}}],
+    )  # fmt: skip
+    built = build(s)
+    ref = built.reference
+    assert isinstance(ref, BlendedReference) and len(ref.fields) == 2
+    z = jnp.array([0.7, -0.4, 0.3])
+    w = jnp.array([0.25, 0.75])
+    v0, v1 = np.asarray(ref.fields[0](z[:2])), np.asarray(ref.fields[1](z[:2]))
+    np.testing.assert_allclose(np.asarray(ref.blended(z, w))[:2], 0.25 * v0 + 0.75 * v1,
+                               rtol=1e-15, atol=1e-16)  # fmt: skip
+    assert float(ref.blended(z, w)[2]) == 0.0
+    r = pvfc.simulate(s)
+    assert r.status == "ok"
+    E, W = r.data["energy"], r.data["env_work"]
+    assert np.max(np.abs(r.data["energy_supply"])) == 0.0
+    res = E.sum(1) - W
+    assert np.max(np.abs(res - res[0])) < 1e-9  # J

@@ -41,7 +41,7 @@ Array = jax.Array
 #: the values a change may set, in the order of :class:`CompiledSchedule`'s columns
 VALUES = ("energy_ref", "energy", "gamma_ref", "Kp", "Kd", "v_I")
 #: trigger kinds (:class:`CompiledSchedule`'s ``kind``)
-TRIGGERS = ("at", "near", "pseudo_time", "laps")
+TRIGGERS = ("at", "near", "pseudo_time", "laps", "after")
 #: ``ε`` of the supply torque ``P q̇_F/(q̇_F² + ε)`` ((rad/s)²)
 SUPPLY_FLOOR = 1e-9
 
@@ -56,7 +56,8 @@ class CompiledSchedule:
         Index into :data:`TRIGGERS`.
     arg : (K, 3) array
         The trigger's numbers: ``at``: ``(t,·,·)``; ``near``: ``(x, y, r)``;
-        ``pseudo_time``: ``(s,·,·)``; ``laps``: ``(n,·,·)``.
+        ``pseudo_time``: ``(s,·,·)``; ``laps``: ``(n,·,·)``; ``after``: ``(j, d,·)``
+        (change ``j`` fired ``d`` seconds ago).
     ramp : (K,) array
         Blend times (s; 0 a step).
     value : (K, P) array
@@ -72,7 +73,7 @@ class CompiledSchedule:
     mask: Array
 
 
-def triggered(sched: CompiledSchedule, t, xo, s, s0) -> Array:
+def triggered(sched: CompiledSchedule, t, xo, s, s0, elapsed) -> Array:
     """Whether each change's trigger holds now for one robot: ``(K,)`` booleans.
 
     Parameters
@@ -85,6 +86,8 @@ def triggered(sched: CompiledSchedule, t, xo, s, s0) -> Array:
         Its estimate of the object's centre (m).
     s, s0 : scalar arrays
         Its pseudo-time and its start (rad; zeros without a self-paced path).
+    elapsed : (K,) array
+        Its timers (seconds since each change fired).
 
     Returns
     -------
@@ -97,6 +100,7 @@ def triggered(sched: CompiledSchedule, t, xo, s, s0) -> Array:
         jnp.sum(d * d, axis=1) <= a[:, 2] ** 2,
         s >= a[:, 0],
         (s - s0) >= 2.0 * jnp.pi * a[:, 0],
+        elapsed[a[:, 0].astype(jnp.int32)] >= jnp.maximum(a[:, 1], 1e-300),
     ])  # fmt: skip
     return jnp.take_along_axis(cond, sched.kind[None, :], axis=0)[0]
 
@@ -189,6 +193,8 @@ class ScheduledController(DecentralizedController):
         super().__init__(reference, params, period, v_I, compensate, guard)
         self.schedule = schedule
         self.k = int(schedule.kind.shape[0])
+        #: whether the task blends fields (its parameters carry weights the schedule sets)
+        self.blended = int(schedule.value.shape[1]) > len(VALUES)
 
     def init(self, params: RobotController, twist0) -> ScheduleState:
         """The decentralized start, every timer at 0 and no energy supplied.
@@ -233,9 +239,11 @@ class ScheduledController(DecentralizedController):
             xo, _ = object_from_robot(k.robot, k.attachment, m)
             s = getattr(r, "s", jnp.zeros(()))
             s0 = getattr(k.reference, "s0", jnp.zeros(()))
-            rate = jnp.where((e > 0.0) | triggered(sched, t, xo, s, s0), 1.0, 0.0)
+            rate = jnp.where((e > 0.0) | triggered(sched, t, xo, s, s0, e), 1.0, 0.0)
             e_ref = k.energy / k.c
             base = jnp.stack([e_ref, e_ref, k.gamma * k.c, k.Kp, k.Kd, v_I(t)])
+            if self.blended:  # the fields' weights: the columns after VALUES
+                base = jnp.concatenate([base, k.reference.weight])
             val, dval = jax.jvp(lambda ee: values(sched, base, ee), (e,), (rate,))
             return val - base, dval, rate
 
@@ -245,6 +253,9 @@ class ScheduledController(DecentralizedController):
             params, energy=params.energy + c * dv[:, 0], gamma=params.gamma + dv[:, 2] / c,
             Kp=params.Kp + dv[:, 3], Kd=params.Kd + dv[:, 4],
         )  # fmt: skip
+        if self.blended:
+            w = params.reference.weight + dv[:, len(VALUES):]
+            new = dataclasses.replace(new, reference=dataclasses.replace(new.reference, weight=w))
         v = jnp.full(self.n, v_I(t)) + dv[:, 5]
         return new, v, c * ddv[:, 1], params.energy + c * dv[:, 1], rates
 
@@ -262,7 +273,10 @@ class ScheduledController(DecentralizedController):
             out = out._replace(u=out.u + comp)
         q = state.flywheel
         tau_s = power * q / (q * q + SUPPLY_FLOOR)
-        return state, out, accel, tau_s, rates
+        log = self._log(out, state)
+        if self.blended:
+            log["field_weight"] = k.reference.weight
+        return state, out, accel, tau_s, rates, log
 
     def step(self, params, state: ScheduleState, meas, t):
         """One period: the scheduled values, the torques held, the flywheels (with the
@@ -270,14 +284,14 @@ class ScheduledController(DecentralizedController):
 
         Implements :meth:`pvfc.parts.Controller.step`.
         """
-        state, out, accel, tau_s, rates = self._run(params, state, meas, t, self.guard)
+        state, out, accel, tau_s, rates, log = self._run(params, state, meas, t, self.guard)
         T, q = self.period, state.flywheel
         new = ScheduleState(
             q + T * (out.tau_flywheel + tau_s) / params.flywheel,
             self.reference.advance(state.reference, accel, T),
             state.elapsed + T * rates, state.supply + T * tau_s * q,
         )  # fmt: skip
-        return new, out.u, self._log(out, state)
+        return new, out.u, log
 
     def law(self, params, state: ScheduleState, meas, t):
         """The continuous-time law: torques and the rates of the flywheels (with the
@@ -285,20 +299,24 @@ class ScheduledController(DecentralizedController):
 
         Implements :meth:`pvfc.parts.Controller.law`.
         """
-        state, out, accel, tau_s, rates = self._run(params, state, meas, t, False)
+        state, out, accel, tau_s, rates, log = self._run(params, state, meas, t, False)
         q = state.flywheel
         rate = ScheduleState(
             (out.tau_flywheel + tau_s) / params.flywheel,
             self.reference.rate(state.reference, accel), rates, tau_s * q,
         )  # fmt: skip
-        return out.u, rate, self._log(out, state)
+        return out.u, rate, log
 
     def log_layout(self) -> dict[str, tuple[int, ...]]:
-        """The decentralized entries and ``energy_supply`` (each robot's ``S_i``).
+        """The decentralized entries, ``energy_supply`` (each robot's ``S_i``) and, when
+        the task blends fields, ``field_weight`` (each robot's weights).
 
         Implements :meth:`pvfc.parts.Controller.log_layout`.
         """
-        return {**super().log_layout(), "energy_supply": (self.n,)}
+        out = {**super().log_layout(), "energy_supply": (self.n,)}
+        if self.blended:
+            out["field_weight"] = (self.n, int(self.schedule.value.shape[1]) - len(VALUES))
+        return out
 
     def _log(self, out, state) -> dict:
         return {**super()._log(out, state), "energy_supply": state.supply}

@@ -674,7 +674,8 @@ class PacedReference(_Obstacles):
         xo : (2,) array
             The object's centre (m).
         """
-        return self.field.value_and_jacobian(jnp.concatenate([xo, state.s[None]]))
+        x = xo - state.offset if self.localize else xo  # map matching: its own offset
+        return self.field.value_and_jacobian(jnp.concatenate([x, state.s[None]]))
 
     def orientation(self, params, state: Pace, accel, xo, xo_dot, V, dV, phi, phi_off):
         """``(φ_d, φ̇_d, φ̈_d)``: ``tangent``, ``φ_d = atan2(q_d'(s_i)) + φ_off`` with

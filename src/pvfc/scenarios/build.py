@@ -33,6 +33,7 @@ from pvfc.fields import (
     Superquadric,
     ellipse_field,
 )
+from pvfc.fields.blend import BlendedReference
 from pvfc.fields.reference import FieldReference, PacedReference
 from pvfc.fields.selfpaced import SelfPacedPathField, figure_eight_field
 from pvfc.models import (
@@ -53,7 +54,7 @@ from pvfc.plants.mujoco import MujocoPlant
 from pvfc.registry import KINDS, PARTS
 from pvfc.runtime import ensure_x64
 from pvfc.scenarios import schema as sc
-from pvfc.scenarios.schedule import compile_schedule
+from pvfc.scenarios.schedule import compile_schedule, schedule_fields
 from pvfc.sensors.localisation import Localisation
 from pvfc.sensors.observer import PhiObserver
 from pvfc.sensors.suite import SensorSuite
@@ -244,6 +245,8 @@ def build_reference(s: sc.Scenario, field=None, orientation: str | None = None):
     """
     field = build_field(s) if field is None else field
     kind = orientation or getattr(s.controller, "orientation", "radial")
+    if len(schedule_fields(s.schedule)) > 1:  # a schedule that switches fields
+        return blended_reference(s, field, kind)
     path = field.base if isinstance(field, ObstacleField) else field
     if isinstance(path, SelfPacedPathField):
         spec = s.field.field if s.field.type == "obstacles" else s.field
@@ -255,6 +258,32 @@ def build_reference(s: sc.Scenario, field=None, orientation: str | None = None):
     # the radial reference's centre: the field's (a path's: its points' mean)
     center = np.asarray(getattr(field, "center", (0.0, 0.0)), dtype=float)
     return FieldReference(field, kind, center)
+
+
+def blended_reference(s: sc.Scenario, field, kind: str) -> BlendedReference:
+    """The task of a schedule that switches fields: the scenario's field and every
+    ``set.field`` (:func:`pvfc.scenarios.schedule.schedule_fields`), blended.
+
+    Parameters
+    ----------
+    s : Scenario
+        The validated scenario.
+    field : VelocityField
+        The scenario's own field.
+    kind : str
+        The orientation reference.
+
+    Returns
+    -------
+    BlendedReference
+    """
+    specs = [sc.field_spec(d) for d in schedule_fields(s.schedule)[1:]]
+    fields = [field, *(field_of(f) for f in specs)]
+    inertia = 1.0
+    for f, built in zip(specs, fields[1:], strict=True):
+        if isinstance(built, SelfPacedPathField):
+            inertia = pacing_inertia(f, built)
+    return BlendedReference(fields, kind, inertia)
 
 
 def pacing_inertia(f, field) -> float:

@@ -59,6 +59,10 @@ class ChangeValues(Model):
         Orientation PD gains (N m/rad, N m s/rad), >= 0.
     v_I : float, optional
         The internal-force set-point (N).
+    field : dict, optional
+        A field spec (as the scenario's ``field``, time-invariant or one self-paced
+        path): the robots' task blends from the fields before into it over the ramp
+        (:class:`pvfc.fields.blend.BlendedReference`).
     """
 
     energy_ref: Positive | None = None
@@ -67,11 +71,12 @@ class ChangeValues(Model):
     Kp: NonNeg | None = None
     Kd: NonNeg | None = None
     v_I: float | None = None
+    field: dict | None = None
 
     @model_validator(mode="after")
     def _some(self):
-        if all(getattr(self, k) is None for k in VALUES):
-            raise ValueError(f"set: give at least one of {', '.join(VALUES)}")
+        if all(getattr(self, k) is None for k in (*VALUES, "field")):
+            raise ValueError(f"set: give at least one of {', '.join(VALUES)}, field")
         return self
 
 
@@ -88,19 +93,27 @@ class EventSpec(Model):
         The robot's pseudo-time reaches this value (rad; a self-paced path).
     laps : float, optional
         The robot's pseudo-time has gone ``laps`` times round from ``s0`` (> 0).
+    after : int, optional
+        An earlier change's index: ``delay`` seconds after it fired for this robot
+        (e.g. two laps of a circle at its speed after reaching its start).
+    delay : float
+        Seconds after ``after`` (> 0).
     """
 
     near: tuple[float, float] | None = None
     within: Positive = 0.05
     pseudo_time: float | None = None
     laps: Positive | None = None
+    after: int | None = Field(None, ge=0)
+    delay: Positive = 1.0
 
     @model_validator(mode="after")
     def _one(self):
-        given = [k for k in ("near", "pseudo_time", "laps") if getattr(self, k) is not None]
+        kinds = ("near", "pseudo_time", "laps", "after")
+        given = [k for k in kinds if getattr(self, k) is not None]
         if len(given) != 1:
             raise ValueError(
-                f"when: give exactly one of near, pseudo_time, laps (got {given or 'none'})"
+                f"when: give exactly one of {', '.join(kinds)} (got {given or 'none'})"
             )
         return self
 
@@ -141,7 +154,7 @@ class ChangeSpec(Model):
 
 
 def check_schedule(changes: list[ChangeSpec], duration: float, paced: bool,
-                   decentralized: bool) -> None:  # fmt: skip
+                   decentralized: bool, field_spec=None) -> None:  # fmt: skip
     """What a schedule needs of the rest of the scenario.
 
     Parameters
@@ -154,6 +167,9 @@ def check_schedule(changes: list[ChangeSpec], duration: float, paced: bool,
         Whether the field is self-paced (``pseudo_time`` and ``laps`` events need it).
     decentralized : bool
         Whether ``controller.type`` is ``decentralized`` (the schedule's controller).
+    field_spec : callable, optional
+        Validates a ``set.field`` dict as a field spec (the schema's field union); with
+        field changes the scenario's own field must be time-invariant.
 
     Raises
     ------
@@ -162,12 +178,39 @@ def check_schedule(changes: list[ChangeSpec], duration: float, paced: bool,
     """
     if changes and not decentralized:
         raise ValueError("schedule: needs controller.type = decentralized")
+    switching = [c for c in changes if c.set.field is not None]
+    if switching and paced:
+        raise ValueError(
+            "schedule: a field change starts from a time-invariant field: the scenario's "
+            "field is self-paced (allowed: circle, ellipse, path, line, point as field:)"
+        )
+    n_paced = 0
     for i, c in enumerate(changes):
+        if c.set.field is not None and field_spec is not None:
+            try:
+                spec = field_spec(c.set.field)
+            except ValueError as e:
+                raise ValueError(f"schedule[{i}].set.field: {e}") from None
+            n_paced += spec.type == "figure_eight"
+            if spec.type == "obstacles":
+                raise ValueError(f"schedule[{i}].set.field.type = 'obstacles': allowed: a "
+                                 "field without obstacles")  # fmt: skip
+        if n_paced > 1:
+            raise ValueError(f"schedule[{i}].set.field: at most one self-paced path in a "
+                             "schedule")  # fmt: skip
         if c.at is not None and not c.at < duration:
             raise ValueError(
                 f"schedule[{i}].at = {c.at!r} s: allowed 0 <= at < duration ({duration!r} s)"
             )
-        if c.when is not None and not paced and c.when.near is None:
+        paced_now = paced or n_paced > 0
+        if c.when is not None and c.when.after is not None and not c.when.after < i:
+            raise ValueError(
+                f"schedule[{i}].when.after = {c.when.after}: allowed an earlier change's "
+                f"index, 0 <= after < {i}"
+            )
+        if c.when is not None and not paced_now and c.when.near is None and (
+            c.when.after is None
+        ):
             kind = "pseudo_time" if c.when.pseudo_time is not None else "laps"
             raise ValueError(
                 f"schedule[{i}].when.{kind}: needs a self-paced field (figure_eight); "
@@ -176,7 +219,9 @@ def check_schedule(changes: list[ChangeSpec], duration: float, paced: bool,
 
 
 def compile_schedule(changes: list[ChangeSpec]) -> CompiledSchedule:
-    """The section as :class:`CompiledSchedule` arrays.
+    """The section as :class:`CompiledSchedule` arrays: :data:`VALUES`' columns, then,
+    with field changes, one weight column per field (the scenario's first, then each
+    change's ``set.field`` in order, :func:`schedule_fields`).
 
     Parameters
     ----------
@@ -187,7 +232,8 @@ def compile_schedule(changes: list[ChangeSpec]) -> CompiledSchedule:
     -------
     CompiledSchedule
     """
-    K, P = len(changes), len(VALUES)
+    n_fields = len(schedule_fields(changes))
+    K, P = len(changes), len(VALUES) + (n_fields if n_fields > 1 else 0)
     kind, arg = np.zeros(K, dtype=np.int32), np.zeros((K, 3))
     ramp, value, mask = np.zeros(K), np.zeros((K, P)), np.zeros((K, P))
     for k, c in enumerate(changes):
@@ -196,6 +242,8 @@ def compile_schedule(changes: list[ChangeSpec]) -> CompiledSchedule:
             kind[k], arg[k, 0] = 0, c.at
         elif c.when.near is not None:
             kind[k], arg[k] = 1, (*c.when.near, c.when.within)
+        elif c.when.after is not None:
+            kind[k], arg[k, :2] = 4, (c.when.after, c.when.delay)
         elif c.when.pseudo_time is not None:
             kind[k], arg[k, 0] = 2, c.when.pseudo_time
         else:
@@ -206,7 +254,28 @@ def compile_schedule(changes: list[ChangeSpec]) -> CompiledSchedule:
                 v = c.set.energy_ref  # the stored energy follows Ē_ref unless given
             if v is not None:
                 value[k, j], mask[k, j] = v, 1.0
+        if c.set.field is not None:
+            j = len(VALUES) + 1 + sum(d.set.field is not None for d in changes[:k])
+            value[k, len(VALUES):], mask[k, len(VALUES):] = 0.0, 1.0
+            value[k, j] = 1.0
     return CompiledSchedule(
         kind=jnp.asarray(kind), arg=jnp.asarray(arg), ramp=jnp.asarray(ramp),
         value=jnp.asarray(value), mask=jnp.asarray(mask),
     )  # fmt: skip
+
+
+def schedule_fields(changes: list[ChangeSpec]) -> list:
+    """The fields a schedule blends: index 0 the scenario's own (``None`` here), then
+    each ``set.field`` in order (the weight columns of :func:`compile_schedule`).
+
+    Parameters
+    ----------
+    changes : list of ChangeSpec
+        The section.
+
+    Returns
+    -------
+    list
+        ``[None, field dict, …]``; one entry (``[None]``) without field changes.
+    """
+    return [None] + [c.set.field for c in changes if c.set.field is not None]

@@ -579,6 +579,24 @@ FieldSpec = Annotated[
 ]
 
 
+def field_spec(d: dict):
+    """A ``field`` section validated on its own (a schedule's ``set.field``).
+
+    Parameters
+    ----------
+    d : dict
+        The section.
+
+    Returns
+    -------
+    field spec
+        The member of the scenario's field union (the current one: plugins rebuild it).
+    """
+    from pydantic import TypeAdapter  # only schedules with field changes need it
+
+    return TypeAdapter(Scenario.model_fields["field"].annotation).validate_python(d)
+
+
 # -- controllers ----------------------------------------------------------------------
 class ConstantSignal(Model):
     """A constant signal.
@@ -1634,7 +1652,7 @@ class Scenario(Model):
             self.field.type == "obstacles" and self.field.field.type == "figure_eight"
         )  # fmt: skip
         check_schedule(self.schedule, self.duration, paced,
-                       self.controller.type == "decentralized")  # fmt: skip
+                       self.controller.type == "decentralized", field_spec)  # fmt: skip
         if self.network is not None:
             self.network.consistent(self)
         if self.duration < self.timing.period * self.timing.log_every:

@@ -110,6 +110,8 @@ def compute_metrics(
     xo = np.stack([d["object_x"], d["object_y"]], axis=1)
     dist = np.asarray(reference.contour_distances(xo))
     E = d["energy"]
+    if "energy_supply" in d:  # a schedule's supply is energy given, not passivity lost
+        E = E - d["energy_supply"]
     torque = np.maximum(np.abs(d["torque_right"]), np.abs(d["torque_left"]))
     return {
         **_window_metrics(d, m, t, dist, attachments),
