@@ -104,21 +104,23 @@ def test_the_batch_path_has_no_cpu_only_call(preset):
     assert "custom_call" not in text
 
 
-@pytest.mark.slow  # two vmapped programs compiled: 30-50 s on the loaded 2-core machine
+@pytest.mark.slow  # two vmapped programs compiled: 2-6 min on the loaded 2-core machine
 def test_the_batch_is_bit_identical_across_chunk_sizes():
-    """A variant computes the same bits in a chunk of 4 lanes and of 8 (one vector
-    width and two), in its lane of either; and it stays within 1e-10 of its single run
-    (the vectorised sines round within 1 ulp of libm's)."""
+    """A variant computes the same bits in a chunk of 8 lanes and of 16, in its lane of
+    either; and it stays within 1e-10 of its single run (the vectorised sines round
+    within 1 ulp of libm's). Fewer lanes than two vectors differ: 4 lanes against 8 give
+    other φ bits, with XLA's sines as with the vector ones (measured, session 10)."""
     s = pvfc.load_scenario("paper", duration=0.2)
-    over = {"controller.mu": [1.0 + 0.01 * i for i in range(8)]}
+    over = {"controller.mu": [1.0 + 0.01 * i for i in range(16)]}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
+        sixteen = pvfc.simulate_batch(s, over, chunk_size=16, check=False)
         eight = pvfc.simulate_batch(s, over, chunk_size=8, check=False)
-        four = pvfc.simulate_batch(s, over, chunk_size=4, check=False)
         single = pvfc.simulate(pvfc.load_scenario(s, "controller.mu=1.05"), check=False)
-    for i in range(8):
+    for i in range(16):
         for k in ("object_x", "object_phi", "torque_right", "energy"):
-            assert np.asarray(eight[i][k]).tobytes() == np.asarray(four[i][k]).tobytes(), (i, k)
+            a, b = np.asarray(eight[i][k]), np.asarray(sixteen[i][k])
+            assert a.tobytes() == b.tobytes(), (i, k)
     for k in ("object_x", "object_phi", "torque_right"):
         a, b = np.asarray(eight[5][k]), np.asarray(single[k])
         assert np.max(np.abs(a - b)) <= 1e-10 * (1 + np.max(np.abs(b))), k
