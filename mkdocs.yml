@@ -84,6 +84,7 @@ nav:
       - Passivity budget under noise: passivity.md
       - General PVFC for any mechanism: general-pvfc.md
       - Fields and tasks: fields.md
+      - Missions (schedules): missions.md
       - N robots and payloads: robots-payloads.md
       - Sensors and the believed model: sensors.md
       - Identification: identification.md

@@ -179,3 +179,48 @@ def test_a_field_switch_keeps_the_energy_identity_and_blends_linearly():
     assert np.max(np.abs(r.data["energy_supply"])) == 0.0
     res = E.sum(1) - W
     assert np.max(np.abs(res - res[0])) < 1e-9  # J
+
+
+def test_map_matching_is_decentralized_and_keeps_the_identity():
+    """field.correction.localize: each robot's offset estimate moves the configuration
+    it reads (its field and its pull), not the velocities: with exact signals E_i is
+    still constant (continuous timing, no supply), the offset's rate is nonzero off the
+    path, and robot 0's rates have a zero Jacobian in robot 1's inputs."""
+    from pvfc.control.decentralized import FlywheelState, control_all
+    from pvfc.fields.reference import MatchedPace
+    from pvfc.sensors.suite import Measurement
+
+    eight = pvfc.load_scenario("figure_eight").model_dump()["field"]
+    eight["correction"] = {"gain": 1.0, "localize": 0.5}
+    s = pvfc.load_scenario("figure_eight", *IDEAL, "duration=3", "metrics.window=[1,3]",
+                           field=eight)  # fmt: skip
+    built = build(s)
+    ref = built.reference
+    assert ref.localize == 0.5
+    with pytest.raises(ScenarioError, match="localize"):
+        pvfc.load_scenario("figure_eight", field={**eight, "correction": {"localize": -1}})
+    r = pvfc.simulate(s)
+    assert r.status == "ok"
+    E = r.data["energy"]
+    assert np.max(np.abs(E - E[0])) < 1e-9  # J
+    loop = built.loop
+    K = loop.params().controller
+    P = loop.plant.model
+    st = P.initial_state(xo=(0.3, 0.2), phi=0.7, theta=jnp.array([0.7, 0.8]), nu=(0.1, 0.1, 0.0))
+    meas = Measurement(
+        pose=P.robot_poses(st), eta=P.velocities(st), force=jnp.zeros((2, 2)),
+        phi=jnp.full(2, st.phi), phi_dot=jnp.full(2, st.nu[2]), phi_ddot=jnp.zeros(2),
+    )  # fmt: skip
+    state = FlywheelState(jnp.array([0.8, 0.7]), MatchedPace(
+        jnp.array([0.1, 0.12]), jnp.array([0.1, 0.1]), jnp.array([[0.05, -0.02], [0.0, 0.03]])
+    ))  # fmt: skip
+
+    def robot0(m, x):
+        out, accel = control_all(ref, K, m, x, jnp.zeros(2))
+        return jnp.concatenate([out.u[0], accel[0]])
+
+    y = robot0(meas, state)
+    assert y.shape == (2 + 4,) and float(jnp.max(jnp.abs(y[4:]))) > 0  # ḃ_0 acts
+    J = jax.jit(jax.jacfwd(robot0, argnums=(0, 1)))(meas, state)
+    for leaf in jax.tree.leaves(J):
+        np.testing.assert_array_equal(np.asarray(leaf)[:, 1], 0.0)
