@@ -90,6 +90,7 @@ nav:
       - Identification: identification.md
       - Hardware values the paper does not give: hardware.md
       - Deployment on real robots: deploy.md
+      - The network (delay, loss): network.md
       - MuJoCo: mujoco.md
       - Studies on Dask: studies.md
       - Stability analysis and tuning: stability.md

@@ -1,7 +1,8 @@
 """The ``pvfc plant`` and ``pvfc robot`` commands (registered by :mod:`pvfc.cli`):
 thin wrappers over :func:`pvfc.deploy.processes.run_plant` and
 :func:`~pvfc.deploy.processes.run_robot`. Exit codes: 0 done, 1 the run diverged
-(plant), 2 invalid input, 4 the plant went silent (robot: it stopped commanding).
+(plant), 2 invalid input, 4 the other side went silent (robot: the plant, it stopped
+commanding; plant: a robot never answered).
 
 The module imports Typer only: the library is imported when a command runs (the
 command line's start-up time, as :mod:`pvfc.cli`).
@@ -15,11 +16,15 @@ from typing import Annotated
 
 import typer
 
-__all__ = ["plant", "robot"]
+__all__ = ["commands", "plant", "robot"]
 
 Endpoint = "tcp/127.0.0.1:7447"
 
+#: the two commands as a Typer app of their own (``pvfc.cli`` adds them to ``pvfc``)
+commands = typer.Typer(name="pvfc-deploy", add_completion=False)
 
+
+@commands.command("plant")
 def plant(
     scenario: Annotated[str, typer.Argument(help="Preset name or scenario file.")],
     out_dir: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")] = Path("runs/plant"),
@@ -42,12 +47,16 @@ def plant(
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         raise typer.Exit(2) from None
+    except RuntimeError as e:  # robots that never answered
+        print(f"error: {e}", file=sys.stderr)
+        raise typer.Exit(4) from None
     net = r.extra["network"]
     print(f"{r.status}: {net['periods']} periods, {100 * net['on_time']:.2f} % on time, "
           f"latency median {net['latency_ms']['median']:.3f} ms; {out_dir / 'result.nc'}")  # fmt: skip
     raise typer.Exit(0 if r.status == "ok" else 1)
 
 
+@commands.command("robot")
 def robot(
     scenario: Annotated[str, typer.Argument(help="Preset name or scenario file.")],
     index: Annotated[int, typer.Option("--robot", "-r", help="The robot's index i.")],
@@ -58,7 +67,7 @@ def robot(
 ):  # fmt: skip
     """Run robot i's controller against the plant's sensor messages (docs/deploy.md)."""
     # start-up time: as plant
-    from pvfc.deploy.network import PlantSilentError
+    from pvfc.deploy.hardware import PlantSilentError
     from pvfc.deploy.processes import run_robot
 
     try:

@@ -72,11 +72,7 @@ class PlantSide:
         k = jnp.asarray(0, dtype=jnp.int64)
         self._sample = jax.jit(self._sample_fn).lower(self.params, self.initial, k).compile()
         u = jnp.zeros((loop.n, 2))
-        width = sum(int(np.prod(loop.layout[n][1:])) for n in robot_entries(loop))
-        tele = jnp.zeros((loop.n, width))
-        self._advance = (
-            jax.jit(self._advance_fn).lower(self.params, self.initial, k, u, tele).compile()
-        )
+        self._advance = jax.jit(self._advance_fn).lower(self.params, self.initial, k, u).compile()
         #: the command channel (:mod:`pvfc.sim.channel`), its own compiled program
         self.channel = loop.network
         self._channel = None
@@ -91,7 +87,7 @@ class PlantSide:
         key = jax.random.fold_in(jax.random.PRNGKey(p.seed), k) if s.noisy else None
         return s.read(p.sensors, loop.plant.truth(p.plant, c.plant), c.analog, s.keys(key))
 
-    def _advance_fn(self, p, c, k, u, tele):
+    def _advance_fn(self, p, c, k, u):
         loop = self.loop
         T = loop.timing.period
         truth = loop.plant.truth(p.plant, c.plant)
@@ -101,8 +97,9 @@ class PlantSide:
         analog = None if rate is None else Analog(rate, c.analog)
         ps, y, plog = loop.plant.step(p.plant, c.plant, u, k * T, T, wrench, analog)
         wp = loop._watch[0]
-        # the robots' states are theirs; what they report of them (telemetry) is watched
-        watched = (loop.plant.watched(ps) if wp else ps, y, tele)
+        # the robots' states are theirs: a robot gone non-finite sends non-finite torques
+        # (refused on the wire, NaN in the plant in one process), seen in the plant's
+        watched = (loop.plant.watched(ps) if wp else ps, y)
         health = loop.divergence.step(c.health, k, watched, loop.plant.truth(p.plant, ps))
         return c._replace(plant=ps, analog=y, env=env, health=health), plog
 
@@ -149,7 +146,7 @@ class PlantSide:
         net, held, age = self._channel(self.params.network, c.net, u, np.int64(k))
         return c._replace(net=net), np.asarray(held), np.asarray(age)
 
-    def advance(self, c, k: int, u, telemetry):
+    def advance(self, c, k: int, u):
         """The period after the sample with the torques ``u`` held (step 3).
 
         Parameters
@@ -160,8 +157,6 @@ class PlantSide:
             The period's index.
         u : (N, 2) array
             The torques applied (N m).
-        telemetry : (N, W) array
-            The robots' log rows (watched by the divergence check).
 
         Returns
         -------
@@ -170,7 +165,7 @@ class PlantSide:
         plog : dict
             The plant's log entries at the period's start.
         """
-        return self._advance(self.params, c, np.int64(k), u, telemetry)
+        return self._advance(self.params, c, np.int64(k), u)
 
 
 def robot_entries(loop) -> list[str]:
@@ -270,7 +265,7 @@ def run_split(loop, exchange, plant: PlantSide | None = None) -> RunOutput:
         t = k * T
         got = exchange(k, t, plant.sample(c, k))
         c, u, age = plant.through_channel(c, k, got.u)
-        c, plog = plant.advance(c, k, u, got.telemetry)
+        c, plog = plant.advance(c, k, u)
         if k % every == 0:
             _append(rows, loop, names, plog, got._replace(u=u))
             if age is not None:

@@ -24,9 +24,11 @@ its own sensors and nothing else:
   itself is applied at the next period unless a newer came (``late = hold``) or never
   (``late = drop``).
 
-:func:`serve_robot` is robot ``i``'s process: it answers each new sample with its
-command and telemetry, re-sends its last answer when a sample comes again, and stops
-(:class:`PlantSilentError`) when no sample has come for ``timeout`` seconds.
+Robot ``i``'s process is :func:`pvfc.deploy.hardware.drive` over a
+:class:`~pvfc.deploy.hardware.PlantLink`: it answers each new sample with its command
+and telemetry, re-sends its last answer when a sample comes again, and stops
+(:class:`~pvfc.deploy.hardware.PlantSilentError`) when no sample has come for
+``timeout`` seconds or the plant announces the end.
 """
 
 from __future__ import annotations
@@ -37,7 +39,6 @@ import time
 
 import numpy as np
 
-from pvfc.deploy.controller import RobotController
 from pvfc.deploy.lockstep import Exchanged, measurement_of
 from pvfc.deploy.message import (
     Command,
@@ -45,23 +46,20 @@ from pvfc.deploy.message import (
     MalformedError,
     SensorMessage,
     Telemetry,
-    pack_command,
     pack_sensors,
-    pack_telemetry,
     unpack,
 )
 
-__all__ = ["RESEND_S", "PlantSilentError", "Wire", "open_session", "serve_robot"]
+__all__ = [
+    "RESEND_S", "Wire", "command_key", "end_key", "open_session", "publisher", "sensors_key",
+]  # fmt: skip
 
 #: a lockstep sample is published again after this long without every answer (s)
 RESEND_S = 0.05
+#: how long sample 0 waits for robots that never answered (they compile first) (s)
+STARTUP_S = 300.0
 #: the default endpoint: loopback only
 ENDPOINT = "tcp/127.0.0.1:7447"
-
-
-class PlantSilentError(RuntimeError):
-    """No sensor message came for the robot's timeout: the plant stopped or the link
-    is down; the robot stops commanding."""
 
 
 def open_session(listen: str | None = None, connect: str | None = None):
@@ -96,7 +94,14 @@ def open_session(listen: str | None = None, connect: str | None = None):
     return zenoh.open(c)
 
 
-def _publisher(session, key: str):
+def publisher(session, key: str):
+    """A publisher on ``key`` that sends each message at once.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+    key : str
+    """
     import zenoh  # start-up time: as open_session
 
     # express: sent at once, not batched with later messages (one message a period)
@@ -125,6 +130,16 @@ def command_key(prefix: str, i: int | str) -> str:
     i : int or str
     """
     return f"{prefix}/robot/{i}/command"
+
+
+def end_key(prefix: str) -> str:
+    """The key expression on which the plant announces the run's end.
+
+    Parameters
+    ----------
+    prefix : str
+    """
+    return f"{prefix}/end"
 
 
 def _robot_of(key: str) -> int | None:
@@ -177,7 +192,8 @@ class Wire:
             raise ValueError(f"late must be hold or drop, got {late!r}")
         self.n, self.width, self.mode, self.period = n, width, mode, period
         self.deadline, self.late, self.robot_timeout = deadline, late, robot_timeout
-        self.pubs = [_publisher(session, sensors_key(prefix, i)) for i in range(n)]
+        self.pubs = [publisher(session, sensors_key(prefix, i)) for i in range(n)]
+        self.end_pub = publisher(session, end_key(prefix))
         self.q: queue.Queue = queue.Queue()
         self.sub = session.declare_subscriber(
             command_key(prefix, "*"),
@@ -194,6 +210,23 @@ class Wire:
         self.start: float | None = None
         # None until a robot's first answer: a robot still starting is waited for
         self.last_heard: list[float | None] = [None] * n
+        self.opened = time.monotonic()
+
+    def heard_from(self) -> set[int]:
+        """The robots that have answered at least once."""
+        return {i for i, h in enumerate(self.last_heard) if h is not None}
+
+    def end(self, status: str, k: int) -> None:
+        """Tell the robots the run is over (``status`` after sample ``k``).
+
+        Parameters
+        ----------
+        status : str
+            ``ok`` or ``diverged``.
+        k : int
+            The last sample.
+        """
+        self.end_pub.put(f"{status} {k}".encode())
 
     def _publish(self, k: int, t: float, reading, robots) -> float:
         sent = time.time()
@@ -216,8 +249,8 @@ class Wire:
             return True
         try:
             kind = type(unpack(data))
-        except MalformedError:
-            kind = Command  # counted by the command inbox's reason
+        except MalformedError:  # counted by the inbox its magic names (else the command's)
+            kind = Telemetry if data[:4] == b"PVFT" else Command
         box = self.telemetry[i] if kind is Telemetry else self.commands[i]
         m = box.accept(data)
         if m is None:
@@ -264,6 +297,11 @@ class Wire:
                     and got_cmd[i].seq == k and got_tele[i].seq == k}  # fmt: skip
             waiting -= done
             now = time.monotonic()
+            if k == 0 and now - self.opened > STARTUP_S and waiting - self.heard_from():
+                raise RuntimeError(
+                    f"robots {sorted(waiting - self.heard_from())} never answered in "
+                    f"{STARTUP_S:g} s (started? connected to this plant's endpoint?)"
+                )
             for i in list(waiting):
                 heard = self.last_heard[i]
                 if heard is not None and now - heard > self.robot_timeout:
@@ -322,95 +360,3 @@ class Wire:
         self.record["net_late"].append(np.asarray(late, float))
         self.record["net_zero_torque"].append(zero.astype(float))
         return Exchanged(self.u.copy(), tele)
-
-
-def serve_robot(controller: RobotController, session, prefix: str = "pvfc", *,
-                periods: int, timeout: float = 5.0, log=print) -> int:  # fmt: skip
-    """Robot ``i``'s process: every new sample answered with its command and telemetry.
-
-    Parameters
-    ----------
-    controller : RobotController
-        Robot ``i``'s controller.
-    session : zenoh.Session
-        The robot's session (connected to the plant's endpoint).
-    prefix : str
-        The key expressions' prefix.
-    periods : int
-        The run's periods: the robot is done once it has answered the last.
-    timeout : float
-        Seconds without any sample before the robot stops (:class:`PlantSilentError`).
-    log : callable
-        Where its one-line messages go.
-
-    Returns
-    -------
-    int
-        The samples answered.
-
-    Raises
-    ------
-    PlantSilentError
-        When the plant is silent for ``timeout`` seconds.
-    """
-    i = controller.robot
-    q: queue.Queue = queue.Queue()
-    sub = session.declare_subscriber(sensors_key(prefix, i), lambda s: q.put(bytes(s.payload.to_bytes())))
-    pub = _publisher(session, command_key(prefix, i))
-    inbox = Inbox(SensorMessage, i)
-    state = controller.init()
-    answer: tuple[bytes, bytes] | None = None
-    answered = 0
-    try:
-        while inbox.last < periods - 1:
-            try:
-                data = q.get(timeout=timeout)
-            except queue.Empty:
-                raise PlantSilentError(
-                    f"robot {i}: no sensor message for {timeout:g} s after sample "
-                    f"{inbox.last}; stopped commanding"
-                ) from None
-            m = inbox.accept(data)
-            if m is None:
-                if answer is not None and _is_repeat(data, inbox.last):
-                    for b in answer:  # the plant asks again: the answer was lost or late
-                        pub.put(b)
-                continue
-            meas = measurement_of(m.t, _reading(m), 0)
-            state, u, row = controller.step_logged(state, meas)
-            now = time.time()
-            u = np.asarray(u)
-            answer = (
-                pack_command(Command(i, m.seq, m.t, now, (float(u[0]), float(u[1])))),
-                pack_telemetry(Telemetry(i, m.seq, m.t, now, tuple(np.asarray(row).tolist()))),
-            )
-            for b in answer:
-                pub.put(b)
-            answered += 1
-    finally:
-        sub.undeclare()
-    if inbox.refused:
-        log(f"robot {i}: refused {dict(inbox.refused)}")
-    return answered
-
-
-def _is_repeat(data: bytes, last: int) -> bool:
-    try:
-        m = unpack(data)
-    except MalformedError:
-        return False
-    return isinstance(m, SensorMessage) and m.seq == last
-
-
-class _Rows:
-    """One robot's readings as the rows :func:`measurement_of` takes (row 0)."""
-
-    def __init__(self, m: SensorMessage):
-        self.wheel_angles = np.array([m.wheel_angles])
-        self.wheel_rates = np.array([m.wheel_rates])
-        self.force = np.array([m.force])
-        self.joint_angle = np.array([m.joint_angle])
-
-
-def _reading(m: SensorMessage) -> _Rows:
-    return _Rows(m)

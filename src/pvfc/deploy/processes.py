@@ -6,19 +6,21 @@ against robot processes over zenoh (:class:`~pvfc.deploy.network.Wire`) and writ
 ``result.nc`` (the simulation's variables, and the network's record: ``net_latency``,
 ``net_late``, ``net_zero_torque``, ``tick_jitter``), ``summary.json`` and, in real time,
 ``net_timing.png`` (the latency and jitter histograms). :func:`run_robot` is one robot's
-process (:func:`~pvfc.deploy.network.serve_robot`).
+process (:func:`~pvfc.deploy.hardware.drive` over a :class:`~pvfc.deploy.hardware.PlantLink`).
 """
 
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
 
 from pvfc.deploy.controller import RobotController
+from pvfc.deploy.hardware import PlantLink, drive
 from pvfc.deploy.lockstep import PlantSide, robot_entries, run_split, split_loop
-from pvfc.deploy.network import ENDPOINT, Wire, open_session, serve_robot
+from pvfc.deploy.network import ENDPOINT, Wire, open_session
 from pvfc.scenarios.checks import run_checks
 from pvfc.scenarios.run import result_of
 
@@ -66,6 +68,8 @@ def run_plant(scenario, out_dir, *, duration: float | None = None, mode: str = "
         wire = Wire(session, loop.n, width, prefix, mode=mode, period=loop.timing.period,
                     deadline=deadline, late=late, robot_timeout=robot_timeout)  # fmt: skip
         run = run_split(loop, wire, plant)
+        wire.end(run.status["status"], loop.timing.n_periods - 1)
+        time.sleep(0.2)  # the end announced before the session closes
     finally:
         session.close()
     K = len(run.time)
@@ -193,7 +197,7 @@ def run_robot(scenario, robot: int, *, duration: float | None = None, connect: s
         The key expressions' prefix.
     timeout : float
         Seconds without a sample before it stops
-        (:class:`~pvfc.deploy.network.PlantSilentError`).
+        (:class:`~pvfc.deploy.hardware.PlantSilentError`).
     log : callable
         Where its messages go.
 
@@ -205,8 +209,12 @@ def run_robot(scenario, robot: int, *, duration: float | None = None, connect: s
     built, _ = split_loop(scenario, duration, controllers=False)
     rc = RobotController.from_scenario(built.scenario, robot)
     session = open_session(connect=connect)
+    link = PlantLink(session, robot, prefix, timeout=timeout, log=log)
     try:
-        return serve_robot(rc, session, prefix, periods=built.loop.timing.n_periods,
-                           timeout=timeout, log=log)  # fmt: skip
+        n = drive(rc, link, built.loop.timing.n_periods)
+        if link.inbox.refused:
+            log(f"robot {robot}: refused {dict(link.inbox.refused)}")
+        return n
     finally:
+        link.close()
         session.close()

@@ -36,7 +36,7 @@ import jax.numpy as jnp
 
 Array = jax.Array
 
-__all__ = ["Channel", "ChannelParams", "ChannelState"]
+__all__ = ["Channel", "ChannelParams", "ChannelState", "force_loop_ms_radius", "force_loop_poles"]
 
 #: never-arrives: the arrival period of a lost command
 NEVER = 2**40
@@ -231,3 +231,83 @@ class Channel:
         applied = jnp.where(got, newest, s.applied)
         age = jnp.where(applied >= 0, (k - applied).astype(u.dtype), jnp.nan)
         return ChannelState(buf_u, buf_a, buf_q, applied, held, last, bad), held, age
+
+
+def force_loop_poles(alpha: float, k: float, delay: int):
+    """The poles of MODEL.md §7's force loop behind a ``delay``-period command delay.
+
+    §7: the measured force ``y`` passes a first-order filter sampled at ``T_c``
+    (``α = 1 − e^(−ω_f T_c)``) and feeds back through the rigid object with gain ``k``
+    (``k = m_app / μ − 1``): ``y_{j+1} = (1 − α) y_j − α k y_j``, one pole at
+    ``1 − α(1 + k)``. With the torque of sample ``j`` applied ``d`` periods later,
+    ``y_{j+1} = (1 − α) y_j − α k y_{j−d}``: the roots of
+    ``z^(d+1) − (1 − α) z^d + α k = 0``.
+
+    Parameters
+    ----------
+    alpha : float
+        ``α``.
+    k : float
+        The loop gain (forward or sideways).
+    delay : int
+        ``d`` (periods), ≥ 0.
+
+    Returns
+    -------
+    ndarray
+        The ``d + 1`` poles (complex).
+    """
+    import numpy as np  # start-up time: the analysis only
+
+    c = np.zeros(delay + 2)
+    c[0] = 1.0
+    c[1] = -(1.0 - alpha)
+    c[-1] += alpha * k  # for d = 0 the same coefficient as z⁰'s: 1 − α(1 + k)
+    return np.roots(c)
+
+
+def force_loop_ms_radius(alpha: float, k: float, delay: int, p_loss: float) -> float:
+    """The mean-square spectral radius of §7's force loop behind a ``delay``-period
+    delay whose commands are lost with probability ``p_loss`` (the last held): below
+    1, the loop is mean-square stable.
+
+    The state ``X_j = (y_j, y_{j−1}, …, y_{j−d}, a_{j−1})``, ``a`` the applied command,
+    jumps by ``A_r`` (received: ``a_j = −k y_{j−d}``) or ``A_l`` (lost: ``a_j = a_{j−1}``),
+    ``y_{j+1} = (1 − α) y_j + α a_j``; the second moment evolves by
+    ``(1 − p) A_r ⊗ A_r + p A_l ⊗ A_l`` (a Markov jump linear system, Costa, Fragoso &
+    Marques, *Discrete-Time Markov Jump Linear Systems*, 2005, §3.3).
+
+    Parameters
+    ----------
+    alpha, k : float
+        As :func:`force_loop_poles`.
+    delay : int
+        ``d`` (periods), ≥ 0.
+    p_loss : float
+        Bernoulli loss probability.
+
+    Returns
+    -------
+    float
+    """
+    import numpy as np  # start-up time: the analysis only
+
+    n = delay + 2
+
+    def jump(received: bool):
+        A = np.zeros((n, n))
+        a_row = np.zeros(n)
+        if received:
+            a_row[delay] = -k
+        else:
+            a_row[n - 1] = 1.0
+        A[0, 0] = 1.0 - alpha
+        A[0] += alpha * a_row
+        for r in range(1, delay + 1):
+            A[r, r - 1] = 1.0
+        A[n - 1] = a_row
+        return A
+
+    Ar, Al = jump(True), jump(False)
+    M = (1.0 - p_loss) * np.kron(Ar, Ar) + p_loss * np.kron(Al, Al)
+    return float(np.max(np.abs(np.linalg.eigvals(M))))
