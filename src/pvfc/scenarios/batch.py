@@ -303,10 +303,12 @@ def simulate_batch(
     pad
         Run even a batch of fewer than ``chunk_size`` variants at ``chunk_size`` lanes
         (the last variant repeated), so that calls of any length run one compiled
-        program and give the same bits: XLA's vectorised program for ``B ≥ 2`` lanes
-        rounds differently from the one-lane program (≈1e-15 rad in φ, ≈1e-12 N m in
-        the torques over 0.5 s of the paper), so a variant is reproduced bit for bit
-        only at the lane count that computed it. Studies use this.
+        program and give the same bits: the vectorised program for ``B ≥ 2`` lanes
+        rounds differently from the one-lane program (its sines within 1 ulp of
+        libm's, :func:`vector_sin`: ≤ 5e-12 in the positions, φ and torques over 2 s of
+        the paper), and chunks of 2, 3 or 4 lanes differently from chunks of 8 or 16
+        (which give the same bits: tests/test_batch.py), so a variant is reproduced bit
+        for bit only at a lane count that computed it. Studies use this.
 
     Returns
     -------
