@@ -67,14 +67,17 @@ def test_floor_alone_cannot_separate_wheel_from_body_inertia(robot0):
 
 
 def test_least_squares_close_and_well_conditioned(robot0):
-    """The weighted least squares (the output error's start) within 10 % on friction and
-    1 % on the inertias, condition number of the normalised regressor below 10."""
+    """The weighted least squares (the output error's start) within 25 % on friction and
+    1 % on the inertias, condition number of the normalised regressor below 10. (With the
+    experiment's friction at a real robot's size, issue 28, the start's friction is
+    biased: measured viscous +20 %, Coulomb −16 %, m_b +0.04 %, I_w +0.7 %, condition
+    2.5; the output error ends within 1e-5 of every true value.)"""
     est, true = robot0["est"], robot0["true"]
     assert est.condition < 10
     assert abs(est.wls["I_w"] / true["I_w"] - 1) < 0.01
     assert abs(est.wls["m_b"] / true["m_b"] - 1) < 0.01
     for k in ("viscous", "coulomb"):
-        assert abs(est.wls[k] / true[k] - 1) < 0.1
+        assert abs(est.wls[k] / true[k] - 1) < 0.25
 
 
 def test_umbmark_calibrates_both_robots():

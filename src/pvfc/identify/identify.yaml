@@ -8,7 +8,7 @@ believed: nomad_scout          # the odometry and the parameters not identified 
 excitation:                    # on the floor: RMS torque per wheel (N m), band (Hz), period (s)
   {amplitude: 0.4, band: [0.2, 2.0], period: 20.0, seed: 0}
 lifted:                        # on blocks (wheels free)
-  {amplitude: 0.02, band: [0.2, 2.0], period: 20.0, seed: 1}
+  {amplitude: 0.2, band: [0.2, 2.0], period: 20.0, seed: 1}
 duration: 20.0                 # s, each excitation run
 period: 0.002                  # s, control and logging
 substeps: 2
