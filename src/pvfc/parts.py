@@ -108,7 +108,9 @@ class Analog(NamedTuple):
     Attributes
     ----------
     rate : callable
-        ``rate(y, truth) -> ẏ``, a pytree shaped like ``y``.
+        ``rate(y, truth) -> ẏ``, a pytree shaped like ``y`` whose leaves an integrator
+        multiplies by its step coefficients (``c · ẏ``; a
+        :class:`~pvfc.sensors.force.FilterRate` leaf forms ``(c ω_f) e``).
     y : pytree of arrays
         The filters' state at the period's start (e.g. ``(N, 2)`` force-filter outputs).
     """
@@ -412,6 +414,27 @@ class Watched(Protocol):
 
     def watched(self, state: Any) -> Any:
         """The leaves of ``state`` the check watches."""
+
+
+@runtime_checkable
+class EstimatingSensors(Protocol):
+    """Sensors whose state holds estimates the analysis treats by their symmetry
+    (:mod:`pvfc.analysis`: the steady motion, its Floquet multipliers, the tuning's
+    slice): the φ observer's gains that move its ``z`` under a rotation, and the heading
+    estimates that drift freely (dead reckoning without a correction: a family of fixed
+    points per robot). Sensors without it hold no such estimate.
+
+    Parameters
+    ----------
+    params : pytree
+        The sensors' parameters (traced or not).
+    """
+
+    def observer_gains(self, params: Any) -> Array:
+        """The φ observer's ``L`` (2,), zeros without an observer (its ``z`` unused)."""
+
+    def free_headings(self) -> int:
+        """How many heading estimates drift freely (``N`` with dead reckoning, else 0)."""
 
 
 @runtime_checkable

@@ -87,6 +87,12 @@ class PartType:
         (an engine driven period by period, a model compiled in): they are structure.
     modulable : bool
         (references) The obstacle field may wrap it (``field.type: obstacles``).
+    part : callable, str or None
+        (references) ``part(scenario, field, orientation) -> Reference``: the whole
+        task part (:class:`pvfc.parts.Reference`) of a scenario whose ``field`` is this
+        type, given the field :attr:`build` made and the orientation reference's name
+        (or ``"module:function"``). ``None``: pvfc's own task around the field
+        (:func:`pvfc.scenarios.build.build_reference`).
     """
 
     kind: str
@@ -97,6 +103,7 @@ class PartType:
     paced: bool = False
     traced: bool = False
     modulable: bool = False
+    part: Callable | str | None = None
 
     def builder(self) -> Callable:
         """The builder, imported first when it was registered as ``"module:function"``.
@@ -106,10 +113,26 @@ class PartType:
         callable
             ``build(scenario, context) -> part``.
         """
-        if callable(self.build):
-            return self.build
-        module, _, name = self.build.partition(":")
-        return getattr(importlib.import_module(module), name)
+        return _resolve(self.build)
+
+    def part_builder(self) -> Callable | None:
+        """(references) The whole task part's builder :attr:`part` (imported first
+        when given as ``"module:function"``), or ``None``.
+
+        Returns
+        -------
+        callable or None
+            ``part(scenario, field, orientation) -> Reference``.
+        """
+        return None if self.part is None else _resolve(self.part)
+
+
+def _resolve(fn: Callable | str) -> Callable:
+    """``fn``, or the function a ``"module:function"`` string names (imported)."""
+    if callable(fn):
+        return fn
+    module, _, name = fn.partition(":")
+    return getattr(importlib.import_module(module), name)
 
 
 def _type_names(config: type) -> tuple:
@@ -168,8 +191,15 @@ class Registry:
                 f"{part.kind} {part.name!r}: {part.config.__name__} needs a field "
                 f"type: Literal[{part.name!r}] = {part.name!r} (the section's discriminator)"
             )
-        if not (callable(part.build) or (isinstance(part.build, str) and ":" in part.build)):
-            raise TypeError(f"{part.kind} {part.name!r}: build must be callable or 'module:function'")
+        for what, fn in (("build", part.build), ("part", part.part)):
+            if what == "part" and fn is None:
+                continue
+            if not (callable(fn) or (isinstance(fn, str) and ":" in fn)):
+                raise TypeError(
+                    f"{part.kind} {part.name!r}: {what} must be callable or 'module:function'"
+                )
+        if part.part is not None and part.kind != "reference":
+            raise TypeError(f"{part.kind} {part.name!r}: only a reference type has a part builder")
         table = self._types[part.kind]
         if part.name in table and not replace:
             raise ValueError(f"{part.kind} type {part.name!r} is registered already")
@@ -385,8 +415,10 @@ def register_plant(name: str, config: type, build: Callable | str, *, traced: bo
 
 
 def register_reference(name: str, config: type, build: Callable | str, *,
-                       modulable: bool = True, replace: bool = False) -> PartType:  # fmt: skip
-    """Register a reference type, the task (``field.type: NAME``).
+                       modulable: bool = True, part: Callable | str | None = None,
+                       replace: bool = False) -> PartType:  # fmt: skip
+    """Register a reference type, the task (``field.type: NAME``): its field, and
+    optionally the whole task part (``part``).
 
     Parameters
     ----------
@@ -400,9 +432,19 @@ def register_reference(name: str, config: type, build: Callable | str, *,
         the section ``spec``, the scenario's ``field`` or the field an obstacle field
         wraps; a field depends on its own section only (the metrics rebuild it from a
         result file's scenario). The task's orientation reference and self-pacing come
-        from the controller's section and the field (:func:`pvfc.scenarios.build.build`).
+        from the controller's section and the field (:func:`pvfc.scenarios.build.build`)
+        unless ``part`` is given.
     modulable : bool
-        Obstacles may wrap it (``field.type: obstacles`` with it as ``field.field``).
+        Obstacles may wrap it (``field.type: obstacles`` with it as ``field.field``;
+        the obstacles' task is then pvfc's around the modulated field).
+    part : callable or str, optional
+        ``part(scenario, field, orientation) -> Reference``: the task part itself (a
+        :class:`pvfc.parts.Reference`, e.g. with a state or an orientation reference of
+        its own) for a scenario whose ``field`` is this type; ``field`` is what
+        ``build`` made of the section, ``orientation`` the controller's orientation
+        reference (``radial`` for a controller without one). Default: pvfc's
+        :class:`~pvfc.fields.reference.FieldReference` (or, for a self-paced path,
+        :class:`~pvfc.fields.reference.PacedReference`) around the field.
     replace : bool
         Replace a type of that name registered before.
 
@@ -411,5 +453,6 @@ def register_reference(name: str, config: type, build: Callable | str, *,
     PartType
     """
     return PARTS.register(
-        PartType("reference", name, config, build, modulable=modulable), replace=replace
+        PartType("reference", name, config, build, modulable=modulable, part=part),
+        replace=replace,
     )

@@ -42,6 +42,7 @@ import scipy.linalg
 
 from pvfc.analysis import carry as cy
 from pvfc.analysis.steady import PeriodMaps, SteadyState
+from pvfc.parts import EstimatingSensors
 from pvfc.sim.loop import LoopParams
 
 
@@ -205,9 +206,10 @@ def symmetry_counts(loop) -> tuple[list[tuple[str, int]], int]:
         at_one.append(("flywheel energy", 1))
     at_one += [("wheel angles", 2 * N), ("work integrals", 2)]
     pairs = 0
-    if getattr(loop.sensors, "dead_reckoning", False):
-        at_one.append(("dead-reckoning heading offsets", N))
-        pairs = N
+    free = loop.sensors.free_headings() if isinstance(loop.sensors, EstimatingSensors) else 0
+    if free:
+        at_one.append(("dead-reckoning heading offsets", free))
+        pairs = free
     return at_one, pairs
 
 

@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pvfc.analysis import carry as cy
+from pvfc.parts import EstimatingSensors
 from pvfc.sim.loop import Carry, ClosedLoop, LoopParams
 
 
@@ -47,8 +48,9 @@ def observer_gains(loop: ClosedLoop) -> np.ndarray:
     loop
         The closed loop.
     """
-    obs = getattr(loop.sensors, "observer", None)
-    return np.zeros(2) if obs is None else np.asarray(obs.gains, dtype=float)
+    if not isinstance(loop.sensors, EstimatingSensors):
+        return np.zeros(2)
+    return np.asarray(loop.sensors.observer_gains(loop.params().sensors), dtype=float)
 
 
 def neutral_on_slice(loop: ClosedLoop) -> int:
@@ -62,8 +64,8 @@ def neutral_on_slice(loop: ClosedLoop) -> int:
         The closed loop.
     """
     n = 1 if loop.controller.energy_levels(loop.params().controller) is not None else 0
-    if getattr(loop.sensors, "dead_reckoning", False):
-        n += loop.n
+    if isinstance(loop.sensors, EstimatingSensors):
+        n += loop.sensors.free_headings()
     return n
 
 

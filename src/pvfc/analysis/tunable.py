@@ -42,8 +42,9 @@ from pvfc.control.decentralized import (
     build_controllers,
     with_reference,
 )
+from pvfc.parts import EstimatingSensors
 from pvfc.scenarios.build import Built, _friction, _gains
-from pvfc.sensors.observer import gains as observer_gains_of
+from pvfc.sensors.observer import observer_matrices
 from pvfc.sim.loop import ClosedLoop, LoopParams
 
 Array = jax.Array
@@ -182,6 +183,10 @@ class Tuning:
             if key in SENSOR_KEYS:
                 leaf = SENSOR_KEYS[key][0]
                 sens[leaf] = jnp.stack([v, v]) if key == POLES else jnp.asarray(v, dtype=float)
+                if key == POLES:  # the matrices the loop reads, of the poles set
+                    sens["observer_matrices"] = observer_matrices(
+                        sens[leaf], self.loop.timing.period, p.sensors.observer_matrices
+                    )
         gains = {k.removeprefix("controller."): v for k, v in vals.items() if k not in SENSOR_KEYS}
         ctrl = p.controller
         if gains:
@@ -200,6 +205,6 @@ def observer_gains(loop: ClosedLoop, params: LoopParams) -> Array:
     params : LoopParams
         Its parameters.
     """
-    if not loop.sensors.branches["observer"]:
+    if not isinstance(loop.sensors, EstimatingSensors):
         return jnp.zeros(2)
-    return observer_gains_of(params.sensors.observer_poles)
+    return loop.sensors.observer_gains(params.sensors)

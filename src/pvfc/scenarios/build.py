@@ -227,7 +227,8 @@ FIELDS = {
 def build_reference(s: sc.Scenario, field=None, orientation: str | None = None):
     """The scenario's task (:class:`pvfc.parts.Reference`): the field with the
     controller's orientation reference; a self-paced path (obstacles round it or not)
-    with its pseudo-time.
+    with its pseudo-time; or the part a registered field type builds itself
+    (:func:`pvfc.register_reference`'s ``part``).
 
     Parameters
     ----------
@@ -241,12 +242,17 @@ def build_reference(s: sc.Scenario, field=None, orientation: str | None = None):
 
     Returns
     -------
-    FieldReference or PacedReference
+    Reference
+        A :class:`~pvfc.fields.reference.FieldReference`, a
+        :class:`~pvfc.fields.reference.PacedReference` or the registered type's own.
     """
     field = build_field(s) if field is None else field
     kind = orientation or getattr(s.controller, "orientation", "radial")
     if len(schedule_fields(s.schedule)) > 1:  # a schedule that switches fields
         return blended_reference(s, field, kind)
+    whole = PARTS.part("reference", s.field.type).part_builder()
+    if whole is not None:  # a registered type that builds its task part itself
+        return whole(s, field, kind)
     path = field.base if isinstance(field, ObstacleField) else field
     if isinstance(path, SelfPacedPathField):
         spec = s.field.field if s.field.type == "obstacles" else s.field

@@ -17,7 +17,13 @@ exact for ramps and the loop sees the continuous observer's ``l2/(s + 50)²``.
 
 The poles are parameters (traced leaves of the sensors' parameters), so the
 discretisation is a JAX function of them (:func:`discretisation`): in closed form, since
-``F`` is 2 × 2 with the known eigenvalues ``p1``, ``p2``.
+``F`` is 2 × 2 with the known eigenvalues ``p1``, ``p2``. Where the poles are known when
+the parameters are made, the sensors' parameters also carry the matrices SciPy's
+``expm`` gives for them (:func:`expm_matrices`), which the loop reads as they are; a
+tuning that sets the poles to traced values sets the matrices with them
+(:func:`observer_matrices`). The closed form agrees with ``expm`` to 2e-15 but not bit
+for bit, and a run's numbers stay those of the loop that compiled ``expm``'s matrices
+in (issue 27's check against f345e7a).
 """
 
 from __future__ import annotations
@@ -31,8 +37,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from pvfc.linalg import mv
+from pvfc.runtime import Cache
 
 Array = jax.Array
+
+#: SciPy's matrices by ``(poles, period)`` (:func:`expm_matrices`): ``expm`` wakes its
+#: OpenBLAS threads even for a 4 × 4 matrix, and every ``params()`` of a loop asks
+_EXPM = Cache(256)
 
 #: below this ``|x|``, ``(eˣ − 1)/x`` by its series (the quotient loses digits there)
 _SERIES = 1e-5
@@ -213,6 +224,96 @@ def observer_arrays(poles: Array, period: float) -> tuple:
         ``L`` (2,), ``Φ`` (2, 2), ``Γ0`` (2,), ``Γ1`` (2,).
     """
     return (gains(poles), *discretisation(poles, period))
+
+
+class ObserverMatrices(NamedTuple):
+    """The observer's ``(L, Φ, Γ0, Γ1)`` for the poles ``poles``, made once where the
+    parameters are made (a leaf of the sensors' parameters; the loop reads them as
+    they are, every period).
+
+    Attributes
+    ----------
+    poles : (2,) array
+        The poles the matrices belong to (1/s).
+    arrays : tuple of arrays
+        ``L`` (2,), ``Φ`` (2, 2), ``Γ0`` (2,), ``Γ1`` (2,).
+    """
+
+    poles: Array
+    arrays: tuple
+
+
+def expm_matrices(poles, period: float) -> ObserverMatrices:
+    """``(L, Φ, Γ0, Γ1)`` of concrete ``poles`` by ``scipy.linalg.expm``: the blocks
+    ``X[:2, :2]``, ``X[:2, 2]``, ``X[:2, 3]`` of ``X = exp(M T)``, ``M = [[F, F L, 0],
+    [0, 0, 1/T], [0, 0, 0]]`` (:func:`discretisation`'s augmented system), computed as
+    f345e7a computed the constants of its compiled loop.
+
+    Parameters
+    ----------
+    poles : (2,) sequence of float
+        The observer's poles (1/s), both < 0; concrete.
+    period : float
+        The sampling period ``T`` (s).
+
+    Returns
+    -------
+    ObserverMatrices
+    """
+    import scipy.linalg  # only where concrete parameters are made (SciPy loads in ~0.1 s)
+
+    p1, p2 = (float(p) for p in np.asarray(poles, dtype=float))
+    T = float(period)
+    key = (p1, p2, T)
+    if key not in _EXPM:
+        L = np.array([-(p1 + p2), p1 * p2])
+        F = np.array([[-L[0], 1.0], [-L[1], 0.0]])
+        M = np.zeros((4, 4))
+        M[:2, :2] = F
+        M[:2, 2] = F @ L
+        M[2, 3] = 1.0 / T
+        X = scipy.linalg.expm(M * T)
+        _EXPM[key] = (L, X[:2, :2].copy(), X[:2, 2].copy(), X[:2, 3].copy())
+    return ObserverMatrices(
+        jnp.asarray([p1, p2], dtype=float), tuple(jnp.asarray(a) for a in _EXPM[key])
+    )
+
+
+def observer_matrices(poles: Array, period: float, known: ObserverMatrices) -> ObserverMatrices:
+    """The matrices of (possibly traced) ``poles``: ``known``'s while ``poles`` equal
+    the poles they belong to, else the closed form (:func:`observer_arrays`); the
+    derivative in the poles is the closed form's either way.
+
+    For a tuning that sets the poles to traced values (:mod:`pvfc.analysis.tunable`):
+    at the scenario's poles its run is the untuned run bit for bit, elsewhere the
+    matrices are those of the poles it set, never ones left over. Computed once per
+    parameter set, outside the loop's period: the closed form inside the period made
+    XLA fuse the period differently (the corridor preset then moved by 1 ulp at its
+    6th sample and by 1.8e-10 of a variable's scale over 50 s; reading the matrices
+    as parameters gives f345e7a's arrays bit for bit).
+
+    Parameters
+    ----------
+    poles : (2,) array
+        The observer's poles (1/s); may be traced.
+    period : float
+        The sampling period (s).
+    known : ObserverMatrices
+        Matrices of known poles (:func:`expm_matrices`).
+
+    Returns
+    -------
+    ObserverMatrices
+    """
+    poles = jnp.asarray(poles, dtype=float)
+    closed = observer_arrays(poles, period)
+    same = jnp.all(poles == known.poles)
+    # ``known``'s value, the closed form's derivative: c − stop_gradient(c) is 0 exactly
+    arrays = tuple(
+        jnp.where(same, e + (c - jax.lax.stop_gradient(c)), c)
+        for e, c in zip(known.arrays, closed, strict=True)
+    )
+    return ObserverMatrices(poles, arrays)
 
 
 def observer_init(poles: Array, n: int, phi0, phi_dot0) -> ObserverState:

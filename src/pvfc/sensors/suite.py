@@ -37,15 +37,17 @@ from pvfc.models import robot as rb
 from pvfc.params import pytree_dataclass
 from pvfc.parts import Measurement, Truth
 from pvfc.sensors.encoders import dead_reckoning, quantize
-from pvfc.sensors.force import to_robot_frame, to_world_frame
+from pvfc.sensors.force import filter_rate, to_robot_frame, to_world_frame
 from pvfc.sensors.localisation import Localisation, covariance_entries
 from pvfc.sensors.observer import (
     ObserverState,
     PhiObserver,
+    expm_matrices,
     observer_arrays,
     observer_init,
     observer_update,
 )
+from pvfc.sensors.observer import gains as gains_of_poles
 from pvfc.sensors.velocity import ESTIMATORS, SOURCES, estimator_init, estimator_update
 from pvfc.sensors.velocity import gains as wheel_rate_gains
 
@@ -206,6 +208,13 @@ class SensorParams:
         Wheel and joint encoder resolutions (counts per revolution).
     observer_poles : (2,) array
         The φ observer's poles (1/s).
+    observer_matrices : ObserverMatrices or None
+        The observer's ``(L, Φ, Γ0, Γ1)`` of ``observer_poles``, derived from them
+        where the parameters are made (SciPy's ``expm``,
+        :func:`~pvfc.sensors.observer.expm_matrices`); whoever sets ``observer_poles``
+        to other (traced) values sets these with them
+        (:func:`~pvfc.sensors.observer.observer_matrices`). ``None``: the loop computes
+        them from the poles in closed form (and without an observer).
     localisation : LocalisationParams or None
         The external pose sensor's noise and dropout and the filter's ``κ``
         (:mod:`pvfc.sensors.localisation`), ``None`` without one.
@@ -231,6 +240,7 @@ class SensorParams:
     counts_per_rev: Any
     joint_counts: Any
     observer_poles: Any
+    observer_matrices: Any = None
     localisation: Any = None
     velocity_bandwidth: Any = None
     velocity_accel_std: Any = None
@@ -372,6 +382,8 @@ class SensorSuite:
             force_saturation=f(np.inf if sat is None else sat),
             counts_per_rev=f(self.counts_per_rev), joint_counts=f(self.joint_counts),
             observer_poles=f(poles),
+            observer_matrices=None if self.observer is None
+            else expm_matrices(poles, self.period),
             localisation=None if self.localisation is None else self.localisation.params(),
             **({"velocity_bandwidth": f(self.velocity_bandwidth),
                 "velocity_accel_std": f(self.velocity_accel_std)}
@@ -402,9 +414,28 @@ class SensorSuite:
         bw = params.force_bandwidth
 
         def rate(y, truth: Truth):
-            return bw * (jax.vmap(to_robot_frame)(truth.robot_pose[:, 2], truth.joint_force) - y)
+            return filter_rate(bw, y, jax.vmap(to_robot_frame)(truth.robot_pose[:, 2],
+                                                               truth.joint_force))
 
         return rate
+
+    def observer_gains(self, params: SensorParams) -> Array:
+        """The φ observer's ``L`` of ``params`` (traced or not), zeros without an
+        observer. Implements :meth:`pvfc.parts.EstimatingSensors.observer_gains`.
+
+        Parameters
+        ----------
+        params : SensorParams
+            The sensors' parameters (``observer_poles``).
+        """
+        if self.observer is None:
+            return jnp.zeros(2)
+        return gains_of_poles(params.observer_poles)
+
+    def free_headings(self) -> int:
+        """``N`` with dead reckoning (each robot's heading estimate drifts freely),
+        else 0. Implements :meth:`pvfc.parts.EstimatingSensors.free_headings`."""
+        return self.n if self.dead_reckoning else 0
 
     def margin_inputs(self, params: SensorParams) -> dict:
         """``{"force_bandwidth", "observer_poles"}`` for MODEL.md §7's margins (``None``
@@ -673,7 +704,8 @@ class SensorSuite:
         if self.phi_noise:
             phi_m = phi_m + params.phi_noise * jax.random.normal(keys["p"], phi_m.shape)
         if self.observer is not None:
-            arrays = observer_arrays(params.observer_poles, self.period)
+            m = params.observer_matrices
+            arrays = observer_arrays(params.observer_poles, self.period) if m is None else m.arrays
             obs, w_hat = observer_update(arrays, state.observer, phi_m)
             return obs, phi_m, w_hat[:, 0], w_hat[:, 1]
         obs = state.observer._replace(phi_prev=phi_m, started=jnp.array(True))
