@@ -1026,7 +1026,7 @@ class LocalisationSpec(Model):
     noise: tuple[NonNegFloat, NonNegFloat] = (0.005, 0.01)
     latency: NonNegFloat = 0.0
     dropout: Annotated[float, Field(ge=0, lt=1)] = 0.0
-    odometry_std: NonNegFloat = 0.02
+    odometry_std: NonNegFloat = 0.005
 
 
 class SensorsSpecBase(Section):

@@ -137,7 +137,7 @@ class Localisation:
     latency: float = 0.0
     noise: tuple[float, float] = (0.005, 0.01)
     dropout: float = 0.0
-    odometry_std: float = 0.02
+    odometry_std: float = 0.005
 
     def __post_init__(self):
         for name, ratio in (("rate", 1.0 / (self.rate * self.period)),
