@@ -224,3 +224,34 @@ def test_map_matching_is_decentralized_and_keeps_the_identity():
     J = jax.jit(jax.jacfwd(robot0, argnums=(0, 1)))(meas, state)
     for leaf in jax.tree.leaves(J):
         np.testing.assert_array_equal(np.asarray(leaf)[:, 1], 0.0)
+
+
+def _experiment_eight(correction: dict, duration: float):
+    """figure_eight with the experiment's robots, sensors, friction and guard."""
+    e = pvfc.load_scenario("experiment").model_dump()
+    f8 = pvfc.load_scenario("figure_eight").model_dump()
+    ctrl = {**f8["controller"], "model": e["controller"]["model"],
+            "compensation": e["controller"]["compensation"],
+            "energy_guard": e["controller"]["energy_guard"]}  # fmt: skip
+    return pvfc.load_scenario(
+        "figure_eight", f"duration={duration}", f"metrics.window=[10,{duration}]",
+        robots=e["robots"], plant=e["plant"], sensors=e["sensors"], controller=ctrl,
+        field={**f8["field"], "correction": correction},
+    )  # fmt: skip
+
+
+@pytest.mark.slow  # two 100 s runs with the experiment's sensing: minutes under load
+def test_map_matching_keeps_the_copies_closer_under_the_experiments_sensing():
+    """100 s of the figure eight with the experiment's sensing (docs/missions.md): the
+    pull alone leaves the copies 0.31 rad apart; with each robot's offset matched to
+    the path (localize 0.5) 0.081 rad, and the object keeps its pace (1.41 laps, no
+    stall). Not the issue's 0.05 rad over 300 s (0.31 rad measured there)."""
+    gaps, laps = {}, {}
+    for name, corr in (("pull", {"gain": 0.5}), ("matched", {"gain": 1.0, "localize": 0.5})):
+        r = pvfc.simulate(_experiment_eight(corr, 100.0))
+        s = r.data["pseudo_time"]
+        gaps[name] = float(np.max(np.abs(s[:, 0] - s[:, 1])))
+        laps[name] = float((s[-1, 0] - s[0, 0]) / (2 * np.pi))
+    assert gaps["pull"] > 0.25  # measured 0.313 rad
+    assert gaps["matched"] < 0.1  # measured 0.081 rad
+    assert laps["matched"] > 1.3  # measured 1.41 (the pull alone: 1.36)
