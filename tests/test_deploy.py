@@ -193,8 +193,9 @@ def test_refusals_by_reason():
 
 
 def test_deployed_step_with_quantised_noisy_sensors():
-    """experiment's sensors (4096-count wheel and joint encoders, wheel rates from the
-    increments, 0.2 N force noise): the noise and the quantisation are the hardware's
+    """experiment's sensors (4096-count wheel encoders read by the tracking loop, whose
+    state travels in the robot's row; a 16384-count joint encoder, 0.05 N force noise):
+    the noise and the quantisation are the hardware's
     (in the readings), the rest is the deployed step's; 2 s against the loop's period."""
     s = load_scenario("experiment", duration=2.0)
     loop = build(s).loop
