@@ -647,10 +647,13 @@ class SensorSuite:
         pose_hat, eta_m, delta, wheel_rate = self._odometry(params, state, reading, keys, truth)
         loc, extra = state.loc, {}
         if self.localisation is not None:
+            predicted = pose_hat
             loc, pose_hat, fused = self.localisation.step(
                 params.localisation, params.robots, state.loc, state.pose_hat, delta, *reading.fix
             )
             extra = {"pose_cov": covariance_entries(loc.cov), "pose_fix": fused.astype(float)}
+            shift = self._fix_shift(params, state.observer, pose_hat[:, 2] - predicted[:, 2])
+            state = state._replace(observer=shift)
         force_w = jax.vmap(to_world_frame)(pose_hat[:, 2], reading.force)
         obs, phi_m, phi_dot, phi_ddot = self._orientation(
             params, state, reading, pose_hat, keys, truth
@@ -695,6 +698,17 @@ class SensorSuite:
             rates = reading.wheel_rates
         eta = jax.vmap(rb.eta_from_wheel_rates)(robots, rates)
         return pose_hat, eta, delta, wheel_rate
+
+    def _fix_shift(self, params: SensorParams, obs: ObserverState, dtheta):
+        """The observer moved with a fix's heading correction ``dtheta`` (N,): the measured
+        ``φ = (φ − θ_i) + θ̂_i`` jumps by it with no motion of the object, so ``φ_prev``
+        and ``z = ŵ − Lφ`` move with it and ``ŵ = (φ̂̇, φ̂̈)`` does not (as
+        :meth:`SensorState.rotated` for a rotation); without it the step reaches ``φ̂̇``
+        and heats the virtual energy (docs/robustness.md)."""
+        obs = obs._replace(phi_prev=obs.phi_prev + dtheta)
+        if self.observer is None:
+            return obs
+        return obs._replace(z=obs.z - dtheta[:, None] * gains_of_poles(params.observer_poles))
 
     def _orientation(self, params: SensorParams, state: SensorState, reading: Reading, pose_hat,
                      keys, truth):  # fmt: skip
