@@ -236,3 +236,65 @@ def test_a_registered_reference_type_builds_the_whole_task_part(tmp_path, monkey
     np.testing.assert_allclose(
         r["field_vx"], 0.4 * (0.8 - np.asarray(r["object_x"])), rtol=0, atol=1e-12
     )
+
+
+def test_tuning_varies_the_robots_and_the_payload_mass():
+    """``pvfc tune``'s parameters over every robot's body mass and the payload's mass
+    (issue 27): at the scenario's values the loop's parameters bit for bit; the belief
+    follows the plant where the scenario has none of its own (``c_i = μ + ρ_i m``, the
+    rod's inertia ``m (2l)²/12``); the gradient: the slow test below."""
+    from pvfc.analysis import tunable as tn
+
+    b = build(pvfc.load_scenario("paper", duration=0.2))
+    keys = ["robots.overrides.m_b", "payload.mass"]
+    tuning = tn.Tuning(b, keys)
+    x0 = jnp.asarray([t.value for t in tuning.tunables])
+    assert [t.value for t in tuning.tunables] == [b.robots[0].m_b, b.believed_payload.mass]
+    p0, p = b.loop.params(), tuning.params(x0)
+    assert jax.tree.structure(p) == jax.tree.structure(p0)
+    for a, c in zip(jax.tree.leaves(p), jax.tree.leaves(p0), strict=True):
+        assert np.asarray(a).tobytes() == np.asarray(c).tobytes()
+    moved = tuning.params(x0 * jnp.asarray([1.5, 2.0]))
+    np.testing.assert_array_equal(moved.plant.robots.m_b, 1.5 * p0.plant.robots.m_b)
+    np.testing.assert_array_equal(moved.controller.robot.m_b, 1.5 * p0.controller.robot.m_b)
+    assert float(moved.plant.payload.mass) == 2.0 * float(p0.plant.payload.mass)
+    half = b.scenario.payload.half_length  # the rod's inertia follows its mass
+    assert float(moved.plant.payload.inertia) == pytest.approx(
+        2.0 * float(p0.plant.payload.mass) * (2 * half) ** 2 / 12, rel=1e-15
+    )
+    rho = np.asarray(b.scenario.controller.rho)
+    mu = b.scenario.controller.mu
+    np.testing.assert_allclose(moved.controller.c, mu + rho * 2.0 * float(p0.plant.payload.mass))
+
+
+@pytest.mark.slow  # forward-mode Jacobian of 100 periods: 60-170 s on a loaded 2-core machine
+def test_tuning_gradient_over_the_robots_and_the_payload_mass():
+    """d J / d(m_b, m) through 100 periods of the sampled loop (plant, filters,
+    observer, flywheels) by forward mode, against central differences (relative 1e-5)."""
+    from pvfc.analysis import tunable as tn
+    from pvfc.analysis.tune import Objective, make_objective
+
+    b = build(pvfc.load_scenario("paper", duration=0.2))
+    keys = ["robots.overrides.m_b", "payload.mass"]
+    tuning = tn.Tuning(b, keys)
+    x0 = jnp.asarray([t.value for t in tuning.tunables])
+    n = b.loop.timing.n_periods
+    f = make_objective(b.loop, tuning, Objective(), (20, n), n)
+    J = jax.jit(lambda x: f(x, jnp.asarray(0))[0])
+    g = np.asarray(jax.jit(jax.jacfwd(J))(x0))
+    assert np.all(np.isfinite(g)) and np.all(g != 0)
+    for i in range(len(keys)):
+        h = 1e-4 * abs(float(x0[i]))
+        e = jnp.zeros(len(keys)).at[i].set(h)
+        fd = (float(J(x0 + e)) - float(J(x0 - e))) / (2 * h)
+        assert abs(g[i] - fd) <= 1e-5 * abs(fd), (keys[i], g[i], fd)
+
+
+def test_tuning_refuses_robots_that_differ():
+    s = pvfc.load_scenario(
+        "paper", "robots.each=[{m_b: 20.0}, {m_b: 30.0}]", duration=0.1
+    )  # fmt: skip
+    from pvfc.analysis import tunable as tn
+
+    with pytest.raises(ValueError, match="every robot's value"):
+        tn.Tuning(build(s), ["robots.overrides.m_b"])

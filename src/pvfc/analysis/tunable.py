@@ -20,6 +20,13 @@ key                             what it sets
 ``sensors.observer.poles``      both φ-observer poles at one value (a double pole)
 ``sensors.*.noise_std``, …      any scalar leaf of :class:`~pvfc.sensors.suite.
                                 SensorParams` (:data:`SENSOR_KEYS`)
+``robots.overrides.m_b``,       every robot's body mass or yaw inertia (the plant's;
+``robots.overrides.I_b``        the controllers' and sensors' belief with it where the
+                                scenario's ``controller.model.robots`` keeps it)
+``payload.mass``                the payload's mass (its inertia with it where the
+                                scenario derives it from the mass; the controllers'
+                                belief with it where ``controller.model.payload.mass``
+                                is null): ``c_i = μ + ρ_i m`` and the rest follow
 =============================== ======================================================
 
 A sensor value is tunable where its branch is on (a filter, an observer, a non-zero
@@ -43,7 +50,9 @@ from pvfc.control.decentralized import (
     with_reference,
 )
 from pvfc.parts import EstimatingSensors
-from pvfc.scenarios.build import Built, _friction, _gains
+from pvfc.registry import PARTS
+from pvfc.scenarios import schema as sc
+from pvfc.scenarios.build import Built, _friction, _gains, build_believed_robots
 from pvfc.sensors.observer import observer_matrices
 from pvfc.sim.loop import ClosedLoop, LoopParams
 
@@ -63,6 +72,9 @@ SENSOR_KEYS = {
 }
 #: the decentralized controller's design gains (tunable as ``controller.<name>``)
 GAINS = tuple(f.name for f in dataclasses.fields(DecentralizedGains))
+#: scenario key → the :class:`~pvfc.models.RobotParams` field it sets on every robot
+ROBOT_KEYS = {"robots.overrides.m_b": "m_b", "robots.overrides.I_b": "I_b"}
+PAYLOAD_MASS = "payload.mass"
 
 
 @dataclass(frozen=True)
@@ -97,7 +109,7 @@ class Tunable:
 
 
 def _refuse(key: str, why: str):
-    sensors = ", ".join(SENSOR_KEYS)
+    sensors = ", ".join([*SENSOR_KEYS, *ROBOT_KEYS, PAYLOAD_MASS])
     raise ValueError(
         f"cannot tune {key!r}: {why}; tunable are {sensors} and, for the decentralized "
         f"controller, controller.{{{', '.join(GAINS)}}}"
@@ -139,6 +151,9 @@ class Tuning:
                     )
                 values.append(float(v.reshape(-1)[0]))
                 continue
+            if key in ROBOT_KEYS or key == PAYLOAD_MASS:
+                values.append(self._model_value(key, p))
+                continue
             name = key.removeprefix("controller.")
             if name == key or name not in GAINS:
                 _refuse(key, "not a tunable key")
@@ -147,7 +162,68 @@ class Tuning:
             values.append(float(getattr(_gains(s.controller), name)))
         self.tunables = [Tunable(k, v) for k, v in zip(self.keys, values, strict=True)]
 
-    def controller_params(self, gains: DecentralizedGains):
+    def _model_value(self, key: str, p: LoopParams) -> float:
+        """The scenario's value of a robot or payload key (refusing what cannot be
+        traced: robots that differ, a plant that compiles its model in, a controller
+        whose parameters are not built here)."""
+        if not isinstance(self.loop.controller, DecentralizedController):
+            _refuse(key, f"the controller is {self.built.scenario.controller.type}")
+        if not PARTS.part("plant", self.built.scenario.plant.type).traced:
+            _refuse(key, "the plant compiles its model in (not traced)")
+        if key == PAYLOAD_MASS:
+            return float(p.plant.payload.mass)
+        v = np.asarray(getattr(p.plant.robots, ROBOT_KEYS[key]), dtype=float)
+        if np.any(v != v[0]):
+            raise ValueError(f"{key}: tuning moves every robot's value; the scenario has {v}")
+        return float(v[0])
+
+    def _follows(self, name: str) -> bool:
+        """Whether the believed robots' ``name`` is the plant's (no belief of its own
+        in ``controller.model.robots``): probed by building the belief of robots whose
+        ``name`` is doubled."""
+        b = self.built
+        plant = [dataclasses.replace(r, **{name: 2.0 * getattr(r, name)}) for r in b.robots]
+        believed = build_believed_robots(b.scenario, plant)
+        return all(getattr(x, name) == getattr(r, name) for x, r in zip(believed, plant, strict=True))
+
+    def _payload(self, payload, m):
+        """``payload`` of mass ``m`` (traced); its inertia ``m``'s where the scenario
+        derives it from the mass (:func:`~pvfc.models.rod`, ``regular_polygon``: the
+        same expressions)."""
+        spec = self.built.scenario.payload
+        inertia = payload.inertia
+        if getattr(spec, "inertia", 0.0) is None:
+            if isinstance(spec, sc.RodSpec):
+                inertia = m * (2.0 * spec.half_length) ** 2 / 12.0
+            elif isinstance(spec, sc.PolygonSpec):
+                inertia = 0.5 * m * spec.radius**2
+        return dataclasses.replace(payload, mass=m, inertia=inertia)
+
+    def _model(self, vals: dict):
+        """``(plant robots, plant payload, believed robot list, believed payload)``
+        with the tuned robot and payload values (traced; ``None`` without any)."""
+        tuned = {ROBOT_KEYS[k]: v for k, v in vals.items() if k in ROBOT_KEYS}
+        mass = vals.get(PAYLOAD_MASS)
+        if not tuned and mass is None:
+            return None
+        b, p = self.built, self.loop.params()
+        n = len(b.believed_robots)
+        full = {k: jnp.broadcast_to(jnp.asarray(v, dtype=float), (n,)) for k, v in tuned.items()}
+        robots = dataclasses.replace(p.plant.robots, **full)
+        believed = list(b.believed_robots)
+        for name, v in tuned.items():
+            if self._follows(name):
+                believed = [dataclasses.replace(r, **{name: v}) for r in believed]
+        payload, belief = p.plant.payload, b.believed_payload
+        if mass is not None:
+            payload = self._payload(payload, mass)
+            if self.built.scenario.controller.model.payload.mass is None:
+                belief = dataclasses.replace(belief, mass=mass)
+                if self.built.scenario.controller.model.payload.inertia is None:
+                    belief = dataclasses.replace(belief, inertia=payload.inertia)
+        return robots, payload, believed, belief
+
+    def controller_params(self, gains: DecentralizedGains, model=None):
         """The decentralized controller's parameters of ``gains`` (traced or not), by
         :func:`~pvfc.control.decentralized.build_controllers` as the scenario's build
         computes them.
@@ -156,12 +232,20 @@ class Tuning:
         ----------
         gains : DecentralizedGains
             The design gains.
+        model : tuple, optional
+            :meth:`_model`'s believed robots and payload (traced); default the built
+            scenario's.
         """
         b, s = self.built, self.built.scenario
         n = len(b.believed_robots)
         rho = s.controller.rho if s.controller.rho is not None else [1.0 / n] * n
         friction, _ = _friction(s, None)
-        params = build_controllers(b.believed_robots, b.believed_payload, rho, gains, friction)
+        robots, payload = (b.believed_robots, b.believed_payload) if model is None else model
+        # the robots are stacked by NumPy in build_controllers: build with the scenario's
+        # (concrete) and put the traced stack in their place
+        params = build_controllers(b.believed_robots, payload, rho, gains, friction)
+        if model is not None:
+            params = dataclasses.replace(params, robot=stack_traced(robots))
         return with_reference(params, self.loop.controller.reference)
 
     def params(self, values) -> LoopParams:
@@ -187,12 +271,32 @@ class Tuning:
                     sens["observer_matrices"] = observer_matrices(
                         sens[leaf], self.loop.timing.period, p.sensors.observer_matrices
                     )
-        gains = {k.removeprefix("controller."): v for k, v in vals.items() if k not in SENSOR_KEYS}
-        ctrl = p.controller
-        if gains:
+        gains = {k.removeprefix("controller."): v for k, v in vals.items()
+                 if k.startswith("controller.")}  # fmt: skip
+        model = self._model(vals)
+        ctrl, plant = p.controller, p.plant
+        if model is not None:
+            robots, payload, believed, _ = model
+            plant = dataclasses.replace(plant, robots=robots, payload=payload)
+            sens["robots"] = stack_traced(believed)
+        if gains or model is not None:
             design = dataclasses.replace(_gains(self.built.scenario.controller), **gains)
-            ctrl = self.controller_params(design)
-        return p._replace(sensors=dataclasses.replace(p.sensors, **sens), controller=ctrl)
+            ctrl = self.controller_params(design, None if model is None else model[2:])
+        return p._replace(
+            plant=plant, sensors=dataclasses.replace(p.sensors, **sens), controller=ctrl
+        )
+
+
+def stack_traced(robots) -> object:
+    """:func:`~pvfc.models.stack_robots` for robots whose values may be traced
+    (``jnp.stack``; concrete values give the same arrays).
+
+    Parameters
+    ----------
+    robots : sequence of RobotParams
+        One per robot.
+    """
+    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x, dtype=float) for x in xs]), *robots)
 
 
 def observer_gains(loop: ClosedLoop, params: LoopParams) -> Array:
