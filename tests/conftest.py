@@ -1,6 +1,8 @@
+import functools
 import os
 import subprocess
 import sys
+import warnings
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
@@ -28,6 +30,19 @@ IDEAL = (
     "sensors.observer.type=exact",
     "sensors.dead_reckoning=false",
 )
+
+
+@functools.cache
+def preset_run(name: str):
+    """The preset ``name`` run once per test process, as ``pvfc.simulate(name)`` returns
+    it (its warnings kept on the result, not raised). Tests of one preset share it and
+    carry ``pytest.mark.xdist_group(f"preset-{name}")``, so that ``--dist loadgroup``
+    (pyproject's addopts) runs them on one worker: each preset's loop is traced,
+    compiled and run once a suite, not once a test (issue 37: the `corridor` preset was
+    compiled three times, 48 + 45 + 31 s). Treat the result as read-only."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return pvfc.simulate(name)
 
 
 def rk4_step(rate, dt):
@@ -72,3 +87,44 @@ def no_simulation(monkeypatch):
     monkeypatch.setattr(aot, "compiled_chunk", _refuse)
     for name in ("run", "run_chunks", "_compiled_chunk"):
         monkeypatch.setattr(compiled.Compiled, name, _refuse)
+
+
+# -- where the suite's time goes (issue 37): PVFC_TEST_PROFILE=FILE writes, per worker,
+# each test's wall and CPU seconds, its subprocesses' CPU seconds and JAX's compile and
+# trace seconds (from jax.monitoring) to FILE.<worker>.json; tools/suite_profile.py
+# tabulates them. CPU and compile seconds, unlike wall time, hardly move with the load.
+_PROFILE = os.environ.get("PVFC_TEST_PROFILE")
+_EVENTS: dict[str, float] = {}
+_ROWS: list[dict] = []
+
+if _PROFILE:
+    import json
+    import resource
+    import time
+
+    from jax import monitoring
+
+    def _on_duration(event: str, seconds: float, **kwargs) -> None:
+        _EVENTS[event] = _EVENTS.get(event, 0.0) + seconds
+        _EVENTS[event + "#n"] = _EVENTS.get(event + "#n", 0.0) + 1
+
+    monitoring.register_event_duration_secs_listener(_on_duration)
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        _EVENTS.clear()
+        ch0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        w0, c0 = time.perf_counter(), time.process_time()
+        yield
+        ch1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        _ROWS.append({
+            "test": item.nodeid, "wall": time.perf_counter() - w0,
+            "cpu": time.process_time() - c0,
+            "children_cpu": (ch1.ru_utime + ch1.ru_stime) - (ch0.ru_utime + ch0.ru_stime),
+            "events": dict(_EVENTS),
+        })  # fmt: skip
+
+    def pytest_sessionfinish(session):
+        worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+        with open(f"{_PROFILE}.{worker}.json", "w") as f:
+            json.dump(_ROWS, f)

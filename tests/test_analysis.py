@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import pvfc
+from conftest import preset_run
 from pvfc.analysis import analyze, measured_rate
 from pvfc.analysis import tunable as tn
 from pvfc.analysis.grid import verdict
@@ -89,12 +90,11 @@ def test_paper_preset_modes(paper):
     assert d["stable"] and d["steady_state"]["residual"] <= 1e-10
 
 
+@pytest.mark.xdist_group("preset-paper")
 def test_multiplier_predicts_simulated_convergence_rate(paper):
     """The dominant multiplier's −ln|λ|/T is the contour error's measured exponential
     rate in the simulation (measured: 0.19890 vs 0.19888 1/s, 1e-4)."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        r = pvfc.simulate("paper")
+    r = preset_run("paper")
     fit = measured_rate(r)
     assert fit["r2"] > 0.9999
     assert abs(fit["rate_1_s"] - paper.predicted_rate) < 1e-3 * paper.predicted_rate

@@ -11,7 +11,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import pvfc
-from conftest import IDEAL
+from conftest import IDEAL, preset_run
 from pvfc.control.decentralized import FlywheelState, control_all
 from pvfc.control.objectlevel import grasp_pinv_and_squeeze
 from pvfc.fields.reference import desired_orientation
@@ -91,6 +91,7 @@ def test_energy_constant_and_force_limit():
     assert abs(beta2 - 1.0) < 1e-3
 
 
+@pytest.mark.xdist_group("preset-paper")
 def test_paper_scenario_acceptance():
     """The paper's run (§5: sampled 2 ms loop, filtered force, observer, dead reckoning),
     metrics over the last 20 s of 60 s, asserted at ~3× the measured values (the issue's
@@ -99,7 +100,7 @@ def test_paper_scenario_acceptance():
     loop's mismatch; here it only loses energy). Energy moves between the robots through
     the object (MODEL.md §5), so a robot's own E_i may rise a little while the total
     does not."""
-    r = pvfc.simulate("paper")
+    r = preset_run("paper")
     m = r.metrics
     assert r.status == "ok"
     assert m["window"][0] == pytest.approx(40.0, abs=0.01)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import pvfc
+from conftest import preset_run
 from pvfc.sim import metrics as mt
 
 LOST = ("path lost", "orientation error", "pseudo-time copies apart", "object estimates disagree")
@@ -120,11 +121,11 @@ def test_figure_eight_with_the_experiments_sensing_for_300_s():
         assert any(w.startswith(what) for w in ws), (what, ws)
 
 
-@pytest.mark.parametrize("preset", ["paper", "corridor", "goal"])
+@pytest.mark.parametrize("preset", [
+    pytest.param(n, marks=pytest.mark.xdist_group(f"preset-{n}")) for n in ("paper", "corridor", "goal")
+])  # fmt: skip
 def test_the_nominal_presets_do_not_say_the_task_is_lost(preset):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        r = pvfc.simulate(preset)
+    r = preset_run(preset)
     assert r.status == "ok"
     assert not _lost(r.warnings), r.warnings
     assert r.metrics["contour_error_max"] < 0.1 * r.metrics["task_tolerance"]

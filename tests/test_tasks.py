@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import pvfc
-from conftest import rk4_step
+from conftest import preset_run, rk4_step
 from pvfc.fields import (
     CircleField,
     FunctionField,
@@ -202,8 +202,9 @@ def test_scenario_fields_build_and_validate():
 
 
 # -- presets -------------------------------------------------------------------------------
+@pytest.mark.xdist_group("preset-corridor")
 def test_corridor_preset():
-    r = pvfc.simulate("corridor")
+    r = preset_run("corridor")
     m = r.metrics
     assert m["contour_error_rms"] < 0.02  # measured 1.7e-4 m
     assert m["obstacle_clearance"] > 0.5  # measured 0.549 m (path 0.55 m from the posts)
@@ -230,9 +231,9 @@ def test_goal_preset_sampled():
     assert np.max(np.abs(E - E[0])) / E[0] < 0.02
 
 
-@pytest.mark.slow
-def test_goal_preset_continuous():
-    r = pvfc.simulate("goal")
+@pytest.mark.xdist_group("preset-goal")
+def test_goal_preset_continuous():  # the run test_task_lost's [goal] shares
+    r = preset_run("goal")
     d = r.data
     err = np.hypot(d["object_x"][-1] - 2.0, d["object_y"][-1] - 1.0)
     speed = np.hypot(d["object_vx"][-1], d["object_vy"][-1])

@@ -14,6 +14,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import pvfc
+from conftest import preset_run
 from pvfc.io.folder import write_run
 from pvfc.viz.figures import envelope
 from pvfc.viz.painter import Painter
@@ -61,9 +62,11 @@ def short_run():
     return pvfc.simulate(pvfc.load_scenario("paper", duration=0.5))
 
 
-@pytest.mark.parametrize("preset", ["paper", "corridor"])  # corridor: JAX-drawn outlines
+@pytest.mark.parametrize("preset", [
+    "paper", pytest.param("corridor", marks=pytest.mark.xdist_group("preset-corridor")),
+])  # corridor: JAX-drawn outlines; the preset's whole run, shared (conftest.preset_run)
 def test_the_painter_draws_what_the_process_itself_draws(short_run, tmp_path, preset):
-    run = short_run if preset == "paper" else pvfc.simulate(pvfc.load_scenario(preset, duration=0.5))
+    run = short_run if preset == "paper" else preset_run(preset)
     a, b = tmp_path / "child", tmp_path / "here"
     a.mkdir()
     p = Painter()
