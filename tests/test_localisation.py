@@ -226,3 +226,25 @@ def test_600_s_with_localisation_at_20_hz(name):
     assert m["contour_error_max"] < 0.05
     _, lost = _simulate(guarded(None))
     assert lost
+
+
+def test_a_heading_correction_does_not_reach_the_observers_estimate():
+    """A fix that moves ``θ̂_i`` by ``δ`` moves the measured ``φ`` by ``δ``: the observer
+    shifted with it (``SensorSuite._fix_shift``) gives the same ``(φ̂̇, φ̂̈)`` from ``φ + δ``
+    as the unshifted one from ``φ`` (1e-12), and not without the shift."""
+    from pvfc.sensors import PhiObserver
+    from pvfc.sensors.observer import observer_arrays, observer_init, observer_update
+
+    suite = SensorSuite(n=2, period=T, force_bandwidth=None, observer=PhiObserver(),
+                        localisation=Localisation(T))  # fmt: skip
+    params = suite.params(_believed())
+    arrays = observer_arrays(params.observer_poles, T)
+    obs = observer_init(params.observer_poles, 2, 0.3, 0.1)
+    obs, _ = observer_update(arrays, obs, jnp.array([0.3002, 0.3001]))
+    phi, d = jnp.array([0.3004, 0.3003]), jnp.array([1.5e-3, -0.7e-3])
+    _, w = observer_update(arrays, obs, phi)
+    _, w_shift = observer_update(arrays, suite._fix_shift(params, obs, d), phi + d)
+    _, w_raw = observer_update(arrays, obs, phi + d)
+    np.testing.assert_allclose(w_shift, w, atol=1e-12)
+    assert np.max(np.abs(np.asarray(w_raw - w)[:, 0])) > 1e-2  # the step's φ̂̇ otherwise
+
