@@ -247,8 +247,8 @@ def _internal_force_panels(result, f, g) -> None:
     the second half of the run."""
     from scipy import signal  # start-up time: SciPy's signal only for this figure
 
-    from pvfc.scenarios.build import build_payload
-    from pvfc.sim.metrics import _internal_force
+    from pvfc.scenarios.build import build_payload  # start-up: JAX only for this panel
+    from pvfc.sim.metrics import _internal_force  # start-up: as above
 
     d, t = result.data, np.asarray(result.time)
     lam = _internal_force(d, np.ones(len(t), bool), build_payload(result.scenario).attachments)
