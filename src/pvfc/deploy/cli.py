@@ -36,6 +36,7 @@ def plant(
         help="Real time: a command's deadline after its sample (s).")] = 0.0012,
     listen: Annotated[str, typer.Option(help="zenoh endpoint the robots connect to.")] = Endpoint,
     prefix: Annotated[str, typer.Option(help="Key expressions' prefix.")] = "pvfc",
+    rt_priority: Annotated[int, typer.Option(help="SCHED_FIFO priority 1-99 (0: none).")] = 0,
 ):  # fmt: skip
     """Run a scenario's plant against robot processes (docs/deploy.md); write result.nc."""
     # start-up time: the library (JAX, zenoh) only once the command runs
@@ -43,7 +44,8 @@ def plant(
 
     try:
         r = run_plant(scenario, out_dir, duration=duration, listen=listen, prefix=prefix,
-                      mode="realtime" if realtime else "lockstep", late=late, deadline=deadline)  # fmt: skip
+                      mode="realtime" if realtime else "lockstep", late=late, deadline=deadline,
+                      priority=rt_priority)  # fmt: skip
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         raise typer.Exit(2) from None
@@ -64,6 +66,7 @@ def robot(
     connect: Annotated[str, typer.Option(help="The plant's zenoh endpoint.")] = Endpoint,
     prefix: Annotated[str, typer.Option(help="Key expressions' prefix.")] = "pvfc",
     timeout: Annotated[float, typer.Option(help="Stop after this long without a sample (s).")] = 5.0,
+    rt_priority: Annotated[int, typer.Option(help="SCHED_FIFO priority 1-99 (0: none).")] = 0,
 ):  # fmt: skip
     """Run robot i's controller against the plant's sensor messages (docs/deploy.md)."""
     # start-up time: as plant
@@ -72,7 +75,7 @@ def robot(
 
     try:
         n = run_robot(scenario, index, duration=duration, connect=connect, prefix=prefix,
-                      timeout=timeout)  # fmt: skip
+                      timeout=timeout, priority=rt_priority)  # fmt: skip
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         raise typer.Exit(2) from None

@@ -21,6 +21,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.flatten_util import ravel_pytree
 
 from pvfc.control.decentralized import DecentralizedController
 from pvfc.scenarios.build import build
@@ -122,9 +123,17 @@ class RobotController:
             **suite.log_layout(), **controller.log_layout()
         }  # robot i's row of each log entry (shapes (1, …))
         m = RobotMeasurement(jnp.zeros(()), jnp.zeros(2), jnp.zeros(2), jnp.zeros(2), jnp.zeros(()))
-        self._compiled = (
-            jax.jit(self._step).lower(sensor_params, controller_params, initial, m).compile()
-        )
+        # the state as one flat vector and the parameters compiled in: one argument
+        # buffer instead of 60 pytree leaves, 126 µs a step against 330 µs (measured
+        # under a load average of 21; the dispatch dominates a step this small)
+        flat, self._unravel = ravel_pytree(initial)
+        self._flat_initial = flat
+
+        def flat_step(f, mm):
+            st, u, row = self._step(sensor_params, controller_params, self._unravel(f), mm)
+            return ravel_pytree(st)[0], u, row
+
+        self._compiled = jax.jit(flat_step).lower(flat, m).compile()
 
     @classmethod
     def from_scenario(cls, scenario, robot: int) -> RobotController:
@@ -187,23 +196,36 @@ class RobotController:
         """
         return RobotState(_sensor_rows(sensors, self.robot), _row(controller, self.robot))
 
-    def init(self) -> RobotState:
-        """The robot's state at ``t = 0`` (pose estimate exact, flywheel full)."""
-        return self.initial
+    def init(self):
+        """The robot's state at ``t = 0`` (pose estimate exact, flywheel full), as the
+        flat vector :meth:`step` takes fastest (:meth:`unflatten` gives its
+        :class:`RobotState`)."""
+        return self._flat_initial
+
+    def unflatten(self, state) -> RobotState:
+        """A flat state (:meth:`init`, :meth:`step`) as its :class:`RobotState`.
+
+        Parameters
+        ----------
+        state : (S,) array
+        """
+        return self._unravel(state)
 
     def step(self, state: RobotState, measurement: RobotMeasurement) -> tuple[RobotState, Array]:
         """One period: the robot's sensors processed, its torques ``(τ_R, τ_L)`` (N m).
 
         Parameters
         ----------
-        state : RobotState
-            After the previous sample.
+        state : (S,) array or RobotState
+            After the previous sample (:meth:`init`'s flat vector, or a
+            :class:`RobotState`: the same program, the state raveled and unraveled).
         measurement : RobotMeasurement
             This sample's readings (float64).
 
         Returns
         -------
-        state : RobotState
+        state : (S,) array or RobotState
+            Of the kind given.
         torques : (2,) array
         """
         state, u, _ = self.step_logged(state, measurement)
@@ -215,20 +237,25 @@ class RobotController:
 
         Parameters
         ----------
-        state : RobotState
-            After the previous sample.
+        state : (S,) array or RobotState
+            After the previous sample (:meth:`init`'s flat vector, or a
+            :class:`RobotState`: the same program, the state raveled and unraveled).
         measurement : RobotMeasurement
             This sample's readings (float64).
 
         Returns
         -------
-        state : RobotState
+        state : (S,) array or RobotState
+            Of the kind given.
         torques : (2,) array
         log : (W,) array
             The entries of :attr:`log_layout`, each raveled, in order (what the robot
             reports to the plant: :class:`pvfc.deploy.message.Telemetry`).
         """
-        return self._compiled(self.sensor_params, self.controller_params, state, measurement)
+        if isinstance(state, RobotState):  # the same program: raveled and unraveled exactly
+            f, u, row = self._compiled(ravel_pytree(state)[0], measurement)
+            return self._unravel(f), u, row
+        return self._compiled(state, measurement)
 
     def cost(self, calls: int = 10_000) -> float:
         """The median wall time of one :meth:`step` call (µs) over ``calls`` calls at

@@ -28,14 +28,16 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.flatten_util import ravel_pytree
 
 from pvfc.deploy.controller import RobotController, RobotMeasurement, _deployable
 from pvfc.parts import Analog
 from pvfc.scenarios.build import build
 from pvfc.scenarios.load import load_scenario
+from pvfc.sensors.suite import Reading
 from pvfc.sim.streams import RunOutput
 
-__all__ = ["Exchanged", "InProcess", "PlantSide", "measurement_of", "run_in_process", "run_split"]
+__all__ = ["Exchanged", "InProcess", "PlantCarry", "PlantSide", "measurement_of", "run_in_process", "run_split"]
 
 
 class Exchanged(NamedTuple):
@@ -53,9 +55,32 @@ class Exchanged(NamedTuple):
     telemetry: np.ndarray
 
 
+class PlantCarry(NamedTuple):
+    """The plant's side of the loop's carry between periods.
+
+    Attributes
+    ----------
+    flat : (C,) array
+        The plant's, the analog filters', the environment's and the divergence check's
+        states as one vector (:meth:`PlantSide.carry` gives the loop's
+        :class:`~pvfc.sim.loop.Carry`).
+    net : ChannelState or None
+        The command channel's state.
+    alive : bool
+        The divergence check's verdict so far.
+    """
+
+    flat: jax.Array
+    net: object
+    alive: bool
+
+
 class PlantSide:
     """The plant's two halves of the loop's period (the robots' halves are
-    :class:`~pvfc.deploy.RobotController`), each compiled ahead of time.
+    :class:`~pvfc.deploy.RobotController`), each compiled ahead of time with the
+    parameters compiled in and the carry as one vector (the dispatch dominates halves
+    this small: 620 µs against 1790 µs the advance, 128 against 520 µs the sample,
+    measured in one process under a load average of 21).
 
     Parameters
     ----------
@@ -66,13 +91,28 @@ class PlantSide:
 
     def __init__(self, loop):
         self.loop = loop
-        self.params = loop.params()
+        self.params = p = loop.params()
         c0 = loop.initial_carry()
-        self.initial = c0._replace(sensors=None, controller=None)
+        flat, self._unravel = ravel_pytree(c0._replace(sensors=None, controller=None, net=None))
+        self.initial = PlantCarry(flat, c0.net, True)
         k = jnp.asarray(0, dtype=jnp.int64)
-        self._sample = jax.jit(self._sample_fn).lower(self.params, self.initial, k).compile()
         u = jnp.zeros((loop.n, 2))
-        self._advance = jax.jit(self._advance_fn).lower(self.params, self.initial, k, u).compile()
+        shapes = jax.eval_shape(lambda c: self._sample_fn(p, c, k), self._unravel(flat))
+        self._reading = [None if x is None else x.shape for x in shapes]
+        shapes = jax.eval_shape(lambda c: self._advance_fn(p, c, k, u)[1], self._unravel(flat))
+        self._plog = {n: x.shape for n, x in shapes.items()}
+
+        def sample(f, kk):
+            r = self._sample_fn(p, self._unravel(f), kk)
+            return jnp.concatenate([jnp.ravel(x) for x in r if x is not None])
+
+        def advance(f, kk, uu):
+            c, plog = self._advance_fn(p, self._unravel(f), kk, uu)
+            out = jnp.concatenate([jnp.ravel(plog[n]) for n in self._plog])
+            return ravel_pytree(c)[0], out, c.health.alive
+
+        self._sample = jax.jit(sample).lower(flat, k).compile()
+        self._advance = jax.jit(advance).lower(flat, k, u).compile()
         #: the command channel (:mod:`pvfc.sim.channel`), its own compiled program
         self.channel = loop.network
         self._channel = None
@@ -103,13 +143,13 @@ class PlantSide:
         health = loop.divergence.step(c.health, k, watched, loop.plant.truth(p.plant, ps))
         return c._replace(plant=ps, analog=y, env=env, health=health), plog
 
-    def sample(self, c, k: int):
+    def sample(self, c: PlantCarry, k: int):
         """The sample's readings, every robot's row (step 1).
 
         Parameters
         ----------
-        c : Carry
-            The plant's carry (its ``sensors`` and ``controller`` are ``None``).
+        c : PlantCarry
+            The plant's carry.
         k : int
             The period's index.
 
@@ -118,16 +158,24 @@ class PlantSide:
         Reading
             Rows ``(N, …)`` as NumPy arrays.
         """
-        r = self._sample(self.params, c, np.int64(k))
-        return jax.tree.map(np.asarray, r)
+        flat = np.asarray(self._sample(c.flat, np.int64(k)))
+        out, i = [], 0
+        for shape in self._reading:
+            if shape is None:
+                out.append(None)
+                continue
+            n = int(np.prod(shape))
+            out.append(flat[i : i + n].reshape(shape))
+            i += n
+        return Reading(*out)
 
-    def through_channel(self, c, k: int, u):
+    def through_channel(self, c: PlantCarry, k: int, u):
         """The robots' commands of sample ``k`` through the channel: the torques held
         over period ``k`` (``u`` itself without a channel).
 
         Parameters
         ----------
-        c : Carry
+        c : PlantCarry
             The plant's carry (its ``net`` the channel's state).
         k : int
             The period.
@@ -136,7 +184,7 @@ class PlantSide:
 
         Returns
         -------
-        c : Carry
+        c : PlantCarry
         u : (N, 2) array
         age : (N,) array or None
             Periods since the applied command's sample.
@@ -146,12 +194,12 @@ class PlantSide:
         net, held, age = self._channel(self.params.network, c.net, u, np.int64(k))
         return c._replace(net=net), np.asarray(held), np.asarray(age)
 
-    def advance(self, c, k: int, u):
+    def advance(self, c: PlantCarry, k: int, u):
         """The period after the sample with the torques ``u`` held (step 3).
 
         Parameters
         ----------
-        c : Carry
+        c : PlantCarry
             The plant's carry at the sample.
         k : int
             The period's index.
@@ -160,12 +208,29 @@ class PlantSide:
 
         Returns
         -------
-        c : Carry
+        c : PlantCarry
             At the period's end.
         plog : dict
-            The plant's log entries at the period's start.
+            The plant's log entries at the period's start (NumPy arrays).
         """
-        return self._advance(self.params, c, np.int64(k), u)
+        flat, row, alive = self._advance(c.flat, np.int64(k), u)
+        row = np.asarray(row)
+        plog, i = {}, 0
+        for name, shape in self._plog.items():
+            n = int(np.prod(shape))
+            plog[name] = row[i : i + n].reshape(shape)
+            i += n
+        return PlantCarry(flat, c.net, bool(alive)), plog
+
+    def carry(self, c: PlantCarry):
+        """The loop's :class:`~pvfc.sim.loop.Carry` of a plant carry (its sensors and
+        controller ``None``: the robots hold them).
+
+        Parameters
+        ----------
+        c : PlantCarry
+        """
+        return self._unravel(c.flat)._replace(net=c.net)
 
 
 def robot_entries(loop) -> list[str]:
@@ -270,7 +335,7 @@ def run_split(loop, exchange, plant: PlantSide | None = None) -> RunOutput:
             _append(rows, loop, names, plog, got._replace(u=u))
             if age is not None:
                 rows["net_command_age"].append(age)
-        if k % every == every - 1 and not bool(c.health.alive):
+        if k % every == every - 1 and not c.alive:
             break
     wall = time.perf_counter() - t0
     K = len(rows["u"])
@@ -278,6 +343,7 @@ def run_split(loop, exchange, plant: PlantSide | None = None) -> RunOutput:
     if loop.n_logs > K:  # diverged: the samples not run are NaN, as the compiled run's
         logs = {n: np.concatenate([v, np.full((loop.n_logs - K, *v.shape[1:]), np.nan)])
                 for n, v in logs.items()}  # fmt: skip
+    c = plant.carry(c)
     times, logs, status = loop.finish(logs, c)
     data = loop.derive(logs, loop.params())
     return RunOutput(times, data, c, status, {"compile_s": 0.0, "run_s": wall})

@@ -208,6 +208,8 @@ class Wire:
             "net_latency": [], "net_late": [], "net_zero_torque": [], "tick_jitter": []
         }  # fmt: skip
         self.start: float | None = None
+        self.first_sent: dict[int, float] = {}  # sample -> its first publication's time
+        self._lat: dict[tuple[int, int], float] = {}  # (sample, robot) -> latency, not yet recorded
         # None until a robot's first answer: a robot still starting is waited for
         self.last_heard: list[float | None] = [None] * n
         self.opened = time.monotonic()
@@ -230,6 +232,8 @@ class Wire:
 
     def _publish(self, k: int, t: float, reading, robots) -> float:
         sent = time.time()
+        self.first_sent.setdefault(k, sent)
+        self.first_sent.pop(k - 1000, None)
         for i in robots:
             m = measurement_of(t, reading, i)
             self.pubs[i].put(pack_sensors(SensorMessage(
@@ -261,6 +265,8 @@ class Wire:
         else:
             got_cmd[i] = m
             arrived[i] = when
+            # from its sample's first publication, whenever it comes (late ones too)
+            self._lat[(m.seq, i)] = when - self.first_sent.get(m.seq, np.nan)
         return True
 
     def __call__(self, k: int, t: float, reading) -> Exchanged:
@@ -345,7 +351,6 @@ class Wire:
             elif c is not None and c.seq == k:
                 self.u[i] = c.torques
                 self.pending[i] = None
-                latency[i] = arrived[i] - sent
             elif late[i]:
                 if c is not None and self.late == "hold":  # an older sample's, come late
                     self.pending[i] = c
@@ -357,6 +362,11 @@ class Wire:
             if tm is not None and tm.seq == k and len(tm.values) == self.width:
                 tele[i] = tm.values
         self.record["net_latency"].append(latency)
+        rec = self.record["net_latency"]
+        for (j, i), v in list(self._lat.items()):
+            if j < len(rec):
+                rec[j][i] = v
+                del self._lat[(j, i)]
         self.record["net_late"].append(np.asarray(late, float))
         self.record["net_zero_torque"].append(zero.astype(float))
         return Exchanged(self.u.copy(), tele)

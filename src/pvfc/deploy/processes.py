@@ -12,6 +12,7 @@ process (:func:`~pvfc.deploy.hardware.drive` over a :class:`~pvfc.deploy.hardwar
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
 
@@ -24,12 +25,12 @@ from pvfc.deploy.network import ENDPOINT, Wire, open_session
 from pvfc.scenarios.checks import run_checks
 from pvfc.scenarios.run import result_of
 
-__all__ = ["network_summary", "run_plant", "run_robot", "timing_figure"]
+__all__ = ["network_summary", "real_time_priority", "run_plant", "run_robot", "timing_figure"]
 
 
 def run_plant(scenario, out_dir, *, duration: float | None = None, mode: str = "lockstep",
               listen: str = ENDPOINT, prefix: str = "pvfc", deadline: float = 0.0012,
-              late: str = "hold", robot_timeout: float = 2.0):  # fmt: skip
+              late: str = "hold", robot_timeout: float = 2.0, priority: int = 0):  # fmt: skip
     """The plant's process: the scenario's plant stepped against the robots' commands
     over the network, its result written to ``out_dir``.
 
@@ -53,12 +54,16 @@ def run_plant(scenario, out_dir, *, duration: float | None = None, mode: str = "
         Real time: what a late command becomes.
     robot_timeout : float
         Lockstep: seconds a sample waits for a silent robot before zero torque.
+    priority : int
+        A real-time scheduling priority (``SCHED_FIFO``, 1–99) for this process and the
+        threads it starts; 0 (the default) leaves the scheduling as it is.
 
     Returns
     -------
     Result
         Its ``extra["network"]`` holds :func:`network_summary`.
     """
+    real_time_priority(priority)  # before XLA and zenoh start their threads
     built, _ = split_loop(scenario, duration, controllers=False)
     loop = built.loop
     plant = PlantSide(loop)
@@ -89,6 +94,31 @@ def run_plant(scenario, out_dir, *, duration: float | None = None, mode: str = "
     if mode == "realtime":
         timing_figure(result.data, out / "net_timing.png")
     return result
+
+
+def real_time_priority(priority: int) -> None:
+    """Run this process (and the threads it starts from now on) under ``SCHED_FIFO`` at
+    ``priority`` (what a real-time controller runs under: the wall-clock period must
+    win against the machine's other work); 0: unchanged.
+
+    Parameters
+    ----------
+    priority : int
+        1–99, or 0.
+
+    Raises
+    ------
+    ValueError
+        Out of range, or the system refuses it (no permission).
+    """
+    if not priority:
+        return
+    if not 1 <= priority <= 99:
+        raise ValueError(f"--rt-priority must be in 1..99, got {priority}")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError) as e:
+        raise ValueError(f"--rt-priority {priority}: the system refused SCHED_FIFO ({e})") from None
 
 
 def network_summary(data: dict, wire: Wire, mode: str) -> dict:
@@ -123,7 +153,8 @@ def network_summary(data: dict, wire: Wire, mode: str) -> dict:
         "zero_torque_s": [
             [float(t[z > 0][0]), float(t[z > 0][-1])] if np.any(z > 0) else None for z in zero.T
         ],
-        "latency_ms": _stats(lat),
+        # real time: sample 0 is the lockstep start (it waits for every robot to be up)
+        "latency_ms": _stats(lat[1:] if mode == "realtime" else lat),
         "refused": {
             str(i): {**dict(c.refused), **{f"telemetry {k}": v for k, v in tm.refused.items()}}
             for i, (c, tm) in enumerate(zip(wire.commands, wire.telemetry, strict=True))
@@ -131,7 +162,7 @@ def network_summary(data: dict, wire: Wire, mode: str) -> dict:
         "refused_key": wire.refused_key,
     }
     if "tick_jitter" in data:
-        out["jitter_ms"] = _stats(np.asarray(data["tick_jitter"]))
+        out["jitter_ms"] = _stats(np.asarray(data["tick_jitter"])[1:])
     return out
 
 
@@ -163,15 +194,24 @@ def timing_figure(data: dict, path) -> Path:
     import matplotlib.pyplot as plt  # start-up time: as above
 
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.2))
-    lat = np.asarray(data["net_latency"], float) * 1e3
+    # sample 0 is the lockstep start (it waits for the robots); beyond the 99.9th
+    # percentile, one overflow bin, counted in the label
+    lat = np.asarray(data["net_latency"], float)[1:] * 1e3
+    top = float(np.nanpercentile(lat, 99.9))
     for i in range(lat.shape[1]):
         x = lat[:, i][np.isfinite(lat[:, i])]
-        axes[0].hist(x, bins=80, histtype="step", log=True, label=f"robot {i}")
+        over = int(np.sum(x > top))
+        axes[0].hist(np.minimum(x, top), bins=80, histtype="step", log=True,
+                     label=f"robot {i} ({over} beyond {top:.2f} ms)")  # fmt: skip
     axes[0].set(xlabel="sample sent → command received (ms)", ylabel="periods")
-    axes[0].legend()
+    axes[0].legend(fontsize=8)
     if "tick_jitter" in data:
-        j = np.asarray(data["tick_jitter"], float) * 1e3
-        axes[1].hist(j[np.isfinite(j)], bins=80, log=True, color="C2")
+        j = np.asarray(data["tick_jitter"], float)[1:] * 1e3
+        j = j[np.isfinite(j)]
+        top = float(np.percentile(j, 99.9))
+        axes[1].hist(np.minimum(j, top), bins=80, log=True, color="C2",
+                     label=f"{int(np.sum(j > top))} beyond {top:.2f} ms")  # fmt: skip
+        axes[1].legend(fontsize=8)
     axes[1].set(xlabel="sample taken after its due time (ms)", ylabel="periods")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -180,7 +220,8 @@ def timing_figure(data: dict, path) -> Path:
 
 
 def run_robot(scenario, robot: int, *, duration: float | None = None, connect: str = ENDPOINT,
-              prefix: str = "pvfc", timeout: float = 5.0, log=print) -> int:  # fmt: skip
+              prefix: str = "pvfc", timeout: float = 5.0, priority: int = 0,
+              log=print) -> int:  # fmt: skip
     """Robot ``robot``'s process: its controller answering the plant's samples.
 
     Parameters
@@ -198,6 +239,8 @@ def run_robot(scenario, robot: int, *, duration: float | None = None, connect: s
     timeout : float
         Seconds without a sample before it stops
         (:class:`~pvfc.deploy.hardware.PlantSilentError`).
+    priority : int
+        As :func:`run_plant`'s.
     log : callable
         Where its messages go.
 
@@ -206,6 +249,7 @@ def run_robot(scenario, robot: int, *, duration: float | None = None, connect: s
     int
         The samples it answered.
     """
+    real_time_priority(priority)
     built, _ = split_loop(scenario, duration, controllers=False)
     rc = RobotController.from_scenario(built.scenario, robot)
     session = open_session(connect=connect)
