@@ -94,6 +94,8 @@ nav:
       - MuJoCo: mujoco.md
       - Studies on Dask: studies.md
       - Stability analysis and tuning: stability.md
+      - Robustness: robustness.md
+      - The paper's open questions: open-questions.md
       - Results, export and reports: results.md
       - Export to Foxglove and ROS 2: export.md
       - Command line: cli.md
