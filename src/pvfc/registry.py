@@ -80,6 +80,11 @@ class PartType:
     paced : bool
         (controllers) The law drives a reference with its own coordinates (the
         pseudo-time of a self-paced path).
+    per_robot : bool
+        (controllers) Each robot runs the per-robot PVFC step of
+        :mod:`pvfc.control.decentralized` (its flywheel state and gains) on its own
+        signals: the ``schedule:`` section changes those gains per robot and
+        ``network.split`` cuts the period between the robots and the plant.
     traced : bool
         (plants) The plant is a JAX function of its parameters inside the compiled
         loop: the robots, payload and initial state are traced (scenarios differing in
@@ -101,6 +106,7 @@ class PartType:
     build: Callable | str
     passive: bool = False
     paced: bool = False
+    per_robot: bool = False
     traced: bool = False
     modulable: bool = False
     part: Callable | str | None = None
@@ -332,7 +338,7 @@ def load_plugins(modules: str | None = None) -> None:
 
 def register_controller(
     name: str, config: type, build: Callable | str, *, passive: bool = False,
-    paced: bool = False, replace: bool = False,
+    paced: bool = False, per_robot: bool = False, replace: bool = False,
 ) -> PartType:  # fmt: skip
     """Register a controller type (``controller.type: NAME``).
 
@@ -352,6 +358,9 @@ def register_controller(
         the analysis accepts it.
     paced : bool
         It drives a self-paced reference (``field.type: figure_eight``).
+    per_robot : bool
+        Its robots run :mod:`pvfc.control.decentralized`'s per-robot step (the
+        ``schedule:`` section and ``network.split`` need it; :class:`PartType`).
     replace : bool
         Replace a type of that name registered before.
 
@@ -360,8 +369,9 @@ def register_controller(
     PartType
     """
     return PARTS.register(
-        PartType("controller", name, config, build, passive=passive, paced=paced), replace=replace
-    )
+        PartType("controller", name, config, build, passive=passive, paced=paced,
+                 per_robot=per_robot), replace=replace,
+    )  # fmt: skip
 
 
 def register_sensor(name: str, config: type, build: Callable | str, *,

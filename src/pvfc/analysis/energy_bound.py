@@ -28,8 +28,11 @@ from __future__ import annotations
 import math
 from functools import partial
 
+import jax
 import jax.numpy as jnp
 import numpy as np
+
+from pvfc.control.objectlevel import point_mass_pvfc
 
 
 def heating(c, v, qF, V, dV, energy, MF, gamma, cov) -> float:
@@ -126,10 +129,6 @@ def law_heating(c, v, qF, V, dV, energy, MF, gamma, cov) -> float:
     float
         W.
     """
-    import jax
-
-    from pvfc.control.objectlevel import point_mass_pvfc
-
     def tau(x):
         f = partial(jnp.asarray, dtype=float)
         return point_mass_pvfc(f(c), x, f(qF), f(V), f(dV), f(energy), f(MF), f(gamma))[0]

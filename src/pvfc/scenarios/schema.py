@@ -1550,7 +1550,7 @@ class NetworkSpec(Model):
             raise ValueError(
                 f"network.max_delay = {self.max_delay:g} s is over 10 000 periods of buffer"
             )
-        if self.split and scenario.controller.type != "decentralized":
+        if self.split and not PARTS.part("controller", scenario.controller.type).per_robot:
             raise ValueError("network.split needs controller.type = decentralized")
 
 
@@ -1652,7 +1652,8 @@ class Scenario(Model):
             self.field.type == "obstacles" and self.field.field.type == "figure_eight"
         )  # fmt: skip
         check_schedule(self.schedule, self.duration, paced,
-                       self.controller.type == "decentralized", field_spec)  # fmt: skip
+                       PARTS.part("controller", self.controller.type).per_robot,
+                       field_spec)  # fmt: skip
         if self.network is not None:
             self.network.consistent(self)
         if self.duration < self.timing.period * self.timing.log_every:
@@ -1688,7 +1689,7 @@ def n_robots(s: Scenario) -> int:
 # (`pvfc validate`) does not (start-up time); the registry imports them on first build.
 _BUILD = "pvfc.scenarios.build"
 register_controller("decentralized", DecentralizedSpec, f"{_BUILD}:_decentralized",
-                    passive=True, paced=True)  # fmt: skip
+                    passive=True, paced=True, per_robot=True)  # fmt: skip
 register_controller("centralized", CentralizedSpec, f"{_BUILD}:_centralized", passive=True)
 register_controller("tracking", TrackingSpec, f"{_BUILD}:_tracking")
 register_sensor("suite", SensorsSpec, f"{_BUILD}:_sensor_suite")
