@@ -34,12 +34,11 @@ from pvfc.control.decentralized import (
     friction_compensation,
     object_from_robot,
 )
+from pvfc.control.schedule_keys import VALUES
 from pvfc.params import pytree_dataclass
 
 Array = jax.Array
 
-#: the values a change may set, in the order of :class:`CompiledSchedule`'s columns
-VALUES = ("energy_ref", "energy", "gamma_ref", "Kp", "Kd", "v_I")
 #: trigger kinds (:class:`CompiledSchedule`'s ``kind``)
 TRIGGERS = ("at", "near", "pseudo_time", "laps", "after")
 #: ``ε`` of the supply torque ``P q̇_F/(q̇_F² + ε)`` ((rad/s)²)

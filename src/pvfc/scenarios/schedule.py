@@ -32,11 +32,11 @@ from __future__ import annotations
 
 from typing import Annotated
 
-import jax.numpy as jnp
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field, ValidationError, model_validator
 
-from pvfc.control.scheduled import VALUES, CompiledSchedule
+from pvfc.control.schedule_keys import VALUES
+from pvfc.safeio.render import quote
 from pvfc.scenarios.base import Model
 
 Positive = Annotated[float, Field(gt=0)]
@@ -189,6 +189,8 @@ def check_schedule(changes: list[ChangeSpec], duration: float, paced: bool,
         if c.set.field is not None and field_spec is not None:
             try:
                 spec = field_spec(c.set.field)
+            except ValidationError as e:
+                raise ValueError(_field_errors(e, i, c.set.field.get("type"))) from None
             except ValueError as e:
                 raise ValueError(f"schedule[{i}].set.field: {e}") from None
             n_paced += spec.type == "figure_eight"
@@ -218,7 +220,7 @@ def check_schedule(changes: list[ChangeSpec], duration: float, paced: bool,
             )
 
 
-def compile_schedule(changes: list[ChangeSpec]) -> CompiledSchedule:
+def compile_schedule(changes: list[ChangeSpec]):
     """The section as :class:`CompiledSchedule` arrays: :data:`VALUES`' columns, then,
     with field changes, one weight column per field (the scenario's first, then each
     change's ``set.field`` in order, :func:`schedule_fields`).
@@ -258,10 +260,28 @@ def compile_schedule(changes: list[ChangeSpec]) -> CompiledSchedule:
             j = len(VALUES) + 1 + sum(d.set.field is not None for d in changes[:k])
             value[k, len(VALUES):], mask[k, len(VALUES):] = 0.0, 1.0
             value[k, j] = 1.0
+    import jax.numpy as jnp  # start-up: validating a schedule needs no JAX
+
+    from pvfc.control.scheduled import CompiledSchedule  # start-up: as above
+
     return CompiledSchedule(
         kind=jnp.asarray(kind), arg=jnp.asarray(arg), ramp=jnp.asarray(ramp),
         value=jnp.asarray(value), mask=jnp.asarray(mask),
     )  # fmt: skip
+
+
+def _field_errors(err: ValidationError, i: int, kind) -> str:
+    """A ``set.field``'s errors, one line each with its dotted path from the scenario's
+    top (``schedule.0.set.field.center.0: …``), as the loader names a section's."""
+    lines = []
+    for e in err.errors(include_url=False)[:10]:
+        loc = [str(x) for x in e["loc"]]
+        if loc and loc[0] == str(kind):  # the discriminated member's tag
+            loc = loc[1:]
+        msg = e["msg"].removeprefix("Value error, ")
+        lines.append(f"schedule.{i}.set.field{''.join('.' + x for x in loc)}: {msg} "
+                     f"(got {quote(e.get('input'))})")  # fmt: skip
+    return "\n".join(lines)
 
 
 def schedule_fields(changes: list[ChangeSpec]) -> list:

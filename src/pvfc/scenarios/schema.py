@@ -594,7 +594,10 @@ def field_spec(d: dict):
     """
     from pydantic import TypeAdapter  # only schedules with field changes need it
 
-    return TypeAdapter(Scenario.model_fields["field"].annotation).validate_python(d)
+    # with the field's own FieldInfo: its discriminator picks the member by ``type``, so
+    # an error names that member's key (not one "unknown key" per other member)
+    info = Scenario.model_fields["field"]
+    return TypeAdapter(Annotated[info.annotation, info]).validate_python(d)
 
 
 # -- controllers ----------------------------------------------------------------------

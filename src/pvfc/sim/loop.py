@@ -271,7 +271,7 @@ class ClosedLoop(Compiled, Streams):
                     raise ValueError(f"log entry {k!r} is declared by two parts")
                 out[k] = tuple(shape)
         out["u"] = (self.n, 2)
-        if getattr(self, "network", None) is not None:
+        if self.network is not None:
             out["net_command_age"] = (self.n,)
         missing = variables.logged_signals() - set(out)
         if missing:
