@@ -136,7 +136,7 @@ def _rows(duration):
     return {**dict(zip(ROWS, b.results, strict=True)), "4096 counts": enc}, loop
 
 
-@pytest.mark.slow
+@pytest.mark.long  # five 60 s runs without the guard (pytest -m long)
 def test_the_bound_holds_in_every_row_of_the_noise_table():
     """60 s of the paper's design without the guard (docs/passivity.md's table): per
     robot, the measured rise ≤ the summed bound ≤ 10 × the rise (slow: five 60 s runs)."""

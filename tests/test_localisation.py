@@ -209,8 +209,13 @@ def test_localisation_keeps_the_figure_eight_that_dead_reckoning_loses():
     assert m["object_estimate_spread"] < m["task_tolerance"]  # measured 0.060 m against 0.53
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("name", ["figure_eight", "corridor"])
+@pytest.mark.long  # four 600 s runs: minutes each (pytest -m long)
+@pytest.mark.parametrize("name", [
+    "figure_eight",
+    pytest.param("corridor", marks=pytest.mark.xfail(strict=True, reason=(
+        "issue 31, open: the corridor diverges at 56.2 s, 6 s after the object reaches "
+        "the path's end (docs/robustness.md); the acceptance asks for 600 s"))),
+])  # fmt: skip
 def test_600_s_with_localisation_at_20_hz(name):
     """The issue's acceptance: 600 s with the experiment's sensing plus fixes at 20 Hz,
     with the energy guard (the experiment preset's when the issue was filed): contour

@@ -58,7 +58,7 @@ def test_the_map_table_and_cell_lookup():
     assert set(AXES) == {"I_b,mu", "h,mu"}
 
 
-@pytest.mark.slow
+@pytest.mark.long  # the warm-up, a continuation and two 30 s runs: 15 min under load
 def test_ib_2_mu_2_is_stable_but_not_reached_from_rest():
     """The issue's cell, checked by runs (slow: the paper's warm-up, continuation to the
     cell and two 30 s runs): the steady motion is stable, the run started there

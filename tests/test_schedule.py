@@ -240,7 +240,7 @@ def _experiment_eight(correction: dict, duration: float):
     )  # fmt: skip
 
 
-@pytest.mark.slow  # two 100 s runs with the experiment's sensing: minutes under load
+@pytest.mark.long  # two 100 s runs with the experiment's sensing: minutes (pytest -m long)
 def test_map_matching_keeps_the_copies_closer_under_the_experiments_sensing():
     """100 s of the figure eight with the experiment's sensing (docs/missions.md): the
     pull alone leaves the copies 0.31 rad apart; with each robot's offset matched to

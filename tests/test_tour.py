@@ -45,7 +45,7 @@ def test_tour_reaches_the_start_and_switches_with_exact_bookkeeping():
     assert _identity(r) < 1e-9  # J
 
 
-@pytest.mark.slow  # 150 s of continuous timing: minutes of wall time
+@pytest.mark.long  # 150 s of continuous timing: minutes of wall time (pytest -m long)
 def test_tour_acceptance():
     """Issue 33's acceptance with exact signals, continuous timing: the energy identity
     through every change to 1e-9 J; the object within 0.02 m of each active path after
