@@ -194,7 +194,10 @@ def test_the_analysis_configures_on_first_use(tmp_path):
 @pytest.mark.slow
 def test_a_study_in_a_fresh_process_computes_in_float64(tmp_path):
     """A fresh process's sweep (its chunks configure: :func:`pvfc.study.run.run_chunk`)
-    gives the metrics a float64 run of the variant gives, bit for bit (52 s here)."""
+    gives the metrics a float64 run of the variant gives (52 s here): to 1e-14, not bit
+    for bit, since a batch lane's sines and cosines are the vectorised ones (within 1 ulp
+    of glibc's, :func:`pvfc.scenarios.batch.vector_sin`; measured 1.5e-16 rad in the
+    orientation error's rms); a float32 lane would be ~1e-7 off."""
     study = {"name": "tiny", "base": "paper", "set": {"duration": 0.2, "metrics.last": 0.2},
              "grid": {"controller.mu": [1.0, 1.5]}, "chunk_size": 2}  # fmt: skip
     body = f"""
@@ -208,7 +211,7 @@ def test_a_study_in_a_fresh_process_computes_in_float64(tmp_path):
              for k in ("contour_error_rms", "orientation_error_rms", "max_torque")}}
     """
     got = _fresh(body, tmp_path)
-    assert got["x64"] and set(got["check"].values()) == {0.0}, got
+    assert got["x64"] and max(map(abs, got["check"].values())) <= 1e-14, got
 
 
 def test_float64_switched_off_is_an_error_not_a_float32_result(tmp_path):
