@@ -606,7 +606,13 @@ class DecentralizedController(FlywheelSteps):
         return state._replace(flywheel=qF)
 
     def _outputs(self, params, state, meas, t):
-        v = jnp.full(self.n, self.v_I(t))
+        return self._law(params, state, meas, jnp.full(self.n, self.v_I(t)))
+
+    def _law(self, params, state, meas, v):
+        """Every robot's law at internal-force set-points ``v`` (plus the friction
+        compensation from the believed values): the ``(ControlOutput, accel)`` of
+        :func:`control_all` (:class:`~pvfc.control.scheduled.ScheduledController`
+        calls it with its scheduled gains and ``v``)."""
         out, accel = control_all(self.reference, params, meas, state, v)
         if self.compensate:
             comp = jax.vmap(friction_compensation)(

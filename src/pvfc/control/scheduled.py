@@ -30,8 +30,6 @@ from pvfc.control.decentralized import (
     DecentralizedController,
     FlywheelState,
     RobotController,
-    control_all,
-    friction_compensation,
     object_from_robot,
 )
 from pvfc.control.schedule_keys import VALUES
@@ -262,14 +260,8 @@ class ScheduledController(DecentralizedController):
         k, v, power, stored, rates = self.scheduled(params, state, meas, t)
         if guard:  # the ceiling is the energy to store, so the guard keeps the supply
             state = self._guarded(dataclasses.replace(params, energy=stored), state, meas)
-        plain = FlywheelState(state.flywheel, state.reference)
-        out, accel = control_all(self.reference, k, meas, plain, v)
-        if self.compensate:
-            comp = jax.vmap(friction_compensation)(
-                params.robot, meas.eta, params.comp_viscous, params.comp_coulomb,
-                params.comp_smoothing,
-            )  # fmt: skip
-            out = out._replace(u=out.u + comp)
+        # the scheduled gains k leave the robots and the compensation's values as they are
+        out, accel = self._law(k, FlywheelState(state.flywheel, state.reference), meas, v)
         q = state.flywheel
         tau_s = power * q / (q * q + SUPPLY_FLOOR)
         log = self._log(out, state)
