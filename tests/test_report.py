@@ -94,9 +94,9 @@ def probe(page: Path, tmp: Path) -> dict:
 def opens_within(page: Path, tmp: Path, first: dict, limit_ms: float, tries: int = 3) -> None:
     """Assert that the page reaches its load event within ``limit_ms`` in one of ``tries``
     loads (``first``: the probe already taken). The fastest of a few loads, as a
-    benchmark takes it: the other pytest worker compiling on the second core slowed a
-    load past 5 s in CI (5167 ms, a 3.5 MB page of 8 rows), which says nothing about
-    the page."""
+    benchmark takes it: one load took 5167 ms in CI (a 3.5 MB page of 8 rows) that
+    loads well under 5 s here; the cause is a guess, not measured (the other pytest
+    worker compiling on the second core), and a single load says little about the page."""
     times = [first["load_ms"]]
     while min(times) > limit_ms and len(times) < tries:
         times.append(probe(page, tmp)["load_ms"])
