@@ -77,6 +77,27 @@ def test_a_new_loop_of_the_same_program_finds_it_and_a_damaged_file_is_compiled_
     assert program.stat().st_size > 1000
 
 
+def test_loops_of_one_program_text_but_other_trees_keep_programs_of_their_own(store):
+    """An empty leaf changes the arguments' tree, not the program: the two loops must
+    not share a file (the stored tree rebuilds the arguments; another layout's crashed
+    the process, SIGSEGV, in CI at 28ee3a4)."""
+
+    def f(x, extra):
+        return x * 2.0 + 1.0
+
+    x = jnp.arange(3.0)
+    a_args, b_args = (x, None), (x, (None, None))
+    lower_a = lambda: jax.jit(f).lower(*a_args)  # noqa: E731
+    lower_b = lambda: jax.jit(f).lower(*b_args)  # noqa: E731
+    assert lower_a().as_text() == lower_b().as_text()  # one program text
+    aot.compiled_chunk("a", 1, a_args, lower_a)
+    aot.compiled_chunk("b", 1, b_args, lower_b)
+    assert len(list(store.glob("*.bin"))) == 2
+    for structure, args, lower in (("a", a_args, lower_a), ("b", b_args, lower_b)):
+        loaded = aot.compiled_chunk(structure, 1, args, lower)  # from its file
+        assert np.asarray(loaded(*args)).tobytes() == np.asarray(x * 2.0 + 1.0).tobytes()
+
+
 def test_a_program_with_a_custom_call_is_not_stored(store):
     """The continuous loop solves with LAPACK (a custom call): its ``.ref`` says so, and
     each process compiles it (a loaded copy would crash in a new process, below)."""

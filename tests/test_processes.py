@@ -310,8 +310,9 @@ def test_hardware_template_drives_the_plant_process(tmp_path):
     assert not np.any(np.asarray(r.data["net_zero_torque"]))
 
 
-def _seqs_seen(ep, prefix, robot, until, timeout=LIMIT):
-    """Wait until robot's sensor key has carried sample ``until`` (a peer listening)."""
+def _seqs_seen(ep, prefix, robot, until, timeout=LIMIT) -> int:
+    """Wait until robot's sensor key has carried sample ``until`` (a peer listening); the
+    last sample seen."""
     seen = []
     session = open_session(connect=ep)
     try:
@@ -325,6 +326,7 @@ def _seqs_seen(ep, prefix, robot, until, timeout=LIMIT):
         sub.undeclare()
     finally:
         session.close()
+    return max(seen)
 
 
 @pytest.mark.slow  # a robot process restarted mid-run compiles again: about 1 min loaded
@@ -339,6 +341,10 @@ def test_robot_killed_and_restarted(tmp_path):
     _seqs_seen(ep, "kill", 1, 100)
     bots[1].kill()
     bots[1].wait(timeout=60)
+    # the plant goes on without robot 1 (its robot_timeout, 2 s, passed) before the new
+    # process starts: a restart quicker than the timeout (a warm cache) is never missed
+    at = _seqs_seen(ep, "kill", 1, 0)
+    _seqs_seen(ep, "kill", 1, at + 50)
     again = _pvfc("robot", "paper", "--robot", "1", "--duration", "30", "--connect", ep,
                   "--prefix", "kill")  # fmt: skip
     for b in (bots[0], again):

@@ -9,7 +9,8 @@ paper`` on the 2-core machine. This module keeps the compiled chunk itself
 ~0.12 s) in two levels:
 
 * ``PROGRAM.bin``, the executable, named by the lowered program (its StableHLO text
-  without locations) and what else its compilation depends on (:func:`_machine`: the
+  without locations), its arguments' and results' trees, and what else its compilation
+  depends on (:func:`_machine`: the
   versions of Python, JAX, jaxlib, NumPy, SciPy and ml_dtypes, the XLA backend and the
   host CPU's features, ``XLA_FLAGS`` and JAX's configuration);
 * ``LOOP.ref``, naming the program of a loop chunk by what is known without tracing
@@ -23,6 +24,14 @@ callback) is never stored: XLA registers the call's target when JAX lowers it, s
 process that loads the program without lowering it would call a null pointer. Its
 ``.ref`` holds :data:`UNSTORABLE` (as for a program that cannot be serialized), and
 every process compiles it through JAX's cache as before.
+
+The trees are part of a program's name because the file holds them and JAX rebuilds the
+arguments with the stored one: two loops whose trees differ only by empty leaves (a
+``None`` a new version of a part's state added) lower to the same program text, and a
+process that loaded the other's file unflattened its arguments through a tree of
+another layout: ``std::bad_cast`` or SIGSEGV inside ``deserialize_and_load`` (the
+plugin test's ``pvfc run``, CI at 28ee3a4: every one of the 66 files stored by the
+session-10 sources crashed a current process, each of the 79 stored since loaded).
 
 A loop seen before loads its program without tracing; a new loop (another gain, say:
 a parameter, not part of the program) is traced and lowered and finds the program of
@@ -57,7 +66,7 @@ from pvfc.safeio.atomic import atomic_path
 #: programs kept (~0.85 MB each, ~220 MB in all; a test suite run compiles ~60); the least
 #: recently used beyond are removed
 MAX_PROGRAMS = 256
-_FORMAT = b"pvfc-aot-2"
+_FORMAT = b"pvfc-aot-3"  # 3: trees in the program's name (2's files never found)
 #: the ``.ref`` of a loop whose program is not stored (a custom call; not serializable)
 UNSTORABLE = "none"
 #: what a process computes once for its keys: the fixed environment, the source digest
@@ -237,7 +246,7 @@ def compiled_chunk(structure: str | None, length: int, args, lower):
         # registration and crashes in it (the continuous-timing loop's solve: SIGSEGV)
         _try_write(ref, UNSTORABLE)
         return lowered.compile()
-    name = _digest(text, _machine())
+    name = _digest(text, str(lowered.in_tree), str(lowered.out_tree), _machine())
     compiled = _load(d / f"{name}.bin")
     if compiled is not None:
         _try_write(ref, name)
