@@ -144,7 +144,8 @@ def test_log_round_trip_and_determinism(robot0, tmp_path):
 def test_payload_from_the_attached_run():
     """The payload's mass and inertia from the robots' encoders, joint encoders and
     force sensors (filter 10/(s+10), 0.2 N noise): within 3 standard errors, the mass
-    within 1 %, the inertia within 5 % (measured: 0.1 % and 3 %)."""
+    within 1 %, the inertia within 5 % (measured at b502abf: +0.33 % and +3.6 %, 0.51 and
+    1.1 standard errors)."""
     _, pr = load_protocol()
     robots, friction, payload = _truth("experiment")
     rec = attached_record(robots, friction, payload, pr)
@@ -165,8 +166,9 @@ def test_unidentifiable_named():
 def test_identify_command_and_the_loop_closed(tmp_path):
     """``pvfc identify LOG.nc --out model.yaml`` on the full protocol (both robots, the
     payload); `experiment` run with that snippet: the dead-reckoning drift at 60 s at
-    least 5x smaller than with the nominal model (measured: 2000x), contour and
-    orientation errors within 20 % of the run with the true model (measured: -3 %, -2 %);
+    least 5x smaller than with the nominal model (measured at b502abf: 2200x, 2700x),
+    contour and orientation errors within 20 % of the run with the true model (measured:
+    +0.6 %, +2.0 %);
     the identification deterministic, both robots' parameters and the payload's within 3
     standard errors."""
     import yaml
@@ -227,8 +229,9 @@ def test_snippet_is_a_controller_model_and_report_names_all(robot0):
 
 
 def test_cli_bad_log_is_exit_2(tmp_path):
-    """``pvfc identify`` of a missing file or of a netCDF file that is no log: exit 2,
-    the message names the file; nothing written."""
+    """``pvfc identify`` of a missing file or of a netCDF file that is no log, or an
+    ``--out`` that cannot take the snippet (a folder, not YAML, the log itself): exit 2,
+    the message names the file; nothing written, the log left as it was."""
     import xarray as xr
     from typer.testing import CliRunner
 
@@ -241,3 +244,13 @@ def test_cli_bad_log_is_exit_2(tmp_path):
     r = runner.invoke(app, ["identify", str(tmp_path / "other.nc"), "--out", str(tmp_path / "m.yaml")])
     assert r.exit_code == 2 and "not an identification log" in r.output
     assert not (tmp_path / "m.yaml").exists()
+    before = (tmp_path / "other.nc").read_bytes()
+    for target, says in ((tmp_path, "is a folder"), (tmp_path / "m.txt", "must end in .yaml or .yml"),
+                         (tmp_path / "other.nc", "must end in")):  # fmt: skip
+        r = runner.invoke(app, ["identify", str(tmp_path / "other.nc"), "--out", str(target)])
+        assert r.exit_code == 2 and "--out" in r.output and says in r.output, r.output
+    (tmp_path / "other.yaml").symlink_to(tmp_path / "other.nc")
+    r = runner.invoke(app, ["identify", str(tmp_path / "other.nc"), "--out", str(tmp_path / "other.yaml")])
+    assert r.exit_code == 2 and "an input of this command" in r.output, r.output
+    assert (tmp_path / "other.nc").read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["other.nc", "other.yaml"]

@@ -29,6 +29,8 @@ from pvfc.identify.runs import Friction, Protocol, excitation_record, odometry_r
 from pvfc.models.payload import Payload, rod
 from pvfc.models.robot import RobotParams, nomad_scout
 from pvfc.runtime import ensure_x64
+from pvfc.safeio.atomic import write_text
+from pvfc.safeio.places import check_file
 from pvfc.scenarios.load import load_scenario
 
 __all__ = [
@@ -274,11 +276,17 @@ def identify_to_file(log: str | Path, out: str | Path | None = None) -> str:
     Raises
     ------
     ValueError
-        The log is missing or not in the layout of :mod:`pvfc.identify.log`.
+        The log is missing or not in the layout of :mod:`pvfc.identify.log`, or ``out``
+        cannot take the snippet (a folder, not ``.yaml``/``.yml``, the log itself, an
+        unwritable folder: :func:`pvfc.safeio.places.check_file`), checked before any
+        work; the snippet is written atomically, so a failure leaves no file under
+        ``out``'s name.
     """
     path = Path(log)
     if not path.is_file():
         raise ValueError(f"LOG {path}: no such file (an identification log, .nc)")
+    if out is not None:
+        check_file(out, "--out", suffixes=(".yaml", ".yml"), inputs=(path,))
     try:
         log_data = read_log(path)
     except (OSError, KeyError) as e:
@@ -286,5 +294,5 @@ def identify_to_file(log: str | Path, out: str | Path | None = None) -> str:
     result = identify(log_data)
     snippet = result.snippet()
     if out is not None:
-        Path(out).write_text(snippet)
+        write_text(out, snippet)
     return result.report() + "\n\n" + snippet
