@@ -319,3 +319,50 @@ def test_site_in_chromium(tmp_path):
                 shutil.copy(png, DOCS / "figures" / f"site_{name}.png")
     finally:
         server.shutdown()
+
+
+# -- the strict build refuses a broken page ----------------------------------------------
+def _build_pages(tmp: Path, pages: dict[str, str]) -> subprocess.CompletedProcess:
+    """The project's mkdocs.yml (strict, its link validation, mkdocstrings as configured)
+    on ``pages`` alone: no hooks, no tutorials, the site and pages in ``tmp``."""
+    import yaml
+
+    cfg = yaml.safe_load((ROOT / "mkdocs.yml").read_text(encoding="utf-8"))
+    for key in ("hooks", "exclude_docs"):
+        cfg.pop(key, None)
+    docs = tmp / "docs"
+    docs.mkdir(parents=True)
+    for name, text in pages.items():
+        (docs / name).write_text(text, encoding="utf-8")
+    cfg.update(docs_dir=str(docs), site_dir=str(tmp / "site"), nav=list(pages))
+    (handlers,) = [p["mkdocstrings"]["handlers"] for p in cfg["plugins"]
+                   if isinstance(p, dict) and "mkdocstrings" in p]  # fmt: skip
+    handlers["python"]["paths"] = [str(ROOT / "src")]
+    (tmp / "mkdocs.yml").write_text(yaml.safe_dump(cfg), encoding="utf-8")
+    env = dict(os.environ, NO_MKDOCS_2_WARNING="1")
+    return subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "-f",
+                           str(tmp / "mkdocs.yml")], capture_output=True, text=True,
+                          env=env, timeout=300)  # fmt: skip
+
+
+@pytest.mark.slow
+def test_a_broken_link_or_reference_fails_the_strict_build(tmp_path):
+    """Issue 36's acceptance: with the project's configuration a link to a missing page,
+    a missing anchor, an unknown cross-reference and an unknown ``:::`` target each fail
+    the build, named in its output; the same pages without the breaks build."""
+    pytest.importorskip("mkdocstrings")
+    good = {"index.md": "# Home\n\nSee [the other page](other.md#a-section) and "
+                        "[`pvfc.simulate`][pvfc.simulate].\n",
+            "other.md": "# Other\n\n## A section\n\n::: pvfc.simulate\n"}  # fmt: skip
+    ok = _build_pages(tmp_path / "good", good)
+    assert ok.returncode == 0, ok.stderr[-3000:]
+    links = {**good, "index.md": good["index.md"] + "[gone](no-such-page.md), "
+             "[no anchor](other.md#no-such-anchor), [`pvfc.no_such`][pvfc.no_such]\n"}
+    bad = _build_pages(tmp_path / "links", links)
+    said = bad.stdout + bad.stderr
+    assert bad.returncode != 0 and "Aborted with 3 warnings in strict mode" in said, said[-3000:]
+    for what in ("'no-such-page.md'", "'#no-such-anchor'", "'pvfc.no_such'"):
+        assert what in said, (what, said[-3000:])
+    missing = {**good, "other.md": good["other.md"] + "\n::: pvfc.no_such_function\n"}
+    ref = _build_pages(tmp_path / "ref", missing)
+    assert ref.returncode != 0 and "pvfc.no_such_function" in ref.stderr, ref.stderr[-3000:]
