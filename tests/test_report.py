@@ -5,7 +5,7 @@ DOM), the page is loaded within 5 s, a screenshot is not blank, and the display
 reduction keeps every trace's extremes.
 
 ``PVFC_DOCS_FIGURES=1`` also copies the screenshot into docs/figures/report.png
-(README, "Results in Foxglove and the browser")."""
+(the README's pictures, under "What it can do")."""
 
 from __future__ import annotations
 
