@@ -177,7 +177,7 @@ def experiment_sensing(name: str, duration: float, localisation=None):
     them, and its sensors; optionally each robot's external pose sensor
     (``sensors.localisation``). The task's own plant and law otherwise: the experiment's
     friction, compensated 6 % low without the guard (1250b10), diverges on the corridor's
-    600 s with and without localisation (docs/robustness.md), a cause outside sensing."""
+    600 s with and without localisation (docs/robustness.md)."""
     ex = pvfc.load_scenario("experiment").model_dump()
     return pvfc.load_scenario(
         name, robots=ex["robots"], sensors={**ex["sensors"], "localisation": localisation},
@@ -213,8 +213,9 @@ def test_localisation_keeps_the_figure_eight_that_dead_reckoning_loses():
 @pytest.mark.parametrize("name", [
     "figure_eight",
     pytest.param("corridor", marks=pytest.mark.xfail(strict=True, reason=(
-        "issue 31, open: the corridor diverges at 56.2 s, 6 s after the object reaches "
-        "the path's end (docs/robustness.md); the acceptance asks for 600 s"))),
+        "issue 31, open: the corridor diverges at 56.2 s, its orientation lost to the "
+        "wheel-velocity tracking loop's lag at 300 rad/s (docs/robustness.md, "
+        "test_the_corridors_growing_swing_is_the_tracking_loops_lag); 600 s asked"))),
 ])  # fmt: skip
 def test_600_s_with_localisation_at_20_hz(name):
     """The issue's acceptance: 600 s with the experiment's sensing plus fixes at 20 Hz,
@@ -231,6 +232,32 @@ def test_600_s_with_localisation_at_20_hz(name):
     assert m["contour_error_max"] < 0.05
     _, lost = _simulate(guarded(None))
     assert lost
+
+
+@pytest.mark.slow  # reason: one 30 s corridor loop compiled (~1 min), run at two bandwidths
+def test_the_corridors_growing_swing_is_the_tracking_loops_lag():
+    """The corridor with the experiment's sensing, 20 Hz fixes and the guard: with the
+    wheel-velocity tracking loop at its 300 rad/s the rod's orientation error grows (a
+    1.25 Hz swing: 0.048 rad rms over 4–8 s, 0.16 over 24–28 s, measured), at 500 rad/s
+    it does not (0.040, 0.033); the bandwidth is a parameter, so both run one program
+    (docs/robustness.md, "Why the corridor diverges")."""
+
+    def swing(bandwidth):
+        s = pvfc.load_scenario(
+            experiment_sensing("corridor", 30.0, {"rate": 20.0}),
+            "controller.energy_guard=true", f"sensors.encoders.bandwidth={bandwidth}",
+        )  # fmt: skip
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            r = pvfc.simulate(s)
+        e = np.asarray(r.data["object_phi"]) - np.asarray(r.data["phi_desired"])
+        rms = lambda a, b: float(np.sqrt(np.mean(e[round(a / T) : round(b / T)] ** 2)))  # noqa: E731
+        return rms(4.0, 8.0), rms(24.0, 28.0)
+
+    early, late = swing(300.0)
+    assert late > 3.0 * early and late > 0.12  # measured 0.048 → 0.16
+    early, late = swing(500.0)
+    assert late < early < 0.05  # measured 0.040 → 0.033
 
 
 def test_a_heading_correction_does_not_reach_the_observers_estimate():
