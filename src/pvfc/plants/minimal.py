@@ -271,18 +271,49 @@ class MinimalPlant:
         log : dict
             Entries of :meth:`log_layout` at the period's start.
         """
+        return self._step(params, state, u, t, period, wrench, analog)
+
+    def step_integrating(
+        self, params, state: MinimalState, u, t, period, integrand, wrench=None, analog=None
+    ):  # fmt: skip
+        """:meth:`step`, and the integral over the period of ``integrand`` by the same
+        Runge–Kutta stages (its weights ``b`` at every stage of every substep), as the
+        work integrals are (:mod:`pvfc.sim.budget`'s energy budget).
+
+        Parameters
+        ----------
+        params, state, u, t, period, wrench, analog
+            As :meth:`step`.
+        integrand : callable
+            ``integrand(P, s, d, lam, u, w) -> (K,) array`` at a stage: the bound
+            :class:`~pvfc.models.Plant` ``P``, the stage's :class:`PlantState` ``s``, its
+            derivative ``d``, the joint forces ``λ`` (N, 2), the held torques and the
+            external wrench (``None`` without one).
+
+        Returns
+        -------
+        state, analog_y, log
+            As :meth:`step` (the same values).
+        integral : (K,) array
+            ``∫ integrand dt`` over ``[t, t + period]``.
+        """
+        return self._step(params, state, u, t, period, wrench, analog, integrand)
+
+    def _step(self, params, state, u, t, period, wrench, analog, integrand=None):
         P = self._bind(params)
         s = state.q
         h = period / self.substeps
         env = None if wrench is None else wrench.state
         y_an = None if analog is None else analog.y
+        n = 3 if integrand is None else 4  # the integral rides along as a fourth state
 
         def f(tt, y, u, env):
-            ss, ya, _ = y
+            ss, ya = y[0], y[1]
             w = self._wrench(wrench, tt, ss, env)
             d, lam = P.dynamics(ss, u, w)
             dya = None if analog is None else analog.rate(ya, self._truth(P, ss, lam, d.nu))
-            return d, dya, self._power(P, ss, d, u, w)
+            out = (d, dya, self._power(P, ss, d, u, w))
+            return out if integrand is None else (*out, integrand(P, ss, d, lam, u, w))
 
         w0 = self._wrench(wrench, t, s, env)
         d0, lam0 = P.dynamics(s, u, w0)
@@ -290,17 +321,21 @@ class MinimalPlant:
         def sub(i, y):
             # the held torques ride in the loop state rather than being a loop invariant
             # (XLA may sink invariants into the body; measured ~4 % faster this way)
-            y, held = y[:3], y[3:]
+            y, held = y[:n], y[n:]
             return (*self.method.step(lambda tt, yy: f(tt, yy, *held), t + i * h, y, h), *held)
 
-        s1, y1, work1, _, _ = jax.lax.fori_loop(
-            0, self.substeps, sub, (s, y_an, state.work, u, env)
-        )
+        y0 = (s, y_an, state.work)
+        if integrand is not None:
+            shape = jax.eval_shape(lambda: integrand(P, s, d0, lam0, u, w0))
+            y0 = (*y0, jnp.zeros(shape.shape, shape.dtype))
+        res = jax.lax.fori_loop(0, self.substeps, sub, (*y0, u, env))
+        s1, y1, work1 = res[:3]
         log = {
             "xo": s.xo, "phi": s.phi, "nu": s.nu, "theta": s.theta, "beta": s.beta,
             "lam": lam0, "wrench": jnp.zeros(3) if w0 is None else w0, "work": state.work,
         }  # fmt: skip
-        return MinimalState(s1, work1, lam0, d0.nu), y1, log
+        out = MinimalState(s1, work1, lam0, d0.nu), y1, log
+        return out if integrand is None else (*out, res[3])
 
     # -- continuous timing: the plant as a vector field ----------------------------
     def derivative(self, params, state: MinimalState, u, t, wrench=None):
