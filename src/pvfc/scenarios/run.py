@@ -15,6 +15,7 @@ from pvfc.scenarios.build import (
 )
 from pvfc.scenarios.checks import run_checks
 from pvfc.scenarios.load import ScenarioError, load_scenario
+from pvfc.sim.budget import BudgetLoop
 from pvfc.sim.driver import make_driver, steps_itself
 from pvfc.sim.metrics import compute_metrics
 from pvfc.sim.result import Result, make_result
@@ -112,6 +113,63 @@ def run_loop(built: Built, progress=None, sink=None):
 
         return run_in_process(built, progress)
     return built.loop.run(progress, sink)
+
+
+def energy_budget(
+    scenario, *, duration: float | None = None, progress=None, check: bool = True
+) -> Result:
+    """Run a scenario with the exact energy budget of its robots' virtual energies
+    (:mod:`pvfc.sim.budget`, docs/passivity.md): its :class:`Result` holds the variables
+    ``budget_<term>`` (J since ``t = 0``, :data:`pvfc.sim.budget.TERMS`) beside the plain
+    run's, which are the same arrays.
+
+    Parameters
+    ----------
+    scenario
+        A :class:`Scenario`, a preset name or a file path.
+    duration
+        Override of the simulated time (s).
+    progress
+        Optional callback ``(stage, done, total)``.
+    check
+        Run the pre-run checks (as :func:`simulate_scenario`).
+
+    Returns
+    -------
+    Result
+
+    Raises
+    ------
+    ScenarioError
+        For a scenario the budget does not split (naming its key: ``plant.type``,
+        ``controller.type``, ``schedule``, ``field.type``, ``network``).
+    """
+    s = load_scenario(scenario) if not hasattr(scenario, "model_dump") else scenario
+    if duration is not None:
+        s = load_scenario(s, duration=duration)
+    c = s.controller
+    refused = [
+        (s.plant.type != "minimal", f"plant.type = {s.plant.type}", "minimal"),
+        (c.type != "decentralized", f"controller.type = {c.type}", "decentralized"),
+        (bool(s.schedule), "schedule (set)", "no schedule"),
+        (s.network is not None and not s.network.ideal, "network (a command channel)",
+         "no network section (the torques applied in the period they are computed)"),
+    ]  # fmt: skip
+    for bad, what, allowed in refused:
+        if bad:
+            raise ScenarioError(f"the energy budget cannot split {what}; it needs {allowed}")
+    built = build_checked(s)
+    try:
+        loop = BudgetLoop(built.loop)
+    except ValueError as e:
+        raise ScenarioError(f"field.type = {s.field.type}: {e}") from None
+    findings, margins = run_checks(built)
+    if check:
+        refuse_errors(findings)
+        for f in findings:
+            cat = PredictedUnstableWarning if f.check == "margins" else UserWarning
+            warnings.warn(f"{f.check}: {f.message}", cat, stacklevel=2)
+    return result_of(loop.run(progress), built, margins.to_dict())
 
 
 def scenario_metrics(result: Result) -> dict:

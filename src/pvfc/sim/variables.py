@@ -113,6 +113,21 @@ REGISTRY: tuple[Variable, ...] = (
              "tick_jitter", None, True),
     Variable("net_command_age", TR, "1", "periods since the sample of the command applied (channel)",
              "net_command_age", None, True),
+    # the energy budget (pvfc.sim.budget, docs/passivity.md): the change of the summed virtual
+    # energy since t = 0 split by cause, J; the terms sum to sum_i E_i(t) - sum_i E_i(0)
+    *(Variable(f"budget_{name}", T, "J", f"energy budget: {text}", "budget", k, True)
+      for k, (name, text) in enumerate((
+          ("environment", "the environment's work on the object's translation"),
+          ("friction", "wheel friction left by the compensation, and the castor's rolling resistance"),
+          ("estimate_tau", "(v - v_hat) . tau: the velocity estimate's error against the PVFC force"),
+          ("estimate_loop", "the other estimates: orientation commands, phi observer, own pose and twist"),
+          ("estimate_offset", "sum of c_i (v_hat_i^2 - v^2)/2 (squared norms), now minus at t = 0"),
+          ("force_sensing", "the minor loop's measured joint force against the true one"),
+          ("model", "believed payload mass and robots against the true ones"),
+          ("saturation", "torque cut by the saturation"),
+          ("sampling", "zero-order hold and the flywheel's explicit update"),
+          ("guard", "energy removed by the energy guard"),
+      ))),
 )  # fmt: skip
 
 BY_NAME: dict[str, Variable] = {v.name: v for v in REGISTRY}
