@@ -139,3 +139,38 @@ def test_what_the_budget_does_not_split_is_refused_naming_its_key(sets, key):
 def test_a_self_paced_path_is_refused():
     with pytest.raises(ScenarioError, match=r"field\.type"):
         energy_budget(pvfc.load_scenario("figure_eight"), duration=0.1)
+
+
+# -- the energy guard in continuous timing (issue 28, deliver 5) ---------------------------
+def test_the_guard_acts_in_continuous_timing(continuous_push):
+    """The guard is applied at every period's start in continuous timing too (it was
+    skipped there: guarded and unguarded runs were identical): each robot's logged
+    ``E_i`` stays at or below ``Ē_i``, and the budget books what it clipped, which with
+    exact signals is the environment's work (measured: −0.370 J against +0.370 J over 2 s,
+    their sum 2e-11 J; unguarded, ``ΣE`` keeps it all)."""
+    r, terms, resid = _budget("push", *EARLY_PUSH, *IDEAL, "controller.energy_guard=true",
+                              duration=2.0)  # fmt: skip
+    E = np.asarray(r.data["energy"])
+    ceiling = 0.5 * (1.0 + 0.5 * 2.0)  # Ē_i = c_i Ē_ref, c_i = μ + ρ_i m
+    assert np.max(E - ceiling) < 1e-12
+    assert resid < 1e-10
+    assert terms["environment"][-1] > 0.2
+    assert terms["guard"][-1] == pytest.approx(-terms["environment"][-1], abs=1e-10)
+    free, free_terms, _ = continuous_push
+    dE = np.asarray(free.data["energy"]).sum(axis=1)
+    assert dE[-1] - dE[0] == pytest.approx(free_terms["environment"][-1], abs=1e-10)
+
+
+@pytest.mark.slow  # reason: a continuous 1.5 s run with its compilation, ~20 s on 2 cores
+@pytest.mark.parametrize("ctype", ["decentralized", "centralized"])
+def test_the_plain_loop_guards_in_continuous_timing(ctype):
+    """The plain loop (not the budget's) applies it too, for both PVFC laws: the pushed
+    ``ΣE`` ends where it started (measured ±4e-15 J; unguarded +0.350 J)."""
+    s = pvfc.load_scenario("push", *IDEAL, "disturbances.0.start=0.5",
+                           f"controller.type={ctype}", "controller.energy_guard=true")  # fmt: skip
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = pvfc.simulate(s, duration=1.5)
+    E = np.asarray(r.data["energy"]).sum(axis=1)
+    assert r.data["env_work"][-1] > 0.3
+    assert np.max(np.abs(E - E[0])) < 1e-12

@@ -417,6 +417,31 @@ class Watched(Protocol):
 
 
 @runtime_checkable
+class Guarding(Protocol):
+    """A controller with an energy guard (docs/passivity.md): sampled, its :meth:`step`
+    applies it at every period's start; in continuous timing the loop does, through
+    :meth:`guard_state`, when :meth:`guarding` says the guard is on.
+
+    Parameters
+    ----------
+    params : pytree
+        The controller's parameters.
+    state : pytree
+        Its state at the period's start.
+    meas : Measurement
+        The exact signals there (the guard reads the velocities only).
+    t : scalar array
+        The period's start (s).
+    """
+
+    def guarding(self) -> bool:
+        """Whether the guard is on (static: the loop compiles it in or leaves it out)."""
+
+    def guard_state(self, params: Any, state: Any, meas: Measurement, t: Array) -> Any:
+        """The state after the guard."""
+
+
+@runtime_checkable
 class EstimatingSensors(Protocol):
     """Sensors whose state holds estimates the analysis treats by their symmetry
     (:mod:`pvfc.analysis`: the steady motion, its Floquet multipliers, the tuning's

@@ -524,8 +524,24 @@ class FlywheelSteps:
         )
         return new, out.u, self._log(out, state)
 
+    def guarding(self) -> bool:
+        """Whether the energy guard is on.
+
+        Implements :meth:`pvfc.parts.Guarding.guarding`.
+        """
+        return bool(self.guard)
+
+    def guard_state(self, params, state, meas, t):
+        """The state after the energy guard: in continuous timing the loop applies it at
+        every period's start, as :meth:`step` does sampled.
+
+        Implements :meth:`pvfc.parts.Guarding.guard_state`.
+        """
+        return self._guarded(params, state, meas)
+
     def law(self, params, state: FlywheelState, meas, t):
-        """The continuous-time law: torques, ``q̈_F = τ_F / M_F`` and the task's rate.
+        """The continuous-time law (the guard is the loop's at the period's start,
+        :meth:`guard_state`): torques, ``q̈_F = τ_F / M_F`` and the task's rate.
 
         Implements :meth:`pvfc.parts.Controller.law`.
         """

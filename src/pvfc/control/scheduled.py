@@ -284,6 +284,17 @@ class ScheduledController(DecentralizedController):
         )  # fmt: skip
         return new, out.u, log
 
+    def guard_state(self, params, state: ScheduleState, meas, t):
+        """The state after the energy guard, its ceiling the energy the schedule stores
+        at ``t`` (as :meth:`step`'s).
+
+        Implements :meth:`pvfc.parts.Guarding.guard_state`.
+        """
+        if not self.guard:
+            return state
+        stored = self.scheduled(params, state, meas, t)[3]
+        return self._guarded(dataclasses.replace(params, energy=stored), state, meas)
+
     def law(self, params, state: ScheduleState, meas, t):
         """The continuous-time law: torques and the rates of the flywheels (with the
         supply), the task's state, the timers and ``S_i``.

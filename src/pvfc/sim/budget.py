@@ -59,7 +59,8 @@ Terms (:data:`TERMS`; result variables ``budget_<term>``, J since ``t = 0``):
     object terms held over the period), and the flywheel's explicit update
     ``½ M_F (T τ_F / M_F)²`` (MODEL.md §9's ``½ c|Δv|²`` kind). Zero in continuous timing.
 ``guard``
-    ``½ M_F (q̇_F⁺² − q̇_F²)`` of every clip of the energy guard (docs/passivity.md).
+    ``½ M_F (q̇_F⁺² − q̇_F²)`` of every clip of the energy guard (docs/passivity.md), at
+    every period's start in both timings (:class:`pvfc.parts.Guarding`).
 
 Sampled timing evaluates the law's side (``τ_i``, ``ν_i``, the minor loop's variants) at the
 sample and the plant's side (``v``, ``λ``, ``M_r``, friction) at every stage; continuous
@@ -181,6 +182,20 @@ def _solve2(M, x):
 
 def _is(value, number) -> bool:
     return is_concrete(value) and float(value) == number
+
+
+def _clipped_and_castor(P, s, eta, u):
+    """The torques after the plant's saturation and the castors' rolling resistance as
+    generalized forces (N, 2), as :meth:`pvfc.models.Plant.dynamics` applies them."""
+    o = P.options
+    lim = o.torque_limit
+    clipped = u if _is(lim, float("inf")) else jnp.clip(u, -lim, lim)
+    if _is(o.castor_rolling, 0.0):
+        return clipped, jnp.zeros_like(u)
+    castor = jax.vmap(rb.castor_rolling_force, in_axes=(0, 0, 0, 0, None, None))(
+        P.robots, s.theta, s.beta, eta, o.castor_rolling, o.castor_smoothing
+    )
+    return clipped, castor
 
 
 class BudgetLoop(ClosedLoop):
@@ -318,7 +333,7 @@ class BudgetLoop(ClosedLoop):
     def _powers(self, p, H: Held, P, s, d, lam, u, w) -> Array:
         """The budget's powers (W, in :data:`TERMS`' order) at a stage: plant state ``s``,
         derivative ``d``, joint forces ``lam``, torques ``u``, wrench ``w``."""
-        kc, o = p.controller, P.options
+        kc = p.controller
         mu = kc.mu
         v, a = s.nu[:2], d.nu[:2]
 
@@ -334,17 +349,8 @@ class BudgetLoop(ClosedLoop):
         rho, g0, eta, Mr, Jx, G = jax.vmap(robot)(
             P.robots, P.attachments, s.theta, s.beta, lam, H.nu, mu
         )
-        rates = jax.vmap(rb.wheel_rates)(P.robots, eta)
-        eff = P.effective_torques(u, rates)
-        clipped = u if _is(o.torque_limit, float("inf")) else jnp.clip(
-            u, -o.torque_limit, o.torque_limit
-        )  # fmt: skip
-        if _is(o.castor_rolling, 0.0):
-            castor = jnp.zeros_like(u)
-        else:
-            castor = jax.vmap(rb.castor_rolling_force, in_axes=(0, 0, 0, 0, None, None))(
-                P.robots, s.theta, s.beta, eta, o.castor_rolling, o.castor_smoothing
-            )
+        eff = P.effective_torques(u, jax.vmap(rb.wheel_rates)(P.robots, eta))
+        clipped, castor = _clipped_and_castor(P, s, eta, u)
 
         def pw(x):
             # a generalized force x_i missing at robot i's wheels takes μ J_x M_r⁻¹ x_i
@@ -447,22 +453,26 @@ class BudgetLoop(ClosedLoop):
         def sub(i, y):
             return RK4.step(f, t + i * h, y, h)
 
+        cs0 = self.guarded(p, t, c.plant, c.controller)
         ps1, cs1, acc = jax.lax.fori_loop(
-            0, self.timing.substeps, sub, (c.plant, c.controller, jnp.zeros(NB))
+            0, self.timing.substeps, sub, (c.plant, cs0, jnp.zeros(NB))
         )
-        out0 = self.continuous_control(p, t, c.plant, c.controller, wrench)
-        u0, _, clog, _, tr0, w0, meas0 = out0
+        u0, _, clog, _, tr0, w0, meas0 = self.continuous_control(p, t, c.plant, cs0, wrench)
         X = self._offset(p, c.plant.q, clog["xo_dot_hat"])
         b = c.budget
         offset0 = jnp.where(k == 0, X, b.offset0)
-        row = b.total.at[_I["estimate_offset"]].set(X - offset0)
+        MF = p.controller.flywheel
+        guard = jnp.sum(0.5 * MF * (cs0.flywheel**2 - c.controller.flywheel**2))
+        # the guard at t = 0 acts before the logged E(0)
+        total = b.total.at[_I["guard"]].add(jnp.where(k > 0, guard, 0.0))
+        row = total.at[_I["estimate_offset"]].set(X - offset0)
         ps1 = plant.with_outputs(ps1, tr0)
         health = self.divergence.step(
             c.health, k, self.watched(ps1, cs1, c.analog, c.sensors), plant.truth(p.plant, ps1)
         )
         new = c._replace(
             plant=ps1, controller=cs1, env=env, health=health,
-            budget=BudgetState(b.total + acc, offset0),
+            budget=BudgetState(total + acc, offset0),
         )  # fmt: skip
         log = None
         if with_log:

@@ -31,7 +31,7 @@ import numpy as np
 
 from pvfc.integrators import RK4
 from pvfc.models.environment import Environment
-from pvfc.parts import Analog, ContinuousPlant, ContinuousSensors, Watched
+from pvfc.parts import Analog, ContinuousPlant, ContinuousSensors, Guarding, Watched
 from pvfc.runtime import require_x64
 from pvfc.sensors.suite import ideal_measurement
 from pvfc.sim import variables
@@ -252,6 +252,7 @@ class ClosedLoop(Compiled, Streams):
             )
         # the capabilities, read once: the period only asks these flags
         self._watch = tuple(isinstance(part, Watched) for part in (plant, controller, sensors))
+        self._guard = isinstance(controller, Guarding) and controller.guarding()
         self._layout = self._merge_layouts()
         self._signal_shapes: dict | None = None  # derived signal -> shape (signal_layout)
         self._carry_fn = None
@@ -386,10 +387,9 @@ class ClosedLoop(Compiled, Streams):
         def sub(i, y):
             return RK4.step(f, t + i * h, y, h)
 
-        ps1, cs1 = jax.lax.fori_loop(0, self.timing.substeps, sub, (c.plant, c.controller))
-        u0, _, clog, _, tr0, w0, meas0 = self.continuous_control(
-            p, t, c.plant, c.controller, wrench
-        )
+        cs0 = self.guarded(p, t, c.plant, c.controller)
+        ps1, cs1 = jax.lax.fori_loop(0, self.timing.substeps, sub, (c.plant, cs0))
+        u0, _, clog, _, tr0, w0, meas0 = self.continuous_control(p, t, c.plant, cs0, wrench)
         ps1 = self.plant.with_outputs(ps1, tr0)
         health = self.divergence.step(
             c.health, k, self.watched(ps1, cs1, c.analog, c.sensors),
@@ -401,6 +401,28 @@ class ClosedLoop(Compiled, Streams):
             plog = self.plant.continuous_log(c.plant, tr0, w0)
             log = {**plog, **self.sensors.continuous_log(tr0, meas0), **clog, "u": u0}
         return new, log
+
+    def guarded(self, p: LoopParams, t, ps, cs):
+        """The controller's state at a continuous period's start after its energy guard
+        (:class:`~pvfc.parts.Guarding`, when on), as its sampled :meth:`step` applies
+        it (docs/passivity.md); ``cs`` itself without one.
+
+        Parameters
+        ----------
+        p : LoopParams
+            The parameters.
+        t : scalar array
+            The period's start (s).
+        ps, cs
+            The plant's and the controller's states there.
+        """
+        if not self._guard:
+            return cs
+        # the guard reads the exact velocities only (not λ or φ̈: zeros stand for them)
+        meas = ideal_measurement(
+            self.plant.stage_truth(p.plant, ps), jnp.zeros((self.n, 2)), jnp.zeros(())
+        )  # fmt: skip
+        return self.controller.guard_state(p.controller, cs, meas, t)
 
     def watched(self, ps, cs, y, ss):
         """The states the divergence check watches: what each :class:`~pvfc.parts.Watched`
