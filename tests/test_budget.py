@@ -42,10 +42,10 @@ def continuous_push():
     ("name", "sets", "bound"),
     [
         # measured 5.0e-11 J (its largest, in the start-up's first second; the same over
-        # 60 s), 1.3e-11 J (push over its pulse): the integrator's O(h⁴) error, h = 1 ms;
+        # 60 s), 1.6e-14 J (push over its pulse): the integrator's O(h⁴) error, h = 1 ms;
         # the terms themselves are 1e-2 J
         ("experiment", (), 1e-10),
-        ("push", EARLY_PUSH, 1e-10),
+        ("push", EARLY_PUSH, 1e-12),
     ],
 )
 def test_the_terms_sum_to_the_energy_change_sampled(name, sets, bound):
@@ -68,7 +68,7 @@ def test_the_terms_sum_to_the_energy_change_sampled(name, sets, bound):
 
 def test_the_terms_sum_to_the_energy_change_continuous(continuous_push):
     """Continuous timing (the law at every stage, the algebraic loop closed exactly):
-    the identity holds to the integrator's error (measured 2.4e-11 J over 2 s)."""
+    the identity holds to the integrator's error (measured 2.2e-11 J over 2 s)."""
     _, _, resid = continuous_push
     assert resid < 1e-10
 
@@ -77,7 +77,7 @@ def test_the_terms_sum_to_the_energy_change_continuous(continuous_push):
 def test_the_terms_sum_to_the_energy_change_continuous_with_friction_and_a_model_error():
     """``experiment`` in continuous timing (ideal sensing; its friction, castor and
     believed robots kept): friction and the model error are the only terms, and they
-    sum to the change (measured 3.3e-12 J over 2 s)."""
+    sum to the change (measured 1.6e-11 J over 2 s)."""
     _, terms, resid = _budget("experiment", *IDEAL, duration=2.0)
     assert resid < 3e-11
     assert terms["friction"][-1] < -1e-3 and abs(terms["model"][-1]) > 1e-5
@@ -103,7 +103,7 @@ def test_with_exact_signals_and_no_friction_only_the_environment_is_left(continu
 @pytest.mark.slow  # reason: two more 2 s runs with their compilations, ~40 s on 2 cores
 def test_the_residual_is_the_integrators_fourth_order_error(continuous_push):
     """Halving the physics step divides the identity's residual by ~16 (RK4: measured
-    3.7e-10, 2.4e-11, 2.7e-12 J for 1, 2, 4 substeps of the 2 ms period)."""
+    3.6e-10 and 2.2e-11 J for 1 and 2 substeps of the 2 ms period)."""
     _, _, r2 = continuous_push
     _, _, r1 = _budget("push", *EARLY_PUSH, *IDEAL, "timing.substeps=1", duration=2.0)
     assert 10.0 < r1 / r2 < 25.0
