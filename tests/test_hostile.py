@@ -9,6 +9,8 @@ runner, the loader) because a subprocess costs a JAX import each.
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import json
 import math
 import os
@@ -1476,3 +1478,138 @@ def test_path_samples_bounded(tmp_path, no_simulation):
                  "  samples: 1000000000\n")  # fmt: skip
     r = runner.invoke(app, ["validate", str(f)])
     input_error(r, "field.samples", "10000")
+
+
+# -- issue 29, round two: the defects of the issue not covered above, and a new round ------
+@pytest.fixture
+def full_disk(small_disk):
+    """The small tmpfs filled to the last byte (root only: skipped elsewhere)."""
+    with contextlib.suppress(OSError), open(small_disk / "filler", "ab") as f:
+        while True:
+            f.write(b"\0" * 4096)
+            f.flush()
+    assert shutil.disk_usage(small_disk).free == 0
+    return small_disk
+
+
+@pytest.mark.parametrize("when", ["up front", "writing"])
+@pytest.mark.parametrize(
+    "args",
+    [["compare", "{res}", "--out", "c"], ["animate", "{res}", "--out", "a.gif"],
+     ["animate", "{res}", "--out", "a.mp4"], ["export-mjcf", "paper", "--out", "m.xml"],
+     ["analyze", "paper", "--json", "a.json"], ["plot", "{res}", "--out", "p"],
+     ["report", "{res}", "--out", "r.html"], ["export", "{res}", "--out", "e.mcap"],
+     ["sweep", "{study}", "--out", "s", "--workers", "0", "-q"]],
+    ids=lambda a: f"{a[0]} {a[-1] if a[0] != 'sweep' else ''}".strip(),
+)
+def test_full_disk_every_writer_exit_2_nothing_left(full_disk, base, args, when, monkeypatch):
+    """Issue 29 item 7 (compare, animate gave tracebacks; an MP4 was an empty file with
+    exit 0) and every other command that writes, refused by the estimate or failing in
+    the write itself (the estimate bypassed): exit 2 naming the device's reason, no
+    exception left for a finaliser (Pillow's GIF writer raised again from one), nothing
+    left on the full device."""
+    from pvfc.io import output as output_module
+    from pvfc.safeio import places
+
+    if when == "writing":
+        for m in (places, output_module):
+            monkeypatch.setattr(m, "_need_space", lambda *a: None)
+    unraisable: list = []
+    monkeypatch.setattr(sys, "unraisablehook", unraisable.append)
+    (full_disk.parent / "st.yaml").write_text(
+        "name: st\nbase: paper\nset: {duration: 0.2}\ngrid:\n  controller.mu: [1.0]\n")
+    subs = {"{res}": str(base / "result.nc"), "{study}": str(full_disk.parent / "st.yaml")}
+    monkeypatch.chdir(full_disk)
+    r = runner.invoke(app, [subs.get(a, a) for a in args])
+    input_error(r)
+    assert "No space left on device" in r.output or "free on that device" in r.output, r.output
+    gc.collect()
+    assert not unraisable, [u.exc_value for u in unraisable]
+    assert tree(full_disk) == {"filler"}
+
+
+@pytest.fixture
+def immutable_dir(tmp_path):
+    """A folder with the immutable attribute (``chattr +i``) on a tmpfs: even root cannot
+    create anything in it (root only: skipped elsewhere)."""
+    d = tmp_path / "imm"
+    d.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(d)],
+                      capture_output=True, check=False).returncode != 0:  # fmt: skip
+        pytest.skip("cannot mount a tmpfs here")
+    (d / "x").mkdir()
+    if subprocess.run(["chattr", "+i", str(d / "x")], capture_output=True,
+                      check=False).returncode != 0:  # fmt: skip
+        subprocess.run(["umount", str(d)], check=False)
+        pytest.skip("no chattr here")
+    yield d / "x"
+    subprocess.run(["chattr", "-i", str(d / "x")], check=False)
+    subprocess.run(["umount", str(d)], check=False)
+
+
+@pytest.mark.parametrize(
+    "args",
+    [["sweep", "{study}", "--out", "{d}/o", "--workers", "0", "-q"],
+     ["run", "paper", *SHORT, "--out", "{d}/o"], ["export-mjcf", "paper", "--out", "{d}/m.xml"],
+     ["tune", "paper", "--vary", "controller.Kd", "--out", "{d}/t.json"]],
+    ids=lambda a: a[0],
+)
+def test_immutable_output_folder_refused_before_work(immutable_dir, tmp_path, args, no_simulation):
+    """Issue 29 item 9: ``sweep --out`` in an immutable folder (and the other writers)."""
+    (tmp_path / "st.yaml").write_text(
+        "name: st\nbase: paper\nset: {duration: 0.2}\ngrid:\n  controller.mu: [1.0]\n")
+    argv = [a.replace("{d}", str(immutable_dir)).replace("{study}", str(tmp_path / "st.yaml"))
+            for a in args]  # fmt: skip
+    r = runner.invoke(app, argv)
+    input_error(r)
+    assert "writ" in r.output, r.output
+    assert list(immutable_dir.iterdir()) == []
+
+
+def test_plot_keeps_the_users_figures(base, tmp_path):
+    """``pvfc plot`` writes its figures by name into a folder: a file of that name the
+    user made or changed is refused up front, never replaced."""
+    res = tmp_path / "res"
+    shutil.copytree(base, res)
+    (res / "fig_energy.png").write_bytes(b"my retouched figure")
+    r = runner.invoke(app, ["plot", str(res / "result.nc")])
+    input_error(r, "fig_energy.png (changed)")
+    assert (res / "fig_energy.png").read_bytes() == b"my retouched figure"
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "fig_trajectories.png").write_bytes(b"mine")
+    r = runner.invoke(app, ["plot", str(res / "result.nc"), "--out", str(mine)])
+    input_error(r, "fig_trajectories.png", "not written by pvfc")
+    assert tree(mine) == {"fig_trajectories.png"}
+    (mine / "fig_trajectories.png").unlink()
+    (mine / "notes.txt").write_text("mine")  # other files of the user's: kept, figures added
+    r = runner.invoke(app, ["plot", str(res / "result.nc"), "--out", str(mine)])
+    assert r.exit_code == 0, r.output
+    assert (mine / "notes.txt").read_text() == "mine" and (mine / "fig_energy.png").is_file()
+
+
+@pytest.mark.parametrize(
+    "args,input_name",
+    [(["export-mjcf", "{f}", "--out", "{f}"], "s.yaml"),
+     (["export-mjcf", "{res}", "--out", "{res}"], "result.nc"),
+     (["tune", "{f}", "--vary", "controller.Kd", "--out", "{f}"], "s.json"),
+     (["analyze", "{f}", "--json", "{f}"], "s.json"),
+     (["identify", "{res}", "--out", "{res}"], "result.nc")],
+    ids=["export-mjcf yaml", "export-mjcf nc", "tune", "analyze", "identify"],
+)
+def test_single_file_outputs_never_replace_the_commands_input(base, tmp_path, args, input_name,
+                                                               no_simulation):
+    """``export-mjcf s.yaml --out s.yaml`` replaced the scenario file, ``identify log.nc
+    --out log.nc`` the log, ``tune s.json --out s.json`` the scenario (after the work):
+    refused before any work, the input unchanged."""
+    f = tmp_path / input_name
+    if input_name == "result.nc":
+        shutil.copy(base / "result.nc", f)
+    else:
+        f.write_text('{"name": "s", "duration": 0.2}\n')
+    before = f.read_bytes()
+    r = runner.invoke(app, [a.replace("{f}", str(f)).replace("{res}", str(f)) for a in args])
+    input_error(r, "an input of this command")
+    assert f.read_bytes() == before and tree(tmp_path) == {input_name}
+
+

@@ -231,7 +231,6 @@ def analyze_cmd(
     from pvfc.analysis.analyze import AnalysisError, analyze
     from pvfc.analysis.steady import SteadyStateError
     from pvfc.cli_render import check_number, print_analysis
-    from pvfc.safeio.atomic import write_text
     from pvfc.safeio.places import check_file
     from pvfc.scenarios.limits import MAX_SETTLE_S
 
@@ -239,7 +238,8 @@ def analyze_cmd(
     s, _ = _load(scenario, sets)
     with _input_errors(AnalysisError, SteadyStateError), warnings.catch_warnings():
         check_number(settle, "--settle", 0.0, MAX_SETTLE_S, low_open=True)
-        json_file and check_file(json_file, "--json", suffixes=(".json",))  # before the work
+        json_file and check_file(json_file, "--json", suffixes=(".json",), need_bytes=2**16,
+                                 inputs=[scenario])  # before the work; fmt: skip
         warnings.simplefilter("ignore")
         if roa is not None:
             from pvfc.analysis.roa import region_map
@@ -247,9 +247,9 @@ def analyze_cmd(
             a = region_map(s, roa)
             return out.print(_e(a.table()), highlight=False), json_file and a.write_json(json_file)
         a = analyze(s, start=start or None, settle=settle)
-    print_analysis(s.name, a, modes)
+        print_analysis(s.name, a, modes)
+        json_file and a.write_json(json_file)  # a full disk: exit 2, nothing written
     if json_file is not None:
-        write_text(json_file, json.dumps(a.to_dict(None), indent=2, default=float) + "\n")
         out.print(f"written: {_e(json_file)}", highlight=False)
     if not a.stable:
         raise typer.Exit(1)
@@ -290,7 +290,7 @@ def tune_cmd(
             warnings.simplefilter("ignore")
             res = tune(s, vary, objective=objective, bounds=bounds or None, steps=steps,
                        learning_rate=lr, mode=mode, holdout_seed=holdout_seed, out=out_file,
-                       progress=progress)  # fmt: skip
+                       progress=progress, inputs=[scenario])  # fmt: skip
     print_tune(s.name, res, out_file)
 
 
@@ -308,7 +308,7 @@ def export_mjcf(
     runtime.configure()
     s, _ = _load(scenario, sets)
     with _input_errors():
-        write_mjcf(s, out_file)
+        write_mjcf(s, out_file, inputs=[scenario])
     out.print(f"written: {_e(out_file)}", highlight=False)
 
 

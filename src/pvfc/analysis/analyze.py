@@ -17,6 +17,8 @@ from pvfc.analysis.steady import (
 )
 from pvfc.registry import PARTS
 from pvfc.runtime import Cache, configure
+from pvfc.safeio.atomic import write_text
+from pvfc.safeio.places import written
 from pvfc.scenarios import schema as sc
 from pvfc.scenarios.build import structure_of
 from pvfc.scenarios.checks import margins_of
@@ -207,6 +209,22 @@ class Analysis:
     def predicted_rate(self) -> float:
         """``−ln ρ / T`` (1/s): the decay rate of the slowest mode (negative: growth)."""
         return -float(np.log(self.spectral_radius)) / self.multipliers.period
+
+    def write_json(self, path) -> None:
+        """Write :meth:`to_dict` (every mode) as JSON, atomically (``analyze --json``).
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The file to (over)write.
+
+        Raises
+        ------
+        OutputError
+            The write failed (a full disk): nothing written.
+        """
+        with written(path, "--json"):
+            write_text(path, json.dumps(self.to_dict(None), indent=2, default=float) + "\n")
 
     def to_dict(self, n_modes: int | None = 12) -> dict:
         """Everything as plain JSON types.

@@ -27,6 +27,7 @@ import numpy as np
 
 from pvfc.analysis.grid import DEFAULT_AXES, StabilityMap, stability_map
 from pvfc.safeio.atomic import write_text
+from pvfc.safeio.places import written
 from pvfc.scenarios.load import ScenarioError
 
 UNSTABLE = "unstable steady motion"
@@ -154,7 +155,8 @@ class RegionMap:
         path : str or os.PathLike
             The file to (over)write.
         """
-        write_text(path, json.dumps(self.to_dict(), indent=2, default=float) + "\n")
+        with written(path, "--json"):  # a full disk: an OutputError, nothing written
+            write_text(path, json.dumps(self.to_dict(), indent=2, default=float) + "\n")
 
 
 def region_map(scenario="paper", axes: str | dict = "I_b,mu", *, duration: float = 30.0,

@@ -46,7 +46,7 @@ from pvfc.analysis.steady import neutral_on_slice
 from pvfc.fields.reference import desired_orientation
 from pvfc.runtime import configure
 from pvfc.safeio.atomic import write_text
-from pvfc.safeio.places import check_file
+from pvfc.safeio.places import check_file, written
 from pvfc.scenarios import schema as sc
 from pvfc.scenarios.limits import MAX_TUNE_STEPS
 from pvfc.scenarios.load import load_scenario
@@ -202,7 +202,8 @@ class TuneResult:
         path : str or os.PathLike
             The file to (over)write; its parent folders are created.
         """
-        write_text(path, json.dumps(self.to_dict(), indent=2, default=float) + "\n")
+        with written(path, "--out"):  # a full disk: an OutputError, nothing written
+            write_text(path, json.dumps(self.to_dict(), indent=2, default=float) + "\n")
 
 
 def parse_bounds(specs: Iterable[str]) -> dict[str, tuple[float, float]]:
@@ -442,6 +443,7 @@ def tune(
     holdout_seed: int | None = None,
     out=None,
     progress=None,
+    inputs=(),
 ) -> TuneResult:
     """Tune scenario values by gradient descent through the sampled simulation.
 
@@ -475,6 +477,8 @@ def tune(
         A JSON file for the :class:`TuneResult` (written after every step).
     progress
         Optional ``(step, steps, objective)`` callback.
+    inputs
+        Files the scenario was read from (``pvfc tune FILE``): ``out`` may not be one.
 
     Returns
     -------
@@ -497,7 +501,8 @@ def tune(
         raise ValueError("vary: give at least one key to tune")
     check_tune_options(steps, learning_rate, holdout_seed, bounds, vary)
     if out is not None:
-        check_file(out, "--out", suffixes=(".json",))  # before the gradients are compiled
+        check_file(out, "--out", suffixes=(".json",), inputs=inputs,
+                   need_bytes=2**16)  # before the gradients are compiled; fmt: skip
     built = build_checked(s)
     loop = built.loop
     tuning = tn.Tuning(built, vary)

@@ -9,12 +9,14 @@ value and what is allowed.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 from pathlib import Path
 
 from pvfc.io.folder import writable_folder
 from pvfc.io.netcdf import load_result
-from pvfc.io.output import OutputError, check_file, check_folder, record
+from pvfc.io.output import OutputError, check_file, check_folder, foreign_files, record
 from pvfc.runtime import configure
 from pvfc.safeio.render import quote
 from pvfc.scenarios.load import ScenarioError
@@ -54,12 +56,27 @@ def plot_file(result, out=None) -> list[Path]:
     result = Path(result)
     folder = check_folder(out if out is not None else result.parent, inputs=[result])
     res = load_result(result)
-    writable_folder(folder)
     if len(res.time) < 2:
         raise ScenarioError(f"{result}: one sample only; nothing to draw")
+    from pvfc.viz.figures import paper_figure_names  # start-up: matplotlib once drawing
+
+    names = paper_figure_names(res)
+    theirs = foreign_files(folder, names)
+    if theirs:  # a figure of the same name that pvfc did not write is the user's
+        raise OutputError(
+            f"--out {quote(str(folder))} holds {', '.join(map(quote, theirs))}, not written "
+            "by pvfc (or changed since), which the figures would replace: move them or "
+            "choose another --out"
+        )
+    made = not os.path.lexists(folder)
+    new = [n for n in names if not os.path.lexists(folder / n)]
+    writable_folder(folder)
     try:
         paths = res.plot(folder)
-    except OSError as e:
+    except OSError as e:  # a full disk: the figures drawn so far and the folder made go
+        for p in [*(folder / n for n in new), *([folder] if made else [])]:
+            with contextlib.suppress(OSError):
+                p.rmdir() if p == folder else p.unlink()
         raise OutputError(f"--out {folder}: cannot write the figures ({e.strerror or e})") from None
     written = [Path(p) for p in paths.values()]
     record(folder, written)  # a set's folder: the figures are pvfc's too
@@ -155,6 +172,8 @@ def animate_file(
             f"{n / 25:.0f} s to draw); at most {MAX_FRAMES} unless --max-frames is given: "
             "raise --speedup, lower --fps, or give --max-frames"
         )
+    # the space for the frames (about 16 kB each, GIF or MP4) before drawing
+    check_file(out, suffixes=(".gif", ".mp4"), inputs=[result], need_bytes=n * 2**14)
     writable_folder(out.parent)
     kw = dict(fps=fps, speedup=speedup, max_frames=max_frames)
     fallback = None

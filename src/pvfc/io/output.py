@@ -70,6 +70,7 @@ __all__ = [
     "clean_stale",
     "file_sha256",
     "finite_or_none",
+    "foreign_files",
     "read_manifest",
     "record",
     "safe_component",
@@ -226,6 +227,38 @@ def record(folder: os.PathLike | str, paths: Iterable[os.PathLike | str]) -> Non
         if folder in rp.parents and rp.is_file():
             files[rp.relative_to(folder).as_posix()] = _entry(rp)
     write_text(folder / MANIFEST, json.dumps({"pvfc_manifest": 1, "files": files}, indent=1))
+
+
+def foreign_files(folder: os.PathLike | str, names: Iterable[str]) -> list[str]:
+    """Those of ``names`` that exist in ``folder`` and are not pvfc's (not listed in
+    its :data:`MANIFEST` with their present size and SHA-256, or not a regular file):
+    files a command writing these names into the folder would replace.
+
+    Parameters
+    ----------
+    folder : str or path-like
+        The folder written into.
+    names : iterable of str
+        The files' names in it.
+
+    Returns
+    -------
+    list of str
+        In the order of ``names``; empty when each may be written.
+    """
+    folder = Path(folder)
+    files = read_manifest(folder) if folder.is_dir() else None
+    bad = []
+    for name in names:
+        p = folder / name
+        if not os.path.lexists(p):
+            continue
+        entry = (files or {}).get(name)
+        if p.is_symlink() or not p.is_file() or entry is None:
+            bad.append(name)
+        elif p.stat().st_size != entry["size"] or file_sha256(p) != entry["sha256"]:
+            bad.append(f"{name} (changed)")
+    return bad
 
 
 def unowned_entries(folder: Path) -> list[str]:

@@ -14,6 +14,7 @@ output first.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 from collections.abc import Iterable
@@ -21,7 +22,14 @@ from pathlib import Path
 
 from pvfc.safeio.render import quote
 
-__all__ = ["SPACE_MARGIN", "OutputError", "check_file", "check_folder", "why_not_written"]
+__all__ = [
+    "SPACE_MARGIN",
+    "OutputError",
+    "check_file",
+    "check_folder",
+    "why_not_written",
+    "written",
+]
 
 #: room kept free beyond an output's estimate (bytes): metadata, the figures' files
 SPACE_MARGIN = 16 * 2**20
@@ -99,7 +107,8 @@ def check_file(
     suffixes : iterable of str
         Allowed endings (``".gif"``); empty: any.
     inputs : iterable of str or path-like
-        The command's inputs: the output may not be one of them.
+        The command's inputs (a name that is no file, a preset's, is skipped): the
+        output may not be one of them.
     need_bytes : int
         The output's estimated size (refused when the device has less free space).
 
@@ -127,8 +136,8 @@ def check_file(
     if os.path.lexists(p) and not (p.is_file() or p.is_symlink()):
         raise OutputError(f"{option} {shown} exists and is not a regular file")
     real = Path(os.path.realpath(text))
-    for i in inputs:
-        if _contains(real, i):
+    for i in inputs:  # a preset's name among them is no file: nothing to replace
+        if os.path.lexists(i) and _contains(real, i):
             raise OutputError(
                 f"{option} {shown} is {quote(os.fspath(i))}, an input of this command; "
                 "choose another name"
@@ -192,6 +201,31 @@ def check_folder(
     return p
 
 
+@contextlib.contextmanager
+def written(path: os.PathLike | str, option: str = "--out"):
+    """Within the block, a failed write of ``path`` (a full disk, a folder made
+    read-only meanwhile) is an :class:`OutputError` naming ``option``, the place and the
+    system's reason, so that every command reports it as exit 2, in one line.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The output the block writes (an atomic write leaves nothing under its name).
+    option : str
+        The option that named it.
+
+    Raises
+    ------
+    OutputError
+        From any ``OSError`` in the block.
+    """
+    try:
+        yield
+    except OSError as e:
+        raise OutputError(
+            f"{option} {quote(os.fspath(path))}: cannot write it ({why_not_written(e)}); "
+            "nothing was written"
+        ) from None
 
 
 def why_not_written(e: OSError) -> str:

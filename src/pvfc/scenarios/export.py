@@ -7,6 +7,8 @@ payload, placed at its initial state, with the settings of ``plant.mujoco`` what
 
 from __future__ import annotations
 
+import os
+from collections.abc import Iterable
 from pathlib import Path
 
 from pvfc.plants.mjcf import generate_mjcf
@@ -55,7 +57,7 @@ def scenario_mjcf(s: Scenario) -> str:
     return xml
 
 
-def export_mjcf(s: Scenario, out) -> Path:
+def export_mjcf(s: Scenario, out, *, inputs: Iterable[str | os.PathLike] = ()) -> Path:
     """Write the scenario's MJCF (:func:`scenario_mjcf`) to ``out``, atomically.
 
     Parameters
@@ -64,6 +66,8 @@ def export_mjcf(s: Scenario, out) -> Path:
         A validated scenario.
     out : str or path-like
         The ``.xml`` file (its folder created).
+    inputs : iterable of str or path-like
+        The files the scenario was read from: ``out`` may not replace one.
 
     Returns
     -------
@@ -77,7 +81,7 @@ def export_mjcf(s: Scenario, out) -> Path:
     OutputError
         ``out`` cannot be a new file (:func:`pvfc.safeio.places.check_file`).
     """
-    out = check_file(out)  # before the model is built
+    out = check_file(out, inputs=inputs)  # before the model is built
     xml = scenario_mjcf(s)
     try:
         write_text(out, xml)

@@ -23,6 +23,7 @@ from pvfc.io.output import OutputError, OutputSet, finite_or_none
 from pvfc.registry import PARTS
 from pvfc.runtime import recorded_warnings
 from pvfc.safeio.atomic import write_text
+from pvfc.safeio.places import written
 from pvfc.scenarios.limits import check_limits
 from pvfc.scenarios.load import ScenarioError, load_scenario
 from pvfc.scenarios.run import scenario_metrics
@@ -190,14 +191,17 @@ def compare(
     with OutputSet.prepare(out, inputs=[p for p, _ in entries]) as oset:
         for ctype, s in planned:
             res = _run(s, ctype, on_warnings)
-            write_run(res, oset.staging / ctype, figures=False)
+            with written(out):  # a full disk: exit 2, the staging folder removed
+                write_run(res, oset.staging / ctype, figures=False)
             entries.append((out / ctype / "result.nc", res))
         rows = _labelled_rows(entries)
-        write_text(
-            oset.staging / "compare.json",
-            json.dumps(finite_or_none(rows), indent=2, allow_nan=False) + "\n",
-        )
-        names = compare_figures([r for _, r in entries], [r["label"] for r in rows], oset.staging)
+        with written(out):
+            write_text(
+                oset.staging / "compare.json",
+                json.dumps(finite_or_none(rows), indent=2, allow_nan=False) + "\n",
+            )
+            names = compare_figures([r for _, r in entries], [r["label"] for r in rows],
+                                    oset.staging)  # fmt: skip
         try:
             oset.commit()
         except OSError as e:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import errno
 import json
 import os
 import re
@@ -34,6 +35,7 @@ from pvfc.io.folder import inside, write_run
 from pvfc.io.output import OutputError, OutputSet, check_folder, summary_json
 from pvfc.runtime import configure, pin_thread
 from pvfc.safeio.atomic import atomic_path, write_text
+from pvfc.safeio.places import why_not_written
 from pvfc.safeio.render import clip, quote
 from pvfc.scenarios.batch import simulate_batch
 from pvfc.scenarios.limits import max_workers
@@ -519,8 +521,26 @@ def sweep(
     say = log or (lambda _msg: None)
     out = check_folder(out)  # before the study is expanded
     p = plan(study)
-    with _exclusive(out):
-        return _sweep(p, out, workers, scheduler, force, progress, say, t0)
+    made = not os.path.lexists(out)
+    try:
+        with _exclusive(out):
+            return _sweep(p, out, workers, scheduler, force, progress, say, t0)
+    except OSError as e:
+        if e.errno not in _WRITE_ERRORS and "No space left" not in str(e):
+            raise
+        if made:  # the folder it made goes again while it holds nothing
+            for d in (out / "chunks", out):
+                with contextlib.suppress(OSError):
+                    d.rmdir()
+        raise OutputError(
+            f"--out {quote(str(out))}: cannot write the study ({why_not_written(e)}); its "
+            "finished chunks are kept: the same command resumes"
+        ) from None
+
+
+#: the errors of a write the machine refused (a full disk or quota, a read-only or
+#: unwritable folder): an input error of the output place, not a crash
+_WRITE_ERRORS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM)
 
 
 @contextlib.contextmanager

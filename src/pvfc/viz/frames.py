@@ -4,6 +4,7 @@ the frames as a GIF or an MP4, atomically (:mod:`pvfc.viz.animation`,
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -55,11 +56,34 @@ def write_video(path: Path, frames: list, fps: int) -> Path:
 
     with atomic_path(path) as tmp:
         if path.suffix.lower() == ".gif":
-            imageio.mimsave(tmp, frames, format="GIF", duration=1.0 / fps, loop=0)
+            # encoded in memory, written by this process: a full disk is one OSError here
+            # (Pillow's writer, left open by it, raised again from its finaliser)
+            data = imageio.mimsave("<bytes>", frames, format="GIF", duration=1.0 / fps, loop=0)
+            with open(tmp, "wb") as f:
+                f.write(data)
         else:
             h, w = frames[0].shape[:2]
             frames = [f[: h - h % 2, : w - w % 2] for f in frames]
             imageio.mimsave(
                 tmp, frames, format="FFMPEG", fps=fps, codec="libx264", macro_block_size=1
             )
+            _check_mp4(tmp)
     return path
+
+
+def _check_mp4(path: str) -> None:
+    """Raise ``OSError`` when ffmpeg left ``path`` unfinished: it reports a full disk
+    on its own output and exits, and imageio returns as if the video were written (an
+    empty or truncated file, no ``moov`` index at its end)."""
+    import errno
+    import shutil
+
+    size = os.path.getsize(path)
+    with open(path, "rb") as f:
+        f.seek(max(0, size - 2**22))
+        tail = f.read()
+    if b"moov" not in tail:
+        full = shutil.disk_usage(os.path.dirname(os.path.abspath(path))).free < 2**20
+        raise OSError(errno.ENOSPC if full else errno.EIO,
+                      "No space left on device" if full else "ffmpeg did not finish the video")
+
