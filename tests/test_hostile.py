@@ -1613,3 +1613,45 @@ def test_single_file_outputs_never_replace_the_commands_input(base, tmp_path, ar
     assert f.read_bytes() == before and tree(tmp_path) == {input_name}
 
 
+def _log_with(path: Path, **attrs) -> Path:
+    with h5netcdf.File(path, "w") as h:
+        h.attrs.update(attrs)
+    return path
+
+
+@pytest.mark.parametrize("robots,words", [(-1, ["'robots' is -1", "from 1 to 1000"]),
+                                          (10**9, ["'robots' is 1000000000"]),
+                                          ("x", ["'robots' is 'x'"])])  # fmt: skip
+def test_identify_damaged_logs_exit_2(tmp_path, robots, words):
+    """A log's ``robots`` attribute of -1 raised a TypeError deep in the estimation."""
+    log = _log_with(tmp_path / "log.nc", robots=robots)
+    r = runner.invoke(app, ["identify", str(log), "--out", str(tmp_path / "m.yaml")])
+    input_error(r, "log.nc", "not an identification log", *words)
+    assert tree(tmp_path) == {"log.nc"}
+
+
+def test_identify_output_checked_before_the_work(tmp_path, monkeypatch):
+    """``--out`` a folder, or ``/``: refused before the log is read (it was a traceback
+    after the identification)."""
+    import pvfc.identify as ident
+
+    monkeypatch.setattr(ident, "read_log", _drawn)
+    log = _log_with(tmp_path / "log.nc", robots=1)
+    (tmp_path / "m").mkdir()
+    for out in (tmp_path / "m", Path("/")):
+        input_error(runner.invoke(app, ["identify", str(log), "--out", str(out)]), "is a folder")
+
+
+def test_identify_a_log_declaring_huge_arrays(tmp_path):
+    """A few kB declaring 700 M samples: 18 GB allocated before; refused unread now."""
+    with h5netcdf.File(tmp_path / "log.nc", "w") as h:
+        h.attrs["robots"] = 1
+        g = h.create_group("robot0/floor")
+        g.dimensions["time"] = 700_000_000
+        for n in ("time", "counts_right", "counts_left", "torque_right", "torque_left"):
+            g.create_variable(n, ("time",), dtype="f8", chunks=(1024,))
+    r = cli("identify", "log.nc", cwd=tmp_path, env={**ENV, "PVFC_MAX_MEMORY": "1G"},
+            timeout=120)  # fmt: skip
+    input_error(r, "log.nc", "declared", "GB")
+
+

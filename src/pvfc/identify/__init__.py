@@ -26,10 +26,14 @@ from pvfc.identify.excitation import Multisine
 from pvfc.identify.log import read_log, write_log
 from pvfc.identify.odometry import Calibration, umbmark
 from pvfc.identify.runs import Friction, Protocol, excitation_record, odometry_records
+from pvfc.io.netcdf import _check_declared_size
 from pvfc.models.payload import Payload, rod
 from pvfc.models.robot import RobotParams, nomad_scout
 from pvfc.runtime import ensure_x64
-from pvfc.scenarios.load import load_scenario
+from pvfc.safeio.atomic import write_text
+from pvfc.safeio.places import check_file, written
+from pvfc.safeio.render import clip
+from pvfc.scenarios.load import ScenarioError, load_scenario
 
 __all__ = [
     "NOT_IDENTIFIED",
@@ -274,17 +278,32 @@ def identify_to_file(log: str | Path, out: str | Path | None = None) -> str:
     Raises
     ------
     ValueError
-        The log is missing or not in the layout of :mod:`pvfc.identify.log`.
+        The log is missing, not in the layout of :mod:`pvfc.identify.log`, declares
+        arrays beyond the memory limit, or its data identify nothing; ``out`` cannot be
+        written or is the log (:class:`~pvfc.safeio.places.OutputError`).
     """
     path = Path(log)
     if not path.is_file():
         raise ValueError(f"LOG {path}: no such file (an identification log, .nc)")
+    if out is not None:  # before the work: a place the snippet can go, not the log
+        check_file(out, "--out", inputs=[path], need_bytes=2**16)
     try:
+        _check_declared_size(path, f"LOG {path}")  # a small file may declare huge arrays
         log_data = read_log(path)
+    except ScenarioError:
+        raise
     except (OSError, KeyError) as e:
         raise ValueError(f"LOG {path}: not an identification log ({e})") from e
-    result = identify(log_data)
+    except ValueError as e:
+        raise ValueError(f"LOG {path}: not an identification log: {e}") from None
+    try:
+        result = identify(log_data)
+    except (ArithmeticError, IndexError, KeyError, TypeError, np.linalg.LinAlgError) as e:
+        raise ValueError(
+            f"LOG {path}: cannot identify from it ({type(e).__name__}: {clip(str(e), 200)})"
+        ) from None
     snippet = result.snippet()
     if out is not None:
-        Path(out).write_text(snippet)
+        with written(out):
+            write_text(out, snippet)  # atomically
     return result.report() + "\n\n" + snippet

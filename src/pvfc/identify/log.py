@@ -25,6 +25,9 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from pvfc.safeio.render import clip
+from pvfc.scenarios.limits import MAX_ROBOTS
+
 __all__ = ["read_log", "write_log"]
 
 _WHEELS = ("right", "left")
@@ -110,11 +113,29 @@ def read_log(path: str | Path) -> dict:
     -------
     dict
         The form :func:`write_log` takes.
+
+    Raises
+    ------
+    KeyError, OSError
+        A group, variable or attribute of the layout is missing.
+    ValueError
+        Its ``robots`` attribute is not an integer from 1 to ``MAX_ROBOTS``.
     """
     with xr.open_dataset(path, engine="h5netcdf") as root:
         attrs = dict(root.attrs)
+    n = shown = attrs["robots"]
+    shown = shown.tolist() if hasattr(shown, "tolist") else shown  # not np.int64(…)
+    try:
+        n = int(n) if float(n) == int(n) else None
+    except (TypeError, ValueError, OverflowError):
+        n = None
+    if n is None or not 1 <= n <= MAX_ROBOTS:
+        raise ValueError(
+            f"its attribute 'robots' is {clip(repr(shown), 80)}; expected an "
+            f"integer from 1 to {MAX_ROBOTS}"
+        )
     robots = []
-    for i in range(int(attrs["robots"])):
+    for i in range(n):
         r = {}
         for run in ("floor", "lifted"):
             with xr.open_dataset(path, group=f"robot{i}/{run}", engine="h5netcdf") as ds:
