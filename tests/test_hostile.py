@@ -1655,3 +1655,41 @@ def test_identify_a_log_declaring_huge_arrays(tmp_path):
     input_error(r, "log.nc", "declared", "GB")
 
 
+def _no_wait(*args, **kwargs):
+    raise AssertionError("the plant or robot started waiting: its options were not refused first")
+
+
+@pytest.mark.parametrize(
+    "args,words",
+    [(["plant", "paper", "--deadline", "nan", "--realtime"], ["--deadline", "nan"]),
+     (["plant", "paper", "--deadline", "-1", "--realtime"], ["--deadline", "-1"]),
+     (["plant", "paper", "--late", "bogus", "--realtime"], ["--late", "bogus"]),
+     (["plant", "paper", "--listen", "garbage"], ["--listen", "garbage", "PROTOCOL/ADDRESS"]),
+     (["plant", "paper", "--out", "/"], ["--out", "root folder"]),
+     (["plant", "paper", "--out", "{u}"], ["--out", "result.nc", "did not write"]),
+     (["plant", "paper", "--out", "{u}/result.nc"], ["--out", "not a folder"]),
+     (["robot", "paper", "--robot", "0", "--timeout", "nan"], ["--timeout", "nan"]),
+     (["robot", "paper", "--robot", "0", "--timeout", "-5"], ["--timeout", "-5"]),
+     (["robot", "paper", "--robot", "0", "--timeout", "1e12"], ["--timeout", "3600"]),
+     (["robot", "paper", "--robot", "0", "--connect", "garbage"], ["--connect", "garbage"])],
+)
+def test_plant_and_robot_options_refused_before_waiting(tmp_path, monkeypatch, args, words):
+    """``pvfc plant``/``robot`` waited 300 s for the other side with a NaN deadline or
+    timeout, then (plant) wrote into any ``--out`` after the run: a user's folder's
+    ``result.nc`` replaced, a traceback for ``/`` or a file; a bad endpoint was a zenoh
+    traceback. All refused now before anything waits, nothing written."""
+    from pvfc.deploy import hardware, processes
+
+    monkeypatch.setattr(processes, "_serve", _no_wait)
+    monkeypatch.setattr(hardware, "drive", _no_wait)
+    monkeypatch.setattr(processes, "drive", _no_wait)
+    u = tmp_path / "u"
+    u.mkdir()
+    (u / "result.nc").write_bytes(b"the user's own result")
+    monkeypatch.chdir(tmp_path)
+    r = runner.invoke(app, [a.replace("{u}", str(u)) for a in [*args, "--duration", "0.1"]])
+    input_error(r, *words)
+    assert tree(tmp_path) == {"u", "u/result.nc"}
+    assert (u / "result.nc").read_bytes() == b"the user's own result"
+
+

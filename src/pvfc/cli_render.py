@@ -19,6 +19,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from pvfc.runtime import configure, distinct_warnings, recorded_warnings
+from pvfc.safeio.render import plain
 
 #: the command's exit codes: done, diverged, invalid input (or output), a differing re-run
 EXIT_OK, EXIT_DIVERGED, EXIT_INPUT, EXIT_DIFFERS = 0, 1, 2, 3
@@ -32,37 +33,6 @@ HEADLINE = ("contour_error_rms", "contour_error_max", "orientation_error_rms", "
             "internal_force_rms", "max_torque")  # fmt: skip
 #: the metrics of disturbed runs, shown after the energy drift
 DISTURBED = ("peak_contact_force", "environment_energy", "controller_energy", "recovery_time")
-
-
-#: characters a terminal acts on (C0 but tab, DEL, C1; the line and paragraph
-#: separators; bidirectional overrides and isolates that reorder what is shown),
-#: printed as escapes in every user string
-_CONTROL = {c: f"\\x{c:02x}" for c in (*range(0x20), 0x7F, *range(0x80, 0xA0)) if c != 0x09}
-_CONTROL.update({c: f"\\u{c:04x}"
-                 for c in (0x2028, 0x2029, *range(0x202A, 0x202F), *range(0x2066, 0x206A))})
-_CONTROL[0x0A] = "\\n"
-
-
-def plain(value, newlines: bool = False) -> str:
-    """``str(value)`` with the characters a terminal would act on written as escapes
-    (``ESC`` as ``\\x1b``: no clear screen, no window title, no colour).
-
-    Parameters
-    ----------
-    value
-        Anything; its ``str``.
-    newlines : bool
-        Keep line breaks (a report of several lines); else ``\\n`` too is escaped, so
-        that a name cannot start a line of its own (a forged ``error:`` line).
-
-    Returns
-    -------
-    str
-    """
-    s = str(value)
-    if newlines:
-        return "\n".join(line.translate(_CONTROL) for line in s.split("\n"))
-    return s.translate(_CONTROL)
 
 
 def text(value) -> str:

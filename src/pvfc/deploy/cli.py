@@ -47,14 +47,13 @@ def plant(
                       mode="realtime" if realtime else "lockstep", late=late, deadline=deadline,
                       priority=rt_priority)  # fmt: skip
     except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        raise typer.Exit(2) from None
+        _error(e, 2)
     except RuntimeError as e:  # robots that never answered
-        print(f"error: {e}", file=sys.stderr)
-        raise typer.Exit(4) from None
+        _error(e, 4)
     net = r.extra["network"]
     print(f"{r.status}: {net['periods']} periods, {100 * net['on_time']:.2f} % on time, "
-          f"latency median {net['latency_ms']['median']:.3f} ms; {out_dir / 'result.nc'}")  # fmt: skip
+          f"latency median {net['latency_ms']['median']:.3f} ms; "
+          f"{_text(out_dir / 'result.nc')}")  # fmt: skip
     raise typer.Exit(0 if r.status == "ok" else 1)
 
 
@@ -77,9 +76,27 @@ def robot(
         n = run_robot(scenario, index, duration=duration, connect=connect, prefix=prefix,
                       timeout=timeout, priority=rt_priority)  # fmt: skip
     except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        raise typer.Exit(2) from None
+        _error(e, 2)
     except PlantSilentError as e:
         print(str(e), file=sys.stderr)
         raise typer.Exit(4) from None
     print(f"robot {index}: answered {n} samples")
+
+
+def _text(value) -> str:
+    """A user string (a path, a message quoting values) with the characters a terminal
+    acts on escaped (:func:`pvfc.safeio.render.plain`)."""
+    from pvfc.safeio.render import plain  # start-up: as the commands, once one runs
+
+    return plain(str(value))
+
+
+def _error(e: Exception, code: int):
+    """``error: MESSAGE`` on standard error (escaped, the further lines indented), exit
+    ``code``."""
+    from pvfc.safeio.render import plain  # start-up: as the commands, once one runs
+
+    text = "\n  ".join(plain(line) for line in str(e).splitlines()) or type(e).__name__
+    print(f"error: {text}", file=sys.stderr)
+    raise typer.Exit(code) from None
+

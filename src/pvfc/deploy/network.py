@@ -49,9 +49,11 @@ from pvfc.deploy.message import (
     pack_sensors,
     unpack,
 )
+from pvfc.safeio.render import clip, quote
 
 __all__ = [
-    "RESEND_S", "Wire", "command_key", "end_key", "open_session", "publisher", "sensors_key",
+    "RESEND_S", "Wire", "check_endpoint", "command_key", "end_key", "open_session", "publisher",
+    "sensors_key",
 ]  # fmt: skip
 
 #: a lockstep sample is published again after this long without every answer (s)
@@ -82,16 +84,61 @@ def open_session(listen: str | None = None, connect: str | None = None):
     c.insert_json5("mode", '"peer"')
     c.insert_json5("scouting/multicast/enabled", "false")
     if listen:
-        c.insert_json5("listen/endpoints", json.dumps([listen]))
+        _endpoint(c, "listen", listen)
     if connect:
-        c.insert_json5("connect/endpoints", json.dumps([connect]))
+        _endpoint(c, "connect", connect)
         # a peer started before the plant listens keeps trying (zenoh's own retry; with
         # its default timeout of 0 it tries once and gives up)
         c.insert_json5("connect/timeout_ms", "100")
         c.insert_json5("connect/exit_on_failure", "false")
         c.insert_json5("connect/retry", json.dumps(
             {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5}))
-    return zenoh.open(c)
+    try:
+        return zenoh.open(c)
+    except zenoh.ZError as e:  # the port taken, an address not of this machine
+        where = f"--listen {quote(listen)}" if listen else f"--connect {quote(connect)}"
+        raise ValueError(f"{where}: zenoh cannot open it ({_zenoh_reason(e)})") from None
+
+
+def check_endpoint(endpoint: str, option: str) -> None:
+    """Refuse an endpoint zenoh cannot read (before any work).
+
+    Parameters
+    ----------
+    endpoint : str
+        E.g. ``tcp/127.0.0.1:7447``.
+    option : str
+        ``--listen`` or ``--connect``, for the message.
+
+    Raises
+    ------
+    ValueError
+        Naming the option, the value and the form zenoh expects.
+    """
+    import zenoh  # start-up time: as open_session
+
+    _endpoint(zenoh.Config(), option.lstrip("-"), endpoint)
+
+
+def _endpoint(config, key: str, endpoint: str) -> None:
+    import zenoh  # start-up time: as open_session
+
+    try:
+        config.insert_json5(f"{key}/endpoints", json.dumps([endpoint]))
+    except zenoh.ZError as e:
+        raise ValueError(
+            f"--{key} {quote(endpoint)}: not a zenoh endpoint; expected "
+            f"PROTOCOL/ADDRESS, e.g. {ENDPOINT} ({_zenoh_reason(e)})"
+        ) from None
+
+
+def _zenoh_reason(e) -> str:
+    """zenoh's message without its source location and debug structure."""
+    text = str(e)
+    for cut in (" at /", " at src/", ", location"):
+        text = text.split(cut)[0]
+    text = text.removeprefix('Json5Err(Message { msg: "').strip('"')
+    return clip(text, 200)
 
 
 def publisher(session, key: str):

@@ -12,6 +12,7 @@ process (:func:`~pvfc.deploy.hardware.drive` over a :class:`~pvfc.deploy.hardwar
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from pathlib import Path
@@ -21,8 +22,12 @@ import numpy as np
 from pvfc.deploy.controller import RobotController
 from pvfc.deploy.hardware import PlantLink, drive
 from pvfc.deploy.lockstep import PlantSide, robot_entries, run_split, split_loop
-from pvfc.deploy.network import ENDPOINT, Wire, open_session
+from pvfc.deploy.network import ENDPOINT, Wire, check_endpoint, open_session
+from pvfc.io.output import OutputSet
+from pvfc.safeio.places import written
+from pvfc.safeio.render import quote
 from pvfc.scenarios.checks import run_checks
+from pvfc.scenarios.limits import log_bytes
 from pvfc.scenarios.run import result_of
 
 __all__ = ["network_summary", "real_time_priority", "run_plant", "run_robot", "timing_figure"]
@@ -63,9 +68,63 @@ def run_plant(scenario, out_dir, *, duration: float | None = None, mode: str = "
     Result
         Its ``extra["network"]`` holds :func:`network_summary`.
     """
+    check_plant_options(mode, late, deadline, robot_timeout, listen)  # before any work
     real_time_priority(priority)  # before XLA and zenoh start their threads
     built, _ = split_loop(scenario, duration, controllers=False)
     loop = built.loop
+    # the output folder checked before the robots are waited for (a set, as ``pvfc run``)
+    oset = OutputSet.prepare(out_dir, need_bytes=log_bytes(built.scenario))
+    with oset:
+        result = _serve(built, loop, listen, prefix, mode, deadline, late, robot_timeout)
+        with written(out_dir):
+            result.save(oset.staging / "result.nc")
+            (oset.staging / "summary.json").write_text(json.dumps(
+                {"status": result.status, "metrics": result.metrics,
+                 "network": result.extra["network"]}, indent=2, default=float))  # fmt: skip
+            if mode == "realtime":
+                timing_figure(result.data, oset.staging / "net_timing.png")
+            oset.commit()
+    return result
+
+
+def check_plant_options(mode: str, late: str, deadline: float, robot_timeout: float,
+                        listen: str) -> None:  # fmt: skip
+    """Refuse :func:`run_plant`'s options before any work.
+
+    Parameters
+    ----------
+    mode, late : str
+        As :func:`run_plant`'s.
+    deadline, robot_timeout : float
+        Seconds, finite, in ``(0, MAX_WAIT_S]``.
+    listen : str
+        The zenoh endpoint (:func:`~pvfc.deploy.network.check_endpoint`).
+
+    Raises
+    ------
+    ValueError
+        Naming the option, the value and what is allowed.
+    """
+    if mode not in ("lockstep", "realtime"):
+        raise ValueError(f"mode must be lockstep or realtime, got {quote(mode)}")
+    if late not in ("hold", "drop"):
+        raise ValueError(f"--late must be hold or drop, got {quote(late)}")
+    _seconds(deadline, "--deadline", MAX_WAIT_S)
+    _seconds(robot_timeout, "robot_timeout", MAX_WAIT_S)
+    check_endpoint(listen, "--listen")
+
+
+#: the longest deadline or silence a process waits for (s)
+MAX_WAIT_S = 3600.0
+
+
+def _seconds(value: float, option: str, most: float) -> None:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and 0 < value <= most):
+        raise ValueError(f"{option} must be a number of seconds in (0, {most:g}], got {value!r}")
+
+
+def _serve(built, loop, listen, prefix, mode, deadline, late, robot_timeout):
+    """The plant's run against the robots, and its result."""
     plant = PlantSide(loop)
     width = sum(int(np.prod(loop.layout[n][1:])) for n in robot_entries(loop))
     session = open_session(listen=listen)
@@ -85,14 +144,6 @@ def run_plant(scenario, out_dir, *, duration: float | None = None, mode: str = "
     _, margins = run_checks(built)
     result = result_of(run, built, margins.to_dict())
     result.extra["network"] = network_summary(result.data, wire, mode)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    result.save(out / "result.nc")
-    (out / "summary.json").write_text(json.dumps(
-        {"status": result.status, "metrics": result.metrics, "network": result.extra["network"]},
-        indent=2, default=float))  # fmt: skip
-    if mode == "realtime":
-        timing_figure(result.data, out / "net_timing.png")
     return result
 
 
@@ -249,6 +300,8 @@ def run_robot(scenario, robot: int, *, duration: float | None = None, connect: s
     int
         The samples it answered.
     """
+    _seconds(timeout, "--timeout", MAX_WAIT_S)  # before any work
+    check_endpoint(connect, "--connect")
     real_time_priority(priority)
     built, _ = split_loop(scenario, duration, controllers=False)
     rc = RobotController.from_scenario(built.scenario, robot)
