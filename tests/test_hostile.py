@@ -1693,3 +1693,54 @@ def test_plant_and_robot_options_refused_before_waiting(tmp_path, monkeypatch, a
     assert (u / "result.nc").read_bytes() == b"the user's own result"
 
 
+@pytest.mark.parametrize("start,words", [("garbage", ["--start expects key.path=value", "garbage"]),
+                                         ("controller.mu=abc", ["--start", "controller.mu", "abc"])])
+def test_analyze_start_errors_name_the_option(start, words, no_simulation):
+    """Issue 29 item 8: ``analyze --start garbage`` named ``--set``."""
+    r = runner.invoke(app, ["analyze", "paper", "--start", start])
+    input_error(r, *words)
+    assert "--set" not in r.output
+
+
+def test_control_characters_escaped_by_run_and_sweep_report(study_dir, tmp_path):
+    """Issue 29 item 10 for ``run`` and ``sweep --report`` (``validate``: above)."""
+    name = "\x1b]0;pwned\x07\x1b[2Jok\nerror: forged"
+    r = runner.invoke(app, ["run", "paper", *SHORT[:2], "--no-figures", "--set",
+                            f"name={json.dumps(name)}", "--out", str(tmp_path / "o")])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    o = tmp_path / "study"
+    shutil.copytree(study_dir / "o", o)
+    m = json.loads((o / "manifest.json").read_text())
+    m["study"]["name"] = name
+    (o / "manifest.json").write_text(json.dumps(m))
+    r2 = runner.invoke(app, ["sweep", "--report", str(o), "--no-figures"])
+    assert r2.exit_code == 0, r2.output
+    for out in (r.output, r2.output):
+        assert not any(c in out for c in "\x1b\x07"), repr(out)
+        assert not any(line.startswith("error:") for line in out.splitlines()), out
+
+
+@pytest.mark.parametrize(
+    "assignment,words",
+    [("controller.type=[1]", ["controller.type", "[1]", "decentralized"]),
+     ("timing.substeps=1e9", ["integrator steps", "PVFC_MAX_STEPS"])],
+)
+def test_issue_29_bad_sets(assignment, words, no_simulation):
+    input_error(runner.invoke(app, ["validate", "paper", "--set", assignment]), *words)
+
+
+def test_a_cube_of_a_grid_and_more_workers_than_allowed(tmp_path, no_simulation):
+    """Issue 29 item 6: a 1000³ grid (refused by its count, not expanded) and ``--workers``
+    one above the bound (the issue's 200 on its machine)."""
+    vals = "[" + ", ".join(f"{1 + i / 1000:.3f}" for i in range(1000)) + "]"
+    body = "".join(f"  controller.{k}: {vals}\n" for k in ("mu", "Kd", "Kp"))
+    study = _study(tmp_path, "grid:\n" + body)
+    r = runner.invoke(app, ["sweep", study, "--out", str(tmp_path / "o"), "-q"])
+    input_error(r, "1e+09 variants", "PVFC_MAX_VARIANTS")
+    from pvfc.scenarios.limits import max_workers
+
+    study = _study(tmp_path, "samples: 2\n" + _MU)
+    r = runner.invoke(app, ["sweep", study, "--out", str(tmp_path / "o"), "--workers",
+                            str(max_workers() + 1), "-q"])  # fmt: skip
+    input_error(r, "--workers", "PVFC_MAX_WORKERS")
+    assert not (tmp_path / "o").exists()

@@ -19,10 +19,11 @@ from pvfc.registry import PARTS
 from pvfc.runtime import Cache, configure
 from pvfc.safeio.atomic import write_text
 from pvfc.safeio.places import written
+from pvfc.safeio.render import quote
 from pvfc.scenarios import schema as sc
 from pvfc.scenarios.build import structure_of
 from pvfc.scenarios.checks import margins_of
-from pvfc.scenarios.load import load_scenario, preset_names, validate
+from pvfc.scenarios.load import ScenarioError, load_scenario, preset_names, validate
 from pvfc.scenarios.run import build_checked
 
 #: the sensor noise keys the linearisation sets to zero (noise is an input, not a state)
@@ -271,6 +272,21 @@ def _as_scenario(scenario, sets) -> sc.Scenario:
     return load_scenario(scenario, *(sets or ()))
 
 
+def _start_of(s: sc.Scenario, start) -> tuple[sc.Scenario, object]:
+    """``(scenario, label)`` of ``start``: a :class:`~pvfc.scenarios.schema.Scenario`, or
+    ``key.path=value`` overrides of ``s`` (``--start``; an error names the option)."""
+    if isinstance(start, sc.Scenario):
+        return start, f"scenario {start.name}"
+    start = [start] if isinstance(start, str) else list(start)
+    for t in start:
+        if not isinstance(t, str) or "=" not in t or not t.split("=", 1)[0].strip():
+            raise ScenarioError(f"--start expects key.path=value, got {quote(t)}")
+    try:
+        return load_scenario(s, *start), start
+    except ScenarioError as e:
+        raise ScenarioError(f"--start: {e}") from None
+
+
 def analyze(
     scenario,
     *sets: str,
@@ -315,6 +331,8 @@ def analyze(
     t0 = _time.perf_counter()
     s = _as_scenario(scenario, sets)
     check_analysable(s)
+    if start is not None:
+        start = _start_of(s, start)  # the option's errors before any loop is built
     s, removed = without_noise(s)
     built = build_checked(s)
     loop = built.loop
@@ -327,10 +345,7 @@ def analyze(
         if ps is not None:
             candidates.append((ps, f"preset {s.name} values"))
     else:
-        if isinstance(start, sc.Scenario):
-            st, label = start, f"scenario {start.name}"
-        else:
-            st, label = load_scenario(s, *start), list(start)
+        st, label = start
         candidates.append((without_noise(st)[0], label))
     errors = []
     ss = None

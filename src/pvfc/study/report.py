@@ -200,7 +200,10 @@ def report_text(out: str | Path) -> str:
     out = Path(out)
     s = summary(out)
     m = _manifest(out)
-    lines = [f"study {s['name']}: {s['done']} of {s['variants']} variants done"]
+    # the name is the user's: a line break in it would begin a line of its own (a forged
+    # "error: …" under ``pvfc sweep --report``, which keeps the report's line breaks)
+    name = str(s["name"]).replace("\n", "\\n")
+    lines = [f"study {name}: {s['done']} of {s['variants']} variants done"]
     lines.append("status: " + ", ".join(f"{k} {v}" for k, v in sorted(s["status"].items())))
     lines.append(f"fraction ok: {s['fraction_ok']:.3f}"
                  + (f" (of them {s['orientation_lost']} with the orientation lost)"
