@@ -1744,3 +1744,26 @@ def test_a_cube_of_a_grid_and_more_workers_than_allowed(tmp_path, no_simulation)
                             str(max_workers() + 1), "-q"])  # fmt: skip
     input_error(r, "--workers", "PVFC_MAX_WORKERS")
     assert not (tmp_path / "o").exists()
+
+
+# -- promises of docs/guarantees.md that had no test of their own ---------------------------
+def test_a_scenario_file_over_10_mb_is_refused_unparsed(tmp_path, no_simulation):
+    f = tmp_path / "big.yaml"
+    f.write_text("name: big\n" + "#" * (10 * 2**20) + "\n")
+    input_error(runner.invoke(app, ["validate", str(f)]), "big.yaml", "larger than 10485760 bytes")
+
+
+def test_tune_steps_bounded_above(no_simulation):
+    r = runner.invoke(app, ["tune", "paper", "--vary", "controller.Kd", "--steps", "100001"])
+    input_error(r, "--steps", "1 to 100000")
+
+
+def test_compare_json_is_standard_json_with_nan_metrics(tmp_path):
+    """compare.json as summary.json: a metric with no finite value is null."""
+    r = runner.invoke(app, ["run", "paper", *SHORT, "--no-figures", "--set", "metrics.window=[10,20]",
+                            "--set", "metrics.last=null", "--out", str(tmp_path / "o")])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["compare", str(tmp_path / "o" / "result.nc"), "--out", str(tmp_path / "c")])
+    assert r.exit_code == 0, r.output
+    rows = _strict((tmp_path / "c" / "compare.json").read_text())
+    assert rows[0]["contour_error_rms"] is None
