@@ -9,6 +9,8 @@ runner, the loader) because a subprocess costs a JAX import each.
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import json
 import math
 import os
@@ -1476,3 +1478,292 @@ def test_path_samples_bounded(tmp_path, no_simulation):
                  "  samples: 1000000000\n")  # fmt: skip
     r = runner.invoke(app, ["validate", str(f)])
     input_error(r, "field.samples", "10000")
+
+
+# -- issue 29, round two: the defects of the issue not covered above, and a new round ------
+@pytest.fixture
+def full_disk(small_disk):
+    """The small tmpfs filled to the last byte (root only: skipped elsewhere)."""
+    with contextlib.suppress(OSError), open(small_disk / "filler", "ab") as f:
+        while True:
+            f.write(b"\0" * 4096)
+            f.flush()
+    assert shutil.disk_usage(small_disk).free == 0
+    return small_disk
+
+
+@pytest.mark.parametrize("when", ["up front", "writing"])
+@pytest.mark.parametrize(
+    "args",
+    [["compare", "{res}", "--out", "c"], ["animate", "{res}", "--out", "a.gif"],
+     ["animate", "{res}", "--out", "a.mp4"], ["export-mjcf", "paper", "--out", "m.xml"],
+     ["analyze", "paper", "--json", "a.json"], ["plot", "{res}", "--out", "p"],
+     ["report", "{res}", "--out", "r.html"], ["export", "{res}", "--out", "e.mcap"],
+     ["sweep", "{study}", "--out", "s", "--workers", "0", "-q"]],
+    ids=lambda a: f"{a[0]} {a[-1] if a[0] != 'sweep' else ''}".strip(),
+)
+def test_full_disk_every_writer_exit_2_nothing_left(full_disk, base, args, when, monkeypatch):
+    """Issue 29 item 7 (compare, animate gave tracebacks; an MP4 was an empty file with
+    exit 0) and every other command that writes, refused by the estimate or failing in
+    the write itself (the estimate bypassed): exit 2 naming the device's reason, no
+    exception left for a finaliser (Pillow's GIF writer raised again from one), nothing
+    left on the full device."""
+    from pvfc.io import output as output_module
+    from pvfc.safeio import places
+
+    if when == "writing":
+        for m in (places, output_module):
+            monkeypatch.setattr(m, "_need_space", lambda *a: None)
+    unraisable: list = []
+    monkeypatch.setattr(sys, "unraisablehook", unraisable.append)
+    (full_disk.parent / "st.yaml").write_text(
+        "name: st\nbase: paper\nset: {duration: 0.2}\ngrid:\n  controller.mu: [1.0]\n")
+    subs = {"{res}": str(base / "result.nc"), "{study}": str(full_disk.parent / "st.yaml")}
+    monkeypatch.chdir(full_disk)
+    r = runner.invoke(app, [subs.get(a, a) for a in args])
+    input_error(r)
+    assert "No space left on device" in r.output or "free on that device" in r.output, r.output
+    gc.collect()
+    assert not unraisable, [u.exc_value for u in unraisable]
+    assert tree(full_disk) == {"filler"}
+
+
+@pytest.fixture
+def immutable_dir(tmp_path):
+    """A folder with the immutable attribute (``chattr +i``) on a tmpfs: even root cannot
+    create anything in it (root only: skipped elsewhere)."""
+    d = tmp_path / "imm"
+    d.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(d)],
+                      capture_output=True, check=False).returncode != 0:  # fmt: skip
+        pytest.skip("cannot mount a tmpfs here")
+    (d / "x").mkdir()
+    if subprocess.run(["chattr", "+i", str(d / "x")], capture_output=True,
+                      check=False).returncode != 0:  # fmt: skip
+        subprocess.run(["umount", str(d)], check=False)
+        pytest.skip("no chattr here")
+    yield d / "x"
+    subprocess.run(["chattr", "-i", str(d / "x")], check=False)
+    subprocess.run(["umount", str(d)], check=False)
+
+
+@pytest.mark.parametrize(
+    "args",
+    [["sweep", "{study}", "--out", "{d}/o", "--workers", "0", "-q"],
+     ["run", "paper", *SHORT, "--out", "{d}/o"], ["export-mjcf", "paper", "--out", "{d}/m.xml"],
+     ["tune", "paper", "--vary", "controller.Kd", "--out", "{d}/t.json"]],
+    ids=lambda a: a[0],
+)
+def test_immutable_output_folder_refused_before_work(immutable_dir, tmp_path, args, no_simulation):
+    """Issue 29 item 9: ``sweep --out`` in an immutable folder (and the other writers)."""
+    (tmp_path / "st.yaml").write_text(
+        "name: st\nbase: paper\nset: {duration: 0.2}\ngrid:\n  controller.mu: [1.0]\n")
+    argv = [a.replace("{d}", str(immutable_dir)).replace("{study}", str(tmp_path / "st.yaml"))
+            for a in args]  # fmt: skip
+    r = runner.invoke(app, argv)
+    input_error(r)
+    assert "writ" in r.output, r.output
+    assert list(immutable_dir.iterdir()) == []
+
+
+def test_plot_keeps_the_users_figures(base, tmp_path):
+    """``pvfc plot`` writes its figures by name into a folder: a file of that name the
+    user made or changed is refused up front, never replaced."""
+    res = tmp_path / "res"
+    shutil.copytree(base, res)
+    (res / "fig_energy.png").write_bytes(b"my retouched figure")
+    r = runner.invoke(app, ["plot", str(res / "result.nc")])
+    input_error(r, "fig_energy.png (changed)")
+    assert (res / "fig_energy.png").read_bytes() == b"my retouched figure"
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "fig_trajectories.png").write_bytes(b"mine")
+    r = runner.invoke(app, ["plot", str(res / "result.nc"), "--out", str(mine)])
+    input_error(r, "fig_trajectories.png", "not written by pvfc")
+    assert tree(mine) == {"fig_trajectories.png"}
+    (mine / "fig_trajectories.png").unlink()
+    (mine / "notes.txt").write_text("mine")  # other files of the user's: kept, figures added
+    r = runner.invoke(app, ["plot", str(res / "result.nc"), "--out", str(mine)])
+    assert r.exit_code == 0, r.output
+    assert (mine / "notes.txt").read_text() == "mine" and (mine / "fig_energy.png").is_file()
+
+
+@pytest.mark.parametrize(
+    "args,input_name",
+    [(["export-mjcf", "{f}", "--out", "{f}"], "s.yaml"),
+     (["export-mjcf", "{res}", "--out", "{res}"], "result.nc"),
+     (["tune", "{f}", "--vary", "controller.Kd", "--out", "{f}"], "s.json"),
+     (["analyze", "{f}", "--json", "{f}"], "s.json"),
+     (["identify", "{res}", "--out", "{res}"], "result.nc")],
+    ids=["export-mjcf yaml", "export-mjcf nc", "tune", "analyze", "identify"],
+)
+def test_single_file_outputs_never_replace_the_commands_input(base, tmp_path, args, input_name,
+                                                               no_simulation):
+    """``export-mjcf s.yaml --out s.yaml`` replaced the scenario file, ``identify log.nc
+    --out log.nc`` the log, ``tune s.json --out s.json`` the scenario (after the work):
+    refused before any work, the input unchanged."""
+    f = tmp_path / input_name
+    if input_name == "result.nc":
+        shutil.copy(base / "result.nc", f)
+    else:
+        f.write_text('{"name": "s", "duration": 0.2}\n')
+    before = f.read_bytes()
+    r = runner.invoke(app, [a.replace("{f}", str(f)).replace("{res}", str(f)) for a in args])
+    input_error(r, "an input of this command")
+    assert f.read_bytes() == before and tree(tmp_path) == {input_name}
+
+
+def _log_with(path: Path, **attrs) -> Path:
+    with h5netcdf.File(path, "w") as h:
+        h.attrs.update(attrs)
+    return path
+
+
+@pytest.mark.parametrize("robots,words", [(-1, ["'robots' is -1", "from 1 to 1000"]),
+                                          (10**9, ["'robots' is 1000000000"]),
+                                          ("x", ["'robots' is 'x'"])])  # fmt: skip
+def test_identify_damaged_logs_exit_2(tmp_path, robots, words):
+    """A log's ``robots`` attribute of -1 raised a TypeError deep in the estimation."""
+    log = _log_with(tmp_path / "log.nc", robots=robots)
+    r = runner.invoke(app, ["identify", str(log), "--out", str(tmp_path / "m.yaml")])
+    input_error(r, "log.nc", "not an identification log", *words)
+    assert tree(tmp_path) == {"log.nc"}
+
+
+def test_identify_output_checked_before_the_work(tmp_path, monkeypatch):
+    """``--out`` a folder, or ``/``: refused before the log is read (it was a traceback
+    after the identification)."""
+    import pvfc.identify as ident
+
+    monkeypatch.setattr(ident, "read_log", _drawn)
+    log = _log_with(tmp_path / "log.nc", robots=1)
+    (tmp_path / "m").mkdir()
+    for out in (tmp_path / "m", Path("/")):
+        input_error(runner.invoke(app, ["identify", str(log), "--out", str(out)]), "is a folder")
+
+
+def test_identify_a_log_declaring_huge_arrays(tmp_path):
+    """A few kB declaring 700 M samples: 18 GB allocated before; refused unread now."""
+    with h5netcdf.File(tmp_path / "log.nc", "w") as h:
+        h.attrs["robots"] = 1
+        g = h.create_group("robot0/floor")
+        g.dimensions["time"] = 700_000_000
+        for n in ("time", "counts_right", "counts_left", "torque_right", "torque_left"):
+            g.create_variable(n, ("time",), dtype="f8", chunks=(1024,))
+    r = cli("identify", "log.nc", cwd=tmp_path, env={**ENV, "PVFC_MAX_MEMORY": "1G"},
+            timeout=120)  # fmt: skip
+    input_error(r, "log.nc", "declared", "GB")
+
+
+def _no_wait(*args, **kwargs):
+    raise AssertionError("the plant or robot started waiting: its options were not refused first")
+
+
+@pytest.mark.parametrize(
+    "args,words",
+    [(["plant", "paper", "--deadline", "nan", "--realtime"], ["--deadline", "nan"]),
+     (["plant", "paper", "--deadline", "-1", "--realtime"], ["--deadline", "-1"]),
+     (["plant", "paper", "--late", "bogus", "--realtime"], ["--late", "bogus"]),
+     (["plant", "paper", "--listen", "garbage"], ["--listen", "garbage", "PROTOCOL/ADDRESS"]),
+     (["plant", "paper", "--out", "/"], ["--out", "root folder"]),
+     (["plant", "paper", "--out", "{u}"], ["--out", "result.nc", "did not write"]),
+     (["plant", "paper", "--out", "{u}/result.nc"], ["--out", "not a folder"]),
+     (["robot", "paper", "--robot", "0", "--timeout", "nan"], ["--timeout", "nan"]),
+     (["robot", "paper", "--robot", "0", "--timeout", "-5"], ["--timeout", "-5"]),
+     (["robot", "paper", "--robot", "0", "--timeout", "1e12"], ["--timeout", "3600"]),
+     (["robot", "paper", "--robot", "0", "--connect", "garbage"], ["--connect", "garbage"])],
+)
+def test_plant_and_robot_options_refused_before_waiting(tmp_path, monkeypatch, args, words):
+    """``pvfc plant``/``robot`` waited 300 s for the other side with a NaN deadline or
+    timeout, then (plant) wrote into any ``--out`` after the run: a user's folder's
+    ``result.nc`` replaced, a traceback for ``/`` or a file; a bad endpoint was a zenoh
+    traceback. All refused now before anything waits, nothing written."""
+    from pvfc.deploy import hardware, processes
+
+    monkeypatch.setattr(processes, "_serve", _no_wait)
+    monkeypatch.setattr(hardware, "drive", _no_wait)
+    monkeypatch.setattr(processes, "drive", _no_wait)
+    u = tmp_path / "u"
+    u.mkdir()
+    (u / "result.nc").write_bytes(b"the user's own result")
+    monkeypatch.chdir(tmp_path)
+    r = runner.invoke(app, [a.replace("{u}", str(u)) for a in [*args, "--duration", "0.1"]])
+    input_error(r, *words)
+    assert tree(tmp_path) == {"u", "u/result.nc"}
+    assert (u / "result.nc").read_bytes() == b"the user's own result"
+
+
+@pytest.mark.parametrize("start,words", [("garbage", ["--start expects key.path=value", "garbage"]),
+                                         ("controller.mu=abc", ["--start", "controller.mu", "abc"])])
+def test_analyze_start_errors_name_the_option(start, words, no_simulation):
+    """Issue 29 item 8: ``analyze --start garbage`` named ``--set``."""
+    r = runner.invoke(app, ["analyze", "paper", "--start", start])
+    input_error(r, *words)
+    assert "--set" not in r.output
+
+
+def test_control_characters_escaped_by_run_and_sweep_report(study_dir, tmp_path):
+    """Issue 29 item 10 for ``run`` and ``sweep --report`` (``validate``: above)."""
+    name = "\x1b]0;pwned\x07\x1b[2Jok\nerror: forged"
+    r = runner.invoke(app, ["run", "paper", *SHORT[:2], "--no-figures", "--set",
+                            f"name={json.dumps(name)}", "--out", str(tmp_path / "o")])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    o = tmp_path / "study"
+    shutil.copytree(study_dir / "o", o)
+    m = json.loads((o / "manifest.json").read_text())
+    m["study"]["name"] = name
+    (o / "manifest.json").write_text(json.dumps(m))
+    r2 = runner.invoke(app, ["sweep", "--report", str(o), "--no-figures"])
+    assert r2.exit_code == 0, r2.output
+    for out in (r.output, r2.output):
+        assert not any(c in out for c in "\x1b\x07"), repr(out)
+        assert not any(line.startswith("error:") for line in out.splitlines()), out
+
+
+@pytest.mark.parametrize(
+    "assignment,words",
+    [("controller.type=[1]", ["controller.type", "[1]", "decentralized"]),
+     ("timing.substeps=1e9", ["integrator steps", "PVFC_MAX_STEPS"])],
+)
+def test_issue_29_bad_sets(assignment, words, no_simulation):
+    input_error(runner.invoke(app, ["validate", "paper", "--set", assignment]), *words)
+
+
+def test_a_cube_of_a_grid_and_more_workers_than_allowed(tmp_path, no_simulation):
+    """Issue 29 item 6: a 1000³ grid (refused by its count, not expanded) and ``--workers``
+    one above the bound (the issue's 200 on its machine)."""
+    vals = "[" + ", ".join(f"{1 + i / 1000:.3f}" for i in range(1000)) + "]"
+    body = "".join(f"  controller.{k}: {vals}\n" for k in ("mu", "Kd", "Kp"))
+    study = _study(tmp_path, "grid:\n" + body)
+    r = runner.invoke(app, ["sweep", study, "--out", str(tmp_path / "o"), "-q"])
+    input_error(r, "1e+09 variants", "PVFC_MAX_VARIANTS")
+    from pvfc.scenarios.limits import max_workers
+
+    study = _study(tmp_path, "samples: 2\n" + _MU)
+    r = runner.invoke(app, ["sweep", study, "--out", str(tmp_path / "o"), "--workers",
+                            str(max_workers() + 1), "-q"])  # fmt: skip
+    input_error(r, "--workers", "PVFC_MAX_WORKERS")
+    assert not (tmp_path / "o").exists()
+
+
+# -- promises of docs/guarantees.md that had no test of their own ---------------------------
+def test_a_scenario_file_over_10_mb_is_refused_unparsed(tmp_path, no_simulation):
+    f = tmp_path / "big.yaml"
+    f.write_text("name: big\n" + "#" * (10 * 2**20) + "\n")
+    input_error(runner.invoke(app, ["validate", str(f)]), "big.yaml", "larger than 10485760 bytes")
+
+
+def test_tune_steps_bounded_above(no_simulation):
+    r = runner.invoke(app, ["tune", "paper", "--vary", "controller.Kd", "--steps", "100001"])
+    input_error(r, "--steps", "1 to 100000")
+
+
+def test_compare_json_is_standard_json_with_nan_metrics(tmp_path):
+    """compare.json as summary.json: a metric with no finite value is null."""
+    r = runner.invoke(app, ["run", "paper", *SHORT, "--no-figures", "--set", "metrics.window=[10,20]",
+                            "--set", "metrics.last=null", "--out", str(tmp_path / "o")])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["compare", str(tmp_path / "o" / "result.nc"), "--out", str(tmp_path / "c")])
+    assert r.exit_code == 0, r.output
+    rows = _strict((tmp_path / "c" / "compare.json").read_text())
+    assert rows[0]["contour_error_rms"] is None

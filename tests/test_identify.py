@@ -246,7 +246,7 @@ def test_cli_bad_log_is_exit_2(tmp_path):
     assert not (tmp_path / "m.yaml").exists()
     before = (tmp_path / "other.nc").read_bytes()
     for target, says in ((tmp_path, "is a folder"), (tmp_path / "m.txt", "must end in .yaml or .yml"),
-                         (tmp_path / "other.nc", "must end in")):  # fmt: skip
+                         (tmp_path / "other.nc", "an input of this command")):  # fmt: skip
         r = runner.invoke(app, ["identify", str(tmp_path / "other.nc"), "--out", str(target)])
         assert r.exit_code == 2 and "--out" in r.output and says in r.output, r.output
     (tmp_path / "other.yaml").symlink_to(tmp_path / "other.nc")

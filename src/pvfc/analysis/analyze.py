@@ -17,10 +17,13 @@ from pvfc.analysis.steady import (
 )
 from pvfc.registry import PARTS
 from pvfc.runtime import Cache, configure
+from pvfc.safeio.atomic import write_text
+from pvfc.safeio.places import written
+from pvfc.safeio.render import quote
 from pvfc.scenarios import schema as sc
 from pvfc.scenarios.build import structure_of
 from pvfc.scenarios.checks import margins_of
-from pvfc.scenarios.load import load_scenario, preset_names, validate
+from pvfc.scenarios.load import ScenarioError, load_scenario, preset_names, validate
 from pvfc.scenarios.run import build_checked
 
 #: the sensor noise keys the linearisation sets to zero (noise is an input, not a state)
@@ -208,6 +211,22 @@ class Analysis:
         """``−ln ρ / T`` (1/s): the decay rate of the slowest mode (negative: growth)."""
         return -float(np.log(self.spectral_radius)) / self.multipliers.period
 
+    def write_json(self, path) -> None:
+        """Write :meth:`to_dict` (every mode) as JSON, atomically (``analyze --json``).
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The file to (over)write.
+
+        Raises
+        ------
+        OutputError
+            The write failed (a full disk): nothing written.
+        """
+        with written(path, "--json"):
+            write_text(path, json.dumps(self.to_dict(None), indent=2, default=float) + "\n")
+
     def to_dict(self, n_modes: int | None = 12) -> dict:
         """Everything as plain JSON types.
 
@@ -251,6 +270,21 @@ def _as_scenario(scenario, sets) -> sc.Scenario:
     if isinstance(scenario, sc.Scenario) and not sets:
         return scenario
     return load_scenario(scenario, *(sets or ()))
+
+
+def _start_of(s: sc.Scenario, start) -> tuple[sc.Scenario, object]:
+    """``(scenario, label)`` of ``start``: a :class:`~pvfc.scenarios.schema.Scenario`, or
+    ``key.path=value`` overrides of ``s`` (``--start``; an error names the option)."""
+    if isinstance(start, sc.Scenario):
+        return start, f"scenario {start.name}"
+    start = [start] if isinstance(start, str) else list(start)
+    for t in start:
+        if not isinstance(t, str) or "=" not in t or not t.split("=", 1)[0].strip():
+            raise ScenarioError(f"--start expects key.path=value, got {quote(t)}")
+    try:
+        return load_scenario(s, *start), start
+    except ScenarioError as e:
+        raise ScenarioError(f"--start: {e}") from None
 
 
 def analyze(
@@ -297,6 +331,8 @@ def analyze(
     t0 = _time.perf_counter()
     s = _as_scenario(scenario, sets)
     check_analysable(s)
+    if start is not None:
+        start = _start_of(s, start)  # the option's errors before any loop is built
     s, removed = without_noise(s)
     built = build_checked(s)
     loop = built.loop
@@ -309,10 +345,7 @@ def analyze(
         if ps is not None:
             candidates.append((ps, f"preset {s.name} values"))
     else:
-        if isinstance(start, sc.Scenario):
-            st, label = start, f"scenario {start.name}"
-        else:
-            st, label = load_scenario(s, *start), list(start)
+        st, label = start
         candidates.append((without_noise(st)[0], label))
     errors = []
     ss = None
