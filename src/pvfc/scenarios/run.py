@@ -147,10 +147,9 @@ def energy_budget(
     s = load_scenario(scenario) if not hasattr(scenario, "model_dump") else scenario
     if duration is not None:
         s = load_scenario(s, duration=duration)
-    c = s.controller
+    # the plant and the controller are checked by what they are (BudgetLoop), after the
+    # build: no branch on a part type's name (tests/test_plugins.py)
     refused = [
-        (s.plant.type != "minimal", f"plant.type = {s.plant.type}", "minimal"),
-        (c.type != "decentralized", f"controller.type = {c.type}", "decentralized"),
         (bool(s.schedule), "schedule (set)", "no schedule"),
         (s.network is not None and not s.network.ideal, "network (a command channel)",
          "no network section (the torques applied in the period they are computed)"),
@@ -161,8 +160,8 @@ def energy_budget(
     built = build_checked(s)
     try:
         loop = BudgetLoop(built.loop)
-    except ValueError as e:
-        raise ScenarioError(f"field.type = {s.field.type}: {e}") from None
+    except ValueError as e:  # its message names the key (plant.type, controller.type, field.type)
+        raise ScenarioError(str(e)) from None
     findings, margins = run_checks(built)
     if check:
         refuse_errors(findings)
