@@ -358,7 +358,10 @@ def test_robot_killed_and_restarted(tmp_path):
     assert np.all(tr[zero] == 0.0) and np.all(tl[zero] == 0.0)
     last_zero = np.flatnonzero(zero)[-1]
     assert last_zero < len(zero) - 1 and np.any(tr[last_zero + 1 :] != 0.0)  # it came back
-    net = json.loads((tmp_path / "summary.json").read_text())["network"]
+    def strict(c):
+        raise ValueError(f"{c} in summary.json: not standard JSON")
+
+    net = json.loads((tmp_path / "summary.json").read_text(), parse_constant=strict)["network"]
     t0, t1 = net["zero_torque_s"][1]
     assert t0 == pytest.approx(np.flatnonzero(zero)[0] * 0.002)
     assert t1 == pytest.approx(last_zero * 0.002)

@@ -11,7 +11,6 @@ process (:func:`~pvfc.deploy.hardware.drive` over a :class:`~pvfc.deploy.hardwar
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import time
@@ -23,7 +22,7 @@ from pvfc.deploy.controller import RobotController
 from pvfc.deploy.hardware import PlantLink, drive
 from pvfc.deploy.lockstep import PlantSide, robot_entries, run_split, split_loop
 from pvfc.deploy.network import ENDPOINT, Wire, check_endpoint, open_session
-from pvfc.io.output import OutputSet
+from pvfc.io.output import OutputSet, summary_json
 from pvfc.safeio.places import written
 from pvfc.safeio.render import quote
 from pvfc.scenarios.checks import run_checks
@@ -78,9 +77,10 @@ def run_plant(scenario, out_dir, *, duration: float | None = None, mode: str = "
         result = _serve(built, loop, listen, prefix, mode, deadline, late, robot_timeout)
         with written(out_dir):
             result.save(oset.staging / "result.nc")
-            (oset.staging / "summary.json").write_text(json.dumps(
+            # standard JSON, as pvfc run's (a NaN metric is null, not NaN)
+            (oset.staging / "summary.json").write_text(summary_json(
                 {"status": result.status, "metrics": result.metrics,
-                 "network": result.extra["network"]}, indent=2, default=float))  # fmt: skip
+                 "network": result.extra["network"]}))  # fmt: skip
             if mode == "realtime":
                 timing_figure(result.data, oset.staging / "net_timing.png")
             oset.commit()
