@@ -449,6 +449,8 @@ def test_tune_options_are_read_by_the_library(tmp_path):
     assert parse_keys(" a, b,,") == ["a", "b"] and parse_keys(["a"]) == ["a"]
     for opts, words in (
         (["--bound", "controller.Kd"], "--bound expects key=lo:hi"),
+        (["--bound", "controller.Kd=5:1"], "expects finite lo < hi (key=lo:hi), got lo = 5, hi = 1"),
+        (["--bound", "controller.Kd=0:inf"], "expects finite lo < hi"),
         (["--weight", "window=1"], "--weight expects one of contour, orientation"),
         (["--window", "1"], "--window expects t0:t1, got '1'"),
     ):

@@ -222,7 +222,7 @@ def parse_bounds(specs: Iterable[str]) -> dict[str, tuple[float, float]]:
     Raises
     ------
     ValueError
-        A malformed bound.
+        A malformed bound, or one whose ``lo`` is not below its ``hi``.
     """
     bounds = {}
     for b in specs:
@@ -231,6 +231,10 @@ def parse_bounds(specs: Iterable[str]) -> dict[str, tuple[float, float]]:
             lo, hi = (float(x) for x in rng.split(":"))
         except ValueError:
             raise ValueError(f"--bound expects key=lo:hi, got {b!r}") from None
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise ValueError(
+                f"--bound {b!r}: expects finite lo < hi (key=lo:hi), got lo = {lo:g}, hi = {hi:g}"
+            )
         bounds[k.strip()] = (lo, hi)
     return bounds
 
