@@ -67,6 +67,10 @@ class PlantOptions:
         (:func:`pvfc.models.robot.castor_rolling_force`; uncompensated: no robot
         measures its castor's angle)
     castor_smoothing : ``v_s`` (m/s) of its ``tanh``, > 0
+    current_loop : the drives' current-loop time constant ``T_i`` (s), >= 0 (0 = none):
+        each wheel's applied torque follows the command as ``τ̇_a = (τ_cmd − τ_a)/T_i``
+        (:class:`pvfc.plants.minimal.MinimalPlant`); ``torque_limit`` and the friction
+        act on ``τ_a``
     """
 
     viscous: float = 0.0
@@ -75,6 +79,7 @@ class PlantOptions:
     torque_limit: float = float("inf")
     castor_rolling: float = 0.0
     castor_smoothing: float = 0.01
+    current_loop: float = 0.0
 
     def __post_init__(self):
         require(self, "viscous", 0.0, strict=False, owner="plant")
@@ -82,6 +87,7 @@ class PlantOptions:
         require(self, "coulomb_smoothing", 0.0, owner="plant")
         require(self, "castor_rolling", 0.0, strict=False, owner="plant")
         require(self, "castor_smoothing", 0.0, owner="plant")
+        require(self, "current_loop", 0.0, strict=False, owner="plant")
         if isinstance(self.torque_limit, int | float) and not self.torque_limit > 0:
             raise ValueError(f"plant.torque_limit must be > 0 N m, got {self.torque_limit!r}")
 
@@ -259,6 +265,11 @@ class Plant:
         if not off(o.coulomb, 0.0):
             u = u - o.coulomb * jnp.tanh(wheel_rates / o.coulomb_smoothing)
         return u
+
+    @property
+    def lagged(self) -> bool:
+        """Whether the drives have a current-loop lag (``options.current_loop > 0``)."""
+        return float(self.options.current_loop) > 0.0
 
     # -- dynamics -----------------------------------------------------------------
     def dynamics(self, state: PlantState, u: Array, wrench: Array | None = None):

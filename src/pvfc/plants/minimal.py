@@ -56,12 +56,16 @@ class MinimalState(NamedTuple):
         ``λ`` (N, world frame) at the start of the last step.
     accel : (3,) array
         ``ν̇`` (m/s², m/s², rad/s²) at the start of the last step.
+    applied : (N, 2) array or None
+        The wheel torques the drives apply, ``τ_a`` (N m), with a current-loop lag
+        (``plant.current_loop``); ``None`` without one.
     """
 
     q: PlantState
     work: Array
     force: Array
     accel: Array
+    applied: Array | None = None
 
     # -- what the analysis needs of this state (pvfc.analysis.carry.SymmetricState) --
     def rotated(self, psi, center, gains) -> MinimalState:
@@ -120,7 +124,8 @@ class MinimalState(NamedTuple):
         """The group names of the leaves."""
         q = PlantState("object position", "object angle", "robot headings", "castor angles",
                        "wheel angles", "object twist")  # fmt: skip
-        return MinimalState(q, "work integrals", "joint forces", "object acceleration")
+        applied = None if self.applied is None else "applied torques"
+        return MinimalState(q, "work integrals", "joint forces", "object acceleration", applied)
 
     def object_position(self):
         """``x_o`` (m)."""
@@ -171,7 +176,8 @@ class MinimalPlant:
         MinimalState
         """
         N = self.n
-        return MinimalState(initial, jnp.zeros(2), jnp.zeros((N, 2)), jnp.zeros(3))
+        applied = jnp.zeros((N, 2)) if self.model.lagged else None
+        return MinimalState(initial, jnp.zeros(2), jnp.zeros((N, 2)), jnp.zeros(3), applied)
 
     def truth(self, params: PlantParams, state: MinimalState) -> Truth:
         """The true signals at the state's instant (what sensors may read).
@@ -228,10 +234,13 @@ class MinimalPlant:
             (N, 2), ``wrench`` (3,), ``work`` (2,).
         """
         N = self.n
-        return {
+        out = {
             "xo": (2,), "phi": (), "nu": (3,), "theta": (N,), "beta": (N,),
             "lam": (N, 2), "wrench": (3,), "work": (2,),
         }  # fmt: skip
+        if self.model.lagged:
+            out["applied"] = (N, 2)
+        return out
 
     def _power(self, P: Plant, s: PlantState, d: PlantState, u, w) -> Array:
         """``(wrench power, wheel power)``: ``F·ν`` and ``Σ τ_eff ϕ̇``."""
@@ -306,17 +315,32 @@ class MinimalPlant:
         env = None if wrench is None else wrench.state
         y_an = None if analog is None else analog.y
         n = 3 if integrand is None else 4  # the integral rides along as a fourth state
+        lagged = state.applied is not None
+        if lagged:
+            # the current loop, solved exactly over the held command: τ_a(t + τ) =
+            # u + (τ_a(t) − u) e^{−τ/T_i}, evaluated at each stage's own time
+            Ti, a0, ucmd = P.options.current_loop, state.applied, u
+
+            def applied(tt):
+                return ucmd + (a0 - ucmd) * jnp.exp(-(tt - t) / Ti)
+        else:
+
+            def applied(tt):
+                return None
 
         def f(tt, y, u, env):
             ss, ya = y[0], y[1]
+            if lagged:
+                u = applied(tt)
             w = self._wrench(wrench, tt, ss, env)
             d, lam = P.dynamics(ss, u, w)
             dya = None if analog is None else analog.rate(ya, self._truth(P, ss, lam, d.nu))
             out = (d, dya, self._power(P, ss, d, u, w))
             return out if integrand is None else (*out, integrand(P, ss, d, lam, u, w))
 
+        u0 = state.applied if lagged else u
         w0 = self._wrench(wrench, t, s, env)
-        d0, lam0 = P.dynamics(s, u, w0)
+        d0, lam0 = P.dynamics(s, u0, w0)
 
         def sub(i, y):
             # the held torques ride in the loop state rather than being a loop invariant
@@ -326,7 +350,7 @@ class MinimalPlant:
 
         y0 = (s, y_an, state.work)
         if integrand is not None:
-            shape = jax.eval_shape(lambda: integrand(P, s, d0, lam0, u, w0))
+            shape = jax.eval_shape(lambda: integrand(P, s, d0, lam0, u0, w0))
             y0 = (*y0, jnp.zeros(shape.shape, shape.dtype))
         res = jax.lax.fori_loop(0, self.substeps, sub, (*y0, u, env))
         s1, y1, work1 = res[:3]
@@ -334,7 +358,11 @@ class MinimalPlant:
             "xo": s.xo, "phi": s.phi, "nu": s.nu, "theta": s.theta, "beta": s.beta,
             "lam": lam0, "wrench": jnp.zeros(3) if w0 is None else w0, "work": state.work,
         }  # fmt: skip
-        out = MinimalState(s1, work1, lam0, d0.nu), y1, log
+        a1 = None
+        if lagged:
+            log["applied"] = state.applied
+            a1 = applied(t + period)
+        out = MinimalState(s1, work1, lam0, d0.nu, a1), y1, log
         return out if integrand is None else (*out, res[3])
 
     # -- continuous timing: the plant as a vector field ----------------------------
@@ -368,8 +396,14 @@ class MinimalPlant:
         s = state.q
         env = None if wrench is None else wrench.state
         w = self._wrench(wrench, t, s, env)
-        d, lam = P.dynamics(s, u, w)
-        ds = MinimalState(d, self._power(P, s, d, u, w), jnp.zeros_like(lam), jnp.zeros(3))
+        if state.applied is None:
+            d, lam = P.dynamics(s, u, w)
+            ds = MinimalState(d, self._power(P, s, d, u, w), jnp.zeros_like(lam), jnp.zeros(3))
+        else:  # the current loop as a state: τ̇_a = (u − τ_a)/T_i
+            a = state.applied
+            d, lam = P.dynamics(s, a, w)
+            ds = MinimalState(d, self._power(P, s, d, a, w), jnp.zeros_like(lam), jnp.zeros(3),
+                              (u - a) / P.options.current_loop)  # fmt: skip
         return ds, self._truth(P, s, lam, d.nu), w
 
     def stage_truth(self, params, state: MinimalState) -> Truth:
@@ -422,11 +456,14 @@ class MinimalPlant:
             Entries of :meth:`log_layout`.
         """
         s = state.q
-        return {
+        out = {
             "xo": s.xo, "phi": s.phi, "nu": s.nu, "theta": s.theta, "beta": s.beta,
             "lam": truth.joint_force, "wrench": jnp.zeros(3) if w is None else w,
             "work": state.work,
         }  # fmt: skip
+        if state.applied is not None:
+            out["applied"] = state.applied
+        return out
 
     # -- post-processing -------------------------------------------------------------
     def signals(self, params: PlantParams, row: dict) -> dict:

@@ -776,7 +776,14 @@ def build(s: sc.Scenario, duration: float | None = None) -> Built:
         torque_limit=float("inf") if po.torque_limit is None else po.torque_limit,
         castor_rolling=po.castor_rolling,
         castor_smoothing=po.castor_smoothing,
+        current_loop=0.0 if po.current_loop is None else po.current_loop.time_constant,
     )
+    kind = getattr(po, "type", "minimal")
+    if po.current_loop is not None and kind != "minimal":
+        raise ValueError(
+            f"plant.current_loop: the current-loop lag is modelled by plant.type = minimal, "
+            f"got plant.type = {kind!r}; remove plant.current_loop (null) or use minimal"
+        )
     model = Plant(robots, payload, options)
     reference = build_reference(s)
     c = s.controller

@@ -1208,6 +1208,20 @@ class MujocoSpec(Model):
         return v
 
 
+class CurrentLoopSpec(Model):
+    """The drives' current loop: each wheel's applied torque ``τ_a`` follows the commanded
+    one through a first-order lag ``τ̇_a = (τ_cmd − τ_a)/T_i`` (``plant.torque_limit`` and
+    the friction then act on ``τ_a``; :class:`pvfc.models.PlantOptions`).
+
+    Attributes
+    ----------
+    time_constant : float
+        ``T_i`` (s), > 0.
+    """
+
+    time_constant: PositiveFloat
+
+
 class PlantSpecBase(Section):
     """The base of a ``plant`` section (:func:`pvfc.registry.register_plant`): the
     wheel friction and torque limit every plant has
@@ -1228,6 +1242,9 @@ class PlantSpecBase(Section):
         MuJoCo's castor has its own contact).
     castor_smoothing : float
         ``v_s`` of its ``tanh`` (m/s), > 0.
+    current_loop : CurrentLoopSpec, optional
+        The drives' current-loop lag (the minimal plant); ``None``: the command is the
+        applied torque.
     """
 
     viscous: NonNegFloat = 0.0
@@ -1236,6 +1253,7 @@ class PlantSpecBase(Section):
     torque_limit: PositiveFloat | None = None
     castor_rolling: NonNegFloat = 0.0
     castor_smoothing: PositiveFloat = 0.01
+    current_loop: CurrentLoopSpec | None = None
 
 
 class PlantSpec(PlantSpecBase):

@@ -53,6 +53,9 @@ Terms (:data:`TERMS`; result variables ``budget_<term>``, J since ``t = 0``):
     robots (``M_r``, ``G``, ``h``, a castor's mass) against the true ones.
 ``saturation``
     The torques the limit cut.
+``drive_lag``
+    ``−∫ vᵀ μ J_x M_r⁻¹ G (τ_cmd − τ_a) dt``: the torque the drives' current loop
+    (``plant.current_loop``) has not yet applied; zero without one.
 ``sampling``
     The zero-order hold: the minor loop's ``g°`` at the sample against at the instant,
     ``∫ (v − v_k)ᵀ Σ τ_i`` and ``μ ∫ vᵀ Σ (ρ_i(t_k) − ρ_i(t))`` (the PVFC force and the
@@ -157,6 +160,8 @@ class Held(NamedTuple):
         robot (``G (u − f̂)``).
     comp : (N, 2) array
         The friction compensation ``f̂(η̂)`` added to the torques (N m).
+    cmd : (N, 2) array
+        The commanded torques (N m); with a current-loop lag the plant applies others.
     """
 
     v_s: Array
@@ -172,6 +177,7 @@ class Held(NamedTuple):
     g3: Array
     g4: Array
     comp: Array
+    cmd: Array
 
 
 def _solve2(M, x):
@@ -322,7 +328,7 @@ class BudgetLoop(ClosedLoop):
             P.robots, P.attachments, s.theta, s.beta, lam, nu, meas, mu, u, comp
         )
         return Held(s.nu[:2], rho, vhat, tau, nu_prime - tau, rho_hat, nu, g1, g1p, g2, g3, g4,
-                    comp)  # fmt: skip
+                    comp, u)  # fmt: skip
 
     def _offset(self, p, s, vhat):
         """``Σ ½ c_i (|v̂_i|² − |v|²)`` (J)."""
@@ -332,7 +338,8 @@ class BudgetLoop(ClosedLoop):
     # -- the plant's side: the powers at a stage --------------------------------------------
     def _powers(self, p, H: Held, P, s, d, lam, u, w) -> Array:
         """The budget's powers (W, in :data:`TERMS`' order) at a stage: plant state ``s``,
-        derivative ``d``, joint forces ``lam``, torques ``u``, wrench ``w``."""
+        derivative ``d``, joint forces ``lam``, torques ``u`` as the drives apply them
+        (the command ``H.cmd`` without a current-loop lag), wrench ``w``."""
         kc = p.controller
         mu = kc.mu
         v, a = s.nu[:2], d.nu[:2]
@@ -377,6 +384,7 @@ class BudgetLoop(ClosedLoop):
             "model": (jnp.sum(kc.c) - M_true) * vdot(v, a) + pw(H.g1 - H.g1p)
             + pw(H.g3 - H.g4),
             "saturation": pw(gm(u - clipped)),
+            "drive_lag": pw(gm(H.cmd - u)),
             "sampling": vdot(v - H.v_s, tau_sum) + jnp.sum(mu * vdot(v, H.rho_s - rho))
             + pw(g0 - H.g1),
             "guard": jnp.zeros(()),
@@ -400,7 +408,9 @@ class BudgetLoop(ClosedLoop):
         P = plant._bind(p.plant)
         s = c.plant.q
         w0 = plant._wrench(wrench, t, s, None if wrench is None else wrench.state)
-        d0, lam0 = P.dynamics(s, u, w0)
+        # the torques the drives apply at the sample (the command without a current loop)
+        a0 = u if c.plant.applied is None else c.plant.applied
+        d0, lam0 = P.dynamics(s, a0, w0)
         q_guarded = clog["flywheel_velocity"]
         H = self._law_side(p, P, s, lam0, d0.nu, meas, q_guarded, clog["nu_prime"], u)
         MF = p.controller.flywheel
@@ -445,8 +455,9 @@ class BudgetLoop(ClosedLoop):
             ps, cs, _ = y
             out = self.continuous_control(p, tt, ps, cs, wrench)
             H = held(ps, cs, out)
+            applied = out.u if ps.applied is None else ps.applied
             pw = self._powers(
-                p, H, P, ps.q, out.derivative.q, out.truth.joint_force, out.u, out.wrench
+                p, H, P, ps.q, out.derivative.q, out.truth.joint_force, applied, out.wrench
             )  # fmt: skip
             return out.derivative, out.rate, pw
 

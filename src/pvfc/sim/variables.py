@@ -58,6 +58,11 @@ REGISTRY: tuple[Variable, ...] = (
     Variable("robot_zeta2", TR, "rad s-1", "yaw rate", "robot_twist", 1),
     Variable("torque_right", TR, "N m", "right wheel torque", "u", 0),
     Variable("torque_left", TR, "N m", "left wheel torque", "u", 1),
+    # the drives' current loop (plant.current_loop): the torque applied, logged with the lag only
+    Variable("torque_applied_right", TR, "N m", "right wheel torque applied by the drive "
+             "(current-loop lag)", "applied", 0, True),
+    Variable("torque_applied_left", TR, "N m", "left wheel torque applied by the drive "
+             "(current-loop lag)", "applied", 1, True),
     Variable("force_x", TR, "N", "joint force on the object x (world, true)", "lam", 0),
     Variable("force_y", TR, "N", "joint force on the object y (world, true)", "lam", 1),
     Variable("force_meas_x", TR, "N", "force sensor reading x (world)", "force_meas", 0),
@@ -125,6 +130,7 @@ REGISTRY: tuple[Variable, ...] = (
           ("force_sensing", "the minor loop's measured joint force against the true one"),
           ("model", "believed payload mass and robots against the true ones"),
           ("saturation", "torque cut by the saturation"),
+          ("drive_lag", "torque the current loop's lag has not yet applied (command - applied)"),
           ("sampling", "zero-order hold and the flywheel's explicit update"),
           ("guard", "energy removed by the energy guard"),
       ))),
