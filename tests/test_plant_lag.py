@@ -141,3 +141,24 @@ def test_the_mujoco_plant_refuses_the_lag():
     s = pvfc.load_scenario("paper", "plant.type=mujoco", LAG.format(0.001), duration=0.01)
     with pytest.raises((ValueError, ScenarioError), match=r"plant\.current_loop"):
         build(s)
+
+
+def test_a_lag_below_the_physics_step_is_said_before_the_run():
+    """Sampled, ``T_i < h`` is a warning (the lag is not resolved: the step's sampling,
+    not ``O(T_i)``, sets the difference); continuous, RK4 on the lag is unstable for
+    ``h > 2.785 T_i`` (its real-axis limit), an error naming the key and the substeps
+    that resolve it; ``T_i ≥ h`` says nothing."""
+    from pvfc.scenarios.checks import run_checks
+
+    def said(*sets):
+        s = pvfc.load_scenario("paper", *sets, duration=0.1)
+        return [f for f in run_checks(build(s))[0] if f.check == "current loop"]
+
+    assert said(LAG.format(0.002)) == []  # h = 1 ms
+    (w,) = said(LAG.format(0.0005))
+    assert w.level == "warning" and "time_constant = 0.0005 s" in w.message
+    assert "timing.substeps to at least 4" in w.message
+    (w,) = said(*IDEAL, LAG.format(0.0004))  # h / T_i = 2.5: stable, not resolved
+    assert w.level == "warning"
+    (e,) = said(*IDEAL, LAG.format(0.0003))  # h = 1 ms > 2.785 × 0.3 ms
+    assert e.level == "error" and "unstable" in e.message and "at least 7" in e.message

@@ -216,6 +216,7 @@ def run_checks(built: Built, field_speed: float | None = None) -> tuple[list[Fin
     m = margins_of(built)
     if not m.stable:
         out.append(Finding("warning", "margins", m.message()))
+    out.extend(_current_loop_findings(built.scenario))
     # heading zero dynamics: stable only when the joint leads the axle (h ζ1 < 0)
     s0 = loop.initial.plant
     v = built.reference.start_velocity(s0.xo)
@@ -235,3 +236,25 @@ def run_checks(built: Built, field_speed: float | None = None) -> tuple[list[Fin
                 )
             )
     return out, m
+
+
+def _current_loop_findings(s) -> list[Finding]:
+    """The drive's current loop against the physics step ``h = T_c / substeps``: sampled,
+    a lag shorter than ``h`` is not resolved (the run differs from the unlagged one by
+    the stages' sampling of the step, not by ``O(T_i)``: tests/test_plant_lag.py);
+    continuous, RK4 on ``τ̇_a = (u − τ_a)/T_i`` is unstable for ``h > 2.785 T_i``."""
+    lag = getattr(s.plant, "current_loop", None)
+    if lag is None:
+        return []
+    t_i = float(lag.time_constant)
+    h = float(s.timing.period) / int(s.timing.substeps)
+    key = f"plant.current_loop.time_constant = {t_i:g} s"
+    if s.timing.mode == "continuous" and h > 2.785 * t_i:
+        return [Finding("error", "current loop", f"{key} with the RK4 step h = {h:g} s: "
+                        f"h > 2.785 T_i is unstable; raise timing.substeps to at least "
+                        f"{int(np.ceil(s.timing.period / t_i))}")]  # fmt: skip
+    if h > t_i:
+        return [Finding("warning", "current loop", f"{key} is below the physics step h = "
+                        f"{h:g} s: the lag is not resolved; raise timing.substeps to at "
+                        f"least {int(np.ceil(s.timing.period / t_i))}")]  # fmt: skip
+    return []
