@@ -11,26 +11,11 @@ import numpy as np
 import pytest
 
 import pvfc
+from budget_runs import EARLY_PUSH, IDEAL
+from budget_runs import budget_run as _budget
 from pvfc.scenarios.load import ScenarioError
 from pvfc.scenarios.run import energy_budget
 from pvfc.sim.budget import TERMS
-
-#: continuous timing needs ideal sensing (the schema refuses it otherwise)
-IDEAL = (
-    "timing.mode=continuous", "sensors.force.filter=ideal", "sensors.observer.type=exact",
-    "sensors.dead_reckoning=false",
-)  # fmt: skip
-#: push's pulse moved to t = 1 s, so that 2 s hold it whole
-EARLY_PUSH = ("disturbances.0.start=1.0",)
-
-
-def _budget(name, *sets, duration):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        r = energy_budget(pvfc.load_scenario(name, *sets), duration=duration)
-    E = np.asarray(r.data["energy"]).sum(axis=1)
-    B = np.stack([np.asarray(r.data[f"budget_{k}"]) for k in TERMS], axis=1)
-    return r, dict(zip(TERMS, B.T, strict=True)), np.max(np.abs(B.sum(axis=1) - (E - E[0])))
 
 
 @pytest.fixture(scope="module")

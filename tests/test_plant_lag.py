@@ -12,33 +12,17 @@ import numpy as np
 import pytest
 
 import pvfc
+from budget_runs import EARLY_PUSH, IDEAL, budget_run
 from pvfc.scenarios.build import build
 from pvfc.scenarios.load import ScenarioError
-from pvfc.scenarios.run import energy_budget
-from pvfc.sim.budget import TERMS
 
 LAG = "plant.current_loop.time_constant={}"
-#: continuous timing needs ideal sensing (the schema refuses it otherwise)
-IDEAL = (
-    "timing.mode=continuous", "sensors.force.filter=ideal", "sensors.observer.type=exact",
-    "sensors.dead_reckoning=false",
-)  # fmt: skip
-EARLY_PUSH = ("disturbances.0.start=1.0",)
 
 
 def _run(name, *sets, duration):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return pvfc.simulate(pvfc.load_scenario(name, *sets), duration=duration)
-
-
-def _residual(name, *sets, duration=2.0):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        r = energy_budget(pvfc.load_scenario(name, *sets), duration=duration)
-    E = np.asarray(r.data["energy"]).sum(axis=1)
-    B = np.stack([np.asarray(r.data[f"budget_{k}"]) for k in TERMS], axis=1)
-    return r, np.max(np.abs(B.sum(axis=1) - (E - E[0])))
 
 
 def test_the_applied_torque_step_response_is_the_first_order_lag():
@@ -111,16 +95,16 @@ def test_the_budget_sums_with_the_lag_sampled():
     """``push`` with a 2 ms current loop, sampled: the terms, ``drive_lag`` among them,
     sum to the change of ``Σ E_i`` to the integrator's error, which falls as ``h⁵`` per
     halving of the physics step (measured 1.0e-10 J at h = 0.5 ms, 3.2e-12 J at 0.25 ms)."""
-    r, res4 = _residual("push", *EARLY_PUSH, LAG.format(0.002), "timing.substeps=4")
+    r, _, res4 = budget_run("push", *EARLY_PUSH, LAG.format(0.002), "timing.substeps=4", duration=2.0)
     assert res4 < 3e-10
     assert abs(r.data["budget_drive_lag"][-1]) > 1e-4  # the term is at work (1.4e-3 J)
-    _, res8 = _residual("push", *EARLY_PUSH, LAG.format(0.002), "timing.substeps=8")
+    _, _, res8 = budget_run("push", *EARLY_PUSH, LAG.format(0.002), "timing.substeps=8", duration=2.0)
     assert res8 < res4 / 16
 
 
 def test_the_budget_sums_with_the_lag_continuous():
     """Continuous timing, the lag as plant state (20 ms, h = 0.5 ms): measured 1.0e-10 J."""
-    _, res = _residual("push", *EARLY_PUSH, *IDEAL, LAG.format(0.02), "timing.substeps=4")
+    _, _, res = budget_run("push", *EARLY_PUSH, *IDEAL, LAG.format(0.02), "timing.substeps=4", duration=2.0)
     assert res < 3e-10
 
 
