@@ -15,6 +15,7 @@ import pytest
 
 import pvfc
 from conftest import preset_run
+from gradient_check import assert_gradient_is_central_differences
 from pvfc.analysis import analyze, measured_rate
 from pvfc.analysis import tunable as tn
 from pvfc.analysis.grid import verdict
@@ -149,16 +150,7 @@ def test_gradient_through_a_sampled_run_matches_central_differences():
     assert jax.tree.structure(p) == jax.tree.structure(p0)
     for a, c in zip(jax.tree.leaves(p), jax.tree.leaves(p0), strict=True):
         assert np.asarray(a).tobytes() == np.asarray(c).tobytes()
-    n = b.loop.timing.n_periods
-    f = make_objective(b.loop, tuning, Objective(), (50, n), n)
-    J = jax.jit(lambda x: f(x, jnp.asarray(0))[0])
-    g = np.asarray(jax.jit(jax.jacfwd(J))(x0))
-    assert np.all(np.isfinite(g)) and np.all(g != 0)
-    for i in range(len(keys)):
-        h = 1e-4 * abs(float(x0[i]))
-        e = jnp.zeros(len(keys)).at[i].set(h)
-        fd = (float(J(x0 + e)) - float(J(x0 - e))) / (2 * h)
-        assert abs(g[i] - fd) <= 1e-5 * abs(fd), (keys[i], g[i], fd)
+    assert_gradient_is_central_differences(b, tuning, x0, start=50)
 
 
 def test_tuning_refuses_keys_it_cannot_trace():

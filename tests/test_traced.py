@@ -271,23 +271,13 @@ def test_tuning_varies_the_robots_and_the_payload_mass():
 def test_tuning_gradient_over_the_robots_and_the_payload_mass():
     """d J / d(m_b, m) through 100 periods of the sampled loop (plant, filters,
     observer, flywheels) by forward mode, against central differences (relative 1e-5)."""
+    from gradient_check import assert_gradient_is_central_differences
     from pvfc.analysis import tunable as tn
-    from pvfc.analysis.tune import Objective, make_objective
 
     b = build(pvfc.load_scenario("paper", duration=0.2))
-    keys = ["robots.overrides.m_b", "payload.mass"]
-    tuning = tn.Tuning(b, keys)
+    tuning = tn.Tuning(b, ["robots.overrides.m_b", "payload.mass"])
     x0 = jnp.asarray([t.value for t in tuning.tunables])
-    n = b.loop.timing.n_periods
-    f = make_objective(b.loop, tuning, Objective(), (20, n), n)
-    J = jax.jit(lambda x: f(x, jnp.asarray(0))[0])
-    g = np.asarray(jax.jit(jax.jacfwd(J))(x0))
-    assert np.all(np.isfinite(g)) and np.all(g != 0)
-    for i in range(len(keys)):
-        h = 1e-4 * abs(float(x0[i]))
-        e = jnp.zeros(len(keys)).at[i].set(h)
-        fd = (float(J(x0 + e)) - float(J(x0 - e))) / (2 * h)
-        assert abs(g[i] - fd) <= 1e-5 * abs(fd), (keys[i], g[i], fd)
+    assert_gradient_is_central_differences(b, tuning, x0, start=20)
 
 
 def test_tuning_refuses_robots_that_differ():
