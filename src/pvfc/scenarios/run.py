@@ -144,9 +144,7 @@ def energy_budget(
         For a scenario the budget does not split (naming its key: ``plant.type``,
         ``controller.type``, ``schedule``, ``field.type``, ``network``).
     """
-    s = load_scenario(scenario) if not hasattr(scenario, "model_dump") else scenario
-    if duration is not None:
-        s = load_scenario(s, duration=duration)
+    s = _loaded(scenario, duration)
     # the plant and the controller are checked by what they are (BudgetLoop), after the
     # build: no branch on a part type's name (tests/test_plugins.py)
     refused = [
@@ -162,13 +160,28 @@ def energy_budget(
         loop = BudgetLoop(built.loop)
     except ValueError as e:  # its message names the key (plant.type, controller.type, field.type)
         raise ScenarioError(str(e)) from None
+    margins = _checked(built, check)
+    return result_of(loop.run(progress), built, margins.to_dict())
+
+
+def _loaded(scenario, duration: float | None):
+    """``scenario`` as a :class:`Scenario` (a preset name or a file loaded), with
+    ``duration`` in place of its own when given."""
+    s = load_scenario(scenario) if not hasattr(scenario, "model_dump") else scenario
+    return s if duration is None else load_scenario(s, duration=duration)
+
+
+def _checked(built, check: bool):
+    """The pre-run checks of a built run: with ``check``, errors raised
+    (:func:`refuse_errors`) and warnings issued at the public caller's line (the
+    margins of MODEL.md §7 as :class:`PredictedUnstableWarning`); their margins."""
     findings, margins = run_checks(built)
     if check:
         refuse_errors(findings)
         for f in findings:
             cat = PredictedUnstableWarning if f.check == "margins" else UserWarning
-            warnings.warn(f"{f.check}: {f.message}", cat, stacklevel=2)
-    return result_of(loop.run(progress), built, margins.to_dict())
+            warnings.warn(f"{f.check}: {f.message}", cat, stacklevel=3)
+    return margins
 
 
 def scenario_metrics(result: Result) -> dict:
@@ -266,15 +279,7 @@ def simulate_scenario(
     -------
     Result
     """
-    s = load_scenario(scenario) if not hasattr(scenario, "model_dump") else scenario
-    if duration is not None:
-        s = load_scenario(s, duration=duration)
-    built = build_checked(s)
-    findings, margins = run_checks(built)
-    if check:
-        refuse_errors(findings)
-        for f in findings:
-            cat = PredictedUnstableWarning if f.check == "margins" else UserWarning
-            warnings.warn(f"{f.check}: {f.message}", cat, stacklevel=2)
+    built = build_checked(_loaded(scenario, duration))
+    margins = _checked(built, check)
     run = run_loop(built, progress, sink)
     return result_of(run, built, margins.to_dict())
