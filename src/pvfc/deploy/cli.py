@@ -33,10 +33,13 @@ def plant(
         "--realtime/--lockstep", help="Wall-clock periods, or wait for every command.")] = False,
     late: Annotated[str, typer.Option(help="Real time: a late command is 'hold' or 'drop'.")] = "hold",
     deadline: Annotated[float, typer.Option(
-        help="Real time: a command's deadline after its sample (s).")] = 0.0012,
+        help="Real time: a command's deadline after its sample (s).")] = 0.0017,
     listen: Annotated[str, typer.Option(help="zenoh endpoint the robots connect to.")] = Endpoint,
     prefix: Annotated[str, typer.Option(help="Key expressions' prefix.")] = "pvfc",
     rt_priority: Annotated[int, typer.Option(help="SCHED_FIFO priority 1-99 (0: none).")] = 0,
+    keep_awake: Annotated[bool | None, typer.Option(
+        "--keep-awake/--no-keep-awake",
+        help="Keep every core awake for the run (default: in real time).")] = None,
 ):  # fmt: skip
     """Run a scenario's plant against robot processes (docs/deploy.md); write result.nc."""
     # start-up time: the library (JAX, zenoh) only once the command runs
@@ -45,7 +48,7 @@ def plant(
     try:
         r = run_plant(scenario, out_dir, duration=duration, listen=listen, prefix=prefix,
                       mode="realtime" if realtime else "lockstep", late=late, deadline=deadline,
-                      priority=rt_priority)  # fmt: skip
+                      priority=rt_priority, awake=keep_awake)  # fmt: skip
     except ValueError as e:
         _error(e, 2)
     except RuntimeError as e:  # robots that never answered
@@ -69,6 +72,8 @@ def robot(
     prefix: Annotated[str, typer.Option(help="Key expressions' prefix.")] = "pvfc",
     timeout: Annotated[float, typer.Option(help="Stop after this long without a sample (s).")] = 5.0,
     rt_priority: Annotated[int, typer.Option(help="SCHED_FIFO priority 1-99 (0: none).")] = 0,
+    keep_awake: Annotated[bool, typer.Option(
+        "--keep-awake", help="Keep every core awake (a robot on a machine of its own).")] = False,
 ):  # fmt: skip
     """Run robot i's controller against the plant's sensor messages (docs/deploy.md)."""
     # start-up time: as plant
@@ -77,7 +82,7 @@ def robot(
 
     try:
         n = run_robot(scenario, index, duration=duration, connect=connect, prefix=prefix,
-                      timeout=timeout, priority=rt_priority)  # fmt: skip
+                      timeout=timeout, priority=rt_priority, awake=keep_awake)  # fmt: skip
     except ValueError as e:
         _error(e, 2)
     except PlantSilentError as e:

@@ -231,7 +231,7 @@ class Wire:
     """
 
     def __init__(self, session, n: int, width: int, prefix: str = "pvfc", *,
-                 mode: str = "lockstep", period: float = 0.002, deadline: float = 0.0012,
+                 mode: str = "lockstep", period: float = 0.002, deadline: float = 0.0017,
                  late: str = "hold", robot_timeout: float = 2.0):  # fmt: skip
         if mode not in ("lockstep", "realtime"):
             raise ValueError(f"mode must be lockstep or realtime, got {mode!r}")

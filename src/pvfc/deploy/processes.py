@@ -12,7 +12,6 @@ process (:func:`~pvfc.deploy.hardware.drive` over a :class:`~pvfc.deploy.hardwar
 from __future__ import annotations
 
 import math
-import os
 import time
 from pathlib import Path
 
@@ -22,6 +21,7 @@ from pvfc.deploy.controller import RobotController
 from pvfc.deploy.hardware import PlantLink, drive
 from pvfc.deploy.lockstep import PlantSide, robot_entries, run_split, split_loop
 from pvfc.deploy.network import ENDPOINT, Wire, check_endpoint, open_session
+from pvfc.deploy.realtime import check_priority, keep_awake, paused_gc, real_time_priority
 from pvfc.io.output import OutputSet, summary_json
 from pvfc.safeio.places import written
 from pvfc.safeio.render import quote
@@ -29,12 +29,13 @@ from pvfc.scenarios.checks import run_checks
 from pvfc.scenarios.limits import log_bytes
 from pvfc.scenarios.run import result_of
 
-__all__ = ["network_summary", "real_time_priority", "run_plant", "run_robot", "timing_figure"]
+__all__ = ["network_summary", "run_plant", "run_robot", "timing_figure"]
 
 
 def run_plant(scenario, out_dir, *, duration: float | None = None, mode: str = "lockstep",
-              listen: str = ENDPOINT, prefix: str = "pvfc", deadline: float = 0.0012,
-              late: str = "hold", robot_timeout: float = 2.0, priority: int = 0):  # fmt: skip
+              listen: str = ENDPOINT, prefix: str = "pvfc", deadline: float = 0.0017,
+              late: str = "hold", robot_timeout: float = 2.0, priority: int = 0,
+              awake: bool | None = None):  # fmt: skip
     """The plant's process: the scenario's plant stepped against the robots' commands
     over the network, its result written to ``out_dir``.
 
@@ -59,8 +60,12 @@ def run_plant(scenario, out_dir, *, duration: float | None = None, mode: str = "
     robot_timeout : float
         Lockstep: seconds a sample waits for a silent robot before zero torque.
     priority : int
-        A real-time scheduling priority (``SCHED_FIFO``, 1–99) for this process and the
-        threads it starts; 0 (the default) leaves the scheduling as it is.
+        A real-time scheduling priority (``SCHED_FIFO``, 1–99) for this process's
+        threads once its set-up is done (:mod:`pvfc.deploy.realtime`); 0 (the default)
+        leaves the scheduling as it is.
+    awake : bool, optional
+        Keep every core awake for the run (:func:`~pvfc.deploy.realtime.keep_awake`);
+        default: in real time only.
 
     Returns
     -------
@@ -68,13 +73,15 @@ def run_plant(scenario, out_dir, *, duration: float | None = None, mode: str = "
         Its ``extra["network"]`` holds :func:`network_summary`.
     """
     check_plant_options(mode, late, deadline, robot_timeout, listen)  # before any work
-    real_time_priority(priority)  # before XLA and zenoh start their threads
+    check_priority(priority)
+    awake = mode == "realtime" if awake is None else bool(awake)
     built, _ = split_loop(scenario, duration, controllers=False)
     loop = built.loop
     # the output folder checked before the robots are waited for (a set, as ``pvfc run``)
     oset = OutputSet.prepare(out_dir, need_bytes=log_bytes(built.scenario))
     with oset:
-        result = _serve(built, loop, listen, prefix, mode, deadline, late, robot_timeout)
+        result = _serve(built, loop, listen, prefix, mode, deadline, late, robot_timeout,
+                        priority, awake)  # fmt: skip
         with written(out_dir):
             result.save(oset.staging / "result.nc")
             # standard JSON, as pvfc run's (a NaN metric is null, not NaN)
@@ -123,7 +130,7 @@ def _seconds(value: float, option: str, most: float) -> None:
         raise ValueError(f"{option} must be a number of seconds in (0, {most:g}], got {value!r}")
 
 
-def _serve(built, loop, listen, prefix, mode, deadline, late, robot_timeout):
+def _serve(built, loop, listen, prefix, mode, deadline, late, robot_timeout, priority, awake):
     """The plant's run against the robots, and its result."""
     plant = PlantSide(loop)
     width = sum(int(np.prod(loop.layout[n][1:])) for n in robot_entries(loop))
@@ -131,7 +138,10 @@ def _serve(built, loop, listen, prefix, mode, deadline, late, robot_timeout):
     try:
         wire = Wire(session, loop.n, width, prefix, mode=mode, period=loop.timing.period,
                     deadline=deadline, late=late, robot_timeout=robot_timeout)  # fmt: skip
-        run = run_split(loop, wire, plant)
+        # the set-up done: only now the measures of pvfc.deploy.realtime
+        with keep_awake(awake) as spinners, paused_gc() as gcp:
+            real_time_priority(priority)
+            run = run_split(loop, wire, plant)
         wire.end(run.status["status"], loop.timing.n_periods - 1)
         time.sleep(0.2)  # the end announced before the session closes
     finally:
@@ -144,32 +154,10 @@ def _serve(built, loop, listen, prefix, mode, deadline, late, robot_timeout):
     _, margins = run_checks(built)
     result = result_of(run, built, margins.to_dict())
     result.extra["network"] = network_summary(result.data, wire, mode)
+    # what pvfc.deploy.realtime did for the run
+    result.extra["network"]["realtime"] = {
+        "priority": priority, "keep_awake": spinners, "gc_collected_after": gcp.collected}
     return result
-
-
-def real_time_priority(priority: int) -> None:
-    """Run this process (and the threads it starts from now on) under ``SCHED_FIFO`` at
-    ``priority`` (what a real-time controller runs under: the wall-clock period must
-    win against the machine's other work); 0: unchanged.
-
-    Parameters
-    ----------
-    priority : int
-        1–99, or 0.
-
-    Raises
-    ------
-    ValueError
-        Out of range, or the system refuses it (no permission).
-    """
-    if not priority:
-        return
-    if not 1 <= priority <= 99:
-        raise ValueError(f"--rt-priority must be in 1..99, got {priority}")
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (PermissionError, OSError) as e:
-        raise ValueError(f"--rt-priority {priority}: the system refused SCHED_FIFO ({e})") from None
 
 
 def network_summary(data: dict, wire: Wire, mode: str) -> dict:
@@ -272,7 +260,7 @@ def timing_figure(data: dict, path) -> Path:
 
 def run_robot(scenario, robot: int, *, duration: float | None = None, connect: str = ENDPOINT,
               prefix: str = "pvfc", timeout: float = 5.0, priority: int = 0,
-              log=print) -> int:  # fmt: skip
+              awake: bool = False, log=print) -> int:  # fmt: skip
     """Robot ``robot``'s process: its controller answering the plant's samples.
 
     Parameters
@@ -292,6 +280,9 @@ def run_robot(scenario, robot: int, *, duration: float | None = None, connect: s
         (:class:`~pvfc.deploy.hardware.PlantSilentError`).
     priority : int
         As :func:`run_plant`'s.
+    awake : bool
+        Keep every core awake (:func:`~pvfc.deploy.realtime.keep_awake`): for a robot on
+        a machine of its own (a plant on the same machine keeps its cores awake already).
     log : callable
         Where its messages go.
 
@@ -302,13 +293,16 @@ def run_robot(scenario, robot: int, *, duration: float | None = None, connect: s
     """
     _seconds(timeout, "--timeout", MAX_WAIT_S)  # before any work
     check_endpoint(connect, "--connect")
-    real_time_priority(priority)
+    check_priority(priority)
     built, _ = split_loop(scenario, duration, controllers=False)
     rc = RobotController.from_scenario(built.scenario, robot)
     session = open_session(connect=connect)
     link = PlantLink(session, robot, prefix, timeout=timeout, log=log)
     try:
-        n = drive(rc, link, built.loop.timing.n_periods)
+        # the set-up done: only now the measures of pvfc.deploy.realtime
+        with keep_awake(awake), paused_gc():
+            real_time_priority(priority)
+            n = drive(rc, link, built.loop.timing.n_periods)
         if link.inbox.refused:
             log(f"robot {robot}: refused {dict(link.inbox.refused)}")
         return n
