@@ -108,6 +108,10 @@ class RobotController:
     recovery : EnergyRecovery or ()
         The closed-loop energy compensation of Dang et al.
         (:class:`pvfc.control.scheduled.EnergyRecovery`); ``()`` without it.
+    rotation : scalar array or ()
+        ``β``, the fraction of the virtual joint masses' rotational inertia ``μΣ|a|²``
+        that step 5 cancels with the estimated ``φ̈`` (:func:`rotation_term`;
+        ``controller.rotation_compensation``); ``()``: all of it, the paper's step 5.
     """
 
     robot: RobotParams
@@ -129,6 +133,7 @@ class RobotController:
     comp_smoothing: Array  # ω_s of its tanh (rad/s)
     reference: Any = ()
     recovery: Any = ()
+    rotation: Any = ()
 
 
 class FlywheelState(NamedTuple):
@@ -330,11 +335,46 @@ def _object_and_minor_loop(k, meas, Rphi, ERa, Ra, tau, phi_d, phi_d_dot, phi_d_
     # 4. object torque by W⁺ and internal force in ker W (eq. 74)
     nu_I = mv(Rphi, k.torque_row * T_phi + k.squeeze * v_I)
     nu_prime = tau + nu_I
-    # 5. eqs. 65–66
-    nu = nu_prime + k.mu * (ddphi * ERa - dphi**2 * Ra)
+    # 5. eqs. 65–66 (a fraction β of the φ̈ term where controller.rotation_compensation is set)
+    nu = nu_prime + k.mu * (rotation_term(k.rotation, ddphi) * ERa - dphi**2 * Ra)
     # 6. the joint behaves as the point mass μ: p̈_i = (ν_i − λ_i)/μ (eqs. 39, 56)
     u = minor_loop(k.robot, k.mu, meas.pose[2], meas.eta, meas.force, nu)
     return u, nu_prime
+
+
+def rotation_term(rotation, ddphi):
+    """The ``φ̈`` that step 5 (eqs. 65–66) feeds forward: ``φ̈̂`` itself (the paper's,
+    ``rotation == ()``), or ``β φ̈̂`` (``controller.rotation_compensation``).
+
+    Step 5 adds ``μ φ̈̂ E R(φ) a_i`` to ``ν_i``: through the rigid object the joint masses'
+    rotational inertia ``M = μ Σ|a_j|²`` is cancelled by a positive feedback of the
+    *estimated* angular acceleration, ``(I_o + M) φ̈ = T_φ + β M φ̈̂``. Any lag of ``φ̈̂``
+    behind ``φ̈`` (the observer's ``2/p`` = 40 ms, the sample, a command delay ``τ``) turns
+    the cancellation into a negative damping ``≈ β M τ s³`` of the orientation PD, whose
+    low-frequency characteristic ``β M τ s³ + (I_o + (1 − β) M) s² + K_d s + K_p``
+    needs, roughly, ``(I_o + (1 − β) M) K_d > β M τ K_p`` (Routh; docs/network.md). ``β < 1`` leaves
+    ``(1 − β) M`` of the joint masses on the object: a delay-aware choice of the loop's
+    gain, derived as the force loop's margin is. Sources: the undelayed orientation
+    margin of :mod:`pvfc.control.margins` (MODEL.md §7's ``φ̈`` loop closed with the PD),
+    extended with the delay by :func:`pvfc.sim.channel.orientation_loop_poles`; that an
+    inertia cancelled by feedback is what a lag makes active is the classical limit of
+    inertia shaping (Colgate & Hogan, "Robust control of dynamically interacting
+    systems", *Int. J. Control* 48(1), 1988). It uses robot ``i``'s own estimate only.
+
+    Parameters
+    ----------
+    rotation : scalar array or ()
+        ``β`` in ``[0, 1]``, or ``()``.
+    ddphi : scalar array
+        The estimated ``φ̈̂`` (rad/s²).
+
+    Returns
+    -------
+    scalar array
+    """
+    if isinstance(rotation, tuple):  # unset: the paper's step 5, the very same operations
+        return ddphi
+    return rotation * ddphi
 
 
 def object_from_robot(p: RobotParams, attachment, meas: Measurement) -> tuple[Array, Array]:
@@ -685,7 +725,10 @@ class DecentralizedController(FlywheelSteps):
 
         Implements :meth:`pvfc.parts.Controller.margin_inputs`.
         """
-        return {"mu": float(params.mu[0]), "Kp": float(params.Kp[0]), "Kd": float(params.Kd[0])}
+        out = {"mu": float(params.mu[0]), "Kp": float(params.Kp[0]), "Kd": float(params.Kd[0])}
+        if not isinstance(params.rotation, tuple):  # controller.rotation_compensation
+            out["rotation_compensation"] = float(params.rotation[0])
+        return out
 
     def phi_offset(self, params):
         """``φ_off`` of the orientation reference (for the logged ``φ_d``).

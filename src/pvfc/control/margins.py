@@ -111,8 +111,8 @@ class Margins:
         if self.phi_loop_max_real_pole is not None and self.phi_loop_max_real_pole >= 0:
             lines.append(
                 "orientation loop predicted unstable: the φ̈ estimate's lag with the PD gives a pole "
-                f"at Re s = {self.phi_loop_max_real_pole:+.3g} 1/s; raise Kd, lower Kp, or use faster "
-                "observer poles"
+                f"at Re s = {self.phi_loop_max_real_pole:+.3g} 1/s; raise Kd, lower Kp, use faster "
+                "observer poles, or set controller.rotation_compensation below 1"
             )
         for r in self.robots:
             if r.stable:
@@ -138,6 +138,7 @@ def compute_margins(
     Kp: float | None = None,
     Kd: float | None = None,
     observer_poles: tuple[float, float] | None = None,
+    rotation_compensation: float = 1.0,
 ) -> Margins:
     """Poles of each robot's force loop and the ``φ̈`` loop gain (MODEL.md §7).
 
@@ -158,6 +159,9 @@ def compute_margins(
     Kp, Kd, observer_poles
         Orientation PD gains and the φ observer's poles (``None``: a one-period-old
         ``φ̈``); with ``Kp`` given, the orientation loop's poles are computed too.
+    rotation_compensation
+        ``β``, the fraction of ``μΣ|a|²`` step 5 cancels
+        (``controller.rotation_compensation``; 1: the paper's).
 
     Returns
     -------
@@ -189,8 +193,9 @@ def compute_margins(
     phi_pole = None
     if Kp is not None and mode != "continuous":
         phi_pole = orientation_loop_max_real_pole(
-            payload.inertia, mu * s2, Kp, Kd or 0.0, observer_poles, period
-        )
+            payload.inertia, mu * s2, Kp, Kd or 0.0, observer_poles, period,
+            rotation_compensation,
+        )  # fmt: skip
     return Margins(
         mode=mode,
         mu=float(mu),
@@ -210,11 +215,13 @@ def orientation_loop_max_real_pole(
     Kd: float,
     observer_poles: tuple[float, float] | None,
     period: float,
+    compensation: float = 1.0,
 ) -> float:
     """Largest real part of the orientation loop's poles (see the module notes).
 
-    Roots of ``[(I_o + μΣ|a|²)(s + p1)(s + p2) − μΣ|a|² p1 p2] s² +
-    (K_d s + K_p)(s + p1)(s + p2)``.
+    Roots of ``[(I_o + μΣ|a|²)(s + p1)(s + p2) − β μΣ|a|² p1 p2] s² +
+    (K_d s + K_p)(s + p1)(s + p2)`` (``β``: ``compensation``; the loop behind a
+    command delay: :func:`pvfc.sim.channel.orientation_loop_poles`).
 
     Parameters
     ----------
@@ -231,6 +238,8 @@ def orientation_loop_max_real_pole(
         ``φ̈`` as ``(1 + sT_c/2)⁻²``.
     period : float
         Control period ``T_c`` (s).
+    compensation : float
+        ``β``, the fraction of ``μΣ|a|²`` step 5 cancels (1: the paper's step 5).
 
     Returns
     -------
@@ -242,7 +251,7 @@ def orientation_loop_max_real_pole(
     else:
         p1, p2 = (-float(p) for p in observer_poles)
     obs = np.polymul([1.0, p1], [1.0, p2])
-    a = np.polysub((inertia + mu_s2) * obs, [mu_s2 * p1 * p2])
+    a = np.polysub((inertia + mu_s2) * obs, [compensation * mu_s2 * p1 * p2])
     poly = np.polyadd(np.polymul(a, [1.0, 0.0, 0.0]), np.polymul([Kd, Kp], obs))
     return float(np.max(np.roots(poly).real))
 

@@ -494,6 +494,8 @@ def _decentralized(s, ctx):
     if rec is not None:
         params = dataclasses.replace(params, recovery=EnergyRecovery(
             gain=jnp.full(n, rec.gain), exponent=jnp.full(n, rec.exponent)))  # fmt: skip
+    if c.rotation_compensation is not None:  # unset: the paper's step 5 (same bits)
+        params = dataclasses.replace(params, rotation=jnp.full(n, c.rotation_compensation))
     if s.schedule or rec is not None:  # only then: else the same controller (same bits)
         return ScheduledController(
             reference, params, s.timing.period, ctx["v_I"],
@@ -663,7 +665,8 @@ def structure_of(s: sc.Scenario) -> dict:
     ``disturbances``; with a plant other than ``minimal`` also ``robots``, ``payload``
     and ``initial``, of which an engine builds its model),
     the controller's type, ``v_I`` and switches (``energy_guard``, ``orientation``,
-    friction compensation on or off, ``energy_recovery`` set or not), the payload's
+    friction compensation on or off, ``energy_recovery`` and ``rotation_compensation``
+    set or not), the payload's
     type, the robot count and whether any robot has castor dynamics, and the sensors'
     branches (:data:`SENSOR_BRANCHES`): the sensors' values (bandwidth, noise levels,
     poles, resolutions, bias, range) are parameters.
@@ -701,6 +704,8 @@ def structure_of(s: sc.Scenario) -> dict:
         out["schedule"] = d["schedule"]
     if c.get("energy_recovery") is not None:  # a switch; its gain and exponent are leaves
         out["controller.energy_recovery"] = True
+    if c.get("rotation_compensation") is not None:  # a switch; its β is a leaf
+        out["controller.rotation_compensation"] = True
     if isinstance(s.sensors, sc.SensorsSpec):  # the suite: its values are parameters
         branches = build_sensors(s, len(robots)).branches
         out.update({SENSOR_BRANCHES[k]: v for k, v in branches.items()})

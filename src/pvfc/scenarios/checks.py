@@ -142,6 +142,7 @@ def margins_of(built: Built) -> Margins:
         Kp=k["Kp"],
         Kd=k["Kd"],
         observer_poles=sens["observer_poles"],
+        rotation_compensation=k.get("rotation_compensation", 1.0),
     )
 
 

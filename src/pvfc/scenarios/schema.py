@@ -879,11 +879,18 @@ class DecentralizedSpec(ControllerSpecBase):
     energy_recovery : EnergyRecoverySpec, optional
         The closed-loop energy compensation (Dang et al.); unset: the energy is only
         supplied where a schedule changes it.
+    rotation_compensation : float, optional
+        ``β`` in ``[0, 1]``: the fraction of the virtual joint masses' rotational inertia
+        ``μΣ|a_i|²`` that step 5 cancels with each robot's estimated ``φ̈``
+        (:func:`pvfc.control.decentralized.rotation_term`; docs/network.md: with a large
+        ``μ`` the full cancellation makes the orientation loop unstable, and a command
+        delay more so). Unset: all of it, the paper's step 5, bit for bit.
     """
 
     type: Literal["decentralized"] = "decentralized"
     rho: list[NonNegFloat] | None = None
     energy_recovery: EnergyRecoverySpec | None = None
+    rotation_compensation: Annotated[float, Field(ge=0, le=1)] | None = None
 
     def consistent(self, scenario: Scenario) -> None:
         """One load share per robot, summing to 1 (:meth:`Section.consistent`).

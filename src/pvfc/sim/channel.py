@@ -36,7 +36,11 @@ import jax.numpy as jnp
 
 Array = jax.Array
 
-__all__ = ["Channel", "ChannelParams", "ChannelState", "force_loop_ms_radius", "force_loop_poles"]
+__all__ = [
+    "Channel", "ChannelParams", "ChannelState", "force_loop_ms_radius", "force_loop_poles",
+    "orientation_loop_matrices", "orientation_loop_ms_radius", "orientation_loop_poles",
+    "orientation_loop_polynomial",
+]  # fmt: skip
 
 #: never-arrives: the arrival period of a lost command
 NEVER = 2**40
@@ -309,5 +313,213 @@ def force_loop_ms_radius(alpha: float, k: float, delay: int, p_loss: float) -> f
         return A
 
     Ar, Al = jump(True), jump(False)
+    M = (1.0 - p_loss) * np.kron(Ar, Ar) + p_loss * np.kron(Al, Al)
+    return float(np.max(np.abs(np.linalg.eigvals(M))))
+
+
+def _observer_blocks(poles, period: float):
+    """``(L, Φ, Γ0, Γ1)`` of the φ observer's first-order-hold discretisation, computed
+    as the loop's sensors compute them (:func:`pvfc.sensors.observer.expm_matrices`:
+    the blocks of ``exp(M T)``), in NumPy float64."""
+    import numpy as np  # start-up time: the analysis only
+    import scipy.linalg
+
+    p1, p2 = (float(p) for p in poles)
+    T = float(period)
+    L = np.array([-(p1 + p2), p1 * p2])
+    F = np.array([[-L[0], 1.0], [-L[1], 0.0]])
+    M = np.zeros((4, 4))
+    M[:2, :2] = F
+    M[:2, 2] = F @ L
+    M[2, 3] = 1.0 / T
+    X = scipy.linalg.expm(M * T)
+    return L, X[:2, :2], X[:2, 2], X[:2, 3]
+
+
+def orientation_loop_matrices(
+    inertia: float, mu_s2: float, Kp: float, Kd: float, observer_poles, period: float,
+    delay: int, compensation: float = 1.0,
+):  # fmt: skip
+    """The orientation loop of the decentralized law behind a ``delay``-period command
+    delay, as a sampled linear system: its period maps ``(A_received, A_lost)``.
+
+    The loop (MODEL.md §7's ``φ̈`` loop closed with the orientation PD,
+    :mod:`pvfc.control.margins`; :func:`pvfc.control.decentralized.rotation_term`):
+    the joints behave as point masses ``μ`` through the rigid object, so the object's
+    angle error ``e = φ − φ_d`` obeys ``(I_o + M) ë = a`` with ``M = μΣ|a_i|²`` and
+    ``a`` the torque held over the period, the command ``u_j = −K_p e_j − K_d ê̇_j +
+    β M ê̈_j`` computed from the sample (``ê̇, ê̈``: the minimal-order observer's estimates,
+    its first-order-hold discretisation ``z_j = Φ z_{j−1} + Γ0 e_{j−1} + Γ1 (e_j −
+    e_{j−1})``, ``ŵ = z + L e``, :mod:`pvfc.sensors.observer`; with ``observer_poles``
+    ``None`` the exact sampled ``ė`` and the acceleration of the period before,
+    ``a_{j−1}/(I_o + M)``). The command of sample ``j`` is applied from period ``j + d``
+    (received) or not at all, the previous held (lost), as :class:`Channel` does.
+
+    The state is ``(e, ė, a_{j−1}, [z, e_{j−1}], u_{j−1}, …, u_{j−d})``.
+
+    Parameters
+    ----------
+    inertia : float
+        ``I_o`` (kg m²).
+    mu_s2 : float
+        ``M = μ Σ|a_i|²`` (kg m²).
+    Kp, Kd : float
+        The orientation PD's gains.
+    observer_poles : (2,) sequence of float or None
+        The φ observer's poles (1/s); ``None``: exact sampled signals.
+    period : float
+        ``T_c`` (s).
+    delay : int
+        ``d`` (periods), ≥ 0.
+    compensation : float
+        ``β`` (``controller.rotation_compensation``; 1: the paper's step 5).
+
+    Returns
+    -------
+    A_received, A_lost : ndarray
+        The period maps (square, ``5 + d`` with an observer, ``3 + d`` without).
+    """
+    import numpy as np  # start-up time: the analysis only
+
+    T, J, d = float(period), inertia + mu_s2, int(delay)
+    obs = observer_poles is not None
+    n0 = 6 if obs else 3
+    n = n0 + d
+
+    def unit(i):
+        return np.eye(1, n, i)[0]
+
+    if obs:
+        L, Phi, G0, G1 = _observer_blocks(observer_poles, T)
+        z_j = np.zeros((2, n))
+        z_j[:, 3:5] = Phi
+        z_j[:, 5] += G0 - G1
+        z_j[:, 0] += G1
+        w = z_j.copy()
+        w[:, 0] += L
+    else:
+        w = np.stack([unit(1), unit(2) / J])
+    u = -Kp * unit(0) - Kd * w[0] + compensation * mu_s2 * w[1]
+    received = u if d == 0 else unit(n0 + d - 1)
+
+    def period_map(a):
+        A = np.zeros((n, n))
+        A[0] = unit(0) + T * unit(1) + T * T / (2.0 * J) * a
+        A[1] = unit(1) + T / J * a
+        A[2] = a
+        if obs:
+            A[3:5] = z_j
+            A[5] = unit(0)
+        if d > 0:
+            A[n0] = u
+            for r in range(n0 + 1, n):
+                A[r] = unit(r - 1)
+        return A
+
+    return period_map(received), period_map(unit(2))
+
+
+def orientation_loop_poles(
+    inertia: float, mu_s2: float, Kp: float, Kd: float, observer_poles, period: float,
+    delay: int, compensation: float = 1.0,
+):  # fmt: skip
+    """The poles of the orientation loop behind a ``delay``-period command delay: the
+    eigenvalues of :func:`orientation_loop_matrices`' ``A_received`` (for ``d = 0`` and
+    ``β = 1`` the discrete counterpart of
+    :func:`pvfc.control.margins.orientation_loop_max_real_pole`; its closed-form
+    characteristic polynomial: :func:`orientation_loop_polynomial`).
+
+    Parameters
+    ----------
+    inertia, mu_s2, Kp, Kd, observer_poles, period, delay, compensation
+        As :func:`orientation_loop_matrices`.
+
+    Returns
+    -------
+    ndarray
+        The poles (complex; ``|z| < 1``: stable).
+    """
+    import numpy as np  # start-up time: the analysis only
+
+    A, _ = orientation_loop_matrices(
+        inertia, mu_s2, Kp, Kd, observer_poles, period, delay, compensation
+    )  # fmt: skip
+    return np.linalg.eigvals(A)
+
+
+def orientation_loop_polynomial(
+    inertia: float, mu_s2: float, Kp: float, Kd: float, observer_poles, period: float,
+    delay: int, compensation: float = 1.0,
+):  # fmt: skip
+    """The orientation loop's characteristic polynomial in ``z``, by transfer functions
+    (an independent computation of :func:`orientation_loop_poles`' nonzero poles).
+
+    The held torque reaches the error through ``P(z) = T² (z + 1) / (2 J (z − 1)²)``
+    (``J = I_o + M``); the observer maps the samples to ``ŵ(z) = [adj(zI − Φ)(Γ0 − Γ1 +
+    Γ1 z) + L D(z)] / D(z) · e(z)``, ``D = det(zI − Φ)``; the command is ``C(z) = −K_p −
+    K_d ŵ_0 + β M ŵ_1`` and arrives ``z^{−d}`` later, so the loop closes at
+    ``2 J (z − 1)² z^d D(z) − T² (z + 1) N_C(z) = 0`` (``C = N_C/D``). Without an
+    observer (exact sampled signals: ``ė`` and ``a_{j−1}/J``):
+    ``2 J z^{d+1} (z − 1)² + K_p T² z (z + 1) + 2 K_d T z (z − 1) − 2 β M (z − 1)² = 0``.
+
+    Parameters
+    ----------
+    inertia, mu_s2, Kp, Kd, observer_poles, period, delay, compensation
+        As :func:`orientation_loop_matrices`.
+
+    Returns
+    -------
+    ndarray
+        The coefficients, highest power first (``numpy.roots`` order).
+    """
+    import numpy as np  # start-up time: the analysis only
+
+    P = np.polynomial.polynomial
+    T, J, d, b = float(period), inertia + mu_s2, int(delay), compensation * mu_s2
+    zd = np.zeros(d + 1)
+    zd[-1] = 1.0  # z^d, lowest power first
+    if observer_poles is None:
+        lhs = P.polymul(P.polymul([0.0, 2.0 * J], zd), P.polypow([-1.0, 1.0], 2))
+        rhs = P.polyadd(P.polyadd(Kp * T * T * np.array([0.0, 1.0, 1.0]),
+                                  2.0 * Kd * T * np.array([0.0, -1.0, 1.0])),
+                        -2.0 * b * P.polypow([-1.0, 1.0], 2))  # fmt: skip
+        return P.polyadd(lhs, rhs)[::-1]
+    L, Phi, G0, G1 = _observer_blocks(observer_poles, T)
+    D = np.array([Phi[0, 0] * Phi[1, 1] - Phi[0, 1] * Phi[1, 0], -(Phi[0, 0] + Phi[1, 1]), 1.0])
+    adj = [[[-Phi[1, 1], 1.0], [Phi[0, 1]]], [[Phi[1, 0]], [-Phi[0, 0], 1.0]]]
+    g = [[G0[r] - G1[r], G1[r]] for r in range(2)]  # Γ0 − Γ1 + Γ1 z, per row
+    N = [P.polyadd(P.polyadd(P.polymul(adj[r][0], g[0]), P.polymul(adj[r][1], g[1])), L[r] * D)
+         for r in range(2)]  # fmt: skip
+    NC = P.polyadd(P.polyadd(-Kp * D, -Kd * N[0]), b * N[1])
+    lhs = P.polymul(P.polymul(2.0 * J * P.polypow([-1.0, 1.0], 2), zd), D)
+    return P.polysub(lhs, P.polymul(T * T * np.array([1.0, 1.0]), NC))[::-1]
+
+
+def orientation_loop_ms_radius(
+    inertia: float, mu_s2: float, Kp: float, Kd: float, observer_poles, period: float,
+    delay: int, p_loss: float, compensation: float = 1.0,
+) -> float:  # fmt: skip
+    """The mean-square spectral radius of the orientation loop whose commands are lost
+    with probability ``p_loss`` (the last held): the spectral radius of
+    ``(1 − p) A_r ⊗ A_r + p A_l ⊗ A_l`` (:func:`orientation_loop_matrices`; the Markov
+    jump linear system of :func:`force_loop_ms_radius`). Below 1: mean-square stable;
+    at ``p_loss = 0`` the square of the largest pole's magnitude.
+
+    Parameters
+    ----------
+    inertia, mu_s2, Kp, Kd, observer_poles, period, delay, compensation
+        As :func:`orientation_loop_matrices`.
+    p_loss : float
+        Bernoulli loss probability.
+
+    Returns
+    -------
+    float
+    """
+    import numpy as np  # start-up time: the analysis only
+
+    Ar, Al = orientation_loop_matrices(
+        inertia, mu_s2, Kp, Kd, observer_poles, period, delay, compensation
+    )  # fmt: skip
     M = (1.0 - p_loss) * np.kron(Ar, Ar) + p_loss * np.kron(Al, Al)
     return float(np.max(np.abs(np.linalg.eigvals(M))))
