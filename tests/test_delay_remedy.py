@@ -149,3 +149,29 @@ def test_remedy_keeps_a_diverging_delay_bounded():
     assert off.status == "diverged" and 5.0 < off.diverged_at < 7.0
     assert on.status == "ok"
     assert np.max(np.abs(np.asarray(on.data["object_omega"]))) < 0.4
+
+
+def test_the_deployed_controller_uses_it():
+    """``pvfc robot``'s controller (pvfc.deploy) is built from the scenario with the same
+    β: robot 0's deployed step, fed its own readings, commands the simulation's torques
+    (within 1e-11 of their scale, as tests/test_deploy.py bounds it), which differ from
+    the paper's step 5."""
+    from pvfc.deploy import RobotController, RobotMeasurement, record_readings
+    from pvfc.scenarios.build import build
+
+    s = _paper(2.0, mu=40.0, beta=0.77)
+    loop = build(s).loop
+    t, r, _, _ = record_readings(loop, round(2.0 / loop.timing.period))
+    ds = simulate_scenario(s).to_xarray()
+    sim = np.asarray(ds["torque_right"])[:, 0]
+    rc = RobotController.from_scenario(s, robot=0)
+    state, out = rc.init(), []
+    for k in range(len(t)):
+        m = RobotMeasurement(t[k], r.wheel_angles[k, 0], r.wheel_rates[k, 0], r.force[k, 0],
+                             r.joint_angle[k, 0])  # fmt: skip
+        state, tq = rc.step(state, m)
+        out.append(float(np.asarray(tq)[0]))
+    scale = np.abs(sim).max()
+    assert np.abs(np.array(out) - sim).max() <= 1e-11 * scale
+    paper = simulate_scenario(_paper(2.0, mu=40.0)).to_xarray()
+    assert np.abs(np.asarray(paper["torque_right"])[:, 0] - sim).max() > 1e-6 * scale
