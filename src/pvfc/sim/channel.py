@@ -379,17 +379,28 @@ def orientation_loop_matrices(
     A_received, A_lost : ndarray
         The period maps (square, ``5 + d`` with an observer, ``3 + d`` without).
     """
+    T, J, d = float(period), inertia + mu_s2, int(delay)
+    n0 = 6 if observer_poles is not None else 3
+    n = n0 + d
+    z_j, u = _orientation_command(mu_s2, J, Kp, Kd, observer_poles, T, n, compensation)
+    received = u if d == 0 else _unit(n0 + d - 1, n)
+    return (_orientation_period_map(received, T, J, z_j, u, n0, d),
+            _orientation_period_map(_unit(2, n), T, J, z_j, u, n0, d))  # fmt: skip
+
+
+def _unit(i: int, n: int):
     import numpy as np  # start-up time: the analysis only
 
-    T, J, d = float(period), inertia + mu_s2, int(delay)
-    obs = observer_poles is not None
-    n0 = 6 if obs else 3
-    n = n0 + d
+    return np.eye(1, n, i)[0]
 
-    def unit(i):
-        return np.eye(1, n, i)[0]
 
-    if obs:
+def _orientation_command(mu_s2, J, Kp, Kd, observer_poles, T, n, compensation):
+    """:func:`orientation_loop_matrices`' observer rows ``z_j`` (``None`` without an
+    observer) and the command ``u_j`` as rows over its state."""
+    import numpy as np  # start-up time: the analysis only
+
+    z_j = None
+    if observer_poles is not None:
         L, Phi, G0, G1 = _observer_blocks(observer_poles, T)
         z_j = np.zeros((2, n))
         z_j[:, 3:5] = Phi
@@ -398,25 +409,28 @@ def orientation_loop_matrices(
         w = z_j.copy()
         w[:, 0] += L
     else:
-        w = np.stack([unit(1), unit(2) / J])
-    u = -Kp * unit(0) - Kd * w[0] + compensation * mu_s2 * w[1]
-    received = u if d == 0 else unit(n0 + d - 1)
+        w = np.stack([_unit(1, n), _unit(2, n) / J])
+    u = -Kp * _unit(0, n) - Kd * w[0] + compensation * mu_s2 * w[1]
+    return z_j, u
 
-    def period_map(a):
-        A = np.zeros((n, n))
-        A[0] = unit(0) + T * unit(1) + T * T / (2.0 * J) * a
-        A[1] = unit(1) + T / J * a
-        A[2] = a
-        if obs:
-            A[3:5] = z_j
-            A[5] = unit(0)
-        if d > 0:
-            A[n0] = u
-            for r in range(n0 + 1, n):
-                A[r] = unit(r - 1)
-        return A
 
-    return period_map(received), period_map(unit(2))
+def _orientation_period_map(a, T, J, z_j, u, n0, d):
+    """:func:`orientation_loop_matrices`' period map with the held torque's row ``a``."""
+    import numpy as np  # start-up time: the analysis only
+
+    n = n0 + d
+    A = np.zeros((n, n))
+    A[0] = _unit(0, n) + T * _unit(1, n) + T * T / (2.0 * J) * a
+    A[1] = _unit(1, n) + T / J * a
+    A[2] = a
+    if z_j is not None:
+        A[3:5] = z_j
+        A[5] = _unit(0, n)
+    if d > 0:
+        A[n0] = u
+        for r in range(n0 + 1, n):
+            A[r] = _unit(r - 1, n)
+    return A
 
 
 def orientation_loop_poles(
