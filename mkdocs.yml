@@ -117,5 +117,6 @@ nav:
       - pvfc.identify: reference/identify.md
       - pvfc.io: reference/io.md
       - pvfc.viz: reference/viz.md
+      - pvfc.deploy: reference/deploy.md
       - pvfc.registry, parts, runtime: reference/infrastructure.md
       - Other modules: reference/other.md
