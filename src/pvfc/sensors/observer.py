@@ -260,6 +260,30 @@ def expm_matrices(poles, period: float) -> ObserverMatrices:
     -------
     ObserverMatrices
     """
+    p1, p2 = (float(p) for p in np.asarray(poles, dtype=float))
+    return ObserverMatrices(
+        jnp.asarray([p1, p2], dtype=float),
+        tuple(jnp.asarray(a) for a in expm_blocks((p1, p2), period)),
+    )
+
+
+def expm_blocks(poles, period: float) -> tuple:
+    """:func:`expm_matrices`' ``(L, Φ, Γ0, Γ1)`` as NumPy float64 arrays (cached by
+    ``(poles, period)``; for analyses outside the loop, e.g.
+    :func:`pvfc.sim.channel.orientation_loop_matrices`).
+
+    Parameters
+    ----------
+    poles : (2,) sequence of float
+        The observer's poles (1/s), both < 0; concrete.
+    period : float
+        The sampling period ``T`` (s).
+
+    Returns
+    -------
+    tuple of ndarray
+        ``L`` (2,), ``Φ`` (2, 2), ``Γ0`` (2,), ``Γ1`` (2,); the cache's own, read-only.
+    """
     import scipy.linalg  # only where concrete parameters are made (SciPy loads in ~0.1 s)
 
     p1, p2 = (float(p) for p in np.asarray(poles, dtype=float))
@@ -273,10 +297,11 @@ def expm_matrices(poles, period: float) -> ObserverMatrices:
         M[:2, 2] = F @ L
         M[2, 3] = 1.0 / T
         X = scipy.linalg.expm(M * T)
-        _EXPM[key] = (L, X[:2, :2].copy(), X[:2, 2].copy(), X[:2, 3].copy())
-    return ObserverMatrices(
-        jnp.asarray([p1, p2], dtype=float), tuple(jnp.asarray(a) for a in _EXPM[key])
-    )
+        blocks = (L, X[:2, :2].copy(), X[:2, 2].copy(), X[:2, 3].copy())
+        for a in blocks:
+            a.setflags(write=False)
+        _EXPM[key] = blocks
+    return _EXPM[key]
 
 
 def observer_matrices(poles: Array, period: float, known: ObserverMatrices) -> ObserverMatrices:

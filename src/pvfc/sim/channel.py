@@ -34,6 +34,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from pvfc.sensors.observer import expm_blocks
+
 Array = jax.Array
 
 __all__ = [
@@ -312,28 +314,17 @@ def force_loop_ms_radius(alpha: float, k: float, delay: int, p_loss: float) -> f
         A[n - 1] = a_row
         return A
 
-    Ar, Al = jump(True), jump(False)
+    return _ms_radius(jump(True), jump(False), p_loss)
+
+
+def _ms_radius(Ar, Al, p_loss: float) -> float:
+    """The spectral radius of ``(1 − p) A_r ⊗ A_r + p A_l ⊗ A_l``: the second moment's
+    growth of the Markov jump linear system whose period map is ``A_l`` with probability
+    ``p`` (a lost command), else ``A_r``."""
+    import numpy as np  # start-up time: the analysis only
+
     M = (1.0 - p_loss) * np.kron(Ar, Ar) + p_loss * np.kron(Al, Al)
     return float(np.max(np.abs(np.linalg.eigvals(M))))
-
-
-def _observer_blocks(poles, period: float):
-    """``(L, Φ, Γ0, Γ1)`` of the φ observer's first-order-hold discretisation, computed
-    as the loop's sensors compute them (:func:`pvfc.sensors.observer.expm_matrices`:
-    the blocks of ``exp(M T)``), in NumPy float64."""
-    import numpy as np  # start-up time: the analysis only
-    import scipy.linalg
-
-    p1, p2 = (float(p) for p in poles)
-    T = float(period)
-    L = np.array([-(p1 + p2), p1 * p2])
-    F = np.array([[-L[0], 1.0], [-L[1], 0.0]])
-    M = np.zeros((4, 4))
-    M[:2, :2] = F
-    M[:2, 2] = F @ L
-    M[2, 3] = 1.0 / T
-    X = scipy.linalg.expm(M * T)
-    return L, X[:2, :2], X[:2, 2], X[:2, 3]
 
 
 def orientation_loop_matrices(
@@ -401,7 +392,7 @@ def _orientation_command(mu_s2, J, Kp, Kd, observer_poles, T, n, compensation):
 
     z_j = None
     if observer_poles is not None:
-        L, Phi, G0, G1 = _observer_blocks(observer_poles, T)
+        L, Phi, G0, G1 = expm_blocks(observer_poles, T)
         z_j = np.zeros((2, n))
         z_j[:, 3:5] = Phi
         z_j[:, 5] += G0 - G1
@@ -498,7 +489,7 @@ def orientation_loop_polynomial(
                                   2.0 * Kd * T * np.array([0.0, -1.0, 1.0])),
                         -2.0 * b * P.polypow([-1.0, 1.0], 2))  # fmt: skip
         return P.polyadd(lhs, rhs)[::-1]
-    L, Phi, G0, G1 = _observer_blocks(observer_poles, T)
+    L, Phi, G0, G1 = expm_blocks(observer_poles, T)
     D = np.array([Phi[0, 0] * Phi[1, 1] - Phi[0, 1] * Phi[1, 0], -(Phi[0, 0] + Phi[1, 1]), 1.0])
     adj = [[[-Phi[1, 1], 1.0], [Phi[0, 1]]], [[Phi[1, 0]], [-Phi[0, 0], 1.0]]]
     g = [[G0[r] - G1[r], G1[r]] for r in range(2)]  # Γ0 − Γ1 + Γ1 z, per row
@@ -530,10 +521,8 @@ def orientation_loop_ms_radius(
     -------
     float
     """
-    import numpy as np  # start-up time: the analysis only
 
     Ar, Al = orientation_loop_matrices(
         inertia, mu_s2, Kp, Kd, observer_poles, period, delay, compensation
     )  # fmt: skip
-    M = (1.0 - p_loss) * np.kron(Ar, Ar) + p_loss * np.kron(Al, Al)
-    return float(np.max(np.abs(np.linalg.eigvals(M))))
+    return _ms_radius(Ar, Al, p_loss)
