@@ -8,8 +8,9 @@ compilation, the zenoh session) is done:
   Applied before the set-up it starved the set-up: two robot processes under
   ``SCHED_FIFO`` spun on both cores (one in OpenBLAS waiting for its worker thread during
   ``scipy.linalg.expm``, one in zenoh's connect waiting for the plant) while the plant,
-  at the same priority, never ran; the run hung for 10 minutes until killed (measured
-  once in session 13 with ``py-spy dump``; the same hang was seen once in session 12).
+  at the same priority, never ran; the run hung for 10 minutes until killed (the stacks
+  read once in session 13 with ``py-spy dump``; the same hang was seen once in session
+  12; none in the 14 runs since the change, though it was not reproduced on demand).
 * :func:`keep_awake`: one spinning process per core at ``SCHED_IDLE``, the user-space
   form of the kernel's ``idle=poll``: a virtual CPU that idles halts, and the host takes
   its time to wake it. On this project's 2-core VM (haltpoll with
