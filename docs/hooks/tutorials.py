@@ -18,6 +18,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -51,9 +52,10 @@ def _run(script: Path, digest: str) -> tuple[Path, float, bool]:
     out = _cache_root() / f"{script.stem}-{key}"
     if (out / "page.md").is_file() and os.environ.get("PVFC_DOCS_RERUN") != "1":
         return out, 0.0, True
-    tmp = out.with_name(out.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    # a folder of this build's own: two builds at once (two checkouts) must not clear
+    # each other's (they did: a CI clone's build and a work tree's, session 13)
+    tmp = Path(tempfile.mkdtemp(prefix=f"{out.name}.", suffix=".tmp", dir=out.parent))
     t0 = time.perf_counter()
     env = dict(os.environ, MPLBACKEND="Agg")
     proc = subprocess.run(
@@ -66,9 +68,14 @@ def _run(script: Path, digest: str) -> tuple[Path, float, bool]:
             f"{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}"
         )
     for old in out.parent.glob(f"{script.stem}-*"):
-        if old != tmp:
-            shutil.rmtree(old, ignore_errors=True)  # earlier versions' outputs
-    tmp.rename(out)
+        # earlier versions' outputs and abandoned builds, once a day old (a younger one
+        # may be another checkout's, in use)
+        if old not in (tmp, out) and time.time() - old.stat().st_mtime > 86400:
+            shutil.rmtree(old, ignore_errors=True)
+    try:
+        tmp.rename(out)
+    except OSError:  # another build of the same version finished first: keep its
+        shutil.rmtree(tmp, ignore_errors=True)
     return out, time.perf_counter() - t0, False
 
 
