@@ -4,6 +4,8 @@ key expression carries robot 0's sensors only; faults are survived and recorded.
 
 Every process runs under a subprocess timeout; nothing asserts on wall-clock time."""
 
+import json
+import os
 import socket
 import subprocess
 import sys
@@ -33,9 +35,9 @@ def _port() -> int:
 _STARTED: list[subprocess.Popen] = []
 
 
-def _pvfc(*args):
+def _pvfc(*args, env=None):
     p = subprocess.Popen([sys.executable, "-m", "pvfc", *args], stdout=subprocess.PIPE,
-                         stderr=subprocess.STDOUT, text=True)  # fmt: skip
+                         stderr=subprocess.STDOUT, text=True, env=env)  # fmt: skip
     _STARTED.append(p)
     return p
 
@@ -52,12 +54,12 @@ def _no_leftovers():
 
 
 def _run_processes(tmp_path, duration, *plant_args, robots=(0, 1), prefix="pvfc",
-                   scenario="paper"):  # fmt: skip
+                   scenario="paper", env=None):  # fmt: skip
     ep = f"tcp/127.0.0.1:{_port()}"
     plant = _pvfc("plant", scenario, "--duration", str(duration), "--out", str(tmp_path),
-                  "--listen", ep, "--prefix", prefix, *plant_args)  # fmt: skip
+                  "--listen", ep, "--prefix", prefix, *plant_args, env=env)  # fmt: skip
     bots = [_pvfc("robot", scenario, "--robot", str(i), "--duration", str(duration),
-                  "--connect", ep, "--prefix", prefix) for i in robots]  # fmt: skip
+                  "--connect", ep, "--prefix", prefix, env=env) for i in robots]  # fmt: skip
     return ep, plant, bots
 
 
@@ -138,23 +140,65 @@ def test_robot_zero_receives_its_own_sensors_only(tmp_path):
     assert seqs == list(range(seqs[0], seqs[-1] + 1))
 
 
+#: FMA off in every process (pvfc.runtime): each operation rounded once, whatever the
+#: program around it, so the cut period computes the uncut scan's bits
+NO_FMA = {**os.environ, "PVFC_FMA": "0"}
+
+
 @pytest.mark.slow  # three processes for 5000 periods: about 2 min on the loaded 2-core machine
 def test_lockstep_paper_10s_bitwise(tmp_path):
     """The acceptance: paper for 10 s, one plant and two robot processes: every array
-    equal to `pvfc run paper --duration 10 --set network.split=true`, bit for bit (the
-    run without the split rounds differently, by up to 1.1e-11 N m: docs/deploy.md)."""
-    _, plant, bots = _run_processes(tmp_path / "net", 10.0)
+    equal to `pvfc run paper --duration 10`, bit for bit, with FMA off in all four
+    processes (`PVFC_FMA=0`; with it on, the uncut scan contracts `a·b + c` across
+    the parts and differs by up to 1.1e-11 N m: docs/deploy.md)."""
+    _, plant, bots = _run_processes(tmp_path / "net", 10.0, env=NO_FMA)
     for b in bots:
         assert _finish(b)[0] == 0
     assert _finish(plant)[0] == 0
     run = subprocess.run(
-        [sys.executable, "-m", "pvfc", "run", "paper", "--duration", "10", "--set",
-         "network.split=true", "--out", str(tmp_path / "run"), "--no-figures", "-q"],
-        capture_output=True, text=True, timeout=LIMIT,
+        [sys.executable, "-m", "pvfc", "run", "paper", "--duration", "10",
+         "--out", str(tmp_path / "run"), "--no-figures", "-q"],
+        capture_output=True, text=True, timeout=LIMIT, env=NO_FMA,
     )  # fmt: skip
     assert run.returncode == 0, run.stdout + run.stderr
-    _assert_bitwise(load_result(tmp_path / "net" / "result.nc"),
-                    load_result(tmp_path / "run" / "result.nc"))  # fmt: skip
+    net, ref = load_result(tmp_path / "net" / "result.nc"), load_result(tmp_path / "run" / "result.nc")
+    assert net.scenario.network is None and ref.scenario.network is None
+    _assert_bitwise(net, ref)
+    summary = json.loads((tmp_path / "net" / "summary.json").read_text(encoding="utf-8"))
+    assert summary["network"]["fma"] == "off"  # the plant says how it compiled
+
+
+_CUT_EQUALS_SCAN = """
+import json, sys
+import numpy as np
+from pvfc.runtime import configure
+from pvfc.scenarios.load import load_scenario
+from pvfc.scenarios.run import simulate_scenario
+state = configure()
+name, duration = sys.argv[1], sys.argv[2]
+scan = simulate_scenario(load_scenario(name, f"duration={duration}")).data
+cut = simulate_scenario(load_scenario(name, f"duration={duration}", "network.split=true")).data
+differ = [k for k in scan if np.asarray(scan[k]).tobytes() != np.asarray(cut[k]).tobytes()]
+print(json.dumps({"fma": state["fma"], "n": len(scan), "differ": differ}))
+"""
+
+
+@pytest.mark.parametrize("name", ["paper", "experiment"])
+def test_the_cut_period_is_the_scan_bit_for_bit_without_fma(name):
+    """In one process with FMA off, the period cut at the wire (network.split: the plant's
+    and each robot's compiled programs) gives every array of the uncut scan, bit for
+    bit; with FMA on it does not (the contraction the option switches off is the
+    cause: nothing else differs between the two processes)."""
+    out = {}
+    for fma in ("0", "1"):
+        run = subprocess.run([sys.executable, "-c", _CUT_EQUALS_SCAN, name, "1.0"],
+                             capture_output=True, text=True, timeout=LIMIT,
+                             env={**os.environ, "PVFC_FMA": fma})  # fmt: skip
+        assert run.returncode == 0, run.stderr
+        out[fma] = json.loads(run.stdout.strip().splitlines()[-1])
+    assert out["0"]["fma"] == "off" and out["1"]["fma"] == "on"
+    assert out["0"]["n"] >= 38 and out["0"]["differ"] == []
+    assert len(out["1"]["differ"]) > 10
 
 
 class _Rows:

@@ -105,6 +105,63 @@ def test_too_late_once_jax_has_its_cpu_client():
     assert out.stdout.split() == ["unchanged", "None"]
 
 
+_FMA_CHILD = r"""
+import json, os
+import numpy as np
+import pvfc
+state = pvfc.configure(cache=False)
+import jax
+a, b, c = np.random.default_rng(7).standard_normal((3, 1000))
+fused = np.asarray(jax.jit(lambda a, b, c: a * b + c)(a, b, c))
+print(json.dumps({"fma": state["fma"], "equal": int((fused == a * b + c).sum()),
+                  "flags": os.environ.get("XLA_FLAGS", "")}))
+"""
+
+
+def _fma_child(**env):
+    base = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "PVFC_FMA")}
+    out = subprocess.run([sys.executable, "-c", _FMA_CHILD], capture_output=True, text=True,
+                         env={**base, **env}, timeout=600)  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _has_fma() -> bool:
+    try:
+        return " fma " in f" {Path('/proc/cpuinfo').read_text()} "
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not _has_fma(), reason="the CPU has no FMA instruction to switch off")
+def test_fma_off_rounds_every_product_and_sum_as_numpy():
+    """``PVFC_FMA=0``: XLA_FLAGS caps the instruction set at AVX and a jitted ``a·b + c``
+    is NumPy's (two roundings) on all of 1000 random inputs; by default XLA contracts it
+    into one FMA (one rounding) and differs from NumPy on some (246 of 1000 here)."""
+    off, on = _fma_child(PVFC_FMA="0"), _fma_child()
+    assert off["fma"] == "off" and f"--{config.FMA_OPTION}=AVX" in off["flags"]
+    assert off["equal"] == 1000
+    assert on["fma"] == "on" and config.FMA_OPTION not in on["flags"]
+    assert on["equal"] < 1000
+
+
+def test_fma_option_leaves_the_callers_isa_and_other_machines_alone(monkeypatch):
+    monkeypatch.setattr(config, "_backends_initialized", lambda jax: False)
+    mine = f"--{config.FMA_OPTION}=AVX2"
+    monkeypatch.setenv("XLA_FLAGS", mine)
+    assert config._fma(None, False) == "XLA_FLAGS" and os.environ["XLA_FLAGS"] == mine
+    monkeypatch.setenv("XLA_FLAGS", "--xla_dump_to=/tmp/x")
+    assert config._fma(None, True) == "on" and os.environ["XLA_FLAGS"] == "--xla_dump_to=/tmp/x"
+    monkeypatch.setattr(config.platform, "machine", lambda: "aarch64")
+    assert config._fma(None, False) == "unavailable"
+    monkeypatch.setattr(config.platform, "machine", lambda: "x86_64")
+    assert config._fma(None, False) == "off"
+    assert os.environ["XLA_FLAGS"] == f"--xla_dump_to=/tmp/x --{config.FMA_OPTION}=AVX"
+    monkeypatch.setattr(config, "_backends_initialized", lambda jax: True)
+    monkeypatch.setenv("XLA_FLAGS", "")
+    assert config._fma(None, False) == "unchanged" and os.environ["XLA_FLAGS"] == ""
+
+
 _HOLDER = r"""
 import fcntl, os, sys
 fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT, 0o600)

@@ -6,7 +6,7 @@ JAX configuration
 -----------------
 
 ``import pvfc`` changes nothing in JAX. :func:`configure` (which the CLI and every public
-entry point call for you, :func:`ensure_x64`) does five things:
+entry point call for you, :func:`ensure_x64`) does five things, and a sixth on request:
 
 * **float64** (``jax_enable_x64``): pvfc's identities hold to ~1e-10 and its runs are
   bit-reproducible only in double precision (ARCHITECTURE.md). Every public entry point
@@ -66,6 +66,21 @@ entry point call for you, :func:`ensure_x64`) does five things:
   ``XLA_FLAGS`` that sets the threshold itself is left alone.
   Like the placement, it takes effect only before JAX creates its CPU client:
   afterwards ``"loop_kernel"`` says ``"unchanged"``.
+* **Contraction of ``a·b + c``** (``fma``). XLA:CPU compiles with LLVM's
+  ``AllowFPOpFusion = Fast`` (fixed in its compiler), so wherever LLVM sees a multiply
+  and an add in one kernel it may fuse them into one FMA instruction, rounded once:
+  the same equation rounds differently in a different program (the one-kernel loop
+  against the period cut into the programs of :mod:`pvfc.deploy`, a jitted ``a*b + c``
+  against NumPy's on 246 of 1000 random inputs). ``fma=False`` (or ``PVFC_FMA=0``)
+  caps the instruction set at AVX (``--xla_cpu_max_isa=AVX`` in ``XLA_FLAGS``), which
+  has no FMA: every operation is rounded once, as NumPy's, whatever the surrounding
+  program, and the period cut at the wire computes ``pvfc run``'s arrays bit for bit
+  (tests/test_processes.py). It costs speed: the paper's loop 0.100 → 0.122–0.135 s,
+  a batch lane 0.11–0.12 → 0.128–0.137 s (benchmarks/results.md, "Session 14"), so
+  the default keeps FMA. x86 only (on other machines FMA belongs to the base
+  instruction set): ``"fma"`` says ``"unavailable"``. An ``XLA_FLAGS`` that sets
+  ``xla_cpu_max_isa`` itself is left alone (``"XLA_FLAGS"``); after JAX created its
+  CPU client, ``"unchanged"``.
 
 Process runtime
 ---------------
@@ -90,6 +105,7 @@ from __future__ import annotations
 import contextlib
 import gc
 import os
+import platform
 import signal
 import sys
 import threading
@@ -421,6 +437,25 @@ def _loop_kernel(jax, on: bool) -> str:
     return "one kernel"
 
 
+#: XLA:CPU's option that caps the instruction set (AVX has no FMA: ``fma=False``)
+FMA_OPTION = "xla_cpu_max_isa"
+
+
+def _fma(jax, on: bool) -> str:
+    """Add ``--xla_cpu_max_isa=AVX`` to ``XLA_FLAGS`` for ``fma=False`` (module docstring)."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if FMA_OPTION in flags:
+        return "XLA_FLAGS"
+    if on:
+        return "on"
+    if platform.machine().lower() not in ("x86_64", "amd64", "i686", "i386"):
+        return "unavailable"
+    if _backends_initialized(jax):
+        return "unchanged"
+    os.environ["XLA_FLAGS"] = f"{flags} --{FMA_OPTION}=AVX".strip()
+    return "off"
+
+
 def placed_core() -> int | None:
     """The core :func:`configure` put XLA's threads on (``"threads": "core N"``), or
     ``None`` (not configured yet, or the threads not placed)."""
@@ -462,6 +497,7 @@ def configure(
     threads: str | None = None,
     cpu: int | None = None,
     loop_kernel: bool | None = None,
+    fma: bool | None = None,
 ) -> dict:
     """Configure JAX for pvfc (idempotent: later calls return the first call's outcome).
 
@@ -480,12 +516,16 @@ def configure(
     loop_kernel
         Compile each loop into one kernel (module docstring); ``None``: on unless
         ``$PVFC_LOOP_KERNEL`` is ``0``.
+    fma
+        Let XLA contract ``a·b + c`` into FMA instructions (module docstring); ``None``:
+        on unless ``$PVFC_FMA`` is ``0``.
 
     Returns
     -------
     dict
         ``{"x64": bool, "cache": folder or None, "sync": bool, "threads": placement,
-        "loop_kernel": "one kernel" | "off" | "XLA_FLAGS" | "unchanged"}``.
+        "loop_kernel": "one kernel" | "off" | "XLA_FLAGS" | "unchanged", "fma": "on" |
+        "off" | "XLA_FLAGS" | "unavailable" | "unchanged"}``.
     """
     if _STATE:
         return dict(_STATE)
@@ -501,6 +541,9 @@ def configure(
     if loop_kernel is None:
         loop_kernel = os.environ.get("PVFC_LOOP_KERNEL", "1").strip() not in ("0", "false", "no")
     _STATE["loop_kernel"] = _loop_kernel(jax, loop_kernel)
+    if fma is None:
+        fma = os.environ.get("PVFC_FMA", "1").strip() not in ("0", "false", "no")
+    _STATE["fma"] = _fma(jax, fma)
     _STATE["cache"] = _enable_cache(jax) if cache else None
     _STATE["sync"] = _sync_dispatch(jax)
     _STATE["threads"] = _pin_xla_threads(jax, cpu) if threads == "one" else "default"

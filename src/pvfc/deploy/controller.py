@@ -15,6 +15,7 @@ torques. The step is compiled ahead of time (``jax.jit(...).lower(...).compile()
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from typing import Any, NamedTuple
 
@@ -123,17 +124,25 @@ class RobotController:
             **suite.log_layout(), **controller.log_layout()
         }  # robot i's row of each log entry (shapes (1, …))
         m = RobotMeasurement(jnp.zeros(()), jnp.zeros(2), jnp.zeros(2), jnp.zeros(2), jnp.zeros(()))
-        # the state as one flat vector and the parameters compiled in: one argument
-        # buffer instead of 60 pytree leaves, 126 µs a step against 330 µs (measured
-        # under a load average of 21; the dispatch dominates a step this small)
+        # the state and the parameters as flat vectors: two argument buffers instead of
+        # 60 pytree leaves, 126 µs a step against 330 µs (measured under a load average
+        # of 21; the dispatch dominates a step this small). The parameters are
+        # arguments, not constants, as in the loop's compiled scan: XLA folds constants
+        # into their neighbours (docs/extending.md), so compiled in they round
+        # differently from the simulation's traced ones (session 14, paper 0.2 s:
+        # 32 of 38 arrays differed from the scan's, from the first sample; 22 with the
+        # parameters as arguments; none with that and FMA off, pvfc.runtime)
         flat, self._unravel = ravel_pytree(initial)
         self._flat_initial = flat
+        pflat, pint, rebuild = flat_params((sensor_params, controller_params))
 
-        def flat_step(f, mm):
-            st, u, row = self._step(sensor_params, controller_params, self._unravel(f), mm)
+        def flat_step(pf, pi, f, mm):
+            sp, cp = rebuild(pf, pi)
+            st, u, row = self._step(sp, cp, self._unravel(f), mm)
             return ravel_pytree(st)[0], u, row
 
-        self._compiled = jax.jit(flat_step).lower(flat, m).compile()
+        compiled = jax.jit(flat_step).lower(pflat, pint, flat, m).compile()
+        self._compiled = functools.partial(compiled, pflat, pint)
 
     @classmethod
     def from_scenario(cls, scenario, robot: int) -> RobotController:
@@ -280,6 +289,34 @@ class RobotController:
             jax.block_until_ready(out)
             times[j] = time.perf_counter() - t0
         return float(np.median(times) * 1e6)
+
+
+def flat_params(params):
+    """A parameter tree as compiled-program arguments: its floating-point leaves as one
+    float64 vector, its other leaves (a seed) as a tuple, and ``rebuild(vector, rest)``,
+    which gives the tree back inside the program by slicing alone (the values exact).
+
+    Parameters
+    ----------
+    params : pytree
+        Parameter values (:class:`~pvfc.sim.loop.LoopParams`, or a part's).
+
+    Returns
+    -------
+    vector : (P,) array
+    rest : tuple of arrays
+    rebuild : callable
+    """
+    leaves, tree = jax.tree.flatten(params)
+    floating = [jnp.issubdtype(jnp.result_type(x), jnp.floating) for x in leaves]
+    vector, unravel = ravel_pytree([jnp.asarray(x) for x, f in zip(leaves, floating, strict=True) if f])
+    rest = tuple(jnp.asarray(x) for x, f in zip(leaves, floating, strict=True) if not f)
+
+    def rebuild(v, r):
+        fs, rs = iter(unravel(v)), iter(r)
+        return jax.tree.unflatten(tree, [next(fs) if f else next(rs) for f in floating])
+
+    return vector, rest, rebuild
 
 
 def _deployable(loop, robot: int) -> None:

@@ -15,13 +15,17 @@ is three compiled programs, each run by whoever owns that part:
 the robots and their commands back: :class:`InProcess` calls the robots' steps in this
 process, :class:`pvfc.deploy.network.Wire` sends them over eclipse-zenoh to robot
 processes. Both call the same three compiled programs with the same inputs, so their
-arrays are the same bit for bit. The uncut loop's compiled scan rounds differently
-(XLA fuses the parts into one kernel and contracts ``a·b + c`` there, docs/deploy.md):
-the cut run differs from ``pvfc run`` by rounding only (1e-11 of the torques' scale).
+arrays are the same bit for bit. With FMA off (``PVFC_FMA=0``, :mod:`pvfc.runtime`)
+they are also ``pvfc run``'s, bit for bit: the parameters are arguments of the cut
+programs as of the loop's scan, and the derived signals are computed sample by sample
+as in the scan. With FMA on (the default) the uncut scan rounds differently (XLA fuses
+the parts into one kernel and contracts ``a·b + c`` there, docs/deploy.md): the cut run
+differs from ``pvfc run`` by rounding only (1e-11 of the torques' scale).
 """
 
 from __future__ import annotations
 
+import functools
 import time
 from typing import NamedTuple
 
@@ -30,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from pvfc.deploy.controller import RobotController, RobotMeasurement, _deployable
+from pvfc.deploy.controller import RobotController, RobotMeasurement, _deployable, flat_params
 from pvfc.parts import Analog
 from pvfc.scenarios.build import build
 from pvfc.scenarios.load import load_scenario
@@ -78,9 +82,9 @@ class PlantCarry(NamedTuple):
 class PlantSide:
     """The plant's two halves of the loop's period (the robots' halves are
     :class:`~pvfc.deploy.RobotController`), each compiled ahead of time with the
-    parameters compiled in and the carry as one vector (the dispatch dominates halves
-    this small: 620 µs against 1790 µs the advance, 128 against 520 µs the sample,
-    measured in one process under a load average of 21).
+    parameters and the carry as flat vectors (the dispatch dominates halves this small:
+    with the carry as one vector 620 µs against 1790 µs the advance, 128 against 520 µs
+    the sample, measured in one process under a load average of 21).
 
     Parameters
     ----------
@@ -102,17 +106,24 @@ class PlantSide:
         shapes = jax.eval_shape(lambda c: self._advance_fn(p, c, k, u)[1], self._unravel(flat))
         self._plog = {n: x.shape for n, x in shapes.items()}
 
-        def sample(f, kk):
-            r = self._sample_fn(p, self._unravel(f), kk)
+        # the parameters as arguments, as in the loop's scan (RobotController's note)
+        pflat, pint, rebuild = flat_params(p)
+
+        def sample(pf, pi, f, kk):
+            r = self._sample_fn(rebuild(pf, pi), self._unravel(f), kk)
             return jnp.concatenate([jnp.ravel(x) for x in r if x is not None])
 
-        def advance(f, kk, uu):
-            c, plog = self._advance_fn(p, self._unravel(f), kk, uu)
+        def advance(pf, pi, f, kk, uu):
+            c, plog = self._advance_fn(rebuild(pf, pi), self._unravel(f), kk, uu)
             out = jnp.concatenate([jnp.ravel(plog[n]) for n in self._plog])
             return ravel_pytree(c)[0], out, c.health.alive
 
-        self._sample = jax.jit(sample).lower(flat, k).compile()
-        self._advance = jax.jit(advance).lower(flat, k, u).compile()
+        self._sample = functools.partial(
+            jax.jit(sample).lower(pflat, pint, flat, k).compile(), pflat, pint
+        )
+        self._advance = functools.partial(
+            jax.jit(advance).lower(pflat, pint, flat, k, u).compile(), pflat, pint
+        )
         #: the command channel (:mod:`pvfc.sim.channel`), its own compiled program
         self.channel = loop.network
         self._channel = None
@@ -345,8 +356,24 @@ def run_split(loop, exchange, plant: PlantSide | None = None) -> RunOutput:
                 for n, v in logs.items()}  # fmt: skip
     c = plant.carry(c)
     times, logs, status = loop.finish(logs, c)
-    data = loop.derive(logs, loop.params())
+    data = loop.derive(_with_signals(loop, logs), loop.params())
     return RunOutput(times, data, c, status, {"compile_s": 0.0, "run_s": wall})
+
+
+def _with_signals(loop, logs: dict) -> dict:
+    """The log with the derived signals of every sample, computed as the loop's scan
+    computes them: one sample at a time in a scan (:meth:`ClosedLoop._signals`), not
+    the vmapped blocks of :meth:`~pvfc.sim.streams.Streams.derive`, whose vector loop
+    rounds differently (session 14: ``robot_zeta`` from the second sample, by 1e-16)."""
+    inputs = {k: jnp.asarray(v) for k, v in loop._signal_inputs(logs).items()}
+    if not next(iter(inputs.values())).shape[0]:
+        return logs
+
+    def signals(p, xs):
+        return jax.lax.scan(lambda z, row: (z, loop._signals(p, row)), 0, xs)[1]
+
+    out = jax.jit(signals)(loop.params(), inputs)
+    return {**logs, **{k: np.asarray(v) for k, v in out.items()}}
 
 
 def _append(rows: dict, loop, names: list[str], plog: dict, got: Exchanged) -> None:

@@ -23,6 +23,7 @@ from pvfc.deploy.lockstep import PlantSide, robot_entries, run_split, split_loop
 from pvfc.deploy.network import ENDPOINT, Wire, check_endpoint, open_session
 from pvfc.deploy.realtime import check_priority, keep_awake, paused_gc, real_time_priority
 from pvfc.io.output import OutputSet, summary_json
+from pvfc.runtime import configure
 from pvfc.safeio.places import written
 from pvfc.safeio.render import quote
 from pvfc.scenarios.checks import run_checks
@@ -157,6 +158,9 @@ def _serve(built, loop, listen, prefix, mode, deadline, late, robot_timeout, pri
     # what pvfc.deploy.realtime did for the run
     result.extra["network"]["realtime"] = {
         "priority": priority, "keep_awake": spinners, "gc_collected_after": gcp.collected}
+    # whether the plant's programs contract a·b + c (pvfc.runtime): lockstep is the
+    # uncut run's bits only with FMA off in every process (docs/deploy.md)
+    result.extra["network"]["fma"] = configure()["fma"]
     return result
 
 
