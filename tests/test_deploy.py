@@ -240,3 +240,44 @@ def test_a_real_time_plant_that_diverged_with_every_command_late_says_so(monkeyp
     assert res.exception is None or isinstance(res.exception, SystemExit)
     assert "diverged (diverged at t = 5.35 s: runaway joint force): 2676 periods" in res.output
     assert "0.04 % on time, no command in time" in res.output
+
+
+class _Session:
+    """A zenoh session's two calls the plant's Wire makes, recording what is published."""
+
+    def __init__(self):
+        self.put: list[tuple[str, bytes]] = []
+
+    def declare_publisher(self, key, **_):
+        put = self.put
+        return type("Pub", (), {"put": lambda self, b: put.append((key, b))})()
+
+    def declare_subscriber(self, key, callback):
+        return None
+
+
+def test_real_time_telemetry_after_its_period_is_filled_in():
+    """Real time: the plant moves on once every command of sample k is in; the telemetry
+    that follows each command, for the robot that answered last, comes after the
+    period. Its row is filled in when it comes (by reference, the row the run's log
+    holds), a row of another width is refused, and ``finish`` takes in the last rows
+    before the run ends (51 % and 75 % of the rows were NaN before, session 14)."""
+    from pvfc.deploy.message import Command, Telemetry, pack_telemetry
+    from pvfc.deploy.network import Wire, command_key
+
+    wire = Wire(_Session(), 2, 3, mode="realtime")
+    rows = {}
+    for k in (5, 6):
+        cmd = {i: Command(i, k, 0.002 * k, 0.0, (0.1 * i, -0.1)) for i in range(2)}
+        tele0 = {0: Telemetry(0, k, 0.002 * k, 0.0, (1.0, 2.0, 3.0))}
+        got = wire._exchanged(k, 0.0, cmd, tele0, {}, np.zeros(2, bool), np.zeros(2, bool))
+        rows[k] = got.telemetry
+        assert np.array_equal(rows[k][0], [1.0, 2.0, 3.0]) and np.isnan(rows[k][1]).all()
+    assert np.array_equal(got.u, [[0.0, -0.1], [0.1, -0.1]])
+    late = [Telemetry(1, 5, 0.01, 0.0, (4.0, 5.0)), Telemetry(1, 6, 0.012, 0.0, (4.0, 5.0, 6.0))]
+    wire.q.put((0.0, command_key("pvfc", 1), pack_telemetry(late[0])))
+    assert wire._take(0.1, {}, {}, {})
+    assert np.isnan(rows[5][1]).all()  # two values for three: refused, the row stays NaN
+    wire.q.put((0.0, command_key("pvfc", 1), pack_telemetry(late[1])))
+    wire.finish(wait=1.0)
+    assert np.array_equal(rows[6][1], [4.0, 5.0, 6.0]) and wire.q.empty()

@@ -141,8 +141,7 @@ class RobotController:
             st, u, row = self._step(sp, cp, self._unravel(f), mm)
             return ravel_pytree(st)[0], u, row
 
-        compiled = jax.jit(flat_step).lower(pflat, pint, flat, m).compile()
-        self._compiled = functools.partial(compiled, pflat, pint)
+        self._compiled = compile_once(flat_step, pflat, pint, flat, m)
 
     @classmethod
     def from_scenario(cls, scenario, robot: int) -> RobotController:
@@ -291,6 +290,64 @@ class RobotController:
         return float(np.median(times) * 1e6)
 
 
+#: the trip count of :func:`compile_once`'s loop, an argument so that XLA keeps the loop
+ONE_TRIP = np.int32(1)
+
+
+def compile_once(f, params, rest, *args):
+    """``f(params, rest, *args)`` compiled ahead of time as one kernel, with ``params``
+    and ``rest`` bound: ``call(*args)``.
+
+    The body runs inside a ``while`` loop of one trip (its count an argument, so XLA
+    cannot unroll it away), which XLA:CPU compiles into one function as it does the
+    loop's scan (:mod:`pvfc.runtime`, ``loop_kernel``) instead of dispatching each of its
+    fusions: with the parameters as arguments the robot's step is 58 fusions, 175–225 µs
+    a call dispatched one by one against 35–50 µs with the parameters compiled in
+    (session 14, paper; benchmarks/results.md for the one-kernel figure).
+
+    Parameters
+    ----------
+    f : callable
+        ``f(params, rest, *args) -> outputs`` (a pytree).
+    params, rest
+        :func:`flat_params`' vector and other leaves, passed on every call.
+    *args
+        Example arguments (their shapes and dtypes are compiled for).
+
+    Returns
+    -------
+    callable
+    """
+
+    def looped(n, pf, pi, *a):
+        shapes = jax.eval_shape(f, pf, pi, *a)
+        zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+
+        def body(i, c):
+            # the inputs ride in the carry, passed on through a bitwise identity that XLA
+            # cannot prove one (OR with i >> 31, zero for i ≥ 0): XLA hoists whatever the
+            # body computes from values the loop never changes out of the loop, into
+            # kernels of their own (61 fusions, the whole step, session 14)
+            return jax.tree.map(lambda x: _unchanged(x, i >> 31), c[0]), f(*c[0])
+
+        return jax.lax.fori_loop(0, n, body, ((pf, pi, *a), zeros))[1]
+
+    compiled = jax.jit(looped).lower(ONE_TRIP, params, rest, *args).compile()
+    return functools.partial(compiled, ONE_TRIP, params, rest)
+
+
+def _unchanged(x, zero):
+    """``x`` bit for bit, through an OR with ``zero`` (an int32 zero XLA cannot prove)."""
+    x = jnp.asarray(x)
+    if jnp.issubdtype(x.dtype, jnp.floating):
+        ints = jnp.int64 if x.dtype == jnp.float64 else jnp.int32
+        bits = jax.lax.bitcast_convert_type(x, ints) | zero.astype(ints)
+        return jax.lax.bitcast_convert_type(bits, x.dtype)
+    if jnp.issubdtype(x.dtype, jnp.integer):
+        return x | zero.astype(x.dtype)
+    return x
+
+
 def flat_params(params):
     """A parameter tree as compiled-program arguments: its floating-point leaves as one
     float64 vector, its other leaves (a seed) as a tuple, and ``rebuild(vector, rest)``,
@@ -313,10 +370,29 @@ def flat_params(params):
     rest = tuple(jnp.asarray(x) for x, f in zip(leaves, floating, strict=True) if not f)
 
     def rebuild(v, r):
-        fs, rs = iter(unravel(v)), iter(r)
+        fs, rs = iter(unravel(join(v))), iter(r)
         return jax.tree.unflatten(tree, [next(fs) if f else next(rs) for f in floating])
 
-    return vector, rest, rebuild
+    return pieces(vector), rest, rebuild
+
+
+#: float64 values per argument piece (:func:`pieces`): XLA:CPU runs a program on the
+#: calling thread only while every buffer it touches is at most 512 bytes; one larger
+#: hands it to its thread pool, a switch of threads each way (session 14: the robot's
+#: step 190 µs with its 66 parameters as one vector, against 8 µs of work)
+PIECE = 64
+
+
+def pieces(vector) -> tuple:
+    """A vector as a tuple of consecutive slices of at most :data:`PIECE` values."""
+    vector = jnp.asarray(vector)
+    return tuple(vector[i : i + PIECE] for i in range(0, max(vector.shape[0], 1), PIECE))
+
+
+def join(parts) -> jax.Array:
+    """:func:`pieces` undone (inside a program: one concatenation)."""
+    parts = tuple(parts)
+    return parts[0] if len(parts) == 1 else jnp.concatenate(parts)
 
 
 def _deployable(loop, robot: int) -> None:

@@ -18,6 +18,7 @@ plant stands in for the robot: ``pvfc robot`` runs :func:`drive` over it).
 from __future__ import annotations
 
 import queue
+import threading
 import time
 
 import numpy as np
@@ -89,6 +90,9 @@ def drive(controller: RobotController, hardware: Hardware, periods: int | None =
     int
         The periods answered.
     """
+    serve = getattr(hardware, "serve", None)
+    if serve is not None:  # an adapter that answers where its messages arrive
+        return serve(controller, periods)
     state = controller.init()
     answered = 0
     while (got := hardware.sample()) is not None:
@@ -209,44 +213,122 @@ class PlantLink(Hardware):
                  startup: float = 300.0, log=print):  # fmt: skip
         self.robot, self.timeout, self.startup, self.log = robot, timeout, startup, log
         self.q: queue.Queue = queue.Queue()
-        put = self.q.put
+        #: :meth:`serve`'s handler while it runs (else the messages are queued)
+        self._handler = None
+        self._lock = threading.Lock()
+        deliver = self._deliver
         self.subs = [
             session.declare_subscriber(net.sensors_key(prefix, robot),
-                                       lambda s: put(bytes(s.payload.to_bytes()))),
+                                       lambda s: deliver(bytes(s.payload.to_bytes()))),
             # the plant's end of the run (a diverged run ends early): None marks it
-            session.declare_subscriber(net.end_key(prefix), lambda s: put(None)),
+            session.declare_subscriber(net.end_key(prefix), lambda s: deliver(None)),
         ]  # fmt: skip
         self.pub = net.publisher(session, net.command_key(prefix, robot))
         self.inbox = Inbox(SensorMessage, robot)
         self.answer: list[bytes] = []
         self.current: SensorMessage | None = None
 
+    def _deliver(self, data: bytes | None) -> None:
+        with self._lock:  # the two subscribers' callbacks may come on two threads
+            if self._handler is None:
+                self.q.put(data)
+            else:
+                self._handler(data)
+
+    def _silent(self, wait: float) -> PlantSilentError:
+        return PlantSilentError(
+            f"robot {self.robot}: no sensor message for {wait:g} s after sample "
+            f"{self.inbox.last}; stopped commanding"
+        )
+
+    def _accept(self, data: bytes | None):
+        """One incoming message: ``("end", None)``, ``("new", (k, measurement))`` or
+        ``("old", None)`` (refused or a repeat, answered again when it is one)."""
+        if data is None:
+            self.log(f"robot {self.robot}: the plant ended the run after sample {self.inbox.last}")
+            return "end", None
+        m = self.inbox.accept(data)
+        if m is not None:
+            self.current, self.answer = m, []
+            return "new", (m.seq, RobotMeasurement(
+                np.float64(m.t), np.array(m.wheel_angles, np.float64),
+                np.array(m.wheel_rates, np.float64), np.array(m.force, np.float64),
+                np.float64(m.joint_angle),
+            ))  # fmt: skip
+        if self.answer and _is_repeat(data, self.inbox.last):
+            for b in self.answer:  # the plant asks again: the answer was lost or late
+                self.pub.put(b)
+        return "old", None
+
     def sample(self) -> tuple[int, RobotMeasurement] | None:
         """The next new sensor message as a measurement (:class:`Hardware`)."""
-        i = self.robot
         while True:
             wait = self.timeout if self.answer else self.startup
             try:
                 data = self.q.get(timeout=wait)
             except queue.Empty:
-                raise PlantSilentError(
-                    f"robot {i}: no sensor message for {wait:g} s after sample "
-                    f"{self.inbox.last}; stopped commanding"
-                ) from None
-            if data is None:
-                self.log(f"robot {i}: the plant ended the run after sample {self.inbox.last}")
-                return None
-            m = self.inbox.accept(data)
-            if m is not None:
-                self.current, self.answer = m, []
-                return m.seq, RobotMeasurement(
-                    np.float64(m.t), np.array(m.wheel_angles, np.float64),
-                    np.array(m.wheel_rates, np.float64), np.array(m.force, np.float64),
-                    np.float64(m.joint_angle),
-                )  # fmt: skip
-            if self.answer and _is_repeat(data, self.inbox.last):
-                for b in self.answer:  # the plant asks again: the answer was lost or late
-                    self.pub.put(b)
+                raise self._silent(wait) from None
+            kind, got = self._accept(data)
+            if kind != "old":
+                return got
+
+    def serve(self, controller: RobotController, periods: int | None = None) -> int:
+        """:func:`drive`'s loop with each sample answered in the subscriber's callback,
+        on zenoh's thread, where the message arrives: handing it to the main thread
+        through a queue costs a thread's wake-up on every period (zenoh's callback
+        round trip on the idle loopback 0.043 ms median, a channel read by the main
+        thread 0.58 ms, session 13). The main thread waits for the end and watches for
+        the plant's silence (``timeout``, ``startup``).
+
+        Parameters
+        ----------
+        controller : RobotController
+        periods : int, optional
+            Stop after answering period ``periods − 1``.
+
+        Returns
+        -------
+        int
+            The periods answered.
+        """
+        done, failed = threading.Event(), []
+        box = {"state": controller.init(), "answered": 0, "heard": time.monotonic()}
+
+        def handle(data):
+            if done.is_set():
+                return
+            try:
+                kind, got = self._accept(data)
+                if kind == "end":
+                    done.set()
+                elif kind == "new":
+                    k, m = got
+                    box["state"], u, row = controller.step_logged(box["state"], m)
+                    self.write(k, np.asarray(u))
+                    self.report(k, np.asarray(row))
+                    box["answered"] += 1
+                    box["heard"] = time.monotonic()
+                    if periods is not None and k >= periods - 1:
+                        done.set()
+            except BaseException as e:  # raised again on the main thread
+                failed.append(e)
+                done.set()
+
+        with self._lock:
+            self._handler = handle
+            while not self.q.empty():  # what came before serving began
+                handle(self.q.get_nowait())
+        try:
+            while not done.wait(0.05):
+                wait = self.timeout if box["answered"] else self.startup
+                if time.monotonic() - box["heard"] > wait:
+                    raise self._silent(wait)
+        finally:
+            with self._lock:
+                self._handler = None
+        if failed:
+            raise failed[0]
+        return box["answered"]
 
     def write(self, k: int, torques: np.ndarray) -> None:
         """The command of sample ``k`` (:class:`Hardware`).

@@ -25,7 +25,7 @@ differs from ``pvfc run`` by rounding only (1e-11 of the torques' scale).
 
 from __future__ import annotations
 
-import functools
+import math
 import time
 from typing import NamedTuple
 
@@ -34,7 +34,13 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from pvfc.deploy.controller import RobotController, RobotMeasurement, _deployable, flat_params
+from pvfc.deploy.controller import (
+    RobotController,
+    RobotMeasurement,
+    _deployable,
+    compile_once,
+    flat_params,
+)
 from pvfc.parts import Analog
 from pvfc.scenarios.build import build
 from pvfc.scenarios.load import load_scenario
@@ -105,6 +111,10 @@ class PlantSide:
         self._reading = [None if x is None else x.shape for x in shapes]
         shapes = jax.eval_shape(lambda c: self._advance_fn(p, c, k, u)[1], self._unravel(flat))
         self._plog = {n: x.shape for n, x in shapes.items()}
+        # where each entry lies in the programs' flat outputs, worked out once: a period's
+        # slicing, by np.prod each time, took 150 µs (session 14, cProfile)
+        self._reading_at = _offsets(self._reading)
+        self._plog_at = [(n, *at) for n, at in zip(self._plog, _offsets(self._plog.values()), strict=True)]
 
         # the parameters as arguments, as in the loop's scan (RobotController's note)
         pflat, pint, rebuild = flat_params(p)
@@ -115,15 +125,12 @@ class PlantSide:
 
         def advance(pf, pi, f, kk, uu):
             c, plog = self._advance_fn(rebuild(pf, pi), self._unravel(f), kk, uu)
-            out = jnp.concatenate([jnp.ravel(plog[n]) for n in self._plog])
-            return ravel_pytree(c)[0], out, c.health.alive
+            alive = jnp.asarray(c.health.alive, jnp.float64)[None]
+            out = jnp.concatenate([jnp.ravel(plog[n]) for n in self._plog] + [alive])
+            return ravel_pytree(c)[0], out
 
-        self._sample = functools.partial(
-            jax.jit(sample).lower(pflat, pint, flat, k).compile(), pflat, pint
-        )
-        self._advance = functools.partial(
-            jax.jit(advance).lower(pflat, pint, flat, k, u).compile(), pflat, pint
-        )
+        self._sample = compile_once(sample, pflat, pint, flat, k)
+        self._advance = compile_once(advance, pflat, pint, flat, k, u)
         #: the command channel (:mod:`pvfc.sim.channel`), its own compiled program
         self.channel = loop.network
         self._channel = None
@@ -170,15 +177,8 @@ class PlantSide:
             Rows ``(N, …)`` as NumPy arrays.
         """
         flat = np.asarray(self._sample(c.flat, np.int64(k)))
-        out, i = [], 0
-        for shape in self._reading:
-            if shape is None:
-                out.append(None)
-                continue
-            n = int(np.prod(shape))
-            out.append(flat[i : i + n].reshape(shape))
-            i += n
-        return Reading(*out)
+        return Reading(*(None if s is None else flat[s[0] : s[1]].reshape(s[2])
+                         for s in self._reading_at))  # fmt: skip
 
     def through_channel(self, c: PlantCarry, k: int, u):
         """The robots' commands of sample ``k`` through the channel: the torques held
@@ -224,14 +224,10 @@ class PlantSide:
         plog : dict
             The plant's log entries at the period's start (NumPy arrays).
         """
-        flat, row, alive = self._advance(c.flat, np.int64(k), u)
-        row = np.asarray(row)
-        plog, i = {}, 0
-        for name, shape in self._plog.items():
-            n = int(np.prod(shape))
-            plog[name] = row[i : i + n].reshape(shape)
-            i += n
-        return PlantCarry(flat, c.net, bool(alive)), plog
+        flat, row = self._advance(c.flat, np.int64(k), u)
+        row = np.asarray(row)  # the log, then the verdict: one transfer
+        plog = {name: row[i:j].reshape(shape) for name, i, j, shape in self._plog_at}
+        return PlantCarry(flat, c.net, bool(row[-1])), plog
 
     def carry(self, c: PlantCarry):
         """The loop's :class:`~pvfc.sim.loop.Carry` of a plant carry (its sensors and
@@ -333,9 +329,13 @@ def run_split(loop, exchange, plant: PlantSide | None = None) -> RunOutput:
     """
     plant = plant or PlantSide(loop)
     T, every = loop.timing.period, loop.timing.log_every
-    names = robot_entries(loop)
+    columns = _columns(loop, robot_entries(loop))
     c = plant.initial
     rows: dict[str, list] = {n: [] for n in loop.layout}
+    # each sample's (N, W) telemetry as the exchange gave it, split into the robots'
+    # entries at the end: an exchange may fill in a row that came after its period
+    # (the real-time wire, Wire.finish)
+    telemetry: list[np.ndarray] = []
     t0 = time.perf_counter()
     for k in range(loop.timing.n_periods):
         t = k * T
@@ -343,12 +343,17 @@ def run_split(loop, exchange, plant: PlantSide | None = None) -> RunOutput:
         c, u, age = plant.through_channel(c, k, got.u)
         c, plog = plant.advance(c, k, u)
         if k % every == 0:
-            _append(rows, loop, names, plog, got._replace(u=u))
+            _append(rows, plog, u)
+            telemetry.append(got.telemetry)
             if age is not None:
                 rows["net_command_age"].append(age)
         if k % every == every - 1 and not c.alive:
             break
     wall = time.perf_counter() - t0
+    if hasattr(exchange, "finish"):
+        exchange.finish()
+    for n, a, b, shape in columns:
+        rows[n] = [tm[:, a:b].reshape(shape) for tm in telemetry]
     K = len(rows["u"])
     logs = {n: np.stack(v) if v else np.zeros((0, *loop.layout[n])) for n, v in rows.items()}
     if loop.n_logs > K:  # diverged: the samples not run are NaN, as the compiled run's
@@ -376,16 +381,36 @@ def _with_signals(loop, logs: dict) -> dict:
     return {**logs, **{k: np.asarray(v) for k, v in out.items()}}
 
 
-def _append(rows: dict, loop, names: list[str], plog: dict, got: Exchanged) -> None:
-    for n in plog:
-        rows[n].append(np.asarray(plog[n]))
-    col = 0
+def _offsets(shapes) -> list:
+    """``(start, stop, shape)`` of each shape's values in one flat vector, in order
+    (``None`` for a ``None`` shape, which takes no values)."""
+    out, i = [], 0
+    for shape in shapes:
+        if shape is None:
+            out.append(None)
+            continue
+        n = math.prod(shape)
+        out.append((i, i + n, tuple(shape)))
+        i += n
+    return out
+
+
+def _columns(loop, names: list[str]) -> list:
+    """``(name, first column, last column, shape)`` of each robot entry in a telemetry
+    row (:func:`robot_entries`' order)."""
+    out, col = [], 0
     for n in names:
         shape = loop.layout[n]
-        w = int(np.prod(shape[1:]))
-        rows[n].append(got.telemetry[:, col : col + w].reshape(shape))
+        w = math.prod(shape[1:])
+        out.append((n, col, col + w, shape))
         col += w
-    rows["u"].append(np.asarray(got.u))
+    return out
+
+
+def _append(rows: dict, plog: dict, u) -> None:
+    for n in plog:
+        rows[n].append(plog[n])
+    rows["u"].append(np.asarray(u))
 
 
 def run_in_process(built, progress=None) -> RunOutput:

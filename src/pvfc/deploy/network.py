@@ -58,6 +58,10 @@ __all__ = [
 
 #: a lockstep sample is published again after this long without every answer (s)
 RESEND_S = 0.05
+#: after the last period, how long the plant waits for telemetry still on its way (s)
+FINISH_S = 0.5
+#: samples whose telemetry rows a late message may still fill in
+ROWS_KEPT = 1000
 #: how long sample 0 waits for robots that never answered (they compile first) (s)
 STARTUP_S = 300.0
 #: the default endpoint: loopback only
@@ -255,11 +259,36 @@ class Wire:
             "net_latency": [], "net_late": [], "net_zero_torque": [], "tick_jitter": []
         }  # fmt: skip
         self.start: float | None = None
+        #: the telemetry rows of the last ROWS_KEPT samples (sample -> (N, W) array), by
+        #: reference: the run's log holds them (pvfc.deploy.lockstep.run_split)
+        self._rows: dict[int, np.ndarray] = {}
         self.first_sent: dict[int, float] = {}  # sample -> its first publication's time
         self._lat: dict[tuple[int, int], float] = {}  # (sample, robot) -> latency, not yet recorded
         # None until a robot's first answer: a robot still starting is waited for
         self.last_heard: list[float | None] = [None] * n
         self.opened = time.monotonic()
+
+    def finish(self, wait: float = FINISH_S) -> None:
+        """After the last period: the telemetry still on its way taken in, for up to
+        ``wait`` seconds or until every kept row is complete.
+
+        In real time the plant moves on once every command is in; each robot's
+        telemetry follows its command and, for the robot that answered last, comes
+        after the period (before this, 51 % and 75 % of the two robots' rows of a
+        60 s paper run stayed NaN, session 14): :meth:`_take` fills such a row in
+        while later periods run, this takes in those of the last ones.
+
+        Parameters
+        ----------
+        wait : float
+            The longest wait (s).
+        """
+        end = time.monotonic() + wait
+        while (left := end - time.monotonic()) > 0:
+            last = max(self._rows, default=None)
+            if last is None or not np.isnan(self._rows[last]).any():
+                return
+            self._take(left, {}, {}, {})
 
     def heard_from(self) -> set[int]:
         """The robots that have answered at least once."""
@@ -308,7 +337,12 @@ class Wire:
             return True
         self.last_heard[i] = time.monotonic()
         if isinstance(m, Telemetry):
-            got_tele[i] = m
+            row = self._rows.get(m.seq)
+            if row is not None:  # its period is over: the row it was missing, filled in
+                if len(m.values) == self.width:
+                    row[i] = m.values
+            else:
+                got_tele[i] = m
         else:
             got_cmd[i] = m
             arrived[i] = when
@@ -408,6 +442,8 @@ class Wire:
             tm = got_tele.get(i)
             if tm is not None and tm.seq == k and len(tm.values) == self.width:
                 tele[i] = tm.values
+        self._rows[k] = tele  # a robot's row that comes later is filled in (_take)
+        self._rows.pop(k - ROWS_KEPT, None)
         self.record["net_latency"].append(latency)
         rec = self.record["net_latency"]
         for (j, i), v in list(self._lat.items()):
