@@ -377,9 +377,11 @@ def flat_params(params):
 
 
 #: float64 values per argument piece (:func:`pieces`): XLA:CPU runs a program on the
-#: calling thread only while every buffer it touches is at most 512 bytes; one larger
-#: hands it to its thread pool, a switch of threads each way (session 14: the robot's
-#: step 190 µs with its 66 parameters as one vector, against 8 µs of work)
+#: calling thread when every buffer its kernels touch is at most 512 bytes, or it has at
+#: most 8 kernels (``ThunkExecutor::Options`` in xla/backends/cpu/runtime/
+#: thunk_executor.h, fixed: no flag); otherwise its thread pool runs it, a switch of
+#: threads each way (session 14: the robot's step 175–240 µs with its 66 parameters as
+#: one 528-byte vector, 36–58 µs in pieces; perf showed the pool's threads switching)
 PIECE = 64
 
 
