@@ -183,7 +183,8 @@ print(json.dumps({"fma": state["fma"], "n": len(scan), "differ": differ}))
 """
 
 
-@pytest.mark.parametrize("name", ["paper", "experiment"])
+# experiment behind slow: four more processes compiling two more loops (issue 37)
+@pytest.mark.parametrize("name", ["paper", pytest.param("experiment", marks=pytest.mark.slow)])
 def test_the_cut_period_is_the_scan_bit_for_bit_without_fma(name):
     """In one process with FMA off, the period cut at the wire (network.split: the plant's
     and each robot's compiled programs) gives every array of the uncut scan, bit for
