@@ -386,13 +386,23 @@ PIECE = 64
 
 
 def pieces(vector) -> tuple:
-    """A vector as a tuple of consecutive slices of at most :data:`PIECE` values."""
+    """A vector as a tuple of consecutive slices of at most :data:`PIECE` values.
+
+    Parameters
+    ----------
+    vector : (P,) array
+    """
     vector = jnp.asarray(vector)
     return tuple(vector[i : i + PIECE] for i in range(0, max(vector.shape[0], 1), PIECE))
 
 
 def join(parts) -> jax.Array:
-    """:func:`pieces` undone (inside a program: one concatenation)."""
+    """:func:`pieces` undone (inside a program: one concatenation).
+
+    Parameters
+    ----------
+    parts : tuple of arrays
+    """
     parts = tuple(parts)
     return parts[0] if len(parts) == 1 else jnp.concatenate(parts)
 
