@@ -16,7 +16,7 @@ from pvfc.sim import aot
 
 def _chunk_args(built):
     loop = built.loop
-    _, per = loop.chunking()
+    per = loop.plan()[0][1]  # the length pvfc.simulate compiles (CHUNK_SIZES)
     p = loop.params()
     c = loop.initial_carry(p, loop.initial)
     start = jnp.asarray(0)
@@ -138,7 +138,7 @@ pvfc.configure()
 from pvfc.scenarios.build import build
 from pvfc.sim import aot
 loop = build(pvfc.load_scenario("paper", *sys.argv[2:], duration=0.4)).loop
-_, per = loop.chunking()
+per = loop.plan()[0][1]
 p = loop.params(); c = loop.initial_carry(p, loop.initial); start = jnp.asarray(0)
 lowered = []
 def lower():

@@ -29,7 +29,7 @@ state = pvfc.configure(cache=False)
 import jax
 from pvfc.scenarios.build import build
 loop = build(pvfc.load_scenario("paper", duration=2.0)).loop
-_, per = loop.chunking()
+per = loop.plan()[0][1]
 p = loop.params(); c = loop.initial_carry(p, loop.initial)
 text = jax.jit(loop.build(per)).lower(p, c, jax.numpy.asarray(0)).compile().as_text()
 r = pvfc.simulate("paper", duration=2.0)

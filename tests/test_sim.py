@@ -6,6 +6,8 @@ import os
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import pvfc
 from pvfc.integrators import EULER, HEUN, RK4, ExplicitRungeKutta
@@ -322,3 +324,42 @@ def test_a_full_shared_folder_sends_the_rows_another_way(tmp_path, monkeypatch):
 
     monkeypatch.setattr(os, "posix_fallocate", full, raising=False)
     assert batch._shared_rows((2, 3, 4)) is None and list(tmp_path.iterdir()) == []
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(1, 200_000))
+def test_the_run_plan_covers_every_sample_once_in_the_shared_lengths(n):
+    """Compiled.plan: consecutive chunks from sample 0 to n − 1, each of a CHUNK_SIZES
+    length but a last shorter one, longest first: runs of any duration share programs."""
+    from pvfc.sim import compiled
+
+    class _Run(compiled.Compiled):
+        n_logs = n
+
+    plan = _Run().plan()
+    assert [s for s, _ in plan] == list(np.cumsum([0] + [k for _, k in plan[:-1]]))
+    assert sum(k for _, k in plan) == n
+    sizes = [k for _, k in plan]
+    assert all(k in compiled.CHUNK_SIZES for k in sizes[:-1])
+    assert sizes[-1] in compiled.CHUNK_SIZES or sizes[-1] < min(compiled.CHUNK_SIZES)
+    assert sizes == sorted(sizes, reverse=True)
+
+
+def test_a_run_cut_into_shared_chunks_is_the_one_chunk_run_bit_for_bit():
+    """The plan's ten chunks of 25 samples give the rows of one scan over all 250, bit for
+    bit: the chunk's length is not part of the arithmetic (the carry crosses a chunk's
+    end through memory as it crosses a period's inside the loop)."""
+    import jax
+
+    from pvfc.scenarios.build import build
+
+    loop = build(pvfc.load_scenario("paper", duration=0.5)).loop
+    assert loop.plan() == [(25 * i, 25) for i in range(10)]
+    run = loop.run()
+    p, c = loop.params(), loop.initial_carry()
+    cK, rows = loop.run_chunks(jax.jit(loop.build(loop.n_logs)), p, c, target=1)
+    _, logs, _ = loop.finish(loop.unpack(rows), cK)
+    one = loop.derive(logs, p)
+    assert set(one) == set(run.data)
+    for k, v in one.items():
+        assert np.asarray(v).tobytes() == np.asarray(run.data[k]).tobytes(), k

@@ -34,6 +34,12 @@ UNROLL = 1
 #: more than the run itself); the oldest is dropped beyond :data:`SHARED_MAX`
 SHARED_MAX = 8
 _SHARED = Cache(SHARED_MAX)
+#: the chunk lengths (logged samples) a single run is cut into, longest first
+#: (:meth:`Compiled.plan`): whatever its duration, a run of a structure calls the same
+#: one or two compiled chunks (and one for a shorter remainder), where a chunk length
+#: of one tenth of the run made every duration a program of its own, compiled anew
+#: (the test suite runs one structure at up to 30 durations; issue 37)
+CHUNK_SIZES = (2500, 25)
 
 
 class Compiled:
@@ -66,6 +72,24 @@ class Compiled:
             if n % d == 0:
                 return d, n // d
         return 1, n
+
+    def plan(self) -> list[tuple[int, int]]:
+        """The single run's chunks, ``[(first sample, samples), …]`` in order: as many
+        of each of :data:`CHUNK_SIZES` as fit, longest first, then the remainder.
+
+        Returns
+        -------
+        list of (int, int)
+            Covering ``0 … n_logs − 1`` exactly.
+        """
+        out, start, left = [], 0, self.n_logs
+        for size in CHUNK_SIZES:
+            while left >= size:
+                out.append((start, size))
+                start, left = start + size, left - size
+        if left:
+            out.append((start, left))
+        return out
 
     def build(self, logs_per_chunk: int | None = None):
         """``(params, carry, j0) -> (carry, log rows)`` over ``logs_per_chunk`` samples.
@@ -225,22 +249,26 @@ class Compiled:
         if sink is not None:
             return self._run_streamed(progress, sink)
         donor = self._donor()
-        _, per = self.chunking()
+        plan = self.plan()
         params = self.params()
         c = donor.initial_carry(params, self.initial)
         t0 = _time.perf_counter()
         if progress:
             progress("compile", 0.0, 1.0)
-        compiled = donor._compiled_chunk(per, params, c)
+        compiled = {n: donor._compiled_chunk(n, params, c) for _, n in plan}
         t1 = _time.perf_counter()
         sample_s = self.timing.log_every * self.timing.period
-
-        def on_chunk(i, c):
-            jax.block_until_ready(c)
-            progress("run", (i + 1) * per * sample_s, self.n_logs * sample_s)
-
+        rows = np.full((self.n_logs, self.row_width), np.nan)
         with on_xla_core():
-            c, rows = self.run_chunks(compiled, params, c, on_chunk if progress else None)
+            for start, n in plan:
+                c, r = compiled[n](params, c, jnp.asarray(start))
+                rows[start : start + n] = np.asarray(r)
+                if progress:
+                    jax.block_until_ready(c)
+                    progress("run", (start + n) * sample_s, self.n_logs * sample_s)
+                if not np.any(np.asarray(c.health.alive)):
+                    break  # the samples not run stay NaN, their indices aligned
+            jax.block_until_ready(c)
         t2 = _time.perf_counter()
         times, logs, status = self.finish(self.unpack(rows), c)
         data = donor.derive(logs, params)
