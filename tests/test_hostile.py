@@ -1252,7 +1252,8 @@ def test_dollar_in_the_name_draws_the_figures(tmp_path):
     "var,value",
     [("PVFC_XLA_THREADS", "bogus"), ("PVFC_CPU", "abc"), ("PVFC_CPU", "99999"),
      ("PVFC_MAX_MEMORY", "lots"), ("PVFC_MAX_VARIANTS", "-3"), ("PVFC_MAX_WORKERS", "x"),
-     ("PVFC_MAX_STEPS", "0"), ("PVFC_NO_CACHE", "maybe"), ("PVFC_LOOP_KERNEL", "2")],
+     ("PVFC_MAX_STEPS", "0"), ("PVFC_NO_CACHE", "maybe"), ("PVFC_LOOP_KERNEL", "2"),
+     ("PVFC_FMA", "off")],
 )
 def test_bad_environment_variables_exit_2(monkeypatch, var, value):
     monkeypatch.setenv(var, value)

@@ -137,7 +137,7 @@ def check_environment(env=None) -> None:
 
     if value("PVFC_XLA_THREADS").lower() not in ("", "one", "all"):
         bad("PVFC_XLA_THREADS", "one or all")
-    for name in ("PVFC_LOOP_KERNEL", "PVFC_NO_CACHE"):
+    for name in ("PVFC_LOOP_KERNEL", "PVFC_NO_CACHE", "PVFC_FMA"):
         if value(name).lower() not in _FLAGS:
             bad(name, "0 or 1")
     cpu = value("PVFC_CPU")
