@@ -290,27 +290,21 @@ class RobotController:
         return float(np.median(times) * 1e6)
 
 
-#: the trip count of :func:`compile_once`'s loop, an argument so that XLA keeps the loop
-ONE_TRIP = np.int32(1)
-
-
 def compile_once(f, params, rest, *args):
-    """``f(params, rest, *args)`` compiled ahead of time as one kernel, with ``params``
-    and ``rest`` bound: ``call(*args)``.
+    """``f(params, rest, *args)`` compiled ahead of time, with ``params`` and ``rest``
+    bound: ``call(*args)``.
 
-    The body runs inside a ``while`` loop of one trip (its count an argument, so XLA
-    cannot unroll it away), which XLA:CPU compiles into one function as it does the
-    loop's scan (:mod:`pvfc.runtime`, ``loop_kernel``) instead of dispatching each of its
-    fusions: with the parameters as arguments the robot's step is 58 fusions, 175–225 µs
-    a call dispatched one by one against 35–50 µs with the parameters compiled in
-    (session 14, paper; benchmarks/results.md for the one-kernel figure).
+    Wrapping the body in a one-trip loop, so that XLA:CPU compiles it into one kernel as
+    it does the scan's, measured no faster (session 14, interleaved, one sitting: the
+    robot's step 37–53 µs with it, 20–51 µs without; the plant's advance 80–83 against
+    64–83 µs): what made these calls slow was the thread pool (:data:`PIECE`).
 
     Parameters
     ----------
     f : callable
         ``f(params, rest, *args) -> outputs`` (a pytree).
     params, rest
-        :func:`flat_params`' vector and other leaves, passed on every call.
+        :func:`flat_params`' pieces and other leaves, passed on every call.
     *args
         Example arguments (their shapes and dtypes are compiled for).
 
@@ -318,34 +312,8 @@ def compile_once(f, params, rest, *args):
     -------
     callable
     """
-
-    def looped(n, pf, pi, *a):
-        shapes = jax.eval_shape(f, pf, pi, *a)
-        zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
-
-        def body(i, c):
-            # the inputs ride in the carry, passed on through a bitwise identity that XLA
-            # cannot prove one (OR with i >> 31, zero for i ≥ 0): XLA hoists whatever the
-            # body computes from values the loop never changes out of the loop, into
-            # kernels of their own (61 fusions, the whole step, session 14)
-            return jax.tree.map(lambda x: _unchanged(x, i >> 31), c[0]), f(*c[0])
-
-        return jax.lax.fori_loop(0, n, body, ((pf, pi, *a), zeros))[1]
-
-    compiled = jax.jit(looped).lower(ONE_TRIP, params, rest, *args).compile()
-    return functools.partial(compiled, ONE_TRIP, params, rest)
-
-
-def _unchanged(x, zero):
-    """``x`` bit for bit, through an OR with ``zero`` (an int32 zero XLA cannot prove)."""
-    x = jnp.asarray(x)
-    if jnp.issubdtype(x.dtype, jnp.floating):
-        ints = jnp.int64 if x.dtype == jnp.float64 else jnp.int32
-        bits = jax.lax.bitcast_convert_type(x, ints) | zero.astype(ints)
-        return jax.lax.bitcast_convert_type(bits, x.dtype)
-    if jnp.issubdtype(x.dtype, jnp.integer):
-        return x | zero.astype(x.dtype)
-    return x
+    compiled = jax.jit(f).lower(params, rest, *args).compile()
+    return functools.partial(compiled, params, rest)
 
 
 def flat_params(params):

@@ -318,7 +318,10 @@ def run_split(loop, exchange, plant: PlantSide | None = None) -> RunOutput:
         The scenario's loop (sampled timing, deployable parts).
     exchange : callable
         ``exchange(k, t, reading) -> Exchanged``: the readings to the robots, their
-        torques and log rows back (:class:`InProcess`, or over the network).
+        torques and log rows back (:class:`InProcess`, or over the network). An
+        exchange with a ``finish()`` has it called after the last period; until then
+        it may still fill in the telemetry rows it returned
+        (:meth:`pvfc.deploy.network.Wire.finish`).
     plant : PlantSide, optional
         The plant's compiled halves (built when not given).
 
