@@ -10,11 +10,12 @@ lane and control period (a single run: per period):
 
 * **pvfc, single run**: ``pvfc.simulate`` after compiling, the loop's own time
   (``Result.wall_time_s``), min of ``--repeats``;
-* **pvfc batch, the vmapped chunk alone**, ``--lanes`` lanes, two builds of the same
-  program compiled here: with XLA's sines and cosines (one libm call per element, the
-  program before issue 35) and with :func:`pvfc.scenarios.batch.vector_sin`/``cos``
-  (what ``simulate_batch`` runs): ``ClosedLoop.run_chunks`` timed, min of ``--repeats``,
-  the two interleaved;
+* **pvfc batch, the chunk alone**, ``--lanes`` lanes, three builds of the same program
+  compiled here (:data:`PROGRAMS`): :func:`jax.vmap`'s lanes first with XLA's sines and
+  cosines (one libm call per element, the program before issue 35), the same with
+  :func:`pvfc.scenarios.batch.vector_sin`/``cos`` (session 10), and the lanes last
+  (:func:`pvfc.scenarios.batch.batch_program`, what ``simulate_batch`` runs):
+  ``ClosedLoop.run_chunks`` timed, min of ``--repeats``, the three interleaved;
 * **pvfc batch, ``simulate_batch``** for each chunk size of ``--chunks`` (a batch of
   one chunk, ``check=False``): the variants' loop time (``Result.wall_time_s``, the
   lanes' stacking included), the second of two calls (the first compiles);
@@ -83,9 +84,17 @@ def run_floor_lanes(inputs: dict, parallel: bool) -> tuple[np.ndarray, np.ndarra
     return a["rows"], dead, time.perf_counter() - t0
 
 
+#: the chunk programs timed against each other: (name, label, lanes last, vector sines)
+PROGRAMS = (
+    ("libm", "`jax.vmap`, XLA's sines: before issue 35", False, False),
+    ("vector", "`jax.vmap`, vector sines: session 10", False, True),
+    ("last", "lanes last, vector sines: what `simulate_batch` runs", True, True),
+)
+
+
 def chunk_programs(base, lanes: int):
-    """The vmapped chunk of ``lanes`` variants compiled twice (XLA's sines, the batch's
-    vector sines) and a runner of either: ``(run(name) -> seconds, K)``."""
+    """The chunk of ``lanes`` variants compiled three ways (:data:`PROGRAMS`) and a
+    runner of each: ``(run(name) -> seconds, K)``."""
     import jax
     import jax.numpy as jnp
 
@@ -94,22 +103,27 @@ def chunk_programs(base, lanes: int):
         builts = [bt.build_checked(pvfc.load_scenario(base, f"controller.mu={mu}"))
                   for mu in variants(lanes)["controller.mu"]]  # fmt: skip
     plan = bt._Plan(builts, 0, lanes)
-    params, c = plan.lanes([b.loop for b in builts])
-    P = jax.tree.unflatten(plan.trees[0], [jnp.asarray(x) for x in params])
-    C = jax.tree.unflatten(plan.trees[1], [jnp.asarray(x) for x in c])
+    params, c = plan.lanes([b.loop for b in builts])  # the lanes last
+    last = [jax.tree.unflatten(t, [jnp.asarray(x) for x in xs])
+            for t, xs in zip(plan.trees, (params, c), strict=True)]  # fmt: skip
+    first = [jax.tree.map(lambda x: jnp.moveaxis(x, -1, 0), t) for t in last]
     e0, per, target = plan.e0, plan.key[2], bt._chunk_target(plan.e0, lanes)
-    args = (P, C, jnp.asarray(0))
-    progs = {}
-    for name in ("libm", "vector"):
-        fn = jax.jit(jax.vmap(e0.build(per), in_axes=(0, 0, None)))
-        lowered = bt._lower_batch(fn, args) if name == "vector" else fn.lower(*args)
-        progs[name] = lowered.compile()
+    progs, inputs = {}, {}
+    for name, _, lanes_last, vector in PROGRAMS:
+        P, C = last if lanes_last else first
+        if lanes_last:
+            fn = jax.jit(bt.batch_program(e0, per))
+        else:
+            fn = jax.jit(jax.vmap(e0.build(per), in_axes=(0, 0, None)))
+        args = (P, C, jnp.asarray(0))
+        lowered = bt._lower_batch(fn, args) if vector else fn.lower(*args)
+        progs[name], inputs[name] = lowered.compile(), (P, C)
     rows = np.zeros((lanes, e0.n_logs, e0.row_width))
 
     def run(name: str) -> float:
         with on_xla_core():
             t0 = time.perf_counter()
-            e0.run_chunks(progs[name], P, C, out=rows, target=target)
+            e0.run_chunks(progs[name], *inputs[name], out=rows, target=target)
             return time.perf_counter() - t0
 
     return run, e0.timing.n_periods
@@ -156,7 +170,7 @@ def main(argv=None) -> int:
     scalar = min(run_floor_lanes(inputs, False)[2] for _ in range(a.repeats))
     lanes_s = min(run_floor_lanes(inputs, True)[2] for _ in range(a.repeats))
     run, _ = chunk_programs(base, L)
-    chunk_t = {"libm": [], "vector": []}
+    chunk_t = {name: [] for name, *_ in PROGRAMS}
     for _ in range(a.repeats):
         for name in chunk_t:
             chunk_t[name].append(run(name))
@@ -172,8 +186,8 @@ def main(argv=None) -> int:
     single_us = single * us
     floor_us = lanes_s / L * us
     table = [("pvfc, single run (the loop)", single_us)]
-    for name, label in (("libm", "XLA's sines, before"), ("vector", "vector sines")):
-        table.append((f"pvfc batch, vmapped chunk of {L} ({label})", min(chunk_t[name]) / L * us))
+    for name, label, *_ in PROGRAMS:
+        table.append((f"pvfc batch, chunk of {L} ({label})", min(chunk_t[name]) / L * us))
     for B, t in sweep.items():
         table.append((f"pvfc `simulate_batch`, chunk of {B}", t * us))
     table += [("floor, scalar (one lane after another)", scalar / L * us),
@@ -182,9 +196,10 @@ def main(argv=None) -> int:
     print("|---|---|---|---|")
     for name, v in table:
         print(f"| {name} | {v:.3f} | {v / single_us:.2f} | {v / floor_us:.2f} |")
-    ratios = [v / s for v, s in zip(chunk_t["vector"], chunk_t["libm"], strict=True)]
-    print(f"\nvector ÷ libm sines, the same chunk, {a.repeats} interleaved pairs: "
-          f"{min(ratios):.2f}–{max(ratios):.2f}")  # fmt: skip
+    for num, den in (("vector", "libm"), ("last", "vector")):
+        ratios = [v / s for v, s in zip(chunk_t[num], chunk_t[den], strict=True)]
+        print(f"\n{num} ÷ {den}, the same chunk, {a.repeats} interleaved runs: "
+              f"{min(ratios):.2f}–{max(ratios):.2f}")  # fmt: skip
     print(f"(load average now {os.getloadavg()[0]:.2f})")
     return 0
 

@@ -95,7 +95,7 @@ def test_the_batch_path_has_no_cpu_only_call(preset):
     params, c = plan.lanes([b.loop for b in builts])
     P = jax.tree.unflatten(plan.trees[0], [jnp.asarray(x) for x in params])
     C = jax.tree.unflatten(plan.trees[1], [jnp.asarray(x) for x in c])
-    fn = jax.vmap(plan.e0.build(plan.key[2]), in_axes=(0, 0, None))
+    fn = bt.batch_program(plan.e0, plan.key[2])
     closed = jax.make_jaxpr(fn)(P, C, jnp.asarray(0))
     names = {e.primitive.name for e in _walk(closed.jaxpr)}
     assert "scan" in names  # the walk reaches the loop's body

@@ -24,6 +24,7 @@ LAYERS = {
     # the bottom floor: pure helpers and the parts' contracts, importing no layer above
     "pvfc.linalg": 0, "pvfc.params": 0, "pvfc.integrators": 0, "pvfc.runtime": 0,
     "pvfc.parts": 0, "pvfc.version": 0, "pvfc.safeio": 0, "pvfc.registry": 0,
+    "pvfc.lanes": 0,  # vmap with the lanes last (the batch's program)
     "pvfc.fields": 1,  # velocity fields and the task's reference
     "pvfc.core": 2,  # general PVFC for any mechanical system
     "pvfc.models": 3,  # robots, payload, the cooperative plant's equations, environment

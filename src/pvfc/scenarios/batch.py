@@ -26,6 +26,7 @@ from jax import lax
 # lowering of one program (_vector_trig)
 from jax._src.interpreters import mlir
 
+from pvfc.lanes import vmap_last
 from pvfc.runtime import Cache, on_xla_core
 from pvfc.safeio.atomic import pid_alive, write_text
 from pvfc.scenarios.build import structure_of
@@ -135,6 +136,8 @@ _PIO2_2, _PIO2_2T = 6.07710050630396597660e-11, 2.02226624879595063154e-21
 VECTOR_TRIG_RANGE = 2.0**20 * 1.5707963267948966
 #: names the sine and cosine of the batch program in its cache key (pvfc.sim.aot)
 VECTOR_TRIG = "musl-rem_pio2-2"
+#: names the batching transform of the batch program in its cache key
+LANES = "vmap_last-1"
 
 
 def _reduce_pio2(x):
@@ -482,23 +485,59 @@ class _Plan:
         ps = [e.params() for e in group]
         cs = [self.e0.initial_carry(p, e.initial) for p, e in zip(ps, group, strict=True)]
         self.trees = (jax.tree.structure(ps[0]), jax.tree.structure(cs[0]))
-        # stacked in numpy: an eager jnp.stack compiles once per leaf shape (~0.5 s in all)
-        return [[np.stack(xs) for xs in zip(*map(jax.tree.leaves, t), strict=True)]
+        # stacked in numpy (an eager jnp.stack compiles once per leaf shape, ~0.5 s in
+        # all), the lanes last: the program's layout (batch_program)
+        return [[np.stack(xs, axis=-1) for xs in zip(*map(jax.tree.leaves, t), strict=True)]
                 for t in (ps, cs)]  # fmt: skip
 
     def results(self, builts, margins, idx, rows, c_host, timings: dict, created: str):
         """The :class:`Result` of each variant of ``idx`` from its lane of ``rows``
-        ``(lanes, samples, width)`` and of the final carry ``c_host`` (NumPy, stacked)."""
+        ``(lanes, samples, width)`` and of the final carry ``c_host`` (NumPy, the lanes
+        last)."""
         out = []
         for j, i in enumerate(idx):
             loop = builts[i].loop
-            cK = jax.tree.map(lambda x, j=j: x[j], c_host)
+            cK = jax.tree.map(lambda x, j=j: x[..., j], c_host)
             # e0's layouts: every variant's loop has them, e0 knows them already
             times, logs, status = loop.finish(self.e0.unpack(rows[j]), cK)
             data = self.e0.derive(logs, loop.params())  # one compiled derive for the batch
             run = RunOutput(times, data, cK, status, timings)
             out.append(result_of(run, builts[i], margins[i].to_dict(), created=created))
         return out
+
+
+def batch_program(e0, logs_per_chunk: int):
+    """The batch's chunk: ``(params, carry, j0) -> (carry, rows)`` of ``e0``'s
+    :meth:`~pvfc.sim.compiled.Compiled.build` over lanes, computed by
+    :func:`pvfc.lanes.vmap_last`: every leaf of ``params`` and ``carry`` (in and out)
+    carries the lanes on its *last* axis, the rows ``(lanes, samples, width)``.
+
+    With the lanes the trailing, contiguous axis of every value in the loop, each
+    elementwise operation of the period is a loop over lanes that LLVM vectorises
+    (8 float64 lanes with AVX-512): the lane costs 0.28–0.32 of a single run's loop
+    against 0.48–0.71 with :func:`jax.vmap`'s lanes first (benchmarks/results.md,
+    session 15).
+
+    Parameters
+    ----------
+    e0 : ClosedLoop
+        The loop that traces the program (every variant of the batch shares its
+        structure).
+    logs_per_chunk : int
+        Samples per call.
+
+    Returns
+    -------
+    callable
+        Not jitted.
+    """
+    chunk = vmap_last(e0.build(logs_per_chunk), in_axes=(-1, -1, None), out_axes=-1)
+
+    def program(params, c, j0):
+        c, rows = chunk(params, c, j0)
+        return c, jnp.moveaxis(rows, -1, 0)
+
+    return program
 
 
 def _program(key, e0, params, c):
@@ -508,12 +547,12 @@ def _program(key, e0, params, c):
     cached = _COMPILED.get(key)
     if cached is not None:
         return cached[0], cached[1], 0.0
-    fn = jax.jit(jax.vmap(e0.build(key[2]), in_axes=(0, 0, None)))
+    fn = jax.jit(batch_program(e0, key[2]))
     start = jnp.asarray(0)
     t0 = _time.perf_counter()
     # kept on disk like a single run's chunk: a worker, or the next process, loads it
     # without tracing and lowering the vmapped loop (~1.3 s a process)
-    structure = None if e0.structure is None else f"{e0.structure}\0vmap\0{VECTOR_TRIG}"
+    structure = None if e0.structure is None else f"{e0.structure}\0{LANES}\0{VECTOR_TRIG}"
     args = (params, c, start)
     compiled = aot.compiled_chunk(structure, key[2], args, lambda: _lower_batch(fn, args))
     t_compile = _time.perf_counter() - t0
