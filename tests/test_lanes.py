@@ -73,7 +73,7 @@ def _loop(p, x0, rows):
 
     def body(c, _):
         x, k, log = c
-        x = x + 0.01 * jnp.concatenate([_period(p, x, k)[:2], jnp.zeros(1)])
+        x = x + 0.1 * jnp.concatenate([jnp.tanh(_period(p, x, k)[:2]), jnp.zeros(1)])
         x = x.at[2].add(0.01 * jax.lax.dynamic_slice(table, (k,), (1,))[0])
         log = log.at[k].set(x)
         return (x, k + 1, log), jnp.sum(x)
@@ -83,9 +83,9 @@ def _loop(p, x0, rows):
 
 
 def test_a_scan_agrees_with_vmap_and_keeps_the_lanes_last_and_the_counter_shared():
-    """Compiled, the lanes-last loop agrees with ``jax.vmap``'s to rounding (2e-15 of
-    the values), the counter stays unbatched (so its scatter and slice need no per-lane
-    index: no gather), and no transpose runs in the body (the lanes stay last)."""
+    """Compiled, the lanes-last loop agrees with ``jax.vmap``'s to rounding, the
+    counter stays unbatched (so its scatter and slice need no per-lane index: no
+    gather), and no transpose in the body moves the lanes (they stay last)."""
     B = 8
     p, x = _lanes(B, 3)
     rows = np.zeros((B, 40, 3))
@@ -93,7 +93,9 @@ def test_a_scan_agrees_with_vmap_and_keeps_the_lanes_last_and_the_counter_shared
     f = vmap_last(_loop, in_axes=(0, 0, 0))
     got = jax.jit(f)(p, x, rows)
     for a, b in zip(got[:3], want[:3], strict=True):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=2e-15 * 30)
+        assert np.all(np.isfinite(np.asarray(b)))
+        # 30 steps of rounding (measured: equal bit for bit on this machine)
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-14, atol=1e-14)
     assert np.all(np.asarray(got[3]) == 30)
     closed = jax.make_jaxpr(f)(p, x, rows)
     (scan,) = [e for e in closed.jaxpr.eqns if e.primitive.name == "scan"]
@@ -165,3 +167,29 @@ def test_an_output_that_depends_on_no_lane_is_broadcast_and_bad_axes_are_refused
         vmap_last(lambda x: x, in_axes=(0,), out_axes=2)
     with pytest.raises(ValueError, match="one lane count, got \\[2, 3\\]"):
         vmap_last(lambda x, y: x + y[0], in_axes=(0, 0))(np.ones((2, 1)), np.ones((3, 1)))
+
+
+def test_gradients_through_the_lanes_last_loop_are_vmaps():
+    """``jax.grad`` of a loss over every lane, through the lanes-last scan and its
+    scatter at the shared counter, equals the gradient through ``jax.vmap``'s to
+    rounding; so does ``jax.vmap`` of the lanes-last function (lanes of lanes)."""
+    B = 4
+    p, x = _lanes(B, 5)
+    rows = np.zeros((B, 40, 3))
+
+    def loss(T, p):
+        x_end, log, ys, _ = T(_loop, in_axes=(0, 0, 0))(p, x, rows)
+        return jnp.sum(x_end**2) + jnp.sum(jnp.sin(log)) + jnp.sum(ys)
+
+    want = jax.grad(lambda p: loss(jax.vmap, p))(p)
+    got = jax.grad(lambda p: loss(vmap_last, p))(p)
+    for k in p:
+        scale = np.max(np.abs(np.asarray(want[k])))
+        np.testing.assert_allclose(np.asarray(got[k]), np.asarray(want[k]), rtol=0,
+                                   atol=1e-14 * scale)  # fmt: skip (measured ≤ 1e-15)
+    outer = jax.vmap(vmap_last(_period, in_axes=(0, 0, None)), in_axes=(0, 0, None))
+    pp = jax.tree.map(lambda a: np.stack([a, a[::-1]]), p)
+    xx = np.stack([x, x[::-1]])
+    want2 = jax.vmap(jax.vmap(_period, in_axes=(0, 0, None)), in_axes=(0, 0, None))(pp, xx, 2)
+    np.testing.assert_allclose(np.asarray(outer(pp, xx, 2)), np.asarray(want2), rtol=1e-15,
+                               atol=1e-15)  # fmt: skip
