@@ -513,10 +513,9 @@ def batch_program(e0, logs_per_chunk: int):
     carries the lanes on its *last* axis, the rows ``(lanes, samples, width)``.
 
     With the lanes the trailing, contiguous axis of every value in the loop, each
-    elementwise operation of the period is a loop over lanes that LLVM vectorises
-    (8 float64 lanes with AVX-512): the lane costs 0.28–0.32 of a single run's loop
-    against 0.48–0.71 with :func:`jax.vmap`'s lanes first (benchmarks/results.md,
-    session 15).
+    elementwise operation of the period is a loop over contiguous lanes: a chunk of 64
+    paper lanes cost 0.32× a single run's period per lane against 0.52× with
+    :func:`jax.vmap`'s lanes first, in one sitting (benchmarks/results.md, session 15).
 
     Parameters
     ----------
