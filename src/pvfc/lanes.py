@@ -27,7 +27,8 @@ keep unbatched indices.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from types import MappingProxyType
 from typing import Any
 
 import jax
@@ -52,9 +53,6 @@ ELEMENTWISE = frozenset(
     ]
 )  # fmt: skip
 
-#: primitive name → ``rule(values, batched, B, avals, eqn, **params) -> (outputs, batched)``:
-#: the values lanes last where ``batched``, ``avals`` their per-lane shapes
-RULES: dict[str, Callable] = {}
 
 
 def vmap_last(fun: Callable, in_axes: Sequence[int | None], out_axes: int = 0) -> Callable:
@@ -166,7 +164,7 @@ def _batched_out(jaxpr, flags) -> list[bool]:
         name = eqn.primitive.name
         if name == "scan" and any(bs):
             obs = _scan_flags(eqn.params, bs)[1]
-        elif name in ("jit", "pjit", "custom_jvp_call", "custom_vjp_call") and any(bs):
+        elif name in _RECURSIVE and any(bs):
             obs = _batched_out(_inner(eqn.params).jaxpr, bs)
         else:
             obs = [any(bs)] * len(eqn.outvars)
@@ -201,15 +199,6 @@ def _elementwise(vals, bs, B, avals, eqn, **params):
 _ELEMENTWISE_RULE = _elementwise
 
 
-def _rule(*names):
-    def register(f):
-        for n in names:
-            RULES[n] = f
-        return f
-
-    return register
-
-
 def _all_lanes(vals, bs, B):
     return [x if b else _lanes(x, B) for x, b in zip(vals, bs, strict=True)]
 
@@ -218,7 +207,6 @@ def _one(out):
     return [out], [True]
 
 
-@_rule("broadcast_in_dim")
 def _broadcast_in_dim(vals, bs, B, avals, eqn, *, shape, broadcast_dimensions, sharding):
     x, *dyn = vals
     if any(bs[1:]):
@@ -230,7 +218,6 @@ def _broadcast_in_dim(vals, bs, B, avals, eqn, *, shape, broadcast_dimensions, s
                                    sharding=sharding))  # fmt: skip
 
 
-@_rule("reshape")
 def _reshape(vals, bs, B, avals, eqn, *, new_sizes, dimensions, sharding):
     if dimensions is not None or len(vals) > 1:
         return _fallback(eqn.primitive)(vals, bs, B, avals, eqn, new_sizes=new_sizes,
@@ -239,9 +226,6 @@ def _reshape(vals, bs, B, avals, eqn, *, new_sizes, dimensions, sharding):
                                    sharding=sharding))  # fmt: skip
 
 
-@_rule("squeeze", "reduce_sum", "reduce_max", "reduce_min", "reduce_prod", "reduce_and",
-       "reduce_or", "argmax", "argmin", "cumsum", "cumprod", "cummax", "cummin",
-       "cumlogsumexp", "split", "unstack")  # fmt: skip
 def _same_params(vals, bs, B, avals, eqn, **params):
     """Primitives whose axes count from the front: the per-lane parameters serve."""
     if "axis" in params and params["axis"] < 0:
@@ -251,7 +235,6 @@ def _same_params(vals, bs, B, avals, eqn, **params):
     return list(outs), [True] * len(outs)
 
 
-@_rule("concatenate", "stack")
 def _joined(vals, bs, B, avals, eqn, **params):
     key = "axis" if "axis" in params else "dimension"
     axis = params[key]
@@ -260,19 +243,16 @@ def _joined(vals, bs, B, avals, eqn, **params):
     return _one(eqn.primitive.bind(*_all_lanes(vals, bs, B), **{**params, key: axis}))
 
 
-@_rule("transpose")
 def _transpose(vals, bs, B, avals, eqn, *, permutation):
     return _one(eqn.primitive.bind(vals[0], permutation=(*permutation, len(permutation))))
 
 
-@_rule("slice")
 def _slice(vals, bs, B, avals, eqn, *, start_indices, limit_indices, strides):
     strides = None if strides is None else (*strides, 1)
     return _one(eqn.primitive.bind(vals[0], start_indices=(*start_indices, 0),
                                    limit_indices=(*limit_indices, B), strides=strides))  # fmt: skip
 
 
-@_rule("pad")
 def _pad(vals, bs, B, avals, eqn, *, padding_config):
     if bs[1]:
         return _fallback(eqn.primitive)(vals, bs, B, avals, eqn, padding_config=padding_config)
@@ -284,7 +264,6 @@ def _index_zero(idx):
     return np.zeros((), getattr(idx[0], "dtype", np.int32) if idx else np.int32)
 
 
-@_rule("dynamic_slice")
 def _dynamic_slice(vals, bs, B, avals, eqn, *, slice_sizes):
     if any(bs[1:]):
         return _fallback(eqn.primitive)(vals, bs, B, avals, eqn, slice_sizes=slice_sizes)
@@ -293,7 +272,6 @@ def _dynamic_slice(vals, bs, B, avals, eqn, *, slice_sizes):
     return _one(eqn.primitive.bind(x, *idx, z, slice_sizes=(*slice_sizes, B)))
 
 
-@_rule("dynamic_update_slice")
 def _dynamic_update_slice(vals, bs, B, avals, eqn, **params):
     if any(bs[2:]):
         return _fallback(eqn.primitive)(vals, bs, B, avals, eqn, **params)
@@ -302,7 +280,6 @@ def _dynamic_update_slice(vals, bs, B, avals, eqn, **params):
     return _one(eqn.primitive.bind(x, u, *idx, z, **params))
 
 
-@_rule("scatter", "scatter-add", "scatter_add", "scatter_mul", "scatter_min", "scatter_max")
 def _scatter(vals, bs, B, avals, eqn, *, dimension_numbers, **params):
     dn = dimension_numbers
     if bs[1] or dn.operand_batching_dims:
@@ -315,7 +292,6 @@ def _scatter(vals, bs, B, avals, eqn, *, dimension_numbers, **params):
     return _one(eqn.primitive.bind(x, i, u, dimension_numbers=dn, **params))
 
 
-@_rule("dot_general")
 def _dot_general(vals, bs, B, avals, eqn, *, dimension_numbers, **params):
     """The lanes a batch dimension of the dot (both sides batched) or a free one (one
     side), then moved last: a transpose of the dot's output. Written as a product and a
@@ -352,8 +328,6 @@ def _inline(vals, bs, B, avals, eqn, **params):
     return _eval(closed.jaxpr, closed.consts, vals, bs, B)
 
 
-for _n in _RECURSIVE:
-    RULES[_n] = _inline
 
 
 def _scan_flags(params, bs) -> tuple[list[bool], list[bool]]:
@@ -370,7 +344,6 @@ def _scan_flags(params, bs) -> tuple[list[bool], list[bool]]:
         carry = new
 
 
-@_rule("scan")
 def _scan(vals, bs, B, avals, eqn, **params):
     nc, nk = params["num_consts"], params["num_carry"]
     flags, out_flags = _scan_flags(params, bs)
@@ -405,3 +378,47 @@ def _fallback(prim):
 
     return rule
 
+
+#: primitive name → ``rule(values, batched, B, avals, eqn, **params) -> (outputs,
+#: batched)``: the values lanes last where ``batched``, ``avals`` their per-lane shapes
+RULES: Mapping[str, Callable] = MappingProxyType(
+    {
+        "broadcast_in_dim": _broadcast_in_dim,
+        "reshape": _reshape,
+        "squeeze": _same_params,
+        "reduce_sum": _same_params,
+        "reduce_max": _same_params,
+        "reduce_min": _same_params,
+        "reduce_prod": _same_params,
+        "reduce_and": _same_params,
+        "reduce_or": _same_params,
+        "argmax": _same_params,
+        "argmin": _same_params,
+        "cumsum": _same_params,
+        "cumprod": _same_params,
+        "cummax": _same_params,
+        "cummin": _same_params,
+        "cumlogsumexp": _same_params,
+        "split": _same_params,
+        "unstack": _same_params,
+        "concatenate": _joined,
+        "stack": _joined,
+        "transpose": _transpose,
+        "slice": _slice,
+        "pad": _pad,
+        "dynamic_slice": _dynamic_slice,
+        "dynamic_update_slice": _dynamic_update_slice,
+        "scatter": _scatter,
+        "scatter-add": _scatter,
+        "scatter_add": _scatter,
+        "scatter_mul": _scatter,
+        "scatter_min": _scatter,
+        "scatter_max": _scatter,
+        "dot_general": _dot_general,
+        "scan": _scan,
+        "custom_jvp_call": _inline,
+        "custom_vjp_call": _inline,
+        "jit": _inline,
+        "pjit": _inline,
+    }
+)
