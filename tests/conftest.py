@@ -45,6 +45,22 @@ def preset_run(name: str):
         return pvfc.simulate(name)
 
 
+def walk_eqns(jaxpr):
+    """Every equation of ``jaxpr`` and of the jaxprs in its parameters (scan, while,
+    cond, pjit, custom rules): test_batch.py, test_lanes.py
+    (`from conftest import walk_eqns`)."""
+    import jax  # the jaxpr types; conftest itself needs no JAX at import
+
+    for eqn in jaxpr.eqns:
+        yield eqn
+        for v in eqn.params.values():
+            for sub in v if isinstance(v, tuple | list) else (v,):
+                if isinstance(sub, jax.extend.core.ClosedJaxpr):
+                    yield from walk_eqns(sub.jaxpr)
+                elif isinstance(sub, jax.extend.core.Jaxpr):
+                    yield from walk_eqns(sub)
+
+
 def rk4_step(rate, dt):
     """One classical RK4 step of ``ẏ = rate(y)`` as a ``lax.scan`` body, written out
     here: an oracle independent of :mod:`pvfc.integrators` (test_selfpaced.py,

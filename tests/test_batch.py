@@ -6,12 +6,12 @@ from __future__ import annotations
 import warnings
 
 import jax
-import jax.extend
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import pvfc
+from conftest import walk_eqns
 from pvfc.scenarios import batch as bt
 from pvfc.scenarios.build import build
 
@@ -69,19 +69,6 @@ def test_the_batch_lowering_replaces_libm_only_inside_it():
     assert _ulps(compiled(x), np.cos(np.asarray(x))) <= 1.0
 
 
-def _walk(jaxpr):
-    """Every equation of ``jaxpr`` and of the jaxprs in its parameters (scan, while,
-    cond, pjit, custom rules)."""
-    for eqn in jaxpr.eqns:
-        yield eqn
-        for v in eqn.params.values():
-            for sub in v if isinstance(v, tuple | list) else (v,):
-                if isinstance(sub, jax.extend.core.ClosedJaxpr):
-                    yield from _walk(sub.jaxpr)
-                elif isinstance(sub, jax.extend.core.Jaxpr):
-                    yield from _walk(sub)
-
-
 @pytest.mark.parametrize("preset", ["paper", "experiment"])
 def test_the_batch_path_has_no_cpu_only_call(preset):
     """What would keep the batch off a GPU backend (issue 35, item 4): a host callback
@@ -97,7 +84,7 @@ def test_the_batch_path_has_no_cpu_only_call(preset):
     C = jax.tree.unflatten(plan.trees[1], [jnp.asarray(x) for x in c])
     fn = bt.batch_program(plan.e0, plan.key[2])
     closed = jax.make_jaxpr(fn)(P, C, jnp.asarray(0))
-    names = {e.primitive.name for e in _walk(closed.jaxpr)}
+    names = {e.primitive.name for e in walk_eqns(closed.jaxpr)}
     assert "scan" in names  # the walk reaches the loop's body
     assert not {n for n in names if "callback" in n}, names
     text = bt._lower_batch(jax.jit(fn), (P, C, jnp.asarray(0))).as_text()

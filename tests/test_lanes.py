@@ -17,20 +17,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import pvfc
+from conftest import walk_eqns
 from pvfc.lanes import vmap_last
 
 pvfc.configure()
-
-
-def _prims(jaxpr):
-    for e in jaxpr.eqns:
-        yield e.primitive.name
-        for p in e.params.values():
-            for sub in p if isinstance(p, tuple | list) else [p]:
-                if isinstance(sub, jax.extend.core.ClosedJaxpr):
-                    yield from _prims(sub.jaxpr)
-                elif isinstance(sub, jax.extend.core.Jaxpr):
-                    yield from _prims(sub)
 
 
 def _period(p, x, k):
@@ -99,7 +89,7 @@ def test_a_scan_agrees_with_vmap_and_keeps_the_lanes_last_and_the_counter_shared
     assert np.all(np.asarray(got[3]) == 30)
     closed = jax.make_jaxpr(f)(p, x, rows)
     (scan,) = [e for e in closed.jaxpr.eqns if e.primitive.name == "scan"]
-    body = set(_prims(scan.params["jaxpr"].jaxpr))
+    body = {e.primitive.name for e in walk_eqns(scan.params["jaxpr"].jaxpr)}
     # the only transposes in the body are the period's own (``p["M"].T``), over the
     # per-lane axes: none moves the lane axis
     for e in scan.params["jaxpr"].jaxpr.eqns:

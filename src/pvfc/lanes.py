@@ -54,7 +54,6 @@ ELEMENTWISE = frozenset(
 )  # fmt: skip
 
 
-
 def vmap_last(fun: Callable, in_axes: Sequence[int | None], out_axes: int = 0) -> Callable:
     """``jax.vmap(fun, in_axes, out_axes)`` computed with the lane axis last inside.
 
@@ -145,7 +144,7 @@ def _eval(jaxpr, consts, args, flags, B: int):
             avals = [v.aval for v in eqn.invars]
             rule = RULES.get(name)
             if rule is None:
-                rule = _ELEMENTWISE_RULE if name in ELEMENTWISE else _fallback(eqn.primitive)
+                rule = _elementwise if name in ELEMENTWISE else _vmapped
             outs, obs = rule(list(vals), list(bs), B, avals, eqn, **eqn.params)
         for v, o, b in zip(eqn.outvars, outs, obs, strict=True):
             env[v] = (o, b)
@@ -196,9 +195,6 @@ def _elementwise(vals, bs, B, avals, eqn, **params):
     return list(outs), [True] * len(outs)
 
 
-_ELEMENTWISE_RULE = _elementwise
-
-
 def _all_lanes(vals, bs, B):
     return [x if b else _lanes(x, B) for x, b in zip(vals, bs, strict=True)]
 
@@ -210,9 +206,7 @@ def _one(out):
 def _broadcast_in_dim(vals, bs, B, avals, eqn, *, shape, broadcast_dimensions, sharding):
     x, *dyn = vals
     if any(bs[1:]):
-        return _fallback(eqn.primitive)(vals, bs, B, avals, eqn, shape=shape,
-                                        broadcast_dimensions=broadcast_dimensions,
-                                        sharding=sharding)  # fmt: skip
+        return _vmapped(vals, bs, B, avals, eqn)
     return _one(eqn.primitive.bind(x, *dyn, shape=(*shape, B),
                                    broadcast_dimensions=(*broadcast_dimensions, len(shape)),
                                    sharding=sharding))  # fmt: skip
@@ -220,8 +214,7 @@ def _broadcast_in_dim(vals, bs, B, avals, eqn, *, shape, broadcast_dimensions, s
 
 def _reshape(vals, bs, B, avals, eqn, *, new_sizes, dimensions, sharding):
     if dimensions is not None or len(vals) > 1:
-        return _fallback(eqn.primitive)(vals, bs, B, avals, eqn, new_sizes=new_sizes,
-                                        dimensions=dimensions, sharding=sharding)  # fmt: skip
+        return _vmapped(vals, bs, B, avals, eqn)
     return _one(eqn.primitive.bind(vals[0], new_sizes=(*new_sizes, B), dimensions=None,
                                    sharding=sharding))  # fmt: skip
 
@@ -255,7 +248,7 @@ def _slice(vals, bs, B, avals, eqn, *, start_indices, limit_indices, strides):
 
 def _pad(vals, bs, B, avals, eqn, *, padding_config):
     if bs[1]:
-        return _fallback(eqn.primitive)(vals, bs, B, avals, eqn, padding_config=padding_config)
+        return _vmapped(vals, bs, B, avals, eqn)
     return _one(eqn.primitive.bind(vals[0], vals[1], padding_config=(*padding_config, (0, 0, 0))))
 
 
@@ -266,7 +259,7 @@ def _index_zero(idx):
 
 def _dynamic_slice(vals, bs, B, avals, eqn, *, slice_sizes):
     if any(bs[1:]):
-        return _fallback(eqn.primitive)(vals, bs, B, avals, eqn, slice_sizes=slice_sizes)
+        return _vmapped(vals, bs, B, avals, eqn)
     x, *idx = vals
     z = _index_zero(idx)
     return _one(eqn.primitive.bind(x, *idx, z, slice_sizes=(*slice_sizes, B)))
@@ -274,7 +267,7 @@ def _dynamic_slice(vals, bs, B, avals, eqn, *, slice_sizes):
 
 def _dynamic_update_slice(vals, bs, B, avals, eqn, **params):
     if any(bs[2:]):
-        return _fallback(eqn.primitive)(vals, bs, B, avals, eqn, **params)
+        return _vmapped(vals, bs, B, avals, eqn)
     x, u, *idx = _all_lanes(vals[:2], bs[:2], B) + list(vals[2:])
     z = _index_zero(idx)
     return _one(eqn.primitive.bind(x, u, *idx, z, **params))
@@ -283,8 +276,7 @@ def _dynamic_update_slice(vals, bs, B, avals, eqn, **params):
 def _scatter(vals, bs, B, avals, eqn, *, dimension_numbers, **params):
     dn = dimension_numbers
     if bs[1] or dn.operand_batching_dims:
-        return _fallback(eqn.primitive)(vals, bs, B, avals, eqn,
-                                        dimension_numbers=dn, **params)  # fmt: skip
+        return _vmapped(vals, bs, B, avals, eqn)
     x, i, u = vals
     x = x if bs[0] else _lanes(x, B)
     u = u if bs[2] else _lanes(u, B)
@@ -328,8 +320,6 @@ def _inline(vals, bs, B, avals, eqn, **params):
     return _eval(closed.jaxpr, closed.consts, vals, bs, B)
 
 
-
-
 def _scan_flags(params, bs) -> tuple[list[bool], list[bool]]:
     """``(input flags, output flags)`` of a scan: the carries batched where an input or
     the body makes them so (a fixed point)."""
@@ -363,20 +353,18 @@ def _scan(vals, bs, B, avals, eqn, **params):
     return [*c, *ys], out_flags
 
 
-def _fallback(prim):
-    """A primitive without a lanes-last rule: :func:`jax.vmap` of it alone, its lanes
-    moved to the front and back."""
+def _vmapped(vals, bs, B, avals, eqn, **_):
+    """An equation without a lanes-last rule (or outside what its rule handles):
+    :func:`jax.vmap` of it alone, its lanes moved to the front and back."""
+    prim, params = eqn.primitive, eqn.params
 
-    def rule(vals, bs, B, avals, eqn, **params):
-        def one(*xs):
-            out = prim.bind(*xs, **params)
-            return list(out) if prim.multiple_results else [out]
+    def one(*xs):
+        out = prim.bind(*xs, **params)
+        return list(out) if prim.multiple_results else [out]
 
-        front = [jax.numpy.moveaxis(x, -1, 0) if b else x for x, b in zip(vals, bs, strict=True)]
-        outs = jax.vmap(one, in_axes=tuple(0 if b else None for b in bs))(*front)
-        return [jax.numpy.moveaxis(o, 0, -1) for o in outs], [True] * len(outs)
-
-    return rule
+    front = [jax.numpy.moveaxis(x, -1, 0) if b else x for x, b in zip(vals, bs, strict=True)]
+    outs = jax.vmap(one, in_axes=tuple(0 if b else None for b in bs))(*front)
+    return [jax.numpy.moveaxis(o, 0, -1) for o in outs], [True] * len(outs)
 
 
 #: primitive name → ``rule(values, batched, B, avals, eqn, **params) -> (outputs,
