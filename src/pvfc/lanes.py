@@ -7,7 +7,8 @@ vectorises the period four lanes at a time at best (issue 35; benchmarks/results
 session 10). :func:`vmap_last` computes the same function with the lanes as the
 *trailing*, contiguous axis of every batched value: a per-lane ``[2, 2]`` is ``[2, 2, B]``,
 each element a contiguous vector of ``B`` lanes, and every elementwise operation of the
-period is one loop over lanes that LLVM vectorises at the machine's width.
+period is one loop over contiguous lanes (what LLVM emits for it was not inspected; the
+measured gain is in benchmarks/results.md, session 15).
 
 It interprets the function's jaxpr, one equation at a time, with a rule per primitive
 that keeps the lane axis last (:data:`RULES`). With the lanes last, most primitives keep
