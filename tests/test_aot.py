@@ -11,21 +11,20 @@ import pytest
 
 import pvfc
 from pvfc.scenarios.build import build
-from pvfc.sim import aot
+from pvfc.sim import aot, compiled
 
 
 def _chunk_args(built):
     loop = built.loop
-    per = loop.plan()[0][1]  # the length pvfc.simulate compiles (CHUNK_SIZES)
+    per = compiled.CHUNK  # the program pvfc.simulate compiles: build_counted's
     p = loop.params()
     c = loop.initial_carry(p, loop.initial)
-    start = jnp.asarray(0)
-    return loop, per, (p, c, start)
+    return loop, per, (p, c, jnp.asarray(0), jnp.asarray(loop.n_logs))
 
 
 def _get(loop, per, args):
     return aot.compiled_chunk(
-        loop.structure, per, args, lambda: jax.jit(loop.build(per)).lower(*args)
+        loop.structure, per, args, lambda: jax.jit(loop.build_counted(per)).lower(*args)
     )
 
 
@@ -43,7 +42,7 @@ def store(tmp_path, monkeypatch):
 def test_a_stored_chunk_computes_the_bits_of_one_compiled_here(store):
     built = build(pvfc.load_scenario("paper", duration=0.4))
     loop, per, args = _chunk_args(built)
-    here = jax.jit(loop.build(per)).lower(*args).compile()  # the process's own
+    here = jax.jit(loop.build_counted(per)).lower(*args).compile()  # the process's own
     first = _get(loop, per, args)  # compiled (JAX's cache off) and stored
     bins, refs = sorted(store.glob("*.bin")), sorted(store.glob("*.ref"))
     assert len(bins) == 1 and len(refs) == 1
@@ -68,7 +67,7 @@ def test_a_new_loop_of_the_same_program_finds_it_and_a_damaged_file_is_compiled_
     got = _get(loop_b, per_b, args_b)
     assert sorted(store.glob("*.bin")) == [program]
     assert len(list(store.glob("*.ref"))) == 2
-    want = _bits(jax.jit(loop_b.build(per_b)).lower(*args_b).compile()(*args_b))
+    want = _bits(jax.jit(loop_b.build_counted(per_b)).lower(*args_b).compile()(*args_b))
     assert _bits(got(*args_b)) == want
     # a truncated program is dropped and compiled again, with the same bits
     program.write_bytes(program.read_bytes()[:1000])
@@ -120,8 +119,8 @@ def test_the_key_names_what_the_program_depends_on(store):
     assert k == aot.key(loop.structure, per, args)
     assert k != aot.key(loop.structure, per + 1, args)
     assert k != aot.key(loop.structure + " ", per, args)
-    p, c, _ = args
-    assert k != aot.key(loop.structure, per, (p, c, jnp.asarray(0, dtype=jnp.int32)))
+    p, c, _, n = args
+    assert k != aot.key(loop.structure, per, (p, c, jnp.asarray(0, dtype=jnp.int32), n))
     with jax.log_compiles(True):  # any JAX setting enters the key
         assert aot.key(loop.structure, per, args) != k
 
@@ -138,13 +137,14 @@ pvfc.configure()
 from pvfc.scenarios.build import build
 from pvfc.sim import aot
 loop = build(pvfc.load_scenario("paper", *sys.argv[2:], duration=0.4)).loop
-per = loop.plan()[0][1]
-p = loop.params(); c = loop.initial_carry(p, loop.initial); start = jnp.asarray(0)
+from pvfc.sim.compiled import CHUNK as per
+p = loop.params(); c = loop.initial_carry(p, loop.initial)
+args = (p, c, jnp.asarray(0), jnp.asarray(loop.n_logs))
 lowered = []
 def lower():
     lowered.append(1)
-    return jax.jit(loop.build(per)).lower(p, c, start)
-out = aot.compiled_chunk(loop.structure, per, (p, c, start), lower)(p, c, start)
+    return jax.jit(loop.build_counted(per)).lower(*args)
+out = aot.compiled_chunk(loop.structure, per, args, lower)(*args)
 np.savez(sys.argv[1], lowered=len(lowered), *[np.asarray(x) for x in jax.tree.leaves(out)])
 """
 
@@ -163,7 +163,7 @@ def test_a_new_process_runs_the_stored_program_with_the_bits_of_this_one(tmp_pat
         pytest.skip("pvfc's compilation cache is off in this process")
     loop, per, args = _chunk_args(build(pvfc.load_scenario("paper", *sets, duration=0.4)))
     _get(loop, per, args)  # stored here when it was not yet (and may be stored)
-    want = _bits(jax.jit(loop.build(per)).lower(*args).compile()(*args))
+    want = _bits(jax.jit(loop.build_counted(per)).lower(*args).compile()(*args))
     out = tmp_path / "child.npz"
     subprocess.run([sys.executable, "-c", _CHILD, str(out), *sets], check=True, timeout=300)
     got = np.load(out)

@@ -29,9 +29,9 @@ state = pvfc.configure(cache=False)
 import jax
 from pvfc.scenarios.build import build
 loop = build(pvfc.load_scenario("paper", duration=2.0)).loop
-per = loop.plan()[0][1]
 p = loop.params(); c = loop.initial_carry(p, loop.initial)
-text = jax.jit(loop.build(per)).lower(p, c, jax.numpy.asarray(0)).compile().as_text()
+n = jax.numpy.asarray(loop.n_logs)
+text = jax.jit(loop.build_counted()).lower(p, c, jax.numpy.asarray(0), n).compile().as_text()
 r = pvfc.simulate("paper", duration=2.0)
 np.savez(sys.argv[1], x=r["object_x"], y=r["object_y"], phi=r["object_phi"], E=r["energy"])
 print(json.dumps({"state": state["loop_kernel"], "kernels": text.count("xla_cpu_small_call"),

@@ -327,34 +327,36 @@ def test_a_full_shared_folder_sends_the_rows_another_way(tmp_path, monkeypatch):
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.integers(1, 200_000))
-def test_the_run_plan_covers_every_sample_once_in_the_shared_lengths(n):
-    """Compiled.plan: consecutive chunks from sample 0 to n − 1, each of a CHUNK_SIZES
-    length but a last shorter one, longest first: runs of any duration share programs."""
+@given(st.integers(1, 200_000), st.integers(0, 10**6))
+def test_the_run_plan_covers_every_sample_once_in_chunks_of_at_most_one_program(n, start):
+    """Compiled.plan and Compiled.cuts: consecutive chunks covering the samples exactly,
+    each within the one compiled chunk's capacity, all but the last full."""
     from pvfc.sim import compiled
 
     class _Run(compiled.Compiled):
         n_logs = n
 
-    plan = _Run().plan()
-    assert [s for s, _ in plan] == list(np.cumsum([0] + [k for _, k in plan[:-1]]))
-    assert sum(k for _, k in plan) == n
-    sizes = [k for _, k in plan]
-    assert all(k in compiled.CHUNK_SIZES for k in sizes[:-1])
-    assert sizes[-1] in compiled.CHUNK_SIZES or sizes[-1] < min(compiled.CHUNK_SIZES)
-    assert sizes == sorted(sizes, reverse=True)
+    for plan, first in ((_Run().plan(), 0), (compiled.Compiled.cuts(start, n), start)):
+        assert [s for s, _ in plan] == list(first + np.cumsum([0] + [k for _, k in plan[:-1]]))
+        assert sum(k for _, k in plan) == n
+        assert all(k == compiled.CHUNK for _, k in plan[:-1])
+        assert 1 <= plan[-1][1] <= compiled.CHUNK
 
 
-def test_a_run_cut_into_shared_chunks_is_the_one_chunk_run_bit_for_bit():
-    """The plan's ten chunks of 25 samples give the rows of one scan over all 250, bit for
-    bit: the chunk's length is not part of the arithmetic (the carry crosses a chunk's
-    end through memory as it crosses a period's inside the loop)."""
+def test_a_run_cut_into_counted_chunks_is_the_one_scan_run_bit_for_bit(monkeypatch):
+    """The single run's chunks (build_counted: a while loop over a count given at the
+    call, here of 100 samples, 100, then 50) give the rows of one fixed-length scan over
+    all 250 (build), bit for bit: neither the chunk's length nor the loop's form is part
+    of the arithmetic (the carry crosses a chunk's end through memory as it crosses a
+    period's inside the loop). And one program runs every duration of a structure."""
     import jax
 
     from pvfc.scenarios.build import build
+    from pvfc.sim import compiled
 
+    monkeypatch.setattr(compiled, "CHUNK", 100)
     loop = build(pvfc.load_scenario("paper", duration=0.5)).loop
-    assert loop.plan() == [(25 * i, 25) for i in range(10)]
+    assert loop.plan() == [(0, 100), (100, 100), (200, 50)]
     run = loop.run()
     p, c = loop.params(), loop.initial_carry()
     cK, rows = loop.run_chunks(jax.jit(loop.build(loop.n_logs)), p, c, target=1)
@@ -363,3 +365,6 @@ def test_a_run_cut_into_shared_chunks_is_the_one_chunk_run_bit_for_bit():
     assert set(one) == set(run.data)
     for k, v in one.items():
         assert np.asarray(v).tobytes() == np.asarray(run.data[k]).tobytes(), k
+    shorter = build(pvfc.load_scenario("paper", duration=0.3)).loop
+    assert shorter.structure == loop.structure
+    assert shorter._donor()._compiled_chunk(p, c) is loop._donor()._compiled_chunk(p, c)

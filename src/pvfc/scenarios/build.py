@@ -714,23 +714,32 @@ def structure_of(s: sc.Scenario) -> dict:
     return out
 
 
-def structure_key(s: sc.Scenario, duration: float) -> str:
-    """:func:`structure_of` with the simulated time, as canonical JSON: loops with equal
-    keys are one compiled program (they share it in the process and on disk).
+def structure_key(s: sc.Scenario, duration: float | None = None) -> str:
+    """:func:`structure_of` as canonical JSON, with the simulated time if given.
+
+    Without ``duration`` it is the loop's ``structure``: loops with equal keys are one
+    compiled program (they share it in the process and on disk), whatever their
+    durations (the single run's chunk takes its sample count at the call,
+    :mod:`pvfc.sim.compiled`). With it, the key of variants one batch can hold (their
+    rows share one length: a study's groups).
 
     Parameters
     ----------
     s : Scenario
         A validated scenario.
-    duration : float
+    duration : float, optional
         The simulated time of the run (s).
 
     Returns
     -------
     str
-        Equal for two scenarios whose loops are the same compiled program.
+        Equal for two scenarios whose loops are the same compiled program (and, with
+        ``duration``, that run as long).
     """
-    return json.dumps({**structure_of(s), "duration": duration}, sort_keys=True)
+    key = structure_of(s)
+    if duration is not None:
+        key["duration"] = duration
+    return json.dumps(key, sort_keys=True)
 
 
 def build(s: sc.Scenario, duration: float | None = None) -> Built:
@@ -846,7 +855,7 @@ def build(s: sc.Scenario, duration: float | None = None) -> Built:
         Initial(initial, initial.nu),
         environment=environment,
         params=params,
-        structure=structure_key(s, timing.duration),
+        structure=structure_key(s),
         network=channel,
     )
     return Built(

@@ -34,13 +34,13 @@ UNROLL = 1
 #: more than the run itself); the oldest is dropped beyond :data:`SHARED_MAX`
 SHARED_MAX = 8
 _SHARED = Cache(SHARED_MAX)
-#: the chunk lengths (logged samples) a single run is cut into, longest first
-#: (:meth:`Compiled.plan`): whatever its duration, a run of a structure calls the same
-#: one or two compiled chunks (and one for a shorter remainder), where a chunk length
-#: of one tenth of the run made every duration a program of its own, compiled anew
-#: (the test suite runs one structure at up to 30 durations; issue 37)
-CHUNK_SIZES = (2500, 25)
-
+#: logged samples one compiled chunk of a single run holds (:meth:`Compiled.plan`,
+#: :meth:`Compiled.build_counted`): the chunk runs a sample count given at each call, so
+#: one program serves every duration of a structure and a run's remainder. Cutting runs
+#: into chunks of fixed lengths instead (2500 and 25 samples, and a shorter remainder)
+#: compiled two or three programs a structure, each costing what the whole run's chunk
+#: costs: a chunk's compile time does not depend on its length (issue 37)
+CHUNK = 2500
 
 class Compiled:
     """The compiled run of a :class:`~pvfc.sim.loop.ClosedLoop` (a mixin of it: it uses
@@ -74,42 +74,36 @@ class Compiled:
         return 1, n
 
     def plan(self) -> list[tuple[int, int]]:
-        """The single run's chunks, ``[(first sample, samples), …]`` in order: as many
-        of each of :data:`CHUNK_SIZES` as fit, longest first, then the remainder.
+        """The single run's chunks, ``[(first sample, samples), …]`` in order: chunks of
+        :data:`CHUNK` samples, then the remainder, all run by one compiled chunk.
 
         Returns
         -------
         list of (int, int)
             Covering ``0 … n_logs − 1`` exactly.
         """
-        out, start, left = [], 0, self.n_logs
-        for size in CHUNK_SIZES:
-            while left >= size:
-                out.append((start, size))
-                start, left = start + size, left - size
-        if left:
-            out.append((start, left))
-        return out
+        return self.cuts(0, self.n_logs)
 
-    def build(self, logs_per_chunk: int | None = None):
-        """``(params, carry, j0) -> (carry, log rows)`` over ``logs_per_chunk`` samples.
-
-        Not yet jitted (``jax.jit`` it, or ``jax.vmap`` it for a batch).
+    @staticmethod
+    def cuts(start: int, n: int) -> list[tuple[int, int]]:
+        """Samples ``start … start + n − 1`` as ``[(first sample, samples), …]``, each
+        at most :data:`CHUNK` (one call of :meth:`build_counted`'s chunk).
 
         Parameters
         ----------
-        logs_per_chunk : int, optional
-            Logged samples per call; default the whole run.
+        start, n : int
+            The first sample and the count.
 
         Returns
         -------
-        callable
-            ``run(params, carry, j0) -> (carry, rows)``, ``j0`` the first sample's index
-            and ``rows`` of shape ``(logs_per_chunk, width)`` (flat log rows: the parts'
-            log, then the derived signals of :attr:`signal_layout`; :meth:`unpack`).
+        list of (int, int)
         """
+        return [(s, min(CHUNK, start + n - s)) for s in range(start, start + n, CHUNK)]
+
+    def _sample_fn(self):
+        """``sample(params, carry, j) -> (carry, row)``: logged sample ``j``'s periods and
+        its flat row (the parts' log, then the derived signals of :attr:`signal_layout`)."""
         every = self.timing.log_every
-        n = self.n_logs if logs_per_chunk is None else logs_per_chunk
         layout, signals = self._layout, self.signal_layout
 
         def sample(p, c, j):
@@ -125,10 +119,72 @@ class Compiled:
                 [jnp.ravel(log[k]) for k in layout] + [jnp.ravel(sig[k]) for k in signals]
             )
 
+        return sample
+
+    def build(self, logs_per_chunk: int | None = None):
+        """``(params, carry, j0) -> (carry, log rows)`` over ``logs_per_chunk`` samples.
+
+        Not yet jitted (``jax.jit`` it, or ``jax.vmap`` it for a batch); a ``scan`` of
+        fixed length, so it is differentiable in both modes (the single run calls
+        :meth:`build_counted` instead).
+
+        Parameters
+        ----------
+        logs_per_chunk : int, optional
+            Logged samples per call; default the whole run.
+
+        Returns
+        -------
+        callable
+            ``run(params, carry, j0) -> (carry, rows)``, ``j0`` the first sample's index
+            and ``rows`` of shape ``(logs_per_chunk, width)`` (flat log rows: the parts'
+            log, then the derived signals of :attr:`signal_layout`; :meth:`unpack`).
+        """
+        n = self.n_logs if logs_per_chunk is None else logs_per_chunk
+        sample = self._sample_fn()
+
         def run(params, c0, j0):
             return jax.lax.scan(
                 lambda c, j: sample(params, c, j), c0, j0 + jnp.arange(n), unroll=UNROLL
             )
+
+        return run
+
+    def build_counted(self, capacity: int = CHUNK):
+        """``(params, carry, j0, count) -> (carry, rows)``: :meth:`build`'s chunk over a
+        sample count given at the call, ``count ≤ capacity``.
+
+        One program of a structure so runs every duration (:meth:`plan`). The periods are
+        :meth:`build`'s, in a ``while`` loop bounded by ``count`` instead of a ``scan``
+        of fixed length; the rows are the same bits in the one-kernel loop
+        (tests/test_sim.py; every preset's discrete timing, ``tools/baseline.py``); the
+        continuous timing's loop, which XLA runs kernel by kernel, rounds within 3.5e-14
+        of a variable's scale of the scan's. Forward mode only: reverse-mode
+        differentiation needs :meth:`build`'s fixed length.
+
+        Parameters
+        ----------
+        capacity : int
+            Rows of the chunk's output.
+
+        Returns
+        -------
+        callable
+            ``run(params, carry, j0, count) -> (carry, rows)``, ``rows`` of shape
+            ``(capacity, width)``: the first ``count`` are samples ``j0 …
+            j0 + count − 1``, the others zero.
+        """
+        sample = self._sample_fn()
+
+        def run(params, c0, j0, count):
+            row = jax.eval_shape(lambda: sample(params, c0, j0)[1])
+            rows0 = jnp.zeros((capacity, *row.shape), row.dtype)
+
+            def body(i, state):
+                c, rows = sample(params, state[0], j0 + i)
+                return c, jax.lax.dynamic_update_index_in_dim(state[1], rows, i, 0)
+
+            return jax.lax.fori_loop(0, count, body, (c0, rows0))
 
         return run
 
@@ -255,14 +311,14 @@ class Compiled:
         t0 = _time.perf_counter()
         if progress:
             progress("compile", 0.0, 1.0)
-        compiled = {n: donor._compiled_chunk(n, params, c) for _, n in plan}
+        compiled = donor._compiled_chunk(params, c)
         t1 = _time.perf_counter()
         sample_s = self.timing.log_every * self.timing.period
         rows = np.full((self.n_logs, self.row_width), np.nan)
         with on_xla_core():
             for start, n in plan:
-                c, r = compiled[n](params, c, jnp.asarray(start))
-                rows[start : start + n] = np.asarray(r)
+                c, r = compiled(params, c, jnp.asarray(start), jnp.asarray(n))
+                rows[start : start + n] = np.asarray(r)[:n]
                 if progress:
                     jax.block_until_ready(c)
                     progress("run", (start + n) * sample_s, self.n_logs * sample_s)
@@ -283,16 +339,17 @@ class Compiled:
             donor = _SHARED.put(self.structure, self)
         return donor
 
-    def _compiled_chunk(self, per: int, params: LoopParams, c: Carry):
-        """The chunk of :meth:`build` over ``per`` samples, compiled once per loop; a
-        loop with a ``structure`` loads it from :mod:`pvfc.sim.aot` when another process
-        compiled it before (no tracing, no lowering) and stores it there otherwise."""
-        if per not in self._chunk_fn:
-            start = jnp.asarray(0)
-            self._chunk_fn[per] = aot.compiled_chunk(
+    def _compiled_chunk(self, params: LoopParams, c: Carry):
+        """:meth:`build_counted`'s chunk of :data:`CHUNK` samples, compiled once per loop;
+        a loop with a ``structure`` loads it from :mod:`pvfc.sim.aot` when another
+        process compiled it before (no tracing, no lowering) and stores it there
+        otherwise."""
+        if CHUNK not in self._chunk_fn:
+            args = (params, c, jnp.asarray(0), jnp.asarray(0))
+            self._chunk_fn[CHUNK] = aot.compiled_chunk(
                 self.structure,
-                per,
-                (params, c, start),
-                lambda: jax.jit(self.build(per)).lower(params, c, start),
+                CHUNK,  # the count argument tells this program from a scan of CHUNK samples
+                args,
+                lambda: jax.jit(self.build_counted(CHUNK)).lower(*args),
             )
-        return self._chunk_fn[per]
+        return self._chunk_fn[CHUNK]

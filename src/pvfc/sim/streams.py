@@ -67,7 +67,7 @@ class RunOutput(NamedTuple):
 class Streams:
     """Result variables from a :class:`~pvfc.sim.loop.ClosedLoop`'s rows (a mixin of
     it: it uses the loop's ``timing``, ``n_logs``, ``signal_layout``, ``_signals``,
-    ``_signal_inputs``, ``params``, ``initial``, ``unpack`` and ``_compiled_chunk``)."""
+    ``_signal_inputs``, ``params``, ``initial``, ``unpack``, ``cuts`` and ``_compiled_chunk``)."""
 
     def finish(self, logs: dict, cK: Carry):
         """Truncate at divergence; ``(times, logs, status)``.
@@ -151,25 +151,26 @@ class Streams:
     def _run_streamed(self, progress, sink) -> RunOutput:
         """:meth:`run` with the log handed to ``sink`` chunk by chunk."""
         donor = self._donor()
-        # chunks of STREAM_CHUNK samples and one shorter last chunk (its own compiled
-        # length): a chunk's rows and derived variables are all the log held at once
+        # the sink gets chunks of STREAM_CHUNK samples (a chunk's rows and derived
+        # variables are all the log held at once), each run by the single run's one
+        # compiled chunk (pvfc.sim.compiled.CHUNK): no program of its own
         per = min(self.n_logs, STREAM_CHUNK)
-        n_full, rem = divmod(self.n_logs, per)
         params = self.params()
         c = donor.initial_carry(params, self.initial)
         t0 = _time.perf_counter()
         if progress:
             progress("compile", 0.0, 1.0)
-        full = donor._compiled_chunk(per, params, c)
-        plan = [(full, i * per, per) for i in range(n_full)]
-        if rem:
-            plan.append((donor._compiled_chunk(rem, params, c), n_full * per, rem))
+        fn = donor._compiled_chunk(params, c)
         t1 = _time.perf_counter()
         sample_s = self.timing.log_every * self.timing.period
-        for fn, start, n in plan:
+        for start in range(0, self.n_logs, per):
+            n = min(per, self.n_logs - start)
+            rows = np.empty((n, self.row_width))
             with on_xla_core():
-                c, rows = fn(params, c, jnp.asarray(start))
-            sink.write(start, donor.derive(self.unpack(np.asarray(rows)), params))
+                for s0, m in self.cuts(start, n):
+                    c, r = fn(params, c, jnp.asarray(s0), jnp.asarray(m))
+                    rows[s0 - start : s0 - start + m] = np.asarray(r)[:m]
+            sink.write(start, donor.derive(self.unpack(rows), params))
             del rows
             if progress:
                 progress("run", (start + n) * sample_s, self.n_logs * sample_s)
