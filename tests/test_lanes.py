@@ -37,6 +37,10 @@ def _period(p, x, k):
     return jnp.concatenate([w[:1] - v[1:], jnp.sum(M * v, axis=1)[1:], phi[None] + 0.001 * k])
 
 
+_VMAP = jax.jit(jax.vmap(_period, in_axes=(0, 0, None)))
+_LAST = jax.jit(vmap_last(_period, in_axes=(0, 0, None)))
+
+
 def _lanes(B, seed):
     rng = np.random.default_rng(seed)
     p = {"gain": rng.normal(size=B), "M": rng.normal(size=(B, 2, 2))}
@@ -50,8 +54,9 @@ def test_a_period_equals_vmaps_to_rounding(B, seed, k):
     """The lanes-last period is ``jax.vmap``'s to 1e-15 relative (≈ 4 ulp), over random
     lane counts, states and parameters."""
     p, x = _lanes(B, seed)
-    want = jax.vmap(_period, in_axes=(0, 0, None))(p, x, k)
-    got = vmap_last(_period, in_axes=(0, 0, None))(p, x, k)
+    # compiled, as the batch runs it (one program a lane count, not one an operation)
+    want = _VMAP(p, x, k)
+    got = _LAST(p, x, k)
     assert got.shape == want.shape == (B, 3)
     np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-15, atol=1e-15)
 
@@ -171,8 +176,8 @@ def test_gradients_through_the_lanes_last_loop_are_vmaps():
         x_end, log, ys, _ = T(_loop, in_axes=(0, 0, 0))(p, x, rows)
         return jnp.sum(x_end**2) + jnp.sum(jnp.sin(log)) + jnp.sum(ys)
 
-    want = jax.grad(lambda p: loss(jax.vmap, p))(p)
-    got = jax.grad(lambda p: loss(vmap_last, p))(p)
+    want = jax.jit(jax.grad(lambda p: loss(jax.vmap, p)))(p)
+    got = jax.jit(jax.grad(lambda p: loss(vmap_last, p)))(p)
     for k in p:
         scale = np.max(np.abs(np.asarray(want[k])))
         np.testing.assert_allclose(np.asarray(got[k]), np.asarray(want[k]), rtol=0,
