@@ -365,6 +365,11 @@ def test_a_run_cut_into_counted_chunks_is_the_one_scan_run_bit_for_bit(monkeypat
     assert set(one) == set(run.data)
     for k, v in one.items():
         assert np.asarray(v).tobytes() == np.asarray(run.data[k]).tobytes(), k
+    # a shorter run of the structure: the same donor's one program, its first samples
     shorter = build(pvfc.load_scenario("paper", duration=0.3)).loop
     assert shorter.structure == loop.structure
-    assert shorter._donor()._compiled_chunk(p, c) is loop._donor()._compiled_chunk(p, c)
+    programs = dict(loop._donor()._chunk_fn)
+    part = shorter.run()
+    assert loop._donor()._chunk_fn == programs  # nothing compiled
+    for k, v in part.data.items():
+        assert np.asarray(v).tobytes() == np.asarray(run.data[k])[:150].tobytes(), k

@@ -42,6 +42,7 @@ _SHARED = Cache(SHARED_MAX)
 #: costs: a chunk's compile time does not depend on its length (issue 37)
 CHUNK = 2500
 
+
 class Compiled:
     """The compiled run of a :class:`~pvfc.sim.loop.ClosedLoop` (a mixin of it: it uses
     the loop's ``timing``, ``step``, ``layout``, ``signal_layout``, ``structure``,
@@ -157,10 +158,11 @@ class Compiled:
         One program of a structure so runs every duration (:meth:`plan`). The periods are
         :meth:`build`'s, in a ``while`` loop bounded by ``count`` instead of a ``scan``
         of fixed length; the rows are the same bits in the one-kernel loop
-        (tests/test_sim.py; every preset's discrete timing, ``tools/baseline.py``); the
-        continuous timing's loop, which XLA runs kernel by kernel, rounds within 3.5e-14
-        of a variable's scale of the scan's. Forward mode only: reverse-mode
-        differentiation needs :meth:`build`'s fixed length.
+        (tests/test_sim.py; every preset's discrete timing and ``figure_eight``'s
+        continuous one, ``tools/baseline.py``); ``paper``'s continuous timing rounds
+        within 2.2e-13 of a variable's scale of the scan's (why is not measured).
+        Forward mode only: reverse-mode differentiation needs :meth:`build`'s fixed
+        length.
 
         Parameters
         ----------
@@ -175,16 +177,14 @@ class Compiled:
             j0 + count − 1``, the others zero.
         """
         sample = self._sample_fn()
+        width = self.row_width  # known from the layouts: no second trace of the period
 
         def run(params, c0, j0, count):
-            row = jax.eval_shape(lambda: sample(params, c0, j0)[1])
-            rows0 = jnp.zeros((capacity, *row.shape), row.dtype)
-
             def body(i, state):
-                c, rows = sample(params, state[0], j0 + i)
-                return c, jax.lax.dynamic_update_index_in_dim(state[1], rows, i, 0)
+                c, row = sample(params, state[0], j0 + i)
+                return c, jax.lax.dynamic_update_index_in_dim(state[1], row, i, 0)
 
-            return jax.lax.fori_loop(0, count, body, (c0, rows0))
+            return jax.lax.fori_loop(0, count, body, (c0, jnp.zeros((capacity, width))))
 
         return run
 
@@ -317,8 +317,7 @@ class Compiled:
         rows = np.full((self.n_logs, self.row_width), np.nan)
         with on_xla_core():
             for start, n in plan:
-                c, r = compiled(params, c, jnp.asarray(start), jnp.asarray(n))
-                rows[start : start + n] = np.asarray(r)[:n]
+                c, rows[start : start + n] = self._call(compiled, params, c, start, n)
                 if progress:
                     jax.block_until_ready(c)
                     progress("run", (start + n) * sample_s, self.n_logs * sample_s)
@@ -329,6 +328,13 @@ class Compiled:
         times, logs, status = self.finish(self.unpack(rows), c)
         data = donor.derive(logs, params)
         return RunOutput(times, data, c, status, {"compile_s": t1 - t0, "run_s": t2 - t1})
+
+    @staticmethod
+    def _call(fn, params: LoopParams, c: Carry, start: int, n: int):
+        """One call of :meth:`build_counted`'s compiled chunk ``fn``: ``(carry, rows)``
+        of samples ``start … start + n − 1`` (``n ≤`` :data:`CHUNK`), rows ``(n, width)``."""
+        c, rows = fn(params, c, jnp.asarray(start), jnp.asarray(n))
+        return c, np.asarray(rows)[:n]
 
     def _donor(self) -> ClosedLoop:
         """The loop of this structure compiled first in the process (or this one)."""

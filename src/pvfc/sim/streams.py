@@ -14,7 +14,6 @@ import time as _time
 from typing import TYPE_CHECKING, NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from pvfc.runtime import on_xla_core
@@ -67,7 +66,8 @@ class RunOutput(NamedTuple):
 class Streams:
     """Result variables from a :class:`~pvfc.sim.loop.ClosedLoop`'s rows (a mixin of
     it: it uses the loop's ``timing``, ``n_logs``, ``signal_layout``, ``_signals``,
-    ``_signal_inputs``, ``params``, ``initial``, ``unpack``, ``cuts`` and ``_compiled_chunk``)."""
+    ``_signal_inputs``, ``params``, ``initial``, ``unpack``, ``cuts``, ``_call`` and
+    ``_compiled_chunk``)."""
 
     def finish(self, logs: dict, cK: Carry):
         """Truncate at divergence; ``(times, logs, status)``.
@@ -168,8 +168,7 @@ class Streams:
             rows = np.empty((n, self.row_width))
             with on_xla_core():
                 for s0, m in self.cuts(start, n):
-                    c, r = fn(params, c, jnp.asarray(s0), jnp.asarray(m))
-                    rows[s0 - start : s0 - start + m] = np.asarray(r)[:m]
+                    c, rows[s0 - start : s0 - start + m] = self._call(fn, params, c, s0, m)
             sink.write(start, donor.derive(self.unpack(rows), params))
             del rows
             if progress:
