@@ -164,34 +164,41 @@ def test_tuning_refuses_keys_it_cannot_trace():
         tn.Tuning(c, [tn.POLES])
 
 
-@pytest.mark.parametrize("key", ["sensors.force.bandwidth", "sensors.observer.poles"])
-def test_tune_varies_a_sensor_number(key):
-    """``pvfc tune`` over the filter's bandwidth or the observer's poles (issue 27): one
-    step on a short run, its gradient finite and, in the box coordinates the optimiser
-    moves, equal to a central difference of the objective (~1e-6 relative)."""
+def test_tune_varies_the_sensor_numbers():
+    """``pvfc tune`` over the filter's bandwidth and the observer's poles together
+    (issue 27): one step on a short run, its gradient finite and, in the box coordinates
+    the optimiser moves, each component equal to a central difference of the objective
+    (~1e-6 relative). Both keys in one tuning: one gradient program, not one a key
+    (issue 37)."""
     from pvfc.analysis import tune
     from pvfc.analysis.tune import _box, window_mask
 
-    res = tune("paper", [key], duration=0.3, steps=1, learning_rate=0.05,
+    keys = ["sensors.force.bandwidth", "sensors.observer.poles"]
+    res = tune("paper", keys, duration=0.3, steps=1, learning_rate=0.05,
                objective=Objective(window=(0.1, 0.3)))  # fmt: skip
     step = res.history[0]
     assert np.isfinite(step["objective"]) and np.isfinite(step["grad_norm"])
-    assert step["grad_norm"] > 0 and res.final["values"][key] != res.initial["values"][key]
+    assert step["grad_norm"] > 0
+    for key in keys:
+        assert res.final["values"][key] != res.initial["values"][key], key
     # the gradient again, against central differences of the same objective
     b = build(pvfc.load_scenario("paper", duration=0.3))
-    tuning = tn.Tuning(b, [key])
+    tuning = tn.Tuning(b, keys)
     n, T = b.loop.timing.n_periods, b.loop.timing.period
     mask = window_mask(np.arange(n) * T, n * T, (0.1, 0.3), None)  # as tune() takes it
     k0, k1 = int(np.argmax(mask)), int(len(mask) - np.argmax(mask[::-1]))
     f = make_objective(b.loop, tuning, Objective(window=(0.1, 0.3)), (k0, k1), n)
-    to_x, to_u = _box(*res.bounds[key])
-    J = jax.jit(lambda u: f(jnp.stack([to_x(u[0])]), jnp.asarray(0))[0])
-    u0 = jnp.asarray([to_u(tuning.tunables[0].value)])
-    g = float(jax.jit(jax.jacfwd(J))(u0)[0])
-    assert abs(g) == pytest.approx(step["grad_norm"], rel=1e-9)
+    boxes = [_box(*res.bounds[key]) for key in keys]
+    J = jax.jit(lambda u: f(jnp.stack([bx[0](ui) for bx, ui in zip(boxes, u, strict=True)]),
+                            jnp.asarray(0))[0])  # fmt: skip
+    u0 = jnp.asarray([bx[1](t.value) for bx, t in zip(boxes, tuning.tunables, strict=True)])
+    g = np.asarray(jax.jit(jax.jacfwd(J))(u0))
+    assert float(np.linalg.norm(g)) == pytest.approx(step["grad_norm"], rel=1e-9)
     h = 1e-4
-    fd = (float(J(u0 + h)) - float(J(u0 - h))) / (2 * h)
-    assert abs(g - fd) <= 1e-6 * abs(fd), (g, fd)
+    for i, key in enumerate(keys):
+        e = jnp.zeros(len(keys)).at[i].set(h)
+        fd = (float(J(u0 + e)) - float(J(u0 - e))) / (2 * h)
+        assert g[i] != 0 and abs(g[i] - fd) <= 1e-6 * abs(fd), (key, g[i], fd)
 
 
 def test_unanalysable_scenarios_are_refused():
@@ -266,8 +273,11 @@ def test_the_flat_state_takes_any_part_state():
 
     loop = build(pvfc.load_scenario("figure_eight", duration=0.1)).loop
     p, c = loop.params(), loop.initial_carry()
-    for k in range(20):
-        c = loop.step(p, c, k, False)[0]
+    # twenty periods in one compiled loop (stepping eagerly compiled each of the period's
+    # operations alone: 240 programs, issue 37)
+    c = jax.jit(
+        lambda c: jax.lax.fori_loop(0, 20, lambda k, c: loop.step(p, c, k, False)[0], c)
+    )(c)
     v = cy.flatten(c)
     lay = cy.layout_of(c)
     s_leaves = jax.tree.leaves(c.controller.reference)
