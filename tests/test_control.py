@@ -1,6 +1,7 @@
 """The decentralized controller: closed-loop identities of MODEL.md §5, the paper run,
 the stability limit of §7, and decentralization in fact."""
 
+import functools
 import warnings
 
 import jax
@@ -26,6 +27,20 @@ def continuous_loop(*extra, **kw):
     return build(s).loop, s
 
 
+@functools.cache
+def _identities_loop():
+    """The loop of the identities below, built once, and its continuous-time law at
+    ``t = 0`` compiled once: forty examples evaluated op by op took 22 s (issue 37)."""
+    loop, s = continuous_loop("controller.v_I=3.0")
+
+    def control(p, state, qF):
+        return loop.continuous_control(
+            p, 0.0, loop.plant.init(p.plant, state), FlywheelState(qF, ())
+        )
+
+    return loop, s, jax.jit(control)
+
+
 @given(
     dx=st.floats(-0.3, 0.3),
     dy=st.floats(-0.3, 0.3),
@@ -35,21 +50,21 @@ def continuous_loop(*extra, **kw):
     qF=st.floats(0.5, 0.9),
 )
 def test_closed_loop_identities(dx, dy, phi, th, nu, qF):
-    loop, s = continuous_loop("controller.v_I=3.0")
+    loop, s, control = _identities_loop()
     P = loop.plant.model
     state = P.initial_state(
         xo=(1.3 + dx, dy), phi=phi, theta=jnp.array(th), beta=jnp.zeros(2), nu=nu
     )
     qF = jnp.full(2, qF)
     p = loop.params()
-    res = loop.continuous_control(p, 0.0, loop.plant.init(p.plant, state), FlywheelState(qF, ()))
+    res = control(p, state, qF)
     out, d, lam = res.log, res.derivative.q, res.truth.joint_force
     k = p.controller
     mu, m, Io, N = 1.0, 2.0, P.payload.inertia, 2
     xdd = d.nu[:2]
     # eq. 68 and λ_i = ν'_i − μ ẍ_o
-    np.testing.assert_allclose((N * mu + m) * xdd, out["nu_prime"].sum(0), atol=1e-12)  # measured ≤ 1.7e-13
-    np.testing.assert_allclose(lam, out["nu_prime"] - mu * xdd, atol=1e-12)  # ≤ 1.2e-13
+    np.testing.assert_allclose((N * mu + m) * xdd, out["nu_prime"].sum(0), atol=1e-12)  # measured ≤ 8.2e-14
+    np.testing.assert_allclose(lam, out["nu_prime"] - mu * xdd, atol=1e-12)  # ≤ 7.2e-14
     # I_o φ̈ = T_φ = K_p (φ_d − φ) + K_d (φ̇_d − φ̇) (eq. 80; MODEL.md §5 step 3), φ_d and φ̇_d in
     # closed form: the polar angle of x_o about the centre and its rate (x > 1, |φ_d − φ| < π)
     x, y, vx, vy = (float(z) for z in (*state.xo, *state.nu[:2]))
@@ -57,10 +72,10 @@ def test_closed_loop_identities(dx, dy, phi, th, nu, qF):
     got = desired_orientation(state.xo, state.nu[:2], state.phi, jnp.zeros(2), 0.0)
     np.testing.assert_allclose(got, (phi_d, phi_d_dot), rtol=0, atol=1e-14)
     T_phi = s.controller.Kp * wrap(phi_d - state.phi) + s.controller.Kd * (phi_d_dot - state.nu[2])
-    np.testing.assert_allclose(Io * d.nu[2], T_phi, atol=1e-12)  # measured ≤ 3.8e-14
+    np.testing.assert_allclose(Io * d.nu[2], T_phi, atol=1e-12)  # measured ≤ 4.8e-14
     # λ_I = ½ n·(λ_1 − λ_2) = v_I  (ρ_1 = ρ_2)
     e_phi = jnp.array([jnp.cos(state.phi), jnp.sin(state.phi)])
-    np.testing.assert_allclose(0.5 * e_phi @ (lam[0] - lam[1]), 3.0, atol=1e-12)  # ≤ 5.5e-14
+    np.testing.assert_allclose(0.5 * e_phi @ (lam[0] - lam[1]), 3.0, atol=1e-12)  # ≤ 6.7e-14
     # each robot's own estimate of x_o is the true one
     np.testing.assert_allclose(out["xo_hat"], jnp.tile(state.xo, (2, 1)), atol=1e-12)
     # consistent scaling (MODEL.md §5 step 2): c_i = μ + ρ_i m, Ē_i = c_i Ē_ref, M_F,i = c_i M_F,ref
