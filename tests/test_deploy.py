@@ -67,11 +67,13 @@ def test_deployed_step_is_the_simulations(paper, robot):
     rc = RobotController.from_scenario(s, robot=robot)
     state = rc.init()
     alone, one = [], []
+    # the rows as NumPy arrays: a JAX array's row is one dispatched operation each (issue 37)
+    rows_np = jax.tree.map(np.asarray, (ss, cs))
     for k in range(len(t)):
         m = _measurement(t, r, k, robot)
         state, tq = rc.step(state, m)
         alone.append(np.asarray(tq))
-        at_k = [jax.tree.map(lambda x, k=k: x[k], tree) for tree in (ss, cs)]
+        at_k = [jax.tree.map(lambda x, k=k: x[k], tree) for tree in rows_np]
         rows = rc.state_from(*at_k)
         one.append(np.asarray(rc.step(rows, m)[1]))
     assert np.abs(np.array(one) - u[:, robot]).max() <= 1e-12 * scale
