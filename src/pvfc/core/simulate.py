@@ -137,6 +137,9 @@ def simulate(
 
     y0 = jnp.concatenate([q0, qdot0, qF0[None], jnp.zeros(1)])
 
+    # the energy and α inside the one program: evaluated after it, op by op, they were a
+    # compilation of every operation of the controller's energy for the batch's shape
+    # (test_core's P1-P6: 60-150 programs a test, issue 37)
     @jax.jit
     def run(y0):
         def step(y, k):
@@ -144,12 +147,14 @@ def simulate(
             return method.step(rhs, t, y, dt), y
 
         yK, ys = jax.lax.scan(step, y0, jnp.arange(steps))
-        return jnp.concatenate([ys, yK[None]])
+        ys = jnp.concatenate([ys, yK[None]])
+        q, qd, qF = ys[:, :n], ys[:, n : 2 * n], ys[:, 2 * n]
+        return ys, jax.vmap(controller.total_energy)(q, qd, qF), jax.vmap(controller.alpha)(
+            q, qd, qF
+        )
 
-    ys = run(y0)
+    ys, energy, alpha = run(y0)
     q, qd, qF, work = ys[:, :n], ys[:, n : 2 * n], ys[:, 2 * n], ys[:, 2 * n + 1]
-    energy = jax.vmap(controller.total_energy)(q, qd, qF)
-    alpha = jax.vmap(controller.alpha)(q, qd, qF)
     return PVFCResult(
         t=np.arange(steps + 1) * dt,
         q=np.asarray(q),
