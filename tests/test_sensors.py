@@ -144,11 +144,13 @@ def test_observer_discretisation_gradient():
         Phi, G0, G1 = ob.discretisation(jnp.stack([p, p]), T)
         return jnp.concatenate([Phi.ravel(), G0, G1])
 
-    g = jax.jacfwd(f)(-50.0)
+    # compiled: op by op, the matrix exponential and its derivatives were 84 programs
+    g = jax.jit(jax.jacfwd(f))(-50.0)
     h = 1e-4
-    fd = (f(-50.0 + h) - f(-50.0 - h)) / (2 * h)
+    fc = jax.jit(f)
+    fd = (fc(-50.0 + h) - fc(-50.0 - h)) / (2 * h)
     np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-12)
-    assert np.all(np.isfinite(np.asarray(jax.grad(lambda p: f(p).sum())(-50.0))))
+    assert np.all(np.isfinite(np.asarray(jax.jit(jax.grad(lambda p: f(p).sum()))(-50.0))))
 
 
 def test_sensor_values_are_traced_leaves():
