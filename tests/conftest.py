@@ -11,7 +11,24 @@ from hypothesis import Phase, settings
 
 import pvfc
 
-pvfc.configure()  # float64, the compilation cache, XLA's threads (what the CLI does)
+
+def pytest_configure(config):
+    """float64, the compilation cache, XLA's threads (what the CLI does), in every
+    process that runs tests.
+
+    Not in pytest-xdist's controller, which runs none: its configure claimed a core
+    (:func:`pvfc.runtime.claim_core`), so of two workers on two cores one found every core
+    held and placed its XLA threads on the core it happened to be on, often the other
+    worker's. Then both workers' XLA threads shared one core: a clean-clone `.ci/run`
+    at 16a6fa9 ran its suites at 112 % CPU (the default suite 29:23; both workers' XLA
+    threads seen pinned to core 1 in a run of test_core.py), against 190 % for the
+    profiled run of the same suite an hour before (21:38), issue 37."""
+    if getattr(config.option, "numprocesses", None) and not os.environ.get(
+        "PYTEST_XDIST_WORKER"
+    ):
+        return
+    pvfc.configure()
+
 
 settings.register_profile("pvfc", max_examples=40, deadline=None, derandomize=True)
 # tools/mutation_check.py: report a failure at once, without shrinking it
