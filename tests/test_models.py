@@ -65,7 +65,8 @@ def test_energy_conserved_without_torque(castor):
     P = paper_plant(**kw)
     s0 = state(P)
     traj = integrate(P.dynamics, s0, 5e-4, 20000, zero_u(2))
-    ke = jax.jit(jax.vmap(P.kinetic_energy))(traj)  # one program, not one an operation
+    # vmapped under one jit: op by op, each operation was its own program (issue 37)
+    ke = jax.jit(jax.vmap(P.kinetic_energy))(traj)
     drift = float(jnp.max(jnp.abs(ke / ke[0] - 1)))
     assert drift < 1e-9, drift
     assert float(jnp.linalg.norm(traj.nu[-1] - traj.nu[0])) > 1e-3  # it really moved
@@ -96,7 +97,7 @@ def test_energy_balance_with_torques_and_wrench(options):
 
     traj = integrate(dyn, (s0, jnp.zeros(())), 5e-4, 10000, u_fn, w_fn)
     ss, work = traj
-    ke = jax.jit(jax.vmap(P.kinetic_energy))(ss)  # one program, not one an operation
+    ke = jax.jit(jax.vmap(P.kinetic_energy))(ss)
     assert float(jnp.max(jnp.abs(work))) > 0.05
     # the wheels' work is that of the effective torques (saturated, minus friction)
     np.testing.assert_allclose(ke - ke[0], work, atol=1e-9)
@@ -374,10 +375,10 @@ def test_trajectories_agree_with_dae(N, payload):
     np.testing.assert_allclose(a.xo, b.xo, atol=1e-6)
     np.testing.assert_allclose(a.phi, b.phi, atol=1e-6)
     np.testing.assert_allclose(a.theta, b.poses[:, :, 2], atol=1e-6)
-    poses = jax.jit(jax.vmap(P.robot_poses))(a)  # one program, not one an operation
+    poses = jax.jit(jax.vmap(P.robot_poses))(a)
     np.testing.assert_allclose(poses[:, :, :2], b.poses[:, :, :2], atol=1e-6)
     assert float(jnp.max(jnp.abs(jax.jit(jax.vmap(D.constraint))(b)))) < 1e-8
-    ke = jax.jit(jax.vmap(P.kinetic_energy))(a)  # one program, not one an operation
+    ke = jax.jit(jax.vmap(P.kinetic_energy))(a)
     assert float(jnp.abs(ke[-1] - ke[0])) > 1e-3  # torques did work
 
 
@@ -432,7 +433,7 @@ def test_three_robots_triangle_energy():
     P = Plant(nomad_scout(), regular_polygon(3, 0.5, 3.0))
     s0 = P.initial_state(xo=(0, 0), phi=0.2, theta=jnp.array([0.1, 2.0, 4.0]), nu=(0.1, -0.1, 0.3))
     traj = integrate(P.dynamics, s0, 5e-4, 10000, zero_u(3))
-    ke = jax.jit(jax.vmap(P.kinetic_energy))(traj)  # one program, not one an operation
+    ke = jax.jit(jax.vmap(P.kinetic_energy))(traj)
     assert float(jnp.max(jnp.abs(ke / ke[0] - 1))) < 1e-9
 
 
