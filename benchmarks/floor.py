@@ -22,7 +22,8 @@ poles −50, dead reckoning):
   trajectory is checked against pvfc's: the object's centre, ``φ`` and the robots'
   positions must agree to 1e-9 (m, rad), or the benchmark fails. Timed twice: taking
   RK4's first stage from the evaluation at the period's start (8 evaluations per period,
-  the floor) and evaluating it again as pvfc does (9).
+  the floor, and what pvfc does since session 18: its log reads the period's start from
+  the first stage) and evaluating it again as pvfc did before (9).
 * **MuJoCo**: the comparable two-robot model from pvfc's own generator
   (``plant.type=mujoco``, :mod:`pvfc.plants.mjcf`) at pvfc's physics step (1 ms),
   stepped with ``mujoco.mj_step`` through the same simulated 60 s, the floor's torques
@@ -306,7 +307,7 @@ def main(argv=None) -> int:
         ("pvfc loop (`Result.wall_time_s`)", loop_s),
         ("pvfc.simulate, whole call", whole_s),
         ("floor, numba (8 plant evaluations)", floor_s),
-        ("floor, numba (9, RK4's first stage again as pvfc)", floor9_s),
+        ("floor, numba (9, RK4's first stage again, as pvfc before session 18)", floor9_s),
     ]
     if mj is not None:
         table.append(

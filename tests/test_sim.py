@@ -3,6 +3,7 @@
 import json
 import os
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -28,6 +29,90 @@ def test_integrators_orders():
     a = RK4.step(g, 0.3, y, 0.01)
     b = RK4.step(g, 0.3, y, 0.01, k1=g(0.3, y))
     assert np.array_equal(np.asarray(a), np.asarray(b))
+
+
+def _tableau_step_numpy(a, b, c, f, t, y, h):
+    """One explicit Runge–Kutta step written out in NumPy, stage by stage, skipping the
+    zero coefficients: independent of :mod:`pvfc.integrators`' stage loop."""
+    ks = []
+    for i in range(len(b)):
+        yi = y.copy()
+        for j, aij in enumerate(a[i]):
+            if aij != 0.0:
+                yi = yi + (h * aij) * ks[j]
+        ks.append(f(t + c[i] * h, yi))
+    out = y.copy()
+    for bi, k in zip(b, ks, strict=True):
+        if bi != 0.0:
+            out = out + (h * bi) * k
+    return out
+
+
+# Kutta's third-order method (every a_ij of its lower triangle nonzero) and the 3/8 rule
+KUTTA3 = ExplicitRungeKutta("kutta3", a=((), (0.5,), (-1.0, 2.0)), b=(1 / 6, 2 / 3, 1 / 6),
+                            c=(0.0, 0.5, 1.0))  # fmt: skip
+RULE38 = ExplicitRungeKutta("3/8", a=((), (1 / 3,), (-1 / 3, 1.0), (1.0, -1.0, 1.0)),
+                            b=(1 / 8, 3 / 8, 3 / 8, 1 / 8), c=(0.0, 1 / 3, 2 / 3, 1.0))  # fmt: skip
+
+
+# rational in the state and the time: IEEE arithmetic rounds alike in NumPy and JAX
+# (their sines and powers need not)
+def _rate_np(tt, z):
+    return np.array([z[1] * z[2] + tt, -z[0] * tt - 0.3 * (z[2] * z[2] * z[2]),
+                     z[0] * z[1] - z[2] / (1.0 + z[2] * z[2])])  # fmt: skip
+
+
+def _rate(tt, z):  # the same rate on a pytree: {"p": (2,), "q": ()}
+    p, q = z["p"], z["q"]
+    return {"p": jnp.stack([p[1] * q + tt, -p[0] * tt - 0.3 * (q * q * q)]),
+            "q": p[0] * p[1] - q / (1.0 + q * q)}  # fmt: skip
+
+
+_JITTED = {}
+
+
+def _jitted_step(m):
+    """One compiled step of :func:`_rate` per method (the step size an argument)."""
+    if m.name not in _JITTED:
+        _JITTED[m.name] = jax.jit(lambda tt, z, hh: m.step(_rate, tt, z, hh))
+    return _JITTED[m.name]
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    # no subnormals: XLA:CPU flushes them to zero, NumPy does not
+    st.lists(st.floats(-2.0, 2.0, allow_subnormal=False), min_size=3, max_size=3),
+    st.floats(0.0, 5.0, allow_subnormal=False), st.floats(1e-4, 0.2),
+    st.sampled_from(["rk4", "heun", "euler", "kutta3", "3/8"]),
+)  # fmt: skip
+def test_stage_loop_equals_the_written_out_tableau(y0, t, h, name):
+    """The stages in one loop (the tableau read by the stage index) compute the
+    written-out method: a nonlinear, time-varying rate on a pytree state, every method,
+    against the NumPy stage-by-stage oracle. Op by op (no fusion, so no contracted
+    multiply–adds) the two are the same bits."""
+    m = {**{k.name: k for k in (RK4, HEUN, EULER)}, "kutta3": KUTTA3, "3/8": RULE38}[name]
+
+    y = np.asarray(y0, dtype=float)
+    want = _tableau_step_numpy(m.a, m.b, m.c, _rate_np, t, y, h)
+    with jax.disable_jit():
+        got = m.step(_rate, jnp.asarray(t), {"p": jnp.asarray(y[:2]), "q": jnp.asarray(y[2])}, h)
+    got = np.concatenate([np.asarray(got["p"]), [float(got["q"])]])
+    np.testing.assert_array_equal(got, want)
+    # has_aux: the same step, and the aux of the first stage, i.e. at (t, y) itself
+    with jax.disable_jit():
+        z0 = {"p": jnp.asarray(y[:2]), "q": jnp.asarray(y[2])}
+        got_a, aux = m.step(lambda tt, z: (_rate(tt, z), (tt, jnp.sum(z["p"]) * z["q"])),
+                            jnp.asarray(t), z0, h, has_aux=True)  # fmt: skip
+    np.testing.assert_array_equal(
+        np.concatenate([np.asarray(got_a["p"]), [float(got_a["q"])]]), want)
+    assert float(aux[0]) == t and float(aux[1]) == float(jnp.sum(z0["p"]) * z0["q"])
+    jitted = _jitted_step(m)(
+        jnp.asarray(t), {"p": jnp.asarray(y[:2]), "q": jnp.asarray(y[2])}, jnp.asarray(h))
+    jitted = np.concatenate([np.asarray(jitted["p"]), [float(jitted["q"])]])
+    # compiled, XLA may contract a multiply–add (measured ≤ 0.77 of this bound's unit
+    # over 1500 random steps of the five methods)
+    tol = 2 * np.finfo(float).eps * (1 + np.abs(want).max())
+    np.testing.assert_allclose(jitted, want, rtol=0, atol=tol)
 
 
 def test_tableau_validation():

@@ -8,7 +8,8 @@ a full sitting stays a few minutes) plus variants that reach the other code path
 continuous timing, the DAE-free tracking and centralized controllers, a batch, a
 self-paced field under obstacles. Each array is compared with ``np.array_equal`` (NaN
 equal to NaN); ``check`` prints the largest difference relative to each variable's scale
-where one is not identical.
+(``max |x|``), and both numbers, where one is not identical: a variable that is zero up to
+rounding (a heading held at 0) then shows as O(1) relative and ~1e-12 absolute.
 """
 
 from __future__ import annotations
@@ -86,7 +87,10 @@ def main() -> int:
             bad += 1
         elif not np.array_equal(x, y, equal_nan=True):
             scale = max(float(np.nanmax(np.abs(x))), 1e-300)
-            print(f"{k}: max |diff| / scale = {float(np.nanmax(np.abs(x - y))) / scale:.3e}")
+            diff = float(np.nanmax(np.abs(x - y)))
+            # a variable that is zero up to rounding reads O(1) relative to its own scale
+            print(f"{k}: max |diff| / scale = {diff / scale:.3e} (|diff| {diff:.2e}, "
+                  f"scale {scale:.2e})")
             bad += 1
     print(f"{len(ref)} arrays compared, {len(ref) - bad} identical, {bad} differ")
     return 1 if bad else 0

@@ -336,24 +336,32 @@ class MinimalPlant:
             d, lam = P.dynamics(ss, u, w)
             dya = None if analog is None else analog.rate(ya, self._truth(P, ss, lam, d.nu))
             out = (d, dya, self._power(P, ss, d, u, w))
-            return out if integrand is None else (*out, integrand(P, ss, d, lam, u, w))
+            out = out if integrand is None else (*out, integrand(P, ss, d, lam, u, w))
+            return out, (d.nu, lam)
 
         u0 = state.applied if lagged else u
         w0 = self._wrench(wrench, t, s, env)
-        d0, lam0 = P.dynamics(s, u0, w0)
+        aux = jax.eval_shape(lambda: P.dynamics(s, u0, w0))
+        aux = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), (aux[0].nu, aux[1]))
 
         def sub(i, y):
             # the held torques ride in the loop state rather than being a loop invariant
             # (XLA may sink invariants into the body; measured ~4 % faster this way)
-            y, held = y[:n], y[n:]
-            return (*self.method.step(lambda tt, yy: f(tt, yy, *held), t + i * h, y, h), *held)
+            y, held, first = y[:n], y[n:-1], y[-1]
+            y, at = self.method.step(lambda tt, yy: f(tt, yy, *held), t + i * h, y, h,
+                                     has_aux=True)  # fmt: skip
+            # the period's start is the first substep's first stage: its ν̇ and λ are
+            # logged from there, not from one more copy of the dynamics (issue 37)
+            first = jax.tree.map(lambda a, b: jnp.where(i == 0, b, a), first, at)
+            return (*y, *held, first)
 
         y0 = (s, y_an, state.work)
         if integrand is not None:
-            shape = jax.eval_shape(lambda: integrand(P, s, d0, lam0, u0, w0))
+            shape = jax.eval_shape(lambda: integrand(P, s, *P.dynamics(s, u0, w0), u0, w0))
             y0 = (*y0, jnp.zeros(shape.shape, shape.dtype))
-        res = jax.lax.fori_loop(0, self.substeps, sub, (*y0, u, env))
+        res = jax.lax.fori_loop(0, self.substeps, sub, (*y0, u, env, aux))
         s1, y1, work1 = res[:3]
+        nu_dot0, lam0 = res[-1]
         log = {
             "xo": s.xo, "phi": s.phi, "nu": s.nu, "theta": s.theta, "beta": s.beta,
             "lam": lam0, "wrench": jnp.zeros(3) if w0 is None else w0, "work": state.work,
@@ -362,7 +370,7 @@ class MinimalPlant:
         if lagged:
             log["applied"] = state.applied
             a1 = applied(t + period)
-        out = MinimalState(s1, work1, lam0, d0.nu, a1), y1, log
+        out = MinimalState(s1, work1, lam0, nu_dot0, a1), y1, log
         return out if integrand is None else (*out, res[3])
 
     # -- continuous timing: the plant as a vector field ----------------------------

@@ -94,7 +94,7 @@ from pvfc.params import is_concrete
 from pvfc.parts import Analog
 from pvfc.plants.minimal import MinimalPlant
 from pvfc.sim import variables
-from pvfc.sim.loop import ClosedLoop
+from pvfc.sim.loop import ClosedLoop, at_start, first_stage, start_zeros
 
 Array = jax.Array
 
@@ -459,16 +459,19 @@ class BudgetLoop(ClosedLoop):
             pw = self._powers(
                 p, H, P, ps.q, out.derivative.q, out.truth.joint_force, applied, out.wrench
             )  # fmt: skip
-            return out.derivative, out.rate, pw
+            return (out.derivative, out.rate, pw), at_start(out)
 
         def sub(i, y):
-            return RK4.step(f, t + i * h, y, h)
+            y, first = y[:3], y[3]
+            y, at = RK4.step(f, t + i * h, y, h, has_aux=True)
+            return (*y, first_stage(i, first, at))
 
         cs0 = self.guarded(p, t, c.plant, c.controller)
-        ps1, cs1, acc = jax.lax.fori_loop(
-            0, self.timing.substeps, sub, (c.plant, cs0, jnp.zeros(NB))
-        )
-        u0, _, clog, _, tr0, w0, meas0 = self.continuous_control(p, t, c.plant, cs0, wrench)
+        ps1, cs1, acc, (u0, clog, tr0, w0, meas0) = jax.lax.fori_loop(
+            0, self.timing.substeps, sub,
+            (c.plant, cs0, jnp.zeros(NB),
+             start_zeros(self.continuous_control, p, t, c.plant, cs0, wrench)),
+        )  # fmt: skip
         X = self._offset(p, c.plant.q, clog["xo_dot_hat"])
         b = c.budget
         offset0 = jnp.where(k == 0, X, b.offset0)

@@ -176,6 +176,65 @@ class StageOutputs(NamedTuple):
     meas: Any
 
 
+def at_start(out: StageOutputs) -> tuple:
+    """What a continuous period logs of its start, of one stage's outputs.
+
+    Parameters
+    ----------
+    out : StageOutputs
+        The loop closed at one stage (:meth:`ClosedLoop.continuous_control`).
+
+    Returns
+    -------
+    tuple
+        ``(u, log, truth, wrench, meas)``.
+    """
+    return out.u, out.log, out.truth, out.wrench, out.meas
+
+
+def start_zeros(control, *args) -> tuple:
+    """Zeros shaped like :func:`at_start` of ``control(*args)``, traced, not run: the
+    substep loop's slot for the period's start.
+
+    Parameters
+    ----------
+    control : callable
+        ``control(*args) -> StageOutputs`` (:meth:`ClosedLoop.continuous_control`).
+    *args
+        Its arguments.
+
+    Returns
+    -------
+    tuple
+        Zero arrays in :func:`at_start`'s structure.
+    """
+    shapes = jax.eval_shape(lambda: at_start(control(*args)))
+    return jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
+
+
+def first_stage(i, first, at):
+    """The period's start kept through the substep loop: the start is the first
+    substep's first stage (the aux of
+    :meth:`pvfc.integrators.ExplicitRungeKutta.step`), so its torques and log come from
+    the stage that computed them instead of one more copy of the closed loop's algebra
+    (issue 37).
+
+    Parameters
+    ----------
+    i : int array
+        The substep's index.
+    first : pytree
+        What the loop holds so far.
+    at : pytree
+        Substep ``i``'s first stage, in ``first``'s structure.
+
+    Returns
+    -------
+    pytree
+        ``at`` when ``i = 0``, else ``first``.
+    """
+    return jax.tree.map(lambda a, b: jnp.where(i == 0, b, a), first, at)
+
 class ClosedLoop(Compiled, Streams):
     """One run's parts and timing, composed into a compiled loop.
 
@@ -382,14 +441,18 @@ class ClosedLoop(Compiled, Streams):
         def f(tt, y):
             ps, cs = y
             out = self.continuous_control(p, tt, ps, cs, wrench)
-            return out.derivative, out.rate
+            return (out.derivative, out.rate), at_start(out)
 
         def sub(i, y):
-            return RK4.step(f, t + i * h, y, h)
+            y, first = y[:2], y[2]
+            y, at = RK4.step(f, t + i * h, y, h, has_aux=True)
+            return (*y, first_stage(i, first, at))
 
         cs0 = self.guarded(p, t, c.plant, c.controller)
-        ps1, cs1 = jax.lax.fori_loop(0, self.timing.substeps, sub, (c.plant, cs0))
-        u0, _, clog, _, tr0, w0, meas0 = self.continuous_control(p, t, c.plant, cs0, wrench)
+        ps1, cs1, (u0, clog, tr0, w0, meas0) = jax.lax.fori_loop(
+            0, self.timing.substeps, sub,
+            (c.plant, cs0, start_zeros(self.continuous_control, p, t, c.plant, cs0, wrench)),
+        )  # fmt: skip
         ps1 = self.plant.with_outputs(ps1, tr0)
         health = self.divergence.step(
             c.health, k, self.watched(ps1, cs1, c.analog, c.sensors),
