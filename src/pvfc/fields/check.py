@@ -133,21 +133,27 @@ def check_field(
     else:
         keep = np.ones(len(pts), bool)
 
-    # compiled once per call: the refinement of the jump check reuses them
-    values = jax.jit(jax.vmap(field))
-    jacobians = jax.jit(jax.vmap(field.jacobian))
-    V = np.asarray(values(pts_j))
-    J = np.asarray(jacobians(pts_j))
+    # compiled once per call, for the grid's point count: the refinement of the jump
+    # check and the obstacles' boundaries evaluate at that shape too (_at_shape), so the
+    # field and its Jacobian compile once each (an obstacle field's Jacobian: ~4.6 s)
+    values_grid = jax.jit(jax.vmap(field))
+    jacobians_grid = jax.jit(jax.vmap(field.jacobian))
+    V = np.asarray(values_grid(pts_j))
+    J = np.asarray(jacobians_grid(pts_j))
+
+    def values(x):
+        return _at_shape(values_grid, x, len(pts))
+
+    def jacobians(x):
+        return _at_shape(jacobians_grid, x, len(pts))
 
     # central differences through the same compiled function (one compilation); the
     # shifted points in NumPy: each eager JAX operation is a compilation of its own
     # (~5 ms), and IEEE addition and multiplication round alike in both
     J_fd = np.stack(
-        [(np.asarray(values(jnp.asarray(pts + step * e)))
-          - np.asarray(values(jnp.asarray(pts - step * e)))) / (2.0 * step)
-         for e in np.eye(dim)],
+        [(values(pts + step * e) - values(pts - step * e)) / (2.0 * step) for e in np.eye(dim)],
         axis=-1,
-    )  # fmt: skip
+    )
     bad = keep & (~np.isfinite(V).all(-1) | ~np.isfinite(J).all((-1, -2)))
     if bad.any():
         i = int(np.argmax(bad))
@@ -174,9 +180,9 @@ def check_field(
     if obstacles and dim == 2:
         inflow = -np.inf
         for k, ob in enumerate(obstacles):
-            b = jnp.asarray(ob.boundary(65))  # the refinement's shape: no new compilation
-            normal = np.asarray(jax.jit(jax.vmap(ob.normal))(b))
-            vn = np.einsum("ki,ki->k", np.asarray(values(b)), normal)
+            b = np.asarray(ob.boundary(65))
+            normal = np.asarray(jax.jit(jax.vmap(ob.normal))(jnp.asarray(b)))
+            vn = np.einsum("ki,ki->k", values(b), normal)
             if -vn.min() > inflow:
                 inflow = float(-vn.min())
             if -vn.min() > inflow_tol:
@@ -218,6 +224,17 @@ def check_field(
     return report
 
 
+def _at_shape(fn, x: np.ndarray, n: int) -> np.ndarray:
+    """``fn`` (compiled for ``n`` points) over the points ``x``, in blocks of ``n`` rows,
+    the last padded with copies of its first row: one compiled shape for every call."""
+    out = []
+    for i in range(0, len(x), n):
+        blk = x[i : i + n]
+        pad = np.concatenate([blk, np.repeat(blk[:1], n - len(blk), axis=0)])
+        out.append(np.asarray(fn(jnp.asarray(pad)))[: len(blk)])
+    return np.concatenate(out)
+
+
 def _jumps(values, jacobians, grid, V, J, keep, vscale, tol, refine=64, n_refine=8, levels=3):
     """The largest refined residual of ``ΔV − J̄ Δx`` (relative to ``vscale``) and where."""
     dim = grid.shape[-1]
@@ -249,9 +266,7 @@ def _jumps(values, jacobians, grid, V, J, keep, vscale, tol, refine=64, n_refine
         # vanishes; a jump keeps its size at every level
         for _level in range(levels):
             xs = np.asarray(xa)[None] + s[:, None] * np.asarray(xb - xa)[None]
-            xs_j = jnp.asarray(xs)
-            Vs = np.asarray(values(xs_j))
-            Js = np.asarray(jacobians(xs_j))
+            Vs, Js = values(xs), jacobians(xs)
             dx = xs[1:] - xs[:-1]
             pred = 0.5 * np.einsum("kij,kj->ki", Js[1:] + Js[:-1], dx)
             res = np.linalg.norm(Vs[1:] - Vs[:-1] - pred, axis=-1) / vscale
