@@ -79,7 +79,7 @@ class ExplicitRungeKutta:
         costs (issue 37; each loop chunk alone in a new process, empty cache, one
         sitting: ``paper`` 1.77 → 1.03 s, ``experiment`` 4.04 → 1.93 s, ``goal``'s
         continuous timing 5.63 → 3.36 s, the energy budget of ``experiment``
-        14.9 → 4.4 s). It costs the run some speed: ``paper``'s loop 1.14–1.16× the
+        14.9 → 4.4 s). It costs the run some speed: ``paper``'s loop 1.02–1.16× the
         written-out stages' (``benchmarks/floor.py``, interleaved; a batch lane of 64 is
         not slower, ``benchmarks/vector_floor.py``). A method whose stages each use only
         the previous slope (:attr:`chained`: RK4, Heun, Euler) carries that slope and
