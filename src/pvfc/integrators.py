@@ -12,6 +12,43 @@ import numpy as np
 Array = jax.Array
 
 
+def zeros_like(shapes):
+    """Zeros in the structure, shapes and dtypes of ``shapes``.
+
+    Parameters
+    ----------
+    shapes : pytree
+        Of arrays or :class:`jax.ShapeDtypeStruct` (e.g. from :func:`jax.eval_shape`).
+
+    Returns
+    -------
+    pytree of arrays
+    """
+    return jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
+
+
+def keep_first(i, held, new):
+    """A loop's slot for what its first iteration computed: ``new`` at ``i = 0``,
+    ``held`` after (the aux of :meth:`ExplicitRungeKutta.step` at its first stage; a
+    control period's start, its first substep's first stage).
+
+    Parameters
+    ----------
+    i : int array
+        The iteration's index.
+    held : pytree
+        What the slot holds so far.
+    new : pytree
+        Iteration ``i``'s value, in ``held``'s structure.
+
+    Returns
+    -------
+    pytree
+        ``new`` when ``i = 0``, else ``held``.
+    """
+    return jax.tree.map(lambda a, b: jnp.where(i == 0, b, a), held, new)
+
+
 @dataclass(frozen=True)
 class ExplicitRungeKutta:
     """An explicit Runge–Kutta method given by its Butcher tableau.
@@ -132,12 +169,9 @@ class ExplicitRungeKutta:
         s = self.stages
         rate = f if has_aux else (lambda tt, yy: (f(tt, yy), ()))
         shapes, aux_shapes = jax.eval_shape(rate, t, y) if k1 is None else (k1, ())
-        aux0 = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), aux_shapes)
+        aux0 = zeros_like(aux_shapes)
         first = 0 if k1 is None else 1
         C = jnp.asarray(np.asarray(self.c, dtype=float))
-
-        def keep_first(i, aux, ai):
-            return jax.tree.map(lambda a, b: jnp.where(i == 0, b, a), aux, ai)
 
         if self.chained:
             # each stage from the previous slope alone (RK4, Heun, Euler): the loop
@@ -154,7 +188,7 @@ class ExplicitRungeKutta:
                 return ki, out, keep_first(i, aux, ai)
 
             if k1 is None:
-                kp = jax.tree.map(lambda k: jnp.zeros(k.shape, k.dtype), shapes)
+                kp = zeros_like(shapes)
                 out = y
             else:
                 kp = k1

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pvfc.integrators import RK4, ExplicitRungeKutta
+from pvfc.integrators import RK4, ExplicitRungeKutta, keep_first, zeros_like
 from pvfc.linalg import rot, vdot
 from pvfc.models import robot as rb
 from pvfc.models.payload import Payload
@@ -341,8 +341,12 @@ class MinimalPlant:
 
         u0 = state.applied if lagged else u
         w0 = self._wrench(wrench, t, s, env)
-        aux = jax.eval_shape(lambda: P.dynamics(s, u0, w0))
-        aux = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), (aux[0].nu, aux[1]))
+
+        def at_start():  # traced for its shapes only
+            d, lam = P.dynamics(s, u0, w0)
+            return (d.nu, lam), None if integrand is None else integrand(P, s, d, lam, u0, w0)
+
+        aux, integral = jax.eval_shape(at_start)
 
         def sub(i, y):
             # the held torques ride in the loop state rather than being a loop invariant
@@ -352,14 +356,12 @@ class MinimalPlant:
                                      has_aux=True)  # fmt: skip
             # the period's start is the first substep's first stage: its ν̇ and λ are
             # logged from there, not from one more copy of the dynamics (issue 37)
-            first = jax.tree.map(lambda a, b: jnp.where(i == 0, b, a), first, at)
-            return (*y, *held, first)
+            return (*y, *held, keep_first(i, first, at))
 
         y0 = (s, y_an, state.work)
         if integrand is not None:
-            shape = jax.eval_shape(lambda: integrand(P, s, *P.dynamics(s, u0, w0), u0, w0))
-            y0 = (*y0, jnp.zeros(shape.shape, shape.dtype))
-        res = jax.lax.fori_loop(0, self.substeps, sub, (*y0, u, env, aux))
+            y0 = (*y0, zeros_like(integral))
+        res = jax.lax.fori_loop(0, self.substeps, sub, (*y0, u, env, zeros_like(aux)))
         s1, y1, work1 = res[:3]
         nu_dot0, lam0 = res[-1]
         log = {

@@ -87,14 +87,14 @@ from pvfc.control.decentralized import (
 )
 from pvfc.control.objectlevel import point_mass_pvfc
 from pvfc.fields.reference import FieldReference
-from pvfc.integrators import RK4
+from pvfc.integrators import RK4, keep_first
 from pvfc.linalg import mtv, mv, perp, rot, vdot
 from pvfc.models import robot as rb
 from pvfc.params import is_concrete
 from pvfc.parts import Analog
 from pvfc.plants.minimal import MinimalPlant
 from pvfc.sim import variables
-from pvfc.sim.loop import ClosedLoop, at_start, first_stage, start_zeros
+from pvfc.sim.loop import ClosedLoop, at_start, start_zeros
 
 Array = jax.Array
 
@@ -464,7 +464,7 @@ class BudgetLoop(ClosedLoop):
         def sub(i, y):
             y, first = y[:3], y[3]
             y, at = RK4.step(f, t + i * h, y, h, has_aux=True)
-            return (*y, first_stage(i, first, at))
+            return (*y, keep_first(i, first, at))
 
         cs0 = self.guarded(p, t, c.plant, c.controller)
         ps1, cs1, acc, (u0, clog, tr0, w0, meas0) = jax.lax.fori_loop(

@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pvfc.integrators import RK4
+from pvfc.integrators import RK4, keep_first, zeros_like
 from pvfc.models.environment import Environment
 from pvfc.parts import Analog, ContinuousPlant, ContinuousSensors, Guarding, Watched
 from pvfc.runtime import require_x64
@@ -208,32 +208,8 @@ def start_zeros(control, *args) -> tuple:
     tuple
         Zero arrays in :func:`at_start`'s structure.
     """
-    shapes = jax.eval_shape(lambda: at_start(control(*args)))
-    return jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
+    return zeros_like(jax.eval_shape(lambda: at_start(control(*args))))
 
-
-def first_stage(i, first, at):
-    """The period's start kept through the substep loop: the start is the first
-    substep's first stage (the aux of
-    :meth:`pvfc.integrators.ExplicitRungeKutta.step`), so its torques and log come from
-    the stage that computed them instead of one more copy of the closed loop's algebra
-    (issue 37).
-
-    Parameters
-    ----------
-    i : int array
-        The substep's index.
-    first : pytree
-        What the loop holds so far.
-    at : pytree
-        Substep ``i``'s first stage, in ``first``'s structure.
-
-    Returns
-    -------
-    pytree
-        ``at`` when ``i = 0``, else ``first``.
-    """
-    return jax.tree.map(lambda a, b: jnp.where(i == 0, b, a), first, at)
 
 class ClosedLoop(Compiled, Streams):
     """One run's parts and timing, composed into a compiled loop.
@@ -446,7 +422,7 @@ class ClosedLoop(Compiled, Streams):
         def sub(i, y):
             y, first = y[:2], y[2]
             y, at = RK4.step(f, t + i * h, y, h, has_aux=True)
-            return (*y, first_stage(i, first, at))
+            return (*y, keep_first(i, first, at))
 
         cs0 = self.guarded(p, t, c.plant, c.controller)
         ps1, cs1, (u0, clog, tr0, w0, meas0) = jax.lax.fori_loop(
