@@ -33,6 +33,8 @@ from pathlib import Path
 
 import pytest
 
+from browser import BASE_FLAGS, CHROMIUM, assert_not_blank, chromium, screenshot
+
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = ROOT / "docs"
 PAGES = [ROOT / "README.md", *sorted(DOCS.glob("*.md"))]
@@ -182,11 +184,6 @@ def test_every_public_name_is_in_the_reference():
 
 
 # -- the site in a browser ----------------------------------------------------------------
-CHROMIUM = shutil.which("chromium")
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-
-
 def _site_is_fresh(site: Path) -> bool:
     """The built site is newer than every source of it (pages, tutorials, config, pvfc)."""
     index = site / "index.html"
@@ -196,24 +193,6 @@ def _site_is_fresh(site: Path) -> bool:
     sources = [ROOT / "mkdocs.yml", *DOCS.rglob("*"), *(ROOT / "src" / "pvfc").rglob("*.py")]
     return all(p.stat().st_mtime < built for p in sources
                if p.is_file() and "__pycache__" not in p.parts)  # fmt: skip
-
-
-def _chromium(args: list[str], tmp: Path) -> subprocess.CompletedProcess:
-    profile = tmp / f"profile-{time.monotonic_ns()}"
-    profile.mkdir()
-    return subprocess.run([CHROMIUM, *FLAGS, f"--user-data-dir={profile}", *args],
-                          capture_output=True, text=True, timeout=90)  # fmt: skip
-
-
-def _not_blank(png: Path) -> None:
-    import numpy as np
-    from PIL import Image
-
-    img = np.asarray(Image.open(png).convert("RGB"), dtype=float)
-    assert img.mean(axis=2).std() > 10.0  # a blank page: ~0
-    colours, counts = np.unique(img.reshape(-1, 3), axis=0, return_counts=True)
-    drawn = np.any(img != colours[np.argmax(counts)], axis=2).mean()
-    assert 0.005 < drawn < 0.9, drawn
 
 
 class _Handler(SimpleHTTPRequestHandler):
@@ -254,8 +233,8 @@ def _probe(site: Path, base: str, page: str, query: str, check_js: str, tmp: Pat
     probed.write_text(src.read_text(encoding="utf-8").replace(
         "</body>", _PROBE % check_js + "</body>"), encoding="utf-8")  # fmt: skip
     try:
-        p = _chromium(["--virtual-time-budget=10000", "--dump-dom",
-                       f"{base}/{page}/probed.html{query}"], tmp)  # fmt: skip
+        p = chromium(["--virtual-time-budget=10000", "--dump-dom",
+                      f"{base}/{page}/probed.html{query}"], tmp, BASE_FLAGS, 90)  # fmt: skip
     finally:
         probed.unlink()
     m = re.search(r'<pre id="pvfc-probe">(.*?)</pre>', p.stdout, re.S)
@@ -311,10 +290,8 @@ def test_site_in_chromium(tmp_path):
         for name, url in (("home", "/"), ("reference", "/reference/"),
                           ("tutorial", "/tutorials/reproduce_paper/")):  # fmt: skip
             png = tmp_path / f"{name}.png"
-            _chromium(["--window-size=1280,1600", "--virtual-time-budget=5000",
-                       f"--screenshot={png}", base + url], tmp_path)  # fmt: skip
-            assert png.is_file(), name
-            _not_blank(png)
+            img = screenshot(base + url, png, tmp_path, (1280, 1600), 5000, BASE_FLAGS, 90)
+            assert_not_blank(img)
             if os.environ.get("PVFC_DOCS_FIGURES") == "1":
                 shutil.copy(png, DOCS / "figures" / f"site_{name}.png")
     finally:
