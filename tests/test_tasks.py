@@ -191,6 +191,29 @@ def test_orientation_references_closed_form():
     assert float(rate) == pytest.approx(float((x[0] * v[1] - x[1] * v[0]) / (x @ x)))
 
 
+def test_tangent_reference_accel_is_the_rates_time_derivative():
+    """φ̈_d of the tangent reference (the jvp, along (ẋ, ẍ), of φ̇_d's one forward-mode
+    derivative along ẋ) is the time derivative of φ̇_d along x(t) = x + ẋ t + ½ ẍ t²,
+    v(t) = ẋ + ẍ t: a central difference of φ̇_d, on a spline path at points where the
+    reference turns (φ̇_d itself: test_orientation_references_closed_form)."""
+    from pvfc.fields.reference import orientation_rate_and_accel
+
+    field = PathField(WAYPOINTS, speed=0.2, length=0.3)
+    ref = jax.jit(lambda x, v, acc: orientation_rate_and_accel(
+        "tangent", field, x, v, acc, 0.0, jnp.zeros(2), 0.0))  # fmt: skip
+    rng = np.random.default_rng(3)
+    h = 1e-4
+    for x in ([3.0, 0.1], [3.3, -0.15], [3.6, 0.05], [1.0, 0.2], [5.5, -0.1]):
+        x = jnp.asarray(x)
+        v, acc = jnp.asarray(rng.normal(0, 0.2, 2)), jnp.asarray(rng.normal(0, 0.5, 2))
+        _, _, d2 = ref(x, v, acc)
+        up = ref(x + h * v + 0.5 * h * h * acc, v + h * acc, acc)[1]
+        down = ref(x - h * v + 0.5 * h * h * acc, v - h * acc, acc)[1]
+        fd = (up - down) / (2 * h)
+        assert abs(float(d2)) > 1e-3  # the reference turns here
+        assert float(d2) == pytest.approx(float(fd), rel=2e-7)  # measured ≤ 8.5e-8
+
+
 def test_scenario_fields_build_and_validate():
     s = pvfc.load_scenario("corridor")
     assert s.field.type == "obstacles" and s.field.field.type == "path"

@@ -107,12 +107,17 @@ def orientation_reference(kind: str, field, xo, xo_dot, phi, center, phi_off):
     if kind == "constant":
         return phi + wrap(phi_off - phi), jnp.zeros_like(phi)
     if kind == "tangent":
-        V, dV = field.value_and_jacobian(xo)
-        raw = jnp.arctan2(V[1], V[0]) + phi_off
-        a = mv(dV, xo_dot)
-        rate = (V[0] * a[1] - V[1] * a[0]) / jnp.maximum(vdot(V, V), 1e-12)
-        return phi + wrap(raw - phi), rate
+        V, rate = _tangent_rate(field, xo, xo_dot)
+        return phi + wrap(jnp.arctan2(V[1], V[0]) + phi_off - phi), rate
     raise ValueError(f"orientation must be one of {ORIENTATIONS}, got {kind!r}")
+
+
+def _tangent_rate(field, xo, xo_dot):
+    """``(V, φ̇_d)`` of the tangent reference: ``φ̇_d = (V × (∂V/∂x) ẋ)/|V|²`` with
+    ``(∂V/∂x) ẋ`` one forward-mode derivative along ``ẋ`` (not the whole Jacobian: half
+    the program, and a quarter once differentiated again for ``φ̈_d``)."""
+    V, a = jax.jvp(field, (xo,), (xo_dot,))
+    return V, (V[0] * a[1] - V[1] * a[0]) / jnp.maximum(vdot(V, V), 1e-12)
 
 
 def orientation_rate_and_accel(kind: str, field, xo, xo_dot, xo_ddot, phi, center, phi_off):
@@ -136,6 +141,11 @@ def orientation_rate_and_accel(kind: str, field, xo, xo_dot, xo_ddot, phi, cente
     def rate(x, v):
         return orientation_reference(kind, field, x, v, phi, center, phi_off)[1]
 
+    if kind == "tangent":
+        (V, phi_d_dot), (_, phi_d_ddot) = jax.jvp(
+            lambda x, v: _tangent_rate(field, x, v), (xo, xo_dot), (xo_dot, xo_ddot)
+        )
+        return phi + wrap(jnp.arctan2(V[1], V[0]) + phi_off - phi), phi_d_dot, phi_d_ddot
     phi_d, _ = orientation_reference(kind, field, xo, xo_dot, phi, center, phi_off)
     phi_d_dot, phi_d_ddot = jax.jvp(rate, (xo, xo_dot), (xo_dot, xo_ddot))
     return phi_d, phi_d_dot, phi_d_ddot
