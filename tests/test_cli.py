@@ -267,15 +267,15 @@ def test_preset_name_beside_a_folder_of_that_name(tmp_path, monkeypatch):
     assert r.exit_code == 0, r.output
 
 
-def _imports_jax(*args: str) -> bool:
-    """Whether ``pvfc ARGS`` in a new process imports JAX (``-X importtime`` lists every
-    module imported, one per line, the name last)."""
+def _imports_jax(*args: str, code: int = 0) -> bool:
+    """Whether ``pvfc ARGS`` in a new process (exit code ``code``) imports JAX
+    (``-X importtime`` lists every module imported, one per line, the name last)."""
     proc = subprocess.run(
         [sys.executable, "-X", "importtime", "-m", "pvfc.cli", *args],
         capture_output=True, text=True, check=False,
         env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)},
     )  # fmt: skip
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.returncode == code, proc.stderr[-2000:]
     names = [ln.rsplit("|", 1)[-1].strip() for ln in proc.stderr.splitlines() if "|" in ln]
     return any(n.split(".")[0] in ("jax", "jaxlib") for n in names)
 
@@ -286,6 +286,15 @@ def test_quick_commands_import_no_jax(args):
     runs the checks a run makes before it starts (issue 29: it refuses what ``run``
     refuses, the energy margin of the built loop among them), so it builds the loop."""
     assert not _imports_jax(*args)
+
+
+@pytest.mark.parametrize("args", [("validate", "paper", "--set", "controller.mu=-1"),
+                                  ("check", "paper", "--set", "duration=-1"),
+                                  ("validate", "no_such_file.yaml")], ids=str)  # fmt: skip
+def test_refused_input_is_answered_without_jax(args):
+    """A scenario that the schema or the limits refuse is answered (exit 2) before the
+    checks' imports: no JAX (~2–3 s of start-up) for a typo."""
+    assert not _imports_jax(*args, code=2)
 
 
 def test_validate_result_file_checks_its_digest(paper_run, tmp_path):

@@ -13,15 +13,25 @@ What the test changes, and why:
 * ``pvfc run`` of a scenario gets ``--duration 0.5`` unless it names one (≤ 5 s in the
   pages): the command and its options are the page's, only the simulated time is short;
 * ``ruff …`` runs in the repository, not in the fresh folder;
-* a line's comment ``# exit code N`` is the exit code it must give (0 otherwise).
+* a line's comment ``# exit code N`` is the exit code it must give (0 otherwise);
+* a ``pvfc …`` segment with no shell syntax in it runs in one Python process per test
+  process that the test starts (:data:`RUNNER`), through the script's own Typer
+  application and exit status (:func:`pvfc.runtime.exit_code`), its words split as the
+  shell splits them, in the block's folder: an interpreter for each command paid JAX's
+  start-up and each program's compilation again (the blocks took 113 s of the suite's
+  1533 s of tests in the session-18 profile). The README's block still runs in bash,
+  as a new user runs it: the script, its entry point and a fresh process.
 """
 
 from __future__ import annotations
 
 import importlib
+import json
 import os
 import pkgutil
 import re
+import selectors
+import shlex
 import shutil
 import subprocess
 import sys
@@ -131,7 +141,7 @@ def test_the_two_commands_are_in_the_readme_and_in_ci():
 
 @pytest.mark.parametrize(("ident", "commands", "why"), [b for b in BLOCKS if b[1]],
                          ids=[b[0] for b in BLOCKS if b[1]])  # fmt: skip
-def test_command_block_runs(ident, commands, why, tmp_path):
+def test_command_block_runs(ident, commands, why, tmp_path, pvfc_runner):
     (tmp_path / "src").symlink_to(ROOT / "src")
     env = dict(os.environ, MPLBACKEND="Agg")
     for command in commands:
@@ -139,11 +149,82 @@ def test_command_block_runs(ident, commands, why, tmp_path):
         if line is None:
             continue
         cwd = ROOT if line.startswith("ruff") else tmp_path
-        p = subprocess.run(["bash", "-c", line], cwd=cwd, env=env, capture_output=True,
-                           text=True, timeout=300)  # fmt: skip
-        assert p.returncode == _expected_code(command), (
-            f"{ident}: {line!r} gave exit {p.returncode}\n{p.stdout[-2000:]}\n{p.stderr[-2000:]}"
-        )
+        segments = [seg.strip() for seg in line.split(" && ")]
+        if ident.startswith("README") or not all(_plain_pvfc(seg) for seg in segments):
+            p = subprocess.run(["bash", "-c", line], cwd=cwd, env=env, capture_output=True,
+                               text=True, timeout=300)  # fmt: skip
+            code, said = p.returncode, f"{p.stdout[-2000:]}\n{p.stderr[-2000:]}"
+        else:
+            for seg in segments:  # as `&&` does: on to the next while each succeeds
+                code, said = pvfc_runner(shlex.split(seg)[1:], cwd)
+                if code != 0:
+                    break
+        assert code == _expected_code(command), f"{ident}: {line!r} gave exit {code}\n{said}"
+
+
+#: one process for the pages' ``pvfc`` commands: each line read from stdin is a JSON
+#: ``[argv, cwd]``; the command runs as ``pvfc.cli:main`` runs it (``app(argv,
+#: prog_name="pvfc")``, its ``SystemExit`` read by ``runtime.exit_code``) with its
+#: output captured, and its answer is one line after ``_ANSWER``: ``[code, output]``
+#: (the line marked: a figure process may write on the same stdout).
+_ANSWER = "\x1epvfc-answer\x1e"
+RUNNER = f"""
+import contextlib, io, json, os, sys, traceback
+from pvfc.cli import app
+from pvfc.runtime import exit_code
+for line in sys.stdin:
+    argv, cwd = json.loads(line)
+    os.chdir(cwd)
+    said = io.StringIO()
+    with contextlib.redirect_stdout(said), contextlib.redirect_stderr(said):
+        try:
+            app(argv, prog_name="pvfc")
+            code = 0
+        except SystemExit as e:
+            code = exit_code(e)
+        except BaseException:
+            traceback.print_exc()
+            code = 99
+    print({_ANSWER!r} + json.dumps([code, said.getvalue()[-4000:]]), flush=True)
+"""
+
+
+def _plain_pvfc(segment: str) -> bool:
+    """A ``pvfc`` command with no redirection, pipe, substitution or variable in it."""
+    return segment.startswith("pvfc ") and not re.search(r"[|;<>`$]", segment)
+
+
+@pytest.fixture(scope="module")
+def pvfc_runner():
+    """``run(argv, cwd) -> (exit code, output)`` of ``pvfc ARGV`` in :data:`RUNNER`'s
+    process (started on first use, ended with the module)."""
+    proc = None
+
+    def run(argv: list[str], cwd: Path) -> tuple[int, str]:
+        nonlocal proc
+        if proc is None:
+            proc = subprocess.Popen([sys.executable, "-c", RUNNER], stdin=subprocess.PIPE,
+                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                    text=True, env=dict(os.environ, MPLBACKEND="Agg"))  # fmt: skip
+        proc.stdin.write(json.dumps([argv, str(cwd)]) + "\n")
+        proc.stdin.flush()
+        sel = selectors.DefaultSelector()
+        sel.register(proc.stdout, selectors.EVENT_READ)
+        seen = []
+        while sel.select(timeout=300):
+            line = proc.stdout.readline()
+            if not line:
+                break
+            if line.startswith(_ANSWER):
+                code, said = json.loads(line[len(_ANSWER):])
+                return code, said
+            seen.append(line)
+        raise AssertionError(f"pvfc {shlex.join(argv)}: no answer in 300 s\n{''.join(seen)}")
+
+    yield run
+    if proc is not None:
+        proc.stdin.close()
+        proc.wait(timeout=60)
 
 
 # -- the API reference -------------------------------------------------------------------

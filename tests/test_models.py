@@ -130,6 +130,17 @@ def test_no_side_slip_and_joints_coincide(th, be, nu, phi):
     np.testing.assert_allclose(from_robot, P.joint_points(s), atol=1e-14)
 
 
+@functools.cache
+def _plant_and_dae(castor: bool):
+    """The paper's plant (with a massive castor or without) and both its dynamics,
+    compiled once: the hypothesis examples differ in values only."""
+    kw = {"castor_mass": 0.4, "castor_inertia": 0.001, "a": 0.03} if castor else {}
+    P = paper_plant(**kw)
+    D = DAEPlant(P)
+    return P, jax.jit(lambda s, u, w: (P.dynamics(s, u, w),
+                                       D.dynamics(D.from_plant_state(s), u, w)))  # fmt: skip
+
+
 @given(
     th=st.tuples(st.floats(-PI, PI), st.floats(-PI, PI)),
     be=st.tuples(st.floats(-PI, PI), st.floats(-PI, PI)),
@@ -142,14 +153,11 @@ def test_plant_agrees_with_dae(th, be, nu, u, castor):
     minimal-coordinate plant. Both are built from the same robot terms (rb.*), so this
     checks the two assemblies, not those terms: the independent check is
     test_plant_equals_independent_lagrange_multipliers."""
-    kw = {"castor_mass": 0.4, "castor_inertia": 0.001, "a": 0.03} if castor else {}
-    P = paper_plant(**kw)
-    D = DAEPlant(P)
+    P, both = _plant_and_dae(castor)
     s = state(P, theta=th, beta=be, nu=nu)
     u = jnp.array(u).reshape(2, 2)
     w = jnp.array([0.3, -0.2, 0.1])
-    d, lam = P.dynamics(s, u, w)
-    dd, lam2 = D.dynamics(D.from_plant_state(s), u, w)
+    (d, lam), (dd, lam2) = both(s, u, w)
     np.testing.assert_allclose(lam, lam2, atol=1e-8)
     np.testing.assert_allclose(d.nu, dd.nu, atol=1e-8)
     np.testing.assert_allclose(d.beta, dd.beta, atol=1e-10)

@@ -122,14 +122,14 @@ def validate_cmd(scenario: ScenarioName, sets: Sets = None):
 def check(scenario: ScenarioName, sets: Sets = None):
     """All pre-run checks and the stability margins (MODEL.md §7), without running."""
     from pvfc.cli_render import print_checks
-    from pvfc.scenarios.checks import run_checks
     from pvfc.scenarios.limits import check_limits
-    from pvfc.scenarios.run import build_checked
 
-    _cache_usable()
     s, _ = _load(scenario, sets)
     with _input_errors(ValueError):
         check_limits(s)
+        _cache_usable()  # start-up: JAX, once the scenario and its limits have passed
+        from pvfc.scenarios.run import build_checked, run_checks
+
         findings, m = run_checks(build_checked(s))
     raise typer.Exit(print_checks(findings, m))  # 2 for an error
 

@@ -141,13 +141,16 @@ def validate_source(source, sets: Iterable[str] = ()) -> Scenario:
         What a run would refuse, or a result file whose ``content_sha256`` is missing
         or does not match.
     """
-    from pvfc.io.netcdf import check_integrity  # start-up: the reader's imports
-    from pvfc.scenarios.run import check_scenario  # start-up: JAX, with the checks
-
     s, old = load_source(source, sets, geometry=False)
     if old is not None:
+        from pvfc.io.netcdf import check_integrity  # start-up: the reader's imports
+
         check_integrity(old, source)
     limits.check_limits(s)
+    # start-up: JAX, with the checks, once the file and the limits have passed (a
+    # refused file is answered without importing it)
+    from pvfc.scenarios.run import check_scenario
+
     configure()
     check_scenario(s)
     return s
