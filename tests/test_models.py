@@ -117,17 +117,28 @@ def test_energy_balance_with_torques_and_wrench(options):
     phi=st.floats(-PI, PI),
 )
 def test_no_side_slip_and_joints_coincide(th, be, nu, phi):
-    P = paper_plant()
+    P, terms = _slip_and_joints()
     s = state(P, phi=phi, theta=th, beta=be, nu=nu)
-    d, _ = P.dynamics(s, jnp.zeros((2, 2)))
-    _, pose_dot = jax.jvp(P.robot_poses, (s,), (d,))
-    for i in range(2):
-        th_i = s.theta[i]
-        slip = pose_dot[i, 0] * jnp.cos(th_i) + pose_dot[i, 1] * jnp.sin(th_i)
-        assert abs(float(slip)) < 1e-12
-    poses = P.robot_poses(s)
-    from_robot = jax.vmap(rb.joint_point)(P.robots, poses)
-    np.testing.assert_allclose(from_robot, P.joint_points(s), atol=1e-14)
+    slip, from_robot, joints = terms(s)
+    assert np.all(np.abs(np.asarray(slip)) < 1e-12), slip
+    np.testing.assert_allclose(from_robot, joints, atol=1e-14)
+
+
+@functools.cache
+def _slip_and_joints():
+    """The paper's plant and, compiled once (the examples differ in values only): each
+    robot's velocity along its wheel axle under the plant's own motion, and its joint
+    point from the robot's pose and from the object's."""
+    P = paper_plant()
+
+    def terms(s):
+        d, _ = P.dynamics(s, jnp.zeros((2, 2)))
+        _, pose_dot = jax.jvp(P.robot_poses, (s,), (d,))
+        slip = pose_dot[:, 0] * jnp.cos(s.theta) + pose_dot[:, 1] * jnp.sin(s.theta)
+        from_robot = jax.vmap(rb.joint_point)(P.robots, P.robot_poses(s))
+        return slip, from_robot, P.joint_points(s)
+
+    return P, jax.jit(terms)
 
 
 @functools.cache
