@@ -32,6 +32,7 @@ from pvfc.fields.obstacles import ObstacleField
 from pvfc.fields.selfpaced import SelfPacedPathField
 from pvfc.linalg import mv, vdot, wrap
 from pvfc.params import pytree_dataclass
+from pvfc.runtime import Cache
 
 Array = jax.Array
 
@@ -151,19 +152,44 @@ def orientation_rate_and_accel(kind: str, field, xo, xo_dot, xo_ddot, phi, cente
     return phi_d, phi_d_dot, phi_d_ddot
 
 
+#: a field's method mapped over points and compiled, by (id of the field, method name);
+#: each entry holds its field, so an id is not mistaken for a later object's
+_MAPPED = Cache(16)
+#: points a mapped method is compiled for: more are taken in blocks, the last padded,
+#: so one program serves a run of any length (the metrics of every run of a field)
+_BLOCK = 4096
+
+
+def _mapped(field, name: str, points) -> np.ndarray:
+    """``field.name`` at each of ``points`` ((K, 2), m): one compiled ``vmap`` of the
+    method per field and process, run over blocks of :data:`_BLOCK` points. Evaluated
+    op by op instead, a path modulated round two posts compiled 46 small programs for
+    the metrics of each new run length (2.6 s of a corridor run's 31 s, session 19)."""
+    hit = _MAPPED.get((id(field), name))
+    if hit is None or hit[0] is not field:
+        hit = (field, jax.jit(jax.vmap(getattr(field, name))))
+        _MAPPED[(id(field), name)] = hit
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    out = []
+    for i in range(0, len(pts), _BLOCK):
+        block = pts[i : i + _BLOCK]
+        filled = np.concatenate([block, np.repeat(block[-1:], _BLOCK - len(block), axis=0)])
+        out.append(np.asarray(hit[1](jnp.asarray(filled)))[: len(block)])
+    return np.concatenate(out) if out else np.zeros(0)
+
+
 def _contour_distances(field, points) -> np.ndarray:
     """A field's distance from its contour at many points (NumPy): its own batch form
-    where it has one, else its traceable ``contour_distance`` mapped."""
+    where it has one, else its traceable ``contour_distance`` mapped (:func:`_mapped`)."""
     if hasattr(field, "contour_distances"):
         return np.asarray(field.contour_distances(points))
-    return np.asarray(jax.vmap(field.contour_distance)(jnp.asarray(points)))
+    return _mapped(field, "contour_distance", points)
 
 
 class _Obstacles:
     """What :class:`FieldReference` and :class:`PacedReference` share about obstacles."""
 
     field: object
-    _clearance = None
 
     def obstacle_clearances(self, points) -> np.ndarray | None:
         """Smallest distance from a real (uninflated) obstacle boundary at each point
@@ -180,10 +206,7 @@ class _Obstacles:
         """
         if not isinstance(self.field, ObstacleField):
             return None
-        if self._clearance is None:  # compiled once for every call
-            self._clearance = jax.jit(jax.vmap(self.field.clearance))
-        pts = jnp.asarray(np.asarray(points, dtype=float).reshape(-1, 2))
-        return np.asarray(self._clearance(pts))
+        return _mapped(self.field, "clearance", points)
 
 
 class FieldReference(_Obstacles):
