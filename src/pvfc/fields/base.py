@@ -16,6 +16,7 @@ from typing import Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from pvfc.runtime import ensure_x64
 
@@ -44,6 +45,36 @@ def as_float64(x) -> Array:
     if getattr(x, "dtype", None) == jnp.float64:
         return x
     return jnp.asarray(x, dtype=jnp.float64)
+
+
+def in_blocks(fn, x, n: int) -> np.ndarray:
+    """``fn`` (a compiled map over ``n`` points) at every row of ``x``, in blocks of
+    ``n`` rows, the last padded with copies of its first row: one compiled shape serves
+    any number of points (:func:`pvfc.fields.check_field`'s refinement, the metrics'
+    distances).
+
+    Parameters
+    ----------
+    fn : callable
+        ``(n, ...) array -> (n, ...) array``, row by row.
+    x : (K, ...) array_like
+        The points.
+    n : int
+        The block's rows.
+
+    Returns
+    -------
+    (K, ...) ndarray
+    """
+    x = np.asarray(x)
+    if len(x) == 0:
+        return np.asarray(fn(jnp.zeros((n, *x.shape[1:]), x.dtype)))[:0]
+    out = []
+    for i in range(0, len(x), n):
+        blk = x[i : i + n]
+        pad = np.concatenate([blk, np.repeat(blk[:1], n - len(blk), axis=0)])
+        out.append(np.asarray(fn(jnp.asarray(pad)))[: len(blk)])
+    return np.concatenate(out)
 
 
 def _in_float64(method):

@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pvfc.fields.base import VelocityField, as_field
+from pvfc.fields.base import VelocityField, as_field, in_blocks
 from pvfc.runtime import ensure_x64
 
 
@@ -134,7 +134,7 @@ def check_field(
         keep = np.ones(len(pts), bool)
 
     # compiled once per call, for the grid's point count: the refinement of the jump
-    # check and the obstacles' boundaries evaluate at that shape too (_at_shape), so the
+    # check and the obstacles' boundaries evaluate at that shape too (in_blocks), so the
     # field and its Jacobian compile once each (an obstacle field's Jacobian: ~4.6 s)
     values_grid = jax.jit(jax.vmap(field))
     jacobians_grid = jax.jit(jax.vmap(field.jacobian))
@@ -142,10 +142,10 @@ def check_field(
     J = np.asarray(jacobians_grid(pts_j))
 
     def values(x):
-        return _at_shape(values_grid, x, len(pts))
+        return in_blocks(values_grid, x, len(pts))
 
     def jacobians(x):
-        return _at_shape(jacobians_grid, x, len(pts))
+        return in_blocks(jacobians_grid, x, len(pts))
 
     # central differences through the same compiled function (one compilation); the
     # shifted points in NumPy: each eager JAX operation is a compilation of its own
@@ -222,17 +222,6 @@ def check_field(
             f"(c = {mass:g} kg, sup|V| = {report.max_speed:.4g} m/s): V_F is not real"
         )
     return report
-
-
-def _at_shape(fn, x: np.ndarray, n: int) -> np.ndarray:
-    """``fn`` (compiled for ``n`` points) over the points ``x``, in blocks of ``n`` rows,
-    the last padded with copies of its first row: one compiled shape for every call."""
-    out = []
-    for i in range(0, len(x), n):
-        blk = x[i : i + n]
-        pad = np.concatenate([blk, np.repeat(blk[:1], n - len(blk), axis=0)])
-        out.append(np.asarray(fn(jnp.asarray(pad)))[: len(blk)])
-    return np.concatenate(out)
 
 
 def _jumps(values, jacobians, grid, V, J, keep, vscale, tol, refine=64, n_refine=8, levels=3):

@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pvfc.fields.base import in_blocks
 from pvfc.fields.obstacles import ObstacleField
 from pvfc.fields.selfpaced import SelfPacedPathField
 from pvfc.linalg import mv, vdot, wrap
@@ -108,17 +109,12 @@ def orientation_reference(kind: str, field, xo, xo_dot, phi, center, phi_off):
     if kind == "constant":
         return phi + wrap(phi_off - phi), jnp.zeros_like(phi)
     if kind == "tangent":
-        V, rate = _tangent_rate(field, xo, xo_dot)
+        # (∂V/∂x) ẋ as one forward-mode derivative along ẋ, not the whole Jacobian:
+        # half the program, and a quarter once differentiated again for φ̈_d
+        V, a = jax.jvp(field, (xo,), (xo_dot,))
+        rate = (V[0] * a[1] - V[1] * a[0]) / jnp.maximum(vdot(V, V), 1e-12)
         return phi + wrap(jnp.arctan2(V[1], V[0]) + phi_off - phi), rate
     raise ValueError(f"orientation must be one of {ORIENTATIONS}, got {kind!r}")
-
-
-def _tangent_rate(field, xo, xo_dot):
-    """``(V, φ̇_d)`` of the tangent reference: ``φ̇_d = (V × (∂V/∂x) ẋ)/|V|²`` with
-    ``(∂V/∂x) ẋ`` one forward-mode derivative along ``ẋ`` (not the whole Jacobian: half
-    the program, and a quarter once differentiated again for ``φ̈_d``)."""
-    V, a = jax.jvp(field, (xo,), (xo_dot,))
-    return V, (V[0] * a[1] - V[1] * a[0]) / jnp.maximum(vdot(V, V), 1e-12)
 
 
 def orientation_rate_and_accel(kind: str, field, xo, xo_dot, xo_ddot, phi, center, phi_off):
@@ -139,16 +135,11 @@ def orientation_rate_and_accel(kind: str, field, xo, xo_dot, xo_ddot, phi, cente
         rad, rad/s, rad/s².
     """
 
-    def rate(x, v):
-        return orientation_reference(kind, field, x, v, phi, center, phi_off)[1]
-
-    if kind == "tangent":
-        (V, phi_d_dot), (_, phi_d_ddot) = jax.jvp(
-            lambda x, v: _tangent_rate(field, x, v), (xo, xo_dot), (xo_dot, xo_ddot)
-        )
-        return phi + wrap(jnp.arctan2(V[1], V[0]) + phi_off - phi), phi_d_dot, phi_d_ddot
-    phi_d, _ = orientation_reference(kind, field, xo, xo_dot, phi, center, phi_off)
-    phi_d_dot, phi_d_ddot = jax.jvp(rate, (xo, xo_dot), (xo_dot, xo_ddot))
+    # φ_d and φ̇_d are the primal of the one jvp: the field is not evaluated again
+    (phi_d, phi_d_dot), (_, phi_d_ddot) = jax.jvp(
+        lambda x, v: orientation_reference(kind, field, x, v, phi, center, phi_off),
+        (xo, xo_dot), (xo_dot, xo_ddot),
+    )  # fmt: skip
     return phi_d, phi_d_dot, phi_d_ddot
 
 
@@ -169,13 +160,7 @@ def _mapped(field, name: str, points) -> np.ndarray:
     if hit is None or hit[0] is not field:
         hit = (field, jax.jit(jax.vmap(getattr(field, name))))
         _MAPPED[(id(field), name)] = hit
-    pts = np.asarray(points, dtype=float).reshape(-1, 2)
-    out = []
-    for i in range(0, len(pts), _BLOCK):
-        block = pts[i : i + _BLOCK]
-        filled = np.concatenate([block, np.repeat(block[-1:], _BLOCK - len(block), axis=0)])
-        out.append(np.asarray(hit[1](jnp.asarray(filled)))[: len(block)])
-    return np.concatenate(out) if out else np.zeros(0)
+    return in_blocks(hit[1], np.asarray(points, dtype=float).reshape(-1, 2), _BLOCK)
 
 
 def _contour_distances(field, points) -> np.ndarray:
