@@ -208,17 +208,17 @@ def pvfc_runner():
                                     text=True, env=dict(os.environ, MPLBACKEND="Agg"))  # fmt: skip
         proc.stdin.write(json.dumps([argv, str(cwd)]) + "\n")
         proc.stdin.flush()
-        sel = selectors.DefaultSelector()
-        sel.register(proc.stdout, selectors.EVENT_READ)
         seen = []
-        while sel.select(timeout=300):
-            line = proc.stdout.readline()
-            if not line:
-                break
-            if line.startswith(_ANSWER):
-                code, said = json.loads(line[len(_ANSWER):])
-                return code, said
-            seen.append(line)
+        with selectors.DefaultSelector() as sel:
+            sel.register(proc.stdout, selectors.EVENT_READ)
+            while sel.select(timeout=300):
+                line = proc.stdout.readline()
+                if not line:
+                    break
+                if line.startswith(_ANSWER):
+                    code, said = json.loads(line[len(_ANSWER):])
+                    return code, said
+                seen.append(line)
         raise AssertionError(f"pvfc {shlex.join(argv)}: no answer in 300 s\n{''.join(seen)}")
 
     yield run
