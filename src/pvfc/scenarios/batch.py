@@ -135,7 +135,7 @@ _PIO2_2, _PIO2_2T = 6.07710050630396597660e-11, 2.02226624879595063154e-21
 #: the largest |x| the reduction is accurate for (2²⁰ · π/2); beyond, 1 ulp is not kept
 VECTOR_TRIG_RANGE = 2.0**20 * 1.5707963267948966
 #: names the sine and cosine of the batch program in its cache key (pvfc.sim.aot)
-VECTOR_TRIG = "musl-rem_pio2-2"
+VECTOR_TRIG = "musl-rem_pio2-3"
 #: names the batching transform of the batch program in its cache key
 LANES = "vmap_last-1"
 
@@ -180,6 +180,25 @@ def _quadrant(q, a, b, c, d):
     return jnp.where(q == 0.0, a, jnp.where(q == 1.0, b, jnp.where(q == 2.0, c, d)))
 
 
+def _kernels(x):
+    """``(s, c, q)``: :func:`_kernel_sin` and :func:`_kernel_cos` of ``x`` reduced by
+    π/2, and the quadrant ``q``, each kernel divided by a one computed at run time.
+
+    ``vector_sin(a)`` and ``vector_cos(a)`` lower to the same operations on ``a`` up to
+    their last select, and XLA's common-subexpression pass merges them; but the merged
+    kernels are cheap elementwise operations, so its fusion copies them into every
+    consumer again (each of :func:`pvfc.linalg.sin`'s and ``cos``'s divides computed the
+    reduction and both polynomials). A divide is an operation XLA does not copy: the
+    kernels are computed once per angle and read by both. Dividing by exactly 1.0 is
+    exact, so the values are unchanged. A chunk of 64 ``paper`` lanes: 842 → 687
+    multiplies, 50 → 68 divides, the rows identical bit for bit, 0.94× the time a lane;
+    16 ``experiment`` lanes 0.82× (one process, 7 interleaved runs each, minima;
+    benchmarks/results.md, session 20)."""
+    y0, y1, q = _reduce_pio2(x)
+    one = x * 0.0 + 1.0  # NaN for ±inf and NaN, as sin and cos are
+    return _kernel_sin(y0, y1) / one, _kernel_cos(y0, y1) / one, q
+
+
 def vector_sin(x):
     """``sin x`` as array arithmetic that vectorises (within 1 ulp of libm's for
     ``|x| ≤`` :data:`VECTOR_TRIG_RANGE`; NaN for ±inf and NaN).
@@ -194,8 +213,7 @@ def vector_sin(x):
     array
         ``sin x``, the shape of ``x``.
     """
-    y0, y1, q = _reduce_pio2(x)
-    s, c = _kernel_sin(y0, y1), _kernel_cos(y0, y1)
+    s, c, q = _kernels(x)
     return _quadrant(q, s, c, -s, -c)
 
 
@@ -212,8 +230,7 @@ def vector_cos(x):
     array
         ``cos x``, the shape of ``x``.
     """
-    y0, y1, q = _reduce_pio2(x)
-    s, c = _kernel_sin(y0, y1), _kernel_cos(y0, y1)
+    s, c, q = _kernels(x)
     return _quadrant(q, c, -s, -c, s)
 
 
