@@ -124,7 +124,8 @@ def no_simulation(monkeypatch):
 
 # -- where the suite's time goes (issue 37): PVFC_TEST_PROFILE=FILE writes, per worker,
 # each test's wall and CPU seconds, its subprocesses' CPU seconds and JAX's compile and
-# trace seconds (from jax.monitoring) to FILE.<worker>.json; tools/suite_profile.py
+# trace seconds (from jax.monitoring; compile seconds also by program name, under
+# ``compile:NAME``) to FILE.<worker>.json; tools/suite_profile.py
 # tabulates them. CPU and compile seconds, unlike wall time, hardly move with the load.
 _PROFILE = os.environ.get("PVFC_TEST_PROFILE")
 _EVENTS: dict[str, float] = {}
@@ -140,6 +141,9 @@ if _PROFILE:
     def _on_duration(event: str, seconds: float, **kwargs) -> None:
         _EVENTS[event] = _EVENTS.get(event, 0.0) + seconds
         _EVENTS[event + "#n"] = _EVENTS.get(event + "#n", 0.0) + 1
+        if event.endswith("backend_compile_duration"):  # which programs: by name
+            key = "compile:" + str(kwargs.get("fun_name", "?"))
+            _EVENTS[key] = _EVENTS.get(key, 0.0) + seconds
 
     monitoring.register_event_duration_secs_listener(_on_duration)
 

@@ -1,5 +1,6 @@
 """Oracles of MODEL.md §1 for the general PVFC."""
 
+import copy
 import functools
 
 import jax
@@ -34,12 +35,24 @@ Q0 = jnp.array([0.3, 1.2])
     energy=st.floats(1.5, 20.0),
 )
 def test_P1_lossless(q, qd, qF, gamma, energy):
-    c = arm_controller(energy=energy, gamma=gamma)
-    q, qd = jnp.array(q), jnp.array(qd)
-    tau, tauF = c.torque(q, qd, qF)
-    power = qd @ tau + qF * tauF
-    scale = (jnp.abs(qd) @ jnp.abs(tau) + abs(qF * tauF)) + 1e-30
-    assert abs(float(power)) <= 1e-12 * max(1.0, float(scale))
+    power, scale = _p1_power()(jnp.array(q), jnp.array(qd), qF, gamma, energy)
+    assert abs(float(power)) <= 1e-12 * max(1.0, float(scale) + 1e-30)
+
+
+@functools.cache
+def _p1_power():
+    """``(q̄̇ᵀ τ̄, Σ|q̄̇ᵢ τ̄ᵢ|)`` of the arm's PVFC for test_P1_lossless, compiled once with
+    ``Ē`` and ``γ`` as traced numbers of a copy of one controller (built eagerly per
+    example, the law ran operation by operation: 91 small programs, 11 s of the suite)."""
+    c = arm_controller()
+
+    def power(q, qd, qF, gamma, energy):
+        law = copy.copy(c)
+        law.energy, law.gamma = energy, gamma
+        tau, tauF = law.torque(q, qd, qF)
+        return qd @ tau + qF * tauF, jnp.abs(qd) @ jnp.abs(tau) + jnp.abs(qF * tauF)
+
+    return jax.jit(power)
 
 
 @given(

@@ -6,8 +6,10 @@ Usage::
     python tools/suite_profile.py /tmp/prof [N]
 
 Prints the totals (wall, CPU of the workers, CPU of their subprocesses, XLA backend
-compilation, tracing/lowering, persistent-cache retrievals) and the N tests with the most
-wall time with the same columns. The compile and CPU columns are what to compare between
+compilation, tracing/lowering, persistent-cache retrievals), the N tests with the most
+wall time with the same columns, and the N programs (by JAX's name: ``jit(run)`` is a
+loop chunk, ``jit(multiply)`` an eager operation) with the most compile seconds, with
+how many tests compiled them. The compile and CPU columns are what to compare between
 two trees on a shared machine: unlike wall time they hardly move with the load."""
 
 from __future__ import annotations
@@ -48,6 +50,17 @@ def main(prefix: str, n: int = 40) -> None:
     for r in sorted(rows, key=lambda r: -r["wall"])[:n]:
         w, c, ch, co, nc, tr, h = cols(r)
         print(f"{w:8.1f} {c:8.1f} {ch:7.1f} {co:8.1f} {nc:4d} {tr:7.1f} {h:4d}  {r['test']}")
+    programs: dict[str, list] = {}
+    for r in rows:
+        for k, v in r["events"].items():
+            if k.startswith("compile:"):
+                p = programs.setdefault(k[len("compile:"):], [0.0, 0])
+                p[0] += v
+                p[1] += 1
+    if programs:
+        print(f"\n{'compile':>8} {'tests':>5}  program")
+        for name, (sec, k) in sorted(programs.items(), key=lambda kv: -kv[1][0])[:n]:
+            print(f"{sec:8.1f} {k:5d}  {name}")
 
 
 if __name__ == "__main__":
