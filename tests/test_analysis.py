@@ -18,6 +18,7 @@ from conftest import preset_run
 from gradient_check import assert_gradient_is_central_differences
 from pvfc.analysis import analyze, measured_rate
 from pvfc.analysis import tunable as tn
+from pvfc.analysis.analyze import _MAPS, structure_key
 from pvfc.analysis.grid import verdict
 from pvfc.analysis.tune import Objective, make_objective
 from pvfc.scenarios.build import build
@@ -31,11 +32,19 @@ STABLE_HEAVY = (
 )
 
 
+#: the tests of the ``paper`` analysis (a module fixture: one per worker that runs one of
+#: them) and of scenarios of its structure and sensors (which reuse its compiled period
+#: maps, pvfc.analysis.analyze._MAPS) run on one worker: on another, the heavy robot's
+#: analysis compiled the maps again (5.9 s, session 20's profile)
+PAPER_MAPS = pytest.mark.xdist_group("preset-paper")
+
+
 @pytest.fixture(scope="module")
 def paper():
     return analyze("paper")
 
 
+@PAPER_MAPS
 def test_steady_motion_is_a_fixed_point(paper):
     """Newton on the reduced period map reaches the steady motion: on the circle,
     radial (φ = φ_d), at the speed the energy sets, residual ≤ 1e-10."""
@@ -49,6 +58,7 @@ def test_steady_motion_is_a_fixed_point(paper):
     assert abs(ss.rotation - st["speed_m_s"] * 0.002) < 1e-12
 
 
+@PAPER_MAPS
 def test_symmetry_multipliers_are_identified(paper):
     """Every direction that is neutral by structure is found, with its count, at its
     predicted location to ~1e-8, far from the loop's own modes."""
@@ -75,6 +85,7 @@ def test_symmetry_multipliers_are_identified(paper):
     assert len(paper.multipliers.eigenvalues) == 45
 
 
+@PAPER_MAPS
 def test_paper_preset_modes(paper):
     """The paper preset is stable; its slowest mode is the contour's convergence."""
     m = paper.multipliers
@@ -91,7 +102,7 @@ def test_paper_preset_modes(paper):
     assert d["stable"] and d["steady_state"]["residual"] <= 1e-10
 
 
-@pytest.mark.xdist_group("preset-paper")
+@PAPER_MAPS
 def test_multiplier_predicts_simulated_convergence_rate(paper):
     """The dominant multiplier's −ln|λ|/T is the contour error's measured exponential
     rate in the simulation (measured: 0.19890 vs 0.19888 1/s, 1e-4)."""
@@ -101,11 +112,17 @@ def test_multiplier_predicts_simulated_convergence_rate(paper):
     assert abs(fit["rate_1_s"] - paper.predicted_rate) < 1e-3 * paper.predicted_rate
 
 
-def test_heavy_robot_with_unit_mu_is_unstable():
+@PAPER_MAPS
+def test_heavy_robot_with_unit_mu_is_unstable(paper):
     """I_b = 1 kg m², μ = 1: a multiplier near −1.11 in the force filters (the §7
     force loop flipping at the Nyquist rate), and the run diverges. Found from the
-    preset's own values by continuation (a run cannot converge to it)."""
+    preset's own values by continuation (a run cannot converge to it). Its scenario has
+    the paper preset's structure and sensors, so it runs on the paper analysis's
+    compiled period maps: each traced once for both analyses."""
     a = analyze("paper", *UNSTABLE)
+    maps = _MAPS[structure_key(pvfc.load_scenario("paper"), None)]
+    for fn in (maps.advance, maps.raw_and_jacobian):
+        assert fn.jitted._cache_size() == 1
     assert a.steady.residual <= 1e-10 and a.steady.continuation >= 1
     assert not a.stable and not a.margins["stable"]
     dom = a.multipliers.dominant

@@ -69,6 +69,17 @@ def neutral_on_slice(loop: ClosedLoop) -> int:
     return n
 
 
+def _strong(fn):
+    """``fn(p, *args)`` with every leaf of the parameters ``p`` of a strong type (its
+    dtype kept: a weak float64 is the same float64)."""
+
+    def call(p, *args):
+        return fn(jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.result_type(x)), p), *args)
+
+    call.jitted = fn  # its traces can be counted (tests/test_analysis.py)
+    return call
+
+
 class PeriodMaps:
     """The compiled maps of one loop structure; parameters are arguments, so every
     parameter value of that structure (a grid, a continuation, a tuning) shares them.
@@ -102,13 +113,17 @@ class PeriodMaps:
         # warm-up loop (which also gives one period) and in its Jacobian over the flat
         # state; the reduced and the co-rotating Jacobians follow by the chain rule from
         # the Jacobians of the slice and of the rotation, which hold no period
-        self.advance = jax.jit(self._advance)
-        self.raw_and_jacobian = jax.jit(
+        # the parameters enter with their weak types made strong: a Python number's
+        # leaf (weak) and the same leaf computed (strong) would each trace and compile
+        # the maps again (the paper preset and its heavy-robot variant: 4.7 s more,
+        # session 20), though the values and the program are the same
+        self.advance = _strong(jax.jit(self._advance))
+        self.raw_and_jacobian = _strong(jax.jit(
             jax.jacfwd(lambda p, v: (self._raw(p, v),) * 2, argnums=1, has_aux=True)
-        )
+        ))  # fmt: skip
         self.slice_and_jacobian = jax.jit(jax.jacfwd(lambda v: (self._slice(v),) * 2, has_aux=True))
         self.rotation_jacobian = jax.jit(jax.jacfwd(self._rotate))
-        self.error_jacobian = jax.jit(jax.jacfwd(self._errors, argnums=1))
+        self.error_jacobian = _strong(jax.jit(jax.jacfwd(self._errors, argnums=1)))
 
     def step(self, p: LoopParams, c: Carry) -> Carry:
         """One period (by the warm-up's compiled loop).
