@@ -119,8 +119,10 @@ def test_heavy_robot_with_unit_mu_is_unstable(paper):
     preset's own values by continuation (a run cannot converge to it). Its scenario has
     the paper preset's structure and sensors, so it runs on the paper analysis's
     compiled period maps: each traced once for both analyses."""
+    key = structure_key(pvfc.load_scenario("paper"), None)
+    assert structure_key(pvfc.load_scenario("paper", *UNSTABLE), None) == key
     a = analyze("paper", *UNSTABLE)
-    maps = _MAPS[structure_key(pvfc.load_scenario("paper"), None)]
+    maps = _MAPS[key]
     for fn in (maps.advance, maps.raw_and_jacobian):
         assert fn.jitted._cache_size() == 1
     assert a.steady.residual <= 1e-10 and a.steady.continuation >= 1

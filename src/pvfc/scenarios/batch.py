@@ -189,7 +189,10 @@ def _kernels(x):
     kernels are cheap elementwise operations, so its fusion copies them into every
     consumer again (each of :func:`pvfc.linalg.sin`'s and ``cos``'s divides computed the
     reduction and both polynomials). A divide is an operation XLA does not copy: the
-    kernels are computed once per angle and read by both. Dividing by exactly 1.0 is
+    kernels are computed once per angle and read by both. (Inferred from the compiled
+    program, not traced through XLA's passes: before, each sampled sine loop ended in
+    one divide and held the reduction and both polynomials; the divides removed the
+    multiplies below.) Dividing by exactly 1.0 is
     exact, so the values are unchanged. A chunk of 64 ``paper`` lanes: 842 → 687
     multiplies, 50 → 68 divides, the rows identical bit for bit, 0.94× the time a lane;
     16 ``experiment`` lanes 0.82× (one process, 7 interleaved runs each, minima;
