@@ -355,9 +355,12 @@ def test_hardware_template_drives_the_plant_process(tmp_path):
     assert not np.any(np.asarray(r.data["net_zero_torque"]))
 
 
-def _seqs_seen(ep, prefix, robot, until, timeout=LIMIT) -> int:
+def _seqs_seen(ep, prefix, robot, until, running=(), timeout=LIMIT) -> int:
     """Wait until robot's sensor key has carried sample ``until`` (a peer listening); the
-    last sample seen."""
+    last sample seen. A process of ``running`` that ends first fails the test at once,
+    with what each process printed (a slow-suite run at 2e7a547 waited the whole
+    ``timeout`` on three processes that had ended two minutes into it, and said only
+    that the plant never got there)."""
     seen = []
     session = open_session(connect=ep)
     try:
@@ -367,6 +370,15 @@ def _seqs_seen(ep, prefix, robot, until, timeout=LIMIT) -> int:
         t0 = time.monotonic()
         while not seen or max(seen) < until:
             assert time.monotonic() - t0 < timeout, "the plant never got there"
+            ended = [p for p in running if p.poll() is not None]
+            if ended:
+                for p in running:
+                    if p.poll() is None:
+                        p.kill()  # so that its output can be read: it ends now
+                said = "\n".join(f"{p.args[3:5]}: exit {code}\n{out[-3000:]}"
+                                  for p in running for code, out in [_finish(p)])  # fmt: skip
+                pytest.fail(f"a process ended before robot {robot}'s sample {until} "
+                            f"(seen: {max(seen) if seen else 'none'}):\n{said}")  # fmt: skip
             time.sleep(0.05)
         sub.undeclare()
     finally:
@@ -383,13 +395,13 @@ def test_robot_killed_and_restarted(tmp_path):
     import json
 
     ep, plant, bots = _run_processes(tmp_path, 30.0, prefix="kill")
-    _seqs_seen(ep, "kill", 1, 100)
+    _seqs_seen(ep, "kill", 1, 100, (plant, *bots))
     bots[1].kill()
     bots[1].wait(timeout=60)
     # the plant goes on without robot 1 (its robot_timeout, 2 s, passed) before the new
     # process starts: a restart quicker than the timeout (a warm cache) is never missed
-    at = _seqs_seen(ep, "kill", 1, 0)
-    _seqs_seen(ep, "kill", 1, at + 50)
+    at = _seqs_seen(ep, "kill", 1, 0, (plant, bots[0]))
+    _seqs_seen(ep, "kill", 1, at + 50, (plant, bots[0]))
     again = _pvfc("robot", "paper", "--robot", "1", "--duration", "30", "--connect", ep,
                   "--prefix", "kill")  # fmt: skip
     for b in (bots[0], again):
@@ -416,7 +428,7 @@ def test_plant_killed_robots_stop(tmp_path):
     """The plant process killed mid-run: each robot stops commanding after its timeout
     and exits with code 4 and a message naming the last sample."""
     ep, plant, bots = _run_processes(tmp_path, 30.0, prefix="gone")
-    _seqs_seen(ep, "gone", 0, 50)
+    _seqs_seen(ep, "gone", 0, 50, (plant, *bots))
     plant.kill()
     plant.wait(timeout=60)
     for b in bots:

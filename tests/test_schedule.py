@@ -219,7 +219,7 @@ def test_map_matching_is_decentralized_and_keeps_the_identity():
         out, accel = control_all(ref, K, m, x, jnp.zeros(2))
         return jnp.concatenate([out.u[0], accel[0]])
 
-    y = robot0(meas, state)
+    y = jax.jit(robot0)(meas, state)  # one program, not ~100 eager ones (issue 37)
     assert y.shape == (2 + 4,) and float(jnp.max(jnp.abs(y[4:]))) > 0  # ḃ_0 acts
     J = jax.jit(jax.jacfwd(robot0, argnums=(0, 1)))(meas, state)
     for leaf in jax.tree.leaves(J):
