@@ -406,7 +406,7 @@ def test_correction_is_decentralized():
         out, accel = control_all(ref, K, m, st, jnp.zeros(2))
         return jnp.concatenate([out.u[0].ravel(), accel[0]])
 
-    assert robot0(meas, state).shape[0] == 2 + 2  # the wheel torques, s̈ and the pull
+    assert jax.jit(robot0)(meas, state).shape[0] == 2 + 2  # the wheel torques, s̈ and the pull
     J = jax.jit(jax.jacfwd(robot0, argnums=(0, 1)))(meas, state)
     leaves = [np.asarray(leaf) for leaf in jax.tree.leaves(J)]
     own = [np.max(np.abs(leaf[-1, 0])) for leaf in leaves]  # the pull's row, robot 0's inputs
@@ -437,6 +437,8 @@ def test_force_consensus_slows_the_copy_ahead_and_speeds_the_other():
     assert ref.force_consensus == 1.0 and ref.correction == 0.0
     P, w = loop.plant.model, ref.nominal_rate
     c, mu = np.asarray(K.c), np.asarray(K.mu)
+    # one compiled law for every state below, not each operation compiled eagerly
+    law = jax.jit(lambda m, st: control_all(ref, K, m, st, jnp.zeros(2)))
 
     def pulls(s, delta):
         phi = float(np.arctan2(*_dqd(s)[::-1]))
@@ -450,20 +452,20 @@ def test_force_consensus_slows_the_copy_ahead_and_speeds_the_other():
         state = FlywheelState(
             jnp.array([0.8, 0.8]), Pace(jnp.array([s + delta / 2, s - delta / 2]), jnp.full(2, w))
         )  # fmt: skip
-        nu = np.asarray(control_all(ref, K, meas, state, jnp.zeros(2))[0].nu_prime)
+        nu = np.asarray(law(meas, state)[0].nu_prime)
         lam = jnp.asarray(nu - mu[:, None] * nu.sum(0) / c.sum())
         return meas._replace(force=lam), state
 
     for s in (0.3, 1.2, 2.5, -0.8):
         for delta in (0.02, -0.02):
             meas, state = pulls(s, delta)
-            rate = np.asarray(control_all(ref, K, meas, state, jnp.zeros(2))[1])[:, 1]
+            rate = np.asarray(law(meas, state)[1])[:, 1]
             assert np.sign(rate[0]) == -np.sign(delta) == -np.sign(rate[1])
             assert rate[0] == pytest.approx(-rate[1], rel=0.025)  # measured within 1.9 %
             assert abs(rate[0]) > 5.0 * abs(delta)  # 1/s: measured 5.3–8.4 |δ|
         meas, state = pulls(s, 0.0)
         np.testing.assert_allclose(
-            np.asarray(control_all(ref, K, meas, state, jnp.zeros(2))[1])[:, 1], 0.0, atol=1e-14
+            np.asarray(law(meas, state)[1])[:, 1], 0.0, atol=1e-14
         )
 
     def robot0(m, x):
