@@ -35,8 +35,9 @@ def test_the_applied_torque_step_response_is_the_first_order_lag():
     s = mp.init(p, mp.model.initial_state(xo=(1.3, 0.0)))
     u = np.ones((mp.n, 2))
     got = []
+    step = jax.jit(mp.step, static_argnums=4)  # one program, not each operation eagerly
     for k in range(10):
-        s, _, log = mp.step(p, s, u, k * T, T)
+        s, _, log = step(p, s, u, k * T, T)
         got.append(np.asarray(s.applied))
     t = T * np.arange(1, 11)
     want = (1.0 - np.exp(-t / Ti))[:, None, None] * np.ones((1, mp.n, 2))
