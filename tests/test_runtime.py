@@ -428,3 +428,37 @@ def test_a_script_ends_promptly_with_its_commands_exit_code(body, code, stderr):
     assert out.returncode == code, out.stderr
     assert out.stdout.split() == ["gc", "True", "atexit", "ran"]
     assert out.stderr.strip() == stderr
+
+
+_BLOCKS = """
+import ctypes, resource, sys
+from pvfc.runtime import keep_freed_memory
+libc = ctypes.CDLL(None)
+libc.malloc.restype, libc.malloc.argtypes = ctypes.c_void_p, [ctypes.c_size_t]
+libc.free.argtypes = [ctypes.c_void_p]
+if sys.argv[1] == "keep":
+    assert keep_freed_memory()
+faults = []
+for _ in range(4):  # a 64 MB block, written, freed: as a chunk's rows are
+    f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    p = libc.malloc(64 << 20)
+    ctypes.memset(p, 1, 64 << 20)
+    libc.free(p)
+    faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)
+print(faults)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
+def test_kept_memory_serves_the_next_large_block_without_faulting_its_pages_again():
+    """A 64 MB block allocated, written and freed four times: by default each is a new
+    mapping whose 16384 pages all fault in (the kernel zeroes each); after
+    :func:`pvfc.runtime.keep_freed_memory` the first block's pages serve the next three."""
+    got = {}
+    for mode in ("default", "keep"):
+        out = subprocess.run([sys.executable, "-c", _BLOCKS, mode], capture_output=True,
+                             text=True, check=True).stdout  # fmt: skip
+        got[mode] = json.loads(out)
+    pages = (64 << 20) // os.sysconf("SC_PAGE_SIZE")
+    assert all(f >= pages for f in got["default"]), got
+    assert got["keep"][0] > 0.99 * pages and max(got["keep"][1:]) < 0.01 * pages, got

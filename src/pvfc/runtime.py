@@ -89,7 +89,8 @@ What a script (``pvfc``, ``python -m pvfc``) or a long-running caller needs of t
 process: :func:`pin_to_xla_core` (the calling thread on XLA's core),
 :func:`terminate_cleanly` (SIGTERM as ``SystemExit``, so a killed run cleans up),
 :func:`recorded_warnings` and :func:`distinct_warnings` (each warning once, with its
-count), :func:`rare_full_collections` (garbage-collector tuning) and
+count), :func:`rare_full_collections` (garbage-collector tuning),
+:func:`keep_freed_memory` (a batch worker's large blocks reused, not mapped afresh) and
 :func:`run_script` / :func:`exit_promptly` (a prompt ending without the interpreter's
 teardown).
 
@@ -677,6 +678,43 @@ def rare_full_collections() -> None:
     """
     young, middle, _ = gc.get_threshold()
     gc.set_threshold(young, middle, GC_FULL_EVERY)
+
+
+#: glibc's ``mallopt`` parameters (``<malloc.h>``)
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+#: blocks below this size come from the heap, and stay there when freed
+#: (:func:`keep_freed_memory`)
+KEEP_FREED_BELOW = 1 << 30
+
+
+def keep_freed_memory() -> bool:
+    """In this process, let glibc serve blocks below :data:`KEEP_FREED_BELOW` from its
+    heap and keep the memory freed there (``M_MMAP_THRESHOLD``, ``M_TRIM_THRESHOLD``),
+    instead of mapping each large block afresh and returning it when freed.
+
+    A batch chunk's compiled call returns its rows in a buffer of tens of MB (16
+    `experiment` lanes: 46 MB a call, ten calls a run) and the rows' variables are
+    copied out of them; above glibc's largest dynamic threshold (32 MB) each such block
+    is a new mapping, every page of which faults in again (the kernel zeroes it). The
+    batch's worker processes and the study's Dask workers call this at their start; the
+    memory they keep is what one chunk needs at its peak.
+
+    Returns
+    -------
+    bool
+        Whether both settings took (``False`` where the C library has no ``mallopt``
+        or refuses them: not glibc).
+    """
+    try:
+        import ctypes
+
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    return bool(mallopt(_M_MMAP_THRESHOLD, KEEP_FREED_BELOW)) and bool(
+        mallopt(_M_TRIM_THRESHOLD, 2**31 - 1)
+    )
 
 
 def exit_code(e: SystemExit) -> int:

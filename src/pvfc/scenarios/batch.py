@@ -668,9 +668,10 @@ def _init_worker(cores) -> None:
     """A worker process's start: XLA's threads, and the thread that runs the compiled
     loop, on a core of its own (taken from the shared queue ``cores``)."""
     # hand-off: a spawned worker configures its own JAX before anything else runs it
-    from pvfc.runtime import configure, pin_thread
+    from pvfc.runtime import configure, keep_freed_memory, pin_thread
 
     cpu = cores.get()
+    keep_freed_memory()
     configure(cpu=cpu)
     pin_thread(cpu)
 

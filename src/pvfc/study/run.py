@@ -33,7 +33,7 @@ from pathlib import Path
 
 from pvfc.io.folder import inside, write_run
 from pvfc.io.output import OutputError, OutputSet, check_folder, summary_json
-from pvfc.runtime import configure, pin_thread
+from pvfc.runtime import configure, keep_freed_memory, pin_thread
 from pvfc.safeio.atomic import atomic_path, write_text
 from pvfc.safeio.places import why_not_written
 from pvfc.safeio.render import clip, quote
@@ -178,6 +178,8 @@ def run_chunk(
     # first call in this worker process: float64, the cache, XLA's threads on the
     # worker's own core (later calls return at once)
     cpu = _worker_cpu()
+    if cpu is not None:  # a Dask worker of this study's own cluster: its large blocks reused
+        keep_freed_memory()
     configure(cpu=cpu)
     pin_thread(cpu)  # the compiled loop runs on this (the task's) thread
 
