@@ -370,8 +370,7 @@ def _seqs_seen(ep, prefix, robot, until, running=(), timeout=LIMIT) -> int:
         t0 = time.monotonic()
         while not seen or max(seen) < until:
             assert time.monotonic() - t0 < timeout, "the plant never got there"
-            ended = [p for p in running if p.poll() is not None]
-            if ended:
+            if any(p.poll() is not None for p in running):
                 for p in running:
                     if p.poll() is None:
                         p.kill()  # so that its output can be read: it ends now

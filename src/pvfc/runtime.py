@@ -692,12 +692,16 @@ def keep_freed_memory() -> bool:
     heap and keep the memory freed there (``M_MMAP_THRESHOLD``, ``M_TRIM_THRESHOLD``),
     instead of mapping each large block afresh and returning it when freed.
 
-    A batch chunk's compiled call returns its rows in a buffer of tens of MB (16
-    `experiment` lanes: 46 MB a call, ten calls a run) and the rows' variables are
-    copied out of them; above glibc's largest dynamic threshold (32 MB) each such block
-    is a new mapping, every page of which faults in again (the kernel zeroes it). The
-    batch's worker processes and the study's Dask workers call this at their start; the
-    memory they keep is what one chunk needs at its peak.
+    By default glibc maps a large block afresh (or, below its dynamic threshold, trims
+    the freed top of its heap back to the kernel), so the next such block's pages fault
+    in again, each zeroed by the kernel. A study's chunk of 16 `experiment` lanes
+    allocates large blocks throughout: each compiled call returns 23 MB of rows (ten
+    calls a run), and the rows' variables are copied out of them. With this setting a
+    1000-variant study's workers took 6.0 M minor faults instead of 14.3 M and 17.5 s
+    of system time instead of 32.3 s (benchmarks/results.md "Session 21"); which blocks
+    the faults were is a guess, not measured. The batch's worker processes call this at
+    their start, a study's Dask workers before each chunk (it only sets two numbers);
+    the memory they keep is what one chunk needs at its peak.
 
     Returns
     -------

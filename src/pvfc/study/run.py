@@ -178,7 +178,7 @@ def run_chunk(
     # first call in this worker process: float64, the cache, XLA's threads on the
     # worker's own core (later calls return at once)
     cpu = _worker_cpu()
-    if cpu is not None:  # a Dask worker of this study's own cluster: its large blocks reused
+    if cpu is not None:  # a Dask worker named by its index, as LocalCluster names them
         keep_freed_memory()
     configure(cpu=cpu)
     pin_thread(cpu)  # the compiled loop runs on this (the task's) thread
