@@ -8,10 +8,11 @@ import warnings
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 # Python's cyclic collector, at its default thresholds (700, 10, 10), ran ~2400 times
-# and took 1.6–2.1 s of ~55 s in test_sim.py, test_control.py and test_tasks.py
-# (one process, empty cache): tracing allocates many short-lived objects. With these
-# thresholds it ran 10 times (0.2 s) and the three modules took 3–6 % less CPU (issue 37,
-# session 21). Reference counting still frees everything without a cycle at once.
+# and took 1.6–2.1 s of ~55 s in test_sim.py, test_control.py and test_tasks.py (one
+# process, empty cache; that tracing's many short-lived objects set it off is a guess).
+# With these thresholds it ran 10 times (0.2 s) and the three modules took 3–6 % less
+# CPU (issue 37, session 21). Reference counting still frees everything without a cycle
+# at once.
 if os.environ.get("PVFC_TEST_GC", "1") != "0":
     gc.set_threshold(70_000, 20, 20)
 
